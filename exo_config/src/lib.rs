@@ -1,0 +1,317 @@
+//! The stack's configuration file: typed sections, defaults and validation with errors that name
+//! the file, the key, the value and what is allowed.
+//!
+//! One TOML file configures the whole deployment; every service loads and validates all of it at
+//! start (so a bad file is refused by every service alike). Sections that are absent take their
+//! defaults; unknown keys are errors, so that a typo never silently falls back to a default.
+
+pub mod controller;
+pub mod estimator;
+pub mod io;
+pub mod plant;
+pub mod supervisor;
+
+use std::path::{Path, PathBuf};
+
+use robot_model::Robot;
+use serde::Deserialize;
+
+pub use controller::ControllerConfig;
+pub use estimator::EstimatorConfig;
+pub use io::IoConfig;
+pub use plant::PlantConfig;
+pub use supervisor::SupervisorConfig;
+
+/// A configuration problem, always naming where it is.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ConfigError {
+    /// The file could not be read.
+    Read { file: PathBuf, message: String },
+    /// The file is not valid TOML, has a key of the wrong type, or an unknown key.
+    Parse { file: PathBuf, message: String },
+    /// A value is outside what is allowed.
+    Invalid { file: PathBuf, key: String, value: String, allowed: String },
+    /// The robot file named by `robot.file` could not be loaded.
+    Robot { file: PathBuf, robot_file: PathBuf, message: String },
+}
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Read { file, message } => {
+                write!(f, "{}: cannot read configuration: {message}", file.display())
+            }
+            Self::Parse { file, message } => write!(f, "{}: {message}", file.display()),
+            Self::Invalid { file, key, value, allowed } => write!(
+                f,
+                "{}: key `{key}` has value {value}, allowed: {allowed}",
+                file.display()
+            ),
+            Self::Robot { file, robot_file, message } => write!(
+                f,
+                "{}: key `robot.file` = {:?}: {message}",
+                file.display(),
+                robot_file.display().to_string()
+            ),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// A value out of range, before the file name is known. Section validators return these;
+/// [`StackConfig::validate`] adds the file.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InvalidValue {
+    /// Full dotted key, e.g. `supervisor.max_stale_cycles`.
+    pub key: String,
+    pub value: String,
+    pub allowed: String,
+}
+
+impl InvalidValue {
+    pub fn new(key: impl Into<String>, value: impl std::fmt::Debug, allowed: impl Into<String>) -> Self {
+        Self { key: key.into(), value: format!("{value:?}"), allowed: allowed.into() }
+    }
+}
+
+/// Checks `min <= value <= max` (and that it is finite).
+pub fn check_range(key: &str, value: f64, min: f64, max: f64) -> Result<(), InvalidValue> {
+    if value.is_finite() && value >= min && value <= max {
+        Ok(())
+    } else {
+        Err(InvalidValue::new(key, value, format!("a number from {min} to {max}")))
+    }
+}
+
+/// Checks `min <= value <= max` for integers.
+pub fn check_range_u64(key: &str, value: u64, min: u64, max: u64) -> Result<(), InvalidValue> {
+    if value >= min && value <= max {
+        Ok(())
+    } else {
+        Err(InvalidValue::new(key, value, format!("a whole number from {min} to {max}")))
+    }
+}
+
+/// Checks a per-joint list: exactly `n` entries, each within `min..=max`.
+pub fn check_joint_list(key: &str, values: &[f64], n: usize, min: f64, max: f64) -> Result<(), InvalidValue> {
+    if values.len() != n {
+        return Err(InvalidValue::new(
+            key,
+            values,
+            format!("a list of {n} numbers (one per joint of the robot)"),
+        ));
+    }
+    for (j, v) in values.iter().enumerate() {
+        check_range(&format!("{key}[{j}]"), *v, min, max)?;
+    }
+    Ok(())
+}
+
+/// `[robot]`: which robot description to load.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotSection {
+    /// Robot description file, relative to the configuration file's folder.
+    pub file: PathBuf,
+}
+
+impl Default for RobotSection {
+    fn default() -> Self {
+        Self { file: PathBuf::from("robots/armin3.toml") }
+    }
+}
+
+/// `[patient]`: the patient strapped in (scales the virtual arm and the controller's model).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct PatientConfig {
+    /// Body height, m. ARMin III fits 1.50..2.10 m (seed 004, Table 4).
+    pub height_m: f64,
+    /// Body mass, kg.
+    pub mass_kg: f64,
+}
+
+impl Default for PatientConfig {
+    fn default() -> Self {
+        Self { height_m: 1.70, mass_kg: 70.0 }
+    }
+}
+
+impl PatientConfig {
+    fn validate(&self) -> Result<(), InvalidValue> {
+        check_range("patient.height_m", self.height_m, 1.50, 2.10)?;
+        check_range("patient.mass_kg", self.mass_kg, 30.0, 200.0)
+    }
+}
+
+/// `[cycle]`: the control cycle.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CycleConfig {
+    /// Cycle rate, Hz (ARMin III: 1 kHz; CINVESRobot-1 ran 500 Hz).
+    pub rate_hz: u64,
+}
+
+impl Default for CycleConfig {
+    fn default() -> Self {
+        Self { rate_hz: 1000 }
+    }
+}
+
+impl CycleConfig {
+    pub fn period_ns(&self) -> u64 {
+        1_000_000_000 / self.rate_hz.max(1)
+    }
+}
+
+/// `[ipc]`: the iceoryx2 settings every process of the deployment shares.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IpcConfig {
+    /// Prefix of iceoryx2's shared-memory files: keeps deployments (and tests) apart.
+    pub prefix: String,
+    /// iceoryx2's root path (on tmpfs).
+    pub root_path: PathBuf,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        Self { prefix: "exo_".into(), root_path: PathBuf::from("/dev/shm/exo/") }
+    }
+}
+
+impl IpcConfig {
+    fn validate(&self) -> Result<(), InvalidValue> {
+        let ok = !self.prefix.is_empty()
+            && self.prefix.len() <= 32
+            && self.prefix.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.');
+        if !ok {
+            return Err(InvalidValue::new(
+                "ipc.prefix",
+                &self.prefix,
+                "1 to 32 characters of A-Z a-z 0-9 _ - .",
+            ));
+        }
+        if !self.root_path.is_absolute() {
+            return Err(InvalidValue::new("ipc.root_path", &self.root_path, "an absolute path"));
+        }
+        Ok(())
+    }
+}
+
+/// How the simulated plant paces the stack.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum SimMode {
+    /// The plant paces the cycle on the wall clock.
+    #[default]
+    Realtime,
+    /// The plant advances one period when io's and the supervisor's outputs for the cycle
+    /// have arrived (or a wall-clock timeout says a process is gone).
+    Lockstep,
+}
+
+/// `[sim]`: simulation settings (ignored with real hardware).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SimConfig {
+    pub mode: SimMode,
+    /// Lockstep only: how long a process waits on the wall clock for an input of the current
+    /// cycle before it takes the producer for gone. Plant time is unaffected by it. Generous,
+    /// so that a descheduled process on a loaded machine is not mistaken for a dead one.
+    pub lockstep_timeout_ms: u64,
+    /// Seed of the plant's noise generators.
+    pub seed: u64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self { mode: SimMode::Realtime, lockstep_timeout_ms: 100, seed: 1 }
+    }
+}
+
+impl SimConfig {
+    fn validate(&self) -> Result<(), InvalidValue> {
+        check_range_u64("sim.lockstep_timeout_ms", self.lockstep_timeout_ms, 5, 10_000).map(|_| ())
+    }
+}
+
+/// The whole configuration file.
+#[derive(Debug, Clone, PartialEq, Deserialize, Default)]
+#[serde(default, deny_unknown_fields)]
+pub struct StackConfig {
+    pub robot: RobotSection,
+    pub patient: PatientConfig,
+    pub cycle: CycleConfig,
+    pub ipc: IpcConfig,
+    pub sim: SimConfig,
+    pub io: IoConfig,
+    pub estimator: EstimatorConfig,
+    pub controller: ControllerConfig,
+    pub supervisor: SupervisorConfig,
+    pub plant: PlantConfig,
+}
+
+/// A validated configuration with its robot loaded.
+#[derive(Debug, Clone)]
+pub struct LoadedConfig {
+    pub path: PathBuf,
+    pub config: StackConfig,
+    /// The robot as described by its file (without the patient).
+    pub robot: Robot,
+    pub robot_path: PathBuf,
+    /// The configuration file's text, for recordings and hashes.
+    pub text: String,
+}
+
+impl StackConfig {
+    /// Reads, parses and validates the file at `path`, and loads the robot it names.
+    pub fn load(path: &Path) -> Result<LoadedConfig, ConfigError> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| ConfigError::Read { file: path.to_path_buf(), message: e.to_string() })?;
+        Self::load_from_str(&text, path)
+    }
+
+    /// As [`Self::load`], with the text given; `path` names the file in errors and anchors
+    /// `robot.file`.
+    pub fn load_from_str(text: &str, path: &Path) -> Result<LoadedConfig, ConfigError> {
+        let config: StackConfig = toml::from_str(text).map_err(|e| ConfigError::Parse {
+            file: path.to_path_buf(),
+            message: e.to_string().trim_end().to_string(),
+        })?;
+        let base = path.parent().unwrap_or_else(|| Path::new("."));
+        let robot_path = if config.robot.file.is_absolute() {
+            config.robot.file.clone()
+        } else {
+            base.join(&config.robot.file)
+        };
+        let robot = Robot::load(&robot_path).map_err(|e| ConfigError::Robot {
+            file: path.to_path_buf(),
+            robot_file: config.robot.file.clone(),
+            message: e.to_string(),
+        })?;
+        config.validate(&robot).map_err(|e| ConfigError::Invalid {
+            file: path.to_path_buf(),
+            key: e.key,
+            value: e.value,
+            allowed: e.allowed,
+        })?;
+        Ok(LoadedConfig { path: path.to_path_buf(), config, robot, robot_path, text: text.to_string() })
+    }
+
+    /// Checks every value against what is allowed for `robot`.
+    pub fn validate(&self, robot: &Robot) -> Result<(), InvalidValue> {
+        self.patient.validate()?;
+        check_range_u64("cycle.rate_hz", self.cycle.rate_hz, 100, 8000)?;
+        self.ipc.validate()?;
+        self.sim.validate()?;
+        let period_ns = self.cycle.period_ns();
+        self.io.validate(robot, period_ns)?;
+        self.estimator.validate(robot, period_ns)?;
+        self.controller.validate(robot, period_ns)?;
+        self.supervisor.validate(robot, period_ns)?;
+        self.plant.validate(robot, period_ns)?;
+        Ok(())
+    }
+}

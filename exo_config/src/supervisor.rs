@@ -1,0 +1,576 @@
+//! `[supervisor]` section of the configuration file: thresholds and time limits of the safety
+//! checks (fault catalogue, shared/notes/safety.md; row numbers in brackets below).
+//!
+//! Counts of cycles are used where the catalogue counts samples ("3 in a row"); everything the
+//! catalogue states in milliseconds is configured in milliseconds and converted with the cycle
+//! period, so that a different cycle rate keeps the same reaction times.
+
+use robot_model::Robot;
+use serde::Deserialize;
+
+use crate::{InvalidValue, check_joint_list, check_range, check_range_u64};
+
+/// `[supervisor]`: settings of the supervisor's checks and state machine.
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct SupervisorConfig {
+    /// A stream (raw, estimate, command) is stale when its newest sample is older than this many
+    /// cycles by header time, or no new sample arrived for this many cycles [6, 7, 8].
+    /// Default 3: tolerates two late samples in a row, and detection (4 cycles) plus the cycle
+    /// in which the relay opens stays inside the 10 ms budget at 1 kHz and at 500 Hz.
+    pub max_stale_cycles: u64,
+    /// A sample may be this many cycles ahead of the supervisor's time before it counts as
+    /// "from the future" [11]. Default 1: in real time the shell may read its clock tick just
+    /// before the next cycle's sample is published; anything further ahead is a clock fault.
+    pub max_future_cycles: u64,
+    /// Consecutive dropped samples (replayed, reordered, time going backwards, from the future)
+    /// of one stream that latch a sequence fault [11]. Default 3, as the catalogue states.
+    pub max_bad_samples_in_row: u64,
+    /// Consecutive cycles in which io reports a missed or rejected command that latch a fault
+    /// while enabled [10]. Default 3, as the catalogue states.
+    pub deadline_miss_max_consecutive: u64,
+    /// Length of the sliding window for the deadline-miss rate, ms [10]. Default 1000 (1 s).
+    pub deadline_miss_window_ms: u64,
+    /// Fraction of cycles in the window with a missed/rejected command above which the check
+    /// fails [10]. Default 0.02 (2 %, the catalogue's value).
+    pub deadline_miss_max_fraction: f64,
+    /// Per joint: how far beyond the robot file's measured range of motion the potentiometer
+    /// may read before the hard range-of-motion check fails [19] (rad, m for prismatic joints).
+    /// `None`: half the smaller gap between the ROM and the mechanical end stop, but at least
+    /// five potentiometer noise deviations (so that noise at the edge of the ROM never trips it).
+    pub hard_limit_margin: Option<Vec<f64>>,
+    /// Width of the band at each supply rail of a potentiometer ADC, as a fraction of the ADC's
+    /// full scale, in which a reading means an open or shorted potentiometer [15]. Default
+    /// 0.005 (0.5 %): a broken wire or short drives the input to within a few codes of a rail,
+    /// while the codes at the mechanical end stops must lie clear of the band (checked).
+    pub pot_rail_margin: f64,
+    /// Hard overspeed limit as a multiple of the joint's speed from the robot file [18]: the
+    /// larger of its measured maximum speed and its required therapy speed, so that a patient
+    /// moving at therapy speed never trips it. Default 1.2 (the catalogue's "1.2 x limit").
+    pub overspeed_factor: f64,
+    /// Consecutive samples over the overspeed limit (encoder speed, confirmed by the
+    /// potentiometer moving the same way) before the fault latches [18]. Default 2: one sample
+    /// is not trusted on its own; 2 cycles plus the reaction cycle stay inside 5 ms at 1 kHz.
+    pub overspeed_cycles: u64,
+    /// An encoder step between two samples is a jump when it exceeds this multiple of the
+    /// distance the joint could cover at its robot-file speed in the time between the samples
+    /// (plus 2 counts of quantisation) [13]. Default 2.0: twice the fastest real motion.
+    pub encoder_jump_speed_factor: f64,
+    /// Per joint: residual |encoder (own coarse reference) - potentiometer| allowed at rest
+    /// [14] (rad, m for prismatic). `None`: the larger of 10 potentiometer noise deviations and
+    /// 3 % of the stop-to-stop range (a coarse check; the estimator's verdict is the fine one).
+    pub enc_pot_tolerance: Option<Vec<f64>>,
+    /// Multiplier of the speed-dependent allowance for the potentiometer's lag, which is added
+    /// to the tolerance [14]. The allowance is the bound on the lag error of a first-order lag
+    /// with the robot file's time constant; default 1.5 covers a lag constant that is off by
+    /// half.
+    pub enc_pot_lag_factor: f64,
+    /// The encoder/pot residual must exceed its limit for this long before the fault latches
+    /// [14]. Default 10 ms (the catalogue's value; budget 20 ms).
+    pub enc_pot_persist_ms: u64,
+    /// Raw samples averaged for the supervisor's own coarse encoder reference after the raw
+    /// stream starts or restarts [14]. Default 20 (20 ms at 1 kHz): averages potentiometer noise
+    /// down by a factor of 4.5.
+    pub reference_samples: u64,
+    /// Window for the supervisor's smoothed encoder speed (stop detection) and for the
+    /// potentiometer's confirmation of an overspeed, ms. Default 10: long enough that encoder
+    /// quantisation (one count per cycle is 0.06 rad/s on ARMin III) shrinks tenfold, short
+    /// enough to follow a category 1 stop.
+    pub speed_window_ms: u64,
+    /// Measured |current| above this multiple of the joint's current limit is an overcurrent
+    /// [21]. Default 1.2: the amplifiers limit the current themselves, so a reading 20 % above
+    /// the limit means an amplifier that no longer does.
+    pub overcurrent_factor: f64,
+    /// How long the overcurrent must last before the fault latches, ms [21]. Default 5.
+    pub overcurrent_ms: u64,
+    /// Measured |current| above this fraction of the joint's current limit while io's enable
+    /// line for the joint is off is "current while disabled" [21]. Default 0.05 (0.5 A on a
+    /// 10 A axis): well above monitor noise, far below any current that moves the arm.
+    pub current_while_disabled_fraction: f64,
+    /// How long current while disabled must last before the fault latches, ms [21]. Default 10:
+    /// the current of the last enabled cycle has decayed long before.
+    pub current_while_disabled_ms: u64,
+    /// |measured - commanded| current above this fraction of the joint's current limit, while
+    /// the amplifier is enabled and powered, is "current not tracking" [21]. Default 0.3.
+    pub tracking_error_fraction: f64,
+    /// How long the tracking error must last before the fault latches, ms [21]. Default 10.
+    pub tracking_error_ms: u64,
+    /// Relay feedback disagreeing with the relay command for longer than this is a welded
+    /// relay (command open, contacts closed) or a relay that does not close [23], ms. Default
+    /// 20: a power relay operates within 5-15 ms; budget 50 ms.
+    pub relay_feedback_ms: u64,
+    /// A category 1 stop is complete when every joint's smoothed encoder speed is below this,
+    /// rad/s (m/s for prismatic joints) [2]. Default 0.05 (about 3 deg/s).
+    pub stop_speed: f64,
+    /// After this long in a category 1 stop, the speed must be falling [2], ms. Default 50, as
+    /// the catalogue states.
+    pub stop_check_ms: u64,
+    /// "Falling" means every joint is slower than this fraction of its speed when the stop began
+    /// (or below `stop_speed`) [2]. Default 0.9.
+    pub stop_falling_ratio: f64,
+    /// Longest category 1 stop, ms: after it the relay opens whatever the speed [2]. Default
+    /// 150, leaving 50 ms of the 200 ms budget for detection and the relay.
+    pub max_stop_ms: u64,
+    /// Cycles between edges of the watchdog pulse line. `None`: 5 ms worth of cycles (a 100 Hz
+    /// square wave, ARMin III's 100 Hz service pulses, seed 004 section 2.7), in the middle of
+    /// the hardware watchdog's window of 2..10 ms between edges. The resulting interval must be
+    /// within 3..8 ms, keeping a margin for scheduling jitter on both sides of the window.
+    pub watchdog_toggle_cycles: Option<u64>,
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        Self {
+            max_stale_cycles: 3,
+            max_future_cycles: 1,
+            max_bad_samples_in_row: 3,
+            deadline_miss_max_consecutive: 3,
+            deadline_miss_window_ms: 1000,
+            deadline_miss_max_fraction: 0.02,
+            hard_limit_margin: None,
+            pot_rail_margin: 0.005,
+            overspeed_factor: 1.2,
+            overspeed_cycles: 2,
+            encoder_jump_speed_factor: 2.0,
+            enc_pot_tolerance: None,
+            enc_pot_lag_factor: 1.5,
+            enc_pot_persist_ms: 10,
+            reference_samples: 20,
+            speed_window_ms: 10,
+            overcurrent_factor: 1.2,
+            overcurrent_ms: 5,
+            current_while_disabled_fraction: 0.05,
+            current_while_disabled_ms: 10,
+            tracking_error_fraction: 0.3,
+            tracking_error_ms: 10,
+            relay_feedback_ms: 20,
+            stop_speed: 0.05,
+            stop_check_ms: 50,
+            stop_falling_ratio: 0.9,
+            max_stop_ms: 150,
+            watchdog_toggle_cycles: None,
+        }
+    }
+}
+
+/// Largest speed window, in cycles (the supervisor keeps a fixed ring of this many samples).
+pub const MAX_SPEED_WINDOW_CYCLES: u64 = 127;
+
+/// Shortest and longest interval between watchdog edges the configuration may produce, ns.
+pub const WATCHDOG_EDGE_MIN_NS: u64 = 3_000_000;
+/// See [`WATCHDOG_EDGE_MIN_NS`].
+pub const WATCHDOG_EDGE_MAX_NS: u64 = 8_000_000;
+
+impl SupervisorConfig {
+    /// Checks every value against what is allowed for `robot` at cycle period `period_ns`.
+    pub fn validate(&self, robot: &Robot, period_ns: u64) -> Result<(), InvalidValue> {
+        let n = robot.dof();
+        check_range_u64("supervisor.max_stale_cycles", self.max_stale_cycles, 1, 10)?;
+        check_range_u64("supervisor.max_future_cycles", self.max_future_cycles, 0, 3)?;
+        check_range_u64(
+            "supervisor.max_bad_samples_in_row",
+            self.max_bad_samples_in_row,
+            1,
+            3,
+        )?;
+        check_range_u64(
+            "supervisor.deadline_miss_max_consecutive",
+            self.deadline_miss_max_consecutive,
+            1,
+            10,
+        )?;
+        check_range_u64(
+            "supervisor.deadline_miss_window_ms",
+            self.deadline_miss_window_ms,
+            100,
+            10_000,
+        )?;
+        check_range(
+            "supervisor.deadline_miss_max_fraction",
+            self.deadline_miss_max_fraction,
+            0.0,
+            0.2,
+        )?;
+        if let Some(m) = &self.hard_limit_margin {
+            check_joint_list("supervisor.hard_limit_margin", m, n, 0.0, 0.5)?;
+        }
+        check_range("supervisor.pot_rail_margin", self.pot_rail_margin, 0.0, 0.1)?;
+        for (j, joint) in robot.joints.iter().enumerate() {
+            let max = f64::from(joint.pot.adc_max_code);
+            let band = self.pot_rail_margin * max;
+            for q in [joint.limits.stop_min, joint.limits.stop_max] {
+                let code = joint.position_to_pot_code(q);
+                if !(code > band && code < max - band) {
+                    return Err(InvalidValue::new(
+                        "supervisor.pot_rail_margin",
+                        self.pot_rail_margin,
+                        format!(
+                            "a fraction of full scale small enough that joint {j} ({}) at its end \
+                             stop {q} (ADC code {code:.0}) reads clear of the rail band",
+                            joint.name
+                        ),
+                    ));
+                }
+            }
+        }
+        check_range(
+            "supervisor.overspeed_factor",
+            self.overspeed_factor,
+            1.0,
+            2.0,
+        )?;
+        check_range_u64("supervisor.overspeed_cycles", self.overspeed_cycles, 1, 5)?;
+        check_range(
+            "supervisor.encoder_jump_speed_factor",
+            self.encoder_jump_speed_factor,
+            1.0,
+            10.0,
+        )?;
+        if let Some(t) = &self.enc_pot_tolerance {
+            check_joint_list("supervisor.enc_pot_tolerance", t, n, 1e-4, 1.0)?;
+        }
+        check_range(
+            "supervisor.enc_pot_lag_factor",
+            self.enc_pot_lag_factor,
+            1.0,
+            5.0,
+        )?;
+        check_range_u64(
+            "supervisor.enc_pot_persist_ms",
+            self.enc_pot_persist_ms,
+            1,
+            15,
+        )?;
+        check_range_u64(
+            "supervisor.reference_samples",
+            self.reference_samples,
+            1,
+            1000,
+        )?;
+        let window = self.speed_window_cycles(period_ns);
+        if !(2..=MAX_SPEED_WINDOW_CYCLES).contains(&window) {
+            return Err(InvalidValue::new(
+                "supervisor.speed_window_ms",
+                self.speed_window_ms,
+                format!("a duration of 2 to {MAX_SPEED_WINDOW_CYCLES} cycles of {period_ns} ns"),
+            ));
+        }
+        check_range(
+            "supervisor.overcurrent_factor",
+            self.overcurrent_factor,
+            1.0,
+            3.0,
+        )?;
+        check_range_u64("supervisor.overcurrent_ms", self.overcurrent_ms, 1, 15)?;
+        check_range(
+            "supervisor.current_while_disabled_fraction",
+            self.current_while_disabled_fraction,
+            0.01,
+            0.5,
+        )?;
+        check_range_u64(
+            "supervisor.current_while_disabled_ms",
+            self.current_while_disabled_ms,
+            1,
+            15,
+        )?;
+        check_range(
+            "supervisor.tracking_error_fraction",
+            self.tracking_error_fraction,
+            0.05,
+            1.0,
+        )?;
+        check_range_u64(
+            "supervisor.tracking_error_ms",
+            self.tracking_error_ms,
+            1,
+            15,
+        )?;
+        check_range_u64(
+            "supervisor.relay_feedback_ms",
+            self.relay_feedback_ms,
+            1,
+            40,
+        )?;
+        check_range("supervisor.stop_speed", self.stop_speed, 0.001, 1.0)?;
+        check_range_u64("supervisor.stop_check_ms", self.stop_check_ms, 10, 100)?;
+        check_range(
+            "supervisor.stop_falling_ratio",
+            self.stop_falling_ratio,
+            0.1,
+            1.0,
+        )?;
+        check_range_u64("supervisor.max_stop_ms", self.max_stop_ms, 20, 190)?;
+        if self.max_stop_ms < self.stop_check_ms {
+            return Err(InvalidValue::new(
+                "supervisor.max_stop_ms",
+                self.max_stop_ms,
+                format!("at least supervisor.stop_check_ms ({})", self.stop_check_ms),
+            ));
+        }
+        let toggle = self.watchdog_toggle_cycles(period_ns);
+        let edge_ns = toggle.saturating_mul(period_ns);
+        if !(WATCHDOG_EDGE_MIN_NS..=WATCHDOG_EDGE_MAX_NS).contains(&edge_ns) || toggle == 0 {
+            return Err(InvalidValue::new(
+                "supervisor.watchdog_toggle_cycles",
+                toggle,
+                format!(
+                    "a whole number of cycles of {period_ns} ns giving {} to {} ms between \
+                     watchdog edges",
+                    WATCHDOG_EDGE_MIN_NS / 1_000_000,
+                    WATCHDOG_EDGE_MAX_NS / 1_000_000
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The hard range-of-motion margin per joint ([`Self::hard_limit_margin`] resolved).
+    pub fn hard_limit_margin(&self, robot: &Robot) -> Vec<f64> {
+        match &self.hard_limit_margin {
+            Some(m) => m.clone(),
+            None => robot
+                .joints
+                .iter()
+                .map(|j| {
+                    let gap = (j.limits.rom_min - j.limits.stop_min)
+                        .min(j.limits.stop_max - j.limits.rom_max)
+                        .max(0.0);
+                    (0.5 * gap).max(5.0 * j.pot.noise_std_rad)
+                })
+                .collect(),
+        }
+    }
+
+    /// The coarse encoder/pot tolerance per joint ([`Self::enc_pot_tolerance`] resolved).
+    pub fn enc_pot_tolerance(&self, robot: &Robot) -> Vec<f64> {
+        match &self.enc_pot_tolerance {
+            Some(t) => t.clone(),
+            None => robot
+                .joints
+                .iter()
+                .map(|j| {
+                    (10.0 * j.pot.noise_std_rad).max(0.03 * (j.limits.stop_max - j.limits.stop_min))
+                })
+                .collect(),
+        }
+    }
+
+    /// Cycles between watchdog edges ([`Self::watchdog_toggle_cycles`] resolved).
+    pub fn watchdog_toggle_cycles(&self, period_ns: u64) -> u64 {
+        match self.watchdog_toggle_cycles {
+            Some(c) => c,
+            None => ms_to_cycles_rounded(5, period_ns).max(1),
+        }
+    }
+
+    /// The speed window in cycles.
+    pub fn speed_window_cycles(&self, period_ns: u64) -> u64 {
+        ms_to_cycles_rounded(self.speed_window_ms, period_ns)
+    }
+}
+
+/// `ms` milliseconds in whole cycles of `period_ns`, rounded to the nearest.
+fn ms_to_cycles_rounded(ms: u64, period_ns: u64) -> u64 {
+    let p = period_ns.max(1);
+    (ms.saturating_mul(1_000_000) + p / 2) / p
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // a panic is how a test fails
+mod tests {
+    use super::*;
+
+    fn robot(file: &str) -> Robot {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../robots")
+            .join(file);
+        Robot::load(&path).unwrap()
+    }
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn defaults_are_valid_for_every_robot_file_at_usual_rates() {
+        for file in ["armin3.toml", "armin3_lower_arm.toml"] {
+            let r = robot(file);
+            for rate_hz in [200, 250, 300, 500, 1000, 2000, 8000] {
+                let period = 1_000_000_000 / rate_hz;
+                assert_eq!(
+                    SupervisorConfig::default().validate(&r, period),
+                    Ok(()),
+                    "{file} {rate_hz} Hz"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn derived_defaults_follow_the_robot_file() {
+        let r = robot("armin3.toml");
+        let c = SupervisorConfig::default();
+        let margins = c.hard_limit_margin(&r);
+        let tolerances = c.enc_pot_tolerance(&r);
+        assert_eq!(margins.len(), r.dof());
+        for (j, joint) in r.joints.iter().enumerate() {
+            let l = joint.limits;
+            // Inside the end stops, outside pot noise.
+            assert!(margins[j] >= 5.0 * joint.pot.noise_std_rad);
+            assert!(l.rom_max + margins[j] <= l.stop_max + 1e-12);
+            assert!(tolerances[j] >= 0.03 * (l.stop_max - l.stop_min) - 1e-12);
+        }
+        assert_eq!(c.watchdog_toggle_cycles(MS), 5);
+        assert_eq!(c.watchdog_toggle_cycles(2 * MS), 3);
+        assert_eq!(c.watchdog_toggle_cycles(MS / 2), 10);
+        assert_eq!(c.speed_window_cycles(MS), 10);
+        // An explicit list replaces the derived one.
+        let c = SupervisorConfig {
+            hard_limit_margin: Some(vec![0.01; 4]),
+            ..c
+        };
+        assert_eq!(c.hard_limit_margin(&r), vec![0.01; 4]);
+    }
+
+    #[test]
+    fn watchdog_edges_must_stay_inside_the_hardware_window() {
+        let r = robot("armin3.toml");
+        for cycles in [2, 9] {
+            let c = SupervisorConfig {
+                watchdog_toggle_cycles: Some(cycles),
+                ..Default::default()
+            };
+            assert_eq!(
+                c.validate(&r, MS).unwrap_err().key,
+                "supervisor.watchdog_toggle_cycles"
+            );
+        }
+        let c = SupervisorConfig {
+            watchdog_toggle_cycles: Some(3),
+            ..Default::default()
+        };
+        assert_eq!(c.validate(&r, MS), Ok(()));
+        // At 100 Hz one cycle is already the watchdog's longest interval.
+        let c = SupervisorConfig {
+            speed_window_ms: 20,
+            ..Default::default()
+        };
+        let e = c.validate(&r, 10 * MS).unwrap_err();
+        assert_eq!(e.key, "supervisor.watchdog_toggle_cycles");
+    }
+
+    #[test]
+    fn invalid_values_name_their_key() {
+        let r = robot("armin3.toml");
+        let d = SupervisorConfig::default;
+        let cases: Vec<(SupervisorConfig, &str)> = vec![
+            (
+                SupervisorConfig {
+                    max_stale_cycles: 0,
+                    ..d()
+                },
+                "supervisor.max_stale_cycles",
+            ),
+            (
+                SupervisorConfig {
+                    max_bad_samples_in_row: 4,
+                    ..d()
+                },
+                "supervisor.max_bad_samples_in_row",
+            ),
+            (
+                SupervisorConfig {
+                    deadline_miss_max_fraction: f64::NAN,
+                    ..d()
+                },
+                "supervisor.deadline_miss_max_fraction",
+            ),
+            (
+                SupervisorConfig {
+                    hard_limit_margin: Some(vec![0.01; 3]),
+                    ..d()
+                },
+                "supervisor.hard_limit_margin",
+            ),
+            (
+                SupervisorConfig {
+                    hard_limit_margin: Some(vec![0.01, 0.01, -1.0, 0.01]),
+                    ..d()
+                },
+                "supervisor.hard_limit_margin[2]",
+            ),
+            (
+                SupervisorConfig {
+                    pot_rail_margin: 0.09,
+                    ..d()
+                },
+                "supervisor.pot_rail_margin",
+            ),
+            (
+                SupervisorConfig {
+                    overspeed_factor: 0.9,
+                    ..d()
+                },
+                "supervisor.overspeed_factor",
+            ),
+            (
+                SupervisorConfig {
+                    enc_pot_tolerance: Some(vec![0.05; 5]),
+                    ..d()
+                },
+                "supervisor.enc_pot_tolerance",
+            ),
+            (
+                SupervisorConfig {
+                    enc_pot_persist_ms: 16,
+                    ..d()
+                },
+                "supervisor.enc_pot_persist_ms",
+            ),
+            (
+                SupervisorConfig {
+                    speed_window_ms: 200,
+                    ..d()
+                },
+                "supervisor.speed_window_ms",
+            ),
+            (
+                SupervisorConfig {
+                    relay_feedback_ms: 41,
+                    ..d()
+                },
+                "supervisor.relay_feedback_ms",
+            ),
+            (
+                SupervisorConfig {
+                    max_stop_ms: 200,
+                    ..d()
+                },
+                "supervisor.max_stop_ms",
+            ),
+            (
+                SupervisorConfig {
+                    max_stop_ms: 40,
+                    ..d()
+                },
+                "supervisor.max_stop_ms",
+            ),
+        ];
+        for (c, key) in cases {
+            assert_eq!(c.validate(&r, MS).unwrap_err().key, key);
+        }
+    }
+
+    #[test]
+    fn the_section_parses_with_defaults_and_refuses_unknown_keys() {
+        let c: SupervisorConfig = toml::from_str("max_stale_cycles = 5\nstop_speed = 0.1").unwrap();
+        assert_eq!(
+            c,
+            SupervisorConfig {
+                max_stale_cycles: 5,
+                stop_speed: 0.1,
+                ..Default::default()
+            }
+        );
+        assert!(toml::from_str::<SupervisorConfig>("max_stale = 5").is_err());
+    }
+}

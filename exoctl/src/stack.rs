@@ -1,0 +1,330 @@
+//! A simulated stack as child processes of exoctl (development and tests): started, restarted
+//! when one exits (as systemd's `Restart=always` would, but not after a configuration error),
+//! signalled, and stopped. Nothing in the safety chain depends on this process being alive.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, ExitStatus, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow};
+use iceoryx2_bb_posix::process::{Process, ProcessId};
+use iceoryx2_bb_posix::signal::Signal;
+use service_common::exit;
+
+/// The services of a simulated stack, in start order.
+pub const SIM_SERVICES: [&str; 5] = ["sim_plant", "supervisor", "io", "estimator", "controller"];
+
+/// How long after an exit a service is started again (systemd `RestartSec=`).
+pub const RESTART_DELAY: Duration = Duration::from_millis(200);
+
+/// A signal exoctl or a test sends to a service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ProcessSignal {
+    Kill,
+    Stop,
+    Continue,
+    Terminate,
+}
+
+impl ProcessSignal {
+    fn posix(self) -> Signal {
+        match self {
+            Self::Kill => Signal::Kill,
+            Self::Stop => Signal::StopExecution,
+            Self::Continue => Signal::Continue,
+            Self::Terminate => Signal::Terminate,
+        }
+    }
+}
+
+/// Sends `signal` to process `pid`.
+pub fn send_signal(pid: u32, signal: ProcessSignal) -> Result<()> {
+    let pid = i32::try_from(pid).map_err(|_| anyhow!("pid {pid} out of range"))?;
+    Process::from_pid(ProcessId::new(pid))
+        .send_signal(signal.posix())
+        .map_err(|e| anyhow!("sending {signal:?} to {pid}: {e:?}"))
+}
+
+/// What happened to a service, for the operator.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum StackEvent {
+    Exited { service: String, status: String },
+    Restarted { service: String, pid: u32 },
+    NotRestarted { service: String, reason: String },
+}
+
+impl std::fmt::Display for StackEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Exited { service, status } => write!(f, "{service} exited ({status})"),
+            Self::Restarted { service, pid } => write!(f, "{service} restarted (pid {pid})"),
+            Self::NotRestarted { service, reason } => write!(f, "{service} not restarted: {reason}"),
+        }
+    }
+}
+
+#[derive(Debug)]
+struct Managed {
+    name: String,
+    child: Option<Child>,
+    exited_at: Option<Instant>,
+    last_status: Option<ExitStatus>,
+    restarts: u32,
+    /// Restarting is paused for this service (a test that wants it to stay down).
+    held_down: bool,
+}
+
+/// Where a service's stderr goes.
+#[derive(Debug, Clone)]
+pub enum ServiceLogs {
+    /// Inherit exoctl's stderr (interactive `up`).
+    Inherit,
+    /// Append to `<dir>/<service>.log`.
+    Directory(PathBuf),
+}
+
+/// The running simulated stack.
+#[derive(Debug)]
+pub struct Stack {
+    bin_dir: PathBuf,
+    config: PathBuf,
+    logs: ServiceLogs,
+    services: Vec<Managed>,
+    auto_restart: bool,
+}
+
+impl Stack {
+    /// Starts `services` (binaries in `bin_dir`) with `--config config`.
+    pub fn start(bin_dir: &Path, config: &Path, services: &[&str], logs: ServiceLogs) -> Result<Stack> {
+        for name in services {
+            let path = bin_dir.join(name);
+            if !path.is_file() {
+                return Err(anyhow!(
+                    "service binary {} not found (build with `cargo build --release`, or pass --bin-dir)",
+                    path.display()
+                ));
+            }
+        }
+        let mut stack = Stack {
+            bin_dir: bin_dir.to_path_buf(),
+            config: config.to_path_buf(),
+            logs,
+            services: services
+                .iter()
+                .map(|n| Managed {
+                    name: n.to_string(),
+                    child: None,
+                    exited_at: None,
+                    last_status: None,
+                    restarts: 0,
+                    held_down: false,
+                })
+                .collect(),
+            auto_restart: true,
+        };
+        for i in 0..stack.services.len() {
+            stack.spawn(i)?;
+        }
+        Ok(stack)
+    }
+
+    fn spawn(&mut self, index: usize) -> Result<u32> {
+        let name = self.services[index].name.clone();
+        let mut command = Command::new(self.bin_dir.join(&name));
+        command.arg("--config").arg(&self.config).stdin(Stdio::null()).stdout(Stdio::null());
+        match &self.logs {
+            ServiceLogs::Inherit => {
+                command.stderr(Stdio::inherit());
+            }
+            ServiceLogs::Directory(dir) => {
+                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                let file = File::options()
+                    .create(true)
+                    .append(true)
+                    .open(dir.join(format!("{name}.log")))
+                    .with_context(|| format!("opening the log of {name}"))?;
+                command.stderr(Stdio::from(file));
+            }
+        }
+        let child = command.spawn().with_context(|| format!("starting {name}"))?;
+        let pid = child.id();
+        let managed = &mut self.services[index];
+        managed.child = Some(child);
+        managed.exited_at = None;
+        Ok(pid)
+    }
+
+    fn index(&self, name: &str) -> Result<usize> {
+        self.services
+            .iter()
+            .position(|m| m.name == name)
+            .ok_or_else(|| anyhow!("no service {name} in this stack"))
+    }
+
+    /// Turns automatic restarts on or off (off while shutting down).
+    pub fn set_auto_restart(&mut self, on: bool) {
+        self.auto_restart = on;
+    }
+
+    /// Keeps `name` down (no restart) until [`Self::release`].
+    pub fn hold_down(&mut self, name: &str) -> Result<()> {
+        let i = self.index(name)?;
+        self.services[i].held_down = true;
+        Ok(())
+    }
+
+    /// Lets a held-down service be restarted again.
+    pub fn release(&mut self, name: &str) -> Result<()> {
+        let i = self.index(name)?;
+        self.services[i].held_down = false;
+        Ok(())
+    }
+
+    /// Reaps exited services and restarts them after [`RESTART_DELAY`]. Call it regularly.
+    pub fn supervise(&mut self) -> Vec<StackEvent> {
+        let mut events = Vec::new();
+        for i in 0..self.services.len() {
+            let managed = &mut self.services[i];
+            if let Some(child) = managed.child.as_mut()
+                && let Ok(Some(status)) = child.try_wait()
+            {
+                managed.child = None;
+                managed.exited_at = Some(Instant::now());
+                managed.last_status = Some(status);
+                events.push(StackEvent::Exited { service: managed.name.clone(), status: describe(status) });
+            }
+            let managed = &self.services[i];
+            let due = managed.child.is_none()
+                && managed.exited_at.is_some_and(|t| t.elapsed() >= RESTART_DELAY);
+            if !(due && self.auto_restart && !managed.held_down) {
+                continue;
+            }
+            if managed.last_status.and_then(|s| s.code()) == Some(exit::CONFIG_INVALID) {
+                if managed.restarts != u32::MAX {
+                    events.push(StackEvent::NotRestarted {
+                        service: managed.name.clone(),
+                        reason: "its configuration is invalid".into(),
+                    });
+                    self.services[i].restarts = u32::MAX;
+                }
+                continue;
+            }
+            match self.spawn(i) {
+                Ok(pid) => {
+                    self.services[i].restarts += 1;
+                    events.push(StackEvent::Restarted { service: self.services[i].name.clone(), pid });
+                }
+                Err(e) => events.push(StackEvent::NotRestarted {
+                    service: self.services[i].name.clone(),
+                    reason: format!("{e:#}"),
+                }),
+            }
+        }
+        events
+    }
+
+    /// The pid of a running service.
+    pub fn pid(&self, name: &str) -> Option<u32> {
+        self.services
+            .iter()
+            .find(|m| m.name == name)
+            .and_then(|m| m.child.as_ref().map(Child::id))
+    }
+
+    /// (name, pid) of every running service.
+    pub fn processes(&self) -> Vec<(String, u32)> {
+        self.services
+            .iter()
+            .filter_map(|m| m.child.as_ref().map(|c| (m.name.clone(), c.id())))
+            .collect()
+    }
+
+    /// How often `name` was restarted.
+    pub fn restarts(&self, name: &str) -> u32 {
+        self.services.iter().find(|m| m.name == name).map_or(0, |m| m.restarts)
+    }
+
+    /// Sends `signal` to a running service.
+    pub fn signal(&self, name: &str, signal: ProcessSignal) -> Result<()> {
+        let pid = self.pid(name).ok_or_else(|| anyhow!("{name} is not running"))?;
+        send_signal(pid, signal)
+    }
+
+    /// Stops every service: SIGTERM, then SIGKILL for those still there after `grace`.
+    pub fn stop(&mut self, grace: Duration) {
+        self.auto_restart = false;
+        for m in &self.services {
+            if let Some(child) = &m.child {
+                // A stopped (SIGSTOP) child cannot act on SIGTERM until continued.
+                let _ = send_signal(child.id(), ProcessSignal::Continue);
+                let _ = send_signal(child.id(), ProcessSignal::Terminate);
+            }
+        }
+        let started = Instant::now();
+        loop {
+            let mut running = 0;
+            for m in &mut self.services {
+                if let Some(child) = m.child.as_mut() {
+                    match child.try_wait() {
+                        Ok(Some(status)) => {
+                            m.last_status = Some(status);
+                            m.child = None;
+                        }
+                        _ => running += 1,
+                    }
+                }
+            }
+            if running == 0 {
+                break;
+            }
+            if started.elapsed() > grace {
+                for m in &mut self.services {
+                    if let Some(mut child) = m.child.take() {
+                        let _ = child.kill();
+                        let _ = child.wait();
+                    }
+                }
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// The exit status of a service's last run, once it has exited.
+    pub fn last_exit(&self, name: &str) -> Option<ExitStatus> {
+        self.services.iter().find(|m| m.name == name).and_then(|m| m.last_status)
+    }
+}
+
+impl Drop for Stack {
+    fn drop(&mut self) {
+        self.stop(Duration::from_secs(3));
+    }
+}
+
+/// Human description of an exit status.
+pub fn describe(status: ExitStatus) -> String {
+    use std::os::unix::process::ExitStatusExt;
+    match (status.code(), status.signal()) {
+        (Some(code), _) => format!("exit code {code}"),
+        (None, Some(sig)) => format!("killed by signal {sig}"),
+        _ => "unknown".into(),
+    }
+}
+
+/// The folder holding the service binaries: next to the running executable (exoctl lives beside
+/// them in `target/<profile>/` and in the install tree); a test binary lives one level deeper.
+pub fn default_bin_dir() -> Result<PathBuf> {
+    let exe = std::env::current_exe().context("locating the running executable")?;
+    let dir = exe.parent().ok_or_else(|| anyhow!("executable has no folder"))?;
+    if dir.join("sim_plant").is_file() {
+        return Ok(dir.to_path_buf());
+    }
+    if let Some(up) = dir.parent()
+        && up.join("sim_plant").is_file()
+    {
+        return Ok(up.to_path_buf());
+    }
+    Ok(dir.to_path_buf())
+}

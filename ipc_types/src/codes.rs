@@ -1,0 +1,205 @@
+//! Enumerations that travel as `u32` in samples, with checked decoding and stable names.
+
+/// Declares a `#[repr(u32)]` enum with `TryFrom<u32>`, `as_u32()` and `name()`.
+macro_rules! wire_enum {
+    ($(#[$meta:meta])* $name:ident { $($(#[$vmeta:meta])* $variant:ident = $value:literal => $text:literal),* $(,)? }) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+        #[repr(u32)]
+        pub enum $name { $($(#[$vmeta])* $variant = $value),* }
+
+        impl $name {
+            /// Every variant, in declaration order.
+            pub const ALL: &'static [$name] = &[$($name::$variant),*];
+            pub const fn as_u32(self) -> u32 { self as u32 }
+            /// Stable lower-case name, used on the command line and in JSON.
+            pub const fn name(self) -> &'static str {
+                match self { $($name::$variant => $text),* }
+            }
+            /// Parses a [`Self::name`].
+            pub fn from_name(text: &str) -> Option<Self> {
+                Self::ALL.iter().copied().find(|v| v.name() == text)
+            }
+        }
+
+        impl TryFrom<u32> for $name {
+            type Error = UnknownCode;
+            fn try_from(value: u32) -> Result<Self, UnknownCode> {
+                match value {
+                    $($value => Ok($name::$variant),)*
+                    other => Err(UnknownCode { kind: stringify!($name), value: other }),
+                }
+            }
+        }
+
+        impl core::fmt::Display for $name {
+            fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+                f.write_str(self.name())
+            }
+        }
+    };
+}
+
+/// A `u32` that is not a valid code of the named enumeration.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct UnknownCode {
+    pub kind: &'static str,
+    pub value: u32,
+}
+
+impl core::fmt::Display for UnknownCode {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "{} is not a valid {}", self.value, self.kind)
+    }
+}
+
+impl std::error::Error for UnknownCode {}
+
+wire_enum! {
+    /// The supervisor's safety state (brief section 5).
+    SafetyState {
+        /// Relay open, waiting for all services to be alive and fresh.
+        Off = 0 => "off",
+        /// All services alive, no fault, relay open: may be enabled.
+        Ready = 1 => "ready",
+        /// Relay closed, dead-man held.
+        Enabled = 2 => "enabled",
+        /// Category 1 stop: the controller decelerates and holds, then the relay opens.
+        Stopping = 3 => "stopping",
+        /// A fault is latched; relay open until the cause is gone and the operator resets.
+        Fault = 4 => "fault",
+    }
+}
+
+wire_enum! {
+    /// The controller's control law.
+    ControlMode {
+        /// Zero torque. The mode after every (re)start.
+        Passive = 0 => "passive",
+        /// PD hold of the position at entry, with model feedforward.
+        Hold = 1 => "hold",
+        /// Gravity- and friction-compensated: the patient moves freely.
+        Transparent = 2 => "transparent",
+        /// Minimum-jerk joint trajectory, PD plus model feedforward.
+        Trajectory = 3 => "trajectory",
+        /// Impedance (stiffness and damping per joint) around the trajectory or hold point.
+        Impedance = 4 => "impedance",
+    }
+}
+
+/// Number of [`ServiceId`]s.
+pub const SERVICE_COUNT: usize = 6;
+
+wire_enum! {
+    /// The processes of the stack.
+    ServiceId {
+        Io = 0 => "io",
+        Estimator = 1 => "estimator",
+        Controller = 2 => "controller",
+        Supervisor = 3 => "supervisor",
+        SimPlant = 4 => "sim_plant",
+        Recorder = 5 => "recorder",
+    }
+}
+
+wire_enum! {
+    /// Faults the supervisor latches. Doc comments name the row of the fault catalogue
+    /// (shared/notes/safety.md).
+    FaultCode {
+        None = 0 => "none",
+        /// Row 1.
+        EstopPressed = 1 => "estop_pressed",
+        /// Row 2: speed not falling during a category 1 stop.
+        StopTooSlow = 2 => "stop_too_slow",
+        /// Rows 3-5: the hardware watchdog removed power.
+        WatchdogTripped = 3 => "watchdog_tripped",
+        /// Row 6: command stream stale or frozen.
+        ControllerStale = 4 => "controller_stale",
+        /// Row 7: raw stream stale.
+        IoStale = 5 => "io_stale",
+        /// Row 8: estimate stale.
+        EstimatorStale = 6 => "estimator_stale",
+        /// Row 9: NaN, infinity or out-of-range value in a sample.
+        InvalidSample = 7 => "invalid_sample",
+        /// Row 10: repeated deadline misses.
+        DeadlineMisses = 8 => "deadline_misses",
+        /// Row 11: stale, replayed or reordered samples.
+        SequenceFault = 9 => "sequence_fault",
+        /// Row 13.
+        EncoderJump = 10 => "encoder_jump",
+        /// Row 14.
+        EncoderPotMismatch = 11 => "encoder_pot_mismatch",
+        /// Row 15.
+        PotRail = 12 => "pot_rail",
+        /// Row 16.
+        SensorStuck = 13 => "sensor_stuck",
+        /// Row 17 (hard limit).
+        OverForce = 14 => "over_force",
+        /// Row 18 (hard limit).
+        Overspeed = 15 => "overspeed",
+        /// Row 19 (hard limit).
+        RangeOfMotion = 16 => "range_of_motion",
+        /// Row 20.
+        CommandInvalid = 17 => "command_invalid",
+        /// Row 21.
+        Overcurrent = 18 => "overcurrent",
+        /// Row 21.
+        CurrentNotTracking = 19 => "current_not_tracking",
+        /// Row 21.
+        CurrentWhileDisabled = 20 => "current_while_disabled",
+        /// Row 22.
+        AmplifierFault = 21 => "amplifier_fault",
+        /// Row 23.
+        RelayWelded = 22 => "relay_welded",
+        /// The estimator's per-joint verdict (second channel of row 14).
+        EstimatorVerdict = 23 => "estimator_verdict",
+        /// Row 27: a service restarted while the robot was enabled.
+        ServiceRestarted = 24 => "service_restarted",
+        /// Row 28 (hard limit).
+        Collision = 25 => "collision",
+        /// The plant clock (the supervisor's time base in simulation) stopped.
+        ClockStale = 26 => "clock_stale",
+        /// The relay feedback disagrees with the command in the opening direction (relay did not
+        /// close when commanded).
+        RelayNotClosing = 27 => "relay_not_closing",
+    }
+}
+
+wire_enum! {
+    /// Faults sim_plant can inject (issue "Safety supervision" uses them all).
+    PlantFault {
+        None = 0 => "none",
+        EncoderJump = 1 => "encoder_jump",
+        EncoderDrift = 2 => "encoder_drift",
+        EncoderStuck = 3 => "encoder_stuck",
+        PotDrift = 4 => "pot_drift",
+        PotOpen = 5 => "pot_open",
+        PotShort = 6 => "pot_short",
+        SensorNoise = 7 => "sensor_noise",
+        FtOffset = 8 => "ft_offset",
+        FtStuck = 9 => "ft_stuck",
+        AmpFault = 10 => "amp_fault",
+        AmpRunaway = 11 => "amp_runaway",
+        RelayWelded = 12 => "relay_welded",
+        ExternalTorque = 13 => "external_torque",
+        WatchdogLineStuck = 14 => "watchdog_line_stuck",
+    }
+}
+
+wire_enum! {
+    /// Why a request was refused.
+    RejectReason {
+        None = 0 => "none",
+        DeadmanNotHeld = 1 => "deadman_not_held",
+        FaultLatched = 2 => "fault_latched",
+        FaultPersists = 3 => "fault_persists",
+        ServicesNotReady = 4 => "services_not_ready",
+        NotReferenced = 5 => "not_referenced",
+        NotInFault = 6 => "not_in_fault",
+        InvalidRequest = 7 => "invalid_request",
+        NotEnabled = 8 => "not_enabled",
+        OutOfRange = 9 => "out_of_range",
+        EstopPressed = 10 => "estop_pressed",
+        Busy = 11 => "busy",
+    }
+}

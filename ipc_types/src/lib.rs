@@ -1,0 +1,400 @@
+//! Every payload and every iceoryx2 service definition of the exo stack, in one place.
+//!
+//! Payloads are fixed-size `#[repr(C)]` plain data, sized for the largest robot
+//! ([`MAX_JOINTS`]) with the active joint count inside the sample. Every sample starts with a
+//! [`Header`]. Enumerations travel as `u32` and are decoded with `TryFrom`, so that a value from
+//! another process can never panic a consumer. Service names, payload types and QoS are defined
+//! once here ([`topics`], [`requests`]), so that creator and openers can never disagree.
+
+pub mod codes;
+pub mod requests;
+pub mod topics;
+
+use iceoryx2::prelude::ZeroCopySend;
+
+pub use codes::*;
+
+/// Joints in the largest robot we support (every seed robot fits).
+pub const MAX_JOINTS: usize = 8;
+/// Force/torque sensors per robot (a cuff on the upper and one on the lower arm).
+pub const MAX_FT_SENSORS: usize = 2;
+
+/// Per-joint array of SI values (rad, rad/s, A, Nm), indexed in the robot file's joint order.
+pub type JointArray = [f64; MAX_JOINTS];
+
+/// Common header of every sample.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::Header")]
+pub struct Header {
+    /// Sequence number of this publisher instance, counting from 0 at its start.
+    pub seq: u64,
+    /// `seq` of the sample this one was computed from (0 where there is none).
+    pub source_seq: u64,
+    /// Time of the cycle this sample belongs to, in ns of the stack's time base (plant time in
+    /// lockstep, CLOCK_MONOTONIC otherwise): io's sample instant, copied downstream.
+    pub t_ns: u64,
+    /// Identifies the publishing process instance; changes when the publisher restarts.
+    pub instance: u64,
+}
+
+/// Bits of [`HwSensors::inputs`] and [`RawSensors::inputs`] (digital inputs of the robot).
+pub mod input_bits {
+    /// The e-stop button is pressed (its contact is open).
+    pub const ESTOP_PRESSED: u32 = 1 << 0;
+    /// The therapist holds the dead-man button.
+    pub const DEADMAN_HELD: u32 = 1 << 1;
+    /// Relay auxiliary contact: the motor power relay is closed.
+    pub const RELAY_FEEDBACK_CLOSED: u32 = 1 << 2;
+    /// Status output of the hardware watchdog: it has tripped (latched until power cycle/reset).
+    pub const WATCHDOG_TRIPPED: u32 = 1 << 3;
+}
+
+/// The robot's electronics as read in one cycle: what the ADCs and counters deliver, before io
+/// converts it to SI units. Published by sim_plant (or read by a hardware backend).
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::HwSensors")]
+pub struct HwSensors {
+    pub header: Header,
+    pub n_joints: u32,
+    pub n_ft: u32,
+    /// [`input_bits`].
+    pub inputs: u32,
+    /// Amplifier fault inputs, one bit per joint.
+    pub amp_fault: u32,
+    /// Incremental encoder counts since power-up (motor side), per joint.
+    pub encoder_counts: [i64; MAX_JOINTS],
+    /// Potentiometer ADC codes, per joint.
+    pub pot_adc: [u32; MAX_JOINTS],
+    /// Amplifier current monitor ADC codes (signed), per joint.
+    pub current_adc: [i32; MAX_JOINTS],
+    /// Force/torque sensor gauge counts: fx, fy, fz, tx, ty, tz per sensor.
+    pub ft_counts: [[i32; 6]; MAX_FT_SENSORS],
+}
+
+/// What io writes to the current amplifiers in one cycle. Consumed by sim_plant.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::AmpOutputs")]
+pub struct AmpOutputs {
+    pub header: Header,
+    pub n_joints: u32,
+    /// Amplifier enable lines, one bit per joint.
+    pub enable: u32,
+    /// Current setpoints in A (the analogue outputs), per joint. Zero where not enabled.
+    pub current_a: JointArray,
+}
+
+/// The supervisor's digital outputs to the relay circuit and the hardware watchdog.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::SafetyOutputs")]
+pub struct SafetyOutputs {
+    pub header: Header,
+    /// 1: close (energise) the motor power relay; 0: open it.
+    pub relay_close: u32,
+    /// Level of the watchdog pulse line (0 or 1); the watchdog wants edges within its window.
+    pub watchdog_level: u32,
+}
+
+/// Bits of [`RawSensors::io_flags`]: what io did in the previous cycle.
+pub mod io_flag_bits {
+    /// The command for the previous cycle did not arrive by the output deadline.
+    pub const COMMAND_MISSED: u32 = 1 << 0;
+    /// The command for the previous cycle was rejected (not finite, over a limit, wrong cycle).
+    pub const COMMAND_REJECTED: u32 = 1 << 1;
+    /// Output was gated off because the safety status was not Enabled/Stopping or not fresh.
+    pub const GATED_BY_STATUS: u32 = 1 << 2;
+    /// The hardware sample was invalid (wrong joint count, sequence not advancing) and dropped.
+    pub const HW_SAMPLE_INVALID: u32 = 1 << 3;
+}
+
+/// io's sensor sample in SI units, one per cycle.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::RawSensors")]
+pub struct RawSensors {
+    pub header: Header,
+    pub n_joints: u32,
+    pub n_ft: u32,
+    /// [`input_bits`].
+    pub inputs: u32,
+    /// Amplifier fault inputs, one bit per joint.
+    pub amp_fault: u32,
+    /// [`io_flag_bits`] for the previous cycle.
+    pub io_flags: u32,
+    /// Amplifier enable bits io wrote in the previous cycle.
+    pub amp_enabled_out: u32,
+    /// Commands that missed io's output deadline since io started.
+    pub commands_missed: u64,
+    /// Commands io rejected since it started.
+    pub commands_rejected: u64,
+    /// Encoder counts as read (motor side, relative to power-up).
+    pub encoder_counts: [i64; MAX_JOINTS],
+    /// Joint angle from the encoder in rad, relative to the angle at power-up.
+    pub q_encoder_rel: JointArray,
+    /// Potentiometer ADC codes as read (kept for rail detection).
+    pub pot_adc: [u32; MAX_JOINTS],
+    /// Absolute joint angle from the potentiometer in rad.
+    pub q_pot: JointArray,
+    /// Measured motor current in A.
+    pub current_measured_a: JointArray,
+    /// Current setpoint io wrote in the previous cycle, in A.
+    pub current_out_a: JointArray,
+    /// Forces (N) and torques (Nm) per F/T sensor.
+    pub ft: [[f64; 6]; MAX_FT_SENSORS],
+}
+
+/// The estimator's state estimate, one per raw sample.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::Estimate")]
+pub struct Estimate {
+    pub header: Header,
+    pub n_joints: u32,
+    /// 1 once absolute referencing from the potentiometers is complete; until then q is invalid.
+    pub referenced: u32,
+    /// Per-joint consistency verdict (encoder vs potentiometer), bit set = consistent.
+    pub joint_ok: u32,
+    pub _reserved: u32,
+    /// Joint position, rad.
+    pub q: JointArray,
+    /// Joint velocity, rad/s (filtered).
+    pub qd: JointArray,
+    /// Encoder-minus-potentiometer residual, rad.
+    pub residual: JointArray,
+    /// End point (wrist/hand) in the base frame, m.
+    pub end_point: [f64; 3],
+    /// Humerus head (shoulder centre) in the base frame, m.
+    pub humerus_head: [f64; 3],
+}
+
+/// Bits of [`Command::flags`].
+pub mod command_flag_bits {
+    /// A trajectory is being followed.
+    pub const TRAJECTORY_ACTIVE: u32 = 1 << 0;
+    /// The reference is clamped at a soft range-of-motion limit.
+    pub const AT_SOFT_LIMIT: u32 = 1 << 1;
+    /// The controller is yielding to an interaction force above its soft limit.
+    pub const YIELDING: u32 = 1 << 2;
+    /// The controller is decelerating for a category 1 stop.
+    pub const STOPPING: u32 = 1 << 3;
+}
+
+/// The controller's output, one per estimate.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::Command")]
+pub struct Command {
+    pub header: Header,
+    pub n_joints: u32,
+    /// [`ControlMode`] as u32.
+    pub mode: u32,
+    /// [`command_flag_bits`].
+    pub flags: u32,
+    pub _reserved: u32,
+    /// Motor current setpoint, A (what io is asked to write).
+    pub current_a: JointArray,
+    /// Joint torque the current corresponds to, Nm.
+    pub torque_nm: JointArray,
+    /// Reference position, rad (equal to the measured position in passive/transparent mode).
+    pub q_ref: JointArray,
+    /// Reference velocity, rad/s.
+    pub qd_ref: JointArray,
+}
+
+/// The supervisor's decision, one per cycle. Read by io (gating), the controller, exoctl.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::SafetyStatus")]
+pub struct SafetyStatus {
+    pub header: Header,
+    /// [`SafetyState`] as u32.
+    pub state: u32,
+    /// Latched [`FaultCode`] as u32 (0 = none).
+    pub fault: u32,
+    /// Joint the fault concerns, or [`NO_JOINT`].
+    pub fault_joint: u32,
+    /// 1 while the relay is commanded closed.
+    pub relay_closed: u32,
+    /// [`input_bits`] as the supervisor saw them this cycle.
+    pub inputs: u32,
+    /// Bit per [`ServiceId`]: the service's stream is alive and fresh.
+    pub services_alive: u32,
+    /// Checks failing in this cycle (bit = [`FaultCode`] value - 1, for codes below 33).
+    pub failing_checks: u32,
+    pub _reserved: u32,
+    /// The measured value that tripped the latched fault (unit depends on the fault).
+    pub fault_value: f64,
+    /// Cycle time at which the fault was latched.
+    pub fault_t_ns: u64,
+    /// Last `seq` seen per [`ServiceId`].
+    pub last_seq: [u64; SERVICE_COUNT],
+}
+
+/// One cycle of the simulated plant's clock. Paces the supervisor in simulation; in production
+/// the supervisor runs on its own timer.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::ClockTick")]
+pub struct ClockTick {
+    pub header: Header,
+    pub period_ns: u64,
+}
+
+/// Bits of [`GroundTruth::flags`].
+pub mod truth_bits {
+    /// Motor power is on: relay closed and watchdog not tripped.
+    pub const POWERED: u32 = 1 << 0;
+    pub const RELAY_CLOSED: u32 = 1 << 1;
+    pub const WATCHDOG_TRIPPED: u32 = 1 << 2;
+    pub const ESTOP_PRESSED: u32 = 1 << 3;
+    pub const DEADMAN_HELD: u32 = 1 << 4;
+    /// io's amplifier output for this cycle arrived.
+    pub const IO_OUTPUT_RECEIVED: u32 = 1 << 5;
+    /// The supervisor's relay/watchdog output for this cycle arrived.
+    pub const SUPERVISOR_OUTPUT_RECEIVED: u32 = 1 << 6;
+    pub const LOCKSTEP: u32 = 1 << 7;
+}
+
+/// The simulated plant's ground truth, one per cycle: for tests and audits, never for control.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::GroundTruth")]
+pub struct GroundTruth {
+    pub header: Header,
+    pub n_joints: u32,
+    /// [`truth_bits`].
+    pub flags: u32,
+    /// Amplifiers actually enabled (enable line high and motor power on), bit per joint.
+    pub amp_enabled: u32,
+    /// Injected [`PlantFault`] as u32 (0 = none).
+    pub fault_kind: u32,
+    pub fault_joint: u32,
+    pub _reserved: u32,
+    pub fault_magnitude: f64,
+    /// Plant time at which the injected fault became active (0 = none).
+    pub fault_start_ns: u64,
+    /// Cycles in which io's output did not arrive.
+    pub io_missing_cycles: u64,
+    /// Cycles in which the supervisor's output did not arrive.
+    pub supervisor_missing_cycles: u64,
+    /// True joint position, rad.
+    pub q: JointArray,
+    /// True joint velocity, rad/s.
+    pub qd: JointArray,
+    /// Actual motor current, A.
+    pub motor_current_a: JointArray,
+    /// Joint torque produced by the motors, Nm.
+    pub motor_torque_nm: JointArray,
+    /// Torque the virtual patient applies, Nm.
+    pub patient_torque_nm: JointArray,
+}
+
+const _: () = assert!(core::mem::size_of::<Header>() == 32);
+const _: () = assert!(core::mem::size_of::<HwSensors>() == 32 + 16 + 64 + 32 + 32 + 48);
+const _: () = assert!(core::mem::size_of::<AmpOutputs>() == 32 + 8 + 64);
+const _: () = assert!(core::mem::size_of::<SafetyOutputs>() == 32 + 8);
+const _: () = assert!(core::mem::size_of::<RawSensors>() == 32 + 24 + 16 + 64 * 2 + 32 + 64 * 3 + 96);
+const _: () = assert!(core::mem::size_of::<Estimate>() == 32 + 16 + 64 * 3 + 48);
+const _: () = assert!(core::mem::size_of::<Command>() == 32 + 16 + 64 * 4);
+const _: () = assert!(core::mem::size_of::<SafetyStatus>() == 32 + 32 + 16 + 8 * SERVICE_COUNT);
+const _: () = assert!(core::mem::size_of::<ClockTick>() == 40);
+const _: () = assert!(core::mem::size_of::<GroundTruth>() == 32 + 24 + 32 + 64 * 5);
+
+/// Joint index meaning "no joint".
+pub const NO_JOINT: u32 = u32::MAX;
+
+/// True if every one of the first `n` values is finite.
+pub fn all_finite(values: &[f64], n: usize) -> bool {
+    values.iter().take(n).all(|v| v.is_finite())
+}
+
+/// Bit mask with the lowest `n` bits set (for per-joint bit fields).
+pub const fn joint_mask(n: usize) -> u32 {
+    if n >= 32 { u32::MAX } else { (1u32 << n) - 1 }
+}
+
+macro_rules! zeroed_default {
+    ($($t:ty),*) => {$(
+        impl Default for $t {
+            fn default() -> Self {
+                // Every field is a number or an array of numbers: all-zero is a valid value.
+                Self::zeroed()
+            }
+        }
+    )*};
+}
+
+macro_rules! impl_zeroed {
+    ($t:ident { $($field:ident : $value:expr),* $(,)? }) => {
+        impl $t {
+            /// A sample with every field zero.
+            pub const fn zeroed() -> Self {
+                Self { $($field: $value),* }
+            }
+        }
+    };
+}
+
+const H0: Header = Header { seq: 0, source_seq: 0, t_ns: 0, instance: 0 };
+const J0: JointArray = [0.0; MAX_JOINTS];
+
+impl_zeroed!(HwSensors {
+    header: H0, n_joints: 0, n_ft: 0, inputs: 0, amp_fault: 0,
+    encoder_counts: [0; MAX_JOINTS], pot_adc: [0; MAX_JOINTS], current_adc: [0; MAX_JOINTS],
+    ft_counts: [[0; 6]; MAX_FT_SENSORS],
+});
+impl_zeroed!(AmpOutputs { header: H0, n_joints: 0, enable: 0, current_a: J0 });
+impl_zeroed!(SafetyOutputs { header: H0, relay_close: 0, watchdog_level: 0 });
+impl_zeroed!(RawSensors {
+    header: H0, n_joints: 0, n_ft: 0, inputs: 0, amp_fault: 0, io_flags: 0, amp_enabled_out: 0,
+    commands_missed: 0, commands_rejected: 0, encoder_counts: [0; MAX_JOINTS],
+    q_encoder_rel: J0, pot_adc: [0; MAX_JOINTS], q_pot: J0, current_measured_a: J0,
+    current_out_a: J0, ft: [[0.0; 6]; MAX_FT_SENSORS],
+});
+impl_zeroed!(Estimate {
+    header: H0, n_joints: 0, referenced: 0, joint_ok: 0, _reserved: 0, q: J0, qd: J0,
+    residual: J0, end_point: [0.0; 3], humerus_head: [0.0; 3],
+});
+impl_zeroed!(Command {
+    header: H0, n_joints: 0, mode: 0, flags: 0, _reserved: 0, current_a: J0, torque_nm: J0,
+    q_ref: J0, qd_ref: J0,
+});
+impl_zeroed!(SafetyStatus {
+    header: H0, state: 0, fault: 0, fault_joint: NO_JOINT, relay_closed: 0, inputs: 0,
+    services_alive: 0, failing_checks: 0, _reserved: 0, fault_value: 0.0, fault_t_ns: 0,
+    last_seq: [0; SERVICE_COUNT],
+});
+impl_zeroed!(ClockTick { header: H0, period_ns: 0 });
+impl_zeroed!(GroundTruth {
+    header: H0, n_joints: 0, flags: 0, amp_enabled: 0, fault_kind: 0, fault_joint: NO_JOINT,
+    _reserved: 0, fault_magnitude: 0.0, fault_start_ns: 0, io_missing_cycles: 0,
+    supervisor_missing_cycles: 0, q: J0, qd: J0, motor_current_a: J0, motor_torque_nm: J0,
+    patient_torque_nm: J0,
+});
+zeroed_default!(
+    HwSensors, AmpOutputs, SafetyOutputs, RawSensors, Estimate, Command, SafetyStatus, ClockTick,
+    GroundTruth
+);
+
+impl SafetyStatus {
+    /// The decoded state; an unknown value decodes as `None` and must be treated as not enabled.
+    pub fn safety_state(&self) -> Option<SafetyState> {
+        SafetyState::try_from(self.state).ok()
+    }
+    /// True if this status allows io to drive the amplifiers (Enabled or Stopping).
+    pub fn allows_motion(&self) -> bool {
+        matches!(
+            self.safety_state(),
+            Some(SafetyState::Enabled | SafetyState::Stopping)
+        ) && self.relay_closed == 1
+    }
+}
+
+impl GroundTruth {
+    pub fn powered(&self) -> bool {
+        self.flags & truth_bits::POWERED != 0
+    }
+}

@@ -1,0 +1,226 @@
+//! Request-response services: operator requests to the supervisor and controller, and the
+//! simulated inputs and fault injection of sim_plant.
+
+use core::fmt::Debug;
+
+use iceoryx2::node::Node;
+use iceoryx2::prelude::{ZeroCopySend, ipc};
+use iceoryx2::service::builder::request_response::RequestResponseOpenOrCreateError;
+use iceoryx2::service::port_factory::request_response;
+
+use crate::topics::{MAX_NODES, service_name};
+use crate::{JointArray, MAX_JOINTS};
+
+/// Kinds of [`OperatorRequest`].
+pub mod operator_kind {
+    /// Close the relay (needs Ready and the dead-man held).
+    pub const ENABLE: u32 = 1;
+    /// Controlled stop, then relay open (back to Ready).
+    pub const DISABLE: u32 = 2;
+    /// Clear a latched fault whose cause is gone.
+    pub const RESET: u32 = 3;
+}
+
+/// An operator request to the supervisor.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::OperatorRequest")]
+pub struct OperatorRequest {
+    /// [`operator_kind`].
+    pub kind: u32,
+    pub _reserved: u32,
+}
+
+/// The supervisor's answer.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::OperatorResponse")]
+pub struct OperatorResponse {
+    /// 1 if the request was accepted.
+    pub accepted: u32,
+    /// [`crate::RejectReason`] as u32.
+    pub reason: u32,
+    /// [`crate::SafetyState`] after the request.
+    pub state: u32,
+    /// [`crate::FaultCode`] latched after the request.
+    pub fault: u32,
+}
+
+/// Kinds of [`ControllerRequest`].
+pub mod controller_kind {
+    /// Switch to `mode` (passive, hold, transparent, impedance).
+    pub const SET_MODE: u32 = 1;
+    /// Minimum-jerk move to `target` in `duration_s` (0 = chosen from the speed limit).
+    pub const MOVE_TO: u32 = 2;
+    /// Stop the trajectory and hold where it is.
+    pub const STOP: u32 = 3;
+}
+
+/// A request to the controller.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::ControllerRequest")]
+pub struct ControllerRequest {
+    /// [`controller_kind`].
+    pub kind: u32,
+    /// [`crate::ControlMode`] as u32, for SET_MODE (and the mode MOVE_TO follows in:
+    /// trajectory or impedance).
+    pub mode: u32,
+    pub n_joints: u32,
+    pub _reserved: u32,
+    pub duration_s: f64,
+    /// Target joint positions, rad.
+    pub target: JointArray,
+}
+
+/// The controller's answer.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::ControllerResponse")]
+pub struct ControllerResponse {
+    pub accepted: u32,
+    /// [`crate::RejectReason`] as u32.
+    pub reason: u32,
+    /// [`crate::ControlMode`] after the request.
+    pub mode: u32,
+    /// Joint that was out of range, where that is the reason.
+    pub joint: u32,
+    /// Duration of the accepted trajectory, s.
+    pub duration_s: f64,
+}
+
+/// Kinds of [`SimRequest`].
+pub mod sim_kind {
+    /// `magnitude` 1 = press/hold, 0 = release.
+    pub const DEADMAN: u32 = 1;
+    /// `magnitude` 1 = press, 0 = release.
+    pub const ESTOP: u32 = 2;
+    /// Inject `fault` on `joint` with `magnitude`, starting at plant time `at_ns` (0 = now).
+    pub const INJECT: u32 = 3;
+    /// Remove every injected fault (a welded relay stays welded: that is hardware).
+    pub const CLEAR_FAULTS: u32 = 4;
+    /// The virtual patient's active torque on `joint`: `magnitude` Nm (0 = passive).
+    pub const PATIENT_TORQUE: u32 = 5;
+}
+
+/// A request to the simulated plant: its physical inputs and fault injection.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::SimRequest")]
+pub struct SimRequest {
+    /// [`sim_kind`].
+    pub kind: u32,
+    /// [`crate::PlantFault`] as u32, for INJECT.
+    pub fault: u32,
+    pub joint: u32,
+    pub _reserved: u32,
+    pub magnitude: f64,
+    /// Plant time at which an injected fault starts (0 = now).
+    pub at_ns: u64,
+    /// How long it lasts (0 = until cleared).
+    pub duration_ns: u64,
+}
+
+/// The plant's answer.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::SimResponse")]
+pub struct SimResponse {
+    pub accepted: u32,
+    /// [`crate::RejectReason`] as u32.
+    pub reason: u32,
+    /// Plant time when the request was applied.
+    pub t_ns: u64,
+}
+
+const _: () = assert!(core::mem::size_of::<OperatorRequest>() == 8);
+const _: () = assert!(core::mem::size_of::<OperatorResponse>() == 16);
+const _: () = assert!(core::mem::size_of::<ControllerRequest>() == 24 + 8 * MAX_JOINTS);
+const _: () = assert!(core::mem::size_of::<ControllerResponse>() == 24);
+const _: () = assert!(core::mem::size_of::<SimRequest>() == 40);
+const _: () = assert!(core::mem::size_of::<SimResponse>() == 16);
+
+/// One request-response service of the stack.
+pub trait RequestService {
+    type Request: Debug + Copy + ZeroCopySend + 'static;
+    type Response: Debug + Copy + ZeroCopySend + 'static;
+    const NAME: &'static str;
+}
+
+macro_rules! request_service {
+    ($(#[$meta:meta])* $marker:ident, $req:ty, $resp:ty, $name:literal) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy)]
+        pub struct $marker;
+        impl RequestService for $marker {
+            type Request = $req;
+            type Response = $resp;
+            const NAME: &'static str = $name;
+        }
+    };
+}
+
+request_service!(
+    /// exoctl -> supervisor: enable, disable, reset.
+    OperatorService, OperatorRequest, OperatorResponse, "exo/supervisor/request"
+);
+request_service!(
+    /// exoctl -> controller: mode changes and moves.
+    ControllerService, ControllerRequest, ControllerResponse, "exo/controller/request"
+);
+request_service!(
+    /// exoctl -> sim_plant: dead-man, e-stop, fault injection (simulation only).
+    SimService, SimRequest, SimResponse, "exo/sim/request"
+);
+
+/// Opening a request-response service failed.
+#[derive(Debug)]
+pub enum RequestOpenError {
+    InvalidName(&'static str),
+    RequestResponse(&'static str, RequestResponseOpenOrCreateError),
+}
+
+impl core::fmt::Display for RequestOpenError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::InvalidName(n) => write!(f, "invalid service name {n:?}"),
+            Self::RequestResponse(n, e) => write!(f, "request-response service {n}: {e:?}"),
+        }
+    }
+}
+
+impl std::error::Error for RequestOpenError {}
+
+/// Port factory of request-response service `S`.
+pub type RequestPortFactory<S> = request_response::PortFactory<
+    ipc::Service,
+    <S as RequestService>::Request,
+    (),
+    <S as RequestService>::Response,
+    (),
+>;
+
+/// Opens or creates request-response service `S` with the one QoS the stack uses: one server
+/// (a second server of the same service is refused), several clients.
+pub fn open_request_service<S: RequestService>(
+    node: &Node<ipc::Service>,
+) -> Result<RequestPortFactory<S>, RequestOpenError> {
+    let name = service_name(S::NAME).map_err(|_| RequestOpenError::InvalidName(S::NAME))?;
+    node.service_builder(&name)
+        .request_response::<S::Request, S::Response>()
+        .max_servers(1)
+        .max_clients(8)
+        .max_nodes(MAX_NODES)
+        .max_active_requests_per_client(4)
+        .max_response_buffer_size(4)
+        .enable_safe_overflow_for_requests(true)
+        .enable_safe_overflow_for_responses(true)
+        .open_or_create()
+        .map_err(|e| RequestOpenError::RequestResponse(S::NAME, e))
+}
+
+/// Decodes a joint index that came from another process.
+pub fn joint_index(joint: u32, n_joints: usize) -> Option<usize> {
+    let j = joint as usize;
+    (j < n_joints && j < MAX_JOINTS).then_some(j)
+}

@@ -1,0 +1,151 @@
+//! The publish-subscribe topics: name, payload, publisher limit and buffer sizes, defined once.
+//!
+//! Every topic has an event service of the same name beside it: the publisher notifies after
+//! each send, consumers wait on it and drain their subscriber (notifications coalesce).
+
+use core::fmt::Debug;
+
+use iceoryx2::node::Node;
+use iceoryx2::prelude::{ServiceName, ZeroCopySend, ipc};
+use iceoryx2::service::builder::event::EventOpenOrCreateError;
+use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
+use iceoryx2::service::port_factory::{event, publish_subscribe};
+
+use crate::{
+    AmpOutputs, ClockTick, Command, Estimate, GroundTruth, HwSensors, RawSensors, SafetyOutputs,
+    SafetyStatus,
+};
+
+/// Nodes one service may have: every process of the stack, several exoctl instances and
+/// restarted processes whose dead node has not been cleaned up yet.
+pub const MAX_NODES: usize = 48;
+/// Subscribers one topic may have (stack, recorder, several exoctl/test observers).
+pub const MAX_SUBSCRIBERS: usize = 16;
+/// Buffer of a subscriber on the control path: small, so a consumer always sees recent data.
+pub const CONTROL_BUFFER: usize = 4;
+/// Buffer of the recorder and other observers that must not lose samples.
+pub const RECORDER_BUFFER: usize = 512;
+
+/// One publish-subscribe topic of the stack.
+pub trait Topic {
+    type Payload: Debug + Copy + ZeroCopySend + 'static;
+    /// iceoryx2 service name (the deployment's prefix keeps deployments apart).
+    const NAME: &'static str;
+    /// MCAP topic name for recordings.
+    const RECORDING_NAME: &'static str;
+    /// 1 on the control path: a second publisher is refused.
+    const MAX_PUBLISHERS: usize = 1;
+    /// Samples a late subscriber receives at once (status topics keep the latest one).
+    const HISTORY: usize = 0;
+}
+
+macro_rules! topic {
+    ($(#[$meta:meta])* $marker:ident, $payload:ty, $name:literal, $rec:literal $(, history = $h:literal)?) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy)]
+        pub struct $marker;
+        impl Topic for $marker {
+            type Payload = $payload;
+            const NAME: &'static str = $name;
+            const RECORDING_NAME: &'static str = $rec;
+            $(const HISTORY: usize = $h;)?
+        }
+    };
+}
+
+topic!(
+    /// sim_plant (or hardware) -> io: encoder counts, ADC codes, digital inputs.
+    HwSensorsTopic, HwSensors, "exo/hw/sensors", "/exo/hw/sensors"
+);
+topic!(
+    /// io -> sim_plant (or hardware): amplifier enables and current setpoints.
+    AmpOutputsTopic, AmpOutputs, "exo/hw/amp", "/exo/hw/amp"
+);
+topic!(
+    /// supervisor -> relay circuit and hardware watchdog.
+    SafetyOutputsTopic, SafetyOutputs, "exo/hw/safety_out", "/exo/hw/safety_out"
+);
+topic!(
+    /// io -> estimator, supervisor: sensor data in SI units.
+    RawTopic, RawSensors, "exo/raw", "/exo/raw", history = 1
+);
+topic!(
+    /// estimator -> controller, supervisor.
+    EstimateTopic, Estimate, "exo/estimate", "/exo/estimate", history = 1
+);
+topic!(
+    /// controller -> io, supervisor.
+    CommandTopic, Command, "exo/command", "/exo/command", history = 1
+);
+topic!(
+    /// supervisor -> io, controller, everyone.
+    SafetyStatusTopic, SafetyStatus, "exo/safety", "/exo/safety", history = 1
+);
+topic!(
+    /// sim_plant -> supervisor (simulation only): the plant's cycle clock.
+    ClockTopic, ClockTick, "exo/sim/clock", "/exo/sim/clock"
+);
+topic!(
+    /// sim_plant -> tests, exoctl, recorder: ground truth.
+    GroundTruthTopic, GroundTruth, "exo/sim/truth", "/exo/sim/truth", history = 1
+);
+
+/// Opening a topic's services failed.
+#[derive(Debug)]
+pub enum TopicOpenError {
+    /// The name is not a valid iceoryx2 service name.
+    InvalidName(&'static str),
+    /// The publish-subscribe service could not be opened or created (e.g. QoS mismatch).
+    PublishSubscribe(&'static str, PublishSubscribeOpenOrCreateError),
+    /// The event service could not be opened or created.
+    Event(&'static str, EventOpenOrCreateError),
+}
+
+impl core::fmt::Display for TopicOpenError {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        match self {
+            Self::InvalidName(n) => write!(f, "invalid service name {n:?}"),
+            Self::PublishSubscribe(n, e) => write!(f, "publish-subscribe service {n}: {e:?}"),
+            Self::Event(n, e) => write!(f, "event service {n}: {e:?}"),
+        }
+    }
+}
+
+impl std::error::Error for TopicOpenError {}
+
+/// The two services of one topic, opened (or created) with the one QoS the stack uses.
+#[derive(Debug)]
+pub struct TopicServices<T: Topic> {
+    pub data: publish_subscribe::PortFactory<ipc::Service, T::Payload, ()>,
+    pub event: event::PortFactory<ipc::Service>,
+}
+
+pub(crate) fn service_name(name: &'static str) -> Result<ServiceName, TopicOpenError> {
+    ServiceName::new(name).map_err(|_| TopicOpenError::InvalidName(name))
+}
+
+/// Opens or creates the publish-subscribe and event services of topic `T`.
+pub fn open_topic<T: Topic>(node: &Node<ipc::Service>) -> Result<TopicServices<T>, TopicOpenError> {
+    let name = service_name(T::NAME)?;
+    let data = node
+        .service_builder(&name)
+        .publish_subscribe::<T::Payload>()
+        .max_publishers(T::MAX_PUBLISHERS)
+        .max_subscribers(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES)
+        .subscriber_max_buffer_size(RECORDER_BUFFER)
+        .history_size(T::HISTORY)
+        .enable_safe_overflow(true)
+        .subscriber_max_borrowed_samples(2)
+        .open_or_create()
+        .map_err(|e| TopicOpenError::PublishSubscribe(T::NAME, e))?;
+    let event = node
+        .service_builder(&name)
+        .event()
+        .max_notifiers(4)
+        .max_listeners(MAX_SUBSCRIBERS)
+        .max_nodes(MAX_NODES)
+        .open_or_create()
+        .map_err(|e| TopicOpenError::Event(T::NAME, e))?;
+    Ok(TopicServices { data, event })
+}

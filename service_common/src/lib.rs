@@ -1,0 +1,187 @@
+//! Shell helpers shared by the service binaries: configuration loading, the iceoryx2 node and
+//! typed ports, waiting on events, time, signals and exit codes.
+//!
+//! Everything here is "thin shell": it moves bytes and time into the pure step functions of the
+//! services and back out. No control or safety decision is made here.
+
+pub mod ports;
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use exo_config::{IpcConfig, LoadedConfig, StackConfig};
+use iceoryx2::node::NodeBuilder;
+use iceoryx2::prelude::{FileName, NodeName, NodeState, Path as IoxPath, SemanticString, ipc};
+use iceoryx2::prelude::{CallbackProgression, Node};
+use iceoryx2_bb_posix::clock::{ClockType, Time};
+
+pub use ports::{Client, Receiver, Sender, Server};
+
+/// Process exit codes. systemd's `RestartPreventExitStatus=` uses [`exit::CONFIG_INVALID`] so
+/// that a bad configuration is not restarted in a loop.
+pub mod exit {
+    /// Clean shutdown on SIGTERM/SIGINT.
+    pub const OK: i32 = 0;
+    /// The configuration (or the robot file it names) is invalid (sysexits EX_CONFIG).
+    pub const CONFIG_INVALID: i32 = 78;
+    /// Shared memory could not be set up, or a port was refused (e.g. a second publisher).
+    pub const IPC_FAILURE: i32 = 69;
+    /// Any other runtime failure.
+    pub const RUNTIME_FAILURE: i32 = 70;
+}
+
+/// The command line every service takes: only the configuration file.
+#[derive(Debug, clap::Parser)]
+pub struct ServiceArgs {
+    /// The stack's configuration file (TOML).
+    #[arg(long, default_value = "/etc/exo/exo.toml")]
+    pub config: PathBuf,
+}
+
+/// Loads and validates the configuration, or prints why not and exits with
+/// [`exit::CONFIG_INVALID`].
+pub fn load_config_or_exit(service: &str, args: &ServiceArgs) -> LoadedConfig {
+    match StackConfig::load(&args.config) {
+        Ok(loaded) => loaded,
+        Err(e) => {
+            eprintln!("{service}: configuration invalid: {e}");
+            std::process::exit(exit::CONFIG_INVALID);
+        }
+    }
+}
+
+/// Prints a line to stderr, prefixed with the service name (journald picks it up). Use it for
+/// state transitions and faults, never once per cycle.
+pub fn log(service: &str, message: impl std::fmt::Display) {
+    eprintln!("{service}: {message}");
+}
+
+/// The iceoryx2 configuration of a deployment: the global defaults with the deployment's prefix
+/// and root path.
+pub fn iceoryx_config(ipc_settings: &IpcConfig) -> Result<iceoryx2::config::Config> {
+    let mut config = iceoryx2::config::Config::default();
+    config.global.prefix = FileName::new(ipc_settings.prefix.as_bytes())
+        .map_err(|e| anyhow::anyhow!("ipc.prefix {:?}: {e:?}", ipc_settings.prefix))?;
+    let mut root = ipc_settings.root_path.to_string_lossy().to_string();
+    if !root.ends_with('/') {
+        root.push('/');
+    }
+    std::fs::create_dir_all(&root).with_context(|| format!("creating ipc.root_path {root}"))?;
+    config.global.set_root_path(
+        &IoxPath::new(root.as_bytes()).map_err(|e| anyhow::anyhow!("ipc.root_path {root:?}: {e:?}"))?,
+    );
+    Ok(config)
+}
+
+/// Creates the process's node and removes what dead nodes of earlier runs left behind (a
+/// restarted service would otherwise find its old publisher slot taken).
+pub fn create_node(name: &str, config: &iceoryx2::config::Config) -> Result<Node<ipc::Service>> {
+    // iceoryx2 reports at info level by default; keep warnings and errors only.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Warn);
+    let node_name = NodeName::new(name).map_err(|e| anyhow::anyhow!("node name {name:?}: {e:?}"))?;
+    let node = NodeBuilder::new()
+        .name(&node_name)
+        .config(config)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("creating iceoryx2 node {name}: {e:?}"))?;
+    cleanup_dead_nodes(config);
+    Ok(node)
+}
+
+/// Removes the resources of every dead node of this deployment. Returns how many were removed.
+pub fn cleanup_dead_nodes(config: &iceoryx2::config::Config) -> usize {
+    let mut removed = 0;
+    let _ = Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Dead(dead) = state
+            && dead.try_remove_stale_resources().is_ok()
+        {
+            removed += 1;
+        }
+        CallbackProgression::Continue
+    });
+    removed
+}
+
+/// Nanoseconds of CLOCK_MONOTONIC (the time base in real-time mode).
+pub fn monotonic_ns() -> u64 {
+    match Time::now_with_clock(ClockType::Monotonic) {
+        Ok(t) => t.as_duration().as_nanos() as u64,
+        // CLOCK_MONOTONIC is mandatory on Linux; if it ever failed, a zero time makes every
+        // freshness check fail, which is the safe direction.
+        Err(_) => 0,
+    }
+}
+
+/// An identifier of this process instance: differs across restarts (pid and start time).
+pub fn instance_id() -> u64 {
+    let pid = u64::from(std::process::id());
+    (pid << 40) ^ (monotonic_ns() & ((1 << 40) - 1)) ^ 0x5a5a_0000_0000_0000
+}
+
+static TERMINATION: AtomicBool = AtomicBool::new(false);
+
+/// True once SIGINT or SIGTERM arrived (sticky). iceoryx2's node installs the handlers.
+pub fn termination_requested() -> bool {
+    if TERMINATION.load(Ordering::Relaxed) {
+        return true;
+    }
+    if iceoryx2_bb_posix::signal::SignalHandler::termination_requested() {
+        TERMINATION.store(true, Ordering::Relaxed);
+        return true;
+    }
+    false
+}
+
+/// Sleeps until CLOCK_MONOTONIC reaches `deadline_ns` (returns at once if it already has).
+pub fn sleep_until_ns(deadline_ns: u64) {
+    let now = monotonic_ns();
+    if deadline_ns > now {
+        std::thread::sleep(Duration::from_nanos(deadline_ns - now));
+    }
+}
+
+/// Converts the result of a service's `run` into its exit code, printing the error chain.
+pub fn exit_with(service: &str, result: Result<()>) -> ! {
+    match result {
+        Ok(()) => {
+            log(service, "stopped");
+            std::process::exit(exit::OK)
+        }
+        Err(e) => {
+            eprintln!("{service}: error: {e:#}");
+            let code = if e.downcast_ref::<ports::PortRefused>().is_some() {
+                exit::IPC_FAILURE
+            } else {
+                exit::RUNTIME_FAILURE
+            };
+            std::process::exit(code)
+        }
+    }
+}
+
+/// A live process of the deployment, as iceoryx2's node registry sees it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct LiveNode {
+    pub name: String,
+    pub pid: i32,
+}
+
+/// Every node of the deployment whose process is alive.
+pub fn live_nodes(config: &iceoryx2::config::Config) -> Vec<LiveNode> {
+    use iceoryx2::node::NodeView;
+    let mut nodes = Vec::new();
+    let _ = Node::<ipc::Service>::list(config, |state| {
+        if let NodeState::Alive(view) = &state
+            && let Some(details) = view.details()
+        {
+            nodes.push(LiveNode {
+                name: details.name().as_str().to_string(),
+                pid: details.process_id().value(),
+            });
+        }
+        CallbackProgression::Continue
+    });
+    nodes
+}

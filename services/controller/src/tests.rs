@@ -1,0 +1,1119 @@
+//! Behaviour of the controller: mode rules, request checks, output limits, and closed-loop
+//! checks against the robot model integrated as a plant (no IPC).
+
+// Tests may unwrap: a panic is a test failure with a message.
+#![allow(clippy::unwrap_used)]
+
+use std::path::Path;
+
+use exo_config::ControllerConfig;
+use ipc_types::requests::{ControllerRequest, ControllerResponse, controller_kind};
+use ipc_types::{
+    Command, ControlMode, Estimate, Header, JointArray, MAX_JOINTS, NO_JOINT, RejectReason,
+    SafetyState, SafetyStatus, command_flag_bits,
+};
+use robot_model::{Patient, Robot};
+
+use super::Controller;
+
+const PERIOD_NS: u64 = 1_000_000;
+/// Plant time does not start at 0 in real time; neither do the tests.
+const T0_NS: u64 = 3_000_000_017;
+
+fn armin() -> Robot {
+    Robot::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../robots/armin3.toml")).unwrap()
+}
+
+fn armin_with_patient() -> Robot {
+    armin().with_patient(&Patient {
+        height_m: 1.70,
+        mass_kg: 70.0,
+    })
+}
+
+fn deg(values: &[f64]) -> JointArray {
+    let mut out = [0.0; MAX_JOINTS];
+    for (o, v) in out.iter_mut().zip(values) {
+        *o = v.to_radians();
+    }
+    out
+}
+
+fn at(i: u64) -> u64 {
+    T0_NS + i * PERIOD_NS
+}
+
+fn status(state: SafetyState, t_ns: u64) -> SafetyStatus {
+    let mut s = SafetyStatus::zeroed();
+    s.header.t_ns = t_ns;
+    s.state = state.as_u32();
+    s.relay_closed = u32::from(matches!(
+        state,
+        SafetyState::Enabled | SafetyState::Stopping
+    ));
+    s
+}
+
+/// The supervisor's status as the controller sees it in cycle `i`: that of cycle i - 1.
+fn enabled(i: u64) -> SafetyStatus {
+    status(SafetyState::Enabled, at(i.saturating_sub(1)))
+}
+
+fn estimate(i: u64, q: &JointArray, qd: &JointArray, dof: usize) -> Estimate {
+    let mut e = Estimate::zeroed();
+    e.header = Header {
+        seq: i,
+        source_seq: i,
+        t_ns: at(i),
+        instance: 5,
+    };
+    e.n_joints = dof as u32;
+    e.referenced = 1;
+    e.joint_ok = ipc_types::joint_mask(dof);
+    e.q = *q;
+    e.qd = *qd;
+    e
+}
+
+fn set_mode(mode: ControlMode) -> ControllerRequest {
+    ControllerRequest {
+        kind: controller_kind::SET_MODE,
+        mode: mode.as_u32(),
+        ..Default::default()
+    }
+}
+
+fn move_to(target: &JointArray, duration_s: f64, dof: usize) -> ControllerRequest {
+    ControllerRequest {
+        kind: controller_kind::MOVE_TO,
+        mode: ControlMode::Trajectory.as_u32(),
+        n_joints: dof as u32,
+        _reserved: 0,
+        duration_s,
+        target: *target,
+    }
+}
+
+fn accepted(resp: &ControllerResponse) -> bool {
+    resp.accepted == 1 && resp.reason == RejectReason::None.as_u32()
+}
+
+fn assert_refused(resp: &ControllerResponse, reason: RejectReason) {
+    assert_eq!(resp.accepted, 0, "{resp:?}");
+    assert_eq!(resp.reason, reason.as_u32(), "{resp:?}");
+}
+
+fn zero_current(cmd: &Command) -> bool {
+    cmd.current_a.iter().all(|c| *c == 0.0) && cmd.torque_nm.iter().all(|t| *t == 0.0)
+}
+
+fn home() -> JointArray {
+    deg(&[60.0, 30.0, 0.0, 45.0])
+}
+
+/// A controller that has seen one enabled cycle at `q` (so that requests may start motion).
+fn enabled_controller(
+    robot: &Robot,
+    config: &ControllerConfig,
+    q: &JointArray,
+) -> (Controller, Estimate) {
+    let mut ctl = Controller::new(robot, config, PERIOD_NS, 77);
+    let est = estimate(0, q, &[0.0; MAX_JOINTS], robot.dof());
+    let cmd = ctl.step(&est, Some(&enabled(0)));
+    assert!(zero_current(&cmd));
+    (ctl, est)
+}
+
+// --- mode and safety rules ---------------------------------------------------------------------
+
+#[test]
+fn passive_after_new_with_zero_output() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let mut ctl = Controller::new(&robot, &config, PERIOD_NS, 77);
+    assert_eq!(ctl.mode(), ControlMode::Passive);
+    let q = home();
+    let qd = deg(&[1.0, -2.0, 3.0, 0.5]);
+    let cmd = ctl.step(&estimate(0, &q, &qd, robot.dof()), Some(&enabled(0)));
+    assert!(zero_current(&cmd));
+    assert_eq!(cmd.mode, ControlMode::Passive.as_u32());
+    assert_eq!(
+        cmd.q_ref, q,
+        "passive: the reference is the measured position"
+    );
+    assert_eq!(cmd.qd_ref, qd);
+    assert_eq!(cmd.flags, 0);
+}
+
+#[test]
+fn headers_follow_the_rules() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let mut ctl = Controller::new(&robot, &config, PERIOD_NS, 0x1234);
+    for i in 0..5u64 {
+        let mut est = estimate(i, &home(), &[0.0; MAX_JOINTS], robot.dof());
+        est.header.seq = 900 + i;
+        let cmd = ctl.step(&est, Some(&enabled(i)));
+        assert_eq!(
+            cmd.header,
+            Header {
+                seq: i,
+                source_seq: 900 + i,
+                t_ns: at(i),
+                instance: 0x1234
+            }
+        );
+        assert_eq!(cmd.n_joints as usize, robot.dof());
+    }
+}
+
+#[test]
+fn zero_output_whenever_the_status_is_missing_stale_or_not_allowing_motion() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let q = home();
+    let dof = robot.dof();
+    let mut not_allowing: Vec<(&str, Option<SafetyStatus>)> = vec![("missing", None)];
+    for state in [SafetyState::Off, SafetyState::Ready, SafetyState::Fault] {
+        not_allowing.push((state.name(), Some(status(state, at(0)))));
+    }
+    let mut relay_open = status(SafetyState::Enabled, at(0));
+    relay_open.relay_closed = 0;
+    not_allowing.push(("enabled with relay open", Some(relay_open)));
+    let mut unknown = status(SafetyState::Enabled, at(0));
+    unknown.state = 99;
+    not_allowing.push(("unknown state code", Some(unknown)));
+    // Six cycles old (the limit is 5).
+    let stale = status(SafetyState::Enabled, at(0));
+    not_allowing.push(("stale", Some(stale)));
+    for (what, st) in not_allowing {
+        let (mut ctl, est) = enabled_controller(&robot, &config, &q);
+        assert!(
+            accepted(&ctl.handle_request(&set_mode(ControlMode::Hold), Some(&est))),
+            "{what}"
+        );
+        let cmd = ctl.step(&estimate(1, &q, &[0.0; MAX_JOINTS], dof), Some(&enabled(1)));
+        assert_eq!(cmd.mode, ControlMode::Hold.as_u32(), "{what}");
+        assert!(
+            !zero_current(&cmd),
+            "{what}: hold against gravity needs current"
+        );
+        let cmd = ctl.step(&estimate(6, &q, &[0.0; MAX_JOINTS], dof), st.as_ref());
+        assert!(zero_current(&cmd), "{what}");
+        assert_eq!(ctl.mode(), ControlMode::Passive, "{what}");
+    }
+}
+
+#[test]
+fn an_estimate_that_is_not_referenced_or_invalid_gives_zero_output_and_passive() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let q = home();
+    let dof = robot.dof();
+    type Corruption = (&'static str, fn(&mut Estimate));
+    let corruptions: Vec<Corruption> = vec![
+        ("not referenced", |e| e.referenced = 0),
+        ("NaN position", |e| e.q[1] = f64::NAN),
+        ("infinite velocity", |e| e.qd[3] = f64::INFINITY),
+        ("wrong joint count", |e| e.n_joints = 3),
+    ];
+    for (what, corrupt) in corruptions {
+        let (mut ctl, est) = enabled_controller(&robot, &config, &q);
+        assert!(accepted(&ctl.handle_request(
+            &set_mode(ControlMode::Transparent),
+            Some(&est)
+        )));
+        let mut bad = estimate(1, &q, &[0.0; MAX_JOINTS], dof);
+        corrupt(&mut bad);
+        let cmd = ctl.step(&bad, Some(&enabled(1)));
+        assert!(zero_current(&cmd), "{what}");
+        assert!(
+            cmd.q_ref.iter().chain(&cmd.qd_ref).all(|v| v.is_finite()),
+            "{what}"
+        );
+        assert_eq!(ctl.mode(), ControlMode::Passive, "{what}");
+    }
+}
+
+#[test]
+fn drops_to_passive_when_motion_stops_being_allowed_and_does_not_resume() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    let q = home();
+    let (mut ctl, est) = enabled_controller(&robot, &config, &q);
+    let target = deg(&[90.0, 30.0, 0.0, 45.0]);
+    assert!(accepted(
+        &ctl.handle_request(&move_to(&target, 2.0, dof), Some(&est))
+    ));
+    for i in 1..100 {
+        let cmd = ctl.step(&estimate(i, &q, &[0.0; MAX_JOINTS], dof), Some(&enabled(i)));
+        assert_ne!(cmd.flags & command_flag_bits::TRAJECTORY_ACTIVE, 0);
+    }
+    // One cycle with a fault.
+    let cmd = ctl.step(
+        &estimate(100, &q, &[0.0; MAX_JOINTS], dof),
+        Some(&status(SafetyState::Fault, at(99))),
+    );
+    assert!(zero_current(&cmd));
+    // Enabled again (after reset and enable): still passive, the trajectory is gone.
+    for i in 101..3000 {
+        let cmd = ctl.step(&estimate(i, &q, &[0.0; MAX_JOINTS], dof), Some(&enabled(i)));
+        assert!(zero_current(&cmd), "cycle {i}");
+        assert_eq!(cmd.flags, 0);
+        assert_eq!(ctl.mode(), ControlMode::Passive);
+    }
+}
+
+#[test]
+fn a_gap_in_the_estimates_drops_to_passive_instead_of_jumping_along_the_trajectory() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    let q = home();
+    let (mut ctl, est) = enabled_controller(&robot, &config, &q);
+    let target = deg(&[90.0, 30.0, 0.0, 45.0]);
+    assert!(accepted(
+        &ctl.handle_request(&move_to(&target, 2.0, dof), Some(&est))
+    ));
+    ctl.step(&estimate(1, &q, &[0.0; MAX_JOINTS], dof), Some(&enabled(1)));
+    // The estimator stalls for 500 ms.
+    let cmd = ctl.step(
+        &estimate(501, &q, &[0.0; MAX_JOINTS], dof),
+        Some(&enabled(501)),
+    );
+    assert!(zero_current(&cmd));
+    assert_eq!(ctl.mode(), ControlMode::Passive);
+    // Time going backwards is no better.
+    let (mut ctl, est) = enabled_controller(&robot, &config, &q);
+    assert!(accepted(
+        &ctl.handle_request(&set_mode(ControlMode::Hold), Some(&est))
+    ));
+    ctl.step(
+        &estimate(10, &q, &[0.0; MAX_JOINTS], dof),
+        Some(&enabled(10)),
+    );
+    let cmd = ctl.step(
+        &estimate(5, &q, &[0.0; MAX_JOINTS], dof),
+        Some(&enabled(10)),
+    );
+    assert!(zero_current(&cmd));
+    assert_eq!(ctl.mode(), ControlMode::Passive);
+}
+
+// --- requests -----------------------------------------------------------------------------------
+
+#[test]
+fn requests_are_checked() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    let q = home();
+    let soft_max = config.resolved_soft_rom_max(&robot);
+    let soft_min = config.resolved_soft_rom_min(&robot);
+
+    // Before any step nothing may start motion, but passive is always fine.
+    let mut fresh = Controller::new(&robot, &config, PERIOD_NS, 1);
+    let est = estimate(0, &q, &[0.0; MAX_JOINTS], dof);
+    assert_refused(
+        &fresh.handle_request(&set_mode(ControlMode::Hold), Some(&est)),
+        RejectReason::NotEnabled,
+    );
+    assert_refused(
+        &fresh.handle_request(&move_to(&q, 1.0, dof), Some(&est)),
+        RejectReason::NotEnabled,
+    );
+    assert!(accepted(
+        &fresh.handle_request(&set_mode(ControlMode::Passive), None)
+    ));
+    // Not allowed (Ready): refused; passive accepted.
+    fresh.step(&est, Some(&status(SafetyState::Ready, at(0))));
+    assert_refused(
+        &fresh.handle_request(&set_mode(ControlMode::Transparent), Some(&est)),
+        RejectReason::NotEnabled,
+    );
+    assert!(accepted(
+        &fresh.handle_request(&set_mode(ControlMode::Passive), Some(&est))
+    ));
+
+    let (mut ctl, est) = enabled_controller(&robot, &config, &q);
+    // Outside the soft ROM, above and below, names the joint.
+    for j in 0..dof {
+        let mut target = q;
+        target[j] = soft_max[j] + 0.01;
+        let resp = ctl.handle_request(&move_to(&target, 2.0, dof), Some(&est));
+        assert_refused(&resp, RejectReason::OutOfRange);
+        assert_eq!(resp.joint, j as u32);
+        target[j] = soft_min[j] - 0.01;
+        let resp = ctl.handle_request(&move_to(&target, 2.0, dof), Some(&est));
+        assert_refused(&resp, RejectReason::OutOfRange);
+        assert_eq!(resp.joint, j as u32);
+    }
+    // Robot ROM itself is outside the soft ROM (margin).
+    let mut target = q;
+    target[0] = robot.joints[0].limits.rom_max;
+    assert_refused(
+        &ctl.handle_request(&move_to(&target, 2.0, dof), Some(&est)),
+        RejectReason::OutOfRange,
+    );
+    // Non-finite values, wrong joint count, bad durations, unknown kinds and modes.
+    let mut nan_target = q;
+    nan_target[2] = f64::NAN;
+    assert_refused(
+        &ctl.handle_request(&move_to(&nan_target, 2.0, dof), Some(&est)),
+        RejectReason::InvalidRequest,
+    );
+    assert_refused(
+        &ctl.handle_request(&move_to(&q, f64::NAN, dof), Some(&est)),
+        RejectReason::InvalidRequest,
+    );
+    assert_refused(
+        &ctl.handle_request(&move_to(&q, f64::INFINITY, dof), Some(&est)),
+        RejectReason::InvalidRequest,
+    );
+    assert_refused(
+        &ctl.handle_request(&move_to(&q, -1.0, dof), Some(&est)),
+        RejectReason::InvalidRequest,
+    );
+    assert_refused(
+        &ctl.handle_request(&move_to(&q, 0.01, dof), Some(&est)),
+        RejectReason::InvalidRequest,
+    );
+    assert_refused(
+        &ctl.handle_request(&move_to(&q, 1e6, dof), Some(&est)),
+        RejectReason::InvalidRequest,
+    );
+    assert_refused(
+        &ctl.handle_request(&move_to(&q, 2.0, dof - 1), Some(&est)),
+        RejectReason::InvalidRequest,
+    );
+    assert_refused(
+        &ctl.handle_request(&move_to(&q, 2.0, MAX_JOINTS + 1), Some(&est)),
+        RejectReason::InvalidRequest,
+    );
+    let mut passive_move = move_to(&q, 2.0, dof);
+    passive_move.mode = ControlMode::Hold.as_u32();
+    assert_refused(
+        &ctl.handle_request(&passive_move, Some(&est)),
+        RejectReason::InvalidRequest,
+    );
+    assert_refused(
+        &ctl.handle_request(&set_mode(ControlMode::Trajectory), Some(&est)),
+        RejectReason::InvalidRequest,
+    );
+    let unknown_mode = ControllerRequest {
+        kind: controller_kind::SET_MODE,
+        mode: 42,
+        ..Default::default()
+    };
+    assert_refused(
+        &ctl.handle_request(&unknown_mode, Some(&est)),
+        RejectReason::InvalidRequest,
+    );
+    let unknown_kind = ControllerRequest {
+        kind: 0,
+        ..Default::default()
+    };
+    assert_refused(
+        &ctl.handle_request(&unknown_kind, Some(&est)),
+        RejectReason::InvalidRequest,
+    );
+    // Faster than the therapy speed: 90 deg in 0.5 s on the arm elevation (peak 337 deg/s).
+    let mut fast = q;
+    fast[0] = q[0] + 90f64.to_radians().min(soft_max[0] - q[0] - 0.01);
+    let resp = ctl.handle_request(&move_to(&fast, 0.5, dof), Some(&est));
+    assert_refused(&resp, RejectReason::OutOfRange);
+    assert_eq!(resp.joint, 0);
+    // Not referenced / no estimate yet.
+    let mut unref = est;
+    unref.referenced = 0;
+    assert_refused(
+        &ctl.handle_request(&set_mode(ControlMode::Hold), Some(&unref)),
+        RejectReason::NotReferenced,
+    );
+    assert_refused(
+        &ctl.handle_request(&move_to(&q, 2.0, dof), None),
+        RejectReason::NotReferenced,
+    );
+    // None of that changed anything.
+    assert_eq!(ctl.mode(), ControlMode::Passive);
+    // A valid request is accepted and reports its duration and mode.
+    let resp = ctl.handle_request(
+        &move_to(&deg(&[70.0, 30.0, 0.0, 45.0]), 2.0, dof),
+        Some(&est),
+    );
+    assert!(accepted(&resp));
+    assert_eq!(resp.duration_s, 2.0);
+    assert_eq!(resp.mode, ControlMode::Trajectory.as_u32());
+    assert_eq!(resp.joint, NO_JOINT);
+    // Passive is always accepted, also mid-move.
+    assert!(accepted(
+        &ctl.handle_request(&set_mode(ControlMode::Passive), None)
+    ));
+    assert_eq!(ctl.mode(), ControlMode::Passive);
+}
+
+#[test]
+fn automatic_duration_keeps_every_joint_within_the_speed_fraction() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    let q = home();
+    let targets = [
+        deg(&[110.0, 30.0, 0.0, 45.0]),
+        deg(&[70.0, 100.0, 60.0, 100.0]),
+        deg(&[61.0, 30.0, 0.0, 45.0]),
+    ];
+    for target in targets {
+        let (mut ctl, est) = enabled_controller(&robot, &config, &q);
+        let resp = ctl.handle_request(&move_to(&target, 0.0, dof), Some(&est));
+        assert!(accepted(&resp));
+        let t = resp.duration_s;
+        let mut limiting = 0.0f64;
+        for j in 0..dof {
+            let peak = 1.875 * (target[j] - q[j]).abs() / t;
+            let limit = config.trajectory_speed_fraction * robot.joints[j].limits.therapy_speed;
+            assert!(peak <= limit * (1.0 + 1e-9), "joint {j}: {peak} > {limit}");
+            limiting = limiting.max(peak / limit);
+        }
+        // The duration is the shortest that fits (or the minimum duration).
+        assert!(
+            (limiting - 1.0).abs() < 1e-9 || (t - config.trajectory_min_duration_s).abs() < 1e-12,
+            "duration {t} s is longer than needed ({limiting})"
+        );
+        // Follow the reference and check the speed limit on it.
+        let mut peak_seen = [0.0f64; MAX_JOINTS];
+        let mut i = 1;
+        loop {
+            let cmd = ctl.step(&estimate(i, &q, &[0.0; MAX_JOINTS], dof), Some(&enabled(i)));
+            for j in 0..dof {
+                peak_seen[j] = peak_seen[j].max(cmd.qd_ref[j].abs());
+            }
+            if cmd.flags & command_flag_bits::TRAJECTORY_ACTIVE == 0 {
+                assert!(
+                    i as f64 * 1e-3 >= t - 2e-3,
+                    "ended at {i} ms, duration {t} s"
+                );
+                for j in 0..dof {
+                    assert!((cmd.q_ref[j] - target[j]).abs() < 1e-12);
+                    assert_eq!(cmd.qd_ref[j], 0.0);
+                }
+                break;
+            }
+            i += 1;
+        }
+        for j in 0..dof {
+            let limit = config.trajectory_speed_fraction * robot.joints[j].limits.therapy_speed;
+            assert!(peak_seen[j] <= limit * (1.0 + 1e-6), "joint {j}");
+        }
+        // The trajectory ends holding the target, still in trajectory mode.
+        assert_eq!(ctl.mode(), ControlMode::Trajectory);
+    }
+}
+
+// --- output limits -------------------------------------------------------------------------------
+
+/// splitmix64: deterministic random inputs.
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn uniform(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+    fn range(&mut self, lo: f64, hi: f64) -> f64 {
+        lo + (hi - lo) * self.uniform()
+    }
+    fn chance(&mut self, p: f64) -> bool {
+        self.uniform() < p
+    }
+    /// A usually ordinary, sometimes absurd value.
+    fn wild(&mut self, lo: f64, hi: f64) -> f64 {
+        const ABSURD: [f64; 6] = [
+            f64::NAN,
+            f64::INFINITY,
+            f64::NEG_INFINITY,
+            1e300,
+            -1e300,
+            0.0,
+        ];
+        if self.chance(0.03) {
+            ABSURD[(self.next_u64() % 6) as usize]
+        } else {
+            self.range(lo, hi)
+        }
+    }
+}
+
+#[test]
+fn outputs_stay_finite_and_within_the_limits_for_random_inputs() {
+    let robot = armin_with_patient();
+    let mut config = ControllerConfig::default();
+    // A lower torque limit on one joint, to check that it is the one applied.
+    let mut max_torque = config.resolved_max_torque(&robot);
+    max_torque[1] = 5.0;
+    config.max_torque_nm = Some(max_torque.clone());
+    let dof = robot.dof();
+    let mut ctl = Controller::new(&robot, &config, PERIOD_NS, 1);
+    let mut rng = Rng(2024);
+    let mut latest: Option<Estimate> = None;
+    let mut moving_cycles = 0;
+    let mut i = 0u64;
+    // The arm wanders through (and a little beyond) its range; now and then a value is absurd.
+    let mut walk = home();
+    for _ in 0..30_000 {
+        i += if rng.chance(0.002) {
+            rng.next_u64() % 20
+        } else {
+            1
+        };
+        let mut q = [0.0; MAX_JOINTS];
+        let mut qd = [0.0; MAX_JOINTS];
+        for j in 0..dof {
+            let l = &robot.joints[j].limits;
+            walk[j] = (walk[j] + rng.range(-0.01, 0.01)).clamp(l.rom_min - 0.1, l.rom_max + 0.1);
+            q[j] = if rng.chance(0.005) {
+                rng.wild(-1e3, 1e3)
+            } else {
+                walk[j]
+            };
+            qd[j] = if rng.chance(0.005) {
+                rng.wild(-1e3, 1e3)
+            } else {
+                rng.range(-3.0, 3.0)
+            };
+        }
+        let mut est = estimate(i, &q, &qd, dof);
+        if rng.chance(0.002) {
+            est.referenced = 0;
+        }
+        if rng.chance(0.002) {
+            est.n_joints = (rng.next_u64() % 10) as u32;
+        }
+        if rng.chance(0.02) {
+            let mut req = ControllerRequest {
+                kind: if rng.chance(0.95) {
+                    1 + (rng.next_u64() % 3) as u32
+                } else {
+                    (rng.next_u64() % 9) as u32
+                },
+                mode: if rng.chance(0.95) {
+                    (rng.next_u64() % 5) as u32
+                } else {
+                    rng.next_u64() as u32
+                },
+                n_joints: if rng.chance(0.95) {
+                    dof as u32
+                } else {
+                    (rng.next_u64() % 10) as u32
+                },
+                _reserved: 0,
+                duration_s: if rng.chance(0.5) {
+                    0.0
+                } else {
+                    rng.wild(0.0, 5.0)
+                },
+                target: [0.0; MAX_JOINTS],
+            };
+            for j in 0..dof {
+                let l = &robot.joints[j].limits;
+                req.target[j] = rng.wild(l.rom_min, l.rom_max);
+            }
+            let resp = ctl.handle_request(&req, latest.as_ref());
+            assert!(resp.duration_s.is_finite());
+        }
+        let st = if rng.chance(0.003) {
+            None
+        } else {
+            let mut s = status(SafetyState::Enabled, at(i.saturating_sub(1)));
+            if rng.chance(0.003) {
+                s.state = (rng.next_u64() % 7) as u32;
+            }
+            if rng.chance(0.002) {
+                s.relay_closed = 0;
+            }
+            Some(s)
+        };
+        let cmd = ctl.step(&est, st.as_ref());
+        latest = Some(est);
+        let allows = st.is_some_and(|s| s.allows_motion());
+        for j in 0..MAX_JOINTS {
+            for v in [
+                cmd.current_a[j],
+                cmd.torque_nm[j],
+                cmd.q_ref[j],
+                cmd.qd_ref[j],
+            ] {
+                assert!(v.is_finite(), "cycle {i}: {cmd:?}");
+            }
+            if j >= dof {
+                assert_eq!(cmd.current_a[j], 0.0);
+                continue;
+            }
+            let limit = robot.joints[j].actuator.current_limit_a;
+            assert!(
+                cmd.current_a[j].abs() <= limit,
+                "cycle {i} joint {j}: {} A",
+                cmd.current_a[j]
+            );
+            assert!(
+                cmd.torque_nm[j].abs() <= max_torque[j] + 1e-9,
+                "cycle {i} joint {j}"
+            );
+        }
+        if !allows {
+            assert!(
+                zero_current(&cmd),
+                "cycle {i}: current without a status allowing motion"
+            );
+        }
+        if !zero_current(&cmd) {
+            moving_cycles += 1;
+        }
+    }
+    // The random walk must actually have driven the arm for the test to mean anything.
+    assert!(
+        moving_cycles > 3_000,
+        "only {moving_cycles} cycles with current"
+    );
+}
+
+// --- closed loop against the model -----------------------------------------------------------
+
+/// The robot model integrated as a plant: rigid body + spring + friction, a one-cycle
+/// transport delay on the current, quantised encoders and the estimator's velocity filter.
+struct Plant {
+    robot: Robot,
+    q: JointArray,
+    qd: JointArray,
+    /// Current commanded in the previous cycle (applied in this one).
+    pending_current: JointArray,
+    /// Estimator-like velocity: filtered difference of the quantised position.
+    q_meas_prev: JointArray,
+    qd_filtered: JointArray,
+}
+
+impl Plant {
+    fn new(robot: &Robot, q: &JointArray) -> Self {
+        let q_meas = Self::quantise(robot, q);
+        Self {
+            robot: robot.clone(),
+            q: *q,
+            qd: [0.0; MAX_JOINTS],
+            pending_current: [0.0; MAX_JOINTS],
+            q_meas_prev: q_meas,
+            qd_filtered: [0.0; MAX_JOINTS],
+        }
+    }
+
+    fn quantise(robot: &Robot, q: &JointArray) -> JointArray {
+        let mut out = [0.0; MAX_JOINTS];
+        for (j, joint) in robot.joints.iter().enumerate() {
+            let step = joint.rad_per_count();
+            out[j] = (q[j] / step).round() * step;
+        }
+        out
+    }
+
+    /// What the estimator would report at sample `i`.
+    fn estimate(&mut self, i: u64) -> Estimate {
+        let dof = self.robot.dof();
+        let q_meas = Self::quantise(&self.robot, &self.q);
+        // 50 Hz first-order low-pass, as the estimator's default.
+        let alpha = 1.0 - (-2.0 * core::f64::consts::PI * 50.0 * 1e-3f64).exp();
+        for j in 0..dof {
+            let raw = (q_meas[j] - self.q_meas_prev[j]) / 1e-3;
+            self.qd_filtered[j] += alpha * (raw - self.qd_filtered[j]);
+        }
+        self.q_meas_prev = q_meas;
+        estimate(i, &q_meas, &self.qd_filtered, dof)
+    }
+
+    /// Advances 1 ms with the current of the previous command and an external torque.
+    fn advance(&mut self, cmd: &Command, external: &JointArray) {
+        let dof = self.robot.dof();
+        let current = self.pending_current;
+        self.pending_current = cmd.current_a;
+        // 0.25 ms steps: the plant's friction (smoothed over 0.01 rad/s) and the stiffest
+        // joint stay well inside the stability of semi-implicit Euler.
+        const SUBSTEPS: usize = 4;
+        let dt = 1e-3 / SUBSTEPS as f64;
+        for _ in 0..SUBSTEPS {
+            let spring = self.robot.spring_torque(&self.q);
+            let friction = self.robot.friction_torque(&self.qd, 0.01);
+            let mut tau = [0.0; MAX_JOINTS];
+            for j in 0..dof {
+                let motor = current[j] * self.robot.joints[j].actuator.torque_per_amp();
+                tau[j] = motor + spring[j] - friction[j] + external[j];
+            }
+            let qdd = self.robot.forward_dynamics(&self.q, &self.qd, &tau);
+            for j in 0..dof {
+                self.qd[j] += qdd[j] * dt;
+                self.q[j] += self.qd[j] * dt;
+            }
+        }
+    }
+}
+
+/// Runs `ctl` in closed loop from cycle `from` for `cycles`, with `external` torque; returns
+/// the per-joint RMS and maximum of q_ref - q_true over the run (rad) and the last command.
+fn run_closed_loop(
+    ctl: &mut Controller,
+    plant: &mut Plant,
+    from: u64,
+    cycles: u64,
+    external: &JointArray,
+) -> (JointArray, JointArray, Command) {
+    let dof = plant.robot.dof();
+    let mut sum_sq = [0.0; MAX_JOINTS];
+    let mut max_err = [0.0f64; MAX_JOINTS];
+    let mut cmd = Command::zeroed();
+    for i in from..from + cycles {
+        let est = plant.estimate(i);
+        cmd = ctl.step(&est, Some(&enabled(i)));
+        for j in 0..dof {
+            let e = cmd.q_ref[j] - plant.q[j];
+            sum_sq[j] += e * e;
+            max_err[j] = max_err[j].max(e.abs());
+        }
+        plant.advance(&cmd, external);
+    }
+    let mut rms = [0.0; MAX_JOINTS];
+    for j in 0..dof {
+        rms[j] = (sum_sq[j] / cycles as f64).sqrt();
+    }
+    (rms, max_err, cmd)
+}
+
+/// Controller and plant at rest at `q`, holding, after 500 cycles.
+fn holding_at(
+    robot: &Robot,
+    config: &ControllerConfig,
+    q: &JointArray,
+) -> (Controller, Plant, u64) {
+    holding_at_with_plant(robot, robot, config, q)
+}
+
+/// As [`holding_at`], with a plant that differs from the controller's model.
+fn holding_at_with_plant(
+    robot: &Robot,
+    plant_robot: &Robot,
+    config: &ControllerConfig,
+    q: &JointArray,
+) -> (Controller, Plant, u64) {
+    let mut ctl = Controller::new(robot, config, PERIOD_NS, 1);
+    let mut plant = Plant::new(plant_robot, q);
+    let est = plant.estimate(0);
+    let cmd = ctl.step(&est, Some(&enabled(0)));
+    plant.advance(&cmd, &[0.0; MAX_JOINTS]);
+    assert!(accepted(
+        &ctl.handle_request(&set_mode(ControlMode::Hold), Some(&est))
+    ));
+    let (_, max_err, _) = run_closed_loop(&mut ctl, &mut plant, 1, 500, &[0.0; MAX_JOINTS]);
+    for (j, e) in max_err.iter().enumerate().take(robot.dof()) {
+        assert!(
+            *e < 0.5f64.to_radians(),
+            "joint {j} sagged {e} rad when hold began"
+        );
+    }
+    (ctl, plant, 501)
+}
+
+fn assert_tracks(
+    robot: &Robot,
+    plant_robot: &Robot,
+    config: &ControllerConfig,
+    start: &JointArray,
+    target: &JointArray,
+    duration_s: f64,
+) -> JointArray {
+    let dof = robot.dof();
+    let (mut ctl, mut plant, i) = holding_at_with_plant(robot, plant_robot, config, start);
+    let est = plant.estimate(i);
+    let cmd = ctl.step(&est, Some(&enabled(i)));
+    plant.advance(&cmd, &[0.0; MAX_JOINTS]);
+    let resp = ctl.handle_request(&move_to(target, duration_s, dof), Some(&est));
+    assert!(accepted(&resp), "{resp:?}");
+    let cycles = (duration_s * 1000.0) as u64 + 500;
+    let (rms, max_err, last) =
+        run_closed_loop(&mut ctl, &mut plant, i + 1, cycles, &[0.0; MAX_JOINTS]);
+    let rms_deg: Vec<f64> = rms[..dof].iter().map(|r| r.to_degrees()).collect();
+    let max_deg: Vec<f64> = max_err[..dof].iter().map(|r| r.to_degrees()).collect();
+    let start_deg: Vec<f64> = start[..dof].iter().map(|r| r.to_degrees()).collect();
+    let target_deg: Vec<f64> = target[..dof].iter().map(|r| r.to_degrees()).collect();
+    println!(
+        "tracking {start_deg:.0?} -> {target_deg:.0?} deg in {duration_s} s: \
+         RMS {rms_deg:.4?} deg, max {max_deg:.4?} deg"
+    );
+    for j in 0..dof {
+        assert!(
+            rms_deg[j] <= 0.5,
+            "joint {j}: RMS tracking error {} deg",
+            rms_deg[j]
+        );
+        assert!(
+            (plant.q[j] - target[j]).abs() < 0.2f64.to_radians(),
+            "joint {j} did not arrive"
+        );
+        let limit = robot.joints[j].actuator.current_limit_a;
+        assert!(last.current_a[j].abs() <= limit);
+    }
+    assert_eq!(last.flags & command_flag_bits::TRAJECTORY_ACTIVE, 0);
+    rms
+}
+
+#[test]
+fn closed_loop_arm_elevation_move_tracks_within_half_a_degree_rms() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    assert_tracks(
+        &robot,
+        &robot,
+        &config,
+        &deg(&[60.0, 30.0, 0.0, 45.0]),
+        &deg(&[110.0, 30.0, 0.0, 45.0]),
+        2.5,
+    );
+}
+
+#[test]
+fn closed_loop_all_joint_move_tracks_within_half_a_degree_rms() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    // Every joint at once, near its therapy speed: the hardest case for the feedforward.
+    assert_tracks(
+        &robot,
+        &robot,
+        &config,
+        &deg(&[60.0, 0.0, -40.0, 20.0]),
+        &deg(&[110.0, 70.0, 60.0, 100.0]),
+        2.5,
+    );
+}
+
+#[test]
+fn closed_loop_tracking_survives_a_plant_that_differs_from_the_model() {
+    // The controller models a 1.70 m, 70 kg patient; the arm in the robot belongs to a 1.95 m,
+    // 110 kg one, and the drives have 30 % more friction than identified.
+    let robot = armin_with_patient();
+    let mut plant_robot = armin().with_patient(&Patient {
+        height_m: 1.95,
+        mass_kg: 110.0,
+    });
+    for joint in &mut plant_robot.joints {
+        joint.friction.static_nm *= 1.3;
+        joint.friction.viscous_nm_s_per_rad *= 1.3;
+    }
+    let config = ControllerConfig::default();
+    let rms = assert_tracks(
+        &robot,
+        &plant_robot,
+        &config,
+        &deg(&[60.0, 0.0, -40.0, 20.0]),
+        &deg(&[110.0, 70.0, 60.0, 100.0]),
+        2.5,
+    );
+    // The PD has work to do now, so the error is no longer at the quantisation level.
+    assert!(rms[..4].iter().any(|r| r.to_degrees() > 0.01), "{rms:?}");
+}
+
+#[test]
+fn transparent_mode_holds_still_without_external_torque_and_yields_to_a_small_one() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    let start = deg(&[80.0, 40.0, 10.0, 60.0]);
+    let (mut ctl, mut plant, i) = holding_at(&robot, &config, &start);
+    let est = plant.estimate(i);
+    let cmd = ctl.step(&est, Some(&enabled(i)));
+    plant.advance(&cmd, &[0.0; MAX_JOINTS]);
+    let at_switch = plant.q;
+    assert!(accepted(&ctl.handle_request(
+        &set_mode(ControlMode::Transparent),
+        Some(&est)
+    )));
+    // 3 s without any external torque: gravity is compensated, friction keeps it still.
+    let (_, _, last) = run_closed_loop(&mut ctl, &mut plant, i + 1, 3000, &[0.0; MAX_JOINTS]);
+    assert_eq!(last.mode, ControlMode::Transparent.as_u32());
+    for j in 0..dof {
+        let drift = (plant.q[j] - at_switch[j]).abs().to_degrees();
+        assert!(drift < 0.5, "joint {j} drifted {drift} deg");
+    }
+    // A small push (1 Nm, about the size of the joint friction) on the elbow and on the arm
+    // elevation moves them noticeably in its direction.
+    let before = plant.q;
+    let mut push = [0.0; MAX_JOINTS];
+    push[0] = 1.0;
+    push[3] = -1.0;
+    run_closed_loop(&mut ctl, &mut plant, i + 3001, 500, &push);
+    let moved_0 = (plant.q[0] - before[0]).to_degrees();
+    let moved_3 = (plant.q[3] - before[3]).to_degrees();
+    println!(
+        "transparent: 1 Nm for 0.5 s moved joint 0 by {moved_0:.2} deg, joint 3 by {moved_3:.2} deg"
+    );
+    assert!(moved_0 > 2.0, "arm elevation moved {moved_0} deg");
+    assert!(moved_3 < -2.0, "elbow moved {moved_3} deg");
+    // Once the push stops, the arm comes to rest again (no drift, no runaway).
+    run_closed_loop(&mut ctl, &mut plant, i + 3501, 1000, &[0.0; MAX_JOINTS]);
+    let settled = plant.q;
+    run_closed_loop(&mut ctl, &mut plant, i + 4501, 1000, &[0.0; MAX_JOINTS]);
+    for j in 0..dof {
+        let drift = (plant.q[j] - settled[j]).abs().to_degrees();
+        assert!(drift < 0.5, "joint {j} drifted {drift} deg after the push");
+    }
+}
+
+#[test]
+fn transparent_mode_holds_the_patient_at_the_soft_limit() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let soft_max = config.resolved_soft_rom_max(&robot);
+    let mut start = deg(&[80.0, 40.0, 10.0, 60.0]);
+    start[3] = soft_max[3] - 0.05;
+    let (mut ctl, mut plant, i) = holding_at(&robot, &config, &start);
+    let est = plant.estimate(i);
+    let cmd = ctl.step(&est, Some(&enabled(i)));
+    plant.advance(&cmd, &[0.0; MAX_JOINTS]);
+    assert!(accepted(&ctl.handle_request(
+        &set_mode(ControlMode::Transparent),
+        Some(&est)
+    )));
+    // The patient pushes the elbow towards flexion with 5 Nm for 2 s.
+    let mut push = [0.0; MAX_JOINTS];
+    push[3] = 5.0;
+    let (_, _, last) = run_closed_loop(&mut ctl, &mut plant, i + 1, 2000, &push);
+    let beyond = (plant.q[3] - soft_max[3]).to_degrees();
+    println!("transparent wall: 5 Nm holds the elbow {beyond:.2} deg beyond the soft limit");
+    assert!(
+        beyond > 0.0 && beyond < 2.0,
+        "{beyond} deg beyond the soft limit"
+    );
+    assert_ne!(last.flags & command_flag_bits::AT_SOFT_LIMIT, 0);
+    assert_eq!(last.q_ref[3], soft_max[3]);
+    // It stays inside the robot's ROM, so the supervisor's hard check is never needed.
+    assert!(plant.q[3] < robot.joints[3].limits.rom_max);
+}
+
+#[test]
+fn category_1_stop_decelerates_to_rest_and_holds() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    let (mut ctl, mut plant, i) = holding_at(&robot, &config, &deg(&[60.0, 30.0, 0.0, 45.0]));
+    let est = plant.estimate(i);
+    let cmd = ctl.step(&est, Some(&enabled(i)));
+    plant.advance(&cmd, &[0.0; MAX_JOINTS]);
+    let target = deg(&[110.0, 30.0, 0.0, 45.0]);
+    assert!(accepted(
+        &ctl.handle_request(&move_to(&target, 2.0, dof), Some(&est))
+    ));
+    // Half way, at peak speed, the dead-man is released: the supervisor says Stopping.
+    let (_, _, mid) = run_closed_loop(&mut ctl, &mut plant, i + 1, 1000, &[0.0; MAX_JOINTS]);
+    assert!(mid.qd_ref[0] > 0.5);
+    let decel = config.resolved_stop_deceleration(&robot)[0];
+    let v0 = mid.qd_ref[0];
+    let mut stopped_at = None;
+    let mut last_speed = v0;
+    for k in 0..300u64 {
+        let n = i + 1001 + k;
+        let est = plant.estimate(n);
+        let cmd = ctl.step(&est, Some(&status(SafetyState::Stopping, at(n - 1))));
+        assert_ne!(cmd.flags & command_flag_bits::STOPPING, 0);
+        assert_eq!(cmd.flags & command_flag_bits::TRAJECTORY_ACTIVE, 0);
+        assert_eq!(ctl.mode(), ControlMode::Hold);
+        // The reference speed falls at the configured rate, never rises.
+        assert!(cmd.qd_ref[0] <= last_speed + 1e-12);
+        assert!(cmd.qd_ref[0] >= v0 - decel * (k as f64 + 1.0) * 1e-3 - 1e-9);
+        last_speed = cmd.qd_ref[0];
+        if cmd.qd_ref[0] == 0.0 && stopped_at.is_none() {
+            stopped_at = Some(k);
+        }
+        plant.advance(&cmd, &[0.0; MAX_JOINTS]);
+    }
+    let k = stopped_at.unwrap();
+    let expected = (v0 / decel * 1000.0).ceil() as u64;
+    assert!(
+        k <= expected + 1,
+        "reference at rest after {k} ms, expected ~{expected}"
+    );
+    assert!(
+        plant.qd[0].abs() < 0.01,
+        "the arm itself is at rest: {} rad/s",
+        plant.qd[0]
+    );
+    // During Stopping nothing new may start; passive is still accepted.
+    let est = plant.estimate(i + 1400);
+    assert_refused(
+        &ctl.handle_request(&move_to(&target, 2.0, dof), Some(&est)),
+        RejectReason::NotEnabled,
+    );
+    // Relay opens at the end of the stop: zero and passive.
+    let cmd = ctl.step(&est, Some(&status(SafetyState::Ready, at(i + 1399))));
+    assert!(zero_current(&cmd));
+    assert_eq!(ctl.mode(), ControlMode::Passive);
+}
+
+#[test]
+fn stop_request_decelerates_a_move_and_holds() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    let (mut ctl, mut plant, i) = holding_at(&robot, &config, &deg(&[60.0, 30.0, 0.0, 45.0]));
+    let est = plant.estimate(i);
+    let cmd = ctl.step(&est, Some(&enabled(i)));
+    plant.advance(&cmd, &[0.0; MAX_JOINTS]);
+    assert!(accepted(&ctl.handle_request(
+        &move_to(&deg(&[110.0, 30.0, 0.0, 45.0]), 2.0, dof),
+        Some(&est)
+    )));
+    run_closed_loop(&mut ctl, &mut plant, i + 1, 800, &[0.0; MAX_JOINTS]);
+    let est = plant.estimate(i + 801);
+    let stop = ControllerRequest {
+        kind: controller_kind::STOP,
+        ..Default::default()
+    };
+    assert!(accepted(&ctl.handle_request(&stop, Some(&est))));
+    assert_eq!(ctl.mode(), ControlMode::Hold);
+    let (rms, _, last) = run_closed_loop(&mut ctl, &mut plant, i + 802, 1000, &[0.0; MAX_JOINTS]);
+    assert_eq!(last.qd_ref[0], 0.0);
+    assert_eq!(
+        last.flags & command_flag_bits::STOPPING,
+        0,
+        "STOPPING is for the category 1 stop"
+    );
+    assert!(rms[0] < 0.5f64.to_radians());
+    assert!(plant.qd[0].abs() < 0.01);
+}
+
+#[test]
+fn impedance_mode_yields_to_the_patient_in_proportion_to_its_stiffness() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let start = deg(&[80.0, 40.0, 10.0, 60.0]);
+    let (mut ctl, mut plant, i) = holding_at(&robot, &config, &start);
+    let est = plant.estimate(i);
+    let cmd = ctl.step(&est, Some(&enabled(i)));
+    plant.advance(&cmd, &[0.0; MAX_JOINTS]);
+    assert!(accepted(
+        &ctl.handle_request(&set_mode(ControlMode::Impedance), Some(&est))
+    ));
+    let hold_point = plant.q;
+    let mut push = [0.0; MAX_JOINTS];
+    push[3] = 3.0;
+    let (_, _, last) = run_closed_loop(&mut ctl, &mut plant, i + 1, 2000, &push);
+    assert_eq!(last.mode, ControlMode::Impedance.as_u32());
+    let k = config.resolved_impedance_stiffness(&robot)[3];
+    let deflection = plant.q[3] - hold_point[3];
+    // Static deflection = push / K, give or take the friction the spring must overcome.
+    let friction = robot.joints[3].friction.static_nm;
+    assert!(
+        deflection > (3.0 - friction) / k && deflection < (3.0 + friction) / k,
+        "deflection {deflection}"
+    );
+}

@@ -1,0 +1,114 @@
+//! io process: the only process that touches the robot's electronics (here through the
+//! sim_plant backend over iceoryx2). Converts sensor readings to SI units and writes the
+//! amplifiers only as `IoCore::output` allows.
+
+use std::time::Duration;
+
+use anyhow::Result;
+use clap::Parser;
+use exo_config::SimMode;
+use io::IoCore;
+use ipc_types::topics::{
+    AmpOutputsTopic, CONTROL_BUFFER, CommandTopic, HwSensorsTopic, RawTopic, SafetyStatusTopic,
+};
+use ipc_types::{Command, HwSensors, SafetyStatus};
+use service_common::{
+    Receiver, Sender, ServiceArgs, create_node, exit_with, iceoryx_config, load_config_or_exit,
+    log, monotonic_ns, termination_requested,
+};
+
+const NAME: &str = "io";
+
+/// How long io waits for a hardware sample before it looks at signals again.
+const IDLE_WAIT: Duration = Duration::from_millis(100);
+
+fn main() {
+    let args = ServiceArgs::parse();
+    let loaded = load_config_or_exit(NAME, &args);
+    exit_with(NAME, run(&loaded));
+}
+
+/// The sim_plant backend: the electronics are the plant's iceoryx2 topics. A hardware backend
+/// would read and write the I/O cards behind the same two calls.
+struct SimBackend {
+    sensors: Receiver<HwSensorsTopic>,
+    amplifiers: Sender<AmpOutputsTopic>,
+}
+
+impl SimBackend {
+    /// The newest hardware sample, waiting up to `timeout` for one.
+    fn read(&self, timeout: Duration) -> Result<Option<HwSensors>> {
+        if let Some(s) = self.sensors.latest()? {
+            return Ok(Some(s));
+        }
+        self.sensors.wait(timeout)?;
+        self.sensors.latest()
+    }
+}
+
+fn run(loaded: &exo_config::LoadedConfig) -> Result<()> {
+    let cfg = &loaded.config;
+    let iox = iceoryx_config(&cfg.ipc)?;
+    let node = create_node(NAME, &iox)?;
+    let backend = SimBackend {
+        sensors: Receiver::open(&node, CONTROL_BUFFER)?,
+        amplifiers: Sender::open(&node)?,
+    };
+    let raw_tx = Sender::<RawTopic>::open(&node)?;
+    let command_rx = Receiver::<CommandTopic>::open(&node, CONTROL_BUFFER)?;
+    let status_rx = Receiver::<SafetyStatusTopic>::open(&node, CONTROL_BUFFER)?;
+
+    let period_ns = cfg.cycle.period_ns();
+    let lockstep = cfg.sim.mode == SimMode::Lockstep;
+    let lockstep_timeout_ns = cfg.sim.lockstep_timeout_ms * 1_000_000;
+    // A command later than this misses the cycle: io writes zero and counts a miss (brief section 4).
+    let output_deadline_ns = period_ns * 9 / 10;
+    let mut core = IoCore::new(
+        &loaded.robot,
+        &cfg.io,
+        period_ns,
+        service_common::instance_id(),
+    );
+    let mut status: Option<SafetyStatus> = None;
+    log(NAME, "running with the sim_plant backend");
+
+    while !termination_requested() {
+        let Some(hw) = backend.read(IDLE_WAIT)? else {
+            continue;
+        };
+        let Some(raw) = core.convert(&hw) else {
+            continue;
+        };
+        raw_tx.send(&raw)?;
+
+        // Wait for the command computed from this sample, until the output deadline.
+        let cycle_t = raw.header.t_ns;
+        let deadline = if lockstep {
+            monotonic_ns() + lockstep_timeout_ns
+        } else {
+            cycle_t + output_deadline_ns
+        };
+        let mut command: Option<Command> = None;
+        loop {
+            command_rx.drain(|c| {
+                if c.header.t_ns == cycle_t {
+                    command = Some(*c);
+                }
+            })?;
+            if let Some(s) = status_rx.latest()? {
+                status = Some(s);
+            }
+            let now = monotonic_ns();
+            if command.is_some() || now >= deadline || termination_requested() {
+                break;
+            }
+            command_rx.wait(Duration::from_nanos(deadline - now))?;
+        }
+        let out = core.output(cycle_t, command.as_ref(), status.as_ref());
+        backend.amplifiers.send(&out)?;
+    }
+    // Leave the amplifiers disabled on the way out.
+    let off = core.output(0, None, None);
+    backend.amplifiers.send(&off)?;
+    Ok(())
+}

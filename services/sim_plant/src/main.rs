@@ -1,0 +1,136 @@
+//! sim_plant process: runs the simulated robot and its electronics on iceoryx2.
+//!
+//! Real time: the plant paces the cycle on CLOCK_MONOTONIC. Lockstep: it advances one period
+//! only when io's amplifier output and the supervisor's safety output for the current cycle have
+//! arrived, or a wall-clock timeout says a process is gone (plant time keeps advancing then, so
+//! the hardware watchdog and every budget still run in plant time).
+
+use std::time::Duration;
+
+use anyhow::Result;
+use clap::Parser;
+use exo_config::SimMode;
+use ipc_types::requests::SimService;
+use ipc_types::topics::{
+    AmpOutputsTopic, CONTROL_BUFFER, ClockTopic, GroundTruthTopic, HwSensorsTopic,
+    SafetyOutputsTopic,
+};
+use ipc_types::{AmpOutputs, SafetyOutputs, truth_bits};
+use robot_model::Patient;
+use service_common::{
+    Receiver, Sender, Server, ServiceArgs, create_node, exit_with, iceoryx_config,
+    load_config_or_exit, log, monotonic_ns, sleep_until_ns, termination_requested,
+};
+use sim_plant::Plant;
+
+const NAME: &str = "sim_plant";
+
+fn main() {
+    let args = ServiceArgs::parse();
+    let loaded = load_config_or_exit(NAME, &args);
+    exit_with(NAME, run(&loaded));
+}
+
+fn run(loaded: &exo_config::LoadedConfig) -> Result<()> {
+    let cfg = &loaded.config;
+    let iox = iceoryx_config(&cfg.ipc)?;
+    let node = create_node(NAME, &iox)?;
+    let sensors_tx = Sender::<HwSensorsTopic>::open(&node)?;
+    let clock_tx = Sender::<ClockTopic>::open(&node)?;
+    let truth_tx = Sender::<GroundTruthTopic>::open(&node)?;
+    let amp_rx = Receiver::<AmpOutputsTopic>::open(&node, CONTROL_BUFFER)?;
+    let safety_rx = Receiver::<SafetyOutputsTopic>::open(&node, CONTROL_BUFFER)?;
+    let requests = Server::<SimService>::open(&node)?;
+
+    let period_ns = cfg.cycle.period_ns();
+    let lockstep = cfg.sim.mode == SimMode::Lockstep;
+    let timeout = Duration::from_millis(cfg.sim.lockstep_timeout_ms);
+    let patient = Patient {
+        height_m: cfg.patient.height_m,
+        mass_kg: cfg.patient.mass_kg,
+    };
+    let t0 = if lockstep {
+        0
+    } else {
+        monotonic_ns() + period_ns
+    };
+    let mut plant = Plant::new(
+        &loaded.robot,
+        &patient,
+        &cfg.plant,
+        period_ns,
+        t0,
+        cfg.sim.seed,
+        service_common::instance_id(),
+    );
+    let lockstep_flag = if lockstep { truth_bits::LOCKSTEP } else { 0 };
+    log(
+        NAME,
+        format!(
+            "running {} at {} Hz ({}), patient {} m / {} kg",
+            loaded.robot.name,
+            cfg.cycle.rate_hz,
+            if lockstep { "lockstep" } else { "real time" },
+            cfg.patient.height_m,
+            cfg.patient.mass_kg
+        ),
+    );
+
+    let publish_truth = |plant: &Plant| -> Result<()> {
+        let mut truth = plant.truth();
+        truth.flags |= lockstep_flag;
+        truth_tx.send(&truth)
+    };
+    publish_truth(&plant)?;
+
+    while !termination_requested() {
+        requests.serve(|req| plant.apply_request(req))?;
+        let cycle_t = plant.t_ns();
+        if !lockstep {
+            sleep_until_ns(cycle_t);
+        }
+        sensors_tx.send(&plant.sensors())?;
+        clock_tx.send(&plant.tick())?;
+
+        let mut amp: Option<AmpOutputs> = None;
+        let mut safety: Option<SafetyOutputs> = None;
+        let collect =
+            |amp: &mut Option<AmpOutputs>, safety: &mut Option<SafetyOutputs>| -> Result<()> {
+                amp_rx.drain(|a| {
+                    if a.header.t_ns == cycle_t {
+                        *amp = Some(*a);
+                    }
+                })?;
+                safety_rx.drain(|s| {
+                    if s.header.t_ns == cycle_t {
+                        *safety = Some(*s);
+                    }
+                })?;
+                Ok(())
+            };
+        if lockstep {
+            let deadline = monotonic_ns() + timeout.as_nanos() as u64;
+            loop {
+                collect(&mut amp, &mut safety)?;
+                let now = monotonic_ns();
+                if (amp.is_some() && safety.is_some()) || now >= deadline || termination_requested()
+                {
+                    break;
+                }
+                let remaining = Duration::from_nanos(deadline - now);
+                if safety.is_none() {
+                    safety_rx.wait(remaining)?;
+                } else {
+                    amp_rx.wait(remaining)?;
+                }
+            }
+        } else {
+            // Outputs for this cycle must be there before the next sample instant.
+            sleep_until_ns(cycle_t + period_ns);
+            collect(&mut amp, &mut safety)?;
+        }
+        plant.step(amp.as_ref(), safety.as_ref());
+        publish_truth(&plant)?;
+    }
+    Ok(())
+}

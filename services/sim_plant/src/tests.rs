@@ -1,0 +1,1472 @@
+//! Behaviour of the plant core that the stack and its tests rely on, on the ARMin III robot file
+//! with a 170 cm / 70 kg patient.
+
+#![allow(clippy::unwrap_used)] // a panic is how a test fails
+
+use std::path::Path;
+
+use exo_config::PlantConfig;
+use ipc_types::requests::{SimRequest, sim_kind};
+use ipc_types::{
+    AmpOutputs, Header, NO_JOINT, PlantFault, RejectReason, SafetyOutputs, input_bits, truth_bits,
+};
+use robot_model::{JointVector, MAX_JOINTS, Patient, Robot};
+
+use super::Plant;
+
+const PERIOD: u64 = 1_000_000;
+/// Not zero: the core must not assume that plant time starts at 0.
+const T0: u64 = 5_000_000_000;
+const DEG: f64 = core::f64::consts::PI / 180.0;
+const MS: u64 = 1_000_000;
+
+fn armin() -> Robot {
+    Robot::load(Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../robots/armin3.toml"
+    )))
+    .unwrap()
+}
+
+fn patient() -> Patient {
+    Patient {
+        height_m: 1.70,
+        mass_kg: 70.0,
+    }
+}
+
+/// Noise-free sensors, so that signatures can be compared exactly.
+fn quiet() -> PlantConfig {
+    PlantConfig {
+        pot_noise_scale: 0.0,
+        current_noise_std_a: 0.0,
+        ft_force_noise_std_n: 0.0,
+        ft_torque_noise_std_nm: 0.0,
+        ..PlantConfig::default()
+    }
+}
+
+fn new_plant(config: &PlantConfig) -> Plant {
+    Plant::new(&armin(), &patient(), config, PERIOD, T0, 1, 77)
+}
+
+/// A healthy supervisor's digital outputs: the watchdog line toggles every 5 cycles (100 Hz).
+struct Pulser {
+    level: u32,
+    cycles: u64,
+    relay_close: u32,
+    half_period_cycles: u64,
+    pulsing: bool,
+}
+
+impl Pulser {
+    fn new() -> Self {
+        Self {
+            level: 0,
+            cycles: 0,
+            relay_close: 0,
+            half_period_cycles: 5,
+            pulsing: true,
+        }
+    }
+
+    fn next(&mut self) -> SafetyOutputs {
+        if self.pulsing && self.cycles.is_multiple_of(self.half_period_cycles) {
+            self.level ^= 1;
+        }
+        self.cycles += 1;
+        SafetyOutputs {
+            header: Header::default(),
+            relay_close: self.relay_close,
+            watchdog_level: self.level,
+        }
+    }
+}
+
+fn amp_out(enable: u32, current_a: JointVector) -> AmpOutputs {
+    AmpOutputs {
+        header: Header::default(),
+        n_joints: 4,
+        enable,
+        current_a,
+    }
+}
+
+fn no_current() -> AmpOutputs {
+    amp_out(0, [0.0; MAX_JOINTS])
+}
+
+fn powered(p: &Plant) -> bool {
+    p.truth().flags & truth_bits::POWERED != 0
+}
+
+fn tripped(p: &Plant) -> bool {
+    p.truth().flags & truth_bits::WATCHDOG_TRIPPED != 0
+}
+
+/// Arms the watchdog with the relay commanded open, then closes the relay.
+fn power_on(p: &mut Plant, sup: &mut Pulser, amp: &AmpOutputs) {
+    sup.relay_close = 0;
+    for _ in 0..30 {
+        p.step(Some(amp), Some(&sup.next()));
+    }
+    assert!(!tripped(p), "a healthy pulse train arms the watchdog");
+    assert!(!powered(p), "arming alone never closes the relay");
+    sup.relay_close = 1;
+    p.step(Some(amp), Some(&sup.next()));
+    assert!(powered(p));
+    assert!(p.sensors().inputs & input_bits::RELAY_FEEDBACK_CLOSED != 0);
+}
+
+/// The current that makes the motors supply gravity minus spring (a model-based hold).
+fn holding_current(robot: &Robot, q: &JointVector) -> AmpOutputs {
+    let g = robot.gravity_torque(q);
+    let s = robot.spring_torque(q);
+    let mut current = [0.0; MAX_JOINTS];
+    for j in 0..robot.dof() {
+        current[j] = (g[j] - s[j]) / robot.joints[j].actuator.torque_per_amp();
+    }
+    amp_out(0b1111, current)
+}
+
+fn request(
+    kind: u32,
+    fault: PlantFault,
+    joint: u32,
+    magnitude: f64,
+    at_ns: u64,
+    duration_ns: u64,
+) -> SimRequest {
+    SimRequest {
+        kind,
+        fault: fault.as_u32(),
+        joint,
+        _reserved: 0,
+        magnitude,
+        at_ns,
+        duration_ns,
+    }
+}
+
+fn inject(p: &mut Plant, fault: PlantFault, joint: u32, magnitude: f64, at_ns: u64) {
+    let r = p.apply_request(&request(
+        sim_kind::INJECT,
+        fault,
+        joint,
+        magnitude,
+        at_ns,
+        0,
+    ));
+    assert_eq!(r.accepted, 1, "{fault:?} refused: reason {}", r.reason);
+}
+
+fn max_abs_deviation(a: &JointVector, b: &JointVector) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| (x - y).abs())
+        .fold(0.0, f64::max)
+}
+
+// --- Dynamics ---------------------------------------------------------------------------------
+
+/// Runs `p` unpowered for `cycles`; returns the largest deviation from the start per joint.
+fn run_unpowered(p: &mut Plant, cycles: usize) -> [f64; 4] {
+    let q0 = p.truth().q;
+    let mut dev = [0.0f64; 4];
+    for _ in 0..cycles {
+        p.step(None, None);
+        let t = p.truth();
+        assert!(!powered(p));
+        for j in 0..4 {
+            assert!(t.q[j].is_finite() && t.qd[j].is_finite());
+            dev[j] = dev[j].max((t.q[j] - q0[j]).abs());
+        }
+    }
+    dev
+}
+
+fn posture(deg: [f64; 4]) -> PlantConfig {
+    PlantConfig {
+        initial_posture_deg: Some(deg.to_vec()),
+        ..PlantConfig::default()
+    }
+}
+
+#[test]
+fn unpowered_robot_is_held_by_spring_and_friction() {
+    // The robot alone near the spring's equilibrium (seed 004, 3.3: 77 deg elbow extended):
+    // the residual torques are below the breakaway torques, so it must not move.
+    let no_patient = Patient {
+        height_m: 1.70,
+        mass_kg: 0.0,
+    };
+    let mut p = Plant::new(
+        &armin(),
+        &no_patient,
+        &posture([81.0, 0.0, 0.0, 10.0]),
+        PERIOD,
+        T0,
+        1,
+        1,
+    );
+    let dev = run_unpowered(&mut p, 2000);
+    assert!(
+        dev.iter().all(|&d| d < 0.5 * DEG),
+        "moved {:?} deg",
+        dev.map(|d| d / DEG)
+    );
+}
+
+#[test]
+fn unpowered_arm_with_patient_is_held_where_the_spring_balances_it() {
+    // With the 170 cm / 70 kg patient's passive arm the spring balances the arm elevation only in
+    // some postures, e.g. the arm low with the forearm across the body (residual about a fifth
+    // of the breakaway torques): there it stays still.
+    let mut p = Plant::new(
+        &armin(),
+        &patient(),
+        &posture([50.0, 0.0, 70.0, 50.0]),
+        PERIOD,
+        T0,
+        1,
+        1,
+    );
+    let dev = run_unpowered(&mut p, 2000);
+    assert!(
+        dev.iter().all(|&d| d < 0.5 * DEG),
+        "moved {:?} deg",
+        dev.map(|d| d / DEG)
+    );
+}
+
+#[test]
+fn unpowered_arm_with_patient_sinks_onto_the_elevation_stop_and_rests() {
+    // The true behaviour with the paper's numbers: from the default posture (arm relaxed low)
+    // the patient's arm weight exceeds the spring plus breakaway torque on the arm elevation, so
+    // the arm sinks a few degrees onto the lower end stop and rests there; the other joints hold.
+    let robot = armin();
+    let mut p = new_plant(&PlantConfig::default());
+    let q0 = p.truth().q;
+    let dev = run_unpowered(&mut p, 1500);
+    let t = p.truth();
+    let stop = robot.joints[0].limits.stop_min;
+    assert!(
+        (t.q[0] - stop).abs() < 0.5 * DEG,
+        "resting on the stop: {} vs {} deg",
+        t.q[0] / DEG,
+        stop / DEG
+    );
+    assert!(
+        dev[0] <= q0[0] - stop + 0.5 * DEG,
+        "no bounce, no deep penetration: {} deg",
+        dev[0] / DEG
+    );
+    assert!(dev[0] < 6.0 * DEG, "a few degrees: {} deg", dev[0] / DEG);
+    assert!(
+        dev[1..].iter().all(|&d| d < 1.0 * DEG),
+        "the other joints hold: {:?} deg",
+        dev.map(|d| d / DEG)
+    );
+    assert!(t.qd.iter().all(|w| w.abs() < 0.005), "at rest: {:?}", t.qd);
+}
+
+#[test]
+fn unpowered_arm_falling_from_high_is_caught_by_the_end_stop() {
+    let robot = armin();
+    let mut p = new_plant(&posture([90.0, 0.0, 0.0, 30.0]));
+    let stop = robot.joints[0].limits.stop_min;
+    let mut lowest = f64::MAX;
+    for _ in 0..1500 {
+        p.step(None, None);
+        lowest = lowest.min(p.truth().q[0]);
+    }
+    let t = p.truth();
+    assert!(
+        lowest > stop - 1.0 * DEG,
+        "penetrated to {} deg",
+        lowest / DEG
+    );
+    assert!(
+        (t.q[0] - stop).abs() < 0.5 * DEG && t.qd[0].abs() < 0.005,
+        "rests on the stop"
+    );
+}
+
+#[test]
+fn model_based_holding_current_keeps_the_powered_arm_still() {
+    // Arm horizontal: without motor torque it would fall (11 Nm residual on the elevation).
+    let robot = armin().with_patient(&patient());
+    let config = PlantConfig {
+        initial_posture_deg: Some(vec![90.0, 20.0, 0.0, 30.0]),
+        ..quiet()
+    };
+    let run = |with_current: bool| {
+        let mut p = new_plant(&config);
+        let mut sup = Pulser::new();
+        let q0 = p.truth().q;
+        let hold = if with_current {
+            holding_current(&robot, &q0)
+        } else {
+            amp_out(0b1111, [0.0; MAX_JOINTS])
+        };
+        power_on(&mut p, &mut sup, &hold);
+        // Arming took a few cycles without power: put the arm back, at rest.
+        p.set_joint_positions(&q0);
+        for _ in 0..1000 {
+            p.step(Some(&hold), Some(&sup.next()));
+        }
+        assert!(powered(&p));
+        (p.truth(), q0, hold)
+    };
+    let (t, q0, hold) = run(true);
+    assert!(
+        max_abs_deviation(&t.q, &q0) < 0.2 * DEG,
+        "moved {} deg",
+        max_abs_deviation(&t.q, &q0) / DEG
+    );
+    for j in 0..4 {
+        let expected = hold.current_a[j];
+        assert!(
+            (t.motor_current_a[j] - expected).abs() < 1e-6,
+            "joint {j}: {} vs {expected}",
+            t.motor_current_a[j]
+        );
+        let tpa = robot.joints[j].actuator.torque_per_amp();
+        assert!((t.motor_torque_nm[j] - expected * tpa).abs() < 1e-6);
+    }
+    let (t, q0, _) = run(false);
+    assert!(
+        (t.q[0] - q0[0]).abs() > 10.0 * DEG,
+        "without the current the arm falls"
+    );
+}
+
+#[test]
+fn end_stop_stops_a_joint_driven_into_it() {
+    let mut p = new_plant(&quiet());
+    let mut sup = Pulser::new();
+    let robot = armin();
+    let elbow = 3;
+    let stop_max = robot.joints[elbow].limits.stop_max;
+    let mut push = holding_current(&robot.with_patient(&patient()), &p.truth().q);
+    // A fifth of the elbow's current limit towards flexion, held until it rests at the stop.
+    push.current_a[elbow] = 0.2 * robot.joints[elbow].actuator.current_limit_a;
+    power_on(&mut p, &mut sup, &push);
+    let mut peak = f64::MIN;
+    for _ in 0..1500 {
+        p.step(Some(&push), Some(&sup.next()));
+        peak = peak.max(p.truth().q[elbow]);
+    }
+    let t = p.truth();
+    assert!(powered(&p));
+    assert!(
+        t.q[elbow] > stop_max - 0.5 * DEG,
+        "reached the stop: {} vs {}",
+        t.q[elbow] / DEG,
+        stop_max / DEG
+    );
+    assert!(
+        peak < stop_max + 1.0 * DEG,
+        "penetration {} deg",
+        (peak - stop_max) / DEG
+    );
+    assert!(
+        t.qd[elbow].abs() < 0.01,
+        "at rest against the stop, qd = {}",
+        t.qd[elbow]
+    );
+}
+
+// --- Sensors ----------------------------------------------------------------------------------
+
+#[test]
+fn encoder_counts_follow_the_true_angle_from_power_up() {
+    let mut p = new_plant(&quiet());
+    let robot = armin();
+    let q0 = p.truth().q;
+    let s = p.sensors();
+    assert_eq!(
+        &s.encoder_counts[..4],
+        &[0, 0, 0, 0],
+        "counts start at 0 at the initial posture"
+    );
+    // The patient moves the elbow and rotates the upper arm.
+    p.apply_request(&request(
+        sim_kind::PATIENT_TORQUE,
+        PlantFault::None,
+        3,
+        8.0,
+        0,
+        0,
+    ));
+    p.apply_request(&request(
+        sim_kind::PATIENT_TORQUE,
+        PlantFault::None,
+        2,
+        -9.0,
+        0,
+        0,
+    ));
+    for _ in 0..300 {
+        p.step(None, None);
+        let (s, t) = (p.sensors(), p.truth());
+        for j in 0..4 {
+            let expected = ((t.q[j] - q0[j]) / robot.joints[j].rad_per_count()).floor() as i64;
+            assert_eq!(s.encoder_counts[j], expected, "joint {j}");
+        }
+    }
+    let t = p.truth();
+    assert!(
+        (t.q[3] - q0[3]).abs() > 1.0 * DEG && (t.q[2] - q0[2]).abs() > 1.0 * DEG,
+        "the arm moved"
+    );
+}
+
+#[test]
+fn potentiometer_codes_are_within_noise_of_the_true_angle() {
+    // A posture in which the unpowered arm stands still, so that the lag plays no part.
+    let mut p = new_plant(&posture([50.0, 0.0, 70.0, 50.0]));
+    let robot = armin();
+    let n = 500;
+    let mut sum = [0.0; 4];
+    for _ in 0..n {
+        p.step(None, None);
+        let (s, t) = (p.sensors(), p.truth());
+        for j in 0..4 {
+            let joint = &robot.joints[j];
+            let q_pot = joint.pot_code_to_position(f64::from(s.pot_adc[j]));
+            let code_step = joint.pot_code_to_position(1.0) - joint.pot_code_to_position(0.0);
+            let err = q_pot - t.q[j];
+            assert!(
+                err.abs() < 5.0 * joint.pot.noise_std_rad + code_step.abs(),
+                "joint {j}: error {err}"
+            );
+            sum[j] += err;
+        }
+    }
+    for j in 0..4 {
+        let joint = &robot.joints[j];
+        let code_step = (joint.pot_code_to_position(1.0) - joint.pot_code_to_position(0.0)).abs();
+        let mean = sum[j] / n as f64;
+        assert!(
+            mean.abs() < 4.0 * joint.pot.noise_std_rad / (n as f64).sqrt() + code_step,
+            "joint {j}: bias {mean}"
+        );
+    }
+}
+
+#[test]
+fn potentiometer_reading_lags_a_step_of_the_angle() {
+    let mut p = new_plant(&quiet());
+    let robot = armin();
+    let j = 3;
+    let joint = &robot.joints[j];
+    let tau = joint.pot.lag_time_constant_s;
+    assert!(
+        tau >= 0.002,
+        "the test needs a lag of a few cycles, the file has {tau} s"
+    );
+    p.step(None, None);
+    let before = p.truth().q;
+    let mut moved = before;
+    moved[j] += 10.0 * DEG;
+    p.set_joint_positions(&moved);
+    let decode = |p: &Plant| joint.pot_code_to_position(f64::from(p.sensors().pot_adc[j]));
+    assert!(
+        (decode(&p) - before[j]).abs() < 0.05 * DEG,
+        "no jump at the instant of the step"
+    );
+    p.step(None, None);
+    let expected = before[j] + 10.0 * DEG * (1.0 - (-0.001 / tau).exp());
+    let got = decode(&p);
+    assert!(
+        (got - expected).abs() < 0.3 * DEG,
+        "after one cycle: {} deg, expected {} deg",
+        got / DEG,
+        expected / DEG
+    );
+    for _ in 0..((10.0 * tau / 0.001) as usize + 1) {
+        p.step(None, None);
+    }
+    assert!(
+        (decode(&p) - p.truth().q[j]).abs() < 0.1 * DEG,
+        "settled after 10 time constants"
+    );
+}
+
+#[test]
+fn measured_current_follows_the_actual_current() {
+    let mut p = new_plant(&PlantConfig::default());
+    let mut sup = Pulser::new();
+    let robot = armin();
+    let mut hold = holding_current(&robot.with_patient(&patient()), &p.truth().q);
+    hold.current_a[1] = 1.5;
+    power_on(&mut p, &mut sup, &hold);
+    for _ in 0..20 {
+        p.step(Some(&hold), Some(&sup.next()));
+        let (s, t) = (p.sensors(), p.truth());
+        for j in 0..4 {
+            let apc = robot.joints[j].current_monitor.amps_per_code;
+            let measured = f64::from(s.current_adc[j]) * apc;
+            assert!(
+                (measured - t.motor_current_a[j]).abs() < 0.03 + apc,
+                "joint {j}: {measured} vs {}",
+                t.motor_current_a[j]
+            );
+        }
+    }
+}
+
+#[test]
+fn patient_torque_on_the_elbow_appears_at_the_forearm_cuff() {
+    let robot = armin();
+    if robot.ft_sensors.is_empty() {
+        panic!("the ARMin III file declares cuff F/T sensors");
+    }
+    let mut p = new_plant(&quiet());
+    let before = p.sensors();
+    assert_eq!(before.n_ft as usize, robot.ft_sensors.len());
+    assert!(
+        before.ft_counts.iter().flatten().all(|&c| c == 0),
+        "no interaction: zero reading"
+    );
+    p.apply_request(&request(
+        sim_kind::PATIENT_TORQUE,
+        PlantFault::None,
+        3,
+        5.0,
+        0,
+        0,
+    ));
+    let s = p.sensors();
+    let elbow_sensor = robot
+        .ft_sensors
+        .iter()
+        .position(|f| f.link == 3)
+        .expect("a sensor on the elbow's link");
+    let c = s.ft_counts[elbow_sensor];
+    let sensor = &robot.ft_sensors[elbow_sensor];
+    let f = [c[0], c[1], c[2]].map(|x| f64::from(x) * sensor.n_per_count);
+    let force = (f[0] * f[0] + f[1] * f[1] + f[2] * f[2]).sqrt();
+    // 5 Nm through a lever of a forearm cuff (some centimetres to a few decimetres).
+    assert!(force > 5.0 / 0.5 && force < 5.0 / 0.03, "force {force} N");
+    assert_eq!(p.truth().patient_torque_nm[3], 5.0);
+}
+
+// --- Watchdog and relay -----------------------------------------------------------------------
+
+#[test]
+fn watchdog_trips_about_ten_ms_after_the_last_edge() {
+    let mut p = new_plant(&quiet());
+    let mut sup = Pulser::new();
+    power_on(&mut p, &mut sup, &no_current());
+    // Run until the next step carries an edge; send it, then stop pulsing (the line keeps its
+    // level).
+    while !sup.cycles.is_multiple_of(sup.half_period_cycles) {
+        p.step(Some(&no_current()), Some(&sup.next()));
+    }
+    let last_edge_t = p.t_ns();
+    p.step(Some(&no_current()), Some(&sup.next()));
+    sup.pulsing = false;
+    let mut trip_t = None;
+    for _ in 0..40 {
+        let t = p.t_ns();
+        p.step(Some(&no_current()), Some(&sup.next()));
+        if tripped(&p) {
+            trip_t = Some(t);
+            assert!(
+                !powered(&p),
+                "the relay opens in the step in which the watchdog trips"
+            );
+            assert!(p.sensors().inputs & input_bits::WATCHDOG_TRIPPED != 0);
+            assert!(p.sensors().inputs & input_bits::RELAY_FEEDBACK_CLOSED == 0);
+            break;
+        }
+        assert!(powered(&p));
+    }
+    let after = trip_t.expect("tripped") - last_edge_t;
+    assert!(
+        (10 * MS..=11 * MS).contains(&after),
+        "tripped {} ms after the last edge",
+        after as f64 / 1e6
+    );
+}
+
+#[test]
+fn supervisor_gone_means_power_off_within_budget() {
+    let mut p = new_plant(&quiet());
+    let mut sup = Pulser::new();
+    power_on(&mut p, &mut sup, &no_current());
+    let killed_at = p.t_ns();
+    let mut off_at = None;
+    for _ in 0..40 {
+        p.step(Some(&no_current()), None);
+        if !powered(&p) {
+            off_at = Some(p.t_ns());
+            break;
+        }
+    }
+    assert!(off_at.expect("power removed") - killed_at <= 30 * MS);
+    assert!(p.truth().supervisor_missing_cycles > 0);
+}
+
+#[test]
+fn watchdog_trips_on_pulses_too_fast() {
+    let mut p = new_plant(&quiet());
+    let mut sup = Pulser::new();
+    power_on(&mut p, &mut sup, &no_current());
+    sup.half_period_cycles = 1; // an edge every millisecond
+    let mut cycles = 0;
+    while !tripped(&p) {
+        p.step(Some(&no_current()), Some(&sup.next()));
+        cycles += 1;
+        assert!(
+            cycles < 10,
+            "a 1 ms pulse train must trip the watchdog at once"
+        );
+    }
+    assert!(!powered(&p));
+}
+
+#[test]
+fn watchdog_rearms_only_while_the_relay_is_commanded_open() {
+    let mut p = new_plant(&quiet());
+    let mut sup = Pulser::new();
+    // From power-up: perfect pulses but the relay commanded closed: never re-arms.
+    sup.relay_close = 1;
+    for _ in 0..200 {
+        p.step(Some(&no_current()), Some(&sup.next()));
+        assert!(tripped(&p) && !powered(&p));
+    }
+    // Relay commanded open: re-arms after three in-window intervals (first edge + 3 x 5 ms).
+    sup.relay_close = 0;
+    let mut cycles = 0;
+    while tripped(&p) {
+        p.step(Some(&no_current()), Some(&sup.next()));
+        cycles += 1;
+        assert!(cycles <= 21, "re-armed within 4 edges");
+    }
+    assert!(
+        cycles >= 11,
+        "not before 3 in-window intervals (took {cycles} cycles)"
+    );
+    assert!(!powered(&p));
+    sup.relay_close = 1;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    assert!(powered(&p));
+}
+
+#[test]
+fn relay_never_closes_while_watchdog_tripped_or_estop_pressed() {
+    // Random blocks of supervisor behaviour, missing samples and e-stop presses.
+    let mut p = new_plant(&quiet());
+    let mut rng = crate::rng::NoiseRng::new(123);
+    let mut sup = Pulser::new();
+    let mut closed_cycles = 0;
+    for block in 0..400 {
+        let r = rng.next_u64();
+        sup.relay_close = u32::from(!r.is_multiple_of(3));
+        sup.pulsing = !(r >> 8).is_multiple_of(10);
+        sup.half_period_cycles = if (r >> 16).is_multiple_of(20) { 1 } else { 5 };
+        if block % 2 == 0 && (r >> 24).is_multiple_of(5) {
+            let press = (r >> 32).is_multiple_of(2);
+            p.apply_request(&request(
+                sim_kind::ESTOP,
+                PlantFault::None,
+                0,
+                if press { 1.0 } else { 0.0 },
+                0,
+                0,
+            ));
+            if press {
+                assert!(!powered(&p), "the e-stop opens the relay at once");
+            }
+        }
+        for _ in 0..50 {
+            let out = sup.next();
+            let missing = rng.next_u64().is_multiple_of(100);
+            p.step(Some(&no_current()), if missing { None } else { Some(&out) });
+            let (s, t) = (p.sensors(), p.truth());
+            if t.flags & truth_bits::RELAY_CLOSED != 0 {
+                closed_cycles += 1;
+                assert!(
+                    s.inputs & input_bits::WATCHDOG_TRIPPED == 0,
+                    "closed while the watchdog is tripped"
+                );
+                assert!(
+                    s.inputs & input_bits::ESTOP_PRESSED == 0,
+                    "closed while the e-stop is pressed"
+                );
+            }
+        }
+    }
+    assert!(
+        closed_cycles > 1000,
+        "the sequence did close the relay sometimes ({closed_cycles})"
+    );
+}
+
+#[test]
+fn releasing_the_estop_does_not_reclose_the_relay_by_itself() {
+    let mut p = new_plant(&quiet());
+    let mut sup = Pulser::new();
+    power_on(&mut p, &mut sup, &no_current());
+    p.apply_request(&request(sim_kind::ESTOP, PlantFault::None, 0, 1.0, 0, 0));
+    assert!(!powered(&p) && p.sensors().inputs & input_bits::ESTOP_PRESSED != 0);
+    for _ in 0..5 {
+        p.step(Some(&no_current()), Some(&sup.next()));
+    }
+    p.apply_request(&request(sim_kind::ESTOP, PlantFault::None, 0, 0.0, 0, 0));
+    for _ in 0..20 {
+        p.step(Some(&no_current()), Some(&sup.next()));
+        assert!(
+            !powered(&p),
+            "still commanded closed from before the e-stop: stays open"
+        );
+    }
+    sup.relay_close = 0;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    sup.relay_close = 1;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    assert!(
+        powered(&p),
+        "a fresh close command after the release closes it"
+    );
+}
+
+// --- Amplifiers -------------------------------------------------------------------------------
+
+#[test]
+fn missing_amp_output_disables_the_amplifiers_from_the_second_missed_cycle() {
+    let mut p = new_plant(&quiet());
+    let mut sup = Pulser::new();
+    let robot = armin().with_patient(&patient());
+    let hold = holding_current(&robot, &p.truth().q);
+    power_on(&mut p, &mut sup, &hold);
+    p.step(Some(&hold), Some(&sup.next()));
+    assert_eq!(p.truth().amp_enabled, 0b1111);
+    assert!(p.truth().flags & truth_bits::IO_OUTPUT_RECEIVED != 0);
+    // First missed cycle: the analogue outputs hold their last value.
+    p.step(None, Some(&sup.next()));
+    let t = p.truth();
+    assert!(t.flags & truth_bits::IO_OUTPUT_RECEIVED == 0);
+    assert_eq!(t.amp_enabled, 0b1111);
+    // Second missed cycle: amplifiers off, no current.
+    p.step(None, Some(&sup.next()));
+    let t = p.truth();
+    assert_eq!(t.amp_enabled, 0);
+    assert!(t.motor_current_a.iter().all(|&i| i == 0.0));
+    assert_eq!(t.io_missing_cycles, 2);
+    // Back: they drive again.
+    p.step(Some(&hold), Some(&sup.next()));
+    assert_eq!(p.truth().amp_enabled, 0b1111);
+}
+
+#[test]
+fn amplifiers_drive_only_with_enable_and_power() {
+    let mut p = new_plant(&quiet());
+    let mut sup = Pulser::new();
+    let mut out = amp_out(0b0001, [2.0, 2.0, 2.0, 2.0, 0.0, 0.0, 0.0, 0.0]);
+    // Relay open: nothing drives.
+    for _ in 0..10 {
+        p.step(Some(&out), Some(&sup.next()));
+        assert_eq!(p.truth().amp_enabled, 0);
+        assert!(p.truth().motor_current_a.iter().all(|&i| i == 0.0));
+    }
+    power_on(&mut p, &mut sup, &out);
+    p.step(Some(&out), Some(&sup.next()));
+    let t = p.truth();
+    assert_eq!(t.amp_enabled, 0b0001, "only the enabled amplifier drives");
+    assert!(
+        (t.motor_current_a[0] - 2.0).abs() < 1e-6,
+        "2 kHz bandwidth settles within a cycle"
+    );
+    assert_eq!(&t.motor_current_a[1..4], &[0.0, 0.0, 0.0]);
+    // A sample with the wrong joint count drives nothing.
+    out.n_joints = 3;
+    p.step(Some(&out), Some(&sup.next()));
+    assert_eq!(p.truth().amp_enabled, 0);
+}
+
+#[test]
+fn current_never_exceeds_the_limit_or_becomes_nan() {
+    let robot = armin();
+    let setpoints = [
+        1.0e9,
+        -1.0e9,
+        f64::INFINITY,
+        f64::NEG_INFINITY,
+        f64::NAN,
+        f64::MAX,
+        3.2,
+        -11.0,
+    ];
+    let mut p = new_plant(&quiet());
+    let mut sup = Pulser::new();
+    power_on(&mut p, &mut sup, &no_current());
+    for (k, &sp) in setpoints.iter().enumerate() {
+        let out = amp_out(0b1111, [sp, sp, sp, sp, 0.0, 0.0, 0.0, 0.0]);
+        for _ in 0..3 {
+            p.step(Some(&out), Some(&sup.next()));
+            let t = p.truth();
+            for j in 0..4 {
+                let limit = robot.joints[j].actuator.current_limit_a;
+                let i = t.motor_current_a[j];
+                assert!(
+                    i.is_finite() && i.abs() <= limit,
+                    "setpoint {k}: joint {j} carries {i} A (limit {limit})"
+                );
+                if sp.is_nan() {
+                    assert_eq!(i, 0.0, "a NaN setpoint drives no current");
+                }
+                assert!(t.q[j].is_finite() && t.qd[j].is_finite());
+            }
+        }
+        // Do not let a full-current push wreck the rest of the test: rest a little.
+        for _ in 0..3 {
+            p.step(Some(&no_current()), Some(&sup.next()));
+        }
+    }
+}
+
+// --- Fault injection --------------------------------------------------------------------------
+
+/// Two identical plants; faults go into the second. Steps both with the same inputs.
+struct Twins {
+    clean: Plant,
+    faulty: Plant,
+    sup: Pulser,
+    amp: AmpOutputs,
+}
+
+impl Twins {
+    fn new(config: &PlantConfig, powered: bool) -> Self {
+        let mut t = Twins {
+            clean: new_plant(config),
+            faulty: new_plant(config),
+            sup: Pulser::new(),
+            amp: no_current(),
+        };
+        if powered {
+            let robot = armin().with_patient(&patient());
+            t.amp = holding_current(&robot, &t.clean.truth().q);
+            let mut sup2 = Pulser::new();
+            power_on(&mut t.clean, &mut t.sup, &t.amp);
+            power_on(&mut t.faulty, &mut sup2, &t.amp);
+        }
+        t
+    }
+
+    fn step(&mut self) {
+        let out = self.sup.next();
+        self.clean.step(Some(&self.amp), Some(&out));
+        self.faulty.step(Some(&self.amp), Some(&out));
+    }
+
+    /// Injects `fault` to start 3 cycles from now and steps until just before the start.
+    fn inject_soon(&mut self, fault: PlantFault, joint: u32, magnitude: f64) -> u64 {
+        let start = self.faulty.t_ns() + 3 * PERIOD;
+        inject(&mut self.faulty, fault, joint, magnitude, start);
+        for _ in 0..2 {
+            self.step();
+            assert_eq!(
+                self.clean.sensors().encoder_counts,
+                self.faulty.sensors().encoder_counts
+            );
+            assert_eq!(self.clean.sensors().pot_adc, self.faulty.sensors().pot_adc);
+            assert_eq!(
+                self.clean.sensors().ft_counts,
+                self.faulty.sensors().ft_counts
+            );
+            assert_eq!(
+                self.faulty.truth().fault_kind,
+                0,
+                "not active before its start"
+            );
+        }
+        self.step();
+        assert_eq!(self.faulty.t_ns(), start);
+        let g = self.faulty.truth();
+        assert_eq!(g.fault_kind, fault.as_u32(), "reported from its start");
+        assert_eq!(g.fault_start_ns, start);
+        start
+    }
+}
+
+#[test]
+fn encoder_faults_show_at_their_start() {
+    // Jump: the count is off by the magnitude from the start sample on.
+    let mut tw = Twins::new(&quiet(), false);
+    tw.inject_soon(PlantFault::EncoderJump, 1, 250.0);
+    assert_eq!(
+        tw.faulty.sensors().encoder_counts[1] - tw.clean.sensors().encoder_counts[1],
+        250
+    );
+    assert_eq!(tw.faulty.truth().fault_joint, 1);
+    // Drift: 10 000 counts/s lost, growing from the start.
+    let mut tw = Twins::new(&quiet(), false);
+    tw.inject_soon(PlantFault::EncoderDrift, 0, 10_000.0);
+    for k in 1..=20 {
+        tw.step();
+        let diff = tw.faulty.sensors().encoder_counts[0] - tw.clean.sensors().encoder_counts[0];
+        assert!((diff - 10 * k).abs() <= 1, "after {k} ms: {diff} counts");
+    }
+    // Stuck: frozen at the start value while the arm moves.
+    let mut tw = Twins::new(&quiet(), false);
+    tw.inject_soon(PlantFault::EncoderStuck, 3, 0.0);
+    let frozen = tw.faulty.sensors().encoder_counts[3];
+    for p in [&mut tw.clean, &mut tw.faulty] {
+        p.apply_request(&request(
+            sim_kind::PATIENT_TORQUE,
+            PlantFault::None,
+            3,
+            8.0,
+            0,
+            0,
+        ));
+    }
+    for _ in 0..200 {
+        tw.step();
+        assert_eq!(tw.faulty.sensors().encoder_counts[3], frozen);
+    }
+    assert!(
+        (tw.clean.sensors().encoder_counts[3] - frozen).abs() > 100,
+        "the true count moved on"
+    );
+    // Clearing restores the true reading.
+    tw.faulty.apply_request(&request(
+        sim_kind::CLEAR_FAULTS,
+        PlantFault::None,
+        0,
+        0.0,
+        0,
+        0,
+    ));
+    assert_eq!(
+        tw.faulty.sensors().encoder_counts,
+        tw.clean.sensors().encoder_counts
+    );
+    assert_eq!(tw.faulty.truth().fault_kind, 0);
+    assert_eq!(tw.faulty.truth().fault_joint, NO_JOINT);
+}
+
+#[test]
+fn potentiometer_faults_show_at_their_start() {
+    let robot = armin();
+    let mut tw = Twins::new(&quiet(), false);
+    tw.inject_soon(PlantFault::PotOpen, 2, 0.0);
+    assert_eq!(tw.faulty.sensors().pot_adc[2], 0);
+    let mut tw = Twins::new(&quiet(), false);
+    tw.inject_soon(PlantFault::PotShort, 0, 0.0);
+    assert_eq!(
+        tw.faulty.sensors().pot_adc[0],
+        robot.joints[0].pot.adc_max_code
+    );
+    // Drift: 0.1 rad/s.
+    let mut tw = Twins::new(&quiet(), false);
+    tw.inject_soon(PlantFault::PotDrift, 1, 0.1);
+    for _ in 0..100 {
+        tw.step();
+    }
+    let decode =
+        |p: &Plant| robot.joints[1].pot_code_to_position(f64::from(p.sensors().pot_adc[1]));
+    let drift = decode(&tw.faulty) - decode(&tw.clean);
+    assert!(
+        (drift - 0.01).abs() < 0.002,
+        "100 ms at 0.1 rad/s: {drift} rad"
+    );
+    // Noise x 20 on joint 0's pot and current monitor.
+    let mut tw = Twins::new(&PlantConfig::default(), false);
+    tw.inject_soon(PlantFault::SensorNoise, 0, 20.0);
+    let (mut clean_sq, mut faulty_sq) = (0.0, 0.0);
+    for _ in 0..200 {
+        tw.step();
+        let t = tw.clean.truth().q[0];
+        let q_pot =
+            |p: &Plant| robot.joints[0].pot_code_to_position(f64::from(p.sensors().pot_adc[0]));
+        clean_sq += (q_pot(&tw.clean) - t).powi(2);
+        faulty_sq += (q_pot(&tw.faulty) - t).powi(2);
+    }
+    assert!(
+        faulty_sq > 50.0 * clean_sq,
+        "noise grows: {faulty_sq} vs {clean_sq}"
+    );
+}
+
+#[test]
+fn ft_faults_show_at_their_start() {
+    let robot = armin();
+    let mut tw = Twins::new(&PlantConfig::default(), false);
+    tw.inject_soon(PlantFault::FtOffset, 0, 12.0);
+    let fz = tw.faulty.sensors().ft_counts[0][2] - tw.clean.sensors().ft_counts[0][2];
+    let expected = 12.0 / robot.ft_sensors[0].n_per_count;
+    assert!(
+        (f64::from(fz) - expected).abs() <= 1.0,
+        "fz offset {fz} counts, expected {expected}"
+    );
+    let mut tw = Twins::new(&PlantConfig::default(), false);
+    tw.inject_soon(PlantFault::FtStuck, 1, 0.0);
+    let frozen = tw.faulty.sensors().ft_counts[1];
+    let mut clean_varies = false;
+    for _ in 0..50 {
+        tw.step();
+        assert_eq!(tw.faulty.sensors().ft_counts[1], frozen, "no variance");
+        clean_varies |= tw.clean.sensors().ft_counts[1] != frozen;
+    }
+    assert!(clean_varies, "the healthy sensor's noise varies");
+}
+
+#[test]
+fn amplifier_faults_show_at_their_start() {
+    // amp_fault: input bit from the start; the amplifier stops driving in that step.
+    let mut tw = Twins::new(&quiet(), true);
+    tw.inject_soon(PlantFault::AmpFault, 2, 0.0);
+    assert_eq!(tw.faulty.sensors().amp_fault, 0b0100);
+    assert_eq!(tw.clean.sensors().amp_fault, 0);
+    tw.step();
+    assert_eq!(tw.faulty.truth().amp_enabled, 0b1011);
+    assert_eq!(tw.faulty.truth().motor_current_a[2], 0.0);
+    // amp_runaway: full current the step after its start, whatever io writes.
+    let robot = armin();
+    let mut tw = Twins::new(&quiet(), true);
+    tw.amp = no_current();
+    tw.inject_soon(PlantFault::AmpRunaway, 1, 0.8);
+    tw.step();
+    let limit = robot.joints[1].actuator.current_limit_a;
+    let i = tw.faulty.truth().motor_current_a[1];
+    assert!((i - 0.8 * limit).abs() < 1e-3, "runaway current {i}");
+    let code = tw.faulty.sensors().current_adc[1];
+    assert!(
+        (f64::from(code) * robot.joints[1].current_monitor.amps_per_code - 0.8 * limit).abs()
+            < 0.05
+    );
+    assert_eq!(tw.clean.truth().motor_current_a[1], 0.0);
+}
+
+#[test]
+fn relay_welded_keeps_power_on_when_commanded_open() {
+    let mut tw = Twins::new(&quiet(), true);
+    tw.inject_soon(PlantFault::RelayWelded, 0, 0.0);
+    assert_eq!(tw.faulty.truth().fault_joint, NO_JOINT);
+    tw.sup.relay_close = 0;
+    for _ in 0..20 {
+        tw.step();
+        assert!(!powered(&tw.clean));
+        assert!(powered(&tw.faulty), "welded contacts stay closed");
+        assert!(tw.faulty.sensors().inputs & input_bits::RELAY_FEEDBACK_CLOSED != 0);
+    }
+    // CLEAR_FAULTS repairs it (simulation only).
+    tw.faulty.apply_request(&request(
+        sim_kind::CLEAR_FAULTS,
+        PlantFault::None,
+        0,
+        0.0,
+        0,
+        0,
+    ));
+    tw.step();
+    assert!(!powered(&tw.faulty));
+}
+
+#[test]
+fn external_torque_moves_the_arm_and_shows_at_the_cuff() {
+    let mut tw = Twins::new(&quiet(), true);
+    tw.inject_soon(PlantFault::ExternalTorque, 3, 10.0);
+    assert_ne!(
+        tw.faulty.sensors().ft_counts,
+        tw.clean.sensors().ft_counts,
+        "the cuff feels it at once"
+    );
+    assert_eq!(tw.faulty.truth().patient_torque_nm[3], 10.0);
+    for _ in 0..50 {
+        tw.step();
+    }
+    let moved = tw.faulty.truth().q[3] - tw.clean.truth().q[3];
+    assert!(
+        moved > 0.5 * DEG,
+        "the elbow was pushed: {} deg",
+        moved / DEG
+    );
+}
+
+#[test]
+fn external_torque_with_a_duration_ends() {
+    let mut p = new_plant(&quiet());
+    let start = p.t_ns() + 2 * PERIOD;
+    let r = p.apply_request(&request(
+        sim_kind::INJECT,
+        PlantFault::ExternalTorque,
+        3,
+        10.0,
+        start,
+        5 * PERIOD,
+    ));
+    assert_eq!(r.accepted, 1);
+    for k in 0..10 {
+        let active = (2..7).contains(&k);
+        assert_eq!(p.truth().patient_torque_nm[3] != 0.0, active, "cycle {k}");
+        p.step(None, None);
+    }
+}
+
+#[test]
+fn watchdog_line_stuck_trips_the_watchdog() {
+    let mut tw = Twins::new(&quiet(), true);
+    let start = tw.inject_soon(PlantFault::WatchdogLineStuck, 0, 0.0);
+    let mut trip_t = None;
+    for _ in 0..30 {
+        tw.step();
+        assert!(powered(&tw.clean));
+        if trip_t.is_none() && tripped(&tw.faulty) {
+            trip_t = Some(tw.faulty.t_ns());
+        }
+    }
+    let after = trip_t.expect("tripped") - start;
+    assert!(
+        after <= 16 * MS,
+        "tripped {} ms after the line stuck",
+        after as f64 / 1e6
+    );
+    assert!(!powered(&tw.faulty));
+}
+
+// --- Requests, determinism, header, configuration ----------------------------------------------
+
+#[test]
+fn invalid_requests_are_refused() {
+    let mut p = new_plant(&quiet());
+    let refused = |p: &mut Plant, r: SimRequest, reason: RejectReason| {
+        let resp = p.apply_request(&r);
+        assert_eq!((resp.accepted, resp.reason), (0, reason.as_u32()), "{r:?}");
+        assert_eq!(resp.t_ns, p.t_ns());
+    };
+    let inj = |fault: u32, joint: u32, m: f64| SimRequest {
+        kind: sim_kind::INJECT,
+        fault,
+        joint,
+        _reserved: 0,
+        magnitude: m,
+        at_ns: 0,
+        duration_ns: 0,
+    };
+    refused(
+        &mut p,
+        SimRequest {
+            kind: 99,
+            ..SimRequest::default()
+        },
+        RejectReason::InvalidRequest,
+    );
+    refused(
+        &mut p,
+        SimRequest {
+            kind: 0,
+            ..SimRequest::default()
+        },
+        RejectReason::InvalidRequest,
+    );
+    refused(&mut p, inj(0, 0, 1.0), RejectReason::InvalidRequest);
+    refused(&mut p, inj(1000, 0, 1.0), RejectReason::InvalidRequest);
+    refused(
+        &mut p,
+        inj(PlantFault::EncoderJump.as_u32(), 4, 1.0),
+        RejectReason::OutOfRange,
+    );
+    refused(
+        &mut p,
+        inj(PlantFault::EncoderJump.as_u32(), u32::MAX, 1.0),
+        RejectReason::OutOfRange,
+    );
+    refused(
+        &mut p,
+        inj(PlantFault::PotDrift.as_u32(), 0, f64::NAN),
+        RejectReason::InvalidRequest,
+    );
+    refused(
+        &mut p,
+        inj(PlantFault::ExternalTorque.as_u32(), 0, f64::INFINITY),
+        RejectReason::InvalidRequest,
+    );
+    refused(
+        &mut p,
+        inj(PlantFault::FtOffset.as_u32(), 2, 1.0),
+        RejectReason::OutOfRange,
+    );
+    refused(
+        &mut p,
+        request(sim_kind::DEADMAN, PlantFault::None, 0, 0.5, 0, 0),
+        RejectReason::OutOfRange,
+    );
+    refused(
+        &mut p,
+        request(sim_kind::ESTOP, PlantFault::None, 0, f64::NAN, 0, 0),
+        RejectReason::InvalidRequest,
+    );
+    refused(
+        &mut p,
+        request(sim_kind::PATIENT_TORQUE, PlantFault::None, 4, 1.0, 0, 0),
+        RejectReason::OutOfRange,
+    );
+    refused(
+        &mut p,
+        request(sim_kind::PATIENT_TORQUE, PlantFault::None, 0, 1.0e6, 0, 0),
+        RejectReason::OutOfRange,
+    );
+    refused(
+        &mut p,
+        request(
+            sim_kind::PATIENT_TORQUE,
+            PlantFault::None,
+            0,
+            f64::NAN,
+            0,
+            0,
+        ),
+        RejectReason::InvalidRequest,
+    );
+    // Nothing of it reached the plant.
+    let t = p.truth();
+    assert_eq!(
+        (
+            t.fault_kind,
+            t.flags & (truth_bits::ESTOP_PRESSED | truth_bits::DEADMAN_HELD)
+        ),
+        (0, 0)
+    );
+    assert!(t.patient_torque_nm.iter().all(|&x| x == 0.0));
+    // The fault table is bounded: when full, a further fault is refused as busy.
+    for _ in 0..super::faults::MAX_FAULTS {
+        inject(&mut p, PlantFault::EncoderJump, 0, 1.0, 0);
+    }
+    refused(
+        &mut p,
+        inj(PlantFault::EncoderJump.as_u32(), 0, 1.0),
+        RejectReason::Busy,
+    );
+    // Dead-man and e-stop inputs.
+    assert_eq!(
+        p.apply_request(&request(sim_kind::DEADMAN, PlantFault::None, 0, 1.0, 0, 0))
+            .accepted,
+        1
+    );
+    assert!(p.sensors().inputs & input_bits::DEADMAN_HELD != 0);
+    assert!(p.truth().flags & truth_bits::DEADMAN_HELD != 0);
+}
+
+#[test]
+fn same_seed_and_inputs_give_identical_samples() {
+    let run = |seed: u64| {
+        let mut p = Plant::new(
+            &armin(),
+            &patient(),
+            &PlantConfig::default(),
+            PERIOD,
+            T0,
+            seed,
+            1,
+        );
+        let mut sup = Pulser::new();
+        let mut samples = Vec::new();
+        p.apply_request(&request(
+            sim_kind::PATIENT_TORQUE,
+            PlantFault::None,
+            3,
+            3.0,
+            0,
+            0,
+        ));
+        inject(&mut p, PlantFault::SensorNoise, 1, 3.0, T0 + 100 * MS);
+        inject(&mut p, PlantFault::EncoderStuck, 2, 0.0, T0 + 200 * MS);
+        for k in 0..400u64 {
+            let amp = amp_out(
+                0b1111,
+                [0.1 * (k % 7) as f64, 0.0, 0.2, -0.1, 0.0, 0.0, 0.0, 0.0],
+            );
+            sup.relay_close = u32::from(k > 50);
+            p.step(
+                if k % 13 == 0 { None } else { Some(&amp) },
+                Some(&sup.next()),
+            );
+            samples.push((p.sensors(), p.truth()));
+        }
+        samples
+    };
+    let a = run(5);
+    let b = run(5);
+    assert!(
+        a == b,
+        "same seed, same inputs: identical sensors and truth"
+    );
+    let c = run(6);
+    assert!(
+        a.iter().zip(&c).any(|(x, y)| x.0.pot_adc != y.0.pot_adc),
+        "another seed gives other noise"
+    );
+    assert!(
+        a.iter().any(|(_, t)| t.flags & truth_bits::POWERED != 0),
+        "the run was powered"
+    );
+}
+
+#[test]
+fn headers_carry_cycle_time_and_instance() {
+    let mut p = Plant::new(&armin(), &patient(), &quiet(), 2 * PERIOD, T0, 1, 4242);
+    for n in 0..5u64 {
+        for h in [p.sensors().header, p.tick().header, p.truth().header] {
+            assert_eq!(
+                (h.seq, h.source_seq, h.t_ns, h.instance),
+                (n, 0, T0 + n * 2 * PERIOD, 4242)
+            );
+        }
+        assert_eq!(p.tick().period_ns, 2 * PERIOD);
+        assert_eq!(p.cycle(), n);
+        p.step(None, None);
+    }
+    let s = p.sensors();
+    assert_eq!((s.n_joints, s.n_ft), (4, armin().ft_sensors.len() as u32));
+}
+
+#[test]
+fn initial_posture_is_configurable_and_inside_the_range_of_motion() {
+    let robot = armin();
+    let derived = PlantConfig::default().initial_posture(&robot);
+    for (j, joint) in robot.joints.iter().enumerate() {
+        assert!(
+            derived[j] > joint.limits.rom_min && derived[j] < joint.limits.rom_max,
+            "joint {j}"
+        );
+    }
+    let config = PlantConfig {
+        initial_posture_deg: Some(vec![60.0, 0.0, 0.0, 30.0]),
+        ..quiet()
+    };
+    config.validate(&robot, PERIOD).unwrap();
+    let p = Plant::new(&robot, &patient(), &config, PERIOD, T0, 1, 1);
+    let q = p.truth().q;
+    for (j, deg) in [60.0, 0.0, 0.0, 30.0].iter().enumerate() {
+        assert!((q[j] - deg * DEG).abs() < 1e-12);
+    }
+}
+
+#[test]
+fn plant_config_validation_names_the_key() {
+    let robot = armin();
+    PlantConfig::default().validate(&robot, PERIOD).unwrap();
+    let bad = |c: PlantConfig, key: &str| {
+        let e = c.validate(&robot, PERIOD).unwrap_err();
+        assert!(e.key.starts_with(key), "{} vs {key}", e.key);
+    };
+    let d = PlantConfig::default;
+    bad(PlantConfig { substeps: 0, ..d() }, "plant.substeps");
+    bad(
+        PlantConfig {
+            initial_posture_deg: Some(vec![60.0, 0.0, 0.0]),
+            ..d()
+        },
+        "plant.initial_posture_deg",
+    );
+    bad(
+        PlantConfig {
+            initial_posture_deg: Some(vec![10.0, 0.0, 0.0, 30.0]),
+            ..d()
+        },
+        "plant.initial_posture_deg[0]",
+    );
+    bad(
+        PlantConfig {
+            initial_posture_deg: Some(vec![60.0, 0.0, f64::NAN, 30.0]),
+            ..d()
+        },
+        "plant.initial_posture_deg[2]",
+    );
+    bad(
+        PlantConfig {
+            amp_bandwidth_hz: 0.0,
+            ..d()
+        },
+        "plant.amp_bandwidth_hz",
+    );
+    bad(
+        PlantConfig {
+            watchdog_max_interval_ms: 40.0,
+            ..d()
+        },
+        "plant.watchdog_max_interval_ms",
+    );
+    bad(
+        PlantConfig {
+            watchdog_min_interval_ms: 12.0,
+            ..d()
+        },
+        "plant.watchdog_min_interval_ms",
+    );
+    bad(
+        PlantConfig {
+            watchdog_min_interval_ms: 2.5,
+            watchdog_max_interval_ms: 2.9,
+            ..d()
+        },
+        "plant.watchdog_max_interval_ms",
+    );
+    bad(
+        PlantConfig {
+            watchdog_rearm_edges: 0,
+            ..d()
+        },
+        "plant.watchdog_rearm_edges",
+    );
+    bad(
+        PlantConfig {
+            pot_noise_scale: -1.0,
+            ..d()
+        },
+        "plant.pot_noise_scale",
+    );
+    bad(
+        PlantConfig {
+            current_noise_std_a: f64::NAN,
+            ..d()
+        },
+        "plant.current_noise_std_a",
+    );
+    bad(
+        PlantConfig {
+            ft_force_noise_std_n: -0.1,
+            ..d()
+        },
+        "plant.ft_force_noise_std_n",
+    );
+    bad(
+        PlantConfig {
+            ft_torque_noise_std_nm: 1e3,
+            ..d()
+        },
+        "plant.ft_torque_noise_std_nm",
+    );
+    bad(
+        PlantConfig {
+            end_stop_stiffness: 1.0,
+            ..d()
+        },
+        "plant.end_stop_stiffness",
+    );
+    bad(
+        PlantConfig {
+            end_stop_damping: -1.0,
+            ..d()
+        },
+        "plant.end_stop_damping",
+    );
+    bad(
+        PlantConfig {
+            friction_smoothing_speed: 0.0,
+            ..d()
+        },
+        "plant.friction_smoothing_speed",
+    );
+    // Parsing: unknown keys are refused, absent keys take defaults.
+    let parsed: PlantConfig =
+        toml::from_str("substeps = 20\ninitial_posture_deg = [60, 0, 0, 30]").unwrap();
+    assert_eq!((parsed.substeps, parsed.amp_bandwidth_hz), (20, 2000.0));
+    assert!(toml::from_str::<PlantConfig>("substep = 20").is_err());
+}

@@ -1,0 +1,742 @@
+//! The supervisor's checks: validation of every sample's values, and its own coarse checks on
+//! io's raw data, diverse from the estimator (fault catalogue rows in brackets).
+//!
+//! The raw checks work from the counts and ADC codes in the raw sample, converted with the
+//! robot file by the supervisor itself, so that a fault in io's conversion cannot hide a fault
+//! of the robot (io's SI values are cross-checked against the codes instead).
+
+use exo_config::SupervisorConfig;
+use ipc_types::{
+    Command, ControlMode, Estimate, FaultCode, MAX_FT_SENSORS, MAX_JOINTS, NO_JOINT, RawSensors,
+    input_bits, io_flag_bits, joint_mask,
+};
+use robot_model::Robot;
+
+/// A measured current above this multiple of the joint's limit cannot be real (the amplifier
+/// cannot deliver it): the raw sample is invalid rather than an overcurrent.
+const PHYSICAL_CURRENT_FACTOR: f64 = 4.0;
+/// An estimated speed above this multiple of the joint's robot-file speed cannot be real.
+const PHYSICAL_SPEED_FACTOR: f64 = 10.0;
+/// An F/T value above this multiple of the sensor's measuring range cannot be real.
+const PHYSICAL_FT_FACTOR: f64 = 2.0;
+/// The potentiometer confirms an encoder overspeed when it moved the same way over the speed
+/// window by more than this many noise deviations (the difference of two noisy readings has
+/// sqrt(2) deviations: 4.5 is about 3.2 of those, so noise alone confirms 1 in 1400 samples).
+const POT_CONFIRM_SIGMAS: f64 = 4.5;
+/// io's SI values must agree with its counts and codes to this (relative) precision.
+const CONVERSION_TOLERANCE: f64 = 1e-6;
+/// Ring length of the speed window (the configuration allows at most this minus one cycles).
+pub(crate) const RING: usize = exo_config::supervisor::MAX_SPEED_WINDOW_CYCLES as usize + 1;
+
+/// One failing check: the joint it concerns and the value that tripped it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Failure {
+    pub joint: u32,
+    pub value: f64,
+}
+
+/// The checks failing in one cycle, by [`FaultCode`], with the first failure of each.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct FailSet {
+    bits: u32,
+    info: [Failure; 32],
+}
+
+impl FailSet {
+    pub(crate) const fn new() -> Self {
+        Self {
+            bits: 0,
+            info: [Failure {
+                joint: NO_JOINT,
+                value: 0.0,
+            }; 32],
+        }
+    }
+
+    fn bit(code: FaultCode) -> u32 {
+        let v = code.as_u32();
+        if (1..=32).contains(&v) {
+            1 << (v - 1)
+        } else {
+            0
+        }
+    }
+
+    /// Records a failing check (the first failure of a code is kept).
+    pub(crate) fn set(&mut self, code: FaultCode, joint: u32, value: f64) {
+        let b = Self::bit(code);
+        if b != 0 && self.bits & b == 0 {
+            self.bits |= b;
+            self.info[(code.as_u32() - 1) as usize] = Failure { joint, value };
+        }
+    }
+
+    pub(crate) fn has(&self, code: FaultCode) -> bool {
+        self.bits & Self::bit(code) != 0
+    }
+
+    pub(crate) fn get(&self, code: FaultCode) -> Option<Failure> {
+        self.has(code)
+            .then(|| self.info[(code.as_u32() - 1) as usize])
+    }
+
+    pub(crate) fn merge(&mut self, other: &FailSet) {
+        for &code in FaultCode::ALL {
+            if let Some(f) = other.get(code) {
+                self.set(code, f.joint, f.value);
+            }
+        }
+    }
+
+    /// Bit per failing check: bit = [`FaultCode`] value - 1 (as in `SafetyStatus`).
+    pub(crate) fn bits(&self) -> u32 {
+        self.bits
+    }
+
+    pub(crate) fn is_empty(&self) -> bool {
+        self.bits == 0
+    }
+}
+
+/// Per-joint values resolved from the robot file and the configuration once at start.
+#[derive(Debug, Clone)]
+pub(crate) struct JointParams {
+    pub rad_per_count: f64,
+    pub hard_min: f64,
+    pub hard_max: f64,
+    /// Positions outside this are physically impossible (one stop-to-stop span beyond a stop).
+    pub physical_min: f64,
+    pub physical_max: f64,
+    /// |encoder motion since power-up| above this is impossible.
+    pub physical_rel: f64,
+    pub adc_max: u32,
+    pub rail_low: f64,
+    pub rail_high: f64,
+    /// The joint's robot-file speed: the larger of max speed and therapy speed.
+    pub speed: f64,
+    pub overspeed: f64,
+    /// Potentiometer motion over the speed window that confirms an overspeed.
+    pub pot_confirm: f64,
+    pub current_limit: f64,
+    pub enc_pot_tolerance: f64,
+    pub pot_lag_s: f64,
+}
+
+impl JointParams {
+    pub(crate) fn resolve(robot: &Robot, config: &SupervisorConfig) -> Vec<JointParams> {
+        let margins = config.hard_limit_margin(robot);
+        let tolerances = config.enc_pot_tolerance(robot);
+        robot
+            .joints
+            .iter()
+            .take(MAX_JOINTS)
+            .enumerate()
+            .map(|(j, joint)| {
+                let l = &joint.limits;
+                let span = l.stop_max - l.stop_min;
+                let speed = l.max_speed.max(l.therapy_speed);
+                let adc = f64::from(joint.pot.adc_max_code);
+                let margin = margins.get(j).copied().unwrap_or(0.0);
+                JointParams {
+                    rad_per_count: joint.rad_per_count(),
+                    hard_min: l.rom_min - margin,
+                    hard_max: l.rom_max + margin,
+                    physical_min: l.stop_min - span,
+                    physical_max: l.stop_max + span,
+                    physical_rel: 2.0 * span,
+                    adc_max: joint.pot.adc_max_code,
+                    rail_low: config.pot_rail_margin * adc,
+                    rail_high: adc - config.pot_rail_margin * adc,
+                    speed,
+                    overspeed: config.overspeed_factor * speed,
+                    pot_confirm: POT_CONFIRM_SIGMAS * joint.pot.noise_std_rad
+                        + pot_code_width(joint),
+                    current_limit: joint.actuator.current_limit_a,
+                    enc_pot_tolerance: tolerances.get(j).copied().unwrap_or(0.0),
+                    pot_lag_s: joint.pot.lag_time_constant_s.max(0.0),
+                }
+            })
+            .collect()
+    }
+}
+
+/// Joint motion per potentiometer ADC code.
+fn pot_code_width(joint: &robot_model::Joint) -> f64 {
+    (joint.pot_code_to_position(1.0) - joint.pot_code_to_position(0.0)).abs()
+}
+
+/// Force and torque measuring ranges per F/T sensor.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct FtRange {
+    pub force: f64,
+    pub torque: f64,
+}
+
+/// Validates io's raw sample [9]: joint and sensor counts, finiteness, physical ranges, and
+/// agreement of the SI values with the counts and codes. Returns the first offending joint and
+/// value, or None if the sample is valid.
+pub(crate) fn validate_raw(
+    raw: &RawSensors,
+    robot: &Robot,
+    params: &[JointParams],
+    ft: &[FtRange],
+) -> Option<Failure> {
+    let n = params.len();
+    if raw.n_joints as usize != n {
+        return Some(Failure {
+            joint: NO_JOINT,
+            value: f64::from(raw.n_joints),
+        });
+    }
+    if raw.n_ft as usize != ft.len() {
+        return Some(Failure {
+            joint: NO_JOINT,
+            value: f64::from(raw.n_ft),
+        });
+    }
+    for (j, p) in params.iter().enumerate() {
+        let bad = |value: f64| {
+            Some(Failure {
+                joint: j as u32,
+                value,
+            })
+        };
+        for v in [
+            raw.q_encoder_rel[j],
+            raw.q_pot[j],
+            raw.current_measured_a[j],
+            raw.current_out_a[j],
+        ] {
+            if !v.is_finite() {
+                return bad(v);
+            }
+        }
+        if raw.pot_adc[j] > p.adc_max {
+            return bad(f64::from(raw.pot_adc[j]));
+        }
+        let q_enc = raw.encoder_counts[j] as f64 * p.rad_per_count;
+        if q_enc.abs() > p.physical_rel {
+            return bad(q_enc);
+        }
+        if (raw.q_encoder_rel[j] - q_enc).abs() > CONVERSION_TOLERANCE * q_enc.abs().max(1.0) {
+            return bad(raw.q_encoder_rel[j]);
+        }
+        let q_pot = robot.joints[j].pot_code_to_position(f64::from(raw.pot_adc[j]));
+        if (raw.q_pot[j] - q_pot).abs() > CONVERSION_TOLERANCE * q_pot.abs().max(1.0) {
+            return bad(raw.q_pot[j]);
+        }
+        if raw.current_measured_a[j].abs() > PHYSICAL_CURRENT_FACTOR * p.current_limit {
+            return bad(raw.current_measured_a[j]);
+        }
+        // io never writes more than the limit: if it says it did, io is broken.
+        if raw.current_out_a[j].abs() > p.current_limit {
+            return bad(raw.current_out_a[j]);
+        }
+    }
+    for (s, range) in ft.iter().enumerate().take(MAX_FT_SENSORS) {
+        for (axis, &v) in raw.ft[s].iter().enumerate() {
+            let limit = PHYSICAL_FT_FACTOR * if axis < 3 { range.force } else { range.torque };
+            if !v.is_finite() || v.abs() > limit {
+                return Some(Failure {
+                    joint: NO_JOINT,
+                    value: v,
+                });
+            }
+        }
+    }
+    None
+}
+
+/// Validates an estimate [9]. Positions, speeds and the kinematic points are only meaningful
+/// once the estimator is referenced (ipc_types: "until then q is invalid"), so they are checked
+/// only then; nothing may be enabled before.
+pub(crate) fn validate_estimate(est: &Estimate, params: &[JointParams]) -> Option<Failure> {
+    if est.n_joints as usize != params.len() {
+        return Some(Failure {
+            joint: NO_JOINT,
+            value: f64::from(est.n_joints),
+        });
+    }
+    if est.referenced > 1 {
+        return Some(Failure {
+            joint: NO_JOINT,
+            value: f64::from(est.referenced),
+        });
+    }
+    if est.referenced == 0 {
+        return None;
+    }
+    for (j, p) in params.iter().enumerate() {
+        let bad = |value: f64| {
+            Some(Failure {
+                joint: j as u32,
+                value,
+            })
+        };
+        for v in [est.q[j], est.qd[j], est.residual[j]] {
+            if !v.is_finite() {
+                return bad(v);
+            }
+        }
+        if est.q[j] < p.physical_min || est.q[j] > p.physical_max {
+            return bad(est.q[j]);
+        }
+        if est.qd[j].abs() > PHYSICAL_SPEED_FACTOR * p.speed {
+            return bad(est.qd[j]);
+        }
+    }
+    for &v in est.end_point.iter().chain(est.humerus_head.iter()) {
+        if !v.is_finite() {
+            return Some(Failure {
+                joint: NO_JOINT,
+                value: v,
+            });
+        }
+    }
+    None
+}
+
+/// Validates a command [20]: joint count, mode, every value finite, currents within limits.
+pub(crate) fn validate_command(cmd: &Command, params: &[JointParams]) -> Option<Failure> {
+    if cmd.n_joints as usize != params.len() {
+        return Some(Failure {
+            joint: NO_JOINT,
+            value: f64::from(cmd.n_joints),
+        });
+    }
+    if ControlMode::try_from(cmd.mode).is_err() {
+        return Some(Failure {
+            joint: NO_JOINT,
+            value: f64::from(cmd.mode),
+        });
+    }
+    for (j, p) in params.iter().enumerate() {
+        let bad = |value: f64| {
+            Some(Failure {
+                joint: j as u32,
+                value,
+            })
+        };
+        for v in [
+            cmd.current_a[j],
+            cmd.torque_nm[j],
+            cmd.q_ref[j],
+            cmd.qd_ref[j],
+        ] {
+            if !v.is_finite() {
+                return bad(v);
+            }
+        }
+        if cmd.current_a[j].abs() > p.current_limit {
+            return bad(cmd.current_a[j]);
+        }
+    }
+    None
+}
+
+/// The estimator's verdict as a second channel [14]: a joint whose consistency bit is clear.
+pub(crate) fn estimator_verdict(est: &Estimate, n: usize) -> Option<Failure> {
+    if est.referenced != 1 {
+        return None;
+    }
+    let bad = !est.joint_ok & joint_mask(n);
+    (bad != 0).then(|| {
+        let j = bad.trailing_zeros() as usize;
+        Failure {
+            joint: j as u32,
+            value: est.residual[j],
+        }
+    })
+}
+
+/// Time a condition has lasted, for checks that must persist before they fail.
+#[derive(Debug, Clone, Copy, Default)]
+struct Persist {
+    since_ns: Option<u64>,
+}
+
+impl Persist {
+    /// Updates with this sample's condition at time `t_ns`; true once it has held for
+    /// `duration_ns`.
+    fn update(&mut self, condition: bool, t_ns: u64, duration_ns: u64) -> bool {
+        if condition {
+            let since = *self.since_ns.get_or_insert(t_ns);
+            t_ns.saturating_sub(since) >= duration_ns
+        } else {
+            self.since_ns = None;
+            false
+        }
+    }
+}
+
+/// Timings and fractions from the configuration, converted once.
+#[derive(Debug, Clone)]
+pub(crate) struct RawLimits {
+    pub overspeed_cycles: u64,
+    pub jump_factor: f64,
+    pub lag_factor: f64,
+    pub enc_pot_ns: u64,
+    pub reference_samples: u64,
+    pub window: usize,
+    pub overcurrent_factor: f64,
+    pub overcurrent_ns: u64,
+    pub disabled_fraction: f64,
+    pub disabled_ns: u64,
+    pub tracking_fraction: f64,
+    pub tracking_ns: u64,
+    pub relay_ns: u64,
+    pub miss_consecutive: u64,
+    pub miss_window: usize,
+    pub miss_max: usize,
+}
+
+impl RawLimits {
+    pub(crate) fn new(config: &SupervisorConfig, period_ns: u64) -> Self {
+        let ms = 1_000_000u64;
+        let miss_window =
+            (config.deadline_miss_window_ms.saturating_mul(ms) / period_ns.max(1)).max(1) as usize;
+        RawLimits {
+            overspeed_cycles: config.overspeed_cycles.max(1),
+            jump_factor: config.encoder_jump_speed_factor,
+            lag_factor: config.enc_pot_lag_factor,
+            enc_pot_ns: config.enc_pot_persist_ms * ms,
+            reference_samples: config.reference_samples.max(1),
+            window: (config.speed_window_cycles(period_ns) as usize).clamp(1, RING - 1),
+            overcurrent_factor: config.overcurrent_factor,
+            overcurrent_ns: config.overcurrent_ms * ms,
+            disabled_fraction: config.current_while_disabled_fraction,
+            disabled_ns: config.current_while_disabled_ms * ms,
+            tracking_fraction: config.tracking_error_fraction,
+            tracking_ns: config.tracking_error_ms * ms,
+            relay_ns: config.relay_feedback_ms * ms,
+            miss_consecutive: config.deadline_miss_max_consecutive.max(1),
+            miss_window,
+            // "More than 2 %": the check fails above this many misses in the window.
+            miss_max: (config.deadline_miss_max_fraction * miss_window as f64).floor() as usize,
+        }
+    }
+}
+
+/// The supervisor's own coarse monitoring of io's raw data: baselines, windows and timers.
+#[derive(Debug, Clone)]
+pub(crate) struct RawMonitor {
+    n: usize,
+    /// Time and counts of the previous valid sample of the current raw stream.
+    previous: Option<(u64, [i64; MAX_JOINTS])>,
+    /// Last `RING` samples: time, encoder position (relative), potentiometer position.
+    ring_t: [u64; RING],
+    ring_enc: [[f64; MAX_JOINTS]; RING],
+    ring_pot: [[f64; MAX_JOINTS]; RING],
+    ring_head: usize,
+    ring_len: usize,
+    /// Bound on the potentiometer's lag error, per joint.
+    lag_envelope: [f64; MAX_JOINTS],
+    /// Coarse reference: samples and sum of (pot - encoder) so far, and the offset once done.
+    reference_count: u64,
+    reference_sum: [f64; MAX_JOINTS],
+    offset: Option<[f64; MAX_JOINTS]>,
+    overspeed_count: [u64; MAX_JOINTS],
+    enc_pot: [Persist; MAX_JOINTS],
+    overcurrent: [Persist; MAX_JOINTS],
+    disabled: [Persist; MAX_JOINTS],
+    tracking: [Persist; MAX_JOINTS],
+    /// Relay disagreement: since when, and for which command.
+    relay_since: Option<(u64, bool)>,
+    /// A welded relay stays a fault for the life of this process [23].
+    relay_welded: bool,
+    misses_in_row: u64,
+    miss_ring: Vec<bool>,
+    miss_head: usize,
+    misses_in_window: usize,
+    /// Smoothed encoder speed per joint (over the speed window).
+    window_speed: [f64; MAX_JOINTS],
+    /// Inputs of the last valid sample.
+    inputs: u32,
+    /// Result of the checks on the last new raw sample (kept until the next one).
+    fails: FailSet,
+}
+
+impl RawMonitor {
+    pub(crate) fn new(n: usize, limits: &RawLimits) -> Self {
+        RawMonitor {
+            n,
+            previous: None,
+            ring_t: [0; RING],
+            ring_enc: [[0.0; MAX_JOINTS]; RING],
+            ring_pot: [[0.0; MAX_JOINTS]; RING],
+            ring_head: 0,
+            ring_len: 0,
+            lag_envelope: [0.0; MAX_JOINTS],
+            reference_count: 0,
+            reference_sum: [0.0; MAX_JOINTS],
+            offset: None,
+            overspeed_count: [0; MAX_JOINTS],
+            enc_pot: [Persist::default(); MAX_JOINTS],
+            overcurrent: [Persist::default(); MAX_JOINTS],
+            disabled: [Persist::default(); MAX_JOINTS],
+            tracking: [Persist::default(); MAX_JOINTS],
+            relay_since: None,
+            relay_welded: false,
+            misses_in_row: 0,
+            miss_ring: vec![false; limits.miss_window],
+            miss_head: 0,
+            misses_in_window: 0,
+            window_speed: [0.0; MAX_JOINTS],
+            inputs: 0,
+            fails: FailSet::new(),
+        }
+    }
+
+    /// The raw stream (re)started: the previous samples say nothing about the new ones (the
+    /// encoder counters may have been reset), so baselines, windows and the coarse reference
+    /// start again. Latched facts (a welded relay) and the deadline-miss window stay.
+    pub(crate) fn restart_stream(&mut self) {
+        self.previous = None;
+        self.ring_len = 0;
+        self.lag_envelope = [0.0; MAX_JOINTS];
+        self.reference_count = 0;
+        self.reference_sum = [0.0; MAX_JOINTS];
+        self.offset = None;
+        self.overspeed_count = [0; MAX_JOINTS];
+        self.enc_pot = [Persist::default(); MAX_JOINTS];
+        self.overcurrent = [Persist::default(); MAX_JOINTS];
+        self.disabled = [Persist::default(); MAX_JOINTS];
+        self.tracking = [Persist::default(); MAX_JOINTS];
+        self.window_speed = [0.0; MAX_JOINTS];
+    }
+
+    /// The sample was invalid: its checks cannot run; it must not become a baseline.
+    pub(crate) fn invalid_sample(&mut self, failure: Failure) {
+        self.fails = FailSet::new();
+        self.fails
+            .set(FaultCode::InvalidSample, failure.joint, failure.value);
+    }
+
+    /// Runs every raw check on a new, valid sample. `relay_commanded` is the relay command of
+    /// the previous cycle (what the sample's relay feedback and watchdog status reflect).
+    pub(crate) fn check(
+        &mut self,
+        raw: &RawSensors,
+        robot: &Robot,
+        params: &[JointParams],
+        limits: &RawLimits,
+        relay_commanded: bool,
+    ) {
+        let mut f = FailSet::new();
+        let t = raw.header.t_ns;
+        let n = self.n;
+        self.inputs = raw.inputs;
+
+        // Digital inputs [1], [3-5], [22], [23].
+        if raw.inputs & input_bits::ESTOP_PRESSED != 0 {
+            f.set(FaultCode::EstopPressed, NO_JOINT, 1.0);
+        }
+        if raw.inputs & input_bits::WATCHDOG_TRIPPED != 0 && relay_commanded {
+            f.set(FaultCode::WatchdogTripped, NO_JOINT, 1.0);
+        }
+        let amp_fault = raw.amp_fault & joint_mask(n);
+        if amp_fault != 0 {
+            f.set(
+                FaultCode::AmplifierFault,
+                amp_fault.trailing_zeros(),
+                f64::from(amp_fault),
+            );
+        }
+        let feedback = raw.inputs & input_bits::RELAY_FEEDBACK_CLOSED != 0;
+        if feedback != relay_commanded {
+            let since = match self.relay_since {
+                Some((s, cmd)) if cmd == relay_commanded => s,
+                _ => t,
+            };
+            self.relay_since = Some((since, relay_commanded));
+            let lasted = t.saturating_sub(since);
+            if lasted >= limits.relay_ns {
+                if relay_commanded {
+                    f.set(FaultCode::RelayNotClosing, NO_JOINT, lasted as f64 * 1e-6);
+                } else {
+                    self.relay_welded = true;
+                }
+            }
+        } else {
+            self.relay_since = None;
+        }
+        if self.relay_welded {
+            f.set(FaultCode::RelayWelded, NO_JOINT, 1.0);
+        }
+
+        // Positions from the counts and codes.
+        let mut enc = [0.0; MAX_JOINTS];
+        let mut pot = [0.0; MAX_JOINTS];
+        for (j, p) in params.iter().enumerate() {
+            enc[j] = raw.encoder_counts[j] as f64 * p.rad_per_count;
+            let code = f64::from(raw.pot_adc[j]);
+            pot[j] = robot.joints[j].pot_code_to_position(code);
+            // Potentiometer at a supply rail [15].
+            if code <= p.rail_low || code >= p.rail_high {
+                f.set(FaultCode::PotRail, j as u32, code);
+            } else if pot[j] < p.hard_min || pot[j] > p.hard_max {
+                // Hard range of motion from the potentiometer [19] (not from a railed one).
+                f.set(FaultCode::RangeOfMotion, j as u32, pot[j]);
+            }
+        }
+
+        // Speed window: the oldest sample still inside it.
+        let oldest = (self.ring_len >= 1).then(|| {
+            let back = self.ring_len.min(limits.window);
+            (self.ring_head + RING - back) % RING
+        });
+
+        // Encoder steps [13] and overspeed [18].
+        if let Some((t_prev, counts_prev)) = self.previous {
+            let dt_ns = t.saturating_sub(t_prev);
+            let dt = dt_ns as f64 * 1e-9;
+            for (j, p) in params.iter().enumerate() {
+                let step = raw.encoder_counts[j].saturating_sub(counts_prev[j]);
+                let step_abs = step.unsigned_abs() as f64;
+                let allowed = limits.jump_factor * p.speed * dt / p.rad_per_count + 2.0;
+                if step_abs > allowed {
+                    f.set(FaultCode::EncoderJump, j as u32, step as f64);
+                }
+                if dt_ns == 0 {
+                    continue;
+                }
+                let v = step as f64 * p.rad_per_count / dt;
+                let pot_moved = oldest.map_or(0.0, |o| pot[j] - self.ring_pot[o][j]);
+                if v.abs() > p.overspeed && pot_moved * v.signum() > p.pot_confirm {
+                    self.overspeed_count[j] += 1;
+                } else {
+                    self.overspeed_count[j] = 0;
+                }
+                if self.overspeed_count[j] >= limits.overspeed_cycles {
+                    f.set(FaultCode::Overspeed, j as u32, v);
+                }
+                // Bound on the potentiometer's lag error e (e' = qd - e / tau): the same
+                // first-order filter driven by |qd| bounds |e| from above.
+                if p.pot_lag_s > 0.0 {
+                    let a = (-dt / p.pot_lag_s).exp();
+                    self.lag_envelope[j] =
+                        a * self.lag_envelope[j] + (1.0 - a) * p.pot_lag_s * v.abs();
+                }
+            }
+        }
+
+        // Window speed (stop detection), from the oldest ring sample to this one.
+        let span = match oldest {
+            Some(o) if t > self.ring_t[o] => Some((o, (t - self.ring_t[o]) as f64 * 1e-9)),
+            _ => None,
+        };
+        for (j, w) in self.window_speed.iter_mut().enumerate().take(n) {
+            *w = span.map_or(0.0, |(o, dt)| (enc[j] - self.ring_enc[o][j]) / dt);
+        }
+
+        // Encoder against potentiometer with the own coarse reference [14].
+        match self.offset {
+            None => {
+                for j in 0..n {
+                    self.reference_sum[j] += pot[j] - enc[j];
+                }
+                self.reference_count += 1;
+                if self.reference_count >= limits.reference_samples {
+                    let mut offset = [0.0; MAX_JOINTS];
+                    let count = self.reference_count as f64;
+                    for (o, sum) in offset.iter_mut().zip(self.reference_sum.iter()).take(n) {
+                        *o = sum / count;
+                    }
+                    self.offset = Some(offset);
+                }
+            }
+            Some(offset) => {
+                for (j, p) in params.iter().enumerate() {
+                    let residual = enc[j] + offset[j] - pot[j];
+                    let limit = p.enc_pot_tolerance + limits.lag_factor * self.lag_envelope[j];
+                    if self.enc_pot[j].update(residual.abs() > limit, t, limits.enc_pot_ns) {
+                        f.set(FaultCode::EncoderPotMismatch, j as u32, residual);
+                    }
+                }
+            }
+        }
+
+        // Currents [21].
+        let powered = feedback && relay_commanded;
+        for (j, p) in params.iter().enumerate() {
+            let measured = raw.current_measured_a[j];
+            let enabled = raw.amp_enabled_out & (1 << j) != 0;
+            let over = measured.abs() > limits.overcurrent_factor * p.current_limit;
+            if self.overcurrent[j].update(over, t, limits.overcurrent_ns) {
+                f.set(FaultCode::Overcurrent, j as u32, measured);
+            }
+            let leak = !enabled && measured.abs() > limits.disabled_fraction * p.current_limit;
+            if self.disabled[j].update(leak, t, limits.disabled_ns) {
+                f.set(FaultCode::CurrentWhileDisabled, j as u32, measured);
+            }
+            let error = measured - raw.current_out_a[j];
+            let off_track =
+                enabled && powered && error.abs() > limits.tracking_fraction * p.current_limit;
+            if self.tracking[j].update(off_track, t, limits.tracking_ns) {
+                f.set(FaultCode::CurrentNotTracking, j as u32, error);
+            }
+        }
+
+        // Deadline misses reported by io for its previous cycle [10].
+        let missed =
+            raw.io_flags & (io_flag_bits::COMMAND_MISSED | io_flag_bits::COMMAND_REJECTED) != 0;
+        self.misses_in_row = if missed { self.misses_in_row + 1 } else { 0 };
+        if !self.miss_ring.is_empty() {
+            if self.miss_ring[self.miss_head] {
+                self.misses_in_window -= 1;
+            }
+            self.miss_ring[self.miss_head] = missed;
+            if missed {
+                self.misses_in_window += 1;
+            }
+            self.miss_head = (self.miss_head + 1) % self.miss_ring.len();
+        }
+        if self.misses_in_row >= limits.miss_consecutive {
+            f.set(
+                FaultCode::DeadlineMisses,
+                NO_JOINT,
+                self.misses_in_row as f64,
+            );
+        } else if self.misses_in_window > limits.miss_max {
+            f.set(
+                FaultCode::DeadlineMisses,
+                NO_JOINT,
+                self.misses_in_window as f64,
+            );
+        }
+
+        // This sample becomes the baseline of the next.
+        self.previous = Some((t, raw.encoder_counts));
+        self.ring_t[self.ring_head] = t;
+        self.ring_enc[self.ring_head] = enc;
+        self.ring_pot[self.ring_head] = pot;
+        self.ring_head = (self.ring_head + 1) % RING;
+        self.ring_len = (self.ring_len + 1).min(RING);
+        self.fails = f;
+    }
+
+    /// Checks failing on the last new raw sample.
+    pub(crate) fn fails(&self) -> &FailSet {
+        &self.fails
+    }
+
+    /// True once the coarse encoder reference is complete.
+    pub(crate) fn referenced(&self) -> bool {
+        self.offset.is_some()
+    }
+
+    /// Smoothed encoder speed per joint.
+    pub(crate) fn window_speed(&self) -> &[f64; MAX_JOINTS] {
+        &self.window_speed
+    }
+
+    /// Digital inputs of the last valid raw sample.
+    pub(crate) fn inputs(&self) -> u32 {
+        self.inputs
+    }
+
+    /// True if the relay was ever seen welded.
+    pub(crate) fn relay_welded(&self) -> bool {
+        self.relay_welded
+    }
+}

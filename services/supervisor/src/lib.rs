@@ -1,0 +1,768 @@
+//! The supervisor service's pure core: liveness and freshness of every stream, its own coarse
+//! checks on io's raw data, the estimator's verdict as a second channel, e-stop and dead-man,
+//! the safety state machine, the relay command and the watchdog pulses (brief section 5).
+//!
+//! # States
+//!
+//! - **Off**: relay open, waiting until raw, estimate and command are fresh, the estimator is
+//!   referenced and the supervisor's own coarse encoder reference is done.
+//! - **Ready**: all of that, no fault, relay open. An enable request with the dead-man held and
+//!   no check failing closes the relay.
+//! - **Enabled**: relay closed while the dead-man is held.
+//! - **Stopping**: category 1 stop after a dead-man release or a disable request: the relay
+//!   stays closed while the controller decelerates; it opens (-> Ready) when every joint is
+//!   below the stop speed or after the longest stop time; a speed not falling within 50 ms is a
+//!   category 0 fault ([`FaultCode::StopTooSlow`]).
+//! - **Fault**: latched, relay open. Leaving it needs every check passing, an operator reset
+//!   (-> Ready, or Off while a service is not yet alive), and then a new enable request with the
+//!   dead-man held.
+//!
+//! # Which checks latch when
+//!
+//! Every check is evaluated in every cycle and state, and reported in
+//! `SafetyStatus::failing_checks`. While the relay is closed (Enabled, Stopping) every failing
+//! check latches a fault at once and the relay opens in that cycle's output (category 0).
+//! While the relay is open (Off, Ready), checks that describe the robot's motion or the
+//! services' timing — stale streams (services may just be starting), deadline misses, range of
+//! motion and overspeed (the unpowered arm may be moved by hand) — do not latch: they keep the
+//! state Off (stale streams) or make an enable request fail. Checks that show broken equipment
+//! — e-stop, invalid or out-of-order samples, sensor faults (encoder jump, encoder/pot mismatch,
+//! potentiometer at a rail), currents, amplifier fault, relay feedback, the estimator's verdict
+//! — latch in every state, so that a broken sensor is never found only after enabling.
+//!
+//! A restarted service (new header instance) never re-enables anything: nothing but an enable
+//! request closes the relay, and a restart while the relay is closed is a fault
+//! ([`FaultCode::ServiceRestarted`]).
+
+mod checks;
+mod stream;
+
+use checks::{FailSet, Failure, FtRange, JointParams, RawLimits, RawMonitor};
+use exo_config::SupervisorConfig;
+use ipc_types::requests::{OperatorRequest, OperatorResponse, operator_kind};
+use ipc_types::{
+    Command, Estimate, FaultCode, Header, MAX_JOINTS, NO_JOINT, RawSensors, RejectReason,
+    SERVICE_COUNT, SafetyOutputs, SafetyState, SafetyStatus, ServiceId, input_bits,
+};
+use robot_model::Robot;
+use stream::{Observation, StreamTracker};
+
+/// What the supervisor has in one cycle: the latest sample of each stream it received.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SupervisorInputs<'a> {
+    /// Latest raw sample received (None: never).
+    pub raw: Option<&'a RawSensors>,
+    /// Latest estimate received (None: never).
+    pub estimate: Option<&'a Estimate>,
+    /// Latest command received (None: never).
+    pub command: Option<&'a Command>,
+}
+
+/// A change of safety state made by [`Supervisor::step`], for the log.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Transition {
+    pub from: SafetyState,
+    pub to: SafetyState,
+    /// The fault latched by this transition ([`FaultCode::None`] unless `to` is Fault).
+    pub fault: FaultCode,
+    /// Joint the fault concerns, or [`NO_JOINT`].
+    pub fault_joint: u32,
+    /// The value that tripped the fault (unit depends on the fault; see [`Supervisor::step`]).
+    pub fault_value: f64,
+    /// Why, in words.
+    pub text: &'static str,
+}
+
+impl core::fmt::Display for Transition {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        write!(f, "{} -> {}: {}", self.from, self.to, self.text)?;
+        if self.fault != FaultCode::None {
+            write!(f, " (fault {}", self.fault)?;
+            if self.fault_joint != NO_JOINT {
+                write!(f, ", joint {}", self.fault_joint)?;
+            }
+            write!(f, ", value {})", self.fault_value)?;
+        }
+        Ok(())
+    }
+}
+
+/// Everything one step produces.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SupervisorOutputs {
+    /// The safety status to publish (io gates on it).
+    pub status: SafetyStatus,
+    /// Relay command and watchdog line level to publish.
+    pub outputs: SafetyOutputs,
+    /// State change this cycle (for the log: from, to, fault, text).
+    pub transition: Option<Transition>,
+}
+
+/// Order in which simultaneously failing checks are latched: the first one is the cause
+/// recorded in the status.
+const LATCH_PRIORITY: &[FaultCode] = &[
+    FaultCode::ClockStale,
+    FaultCode::EstopPressed,
+    FaultCode::WatchdogTripped,
+    FaultCode::RelayWelded,
+    FaultCode::RelayNotClosing,
+    FaultCode::SequenceFault,
+    FaultCode::InvalidSample,
+    FaultCode::CommandInvalid,
+    FaultCode::ServiceRestarted,
+    FaultCode::IoStale,
+    FaultCode::EstimatorStale,
+    FaultCode::ControllerStale,
+    FaultCode::AmplifierFault,
+    FaultCode::PotRail,
+    FaultCode::EncoderJump,
+    FaultCode::Overspeed,
+    FaultCode::RangeOfMotion,
+    FaultCode::EncoderPotMismatch,
+    FaultCode::EstimatorVerdict,
+    FaultCode::Overcurrent,
+    FaultCode::CurrentWhileDisabled,
+    FaultCode::CurrentNotTracking,
+    FaultCode::DeadlineMisses,
+    FaultCode::StopTooSlow,
+];
+
+/// Checks that latch only while the relay is closed (see the module documentation).
+fn latches_when_relay_open(code: FaultCode) -> bool {
+    !matches!(
+        code,
+        FaultCode::IoStale
+            | FaultCode::EstimatorStale
+            | FaultCode::ControllerStale
+            | FaultCode::DeadlineMisses
+            | FaultCode::RangeOfMotion
+            | FaultCode::Overspeed
+            | FaultCode::StopTooSlow
+            | FaultCode::ServiceRestarted
+    )
+}
+
+/// What a fault means, for the transition log.
+fn fault_text(code: FaultCode) -> &'static str {
+    match code {
+        FaultCode::None => "no fault",
+        FaultCode::EstopPressed => "e-stop pressed",
+        FaultCode::StopTooSlow => "speed not falling during the category 1 stop",
+        FaultCode::WatchdogTripped => "hardware watchdog tripped while the relay was closed",
+        FaultCode::ControllerStale => "command stream stale or frozen",
+        FaultCode::IoStale => "raw sensor stream stale or frozen",
+        FaultCode::EstimatorStale => "estimate stream stale or frozen",
+        FaultCode::InvalidSample => "non-finite or out-of-range value in a raw sample or estimate",
+        FaultCode::DeadlineMisses => "repeated command deadline misses",
+        FaultCode::SequenceFault => "replayed, reordered or future samples in a row",
+        FaultCode::EncoderJump => "encoder step larger than the joint's speed allows",
+        FaultCode::EncoderPotMismatch => "encoder and potentiometer disagree",
+        FaultCode::PotRail => "potentiometer reading at a supply rail (open or shorted)",
+        FaultCode::SensorStuck => "sensor stuck",
+        FaultCode::OverForce => "interaction force over the hard limit",
+        FaultCode::Overspeed => "joint speed over the hard limit",
+        FaultCode::RangeOfMotion => "joint beyond the hard range-of-motion limit",
+        FaultCode::CommandInvalid => "command non-finite, over a current limit or malformed",
+        FaultCode::Overcurrent => "measured current over the limit",
+        FaultCode::CurrentNotTracking => "measured current does not follow the setpoint",
+        FaultCode::CurrentWhileDisabled => "current flowing while the amplifier is disabled",
+        FaultCode::AmplifierFault => "amplifier fault input",
+        FaultCode::RelayWelded => "relay feedback closed while commanded open (welded contacts)",
+        FaultCode::EstimatorVerdict => {
+            "estimator reports a joint inconsistent or lost its reference"
+        }
+        FaultCode::ServiceRestarted => "a service restarted while the relay was closed",
+        FaultCode::Collision => "collision",
+        FaultCode::ClockStale => "the supervisor's time base did not advance",
+        FaultCode::RelayNotClosing => "relay feedback open while commanded closed",
+    }
+}
+
+/// Limits from the configuration, in the units the step uses.
+#[derive(Debug, Clone)]
+struct Limits {
+    max_stale_cycles: u64,
+    max_stale_ns: u64,
+    max_future_ns: u64,
+    max_dropped_in_row: u64,
+    stop_speed: f64,
+    stop_check_ns: u64,
+    stop_falling_ratio: f64,
+    max_stop_ns: u64,
+    watchdog_toggle_cycles: u64,
+    raw: RawLimits,
+}
+
+/// The latched fault.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Latched {
+    code: FaultCode,
+    joint: u32,
+    value: f64,
+    t_ns: u64,
+}
+
+const NO_FAULT: Latched = Latched {
+    code: FaultCode::None,
+    joint: NO_JOINT,
+    value: 0.0,
+    t_ns: 0,
+};
+
+/// A category 1 stop in progress.
+#[derive(Debug, Clone, Copy)]
+struct Stop {
+    start_ns: u64,
+    /// |smoothed speed| per joint when the stop began.
+    initial_speed: [f64; MAX_JOINTS],
+}
+
+/// The supervisor: one per supervisor process instance.
+#[derive(Debug, Clone)]
+pub struct Supervisor {
+    robot: Robot,
+    params: Vec<JointParams>,
+    ft: Vec<FtRange>,
+    limits: Limits,
+    instance: u64,
+    seq: u64,
+    state: SafetyState,
+    fault: Latched,
+    stop: Option<Stop>,
+    raw_stream: StreamTracker,
+    estimate_stream: StreamTracker,
+    command_stream: StreamTracker,
+    /// The raw stream was fresh at the end of the previous cycle.
+    raw_was_fresh: bool,
+    monitor: RawMonitor,
+    estimate_fails: FailSet,
+    command_fails: FailSet,
+    estimate_referenced: bool,
+    /// Failing checks and aliveness of the last step (for requests between cycles).
+    last_fails: FailSet,
+    all_alive: bool,
+    /// Raw, estimate and command were all fresh in the last step.
+    streams_fresh: bool,
+    /// Relay command of the last output.
+    relay_closed: bool,
+    watchdog_level: u32,
+    watchdog_count: u64,
+    last_now: Option<u64>,
+    /// State at the end of the last step, and why a request changed it since.
+    state_after_step: SafetyState,
+    request_text: &'static str,
+}
+
+impl Supervisor {
+    /// A supervisor for `robot` with the (validated) `config` at cycle period `period_ns`,
+    /// publishing with header instance `instance`. It starts Off with the relay open.
+    pub fn new(
+        robot: &Robot,
+        config: &SupervisorConfig,
+        period_ns: u64,
+        instance: u64,
+    ) -> Supervisor {
+        let params = JointParams::resolve(robot, config);
+        let raw = RawLimits::new(config, period_ns);
+        let ft = robot
+            .ft_sensors
+            .iter()
+            .take(ipc_types::MAX_FT_SENSORS)
+            .map(|s| FtRange {
+                force: s.max_force_n,
+                torque: s.max_torque_nm,
+            })
+            .collect();
+        let ms = 1_000_000u64;
+        let limits = Limits {
+            max_stale_cycles: config.max_stale_cycles,
+            max_stale_ns: config.max_stale_cycles.saturating_mul(period_ns),
+            max_future_ns: config.max_future_cycles.saturating_mul(period_ns),
+            max_dropped_in_row: config.max_bad_samples_in_row.max(1),
+            stop_speed: config.stop_speed,
+            stop_check_ns: config.stop_check_ms * ms,
+            stop_falling_ratio: config.stop_falling_ratio,
+            max_stop_ns: config.max_stop_ms * ms,
+            watchdog_toggle_cycles: config.watchdog_toggle_cycles(period_ns).max(1),
+            raw,
+        };
+        let monitor = RawMonitor::new(params.len(), &limits.raw);
+        Supervisor {
+            robot: robot.clone(),
+            params,
+            ft,
+            limits,
+            instance,
+            seq: 0,
+            state: SafetyState::Off,
+            fault: NO_FAULT,
+            stop: None,
+            raw_stream: StreamTracker::new(),
+            estimate_stream: StreamTracker::new(),
+            command_stream: StreamTracker::new(),
+            raw_was_fresh: false,
+            monitor,
+            estimate_fails: FailSet::new(),
+            command_fails: FailSet::new(),
+            estimate_referenced: false,
+            last_fails: FailSet::new(),
+            all_alive: false,
+            streams_fresh: false,
+            relay_closed: false,
+            watchdog_level: 0,
+            watchdog_count: 0,
+            last_now: None,
+            state_after_step: SafetyState::Off,
+            request_text: "",
+        }
+    }
+
+    /// The current safety state.
+    pub fn state(&self) -> SafetyState {
+        self.state
+    }
+
+    /// The latched fault ([`FaultCode::None`] unless in Fault).
+    pub fn fault(&self) -> FaultCode {
+        self.fault.code
+    }
+
+    /// Operator requests, handled between cycles at time now_ns (the last cycle's time).
+    ///
+    /// - enable: accepted only in Ready, with the dead-man held, the e-stop released, the
+    ///   hardware watchdog not tripped and no check failing in the last cycle; the relay closes
+    ///   in the next step's output (if that step's checks pass and the dead-man is still held).
+    ///   Refused with FaultLatched (Fault), ServicesNotReady / NotReferenced (Off), Busy
+    ///   (Stopping), InvalidRequest (already Enabled), EstopPressed, FaultPersists (a check
+    ///   failing), ServicesNotReady (watchdog tripped), DeadmanNotHeld.
+    /// - disable: Enabled -> Stopping (category 1 stop); accepted without change in Stopping;
+    ///   refused with NotEnabled otherwise.
+    /// - reset: only in Fault (NotInFault otherwise); refused with FaultPersists while any check
+    ///   fails or the relay was ever seen welded; then -> Ready if every service is alive,
+    ///   else Off. The relay stays open: only a new enable closes it.
+    pub fn handle_request(&mut self, req: &OperatorRequest, now_ns: u64) -> OperatorResponse {
+        let result = match req.kind {
+            operator_kind::ENABLE => self.request_enable(),
+            operator_kind::DISABLE => self.request_disable(now_ns),
+            operator_kind::RESET => self.request_reset(),
+            _ => Err(RejectReason::InvalidRequest),
+        };
+        if result.is_ok() && self.state != self.state_after_step {
+            self.request_text = match req.kind {
+                operator_kind::ENABLE => "operator enable request accepted",
+                operator_kind::DISABLE => "operator disable request",
+                _ => "operator reset request accepted",
+            };
+        }
+        let reason = result.err().unwrap_or(RejectReason::None);
+        OperatorResponse {
+            accepted: u32::from(result.is_ok()),
+            reason: reason.as_u32(),
+            state: self.state.as_u32(),
+            fault: self.fault.code.as_u32(),
+        }
+    }
+
+    fn request_enable(&mut self) -> Result<(), RejectReason> {
+        match self.state {
+            SafetyState::Fault => return Err(RejectReason::FaultLatched),
+            SafetyState::Off if self.streams_fresh => return Err(RejectReason::NotReferenced),
+            SafetyState::Off => return Err(RejectReason::ServicesNotReady),
+            SafetyState::Stopping => return Err(RejectReason::Busy),
+            SafetyState::Enabled => return Err(RejectReason::InvalidRequest),
+            SafetyState::Ready => {}
+        }
+        let inputs = self.monitor.inputs();
+        if inputs & input_bits::ESTOP_PRESSED != 0 {
+            return Err(RejectReason::EstopPressed);
+        }
+        if !self.last_fails.is_empty() {
+            return Err(RejectReason::FaultPersists);
+        }
+        if !self.all_alive {
+            return Err(RejectReason::ServicesNotReady);
+        }
+        if inputs & input_bits::WATCHDOG_TRIPPED != 0 {
+            return Err(RejectReason::ServicesNotReady);
+        }
+        if inputs & input_bits::DEADMAN_HELD == 0 {
+            return Err(RejectReason::DeadmanNotHeld);
+        }
+        self.state = SafetyState::Enabled;
+        Ok(())
+    }
+
+    fn request_disable(&mut self, now_ns: u64) -> Result<(), RejectReason> {
+        match self.state {
+            SafetyState::Enabled => {
+                self.begin_stop(now_ns);
+                Ok(())
+            }
+            SafetyState::Stopping => Ok(()),
+            _ => Err(RejectReason::NotEnabled),
+        }
+    }
+
+    fn request_reset(&mut self) -> Result<(), RejectReason> {
+        if self.state != SafetyState::Fault {
+            return Err(RejectReason::NotInFault);
+        }
+        if !self.last_fails.is_empty() || self.monitor.relay_welded() {
+            return Err(RejectReason::FaultPersists);
+        }
+        self.fault = NO_FAULT;
+        self.state = if self.all_alive {
+            SafetyState::Ready
+        } else {
+            SafetyState::Off
+        };
+        Ok(())
+    }
+
+    /// Enters the category 1 stop (or, if the relay never closed, goes straight to Ready).
+    fn begin_stop(&mut self, now_ns: u64) {
+        if !self.relay_closed {
+            self.state = SafetyState::Ready;
+            return;
+        }
+        let mut initial_speed = [0.0; MAX_JOINTS];
+        for (v, w) in initial_speed
+            .iter_mut()
+            .zip(self.monitor.window_speed().iter())
+        {
+            *v = w.abs();
+        }
+        self.stop = Some(Stop {
+            start_ns: now_ns,
+            initial_speed,
+        });
+        self.state = SafetyState::Stopping;
+    }
+
+    /// One complete check cycle at plant/monotonic time now_ns.
+    ///
+    /// Call it once per cycle with a strictly increasing `now_ns`: a time that does not advance
+    /// is a [`FaultCode::ClockStale`] fault. The watchdog line toggles at the end of the step,
+    /// in every state.
+    ///
+    /// Fault values: stale streams: age of the newest sample, ms; sequence fault: dropped
+    /// samples in a row; invalid sample/command: the offending value (or the joint count);
+    /// encoder jump: counts; encoder/pot mismatch: residual, rad; pot rail: ADC code;
+    /// overspeed: rad/s; range of motion: potentiometer position, rad; currents: A; amplifier
+    /// fault: the fault bits; relay not closing: ms; deadline misses: misses in a row or in the
+    /// window; stop too slow: rad/s; service restarted: the [`ServiceId`]; clock: ns back.
+    pub fn step(&mut self, inputs: &SupervisorInputs, now_ns: u64) -> SupervisorOutputs {
+        // The transition reported covers request-made changes since the last step too.
+        let from = self.state_after_step;
+        let relay_was_closed = self.relay_closed;
+        let mut fails = FailSet::new();
+
+        if let Some(last) = self.last_now
+            && now_ns <= last
+        {
+            fails.set(FaultCode::ClockStale, NO_JOINT, (last - now_ns) as f64);
+            if now_ns < last {
+                // The time base went back (a restarted simulated plant): the fault latches, and
+                // the streams are judged against the new base so that the stack can recover
+                // after a reset instead of dropping every sample from now on.
+                for s in [
+                    &mut self.raw_stream,
+                    &mut self.estimate_stream,
+                    &mut self.command_stream,
+                ] {
+                    s.rebase_time();
+                }
+                self.monitor.restart_stream();
+            }
+        }
+        self.last_now = Some(now_ns);
+
+        let mut restarted = None;
+        // Raw stream.
+        let raw_obs = self.raw_stream.observe(
+            inputs.raw.map(|r| &r.header),
+            now_ns,
+            self.limits.max_future_ns,
+        );
+        if let (Observation::Accepted { restarted: r }, Some(raw)) = (raw_obs, inputs.raw) {
+            if r {
+                restarted = Some(ServiceId::Io);
+            }
+            if r || !self.raw_was_fresh {
+                self.monitor.restart_stream();
+            }
+            match checks::validate_raw(raw, &self.robot, &self.params, &self.ft) {
+                Some(failure) => self.monitor.invalid_sample(failure),
+                None => self.monitor.check(
+                    raw,
+                    &self.robot,
+                    &self.params,
+                    &self.limits.raw,
+                    relay_was_closed,
+                ),
+            }
+        }
+        fails.merge(self.monitor.fails());
+        // Estimate stream.
+        let est_obs = self.estimate_stream.observe(
+            inputs.estimate.map(|e| &e.header),
+            now_ns,
+            self.limits.max_future_ns,
+        );
+        if let (Observation::Accepted { restarted: r }, Some(est)) = (est_obs, inputs.estimate) {
+            if r {
+                restarted = Some(ServiceId::Estimator);
+            }
+            self.estimate_fails = FailSet::new();
+            match checks::validate_estimate(est, &self.params) {
+                Some(Failure { joint, value }) => {
+                    self.estimate_fails
+                        .set(FaultCode::InvalidSample, joint, value);
+                    self.estimate_referenced = false;
+                }
+                None => {
+                    self.estimate_referenced = est.referenced == 1;
+                    if let Some(Failure { joint, value }) =
+                        checks::estimator_verdict(est, self.params.len())
+                    {
+                        self.estimate_fails
+                            .set(FaultCode::EstimatorVerdict, joint, value);
+                    }
+                }
+            }
+        }
+        fails.merge(&self.estimate_fails);
+        // Command stream.
+        let cmd_obs = self.command_stream.observe(
+            inputs.command.map(|c| &c.header),
+            now_ns,
+            self.limits.max_future_ns,
+        );
+        if let (Observation::Accepted { restarted: r }, Some(cmd)) = (cmd_obs, inputs.command) {
+            if r {
+                restarted = Some(ServiceId::Controller);
+            }
+            self.command_fails = FailSet::new();
+            if let Some(Failure { joint, value }) = checks::validate_command(cmd, &self.params) {
+                self.command_fails
+                    .set(FaultCode::CommandInvalid, joint, value);
+            }
+        }
+        fails.merge(&self.command_fails);
+
+        // Sequence and liveness.
+        let max_dropped = self.limits.max_dropped_in_row;
+        for s in [
+            &self.raw_stream,
+            &self.estimate_stream,
+            &self.command_stream,
+        ] {
+            if s.dropped_in_row() >= max_dropped {
+                fails.set(
+                    FaultCode::SequenceFault,
+                    NO_JOINT,
+                    s.dropped_in_row() as f64,
+                );
+            }
+        }
+        let (cycles, age) = (self.limits.max_stale_cycles, self.limits.max_stale_ns);
+        let raw_fresh = self.raw_stream.fresh(now_ns, cycles, age);
+        let est_fresh = self.estimate_stream.fresh(now_ns, cycles, age);
+        let cmd_fresh = self.command_stream.fresh(now_ns, cycles, age);
+        for (fresh, stream, code) in [
+            (raw_fresh, &self.raw_stream, FaultCode::IoStale),
+            (est_fresh, &self.estimate_stream, FaultCode::EstimatorStale),
+            (cmd_fresh, &self.command_stream, FaultCode::ControllerStale),
+        ] {
+            if !fresh {
+                fails.set(code, NO_JOINT, stream.age_ns(now_ns) as f64 * 1e-6);
+            }
+        }
+        self.raw_was_fresh = raw_fresh;
+        let relay_phase = matches!(self.state, SafetyState::Enabled | SafetyState::Stopping);
+        if relay_phase {
+            if let Some(service) = restarted {
+                fails.set(
+                    FaultCode::ServiceRestarted,
+                    NO_JOINT,
+                    f64::from(service.as_u32()),
+                );
+            }
+            if est_fresh && !self.estimate_referenced {
+                fails.set(FaultCode::EstimatorVerdict, NO_JOINT, 0.0);
+            }
+        }
+        self.streams_fresh = raw_fresh && est_fresh && cmd_fresh;
+        self.all_alive = raw_fresh
+            && est_fresh
+            && cmd_fresh
+            && self.estimate_referenced
+            && self.monitor.referenced();
+
+        // Category 1 stop in progress: speed must be falling after stop_check.
+        let mut stop_complete = None;
+        if let (SafetyState::Stopping, Some(stop)) = (self.state, self.stop) {
+            let elapsed = now_ns.saturating_sub(stop.start_ns);
+            let speeds = self.monitor.window_speed();
+            if elapsed >= self.limits.stop_check_ns {
+                let joints = speeds
+                    .iter()
+                    .zip(stop.initial_speed.iter())
+                    .take(self.params.len());
+                for (j, (&speed, &initial)) in joints.enumerate() {
+                    let allowed = self
+                        .limits
+                        .stop_speed
+                        .max(self.limits.stop_falling_ratio * initial);
+                    if speed.abs() > allowed {
+                        fails.set(FaultCode::StopTooSlow, j as u32, speed);
+                        break;
+                    }
+                }
+            }
+            if speeds
+                .iter()
+                .take(self.params.len())
+                .all(|v| v.abs() < self.limits.stop_speed)
+            {
+                stop_complete = Some("category 1 stop complete: every joint below the stop speed");
+            } else if elapsed >= self.limits.max_stop_ns {
+                stop_complete = Some("category 1 stop: longest stop time reached, relay opened");
+            }
+        }
+
+        // State machine.
+        let mut text = if self.state != from {
+            self.request_text
+        } else {
+            ""
+        };
+        self.request_text = "";
+        if self.state != SafetyState::Fault {
+            let latched = LATCH_PRIORITY
+                .iter()
+                .copied()
+                .find(|&code| fails.has(code) && (relay_phase || latches_when_relay_open(code)));
+            if let Some(code) = latched {
+                let f = fails.get(code).unwrap_or(Failure {
+                    joint: NO_JOINT,
+                    value: 0.0,
+                });
+                self.fault = Latched {
+                    code,
+                    joint: f.joint,
+                    value: f.value,
+                    t_ns: now_ns,
+                };
+                self.state = SafetyState::Fault;
+                self.stop = None;
+                text = fault_text(code);
+            }
+        }
+        let deadman = self.monitor.inputs() & input_bits::DEADMAN_HELD != 0;
+        match self.state {
+            SafetyState::Off if self.all_alive => {
+                self.state = SafetyState::Ready;
+                text = "every service alive and fresh, estimator and own reference done";
+            }
+            SafetyState::Ready if !self.all_alive => {
+                self.state = SafetyState::Off;
+                text = "a service is not alive, fresh or referenced";
+            }
+            SafetyState::Enabled if !deadman => {
+                self.begin_stop(now_ns);
+                text = if self.state == SafetyState::Stopping {
+                    "dead-man released: category 1 stop"
+                } else {
+                    "dead-man released before the relay closed"
+                };
+            }
+            SafetyState::Stopping => {
+                if let Some(why) = stop_complete {
+                    self.state = SafetyState::Ready;
+                    self.stop = None;
+                    text = why;
+                }
+            }
+            _ => {}
+        }
+
+        self.relay_closed = matches!(self.state, SafetyState::Enabled | SafetyState::Stopping);
+        self.last_fails = fails;
+        let header = Header {
+            seq: self.seq,
+            source_seq: inputs.raw.map_or(0, |r| r.header.seq),
+            t_ns: now_ns,
+            instance: self.instance,
+        };
+        self.seq += 1;
+
+        let mut status = SafetyStatus::zeroed();
+        status.header = header;
+        status.state = self.state.as_u32();
+        status.fault = self.fault.code.as_u32();
+        status.fault_joint = self.fault.joint;
+        status.relay_closed = u32::from(self.relay_closed);
+        status.inputs = self.monitor.inputs();
+        for (fresh, id) in [
+            (raw_fresh, ServiceId::Io),
+            (est_fresh, ServiceId::Estimator),
+            (cmd_fresh, ServiceId::Controller),
+        ] {
+            if fresh {
+                status.services_alive |= 1 << id.as_u32();
+            }
+        }
+        status.failing_checks = fails.bits();
+        status.fault_value = self.fault.value;
+        status.fault_t_ns = self.fault.t_ns;
+        let mut last_seq = [0u64; SERVICE_COUNT];
+        last_seq[ServiceId::Io.as_u32() as usize] = self.raw_stream.last_seq();
+        last_seq[ServiceId::Estimator.as_u32() as usize] = self.estimate_stream.last_seq();
+        last_seq[ServiceId::Controller.as_u32() as usize] = self.command_stream.last_seq();
+        last_seq[ServiceId::Supervisor.as_u32() as usize] = header.seq;
+        status.last_seq = last_seq;
+
+        // The pulse is the last thing a complete check cycle does.
+        self.watchdog_count += 1;
+        if self.watchdog_count >= self.limits.watchdog_toggle_cycles {
+            self.watchdog_count = 0;
+            self.watchdog_level ^= 1;
+        }
+        let outputs = SafetyOutputs {
+            header,
+            relay_close: u32::from(self.relay_closed),
+            watchdog_level: self.watchdog_level,
+        };
+        self.state_after_step = self.state;
+        let transition = (self.state != from).then(|| Transition {
+            from,
+            to: self.state,
+            fault: if self.state == SafetyState::Fault {
+                self.fault.code
+            } else {
+                FaultCode::None
+            },
+            fault_joint: if self.state == SafetyState::Fault {
+                self.fault.joint
+            } else {
+                NO_JOINT
+            },
+            fault_value: if self.state == SafetyState::Fault {
+                self.fault.value
+            } else {
+                0.0
+            },
+            text,
+        });
+        SupervisorOutputs {
+            status,
+            outputs,
+            transition,
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // a panic is how a test fails
+mod tests;

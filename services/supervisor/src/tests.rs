@@ -1,0 +1,1565 @@
+//! Unit tests of the supervisor against a synthetic sensor chain built from the ARMin III robot
+//! file: true joint motion, encoder quantisation, potentiometer lag and noise, io's gating and
+//! the relay, so that "normal data" is what the real chain delivers.
+
+use std::sync::OnceLock;
+
+use super::*;
+use ipc_types::requests::OperatorRequest;
+use ipc_types::{ControlMode, io_flag_bits, joint_mask};
+use proptest::prelude::*;
+
+const PERIOD: u64 = 1_000_000;
+/// Plant time of the first cycle: not zero (cores must not assume t_0 == 0).
+const T0: u64 = 7_000_000_000;
+
+fn robot() -> &'static Robot {
+    static ROBOT: OnceLock<Robot> = OnceLock::new();
+    ROBOT.get_or_init(|| {
+        let path =
+            std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../robots/armin3.toml");
+        Robot::load(&path).unwrap()
+    })
+}
+
+fn config() -> SupervisorConfig {
+    SupervisorConfig::default()
+}
+
+/// splitmix64 with Box-Muller: deterministic noise for the synthetic sensors.
+struct Noise(u64);
+
+impl Noise {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn uniform(&mut self) -> f64 {
+        ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
+    }
+    fn gauss(&mut self) -> f64 {
+        let (u1, u2) = (self.uniform(), self.uniform());
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}
+
+/// The three samples of one cycle, for tests to tamper with before the step.
+struct Samples {
+    raw: RawSensors,
+    est: Estimate,
+    cmd: Command,
+}
+
+/// Synthetic robot, sensors, io and relay around one supervisor.
+struct Rig {
+    robot: &'static Robot,
+    sup: Supervisor,
+    n: usize,
+    t: u64,
+    /// True joint position (set by tests before a cycle) and at power-up.
+    q: [f64; MAX_JOINTS],
+    q_prev: [f64; MAX_JOINTS],
+    q0: [f64; MAX_JOINTS],
+    pot_lagged: [f64; MAX_JOINTS],
+    noise: Noise,
+    /// E-stop and dead-man bits (the relay feedback is added by the rig).
+    buttons: u32,
+    /// Relay feedback forced to this value (a welded or dead relay).
+    relay_feedback_forced: Option<bool>,
+    /// Current the controller commands, A.
+    command_current: [f64; MAX_JOINTS],
+    /// Injected sensor faults.
+    pot_offset: [f64; MAX_JOINTS],
+    count_offset: [i64; MAX_JOINTS],
+    current_offset: [f64; MAX_JOINTS],
+    /// Streams never received at all (passed as None).
+    absent: [bool; 3],
+    /// Which producers publish a new sample this cycle.
+    produce_raw: bool,
+    produce_est: bool,
+    produce_cmd: bool,
+    samples: Samples,
+    seqs: [u64; 3],
+    /// io's amplifier output of the previous cycle, and the supervisor's previous outputs.
+    io_enabled: bool,
+    io_current: [f64; MAX_JOINTS],
+    last: Option<SupervisorOutputs>,
+}
+
+impl Rig {
+    fn new() -> Rig {
+        Rig::with_config(&config())
+    }
+
+    /// A rig whose joint `j` is at `q` at power-up.
+    fn with_joint_at(j: usize, q: f64) -> Rig {
+        let mut rig = Rig::new();
+        rig.q[j] = q;
+        rig.q_prev[j] = q;
+        rig.q0[j] = q;
+        rig.pot_lagged[j] = q;
+        rig
+    }
+
+    fn with_config(config: &SupervisorConfig) -> Rig {
+        let robot = robot();
+        let n = robot.dof();
+        let mut q = [0.0; MAX_JOINTS];
+        for (j, joint) in robot.joints.iter().enumerate() {
+            q[j] = 0.5 * (joint.limits.rom_min + joint.limits.rom_max);
+        }
+        let mut est = Estimate::zeroed();
+        est.header.instance = 2;
+        let mut cmd = Command::zeroed();
+        cmd.header.instance = 3;
+        let mut raw = RawSensors::zeroed();
+        raw.header.instance = 1;
+        Rig {
+            robot,
+            sup: Supervisor::new(robot, config, PERIOD, 99),
+            n,
+            t: T0 - PERIOD,
+            q,
+            q_prev: q,
+            q0: q,
+            pot_lagged: q,
+            noise: Noise(42),
+            buttons: 0,
+            relay_feedback_forced: None,
+            command_current: [0.0; MAX_JOINTS],
+            pot_offset: [0.0; MAX_JOINTS],
+            count_offset: [0; MAX_JOINTS],
+            current_offset: [0.0; MAX_JOINTS],
+            absent: [false; 3],
+            produce_raw: true,
+            produce_est: true,
+            produce_cmd: true,
+            samples: Samples { raw, est, cmd },
+            seqs: [0; 3],
+            io_enabled: false,
+            io_current: [0.0; MAX_JOINTS],
+            last: None,
+        }
+    }
+
+    fn relay_closed(&self) -> bool {
+        self.last.is_some_and(|o| o.outputs.relay_close == 1)
+    }
+
+    fn state(&self) -> SafetyState {
+        self.sup.state()
+    }
+
+    fn make_raw(&mut self) -> RawSensors {
+        let mut raw = RawSensors::zeroed();
+        raw.header = Header {
+            seq: self.seqs[0],
+            source_seq: 0,
+            t_ns: self.t,
+            instance: self.samples.raw.header.instance,
+        };
+        self.seqs[0] += 1;
+        raw.n_joints = self.n as u32;
+        raw.n_ft = self.robot.ft_sensors.len() as u32;
+        let relay_feedback = self.relay_feedback_forced.unwrap_or(self.relay_closed());
+        raw.inputs = self.buttons
+            | if relay_feedback {
+                input_bits::RELAY_FEEDBACK_CLOSED
+            } else {
+                0
+            };
+        let powered = self.relay_closed();
+        for (j, joint) in self.robot.joints.iter().enumerate() {
+            let counts = ((self.q[j] - self.q0[j]) / joint.rad_per_count()).round() as i64
+                + self.count_offset[j];
+            raw.encoder_counts[j] = counts;
+            raw.q_encoder_rel[j] = counts as f64 * joint.rad_per_count();
+            let tau = joint.pot.lag_time_constant_s;
+            let a = (-(PERIOD as f64 * 1e-9) / tau).exp();
+            self.pot_lagged[j] = a * self.pot_lagged[j] + (1.0 - a) * self.q[j];
+            let reading = self.pot_lagged[j]
+                + joint.pot.noise_std_rad * self.noise.gauss()
+                + self.pot_offset[j];
+            let code = joint
+                .position_to_pot_code(reading)
+                .round()
+                .clamp(0.0, f64::from(joint.pot.adc_max_code));
+            raw.pot_adc[j] = code as u32;
+            raw.q_pot[j] = joint.pot_code_to_position(code);
+            let flowing = if powered && self.io_enabled {
+                self.io_current[j]
+            } else {
+                0.0
+            };
+            raw.current_measured_a[j] =
+                flowing + 0.01 * self.noise.gauss() + self.current_offset[j];
+            raw.current_out_a[j] = self.io_current[j];
+        }
+        raw.amp_enabled_out = if self.io_enabled {
+            joint_mask(self.n)
+        } else {
+            0
+        };
+        raw
+    }
+
+    fn make_estimate(&mut self) -> Estimate {
+        let mut est = Estimate::zeroed();
+        est.header = Header {
+            seq: self.seqs[1],
+            source_seq: 0,
+            t_ns: self.t,
+            instance: self.samples.est.header.instance,
+        };
+        self.seqs[1] += 1;
+        est.n_joints = self.n as u32;
+        est.referenced = 1;
+        est.joint_ok = joint_mask(self.n);
+        for j in 0..self.n {
+            est.q[j] = self.q[j];
+            est.qd[j] = (self.q[j] - self.q_prev[j]) / (PERIOD as f64 * 1e-9);
+        }
+        est
+    }
+
+    fn make_command(&mut self) -> Command {
+        let mut cmd = Command::zeroed();
+        cmd.header = Header {
+            seq: self.seqs[2],
+            source_seq: 0,
+            t_ns: self.t,
+            instance: self.samples.cmd.header.instance,
+        };
+        self.seqs[2] += 1;
+        cmd.n_joints = self.n as u32;
+        cmd.mode = ControlMode::Hold.as_u32();
+        cmd.current_a = self.command_current;
+        cmd.q_ref = self.q;
+        cmd
+    }
+
+    /// One cycle: sensors sample, the producers publish (or not), `tamper` changes the samples,
+    /// io writes its output with the previous status, the supervisor steps.
+    fn cycle_with(&mut self, tamper: impl FnOnce(&mut Samples)) -> SupervisorOutputs {
+        self.t += PERIOD;
+        if self.produce_raw {
+            self.samples.raw = self.make_raw();
+        }
+        if self.produce_est {
+            self.samples.est = self.make_estimate();
+        }
+        if self.produce_cmd {
+            self.samples.cmd = self.make_command();
+        }
+        self.q_prev = self.q;
+        tamper(&mut self.samples);
+        // io's output for this cycle uses the supervisor's status of the previous cycle.
+        let cmd = self.samples.cmd;
+        let status_ok = self.last.is_some_and(|o| o.status.allows_motion());
+        let cmd_ok = cmd.header.t_ns == self.t
+            && (0..self.n).all(|j| {
+                cmd.current_a[j].is_finite()
+                    && cmd.current_a[j].abs() <= self.robot.joints[j].actuator.current_limit_a
+            });
+        self.io_enabled = status_ok && cmd_ok;
+        self.io_current = if self.io_enabled {
+            cmd.current_a
+        } else {
+            [0.0; MAX_JOINTS]
+        };
+        let inputs = SupervisorInputs {
+            raw: (!self.absent[0]).then_some(&self.samples.raw),
+            estimate: (!self.absent[1]).then_some(&self.samples.est),
+            command: (!self.absent[2]).then_some(&self.samples.cmd),
+        };
+        let out = self.sup.step(&inputs, self.t);
+        check_output_invariants(&out);
+        self.last = Some(out);
+        out
+    }
+
+    fn cycle(&mut self) -> SupervisorOutputs {
+        self.cycle_with(|_| {})
+    }
+
+    fn cycles(&mut self, n: usize) -> SupervisorOutputs {
+        let mut out = self.cycle();
+        for _ in 1..n {
+            out = self.cycle();
+        }
+        out
+    }
+
+    fn request(&mut self, kind: u32) -> OperatorResponse {
+        self.sup
+            .handle_request(&OperatorRequest { kind, _reserved: 0 }, self.t)
+    }
+
+    /// Runs until Ready.
+    fn start(&mut self) {
+        for _ in 0..100 {
+            if self.cycle().status.state == SafetyState::Ready.as_u32() {
+                return;
+            }
+        }
+        panic!(
+            "not Ready after 100 cycles: {:?}",
+            self.last.map(|o| o.status)
+        );
+    }
+
+    /// Runs until Ready, holds the dead-man and enables; the relay is closed on return.
+    fn enable(&mut self) {
+        self.start();
+        self.buttons |= input_bits::DEADMAN_HELD;
+        self.cycle();
+        let r = self.request(operator_kind::ENABLE);
+        assert_eq!(r.accepted, 1, "{r:?}");
+        let out = self.cycle();
+        assert_eq!(out.outputs.relay_close, 1);
+        assert_eq!(out.status.state, SafetyState::Enabled.as_u32());
+        self.cycles(5);
+        assert_eq!(self.state(), SafetyState::Enabled);
+    }
+
+    /// Cycles with `tamper` until the supervisor latches a fault; returns the cycles it took
+    /// (1 = the first tampered cycle) and asserts the fault and the relay opening in that very
+    /// output.
+    fn expect_fault(
+        &mut self,
+        code: FaultCode,
+        max_cycles: usize,
+        mut tamper: impl FnMut(&mut Samples),
+    ) -> usize {
+        for k in 1..=max_cycles {
+            let out = self.cycle_with(&mut tamper);
+            if out.status.state == SafetyState::Fault.as_u32() {
+                assert_eq!(
+                    FaultCode::try_from(out.status.fault),
+                    Ok(code),
+                    "after {k} cycles: {:?}",
+                    out.transition
+                );
+                assert_eq!(out.outputs.relay_close, 0);
+                assert_eq!(out.status.relay_closed, 0);
+                assert_ne!(out.status.failing_checks & (1 << (code.as_u32() - 1)), 0);
+                assert_eq!(out.status.fault_t_ns, self.t);
+                let tr = out.transition.unwrap();
+                assert_eq!((tr.to, tr.fault), (SafetyState::Fault, code));
+                return k;
+            }
+        }
+        panic!(
+            "no {code} fault within {max_cycles} cycles: {:?}",
+            self.last.map(|o| o.status)
+        );
+    }
+
+    /// Cycles with `tamper` and asserts that the state does not change.
+    fn expect_no_change(&mut self, cycles: usize, mut tamper: impl FnMut(&mut Samples)) {
+        let state = self.state();
+        for k in 0..cycles {
+            let out = self.cycle_with(&mut tamper);
+            assert_eq!(
+                self.state(),
+                state,
+                "cycle {k}: {:?} {:?}",
+                out.transition,
+                out.status
+            );
+        }
+    }
+}
+
+/// Invariants every single output must satisfy.
+fn check_output_invariants(out: &SupervisorOutputs) {
+    assert_eq!(out.outputs.relay_close, out.status.relay_closed);
+    assert_eq!(out.outputs.header, out.status.header);
+    if out.outputs.relay_close == 1 {
+        assert_eq!(
+            out.status.failing_checks, 0,
+            "relay closed with failing checks: {:?}",
+            out.status
+        );
+        let state = out.status.safety_state();
+        let deadman = out.status.inputs & input_bits::DEADMAN_HELD != 0;
+        assert!(
+            (state == Some(SafetyState::Enabled) && deadman)
+                || state == Some(SafetyState::Stopping),
+            "relay closed in {state:?}, dead-man {deadman}"
+        );
+        assert_eq!(out.status.fault, 0);
+    }
+    if out.status.safety_state() == Some(SafetyState::Fault) {
+        assert_eq!(out.outputs.relay_close, 0);
+        assert_ne!(out.status.fault, 0);
+    }
+}
+
+fn joint_speed(j: usize) -> f64 {
+    let l = &robot().joints[j].limits;
+    l.max_speed.max(l.therapy_speed)
+}
+
+// ---------------------------------------------------------------------------------------------
+// State machine
+
+#[test]
+fn starts_off_and_becomes_ready_once_every_service_is_alive_and_referenced() {
+    let mut rig = Rig::new();
+    let n_ref = config().reference_samples as usize;
+    for k in 1..n_ref {
+        let out = rig.cycle();
+        assert_eq!(out.status.state, SafetyState::Off.as_u32(), "cycle {k}");
+        assert_eq!(out.outputs.relay_close, 0);
+    }
+    let out = rig.cycle();
+    assert_eq!(out.status.state, SafetyState::Ready.as_u32());
+    let tr = out.transition.unwrap();
+    assert_eq!(
+        (tr.from, tr.to, tr.fault),
+        (SafetyState::Off, SafetyState::Ready, FaultCode::None)
+    );
+    assert_eq!(out.status.failing_checks, 0);
+    assert_eq!(out.status.services_alive, 0b111);
+    // Ready holds over noise, with the relay open.
+    rig.expect_no_change(2000, |_| {});
+    assert!(!rig.relay_closed());
+}
+
+#[test]
+fn a_missing_stream_keeps_the_state_off_without_latching() {
+    // Nothing received at all.
+    let mut rig = Rig::new();
+    rig.absent = [true; 3];
+    rig.expect_no_change(200, |_| {});
+    let out = rig.last.unwrap();
+    assert_eq!(out.status.state, SafetyState::Off.as_u32());
+    assert_ne!(
+        out.status.failing_checks & (1 << (FaultCode::IoStale.as_u32() - 1)),
+        0
+    );
+    assert_eq!(out.status.services_alive, 0);
+    // No controller yet.
+    let mut rig = Rig::new();
+    rig.absent[2] = true;
+    rig.expect_no_change(200, |_| {});
+    assert_eq!(rig.state(), SafetyState::Off);
+    let out = rig.last.unwrap();
+    assert_ne!(
+        out.status.failing_checks & (1 << (FaultCode::ControllerStale.as_u32() - 1)),
+        0
+    );
+    assert_eq!(out.status.services_alive, 0b011);
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.cycle();
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::ServicesNotReady.as_u32())
+    );
+    // The controller comes up: Ready, without a reset.
+    rig.absent[2] = false;
+    rig.cycle();
+    assert_eq!(rig.state(), SafetyState::Ready);
+}
+
+#[test]
+fn off_while_referencing_refuses_enable_as_not_referenced() {
+    let mut rig = Rig::new();
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.cycles(3);
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::NotReferenced.as_u32())
+    );
+    // An estimator that is not referenced keeps the stack Off too.
+    let mut rig = Rig::new();
+    rig.expect_no_change(100, |s| s.est.referenced = 0);
+    assert_eq!(rig.state(), SafetyState::Off);
+}
+
+#[test]
+fn enable_needs_ready_and_the_deadman() {
+    let mut rig = Rig::new();
+    rig.start();
+    rig.cycle();
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::DeadmanNotHeld.as_u32())
+    );
+    assert_eq!(r.state, SafetyState::Ready.as_u32());
+    assert_eq!(rig.cycle().outputs.relay_close, 0);
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.cycle();
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason, r.state),
+        (1, 0, SafetyState::Enabled.as_u32())
+    );
+    let out = rig.cycle();
+    assert_eq!(out.outputs.relay_close, 1);
+    assert_eq!(out.status.relay_closed, 1);
+    // The request's state change is reported in the next step's transition.
+    let tr = out.transition.unwrap();
+    assert_eq!((tr.from, tr.to), (SafetyState::Ready, SafetyState::Enabled));
+    assert_eq!(tr.text, "operator enable request accepted");
+    assert!(out.status.allows_motion());
+    // Enable while enabled is not a transition.
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::InvalidRequest.as_u32())
+    );
+    // Enabled holds over noise.
+    rig.expect_no_change(1000, |_| {});
+}
+
+#[test]
+fn deadman_released_before_the_relay_closed_returns_to_ready() {
+    let mut rig = Rig::new();
+    rig.start();
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.cycle();
+    assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    let out = rig.cycle();
+    assert_eq!(out.outputs.relay_close, 0);
+    assert_eq!(out.status.state, SafetyState::Ready.as_u32());
+}
+
+#[test]
+fn deadman_release_is_a_category_1_stop_then_relay_open_and_no_reenable() {
+    let mut rig = Rig::new();
+    rig.enable();
+    // Move joint 0 at therapy speed, then release the dead-man and decelerate linearly in 80 ms.
+    let v0 = robot().joints[0].limits.therapy_speed;
+    let dt = PERIOD as f64 * 1e-9;
+    for _ in 0..50 {
+        rig.q[0] += v0 * dt;
+        rig.cycle();
+    }
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    let mut v = v0;
+    let mut stopping_cycles = 0;
+    let mut saw_stopping = false;
+    loop {
+        v = (v - v0 / 80.0).max(0.0);
+        rig.q[0] += v * dt;
+        let out = rig.cycle();
+        match out.status.safety_state() {
+            Some(SafetyState::Stopping) => {
+                saw_stopping = true;
+                stopping_cycles += 1;
+                assert_eq!(
+                    out.outputs.relay_close, 1,
+                    "the relay stays closed while decelerating"
+                );
+                assert_ne!(
+                    out.status.inputs & input_bits::DEADMAN_HELD,
+                    input_bits::DEADMAN_HELD
+                );
+            }
+            Some(SafetyState::Ready) => {
+                assert_eq!(out.outputs.relay_close, 0);
+                break;
+            }
+            other => panic!("unexpected state {other:?}: {:?}", out.transition),
+        }
+        assert!(stopping_cycles < 200);
+    }
+    assert!(saw_stopping);
+    assert!(
+        stopping_cycles >= 60,
+        "stopped only after the speed fell: {stopping_cycles}"
+    );
+    assert!((stopping_cycles as u64) < config().max_stop_ms);
+    // Pressing the dead-man again does not re-enable anything.
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.expect_no_change(100, |_| {});
+    assert!(!rig.relay_closed());
+}
+
+#[test]
+fn speed_not_falling_during_the_stop_is_a_category_0_fault() {
+    let mut rig = Rig::new();
+    rig.enable();
+    let v0 = robot().joints[3].limits.therapy_speed * 0.5;
+    let dt = PERIOD as f64 * 1e-9;
+    for _ in 0..30 {
+        rig.q[3] += v0 * dt;
+        rig.cycle();
+    }
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    let mut cycles = 0;
+    loop {
+        rig.q[3] += v0 * dt;
+        let out = rig.cycle();
+        cycles += 1;
+        if out.status.state == SafetyState::Fault.as_u32() {
+            assert_eq!(out.status.fault, FaultCode::StopTooSlow.as_u32());
+            assert_eq!(out.status.fault_joint, 3);
+            assert_eq!(out.outputs.relay_close, 0);
+            break;
+        }
+        assert_eq!(out.status.state, SafetyState::Stopping.as_u32());
+        assert!(cycles < 100);
+    }
+    // Entered Stopping in the first cycle; the check starts 50 ms later.
+    assert_eq!(cycles as u64, config().stop_check_ms + 1);
+}
+
+#[test]
+fn a_slow_stop_ends_with_the_relay_open_at_the_longest_stop_time() {
+    let mut rig = Rig::new();
+    rig.enable();
+    let v0 = robot().joints[1].limits.therapy_speed;
+    let dt = PERIOD as f64 * 1e-9;
+    for _ in 0..30 {
+        rig.q[1] += v0 * dt;
+        rig.cycle();
+    }
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    let mut v = v0;
+    let mut cycles = 0u64;
+    loop {
+        // Falling, but slowly: 0.5 % per cycle.
+        v *= 0.995;
+        rig.q[1] += v * dt;
+        let out = rig.cycle();
+        cycles += 1;
+        if out.status.state == SafetyState::Ready.as_u32() {
+            assert_eq!(out.outputs.relay_close, 0);
+            assert!(out.transition.unwrap().text.contains("longest"));
+            break;
+        }
+        assert_eq!(
+            out.status.state,
+            SafetyState::Stopping.as_u32(),
+            "{:?}",
+            out.transition
+        );
+    }
+    assert_eq!(cycles, config().max_stop_ms + 1);
+}
+
+#[test]
+fn disable_request_stops_and_is_refused_when_not_enabled() {
+    let mut rig = Rig::new();
+    rig.start();
+    let r = rig.request(operator_kind::DISABLE);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::NotEnabled.as_u32())
+    );
+    rig.enable();
+    let r = rig.request(operator_kind::DISABLE);
+    assert_eq!((r.accepted, r.state), (1, SafetyState::Stopping.as_u32()));
+    assert_eq!(rig.request(operator_kind::DISABLE).accepted, 1);
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!((r.accepted, r.reason), (0, RejectReason::Busy.as_u32()));
+    // At rest the stop is complete at once.
+    let out = rig.cycle();
+    assert_eq!(out.status.state, SafetyState::Ready.as_u32());
+    assert_eq!(out.outputs.relay_close, 0);
+    // The dead-man is still held, yet nothing re-enables by itself.
+    rig.expect_no_change(50, |_| {});
+}
+
+#[test]
+fn reset_refused_while_the_cause_persists_then_reset_and_a_new_enable_are_needed() {
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.buttons |= input_bits::ESTOP_PRESSED;
+    assert_eq!(rig.expect_fault(FaultCode::EstopPressed, 1, |_| {}), 1);
+    for _ in 0..5 {
+        let r = rig.request(operator_kind::RESET);
+        assert_eq!(
+            (r.accepted, r.reason),
+            (0, RejectReason::FaultPersists.as_u32())
+        );
+        assert_eq!(r.state, SafetyState::Fault.as_u32());
+        assert_eq!(r.fault, FaultCode::EstopPressed.as_u32());
+        assert_eq!(rig.cycle().outputs.relay_close, 0);
+    }
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::FaultLatched.as_u32())
+    );
+    rig.buttons &= !input_bits::ESTOP_PRESSED;
+    rig.cycle();
+    // Still latched until the operator resets, though the cause is gone.
+    rig.expect_no_change(20, |_| {});
+    assert_eq!(rig.state(), SafetyState::Fault);
+    let r = rig.request(operator_kind::RESET);
+    assert_eq!(
+        (r.accepted, r.state, r.fault),
+        (1, SafetyState::Ready.as_u32(), 0)
+    );
+    let tr = rig.cycle().transition.unwrap();
+    assert_eq!(
+        (tr.from, tr.to, tr.fault),
+        (SafetyState::Fault, SafetyState::Ready, FaultCode::None)
+    );
+    // Ready with the dead-man held: the relay stays open until an enable.
+    rig.expect_no_change(50, |_| {});
+    assert!(!rig.relay_closed());
+    assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
+    assert_eq!(rig.cycle().outputs.relay_close, 1);
+}
+
+#[test]
+fn requests_that_do_not_apply_are_refused() {
+    let mut rig = Rig::new();
+    rig.start();
+    let r = rig.request(operator_kind::RESET);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::NotInFault.as_u32())
+    );
+    let r = rig.request(77);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::InvalidRequest.as_u32())
+    );
+    assert_eq!(rig.state(), SafetyState::Ready);
+}
+
+#[test]
+fn a_restart_while_ready_never_enables_and_while_enabled_is_a_fault() {
+    let mut rig = Rig::new();
+    rig.start();
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.samples.est.header.instance = 20;
+    rig.seqs[1] = 0;
+    rig.expect_no_change(100, |_| {});
+    assert_eq!(rig.state(), SafetyState::Ready);
+    assert!(!rig.relay_closed());
+
+    for service in 0..3 {
+        let mut rig = Rig::new();
+        rig.enable();
+        match service {
+            0 => rig.samples.raw.header.instance = 30,
+            1 => rig.samples.est.header.instance = 30,
+            _ => rig.samples.cmd.header.instance = 30,
+        }
+        rig.seqs[service] = 0;
+        assert_eq!(rig.expect_fault(FaultCode::ServiceRestarted, 1, |_| {}), 1);
+        assert_eq!(rig.last.unwrap().status.fault_value, service as f64);
+    }
+}
+
+#[test]
+fn watchdog_toggles_every_5_ms_in_every_state() {
+    let mut rig = Rig::new();
+    let mut levels = Vec::new();
+    // Off, Ready, Enabled, Fault.
+    for _ in 0..30 {
+        levels.push(rig.cycle().outputs.watchdog_level);
+    }
+    rig.enable();
+    for _ in 0..30 {
+        levels.push(rig.cycle().outputs.watchdog_level);
+    }
+    rig.buttons |= input_bits::ESTOP_PRESSED;
+    for _ in 0..30 {
+        levels.push(rig.cycle().outputs.watchdog_level);
+    }
+    assert_eq!(rig.state(), SafetyState::Fault);
+    let all: Vec<u32> = levels;
+    // Within each block of 30 cycles: edges exactly 5 cycles apart.
+    for block in all.chunks(30) {
+        let edges: Vec<usize> = (1..block.len())
+            .filter(|&k| block[k] != block[k - 1])
+            .collect();
+        assert!(edges.len() >= 5, "{block:?}");
+        for w in edges.windows(2) {
+            assert_eq!(w[1] - w[0], 5, "{block:?}");
+        }
+        assert!(block.iter().all(|&l| l <= 1));
+    }
+}
+
+#[test]
+fn status_is_filled_from_every_stream() {
+    let mut rig = Rig::new();
+    rig.buttons = input_bits::DEADMAN_HELD;
+    let out = rig.cycles(30);
+    let s = out.status;
+    assert_eq!(s.header.t_ns, rig.t);
+    assert_eq!(s.header.instance, 99);
+    assert_eq!(s.header.seq, 29);
+    assert_eq!(s.header.source_seq, rig.samples.raw.header.seq);
+    assert_eq!(
+        s.last_seq[ServiceId::Io.as_u32() as usize],
+        rig.samples.raw.header.seq
+    );
+    assert_eq!(
+        s.last_seq[ServiceId::Estimator.as_u32() as usize],
+        rig.samples.est.header.seq
+    );
+    assert_eq!(
+        s.last_seq[ServiceId::Controller.as_u32() as usize],
+        rig.samples.cmd.header.seq
+    );
+    assert_eq!(s.inputs, input_bits::DEADMAN_HELD);
+    assert_eq!(s.fault, 0);
+    assert_eq!(s.fault_joint, NO_JOINT);
+    assert_eq!(s.services_alive, 0b111);
+    // A fault names its joint, value and time.
+    rig.count_offset[2] = 5000;
+    rig.expect_fault(FaultCode::EncoderJump, 1, |_| {});
+    let s = rig.last.unwrap().status;
+    assert_eq!(s.fault_joint, 2);
+    assert_eq!(s.fault_value, 5000.0);
+    assert_eq!(s.fault_t_ns, rig.t);
+    assert_eq!(s.state, SafetyState::Fault.as_u32());
+    let text = rig.last.unwrap().transition.unwrap().to_string();
+    assert!(
+        text.contains("encoder_jump") && text.contains("joint 2"),
+        "{text}"
+    );
+}
+
+// ---------------------------------------------------------------------------------------------
+// Each check fires on its signature (from Enabled, relay open in the same output)
+
+#[test]
+fn estop_is_category_0_in_one_cycle_in_every_state() {
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.buttons |= input_bits::ESTOP_PRESSED;
+    assert_eq!(rig.expect_fault(FaultCode::EstopPressed, 1, |_| {}), 1);
+    // Latches when the relay is open as well (Ready).
+    let mut rig = Rig::new();
+    rig.start();
+    rig.buttons |= input_bits::ESTOP_PRESSED;
+    rig.expect_fault(FaultCode::EstopPressed, 1, |_| {});
+}
+
+#[test]
+fn watchdog_tripped_is_a_fault_only_while_the_relay_is_commanded_closed() {
+    let mut rig = Rig::new();
+    rig.start();
+    rig.buttons |= input_bits::WATCHDOG_TRIPPED | input_bits::DEADMAN_HELD;
+    rig.expect_no_change(50, |_| {});
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::ServicesNotReady.as_u32())
+    );
+    rig.buttons &= !input_bits::WATCHDOG_TRIPPED;
+    rig.enable();
+    rig.buttons |= input_bits::WATCHDOG_TRIPPED;
+    assert_eq!(rig.expect_fault(FaultCode::WatchdogTripped, 1, |_| {}), 1);
+}
+
+#[test]
+fn welded_relay_latches_in_ready_and_can_never_be_reset() {
+    let mut rig = Rig::new();
+    rig.start();
+    rig.relay_feedback_forced = Some(true);
+    let k = rig.expect_fault(FaultCode::RelayWelded, 60, |_| {});
+    assert_eq!(k as u64, config().relay_feedback_ms + 1);
+    // The contacts open again: the fault stays (hardware must be repaired).
+    rig.relay_feedback_forced = None;
+    rig.cycles(100);
+    let r = rig.request(operator_kind::RESET);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::FaultPersists.as_u32())
+    );
+    // A relay that takes a few cycles to drop out is not welded.
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    rig.cycles(2);
+    assert_eq!(rig.state(), SafetyState::Ready);
+    rig.relay_feedback_forced = Some(true);
+    rig.cycles(10);
+    rig.relay_feedback_forced = None;
+    rig.expect_no_change(100, |_| {});
+}
+
+#[test]
+fn relay_that_does_not_close_is_a_fault() {
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.relay_feedback_forced = Some(false);
+    let k = rig.expect_fault(FaultCode::RelayNotClosing, 60, |_| {});
+    assert_eq!(k as u64, config().relay_feedback_ms + 1);
+}
+
+#[test]
+fn amplifier_fault_input() {
+    let mut rig = Rig::new();
+    rig.enable();
+    assert_eq!(
+        rig.expect_fault(FaultCode::AmplifierFault, 1, |s| s.raw.amp_fault = 0b100),
+        1
+    );
+    assert_eq!(rig.last.unwrap().status.fault_joint, 2);
+    // Bits beyond the robot's joints mean nothing.
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.expect_no_change(20, |s| s.raw.amp_fault = 1 << 7);
+}
+
+fn set_pot_code(raw: &mut RawSensors, j: usize, code: u32) {
+    raw.pot_adc[j] = code;
+    raw.q_pot[j] = robot().joints[j].pot_code_to_position(f64::from(code));
+}
+
+#[test]
+fn potentiometer_at_a_rail_open_or_shorted() {
+    for (j, code) in [
+        (0, 0),
+        (1, 3),
+        (2, u32::from(u16::MAX)),
+        (3, u32::from(u16::MAX) - 100),
+    ] {
+        let mut rig = Rig::new();
+        rig.enable();
+        assert_eq!(
+            rig.expect_fault(FaultCode::PotRail, 1, |s| set_pot_code(&mut s.raw, j, code)),
+            1
+        );
+        assert_eq!(rig.last.unwrap().status.fault_joint, j as u32);
+    }
+    // Sensor faults latch in Off too.
+    let mut rig = Rig::new();
+    rig.cycles(3);
+    rig.expect_fault(FaultCode::PotRail, 1, |s| set_pot_code(&mut s.raw, 1, 0));
+}
+
+#[test]
+fn range_of_motion_hard_limit_from_the_potentiometer() {
+    let robot = robot();
+    let margins = config().hard_limit_margin(robot);
+    let dt = PERIOD as f64 * 1e-9;
+    for (j, (joint, &margin)) in robot.joints.iter().zip(margins.iter()).enumerate() {
+        let mut rig = Rig::new();
+        rig.enable();
+        let l = joint.limits;
+        let sigma = joint.pot.noise_std_rad;
+        let step = 0.5 * joint_speed(j) * dt;
+        // Up to the edge of the ROM, and held there for a second: pot noise must not trip it.
+        while rig.q[j] < l.rom_max {
+            rig.q[j] = (rig.q[j] + step).min(l.rom_max);
+            rig.cycle();
+            assert_eq!(
+                rig.state(),
+                SafetyState::Enabled,
+                "joint {j} at {}",
+                rig.q[j]
+            );
+        }
+        rig.expect_no_change(1000, |_| {});
+        // On beyond it: the fault comes once the potentiometer reads beyond ROM + margin.
+        let hard = l.rom_max + margin;
+        loop {
+            rig.q[j] += step;
+            let out = rig.cycle();
+            if out.status.state == SafetyState::Fault.as_u32() {
+                assert_eq!(out.status.fault, FaultCode::RangeOfMotion.as_u32());
+                assert_eq!(out.outputs.relay_close, 0);
+                assert!(out.status.fault_value > hard);
+                assert!(
+                    rig.q[j] > hard - 4.0 * sigma,
+                    "joint {j} tripped early at {}",
+                    rig.q[j]
+                );
+                break;
+            }
+            // Pot lag (5 ms) and noise: within a few cycles past the limit.
+            assert!(
+                rig.q[j] < hard + 10.0 * step + 4.0 * sigma,
+                "joint {j} not tripped at {}",
+                rig.q[j]
+            );
+        }
+    }
+    // Not latched while the relay is open (the unpowered arm moved by hand), but enable refused.
+    let mut rig = Rig::new();
+    rig.start();
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    let l = robot.joints[0].limits;
+    let target = l.rom_min - 2.0 * margins[0];
+    while rig.q[0] > target {
+        rig.q[0] = (rig.q[0] - 0.5 * joint_speed(0) * dt).max(target);
+        rig.cycle();
+        assert_ne!(rig.state(), SafetyState::Fault);
+    }
+    rig.expect_no_change(20, |_| {});
+    assert_ne!(
+        rig.last.unwrap().status.failing_checks & (1 << (FaultCode::RangeOfMotion.as_u32() - 1)),
+        0
+    );
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::FaultPersists.as_u32())
+    );
+}
+
+#[test]
+fn overspeed_confirmed_by_the_potentiometer_within_5_ms() {
+    let robot = robot();
+    let dt = PERIOD as f64 * 1e-9;
+    for j in 0..robot.dof() {
+        let mut rig = Rig::with_joint_at(j, robot.joints[j].limits.rom_min + 0.05);
+        rig.enable();
+        // At the robot's own top speed for 100 ms: no fault.
+        let v = joint_speed(j);
+        for _ in 0..100 {
+            rig.q[j] += v * dt;
+            rig.cycle();
+        }
+        assert_eq!(
+            rig.state(),
+            SafetyState::Enabled,
+            "joint {j} at its top speed"
+        );
+        // 30 % over the hard limit: Cat 0 within the 5 ms budget (4 cycles, then power off).
+        let mut k = 0;
+        loop {
+            rig.q[j] += 1.3 * config().overspeed_factor * v * dt;
+            let out = rig.cycle();
+            k += 1;
+            if out.status.state == SafetyState::Fault.as_u32() {
+                assert_eq!(out.status.fault, FaultCode::Overspeed.as_u32(), "joint {j}");
+                assert_eq!(out.status.fault_joint, j as u32);
+                assert_eq!(out.outputs.relay_close, 0);
+                break;
+            }
+            assert!(k < 4, "joint {j}: no overspeed fault");
+        }
+        assert_eq!(k as u64, config().overspeed_cycles);
+    }
+    // The encoder alone (the potentiometer does not move): not an overspeed; the encoder/pot
+    // check catches it instead.
+    let mut rig = Rig::new();
+    rig.enable();
+    let rpc = robot.joints[0].rad_per_count();
+    let per_cycle = (1.5 * joint_speed(0) * dt / rpc) as i64;
+    let mut offset = 0;
+    let cycles = rig.expect_fault(FaultCode::EncoderPotMismatch, 100, |s| {
+        offset += per_cycle;
+        s.raw.encoder_counts[0] += offset;
+        s.raw.q_encoder_rel[0] = s.raw.encoder_counts[0] as f64 * rpc;
+    });
+    assert!(cycles > 10);
+}
+
+#[test]
+fn encoder_jump() {
+    let mut rig = Rig::new();
+    rig.enable();
+    let allowed = config().encoder_jump_speed_factor * joint_speed(0) * 1e-3
+        / robot().joints[0].rad_per_count();
+    rig.count_offset[0] = (allowed * 1.5) as i64;
+    assert_eq!(rig.expect_fault(FaultCode::EncoderJump, 1, |_| {}), 1);
+    // Latches in Ready as well.
+    let mut rig = Rig::new();
+    rig.start();
+    rig.count_offset[3] = -(allowed * 1.5) as i64;
+    rig.expect_fault(FaultCode::EncoderJump, 1, |_| {});
+}
+
+#[test]
+fn encoder_pot_mismatch_after_10_ms() {
+    let robot = robot();
+    let tolerances = config().enc_pot_tolerance(robot);
+    // A potentiometer offset of 70 % of the tolerance: no fault.
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.pot_offset[2] = 0.7 * tolerances[2];
+    rig.expect_no_change(500, |_| {});
+    // Twice the tolerance: fault once it has lasted 10 ms (plus the pot's lag to get there).
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.pot_offset[2] = 2.0 * tolerances[2];
+    let k = rig.expect_fault(FaultCode::EncoderPotMismatch, 19, |_| {});
+    assert!(k as u64 > config().enc_pot_persist_ms, "{k}");
+    assert_eq!(rig.last.unwrap().status.fault_joint, 2);
+    // Lost counts (slow drift of the encoder) latch as well.
+    let mut rig = Rig::new();
+    rig.enable();
+    let step = (0.5 * tolerances[0] / robot.joints[0].rad_per_count() / 100.0) as i64;
+    let mut drift = 0;
+    rig.expect_fault(FaultCode::EncoderPotMismatch, 400, |s| {
+        drift += step;
+        s.raw.encoder_counts[0] += drift;
+        s.raw.q_encoder_rel[0] = s.raw.encoder_counts[0] as f64 * robot.joints[0].rad_per_count();
+    });
+}
+
+#[test]
+fn estimator_verdict_and_lost_reference() {
+    let mut rig = Rig::new();
+    rig.enable();
+    assert_eq!(
+        rig.expect_fault(FaultCode::EstimatorVerdict, 1, |s| s.est.joint_ok &= !0b10),
+        1
+    );
+    assert_eq!(rig.last.unwrap().status.fault_joint, 1);
+    let mut rig = Rig::new();
+    rig.enable();
+    assert_eq!(
+        rig.expect_fault(FaultCode::EstimatorVerdict, 1, |s| s.est.referenced = 0),
+        1
+    );
+}
+
+#[test]
+fn overcurrent_after_5_ms_and_not_at_the_limit() {
+    let mut rig = Rig::new();
+    rig.enable();
+    let limit = robot().joints[0].actuator.current_limit_a;
+    rig.command_current[0] = limit;
+    rig.expect_no_change(200, |_| {});
+    rig.current_offset[0] = 0.5 * limit;
+    let k = rig.expect_fault(FaultCode::Overcurrent, 19, |_| {});
+    assert_eq!(k as u64, config().overcurrent_ms + 1);
+}
+
+#[test]
+fn current_while_disabled_latches_in_ready() {
+    let mut rig = Rig::new();
+    rig.start();
+    let limit = robot().joints[2].actuator.current_limit_a;
+    rig.current_offset[2] = 0.5 * config().current_while_disabled_fraction * limit;
+    rig.expect_no_change(200, |_| {});
+    rig.current_offset[2] = 0.3 * limit;
+    let k = rig.expect_fault(FaultCode::CurrentWhileDisabled, 19, |_| {});
+    assert_eq!(k as u64, config().current_while_disabled_ms + 1);
+}
+
+#[test]
+fn current_not_tracking_the_setpoint() {
+    let mut rig = Rig::new();
+    rig.enable();
+    let limit = robot().joints[1].actuator.current_limit_a;
+    rig.command_current[1] = 0.4 * limit;
+    rig.expect_no_change(100, |_| {});
+    rig.current_offset[1] = -0.5 * limit;
+    let k = rig.expect_fault(FaultCode::CurrentNotTracking, 19, |_| {});
+    assert_eq!(k as u64, config().tracking_error_ms + 1);
+}
+
+#[test]
+fn three_deadline_misses_in_a_row() {
+    let mut rig = Rig::new();
+    rig.enable();
+    // Two in a row, then a good cycle: no fault from the run length.
+    for _ in 0..3 {
+        rig.cycle_with(|s| s.raw.io_flags = io_flag_bits::COMMAND_MISSED);
+        rig.cycle_with(|s| s.raw.io_flags = io_flag_bits::COMMAND_REJECTED);
+        rig.cycle();
+    }
+    assert_eq!(rig.state(), SafetyState::Enabled);
+    let mut rig = Rig::new();
+    rig.enable();
+    let k = rig.expect_fault(FaultCode::DeadlineMisses, 5, |s| {
+        s.raw.io_flags = io_flag_bits::COMMAND_MISSED
+    });
+    assert_eq!(k, 3);
+}
+
+#[test]
+fn deadline_miss_rate_over_2_percent_in_one_second() {
+    // 1 % of cycles: never.
+    let mut rig = Rig::new();
+    rig.enable();
+    let mut k = 0u64;
+    rig.expect_no_change(3000, |s| {
+        k += 1;
+        if k.is_multiple_of(100) {
+            s.raw.io_flags = io_flag_bits::COMMAND_MISSED;
+        }
+    });
+    // 10 % of cycles: on the 21st miss within the window.
+    let mut rig = Rig::new();
+    rig.enable();
+    let mut k = 0u64;
+    let cycles = rig.expect_fault(FaultCode::DeadlineMisses, 1000, |s| {
+        k += 1;
+        if k.is_multiple_of(10) {
+            s.raw.io_flags = io_flag_bits::COMMAND_MISSED;
+        }
+    });
+    assert_eq!(cycles, 210);
+    // Misses while Ready do not latch, but refuse enable until the window is clean.
+    let mut rig = Rig::new();
+    rig.start();
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.expect_no_change(10, |s| s.raw.io_flags = io_flag_bits::COMMAND_MISSED);
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::FaultPersists.as_u32())
+    );
+    // One clean cycle: the run is broken and 10 misses are 1 % of the window: enable works.
+    rig.cycle();
+    assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
+}
+
+#[test]
+fn invalid_values_in_any_sample() {
+    type Tamper = fn(&mut Samples);
+    let cases: &[(FaultCode, Tamper)] = &[
+        (FaultCode::InvalidSample, |s| {
+            s.raw.q_encoder_rel[0] = f64::NAN
+        }),
+        (FaultCode::InvalidSample, |s| s.raw.q_pot[1] = f64::INFINITY),
+        (FaultCode::InvalidSample, |s| {
+            s.raw.current_measured_a[2] = f64::NAN
+        }),
+        (FaultCode::InvalidSample, |s| {
+            s.raw.current_measured_a[2] = 1e6
+        }),
+        (FaultCode::InvalidSample, |s| {
+            s.raw.current_out_a[3] = f64::NEG_INFINITY
+        }),
+        (FaultCode::InvalidSample, |s| s.raw.ft[0][2] = f64::NAN),
+        (FaultCode::InvalidSample, |s| s.raw.ft[1][0] = 1e9),
+        (FaultCode::InvalidSample, |s| s.raw.n_joints = 3),
+        (FaultCode::InvalidSample, |s| s.raw.n_ft = 0),
+        (FaultCode::InvalidSample, |s| s.raw.pot_adc[0] = u32::MAX),
+        // io's SI values disagree with its own counts and codes.
+        (FaultCode::InvalidSample, |s| s.raw.q_pot[0] += 0.01),
+        (FaultCode::InvalidSample, |s| s.raw.q_encoder_rel[3] -= 0.01),
+        (FaultCode::InvalidSample, |s| s.est.q[0] = f64::NAN),
+        (FaultCode::InvalidSample, |s| s.est.qd[1] = f64::INFINITY),
+        (FaultCode::InvalidSample, |s| s.est.qd[1] = 1e3),
+        (FaultCode::InvalidSample, |s| s.est.q[2] = 100.0),
+        (FaultCode::InvalidSample, |s| s.est.end_point[1] = f64::NAN),
+        (FaultCode::InvalidSample, |s| s.est.n_joints = 5),
+        (FaultCode::CommandInvalid, |s| s.cmd.current_a[0] = f64::NAN),
+        (FaultCode::CommandInvalid, |s| s.cmd.current_a[2] = 3.01),
+        (FaultCode::CommandInvalid, |s| s.cmd.current_a[1] = -10.5),
+        (FaultCode::CommandInvalid, |s| {
+            s.cmd.torque_nm[3] = f64::INFINITY
+        }),
+        (FaultCode::CommandInvalid, |s| s.cmd.q_ref[3] = f64::NAN),
+        (FaultCode::CommandInvalid, |s| s.cmd.n_joints = 8),
+        (FaultCode::CommandInvalid, |s| s.cmd.mode = 42),
+    ];
+    for (k, (code, tamper)) in cases.iter().enumerate() {
+        let mut rig = Rig::new();
+        rig.enable();
+        let cycles = rig.expect_fault(*code, 1, tamper);
+        assert_eq!(cycles, 1, "case {k}");
+    }
+    // Values beyond the active joints are not looked at; an unreferenced estimate's q is not
+    // either (it is declared invalid until referencing is done).
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.expect_no_change(10, |s| {
+        s.cmd.current_a[7] = f64::NAN;
+        s.raw.q_pot[6] = f64::NAN;
+        s.est.qd[5] = f64::INFINITY;
+    });
+    let mut rig = Rig::new();
+    rig.expect_no_change(50, |s| {
+        s.est.referenced = 0;
+        s.est.q = [f64::NAN; MAX_JOINTS];
+    });
+}
+
+#[test]
+fn stale_streams_are_detected_after_max_stale_cycles() {
+    let max = config().max_stale_cycles as usize;
+    for (stream, code) in [
+        (0, FaultCode::IoStale),
+        (1, FaultCode::EstimatorStale),
+        (2, FaultCode::ControllerStale),
+    ] {
+        let set = |rig: &mut Rig, on: bool| match stream {
+            0 => rig.produce_raw = on,
+            1 => rig.produce_est = on,
+            _ => rig.produce_cmd = on,
+        };
+        // A gap of max_stale_cycles samples is tolerated, repeatedly.
+        let mut rig = Rig::new();
+        rig.enable();
+        for _ in 0..5 {
+            set(&mut rig, false);
+            rig.cycles(max);
+            set(&mut rig, true);
+            rig.cycles(10);
+            assert_eq!(rig.state(), SafetyState::Enabled, "{code}");
+        }
+        // One more is a fault, in the cycle after max_stale_cycles missing samples.
+        set(&mut rig, false);
+        assert_eq!(rig.expect_fault(code, 10, |_| {}), max + 1);
+    }
+}
+
+#[test]
+fn frozen_sequence_with_advancing_time_is_stale() {
+    let mut rig = Rig::new();
+    rig.enable();
+    let seq = rig.samples.cmd.header.seq + 1;
+    let k = rig.expect_fault(FaultCode::ControllerStale, 10, |s| s.cmd.header.seq = seq);
+    assert_eq!(k as u64, config().max_stale_cycles + 2);
+}
+
+#[test]
+fn replayed_reordered_and_future_samples() {
+    // One replayed raw sample is dropped without a fault.
+    let mut rig = Rig::new();
+    rig.enable();
+    let old = rig.samples.raw;
+    rig.cycles(5);
+    rig.cycle_with(|s| s.raw = old);
+    rig.expect_no_change(20, |_| {});
+    // Three in a row latch a sequence fault.
+    let mut rig = Rig::new();
+    rig.enable();
+    let mut old = rig.samples.raw;
+    old.header.seq -= 5;
+    let mut k = 0;
+    let cycles = rig.expect_fault(FaultCode::SequenceFault, 5, |s| {
+        let mut o = old;
+        o.header.seq += k;
+        k += 1;
+        s.raw = o;
+    });
+    assert_eq!(cycles, 3);
+    // Samples from the future (more than one cycle ahead).
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.cycle_with(|s| s.est.header.t_ns += PERIOD);
+    assert_eq!(
+        rig.state(),
+        SafetyState::Enabled,
+        "one cycle ahead is tolerated"
+    );
+    let cycles = rig.expect_fault(FaultCode::SequenceFault, 5, |s| {
+        s.cmd.header.t_ns += 10 * PERIOD
+    });
+    assert_eq!(cycles, 3);
+    // Time going backwards within one instance.
+    let mut rig = Rig::new();
+    rig.enable();
+    let cycles = rig.expect_fault(FaultCode::SequenceFault, 5, |s| {
+        s.est.header.t_ns -= 50 * PERIOD
+    });
+    assert_eq!(cycles, 3);
+}
+
+#[test]
+fn supervisor_time_not_advancing_is_a_fault() {
+    let mut rig = Rig::new();
+    rig.enable();
+    let inputs = SupervisorInputs {
+        raw: Some(&rig.samples.raw),
+        estimate: Some(&rig.samples.est),
+        command: Some(&rig.samples.cmd),
+    };
+    let out = rig.sup.step(&inputs, rig.t);
+    assert_eq!(out.status.fault, FaultCode::ClockStale.as_u32());
+    assert_eq!(out.outputs.relay_close, 0);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Normal operation never trips a check
+
+#[test]
+fn therapy_speed_motion_with_noise_and_currents_never_trips() {
+    let robot = robot();
+    let mut rig = Rig::new();
+    rig.enable();
+    let dt = PERIOD as f64 * 1e-9;
+    let centre = rig.q;
+    let mut amp = [0.0; MAX_JOINTS];
+    let mut omega = [0.0; MAX_JOINTS];
+    for (j, joint) in robot.joints.iter().enumerate() {
+        amp[j] = 0.4 * (joint.limits.rom_max - joint.limits.rom_min);
+        omega[j] = joint.limits.therapy_speed / amp[j];
+    }
+    for k in 0..10_000u64 {
+        let t = k as f64 * dt;
+        for j in 0..robot.dof() {
+            rig.q[j] = centre[j] + amp[j] * (omega[j] * t).sin();
+            // A smooth controller current of up to 60 % of the limit.
+            rig.command_current[j] =
+                0.6 * robot.joints[j].actuator.current_limit_a * (omega[j] * t).cos();
+        }
+        let out = rig.cycle();
+        assert_eq!(
+            out.status.state,
+            SafetyState::Enabled.as_u32(),
+            "cycle {k}: {:?}",
+            out.transition
+        );
+        assert_eq!(out.status.failing_checks, 0, "cycle {k}");
+    }
+}
+
+#[test]
+fn top_speed_reversals_never_trip_the_encoder_pot_check() {
+    // Back-and-forth at the robot's own top speed with sudden reversals: the pot lag is largest.
+    let robot = robot();
+    let mut rig = Rig::new();
+    rig.enable();
+    let dt = PERIOD as f64 * 1e-9;
+    for k in 0..3000u64 {
+        let dir = if (k / 200) % 2 == 0 { 1.0 } else { -1.0 };
+        for j in 0..robot.dof() {
+            rig.q[j] += dir * robot.joints[j].limits.max_speed * dt;
+        }
+        let out = rig.cycle();
+        assert_eq!(
+            out.status.failing_checks, 0,
+            "cycle {k}: {:?}",
+            out.transition
+        );
+    }
+}
+
+// ---------------------------------------------------------------------------------------------
+// Property tests of the invariants in shared/notes/safety.md
+
+#[derive(Debug, Clone, Copy)]
+enum Event {
+    Normal,
+    RawStale,
+    EstimateStale,
+    CommandStale,
+    RawNan,
+    CommandOverLimit,
+    EstimateNotReferenced,
+    EstopPress,
+    EstopRelease,
+    DeadmanPress,
+    DeadmanRelease,
+    Enable,
+    Disable,
+    Reset,
+    Move,
+    PotRail,
+    Miss,
+}
+
+fn event() -> impl Strategy<Value = Event> {
+    prop_oneof![
+        30 => Just(Event::Normal),
+        2 => Just(Event::RawStale),
+        2 => Just(Event::EstimateStale),
+        2 => Just(Event::CommandStale),
+        1 => Just(Event::RawNan),
+        1 => Just(Event::CommandOverLimit),
+        1 => Just(Event::EstimateNotReferenced),
+        1 => Just(Event::EstopPress),
+        3 => Just(Event::EstopRelease),
+        4 => Just(Event::DeadmanPress),
+        2 => Just(Event::DeadmanRelease),
+        6 => Just(Event::Enable),
+        2 => Just(Event::Disable),
+        6 => Just(Event::Reset),
+        4 => Just(Event::Move),
+        1 => Just(Event::PotRail),
+        1 => Just(Event::Miss),
+    ]
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig { cases: 128, ..ProptestConfig::default() })]
+
+    /// Over random sequences of samples, inputs and requests: the relay is closed only when
+    /// every check passed in that cycle and the dead-man is held (Enabled) or in Stopping; after
+    /// any fault it stays open until a reset and then a fresh enable with the dead-man held.
+    #[test]
+    fn relay_invariants_hold_for_random_sequences(events in prop::collection::vec((event(), 1usize..30), 1..60)) {
+        let mut rig = Rig::new();
+        rig.buttons = input_bits::DEADMAN_HELD;
+        // Whether a fault happened since the last accepted enable.
+        let mut fault_since_enable = false;
+        let mut reset_since_fault = true;
+        for (ev, repeat) in events {
+            for _ in 0..repeat {
+                rig.produce_raw = !matches!(ev, Event::RawStale);
+                rig.produce_est = !matches!(ev, Event::EstimateStale);
+                rig.produce_cmd = !matches!(ev, Event::CommandStale);
+                match ev {
+                    Event::EstopPress => rig.buttons |= input_bits::ESTOP_PRESSED,
+                    Event::EstopRelease => rig.buttons &= !input_bits::ESTOP_PRESSED,
+                    Event::DeadmanPress => rig.buttons |= input_bits::DEADMAN_HELD,
+                    Event::DeadmanRelease => rig.buttons &= !input_bits::DEADMAN_HELD,
+                    Event::Move => {
+                        for j in 0..rig.n {
+                            rig.q[j] += 0.3 * robot().joints[j].limits.therapy_speed * 1e-3;
+                        }
+                    }
+                    _ => {}
+                }
+                for (kind, is_ev) in [
+                    (operator_kind::ENABLE, matches!(ev, Event::Enable)),
+                    (operator_kind::DISABLE, matches!(ev, Event::Disable)),
+                    (operator_kind::RESET, matches!(ev, Event::Reset)),
+                ] {
+                    if !is_ev {
+                        continue;
+                    }
+                    let r = rig.request(kind);
+                    if r.accepted == 1 && kind == operator_kind::ENABLE {
+                        prop_assert!(reset_since_fault, "enabled after a fault without a reset");
+                        prop_assert!(rig.sup.monitor.inputs() & input_bits::DEADMAN_HELD != 0);
+                        fault_since_enable = false;
+                    }
+                    if r.accepted == 1 && kind == operator_kind::RESET {
+                        reset_since_fault = true;
+                    }
+                }
+                let out = rig.cycle_with(|s| match ev {
+                    Event::RawNan => s.raw.q_pot[0] = f64::NAN,
+                    Event::CommandOverLimit => s.cmd.current_a[1] = 11.0,
+                    Event::EstimateNotReferenced => s.est.referenced = 0,
+                    Event::PotRail => set_pot_code(&mut s.raw, 2, 0),
+                    Event::Miss => s.raw.io_flags = io_flag_bits::COMMAND_MISSED,
+                    _ => {}
+                });
+                if out.status.state == SafetyState::Fault.as_u32() {
+                    fault_since_enable = true;
+                    reset_since_fault = false;
+                }
+                if out.outputs.relay_close == 1 {
+                    prop_assert!(!fault_since_enable, "relay closed after a fault without reset and enable");
+                    prop_assert_eq!(out.status.failing_checks, 0);
+                    let state = out.status.safety_state();
+                    prop_assert!(
+                        (state == Some(SafetyState::Enabled) && out.status.inputs & input_bits::DEADMAN_HELD != 0)
+                            || state == Some(SafetyState::Stopping)
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn time_base_going_back_latches_then_recovers_after_reset() {
+    let mut rig = Rig::new();
+    rig.enable();
+    // The simulated plant restarted its clock; every producer copies the new times.
+    rig.t = 2 * PERIOD;
+    let out = rig.cycle();
+    assert_eq!(out.status.fault, FaultCode::ClockStale.as_u32());
+    assert_eq!(out.outputs.relay_close, 0);
+    rig.cycles(30);
+    assert_eq!(rig.last.unwrap().status.failing_checks, 0);
+    let r = rig.request(operator_kind::RESET);
+    assert_eq!(r.accepted, 1, "{r:?}");
+    rig.cycles(30);
+    assert_eq!(rig.state(), SafetyState::Ready);
+    assert!(!rig.relay_closed());
+}

@@ -1,0 +1,199 @@
+//! The whole cycle of the pure cores wired together in one process, exactly as the processes
+//! wire them over iceoryx2 (brief section 4), without shared memory: tracking accuracy of the
+//! demo reach, determinism, and no false trips in normal motion.
+
+use controller::Controller;
+use estimator::Estimator;
+use exo_config::StackConfig;
+use io::IoCore;
+use ipc_types::requests::{
+    ControllerRequest, OperatorRequest, SimRequest, controller_kind, operator_kind, sim_kind,
+};
+use ipc_types::{
+    Command, ControlMode, FaultCode, GroundTruth, MAX_JOINTS, SafetyState, SafetyStatus,
+    command_flag_bits,
+};
+use robot_model::Patient;
+use sim_plant::Plant;
+use supervisor::{Supervisor, SupervisorInputs};
+
+const DEG: f64 = std::f64::consts::PI / 180.0;
+
+struct Loop {
+    plant: Plant,
+    io: IoCore,
+    estimator: Estimator,
+    controller: Controller,
+    supervisor: Supervisor,
+    status: Option<SafetyStatus>,
+    last_estimate: Option<ipc_types::Estimate>,
+    last_command: Option<Command>,
+    trace: Vec<(SafetyStatus, Command, GroundTruth)>,
+    keep_trace: bool,
+}
+
+impl Loop {
+    fn new(seed: u64) -> Loop {
+        let loaded = StackConfig::load(&integration_tests::repo_root().join("deploy/exo.toml"))
+            .expect("deploy/exo.toml is valid");
+        let c = &loaded.config;
+        let period = c.cycle.period_ns();
+        let patient = Patient { height_m: c.patient.height_m, mass_kg: c.patient.mass_kg };
+        Loop {
+            plant: Plant::new(&loaded.robot, &patient, &c.plant, period, 0, seed, 1),
+            io: IoCore::new(&loaded.robot, &c.io, period, 2),
+            estimator: Estimator::new(&loaded.robot, &c.estimator, period, 3),
+            controller: Controller::new(&loaded.robot.with_patient(&patient), &c.controller, period, 4),
+            supervisor: Supervisor::new(&loaded.robot, &c.supervisor, period, 5),
+            status: None,
+            last_estimate: None,
+            last_command: None,
+            trace: Vec::new(),
+            keep_trace: false,
+        }
+    }
+
+    fn cycle(&mut self) {
+        let hw = self.plant.sensors();
+        let raw = self.io.convert(&hw).expect("the plant's samples are valid");
+        let estimate = self.estimator.step(&raw);
+        let command = self.controller.step(&estimate, self.status.as_ref());
+        let amp = self.io.output(raw.header.t_ns, Some(&command), self.status.as_ref());
+        let inputs = SupervisorInputs { raw: Some(&raw), estimate: Some(&estimate), command: Some(&command) };
+        let out = self.supervisor.step(&inputs, raw.header.t_ns);
+        self.status = Some(out.status);
+        self.plant.step(Some(&amp), Some(&out.outputs));
+        if self.keep_trace {
+            self.trace.push((out.status, command, self.plant.truth()));
+        }
+        self.last_estimate = Some(estimate);
+        self.last_command = Some(command);
+    }
+
+    fn run(&mut self, seconds: f64) {
+        for _ in 0..(seconds * 1000.0) as usize {
+            self.cycle();
+        }
+    }
+
+    fn state(&self) -> Option<SafetyState> {
+        self.status.and_then(|s| s.safety_state())
+    }
+
+    fn enable(&mut self) {
+        let r = self.plant.apply_request(&SimRequest { kind: sim_kind::DEADMAN, magnitude: 1.0, ..Default::default() });
+        assert_eq!(r.accepted, 1);
+        self.run(0.3);
+        assert_eq!(self.state(), Some(SafetyState::Ready), "status {:?}", self.status);
+        let t = self.status.map_or(0, |s| s.header.t_ns);
+        let r = self.supervisor.handle_request(&OperatorRequest { kind: operator_kind::ENABLE, _reserved: 0 }, t);
+        assert_eq!(r.accepted, 1, "enable refused: {}", r.reason);
+        self.run(0.05);
+        assert_eq!(self.state(), Some(SafetyState::Enabled));
+    }
+
+    fn move_to(&mut self, target_deg: [f64; 4]) -> f64 {
+        let mut req = ControllerRequest {
+            kind: controller_kind::MOVE_TO,
+            mode: ControlMode::Trajectory.as_u32(),
+            n_joints: 4,
+            ..Default::default()
+        };
+        for (j, d) in target_deg.iter().enumerate() {
+            req.target[j] = d * DEG;
+        }
+        let r = self.controller.handle_request(&req, self.last_estimate.as_ref());
+        assert_eq!(r.accepted, 1, "move refused: reason {} joint {}", r.reason, r.joint);
+        r.duration_s
+    }
+}
+
+#[derive(Default)]
+struct Errors {
+    n: u64,
+    sum_sq: [f64; MAX_JOINTS],
+    max: [f64; MAX_JOINTS],
+}
+
+#[test]
+fn the_reach_exercise_tracks_within_half_a_degree_rms() {
+    let mut l = Loop::new(7);
+    l.enable();
+    let reach = [
+        [60.0, 0.0, 0.0, 20.0],
+        [110.0, 0.0, 0.0, 20.0],
+        [110.0, 60.0, 0.0, 20.0],
+        [110.0, 60.0, 0.0, 90.0],
+        [110.0, 0.0, 0.0, 20.0],
+        [60.0, 0.0, 0.0, 20.0],
+    ];
+    let mut errors = Errors::default();
+    for target in reach {
+        let duration = l.move_to(target);
+        for _ in 0..((duration + 0.5) * 1000.0) as usize {
+            l.cycle();
+            let (c, truth) = (l.last_command.expect("command"), l.plant.truth());
+            if c.flags & command_flag_bits::TRAJECTORY_ACTIVE != 0 {
+                errors.n += 1;
+                for j in 0..4 {
+                    let e = (c.q_ref[j] - truth.q[j]).abs();
+                    errors.sum_sq[j] += e * e;
+                    errors.max[j] = errors.max[j].max(e);
+                }
+            }
+        }
+        let truth = l.plant.truth();
+        for j in 0..4 {
+            assert!((truth.q[j] - target[j] * DEG).abs() < 0.5 * DEG, "joint {j} missed {target:?}: {:?}", truth.q);
+        }
+    }
+    assert!(errors.n > 3000);
+    for j in 0..4 {
+        let rms = (errors.sum_sq[j] / errors.n as f64).sqrt() / DEG;
+        eprintln!("joint {j}: rms {rms:.4} deg, max {:.4} deg", errors.max[j] / DEG);
+        assert!(rms <= 0.5, "joint {j} rms {rms} deg");
+    }
+    assert_eq!(l.state(), Some(SafetyState::Enabled));
+    assert_eq!(l.status.map(|s| s.fault), Some(FaultCode::None.as_u32()));
+}
+
+#[test]
+fn the_same_inputs_give_the_same_cycle_for_cycle_outputs() {
+    let run = || {
+        let mut l = Loop::new(11);
+        l.keep_trace = true;
+        l.enable();
+        l.move_to([100.0, 30.0, 10.0, 60.0]);
+        l.run(1.5);
+        // A dead-man release mid-motion: the category 1 stop path too.
+        l.plant.apply_request(&SimRequest { kind: sim_kind::DEADMAN, magnitude: 0.0, ..Default::default() });
+        l.run(0.5);
+        l.trace
+    };
+    let a = run();
+    let b = run();
+    assert_eq!(a.len(), b.len());
+    let first_difference = a.iter().zip(&b).position(|(x, y)| x != y);
+    assert_eq!(first_difference, None, "runs diverge at cycle {first_difference:?}");
+}
+
+#[test]
+fn a_minute_of_reaching_with_noise_never_trips() {
+    let mut l = Loop::new(3);
+    l.enable();
+    let postures = [
+        [70.0, 10.0, -20.0, 30.0],
+        [120.0, 40.0, 30.0, 100.0],
+        [90.0, 90.0, 0.0, 60.0],
+        [60.0, -20.0, 40.0, 15.0],
+    ];
+    let mut elapsed = 0.0;
+    let mut i = 0;
+    while elapsed < 60.0 {
+        let duration = l.move_to(postures[i % postures.len()]);
+        l.run(duration + 0.2);
+        elapsed += duration + 0.2;
+        i += 1;
+        assert_eq!(l.state(), Some(SafetyState::Enabled), "tripped after {elapsed:.1} s: {:?}", l.status);
+    }
+}

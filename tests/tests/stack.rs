@@ -1,0 +1,332 @@
+//! Multi-process tests of the real binaries in lockstep: closed-loop motion, status, fail-safe
+//! reaction to killed and stopped services within the fault catalogue's budgets, re-arming only
+//! through the operator, and refusal of a second publisher.
+
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use exoctl::stack::{ProcessSignal, default_bin_dir};
+use integration_tests::TestStack;
+use ipc_types::topics::CommandTopic;
+use ipc_types::{ControlMode, FaultCode, SafetyState, ServiceId, io_flag_bits, truth_bits};
+use service_common::Sender;
+
+const DEG: f64 = std::f64::consts::PI / 180.0;
+
+/// Runs a command with a wall-clock bound; returns (exit code, stdout, stderr).
+fn run_bounded(mut command: Command, timeout: Duration) -> (Option<i32>, String, String) {
+    let mut child = command
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning");
+    let started = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("waiting") {
+            let out = child.wait_with_output().expect("output");
+            return (
+                status.code(),
+                String::from_utf8_lossy(&out.stdout).into_owned(),
+                String::from_utf8_lossy(&out.stderr).into_owned(),
+            );
+        }
+        if started.elapsed() > timeout {
+            let _ = child.kill();
+            let out = child.wait_with_output().expect("output");
+            panic!(
+                "command did not finish within {timeout:?}; stderr: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn all_streams_alive(status: &ipc_types::SafetyStatus) -> bool {
+    [ServiceId::Io, ServiceId::Estimator, ServiceId::Controller]
+        .iter()
+        .all(|id| status.services_alive & (1 << id.as_u32()) != 0)
+}
+
+/// Start posture of the plant and a target inside ARMin III's range of motion.
+fn motion_target(s: &TestStack) -> Vec<f64> {
+    let q = s.latest.estimate.expect("an estimate").q;
+    let dof = s.deployment.loaded.robot.dof();
+    let mut target: Vec<f64> = q[..dof].to_vec();
+    target[0] = 100.0 * DEG;
+    target[1] = 30.0 * DEG;
+    target[3] = 60.0 * DEG;
+    target
+}
+
+#[test]
+fn moves_the_arm_along_a_trajectory_and_reports_status() {
+    let mut s = TestStack::start("motion", true, &[]);
+    s.wait_state(SafetyState::Ready);
+    s.enable();
+    let target = motion_target(&s);
+    let r = s.link.move_to(&target, 2.0, ControlMode::Trajectory).expect("move answered");
+    assert_eq!(r.accepted, 1, "move refused: {}", r.reason);
+    s.wait_plant(2.5);
+    let truth = s.latest.truth.expect("truth");
+    for (j, t) in target.iter().enumerate() {
+        let err = (truth.q[j] - t).abs() / DEG;
+        assert!(err < 0.5, "joint {j} ends {err:.3} deg from the target");
+    }
+    assert_eq!(s.state(), Some(SafetyState::Enabled));
+
+    // exoctl status --json sees the same stack.
+    let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
+    cmd.arg("--config").arg(&s.deployment.config_path).args(["status", "--json"]);
+    let (code, stdout, stderr) = run_bounded(cmd, Duration::from_secs(30));
+    assert_eq!(code, Some(0), "exoctl status failed: {stderr}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("status is JSON");
+    assert_eq!(v["state"], "enabled");
+    assert_eq!(v["relay_closed"], true);
+    assert!(v["fault"].is_null());
+    for name in ["io", "estimator", "controller", "supervisor", "sim_plant"] {
+        assert_eq!(v["services"][name]["alive"], true, "{name} not alive in {v}");
+        assert!(v["services"][name]["last_seq"].as_u64().is_some(), "{name} has no last_seq");
+    }
+    let q_deg = v["q_deg"].as_array().expect("q_deg");
+    assert_eq!(q_deg.len(), 4);
+    assert!((q_deg[0].as_f64().expect("number") - 100.0).abs() < 1.0, "q_deg {q_deg:?}");
+    assert_eq!(v["plant"]["powered"], true);
+    assert_eq!(v["plant"]["q_true_deg"].as_array().map(Vec::len), Some(4));
+
+    // Disabling stops under control and opens the relay.
+    let r = s.link.disable().expect("disable answered");
+    assert_eq!(r.accepted, 1);
+    s.wait_state(SafetyState::Ready);
+    s.wait_until("power off", |l| l.truth.is_some_and(|t| !t.powered()));
+}
+
+/// How the first faulty cycle shows.
+#[derive(Debug, Clone, Copy)]
+enum Visible {
+    /// io reports that the command for a cycle did not arrive.
+    CommandMissed,
+    /// The plant got no amplifier output for a cycle.
+    IoOutputMissing,
+    /// The plant got no relay/watchdog output for a cycle.
+    SupervisorOutputMissing,
+}
+
+struct Reaction {
+    reaction_ms: f64,
+    excursion_deg: f64,
+}
+
+fn measure(s: &TestStack, visible: Visible) -> Reaction {
+    let period = s.period_ns();
+    let t_visible = match visible {
+        Visible::CommandMissed => s
+            .recorded
+            .raw
+            .iter()
+            .find(|r| r.io_flags & io_flag_bits::COMMAND_MISSED != 0)
+            .map(|r| r.header.t_ns - period),
+        Visible::IoOutputMissing => s
+            .recorded
+            .truth
+            .iter()
+            .find(|t| t.flags & truth_bits::IO_OUTPUT_RECEIVED == 0)
+            .map(|t| t.header.t_ns - period),
+        Visible::SupervisorOutputMissing => s
+            .recorded
+            .truth
+            .iter()
+            .find(|t| t.flags & truth_bits::SUPERVISOR_OUTPUT_RECEIVED == 0)
+            .map(|t| t.header.t_ns - period),
+    }
+    .expect("the fault became visible");
+    let off = s
+        .recorded
+        .truth
+        .iter()
+        .find(|t| !t.powered())
+        .expect("power went off");
+    let at_visible = s
+        .recorded
+        .truth
+        .iter()
+        .find(|t| t.header.t_ns >= t_visible)
+        .expect("truth at the fault");
+    let dof = s.deployment.loaded.robot.dof();
+    let excursion = s
+        .recorded
+        .truth
+        .iter()
+        .filter(|t| t.header.t_ns >= t_visible)
+        .flat_map(|t| (0..dof).map(move |j| (t.q[j] - at_visible.q[j]).abs()))
+        .fold(0.0, f64::max);
+    Reaction {
+        reaction_ms: (off.header.t_ns.saturating_sub(t_visible)) as f64 * 1e-6,
+        excursion_deg: excursion / DEG,
+    }
+}
+
+/// Kills or stops `service` during motion, checks power is gone within `budget_ms` of plant
+/// time, that nothing comes back by itself after the restart, and that reset + enable
+/// continue the therapy.
+fn fault_during_motion(service: &str, signal: ProcessSignal, visible: Visible, budget_ms: f64, expected: Option<FaultCode>) {
+    let mut s = TestStack::start(service, true, &[]);
+    s.wait_state(SafetyState::Ready);
+    s.enable();
+    let start: Vec<f64> = s.latest.estimate.expect("estimate").q[..4].to_vec();
+    let target = motion_target(&s);
+    let r = s.link.move_to(&target, 2.0, ControlMode::Trajectory).expect("move answered");
+    assert_eq!(r.accepted, 1, "move refused: {}", r.reason);
+    s.wait_plant(0.8);
+
+    s.stack.hold_down(service).expect("service");
+    s.start_recording();
+    s.stack.signal(service, signal).expect("signal sent");
+    s.wait_until("power off", |l| l.truth.is_some_and(|t| !t.powered()));
+    s.wait_plant(0.05);
+    let reaction = measure(&s, visible);
+    eprintln!(
+        "{service} {signal:?}: power off {:.1} ms after the fault became visible (budget {budget_ms} ms), excursion {:.3} deg",
+        reaction.reaction_ms, reaction.excursion_deg
+    );
+    assert!(
+        reaction.reaction_ms <= budget_ms,
+        "{service} {signal:?}: power off after {:.1} ms, budget {budget_ms} ms",
+        reaction.reaction_ms
+    );
+    assert!(reaction.excursion_deg < 2.0, "the arm moved {:.2} deg after the fault", reaction.excursion_deg);
+
+    // Killing one service never takes another down.
+    for other in exoctl::stack::SIM_SERVICES.iter().filter(|o| **o != service) {
+        assert!(s.stack.pid(other).is_some(), "{other} went down with {service}");
+        assert_eq!(s.stack.restarts(other), 0, "{other} restarted after {service} was killed");
+    }
+
+    if let Some(code) = expected {
+        s.wait_state(SafetyState::Fault);
+        assert_eq!(
+            s.latest.status.map(|st| st.fault),
+            Some(code.as_u32()),
+            "latched fault"
+        );
+    }
+
+    // Bring the service back; nothing may re-enable by itself.
+    if signal == ProcessSignal::Stop {
+        s.stack.signal(service, ProcessSignal::Continue).expect("SIGCONT");
+    }
+    s.stack.release(service).expect("service");
+    s.wait_until("all services alive again", |l| l.status.is_some_and(|st| all_streams_alive(&st)));
+    s.start_recording();
+    s.wait_plant(0.3);
+    assert!(
+        s.recorded.truth.iter().all(|t| !t.powered()),
+        "power came back without an operator"
+    );
+    assert!(
+        s.recorded.status.iter().all(|st| st.relay_closed == 0),
+        "the supervisor closed the relay without an operator"
+    );
+
+    // The operator resets (once the cause is gone) and enables: motion continues.
+    let started = Instant::now();
+    loop {
+        s.poll();
+        if s.state() == Some(SafetyState::Ready) {
+            break;
+        }
+        let r = s.link.reset().expect("reset answered");
+        if r.accepted == 1 {
+            s.wait_state(SafetyState::Ready);
+            break;
+        }
+        assert!(started.elapsed() < Duration::from_secs(30), "reset refused: reason {}", r.reason);
+        s.wait_plant(0.05);
+    }
+    s.enable();
+    let r = s.link.move_to(&start, 2.0, ControlMode::Trajectory).expect("move answered");
+    assert_eq!(r.accepted, 1, "move after re-enable refused: {}", r.reason);
+    s.wait_plant(2.5);
+    let truth = s.latest.truth.expect("truth");
+    for (j, t) in start.iter().enumerate() {
+        let err = (truth.q[j] - t).abs() / DEG;
+        assert!(err < 0.5, "after re-enable joint {j} ends {err:.3} deg from the target");
+    }
+    assert_eq!(s.state(), Some(SafetyState::Enabled));
+}
+
+#[test]
+fn sigkill_controller_during_motion_cuts_power_within_10ms() {
+    fault_during_motion("controller", ProcessSignal::Kill, Visible::CommandMissed, 10.0, Some(FaultCode::ControllerStale));
+}
+
+#[test]
+fn sigkill_estimator_during_motion_cuts_power_within_10ms() {
+    fault_during_motion("estimator", ProcessSignal::Kill, Visible::CommandMissed, 10.0, Some(FaultCode::EstimatorStale));
+}
+
+#[test]
+fn sigkill_io_during_motion_cuts_power_within_10ms() {
+    fault_during_motion("io", ProcessSignal::Kill, Visible::IoOutputMissing, 10.0, Some(FaultCode::IoStale));
+}
+
+#[test]
+fn sigkill_supervisor_watchdog_cuts_power_within_30ms() {
+    fault_during_motion("supervisor", ProcessSignal::Kill, Visible::SupervisorOutputMissing, 30.0, None);
+}
+
+#[test]
+fn sigstop_supervisor_watchdog_cuts_power_within_30ms() {
+    fault_during_motion("supervisor", ProcessSignal::Stop, Visible::SupervisorOutputMissing, 30.0, None);
+}
+
+#[test]
+fn a_second_command_publisher_is_refused() {
+    let mut s = TestStack::start("rogue", true, &[]);
+    s.wait_state(SafetyState::Ready);
+
+    // From another process: a second controller binary.
+    let mut rogue = Command::new(default_bin_dir().expect("bin dir").join("controller"));
+    rogue.arg("--config").arg(&s.deployment.config_path);
+    let (code, _, stderr) = run_bounded(rogue, Duration::from_secs(30));
+    assert_eq!(code, Some(service_common::exit::IPC_FAILURE), "stderr: {stderr}");
+    assert!(stderr.contains("refused"), "stderr: {stderr}");
+
+    // From this process: a raw publisher on the command topic.
+    let refused = Sender::<CommandTopic>::open(s.link.node());
+    let err = refused.expect_err("a second command publisher must be refused");
+    assert!(err.downcast_ref::<service_common::ports::PortRefused>().is_some(), "{err:#}");
+
+    // The stack is undisturbed.
+    s.wait_plant(0.2);
+    assert_eq!(s.state(), Some(SafetyState::Ready));
+    assert_eq!(s.stack.restarts("controller"), 0);
+}
+
+#[test]
+fn the_demo_tracks_within_half_a_degree_and_reports_json() {
+    let deployment = integration_tests::Deployment::new("demo", true, &[]);
+    let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
+    cmd.arg("--config").arg(&deployment.config_path).args(["demo", "--json", "--lockstep"]);
+    let (code, stdout, stderr) = run_bounded(cmd, Duration::from_secs(300));
+    let v: serde_json::Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| panic!("demo JSON ({e}): {stdout}\n{stderr}"));
+    assert_eq!(code, Some(0), "demo failed: {v}\n{stderr}");
+    assert_eq!(v["ok"], true, "{v}");
+    assert!(v["cycles"].as_u64().expect("cycles") > 5000, "{v}");
+    assert_eq!(v["missed_cycles"], 0, "{v}");
+    assert_eq!(v["faults"].as_array().map(Vec::len), Some(0), "{v}");
+    for key in ["rms_tracking_error_deg", "max_tracking_error_deg"] {
+        let errors = v[key].as_array().expect(key);
+        assert_eq!(errors.len(), 4, "{key}");
+    }
+    for e in v["rms_tracking_error_deg"].as_array().expect("rms") {
+        assert!(e.as_f64().expect("number") <= 0.5, "{v}");
+    }
+    let processes = v["processes"].as_array().expect("processes");
+    let names: Vec<&str> = processes.iter().filter_map(|p| p["name"].as_str()).collect();
+    for name in ["sim_plant", "supervisor", "io", "estimator", "controller"] {
+        assert!(names.contains(&name), "{name} missing from {names:?}");
+    }
+    assert!(processes.iter().all(|p| p["pid"].as_u64().is_some()));
+    assert!(v["recording"].is_null());
+}
