@@ -30,24 +30,46 @@ pub enum ConfigError {
     /// The file is not valid TOML, has a key of the wrong type, or an unknown key.
     Parse { file: PathBuf, message: String },
     /// A value is outside what is allowed.
-    Invalid { file: PathBuf, key: String, value: String, allowed: String },
+    Invalid {
+        file: PathBuf,
+        key: String,
+        value: String,
+        allowed: String,
+    },
     /// The robot file named by `robot.file` could not be loaded.
-    Robot { file: PathBuf, robot_file: PathBuf, message: String },
+    Robot {
+        file: PathBuf,
+        robot_file: PathBuf,
+        message: String,
+    },
 }
 
 impl std::fmt::Display for ConfigError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             Self::Read { file, message } => {
-                write!(f, "{}: cannot read configuration: {message}", file.display())
+                write!(
+                    f,
+                    "{}: cannot read configuration: {message}",
+                    file.display()
+                )
             }
             Self::Parse { file, message } => write!(f, "{}: {message}", file.display()),
-            Self::Invalid { file, key, value, allowed } => write!(
+            Self::Invalid {
+                file,
+                key,
+                value,
+                allowed,
+            } => write!(
                 f,
                 "{}: key `{key}` has value {value}, allowed: {allowed}",
                 file.display()
             ),
-            Self::Robot { file, robot_file, message } => write!(
+            Self::Robot {
+                file,
+                robot_file,
+                message,
+            } => write!(
                 f,
                 "{}: key `robot.file` = {:?}: {message}",
                 file.display(),
@@ -70,8 +92,16 @@ pub struct InvalidValue {
 }
 
 impl InvalidValue {
-    pub fn new(key: impl Into<String>, value: impl std::fmt::Debug, allowed: impl Into<String>) -> Self {
-        Self { key: key.into(), value: format!("{value:?}"), allowed: allowed.into() }
+    pub fn new(
+        key: impl Into<String>,
+        value: impl std::fmt::Debug,
+        allowed: impl Into<String>,
+    ) -> Self {
+        Self {
+            key: key.into(),
+            value: format!("{value:?}"),
+            allowed: allowed.into(),
+        }
     }
 }
 
@@ -80,7 +110,11 @@ pub fn check_range(key: &str, value: f64, min: f64, max: f64) -> Result<(), Inva
     if value.is_finite() && value >= min && value <= max {
         Ok(())
     } else {
-        Err(InvalidValue::new(key, value, format!("a number from {min} to {max}")))
+        Err(InvalidValue::new(
+            key,
+            value,
+            format!("a number from {min} to {max}"),
+        ))
     }
 }
 
@@ -89,12 +123,22 @@ pub fn check_range_u64(key: &str, value: u64, min: u64, max: u64) -> Result<(), 
     if value >= min && value <= max {
         Ok(())
     } else {
-        Err(InvalidValue::new(key, value, format!("a whole number from {min} to {max}")))
+        Err(InvalidValue::new(
+            key,
+            value,
+            format!("a whole number from {min} to {max}"),
+        ))
     }
 }
 
 /// Checks a per-joint list: exactly `n` entries, each within `min..=max`.
-pub fn check_joint_list(key: &str, values: &[f64], n: usize, min: f64, max: f64) -> Result<(), InvalidValue> {
+pub fn check_joint_list(
+    key: &str,
+    values: &[f64],
+    n: usize,
+    min: f64,
+    max: f64,
+) -> Result<(), InvalidValue> {
     if values.len() != n {
         return Err(InvalidValue::new(
             key,
@@ -118,7 +162,9 @@ pub struct RobotSection {
 
 impl Default for RobotSection {
     fn default() -> Self {
-        Self { file: PathBuf::from("robots/armin3.toml") }
+        Self {
+            file: PathBuf::from("robots/armin3.toml"),
+        }
     }
 }
 
@@ -134,7 +180,10 @@ pub struct PatientConfig {
 
 impl Default for PatientConfig {
     fn default() -> Self {
-        Self { height_m: 1.70, mass_kg: 70.0 }
+        Self {
+            height_m: 1.70,
+            mass_kg: 70.0,
+        }
     }
 }
 
@@ -177,7 +226,10 @@ pub struct IpcConfig {
 
 impl Default for IpcConfig {
     fn default() -> Self {
-        Self { prefix: "exo_".into(), root_path: PathBuf::from("/dev/shm/exo/") }
+        Self {
+            prefix: "exo_".into(),
+            root_path: PathBuf::from("/dev/shm/exo/"),
+        }
     }
 }
 
@@ -185,7 +237,10 @@ impl IpcConfig {
     fn validate(&self) -> Result<(), InvalidValue> {
         let ok = !self.prefix.is_empty()
             && self.prefix.len() <= 32
-            && self.prefix.chars().all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.');
+            && self
+                .prefix
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.');
         if !ok {
             return Err(InvalidValue::new(
                 "ipc.prefix",
@@ -194,7 +249,11 @@ impl IpcConfig {
             ));
         }
         if !self.root_path.is_absolute() {
-            return Err(InvalidValue::new("ipc.root_path", &self.root_path, "an absolute path"));
+            return Err(InvalidValue::new(
+                "ipc.root_path",
+                &self.root_path,
+                "an absolute path",
+            ));
         }
         Ok(())
     }
@@ -227,13 +286,23 @@ pub struct SimConfig {
 
 impl Default for SimConfig {
     fn default() -> Self {
-        Self { mode: SimMode::Realtime, lockstep_timeout_ms: 100, seed: 1 }
+        Self {
+            mode: SimMode::Realtime,
+            lockstep_timeout_ms: 100,
+            seed: 1,
+        }
     }
 }
 
 impl SimConfig {
     fn validate(&self) -> Result<(), InvalidValue> {
-        check_range_u64("sim.lockstep_timeout_ms", self.lockstep_timeout_ms, 5, 10_000).map(|_| ())
+        check_range_u64(
+            "sim.lockstep_timeout_ms",
+            self.lockstep_timeout_ms,
+            5,
+            10_000,
+        )
+        .map(|_| ())
     }
 }
 
@@ -268,8 +337,10 @@ pub struct LoadedConfig {
 impl StackConfig {
     /// Reads, parses and validates the file at `path`, and loads the robot it names.
     pub fn load(path: &Path) -> Result<LoadedConfig, ConfigError> {
-        let text = std::fs::read_to_string(path)
-            .map_err(|e| ConfigError::Read { file: path.to_path_buf(), message: e.to_string() })?;
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Read {
+            file: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
         Self::load_from_str(&text, path)
     }
 
@@ -297,7 +368,13 @@ impl StackConfig {
             value: e.value,
             allowed: e.allowed,
         })?;
-        Ok(LoadedConfig { path: path.to_path_buf(), config, robot, robot_path, text: text.to_string() })
+        Ok(LoadedConfig {
+            path: path.to_path_buf(),
+            config,
+            robot,
+            robot_path,
+            text: text.to_string(),
+        })
     }
 
     /// Checks every value against what is allowed for `robot`.

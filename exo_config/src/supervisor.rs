@@ -36,8 +36,12 @@ pub struct SupervisorConfig {
     pub deadline_miss_max_fraction: f64,
     /// Per joint: how far beyond the robot file's measured range of motion the potentiometer
     /// may read before the hard range-of-motion check fails [19] (rad, m for prismatic joints).
-    /// `None`: half the smaller gap between the ROM and the mechanical end stop, but at least
-    /// five potentiometer noise deviations (so that noise at the edge of the ROM never trips it).
+    /// `None`: the larger gap between the ROM and the mechanical end stop plus five
+    /// potentiometer noise deviations, i.e. just beyond the end stop. A joint under gravity
+    /// rests on its end stop whenever power is off (ARMin III's elevation axis sinks onto it
+    /// with a patient's arm in the robot), and that must never look like a fault; a reading
+    /// beyond the stop means a broken stop or a bad potentiometer. Patient-specific hard limits
+    /// inside the ROM are a separate, narrower check.
     pub hard_limit_margin: Option<Vec<f64>>,
     /// Width of the band at each supply rail of a potentiometer ADC, as a fraction of the ADC's
     /// full scale, in which a reading means an open or shorted potentiometer [15]. Default
@@ -334,9 +338,9 @@ impl SupervisorConfig {
                 .iter()
                 .map(|j| {
                     let gap = (j.limits.rom_min - j.limits.stop_min)
-                        .min(j.limits.stop_max - j.limits.rom_max)
+                        .max(j.limits.stop_max - j.limits.rom_max)
                         .max(0.0);
-                    (0.5 * gap).max(5.0 * j.pot.noise_std_rad)
+                    gap + 5.0 * j.pot.noise_std_rad
                 })
                 .collect(),
         }
@@ -414,9 +418,10 @@ mod tests {
         assert_eq!(margins.len(), r.dof());
         for (j, joint) in r.joints.iter().enumerate() {
             let l = joint.limits;
-            // Inside the end stops, outside pot noise.
-            assert!(margins[j] >= 5.0 * joint.pot.noise_std_rad);
-            assert!(l.rom_max + margins[j] <= l.stop_max + 1e-12);
+            // Beyond the end stops by five deviations of pot noise.
+            let beyond = 5.0 * joint.pot.noise_std_rad;
+            assert!(l.rom_max + margins[j] >= l.stop_max + beyond - 1e-12);
+            assert!(l.rom_min - margins[j] <= l.stop_min - beyond + 1e-12);
             assert!(tolerances[j] >= 0.03 * (l.stop_max - l.stop_min) - 1e-12);
         }
         assert_eq!(c.watchdog_toggle_cycles(MS), 5);

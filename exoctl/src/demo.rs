@@ -71,8 +71,15 @@ impl Stats {
                     return;
                 }
                 let t = c.header.t_ns;
-                let Some((_, q)) = self.estimates.iter().rev().find(|(te, _)| *te == t) else { return };
-                let q_true = self.truths.iter().rev().find(|(tt, _)| *tt == t).map(|(_, q)| *q);
+                let Some((_, q)) = self.estimates.iter().rev().find(|(te, _)| *te == t) else {
+                    return;
+                };
+                let q_true = self
+                    .truths
+                    .iter()
+                    .rev()
+                    .find(|(tt, _)| *tt == t)
+                    .map(|(_, q)| *q);
                 let tr = &mut self.tracking;
                 for j in 0..dof {
                     let e = c.q_ref[j] - q[j];
@@ -91,6 +98,15 @@ impl Stats {
                 self.last_fault = s.fault;
             }
         }
+    }
+}
+
+impl Stats {
+    /// Counts cycles and misses from now on: start-up, while services come up one by one, is
+    /// not part of the exercise.
+    fn mark_start(&mut self) {
+        self.first_cycle = Some(self.last_cycle);
+        self.missed_at_start = Some(self.missed_now);
     }
 }
 
@@ -113,7 +129,8 @@ impl Demo<'_> {
     fn poll(&mut self) -> Result<()> {
         let dof = self.loaded.robot.dof();
         let stats = &mut self.stats;
-        self.link.poll(&mut self.latest, |s| stats.observe(s, dof))?;
+        self.link
+            .poll(&mut self.latest, |s| stats.observe(s, dof))?;
         for event in self.stack.supervise() {
             eprintln!("demo: {event}");
         }
@@ -121,7 +138,12 @@ impl Demo<'_> {
     }
 
     /// Polls until `done` or the wall-clock `timeout`.
-    fn wait_for(&mut self, what: &str, timeout: Duration, done: impl Fn(&Latest) -> bool) -> Result<()> {
+    fn wait_for(
+        &mut self,
+        what: &str,
+        timeout: Duration,
+        done: impl Fn(&Latest) -> bool,
+    ) -> Result<()> {
         let started = std::time::Instant::now();
         loop {
             self.poll()?;
@@ -143,7 +165,9 @@ impl Demo<'_> {
     fn wait_plant(&mut self, seconds: f64) -> Result<()> {
         let until = self.plant_time() + (seconds * 1e9) as u64;
         let wall = Duration::from_secs_f64(seconds * 4.0 + 10.0);
-        self.wait_for("plant time", wall, |l| l.truth.is_some_and(|t| t.header.t_ns >= until))?;
+        self.wait_for("plant time", wall, |l| {
+            l.truth.is_some_and(|t| t.header.t_ns >= until)
+        })?;
         if let Some(s) = self.latest.status
             && s.safety_state() != Some(SafetyState::Enabled)
         {
@@ -154,38 +178,57 @@ impl Demo<'_> {
     }
 
     fn state_is(&self, state: SafetyState) -> bool {
-        self.latest.status.is_some_and(|s| s.safety_state() == Some(state))
+        self.latest
+            .status
+            .is_some_and(|s| s.safety_state() == Some(state))
     }
 
     fn exercise(&mut self) -> Result<()> {
         eprintln!("demo: waiting for all services");
         self.wait_for("all services ready", STARTUP_TIMEOUT, |l| {
-            l.status.is_some_and(|s| s.safety_state() == Some(SafetyState::Ready)) && l.truth.is_some()
+            l.status
+                .is_some_and(|s| s.safety_state() == Some(SafetyState::Ready))
+                && l.truth.is_some()
         })?;
+        self.stats.mark_start();
         eprintln!("demo: all services alive; pressing the dead-man and enabling");
         let r = self.link.deadman(true)?;
         if r.accepted != 1 {
             bail!("the simulated dead-man was refused");
         }
         self.wait_for("the dead-man input", Duration::from_secs(5), |l| {
-            l.status.is_some_and(|s| s.inputs & ipc_types::input_bits::DEADMAN_HELD != 0)
+            l.status
+                .is_some_and(|s| s.inputs & ipc_types::input_bits::DEADMAN_HELD != 0)
         })?;
         let r = self.link.enable()?;
         if r.accepted != 1 {
-            bail!("enable refused: {}", ipc_types::RejectReason::try_from(r.reason).map_or("unknown", |x| x.name()));
+            bail!(
+                "enable refused: {}",
+                ipc_types::RejectReason::try_from(r.reason).map_or("unknown", |x| x.name())
+            );
         }
         self.wait_for("enabled", Duration::from_secs(5), |l| {
-            l.status.is_some_and(|s| s.safety_state() == Some(SafetyState::Enabled))
+            l.status
+                .is_some_and(|s| s.safety_state() == Some(SafetyState::Enabled))
         })?;
         let dof = self.loaded.robot.dof();
-        let start = self.latest.estimate.map(|e| e.q).ok_or_else(|| anyhow!("no estimate"))?;
+        let start = self
+            .latest
+            .estimate
+            .map(|e| e.q)
+            .ok_or_else(|| anyhow!("no estimate"))?;
         for (i, posture) in REACH_DEG.iter().enumerate() {
             let mut target = start;
             for (j, deg) in posture.iter().enumerate().take(dof) {
                 target[j] = deg.to_radians();
             }
-            let shown: Vec<String> = target[..dof].iter().map(|q| format!("{:.0}", q.to_degrees())).collect();
-            let r = self.link.move_to(&target[..dof], 0.0, ControlMode::Trajectory)?;
+            let shown: Vec<String> = target[..dof]
+                .iter()
+                .map(|q| format!("{:.0}", q.to_degrees()))
+                .collect();
+            let r = self
+                .link
+                .move_to(&target[..dof], 0.0, ControlMode::Trajectory)?;
             if r.accepted != 1 {
                 bail!(
                     "move to [{}] deg refused: {}",
@@ -193,7 +236,13 @@ impl Demo<'_> {
                     ipc_types::RejectReason::try_from(r.reason).map_or("unknown", |x| x.name())
                 );
             }
-            eprintln!("demo: move {}/{} to [{}] deg over {:.2} s", i + 1, REACH_DEG.len(), shown.join(", "), r.duration_s);
+            eprintln!(
+                "demo: move {}/{} to [{}] deg over {:.2} s",
+                i + 1,
+                REACH_DEG.len(),
+                shown.join(", "),
+                r.duration_s
+            );
             self.wait_plant(r.duration_s + SETTLE_S)?;
             if i == 3 {
                 eprintln!("demo: holding for {HOLD_S} s");
@@ -207,7 +256,12 @@ impl Demo<'_> {
         eprintln!("demo: disabling");
         if self.link.disable().is_ok() {
             let _ = self.wait_for("disabled", Duration::from_secs(5), |l| {
-                !l.status.is_some_and(|s| matches!(s.safety_state(), Some(SafetyState::Enabled | SafetyState::Stopping)))
+                !l.status.is_some_and(|s| {
+                    matches!(
+                        s.safety_state(),
+                        Some(SafetyState::Enabled | SafetyState::Stopping)
+                    )
+                })
             });
         }
         let _ = self.link.deadman(false);
@@ -217,13 +271,32 @@ impl Demo<'_> {
     }
 }
 
-pub fn run(config_path: &Path, loaded: &LoadedConfig, as_json: bool, lockstep: bool, bin_dir: Option<&Path>) -> Result<i32> {
+pub fn run(
+    config_path: &Path,
+    loaded: &LoadedConfig,
+    as_json: bool,
+    lockstep: bool,
+    bin_dir: Option<&Path>,
+) -> Result<i32> {
     let dir = run_dir("demo");
     let logs = dir.join("logs");
-    let stack = start_sim_stack(config_path, loaded, lockstep, bin_dir, ServiceLogs::Directory(logs.clone()), &dir)?;
+    let stack = start_sim_stack(
+        config_path,
+        loaded,
+        lockstep,
+        bin_dir,
+        ServiceLogs::Directory(logs.clone()),
+        &dir,
+    )?;
     let processes = stack.processes();
     let link = Link::open(&loaded.config.ipc)?;
-    let mut demo = Demo { stack, link, latest: Latest::default(), stats: Stats::default(), loaded };
+    let mut demo = Demo {
+        stack,
+        link,
+        latest: Latest::default(),
+        stats: Stats::default(),
+        loaded,
+    };
     let outcome = demo.exercise();
     let was_enabled_to_end = outcome.is_ok() && demo.state_is(SafetyState::Enabled);
     demo.shut_down();
@@ -232,14 +305,26 @@ pub fn run(config_path: &Path, loaded: &LoadedConfig, as_json: bool, lockstep: b
     let tr = &demo.stats.tracking;
     let rms = |sum: &[f64; MAX_JOINTS]| -> Vec<f64> {
         (0..dof)
-            .map(|j| if tr.n[j] == 0 { f64::NAN } else { (sum[j] / tr.n[j] as f64).sqrt().to_degrees() })
+            .map(|j| {
+                if tr.n[j] == 0 {
+                    f64::NAN
+                } else {
+                    (sum[j] / tr.n[j] as f64).sqrt().to_degrees()
+                }
+            })
             .collect()
     };
     let rms_deg = rms(&tr.sum_sq);
     let rms_true_deg = rms(&tr.sum_sq_true);
     let max_deg: Vec<f64> = (0..dof).map(|j| tr.max_abs[j].to_degrees()).collect();
-    let cycles = demo.stats.last_cycle.saturating_sub(demo.stats.first_cycle.unwrap_or(0));
-    let missed = demo.stats.missed_now.saturating_sub(demo.stats.missed_at_start.unwrap_or(0));
+    let cycles = demo
+        .stats
+        .last_cycle
+        .saturating_sub(demo.stats.first_cycle.unwrap_or(0));
+    let missed = demo
+        .stats
+        .missed_now
+        .saturating_sub(demo.stats.missed_at_start.unwrap_or(0));
     let tracking_ok = rms_deg.iter().all(|e| e.is_finite() && *e <= 0.5);
     let ok = outcome.is_ok() && was_enabled_to_end && demo.stats.faults.is_empty() && tracking_ok;
     let error = outcome.as_ref().err().map(|e| format!("{e:#}"));
@@ -265,9 +350,17 @@ pub fn run(config_path: &Path, loaded: &LoadedConfig, as_json: bool, lockstep: b
             eprintln!("demo: {e}");
         }
         println!("cycles: {cycles}, missed: {missed}");
-        let joints: Vec<&str> = loaded.robot.joints.iter().map(|j| j.name.as_str()).collect();
+        let joints: Vec<&str> = loaded
+            .robot
+            .joints
+            .iter()
+            .map(|j| j.name.as_str())
+            .collect();
         for j in 0..dof {
-            println!("  {:<22} rms {:.3} deg  max {:.3} deg", joints[j], rms_deg[j], max_deg[j]);
+            println!(
+                "  {:<22} rms {:.3} deg  max {:.3} deg",
+                joints[j], rms_deg[j], max_deg[j]
+            );
         }
         println!("faults: {}", demo.stats.faults.len());
         println!("service logs: {}", logs.display());

@@ -12,24 +12,39 @@ use anyhow::{Context, Result};
 /// Writes a copy of the configuration at `source` to `dest` with `robot.file` made absolute and
 /// `overrides` (dotted key, TOML value) applied, so that a run (lockstep, a test prefix) never
 /// edits the operator's file. Returns `dest`.
-pub fn effective_config(source: &Path, dest: &Path, overrides: &[(&str, toml::Value)]) -> Result<PathBuf> {
-    let text = std::fs::read_to_string(source).with_context(|| format!("reading {}", source.display()))?;
-    let mut doc: toml::Table = toml::from_str(&text).with_context(|| format!("parsing {}", source.display()))?;
+pub fn effective_config(
+    source: &Path,
+    dest: &Path,
+    overrides: &[(&str, toml::Value)],
+) -> Result<PathBuf> {
+    let text =
+        std::fs::read_to_string(source).with_context(|| format!("reading {}", source.display()))?;
+    let mut doc: toml::Table =
+        toml::from_str(&text).with_context(|| format!("parsing {}", source.display()))?;
     let base = source.parent().unwrap_or_else(|| Path::new("."));
     let robot_file = doc
         .get("robot")
         .and_then(|r| r.get("file"))
         .and_then(|f| f.as_str())
         .map(PathBuf::from)
-        .unwrap_or_else(|| PathBuf::from(exo_config::RobotSection::default().file));
-    let absolute = if robot_file.is_absolute() { robot_file } else { base.join(robot_file) };
+        .unwrap_or_else(|| exo_config::RobotSection::default().file);
+    let absolute = if robot_file.is_absolute() {
+        robot_file
+    } else {
+        base.join(robot_file)
+    };
     let absolute = absolute.canonicalize().unwrap_or(absolute);
-    set_key(&mut doc, "robot.file", toml::Value::String(absolute.to_string_lossy().into_owned()));
+    set_key(
+        &mut doc,
+        "robot.file",
+        toml::Value::String(absolute.to_string_lossy().into_owned()),
+    );
     for (key, value) in overrides {
         set_key(&mut doc, key, value.clone());
     }
     if let Some(parent) = dest.parent() {
-        std::fs::create_dir_all(parent).with_context(|| format!("creating {}", parent.display()))?;
+        std::fs::create_dir_all(parent)
+            .with_context(|| format!("creating {}", parent.display()))?;
     }
     let out = toml::to_string(&doc).context("writing the effective configuration")?;
     std::fs::write(dest, out).with_context(|| format!("writing {}", dest.display()))?;

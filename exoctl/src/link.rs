@@ -127,7 +127,8 @@ impl Link {
     }
 
     fn operator(&self, kind: u32) -> Result<OperatorResponse> {
-        self.operator.call(OperatorRequest { kind, _reserved: 0 }, REQUEST_TIMEOUT)
+        self.operator
+            .call(OperatorRequest { kind, _reserved: 0 }, REQUEST_TIMEOUT)
     }
     pub fn enable(&self) -> Result<OperatorResponse> {
         self.operator(operator_kind::ENABLE)
@@ -143,12 +144,27 @@ impl Link {
         self.sim.call(request, REQUEST_TIMEOUT)
     }
     pub fn deadman(&self, held: bool) -> Result<SimResponse> {
-        self.sim(SimRequest { kind: sim_kind::DEADMAN, magnitude: f64::from(u8::from(held)), ..Default::default() })
+        self.sim(SimRequest {
+            kind: sim_kind::DEADMAN,
+            magnitude: f64::from(u8::from(held)),
+            ..Default::default()
+        })
     }
     pub fn estop(&self, pressed: bool) -> Result<SimResponse> {
-        self.sim(SimRequest { kind: sim_kind::ESTOP, magnitude: f64::from(u8::from(pressed)), ..Default::default() })
+        self.sim(SimRequest {
+            kind: sim_kind::ESTOP,
+            magnitude: f64::from(u8::from(pressed)),
+            ..Default::default()
+        })
     }
-    pub fn inject(&self, fault: PlantFault, joint: u32, magnitude: f64, at_ns: u64, duration_ns: u64) -> Result<SimResponse> {
+    pub fn inject(
+        &self,
+        fault: PlantFault,
+        joint: u32,
+        magnitude: f64,
+        at_ns: u64,
+        duration_ns: u64,
+    ) -> Result<SimResponse> {
         self.sim(SimRequest {
             kind: sim_kind::INJECT,
             fault: fault.as_u32(),
@@ -162,16 +178,28 @@ impl Link {
 
     pub fn set_mode(&self, mode: ControlMode) -> Result<ControllerResponse> {
         self.controller.call(
-            ControllerRequest { kind: controller_kind::SET_MODE, mode: mode.as_u32(), ..Default::default() },
+            ControllerRequest {
+                kind: controller_kind::SET_MODE,
+                mode: mode.as_u32(),
+                ..Default::default()
+            },
             REQUEST_TIMEOUT,
         )
     }
 
     /// Minimum-jerk move to `target` (rad, robot joint order); `duration_s` 0 lets the
     /// controller choose from the speed limits.
-    pub fn move_to(&self, target: &[f64], duration_s: f64, mode: ControlMode) -> Result<ControllerResponse> {
+    pub fn move_to(
+        &self,
+        target: &[f64],
+        duration_s: f64,
+        mode: ControlMode,
+    ) -> Result<ControllerResponse> {
         if target.len() > MAX_JOINTS {
-            return Err(anyhow!("{} joint values given; at most {MAX_JOINTS}", target.len()));
+            return Err(anyhow!(
+                "{} joint values given; at most {MAX_JOINTS}",
+                target.len()
+            ));
         }
         let mut request = ControllerRequest {
             kind: controller_kind::MOVE_TO,
@@ -185,6 +213,12 @@ impl Link {
     }
 
     pub fn stop_motion(&self) -> Result<ControllerResponse> {
-        self.controller.call(ControllerRequest { kind: controller_kind::STOP, ..Default::default() }, REQUEST_TIMEOUT)
+        self.controller.call(
+            ControllerRequest {
+                kind: controller_kind::STOP,
+                ..Default::default()
+            },
+            REQUEST_TIMEOUT,
+        )
     }
 }

@@ -15,7 +15,11 @@ use ipc_types::{ControlMode, RejectReason, SafetyState};
 use service_common::{exit, termination_requested};
 
 #[derive(Debug, Parser)]
-#[command(name = "exoctl", version, about = "Operate and develop the exo exoskeleton stack")]
+#[command(
+    name = "exoctl",
+    version,
+    about = "Operate and develop the exo exoskeleton stack"
+)]
 struct Cli {
     /// The stack's configuration file.
     #[arg(long, global = true, default_value = "/etc/exo/exo.toml")]
@@ -62,7 +66,12 @@ enum Cmd {
     Estop { action: PressRelease },
     /// Minimum-jerk move to joint positions in degrees, in the robot file's joint order.
     Move {
-        #[arg(long, value_delimiter = ',', allow_hyphen_values = true, required = true)]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            allow_hyphen_values = true,
+            required = true
+        )]
         to: Vec<f64>,
         /// Duration in seconds (default: chosen from the therapy speeds).
         #[arg(long, default_value_t = 0.0)]
@@ -106,9 +115,15 @@ fn main() {
 
 fn run(cli: &Cli, loaded: &LoadedConfig) -> Result<i32> {
     match &cli.command {
-        Cmd::Up { sim, lockstep, bin_dir } => {
+        Cmd::Up {
+            sim,
+            lockstep,
+            bin_dir,
+        } => {
             if !sim {
-                bail!("`exoctl up` runs the simulated robot only: pass --sim (on the control PC the services run as systemd units)");
+                bail!(
+                    "`exoctl up` runs the simulated robot only: pass --sim (on the control PC the services run as systemd units)"
+                );
             }
             up(&cli.config, loaded, *lockstep, bin_dir.as_deref())
         }
@@ -116,9 +131,21 @@ fn run(cli: &Cli, loaded: &LoadedConfig) -> Result<i32> {
         Cmd::Enable => operator(loaded, |l| l.enable(), "enable"),
         Cmd::Disable => operator(loaded, |l| l.disable(), "disable"),
         Cmd::Reset => operator(loaded, |l| l.reset(), "reset"),
-        Cmd::Deadman { action } => sim_input(loaded, |l| l.deadman(matches!(action, PressRelease::Press)), "dead-man"),
-        Cmd::Estop { action } => sim_input(loaded, |l| l.estop(matches!(action, PressRelease::Press)), "e-stop"),
-        Cmd::Move { to, duration, impedance } => move_to(loaded, to, *duration, *impedance),
+        Cmd::Deadman { action } => sim_input(
+            loaded,
+            |l| l.deadman(matches!(action, PressRelease::Press)),
+            "dead-man",
+        ),
+        Cmd::Estop { action } => sim_input(
+            loaded,
+            |l| l.estop(matches!(action, PressRelease::Press)),
+            "e-stop",
+        ),
+        Cmd::Move {
+            to,
+            duration,
+            impedance,
+        } => move_to(loaded, to, *duration, *impedance),
         Cmd::Mode { name } => {
             let mode = ControlMode::from_name(name).ok_or_else(|| {
                 let names: Vec<&str> = ControlMode::ALL.iter().map(|m| m.name()).collect();
@@ -126,9 +153,19 @@ fn run(cli: &Cli, loaded: &LoadedConfig) -> Result<i32> {
             })?;
             let link = Link::open(&loaded.config.ipc)?;
             let r = link.set_mode(mode)?;
-            report_controller(r.accepted, r.reason, &format!("mode {mode}"), r.joint, loaded)
+            report_controller(
+                r.accepted,
+                r.reason,
+                &format!("mode {mode}"),
+                r.joint,
+                loaded,
+            )
         }
-        Cmd::Demo { json, lockstep, bin_dir } => demo::run(&cli.config, loaded, *json, *lockstep, bin_dir.as_deref()),
+        Cmd::Demo {
+            json,
+            lockstep,
+            bin_dir,
+        } => demo::run(&cli.config, loaded, *json, *lockstep, bin_dir.as_deref()),
     }
 }
 
@@ -155,7 +192,14 @@ pub(crate) fn ensure_no_stack_running(loaded: &LoadedConfig) -> Result<()> {
     Ok(())
 }
 
-pub(crate) fn start_sim_stack(config_path: &Path, loaded: &LoadedConfig, lockstep: bool, bin_dir: Option<&Path>, logs: ServiceLogs, dir: &Path) -> Result<Stack> {
+pub(crate) fn start_sim_stack(
+    config_path: &Path,
+    loaded: &LoadedConfig,
+    lockstep: bool,
+    bin_dir: Option<&Path>,
+    logs: ServiceLogs,
+    dir: &Path,
+) -> Result<Stack> {
     ensure_no_stack_running(loaded)?;
     let mode = if lockstep { "lockstep" } else { "realtime" };
     let effective = exoctl::effective_config(
@@ -170,13 +214,28 @@ pub(crate) fn start_sim_stack(config_path: &Path, loaded: &LoadedConfig, lockste
     Stack::start(&bin_dir, &effective, &SIM_SERVICES, logs)
 }
 
-fn up(config_path: &Path, loaded: &LoadedConfig, lockstep: bool, bin_dir: Option<&Path>) -> Result<i32> {
+fn up(
+    config_path: &Path,
+    loaded: &LoadedConfig,
+    lockstep: bool,
+    bin_dir: Option<&Path>,
+) -> Result<i32> {
     let dir = run_dir("up");
-    let mut stack = start_sim_stack(config_path, loaded, lockstep, bin_dir, ServiceLogs::Inherit, &dir)?;
+    let mut stack = start_sim_stack(
+        config_path,
+        loaded,
+        lockstep,
+        bin_dir,
+        ServiceLogs::Inherit,
+        &dir,
+    )?;
     for (name, pid) in stack.processes() {
         eprintln!("exoctl: started {name} (pid {pid})");
     }
-    eprintln!("exoctl: stack up (ipc prefix {:?}); Ctrl-C ends it", loaded.config.ipc.prefix);
+    eprintln!(
+        "exoctl: stack up (ipc prefix {:?}); Ctrl-C ends it",
+        loaded.config.ipc.prefix
+    );
     while !termination_requested() {
         for event in stack.supervise() {
             eprintln!("exoctl: {event}");
@@ -193,7 +252,11 @@ fn reason_text(reason: u32) -> String {
     RejectReason::try_from(reason).map_or_else(|e| e.to_string(), |r| r.name().replace('_', " "))
 }
 
-fn operator(loaded: &LoadedConfig, call: impl Fn(&Link) -> Result<ipc_types::requests::OperatorResponse>, what: &str) -> Result<i32> {
+fn operator(
+    loaded: &LoadedConfig,
+    call: impl Fn(&Link) -> Result<ipc_types::requests::OperatorResponse>,
+    what: &str,
+) -> Result<i32> {
     let link = Link::open(&loaded.config.ipc)?;
     let r = call(&link).with_context(|| format!("{what}: the supervisor did not answer"))?;
     let state = SafetyState::try_from(r.state).map_or("unknown", |s| s.name());
@@ -206,7 +269,11 @@ fn operator(loaded: &LoadedConfig, call: impl Fn(&Link) -> Result<ipc_types::req
     }
 }
 
-fn sim_input(loaded: &LoadedConfig, call: impl Fn(&Link) -> Result<ipc_types::requests::SimResponse>, what: &str) -> Result<i32> {
+fn sim_input(
+    loaded: &LoadedConfig,
+    call: impl Fn(&Link) -> Result<ipc_types::requests::SimResponse>,
+    what: &str,
+) -> Result<i32> {
     let link = Link::open(&loaded.config.ipc)?;
     let r = call(&link).with_context(|| format!("{what}: the simulated plant did not answer"))?;
     if r.accepted == 1 {
@@ -218,7 +285,13 @@ fn sim_input(loaded: &LoadedConfig, call: impl Fn(&Link) -> Result<ipc_types::re
     }
 }
 
-fn report_controller(accepted: u32, reason: u32, what: &str, joint: u32, loaded: &LoadedConfig) -> Result<i32> {
+fn report_controller(
+    accepted: u32,
+    reason: u32,
+    what: &str,
+    joint: u32,
+    loaded: &LoadedConfig,
+) -> Result<i32> {
     if accepted == 1 {
         println!("{what}: accepted");
         return Ok(0);
@@ -236,13 +309,21 @@ fn report_controller(accepted: u32, reason: u32, what: &str, joint: u32, loaded:
 fn move_to(loaded: &LoadedConfig, to_deg: &[f64], duration: f64, impedance: bool) -> Result<i32> {
     let dof = loaded.robot.dof();
     if to_deg.len() != dof {
-        bail!("--to needs {dof} values (one per joint of {}), got {}", loaded.robot.name, to_deg.len());
+        bail!(
+            "--to needs {dof} values (one per joint of {}), got {}",
+            loaded.robot.name,
+            to_deg.len()
+        );
     }
     if !duration.is_finite() || duration < 0.0 {
         bail!("--duration must be a non-negative number of seconds");
     }
     let target: Vec<f64> = to_deg.iter().map(|d| d.to_radians()).collect();
-    let mode = if impedance { ControlMode::Impedance } else { ControlMode::Trajectory };
+    let mode = if impedance {
+        ControlMode::Impedance
+    } else {
+        ControlMode::Trajectory
+    };
     let link = Link::open(&loaded.config.ipc)?;
     let r = link.move_to(&target, duration, mode)?;
     let code = report_controller(r.accepted, r.reason, "move", r.joint, loaded)?;

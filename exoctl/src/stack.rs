@@ -59,7 +59,9 @@ impl std::fmt::Display for StackEvent {
         match self {
             Self::Exited { service, status } => write!(f, "{service} exited ({status})"),
             Self::Restarted { service, pid } => write!(f, "{service} restarted (pid {pid})"),
-            Self::NotRestarted { service, reason } => write!(f, "{service} not restarted: {reason}"),
+            Self::NotRestarted { service, reason } => {
+                write!(f, "{service} not restarted: {reason}")
+            }
         }
     }
 }
@@ -96,7 +98,12 @@ pub struct Stack {
 
 impl Stack {
     /// Starts `services` (binaries in `bin_dir`) with `--config config`.
-    pub fn start(bin_dir: &Path, config: &Path, services: &[&str], logs: ServiceLogs) -> Result<Stack> {
+    pub fn start(
+        bin_dir: &Path,
+        config: &Path,
+        services: &[&str],
+        logs: ServiceLogs,
+    ) -> Result<Stack> {
         for name in services {
             let path = bin_dir.join(name);
             if !path.is_file() {
@@ -132,13 +139,18 @@ impl Stack {
     fn spawn(&mut self, index: usize) -> Result<u32> {
         let name = self.services[index].name.clone();
         let mut command = Command::new(self.bin_dir.join(&name));
-        command.arg("--config").arg(&self.config).stdin(Stdio::null()).stdout(Stdio::null());
+        command
+            .arg("--config")
+            .arg(&self.config)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null());
         match &self.logs {
             ServiceLogs::Inherit => {
                 command.stderr(Stdio::inherit());
             }
             ServiceLogs::Directory(dir) => {
-                std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+                std::fs::create_dir_all(dir)
+                    .with_context(|| format!("creating {}", dir.display()))?;
                 let file = File::options()
                     .create(true)
                     .append(true)
@@ -147,7 +159,9 @@ impl Stack {
                 command.stderr(Stdio::from(file));
             }
         }
-        let child = command.spawn().with_context(|| format!("starting {name}"))?;
+        let child = command
+            .spawn()
+            .with_context(|| format!("starting {name}"))?;
         let pid = child.id();
         let managed = &mut self.services[index];
         managed.child = Some(child);
@@ -192,11 +206,16 @@ impl Stack {
                 managed.child = None;
                 managed.exited_at = Some(Instant::now());
                 managed.last_status = Some(status);
-                events.push(StackEvent::Exited { service: managed.name.clone(), status: describe(status) });
+                events.push(StackEvent::Exited {
+                    service: managed.name.clone(),
+                    status: describe(status),
+                });
             }
             let managed = &self.services[i];
             let due = managed.child.is_none()
-                && managed.exited_at.is_some_and(|t| t.elapsed() >= RESTART_DELAY);
+                && managed
+                    .exited_at
+                    .is_some_and(|t| t.elapsed() >= RESTART_DELAY);
             if !(due && self.auto_restart && !managed.held_down) {
                 continue;
             }
@@ -213,7 +232,10 @@ impl Stack {
             match self.spawn(i) {
                 Ok(pid) => {
                     self.services[i].restarts += 1;
-                    events.push(StackEvent::Restarted { service: self.services[i].name.clone(), pid });
+                    events.push(StackEvent::Restarted {
+                        service: self.services[i].name.clone(),
+                        pid,
+                    });
                 }
                 Err(e) => events.push(StackEvent::NotRestarted {
                     service: self.services[i].name.clone(),
@@ -242,12 +264,17 @@ impl Stack {
 
     /// How often `name` was restarted.
     pub fn restarts(&self, name: &str) -> u32 {
-        self.services.iter().find(|m| m.name == name).map_or(0, |m| m.restarts)
+        self.services
+            .iter()
+            .find(|m| m.name == name)
+            .map_or(0, |m| m.restarts)
     }
 
     /// Sends `signal` to a running service.
     pub fn signal(&self, name: &str, signal: ProcessSignal) -> Result<()> {
-        let pid = self.pid(name).ok_or_else(|| anyhow!("{name} is not running"))?;
+        let pid = self
+            .pid(name)
+            .ok_or_else(|| anyhow!("{name} is not running"))?;
         send_signal(pid, signal)
     }
 
@@ -293,7 +320,10 @@ impl Stack {
 
     /// The exit status of a service's last run, once it has exited.
     pub fn last_exit(&self, name: &str) -> Option<ExitStatus> {
-        self.services.iter().find(|m| m.name == name).and_then(|m| m.last_status)
+        self.services
+            .iter()
+            .find(|m| m.name == name)
+            .and_then(|m| m.last_status)
     }
 }
 
@@ -317,7 +347,9 @@ pub fn describe(status: ExitStatus) -> String {
 /// them in `target/<profile>/` and in the install tree); a test binary lives one level deeper.
 pub fn default_bin_dir() -> Result<PathBuf> {
     let exe = std::env::current_exe().context("locating the running executable")?;
-    let dir = exe.parent().ok_or_else(|| anyhow!("executable has no folder"))?;
+    let dir = exe
+        .parent()
+        .ok_or_else(|| anyhow!("executable has no folder"))?;
     if dir.join("sim_plant").is_file() {
         return Ok(dir.to_path_buf());
     }

@@ -16,9 +16,12 @@ const GATHER: Duration = Duration::from_millis(400);
 pub fn run(loaded: &LoadedConfig, as_json: bool) -> Result<i32> {
     let link = Link::open(&loaded.config.ipc)?;
     let mut latest = Latest::default();
-    link.wait_until(&mut latest, GATHER, |_| {}, |l| {
-        l.status.is_some() && l.estimate.is_some() && l.truth.is_some()
-    })?;
+    link.wait_until(
+        &mut latest,
+        GATHER,
+        |_| {},
+        |l| l.status.is_some() && l.estimate.is_some() && l.truth.is_some(),
+    )?;
     let report = status_json(loaded, &link, &latest);
     if as_json {
         println!("{}", serde_json::to_string_pretty(&report)?);
@@ -48,11 +51,20 @@ pub fn status_json(loaded: &LoadedConfig, link: &Link, latest: &Latest) -> Value
         })
     });
     let mut services = serde_json::Map::new();
-    for id in [ServiceId::Io, ServiceId::Estimator, ServiceId::Controller, ServiceId::Supervisor, ServiceId::SimPlant] {
+    for id in [
+        ServiceId::Io,
+        ServiceId::Estimator,
+        ServiceId::Controller,
+        ServiceId::Supervisor,
+        ServiceId::SimPlant,
+    ] {
         let pid = node_pid(id.name());
         let (stream_alive, last_seq) = match id {
             ServiceId::Supervisor => (status.is_some(), status.map(|s| s.header.seq)),
-            ServiceId::SimPlant => (latest.truth.is_some() && pid.is_some(), latest.truth.map(|t| t.header.seq)),
+            ServiceId::SimPlant => (
+                latest.truth.is_some() && pid.is_some(),
+                latest.truth.map(|t| t.header.seq),
+            ),
             _ => (
                 status.is_some_and(|s| s.services_alive & (1 << id.as_u32()) != 0),
                 status.map(|s| s.last_seq[id as usize]),
@@ -67,14 +79,17 @@ pub fn status_json(loaded: &LoadedConfig, link: &Link, latest: &Latest) -> Value
         .estimate
         .filter(|e| e.referenced == 1)
         .map(|e| e.q[..dof].iter().map(|q| deg(*q)).collect());
-    let plant = latest.truth.filter(|_| node_pid("sim_plant").is_some()).map(|t| {
-        json!({
-            "powered": t.powered(),
-            "q_true_deg": t.q[..dof].iter().map(|q| deg(*q)).collect::<Vec<f64>>(),
-            "t_s": t.header.t_ns as f64 * 1e-9,
-            "lockstep": t.flags & ipc_types::truth_bits::LOCKSTEP != 0,
-        })
-    });
+    let plant = latest
+        .truth
+        .filter(|_| node_pid("sim_plant").is_some())
+        .map(|t| {
+            json!({
+                "powered": t.powered(),
+                "q_true_deg": t.q[..dof].iter().map(|q| deg(*q)).collect::<Vec<f64>>(),
+                "t_s": t.header.t_ns as f64 * 1e-9,
+                "lockstep": t.flags & ipc_types::truth_bits::LOCKSTEP != 0,
+            })
+        });
     json!({
         "robot": loaded.robot.name,
         "joints": loaded.robot.joints.iter().map(|j| j.name.clone()).collect::<Vec<String>>(),
@@ -94,10 +109,19 @@ fn print_text(report: &Value) {
         other => other.to_string(),
     };
     println!("robot:  {}", text(&report["robot"]));
-    println!("state:  {}   relay closed: {}", text(&report["state"]), text(&report["relay_closed"]));
+    println!(
+        "state:  {}   relay closed: {}",
+        text(&report["state"]),
+        text(&report["relay_closed"])
+    );
     match &report["fault"] {
         Value::Null => println!("fault:  none"),
-        f => println!("fault:  {} (joint {}, value {})", text(&f["name"]), text(&f["joint"]), text(&f["value"])),
+        f => println!(
+            "fault:  {} (joint {}, value {})",
+            text(&f["name"]),
+            text(&f["joint"]),
+            text(&f["value"])
+        ),
     }
     if let Value::Object(services) = &report["services"] {
         for (name, s) in services {
@@ -127,6 +151,11 @@ fn print_text(report: &Value) {
     println!("q (deg, estimated): {}", angles(&report["q_deg"]));
     if let Value::Object(_) = &report["plant"] {
         let p = &report["plant"];
-        println!("plant: powered {}  t {:.3} s  q true (deg): {}", text(&p["powered"]), p["t_s"].as_f64().unwrap_or(0.0), angles(&p["q_true_deg"]));
+        println!(
+            "plant: powered {}  t {:.3} s  q true (deg): {}",
+            text(&p["powered"]),
+            p["t_s"].as_f64().unwrap_or(0.0),
+            angles(&p["q_true_deg"])
+        );
     }
 }

@@ -296,7 +296,8 @@ const _: () = assert!(core::mem::size_of::<Header>() == 32);
 const _: () = assert!(core::mem::size_of::<HwSensors>() == 32 + 16 + 64 + 32 + 32 + 48);
 const _: () = assert!(core::mem::size_of::<AmpOutputs>() == 32 + 8 + 64);
 const _: () = assert!(core::mem::size_of::<SafetyOutputs>() == 32 + 8);
-const _: () = assert!(core::mem::size_of::<RawSensors>() == 32 + 24 + 16 + 64 * 2 + 32 + 64 * 3 + 96);
+const _: () =
+    assert!(core::mem::size_of::<RawSensors>() == 32 + 24 + 16 + 64 * 2 + 32 + 64 * 3 + 96);
 const _: () = assert!(core::mem::size_of::<Estimate>() == 32 + 16 + 64 * 3 + 48);
 const _: () = assert!(core::mem::size_of::<Command>() == 32 + 16 + 64 * 4);
 const _: () = assert!(core::mem::size_of::<SafetyStatus>() == 32 + 32 + 16 + 8 * SERVICE_COUNT);
@@ -338,44 +339,122 @@ macro_rules! impl_zeroed {
     };
 }
 
-const H0: Header = Header { seq: 0, source_seq: 0, t_ns: 0, instance: 0 };
+const H0: Header = Header {
+    seq: 0,
+    source_seq: 0,
+    t_ns: 0,
+    instance: 0,
+};
 const J0: JointArray = [0.0; MAX_JOINTS];
 
 impl_zeroed!(HwSensors {
-    header: H0, n_joints: 0, n_ft: 0, inputs: 0, amp_fault: 0,
-    encoder_counts: [0; MAX_JOINTS], pot_adc: [0; MAX_JOINTS], current_adc: [0; MAX_JOINTS],
+    header: H0,
+    n_joints: 0,
+    n_ft: 0,
+    inputs: 0,
+    amp_fault: 0,
+    encoder_counts: [0; MAX_JOINTS],
+    pot_adc: [0; MAX_JOINTS],
+    current_adc: [0; MAX_JOINTS],
     ft_counts: [[0; 6]; MAX_FT_SENSORS],
 });
-impl_zeroed!(AmpOutputs { header: H0, n_joints: 0, enable: 0, current_a: J0 });
-impl_zeroed!(SafetyOutputs { header: H0, relay_close: 0, watchdog_level: 0 });
+impl_zeroed!(AmpOutputs {
+    header: H0,
+    n_joints: 0,
+    enable: 0,
+    current_a: J0
+});
+impl_zeroed!(SafetyOutputs {
+    header: H0,
+    relay_close: 0,
+    watchdog_level: 0
+});
 impl_zeroed!(RawSensors {
-    header: H0, n_joints: 0, n_ft: 0, inputs: 0, amp_fault: 0, io_flags: 0, amp_enabled_out: 0,
-    commands_missed: 0, commands_rejected: 0, encoder_counts: [0; MAX_JOINTS],
-    q_encoder_rel: J0, pot_adc: [0; MAX_JOINTS], q_pot: J0, current_measured_a: J0,
-    current_out_a: J0, ft: [[0.0; 6]; MAX_FT_SENSORS],
+    header: H0,
+    n_joints: 0,
+    n_ft: 0,
+    inputs: 0,
+    amp_fault: 0,
+    io_flags: 0,
+    amp_enabled_out: 0,
+    commands_missed: 0,
+    commands_rejected: 0,
+    encoder_counts: [0; MAX_JOINTS],
+    q_encoder_rel: J0,
+    pot_adc: [0; MAX_JOINTS],
+    q_pot: J0,
+    current_measured_a: J0,
+    current_out_a: J0,
+    ft: [[0.0; 6]; MAX_FT_SENSORS],
 });
 impl_zeroed!(Estimate {
-    header: H0, n_joints: 0, referenced: 0, joint_ok: 0, _reserved: 0, q: J0, qd: J0,
-    residual: J0, end_point: [0.0; 3], humerus_head: [0.0; 3],
+    header: H0,
+    n_joints: 0,
+    referenced: 0,
+    joint_ok: 0,
+    _reserved: 0,
+    q: J0,
+    qd: J0,
+    residual: J0,
+    end_point: [0.0; 3],
+    humerus_head: [0.0; 3],
 });
 impl_zeroed!(Command {
-    header: H0, n_joints: 0, mode: 0, flags: 0, _reserved: 0, current_a: J0, torque_nm: J0,
-    q_ref: J0, qd_ref: J0,
+    header: H0,
+    n_joints: 0,
+    mode: 0,
+    flags: 0,
+    _reserved: 0,
+    current_a: J0,
+    torque_nm: J0,
+    q_ref: J0,
+    qd_ref: J0,
 });
 impl_zeroed!(SafetyStatus {
-    header: H0, state: 0, fault: 0, fault_joint: NO_JOINT, relay_closed: 0, inputs: 0,
-    services_alive: 0, failing_checks: 0, _reserved: 0, fault_value: 0.0, fault_t_ns: 0,
+    header: H0,
+    state: 0,
+    fault: 0,
+    fault_joint: NO_JOINT,
+    relay_closed: 0,
+    inputs: 0,
+    services_alive: 0,
+    failing_checks: 0,
+    _reserved: 0,
+    fault_value: 0.0,
+    fault_t_ns: 0,
     last_seq: [0; SERVICE_COUNT],
 });
-impl_zeroed!(ClockTick { header: H0, period_ns: 0 });
+impl_zeroed!(ClockTick {
+    header: H0,
+    period_ns: 0
+});
 impl_zeroed!(GroundTruth {
-    header: H0, n_joints: 0, flags: 0, amp_enabled: 0, fault_kind: 0, fault_joint: NO_JOINT,
-    _reserved: 0, fault_magnitude: 0.0, fault_start_ns: 0, io_missing_cycles: 0,
-    supervisor_missing_cycles: 0, q: J0, qd: J0, motor_current_a: J0, motor_torque_nm: J0,
+    header: H0,
+    n_joints: 0,
+    flags: 0,
+    amp_enabled: 0,
+    fault_kind: 0,
+    fault_joint: NO_JOINT,
+    _reserved: 0,
+    fault_magnitude: 0.0,
+    fault_start_ns: 0,
+    io_missing_cycles: 0,
+    supervisor_missing_cycles: 0,
+    q: J0,
+    qd: J0,
+    motor_current_a: J0,
+    motor_torque_nm: J0,
     patient_torque_nm: J0,
 });
 zeroed_default!(
-    HwSensors, AmpOutputs, SafetyOutputs, RawSensors, Estimate, Command, SafetyStatus, ClockTick,
+    HwSensors,
+    AmpOutputs,
+    SafetyOutputs,
+    RawSensors,
+    Estimate,
+    Command,
+    SafetyStatus,
+    ClockTick,
     GroundTruth
 );
 

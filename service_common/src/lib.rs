@@ -13,8 +13,8 @@ use std::time::Duration;
 use anyhow::{Context, Result};
 use exo_config::{IpcConfig, LoadedConfig, StackConfig};
 use iceoryx2::node::NodeBuilder;
-use iceoryx2::prelude::{FileName, NodeName, NodeState, Path as IoxPath, SemanticString, ipc};
 use iceoryx2::prelude::{CallbackProgression, Node};
+use iceoryx2::prelude::{FileName, NodeName, NodeState, Path as IoxPath, SemanticString, ipc};
 use iceoryx2_bb_posix::clock::{ClockType, Time};
 
 pub use ports::{Client, Receiver, Sender, Server};
@@ -70,7 +70,8 @@ pub fn iceoryx_config(ipc_settings: &IpcConfig) -> Result<iceoryx2::config::Conf
     }
     std::fs::create_dir_all(&root).with_context(|| format!("creating ipc.root_path {root}"))?;
     config.global.set_root_path(
-        &IoxPath::new(root.as_bytes()).map_err(|e| anyhow::anyhow!("ipc.root_path {root:?}: {e:?}"))?,
+        &IoxPath::new(root.as_bytes())
+            .map_err(|e| anyhow::anyhow!("ipc.root_path {root:?}: {e:?}"))?,
     );
     Ok(config)
 }
@@ -80,7 +81,8 @@ pub fn iceoryx_config(ipc_settings: &IpcConfig) -> Result<iceoryx2::config::Conf
 pub fn create_node(name: &str, config: &iceoryx2::config::Config) -> Result<Node<ipc::Service>> {
     // iceoryx2 reports at info level by default; keep warnings and errors only.
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Warn);
-    let node_name = NodeName::new(name).map_err(|e| anyhow::anyhow!("node name {name:?}: {e:?}"))?;
+    let node_name =
+        NodeName::new(name).map_err(|e| anyhow::anyhow!("node name {name:?}: {e:?}"))?;
     let node = NodeBuilder::new()
         .name(&node_name)
         .config(config)

@@ -80,7 +80,10 @@ impl<T: Topic> Sender<T> {
             .notifier_builder()
             .create()
             .map_err(|e| anyhow!("creating notifier of {}: {e:?}", T::NAME))?;
-        Ok(Self { publisher, notifier })
+        Ok(Self {
+            publisher,
+            notifier,
+        })
     }
 
     /// Writes `value` into shared memory (zero-copy loan), sends it and wakes the listeners.
@@ -124,7 +127,10 @@ impl<T: Topic> Receiver<T> {
             .listener_builder()
             .create()
             .map_err(|e| anyhow!("creating listener of {}: {e:?}", T::NAME))?;
-        Ok(Self { subscriber, listener })
+        Ok(Self {
+            subscriber,
+            listener,
+        })
     }
 
     /// Calls `f` with every sample received since the last call, oldest first.

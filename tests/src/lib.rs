@@ -13,7 +13,10 @@ use ipc_types::{GroundTruth, RawSensors, SafetyState, SafetyStatus};
 
 /// The repository root.
 pub fn repo_root() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).parent().map(Path::to_path_buf).unwrap_or_default()
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default()
 }
 
 /// Multi-process tests run one at a time: each stack keeps both cores busy, and lockstep only
@@ -24,7 +27,11 @@ static COUNTER: AtomicU32 = AtomicU32::new(0);
 /// A unique name for this test's deployment.
 pub fn unique_name(test: &str) -> String {
     let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    let short: String = test.chars().filter(|c| c.is_ascii_alphanumeric()).take(10).collect();
+    let short: String = test
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric())
+        .take(10)
+        .collect();
     format!("t{}_{}_{n}", std::process::id(), short)
 }
 
@@ -47,14 +54,30 @@ impl Deployment {
         let root_path = PathBuf::from(format!("/dev/shm/exo-test-{name}/"));
         let mut all: Vec<(&str, toml::Value)> = vec![
             ("ipc.prefix", toml::Value::String(format!("{name}_"))),
-            ("ipc.root_path", toml::Value::String(root_path.to_string_lossy().into_owned())),
-            ("sim.mode", toml::Value::String(if lockstep { "lockstep" } else { "realtime" }.into())),
+            (
+                "ipc.root_path",
+                toml::Value::String(root_path.to_string_lossy().into_owned()),
+            ),
+            (
+                "sim.mode",
+                toml::Value::String(if lockstep { "lockstep" } else { "realtime" }.into()),
+            ),
         ];
         all.extend(overrides.iter().cloned());
-        let config_path = exoctl::effective_config(&repo_root().join("deploy/exo.toml"), &dir.join("exo.toml"), &all)
-            .expect("writing the test configuration");
+        let config_path = exoctl::effective_config(
+            &repo_root().join("deploy/exo.toml"),
+            &dir.join("exo.toml"),
+            &all,
+        )
+        .expect("writing the test configuration");
         let loaded = StackConfig::load(&config_path).expect("the test configuration is valid");
-        Deployment { name, dir, root_path, config_path, loaded }
+        Deployment {
+            name,
+            dir,
+            root_path,
+            config_path,
+            loaded,
+        }
     }
 }
 
@@ -70,7 +93,10 @@ impl Drop for Deployment {
             }
         }
         if std::thread::panicking() {
-            eprintln!("test deployment kept for inspection: {}", self.dir.display());
+            eprintln!(
+                "test deployment kept for inspection: {}",
+                self.dir.display()
+            );
         } else {
             let _ = std::fs::remove_dir_all(&self.dir);
         }
@@ -99,7 +125,9 @@ pub struct TestStack {
 
 impl std::fmt::Debug for TestStack {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("TestStack").field("deployment", &self.deployment.name).finish()
+        f.debug_struct("TestStack")
+            .field("deployment", &self.deployment.name)
+            .finish()
     }
 }
 
@@ -179,7 +207,9 @@ impl TestStack {
     /// Waits `seconds` of plant time.
     pub fn wait_plant(&mut self, seconds: f64) {
         let until = self.plant_time() + (seconds * 1e9) as u64;
-        self.wait_until("plant time", |l| l.truth.is_some_and(|t| t.header.t_ns >= until));
+        self.wait_until("plant time", |l| {
+            l.truth.is_some_and(|t| t.header.t_ns >= until)
+        });
     }
 
     pub fn state(&self) -> Option<SafetyState> {
@@ -196,12 +226,14 @@ impl TestStack {
     pub fn enable(&mut self) {
         self.link.deadman(false).expect("dead-man release");
         self.wait_until("dead-man released", |l| {
-            l.status.is_some_and(|s| s.inputs & ipc_types::input_bits::DEADMAN_HELD == 0)
+            l.status
+                .is_some_and(|s| s.inputs & ipc_types::input_bits::DEADMAN_HELD == 0)
         });
         let r = self.link.deadman(true).expect("dead-man press");
         assert_eq!(r.accepted, 1, "dead-man press refused");
         self.wait_until("dead-man held", |l| {
-            l.status.is_some_and(|s| s.inputs & ipc_types::input_bits::DEADMAN_HELD != 0)
+            l.status
+                .is_some_and(|s| s.inputs & ipc_types::input_bits::DEADMAN_HELD != 0)
         });
         let r = self.link.enable().expect("enable answered");
         assert_eq!(r.accepted, 1, "enable refused: reason {}", r.reason);

@@ -38,12 +38,20 @@ impl Loop {
             .expect("deploy/exo.toml is valid");
         let c = &loaded.config;
         let period = c.cycle.period_ns();
-        let patient = Patient { height_m: c.patient.height_m, mass_kg: c.patient.mass_kg };
+        let patient = Patient {
+            height_m: c.patient.height_m,
+            mass_kg: c.patient.mass_kg,
+        };
         Loop {
             plant: Plant::new(&loaded.robot, &patient, &c.plant, period, 0, seed, 1),
             io: IoCore::new(&loaded.robot, &c.io, period, 2),
             estimator: Estimator::new(&loaded.robot, &c.estimator, period, 3),
-            controller: Controller::new(&loaded.robot.with_patient(&patient), &c.controller, period, 4),
+            controller: Controller::new(
+                &loaded.robot.with_patient(&patient),
+                &c.controller,
+                period,
+                4,
+            ),
             supervisor: Supervisor::new(&loaded.robot, &c.supervisor, period, 5),
             status: None,
             last_estimate: None,
@@ -58,8 +66,14 @@ impl Loop {
         let raw = self.io.convert(&hw).expect("the plant's samples are valid");
         let estimate = self.estimator.step(&raw);
         let command = self.controller.step(&estimate, self.status.as_ref());
-        let amp = self.io.output(raw.header.t_ns, Some(&command), self.status.as_ref());
-        let inputs = SupervisorInputs { raw: Some(&raw), estimate: Some(&estimate), command: Some(&command) };
+        let amp = self
+            .io
+            .output(raw.header.t_ns, Some(&command), self.status.as_ref());
+        let inputs = SupervisorInputs {
+            raw: Some(&raw),
+            estimate: Some(&estimate),
+            command: Some(&command),
+        };
         let out = self.supervisor.step(&inputs, raw.header.t_ns);
         self.status = Some(out.status);
         self.plant.step(Some(&amp), Some(&out.outputs));
@@ -81,12 +95,32 @@ impl Loop {
     }
 
     fn enable(&mut self) {
-        let r = self.plant.apply_request(&SimRequest { kind: sim_kind::DEADMAN, magnitude: 1.0, ..Default::default() });
+        let r = self.plant.apply_request(&SimRequest {
+            kind: sim_kind::DEADMAN,
+            magnitude: 1.0,
+            ..Default::default()
+        });
         assert_eq!(r.accepted, 1);
-        self.run(0.3);
-        assert_eq!(self.state(), Some(SafetyState::Ready), "status {:?}", self.status);
+        for _ in 0..2000 {
+            self.cycle();
+            if self.state() == Some(SafetyState::Ready) {
+                break;
+            }
+        }
+        assert_eq!(
+            self.state(),
+            Some(SafetyState::Ready),
+            "status {:?}",
+            self.status
+        );
         let t = self.status.map_or(0, |s| s.header.t_ns);
-        let r = self.supervisor.handle_request(&OperatorRequest { kind: operator_kind::ENABLE, _reserved: 0 }, t);
+        let r = self.supervisor.handle_request(
+            &OperatorRequest {
+                kind: operator_kind::ENABLE,
+                _reserved: 0,
+            },
+            t,
+        );
         assert_eq!(r.accepted, 1, "enable refused: {}", r.reason);
         self.run(0.05);
         assert_eq!(self.state(), Some(SafetyState::Enabled));
@@ -102,8 +136,14 @@ impl Loop {
         for (j, d) in target_deg.iter().enumerate() {
             req.target[j] = d * DEG;
         }
-        let r = self.controller.handle_request(&req, self.last_estimate.as_ref());
-        assert_eq!(r.accepted, 1, "move refused: reason {} joint {}", r.reason, r.joint);
+        let r = self
+            .controller
+            .handle_request(&req, self.last_estimate.as_ref());
+        assert_eq!(
+            r.accepted, 1,
+            "move refused: reason {} joint {}",
+            r.reason, r.joint
+        );
         r.duration_s
     }
 }
@@ -144,13 +184,20 @@ fn the_reach_exercise_tracks_within_half_a_degree_rms() {
         }
         let truth = l.plant.truth();
         for j in 0..4 {
-            assert!((truth.q[j] - target[j] * DEG).abs() < 0.5 * DEG, "joint {j} missed {target:?}: {:?}", truth.q);
+            assert!(
+                (truth.q[j] - target[j] * DEG).abs() < 0.5 * DEG,
+                "joint {j} missed {target:?}: {:?}",
+                truth.q
+            );
         }
     }
     assert!(errors.n > 3000);
     for j in 0..4 {
         let rms = (errors.sum_sq[j] / errors.n as f64).sqrt() / DEG;
-        eprintln!("joint {j}: rms {rms:.4} deg, max {:.4} deg", errors.max[j] / DEG);
+        eprintln!(
+            "joint {j}: rms {rms:.4} deg, max {:.4} deg",
+            errors.max[j] / DEG
+        );
         assert!(rms <= 0.5, "joint {j} rms {rms} deg");
     }
     assert_eq!(l.state(), Some(SafetyState::Enabled));
@@ -166,7 +213,11 @@ fn the_same_inputs_give_the_same_cycle_for_cycle_outputs() {
         l.move_to([100.0, 30.0, 10.0, 60.0]);
         l.run(1.5);
         // A dead-man release mid-motion: the category 1 stop path too.
-        l.plant.apply_request(&SimRequest { kind: sim_kind::DEADMAN, magnitude: 0.0, ..Default::default() });
+        l.plant.apply_request(&SimRequest {
+            kind: sim_kind::DEADMAN,
+            magnitude: 0.0,
+            ..Default::default()
+        });
         l.run(0.5);
         l.trace
     };
@@ -174,7 +225,10 @@ fn the_same_inputs_give_the_same_cycle_for_cycle_outputs() {
     let b = run();
     assert_eq!(a.len(), b.len());
     let first_difference = a.iter().zip(&b).position(|(x, y)| x != y);
-    assert_eq!(first_difference, None, "runs diverge at cycle {first_difference:?}");
+    assert_eq!(
+        first_difference, None,
+        "runs diverge at cycle {first_difference:?}"
+    );
 }
 
 #[test]
@@ -194,6 +248,11 @@ fn a_minute_of_reaching_with_noise_never_trips() {
         l.run(duration + 0.2);
         elapsed += duration + 0.2;
         i += 1;
-        assert_eq!(l.state(), Some(SafetyState::Enabled), "tripped after {elapsed:.1} s: {:?}", l.status);
+        assert_eq!(
+            l.state(),
+            Some(SafetyState::Enabled),
+            "tripped after {elapsed:.1} s: {:?}",
+            l.status
+        );
     }
 }

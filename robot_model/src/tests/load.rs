@@ -86,7 +86,8 @@ fn armin3_limits_are_table_5_in_radians() {
         );
     }
     for j in &r.joints {
-        assert!(j.limits.stop_min < j.limits.rom_min && j.limits.stop_max > j.limits.rom_max);
+        // Table 5's ROM is where the mechanical end stops are.
+        assert!(j.limits.stop_min == j.limits.rom_min && j.limits.stop_max == j.limits.rom_max);
         assert!(j.limits.therapy_speed <= j.limits.max_speed);
     }
     let max: Vec<f64> = r
@@ -306,8 +307,8 @@ fn inverted_rom_and_end_stops_inside_the_rom_are_refused() {
     let err = load_modified("rom_deg = [46.0, 140.0]", "rom_deg = [46.0, 46.0]");
     assert_invalid(&err, "joints[0].limits.rom_deg");
     let err = load_modified(
-        "end_stops_deg = [45.0, 141.0]",
-        "end_stops_deg = [47.0, 141.0]",
+        "end_stops_deg = [46.0, 140.0]",
+        "end_stops_deg = [47.0, 140.0]",
     );
     assert_invalid(&err, "joints[0].limits.end_stops_deg");
     assert!(err.to_string().contains("47.0"), "{err}");
@@ -321,7 +322,7 @@ fn other_physical_nonsense_is_refused() {
     assert_invalid(&err, "joints[2].actuator.efficiency");
     let err = load_modified("rom_deg = [0.0, 123.0]", "rom_m = [0.0, 1.0]");
     assert_invalid(&err, "joints[3].limits.rom_m");
-    let err = load_modified("range_deg = [35.0, 151.0]", "range_deg = [46.0, 151.0]");
+    let err = load_modified("range_deg = [35.0, 151.0]", "range_deg = [47.0, 151.0]");
     assert_invalid(&err, "joints[0].pot.range_deg");
     let err = load_modified("code_range = [1000, 64535]", "code_range = [1000, 70000]");
     assert_invalid(&err, "joints[0].pot.code_range");
