@@ -157,7 +157,7 @@ wire_enum! {
         ServiceRestarted = 24 => "service_restarted",
         /// Row 28 (hard limit).
         Collision = 25 => "collision",
-        /// The plant clock (the supervisor's time base in simulation) stopped.
+        /// The time base (the plant clock in simulation) did not advance or went back.
         ClockStale = 26 => "clock_stale",
         /// The relay feedback disagrees with the command in the opening direction (relay did not
         /// close when commanded).

@@ -245,7 +245,8 @@ pub struct ClockTick {
 
 /// Bits of [`GroundTruth::flags`].
 pub mod truth_bits {
-    /// Motor power is on: relay closed and watchdog not tripped.
+    /// Motor power is on: the relay contacts are closed (a welded relay keeps power on even
+    /// while the watchdog has tripped: that is the hazard of catalogue row 23).
     pub const POWERED: u32 = 1 << 0;
     pub const RELAY_CLOSED: u32 = 1 << 1;
     pub const WATCHDOG_TRIPPED: u32 = 1 << 2;

@@ -97,7 +97,8 @@ pub mod sim_kind {
     pub const ESTOP: u32 = 2;
     /// Inject `fault` on `joint` with `magnitude`, starting at plant time `at_ns` (0 = now).
     pub const INJECT: u32 = 3;
-    /// Remove every injected fault (a welded relay stays welded: that is hardware).
+    /// Remove every injected fault, a welded relay included (in simulation the weld is an
+    /// injected fault too; on a real robot it would need the relay replaced).
     pub const CLEAR_FAULTS: u32 = 4;
     /// The virtual patient's active torque on `joint`: `magnitude` Nm (0 = passive).
     pub const PATIENT_TORQUE: u32 = 5;

@@ -1,0 +1,146 @@
+//! The operator's command line against a stack that `exoctl up --sim --lockstep` brought up:
+//! every operator command over iceoryx2, restart of a service that exits (as systemd's
+//! `Restart=always` would), and the whole stack ending with exoctl.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use exoctl::link::{Latest, Link};
+use exoctl::stack::{ProcessSignal, default_bin_dir, send_signal};
+use integration_tests::Deployment;
+use ipc_types::{ControlMode, SafetyState};
+use service_common::live_nodes;
+
+struct Up {
+    child: Child,
+}
+
+impl Drop for Up {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+fn exoctl(d: &Deployment, args: &[&str]) -> (i32, String) {
+    let out = Command::new(default_bin_dir().expect("bin dir").join("exoctl"))
+        .arg("--config")
+        .arg(&d.config_path)
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("exoctl runs");
+    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    (out.status.code().unwrap_or(-1), text)
+}
+
+fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
+    let started = Instant::now();
+    while !done() {
+        assert!(started.elapsed() < Duration::from_secs(60), "timed out waiting for {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn state(link: &Link, latest: &mut Latest) -> Option<SafetyState> {
+    link.poll(latest, |_| {}).expect("poll");
+    latest.status.and_then(|s| s.safety_state())
+}
+
+#[test]
+fn operator_commands_drive_a_stack_that_exoctl_up_supervises() {
+    let d = Deployment::new("cli", true, &[]);
+    let up = Command::new(default_bin_dir().expect("bin dir").join("exoctl"))
+        .arg("--config")
+        .arg(&d.config_path)
+        .args(["up", "--sim", "--lockstep"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("exoctl up starts");
+    let mut up = Up { child: up };
+    let link = Link::open(&d.loaded.config.ipc).expect("link");
+    let mut latest = Latest::default();
+    wait_for("ready", || state(&link, &mut latest) == Some(SafetyState::Ready));
+
+    // Enabling without the dead-man is refused, and says why.
+    let (code, text) = exoctl(&d, &["enable"]);
+    assert_eq!(code, 2, "{text}");
+    assert!(text.contains("refused") && text.contains("dead"), "{text}");
+
+    let (code, text) = exoctl(&d, &["deadman", "press"]);
+    assert_eq!(code, 0, "{text}");
+    wait_for("dead-man held", || {
+        link.poll(&mut latest, |_| {}).expect("poll");
+        latest.status.is_some_and(|s| s.inputs & ipc_types::input_bits::DEADMAN_HELD != 0)
+    });
+    let (code, text) = exoctl(&d, &["enable"]);
+    assert_eq!(code, 0, "{text}");
+    wait_for("enabled", || state(&link, &mut latest) == Some(SafetyState::Enabled));
+
+    // A move outside the range of motion is refused and names the joint.
+    let (code, text) = exoctl(&d, &["move", "--to", "200,0,0,20"]);
+    assert_eq!(code, 2, "{text}");
+    assert!(text.contains("out of range") && text.contains("arm_elevation"), "{text}");
+    let (code, text) = exoctl(&d, &["move", "--to", "80,10,0,40", "--duration", "1.5"]);
+    assert_eq!(code, 0, "{text}");
+    wait_for("the arm at the target", || {
+        link.poll(&mut latest, |_| {}).expect("poll");
+        latest.truth.is_some_and(|t| (t.q[0].to_degrees() - 80.0).abs() < 0.5 && (t.q[3].to_degrees() - 40.0).abs() < 0.5)
+    });
+    let (code, text) = exoctl(&d, &["mode", "transparent"]);
+    assert_eq!(code, 0, "{text}");
+    wait_for("transparent mode", || {
+        link.poll(&mut latest, |_| {}).expect("poll");
+        latest.command.is_some_and(|c| c.mode == ControlMode::Transparent.as_u32())
+    });
+    let (code, text) = exoctl(&d, &["mode", "flying"]);
+    assert_ne!(code, 0, "{text}");
+
+    let (code, text) = exoctl(&d, &["status"]);
+    assert_eq!(code, 0, "{text}");
+    assert!(text.contains("state:  enabled"), "{text}");
+
+    // The e-stop latches a fault; reset is refused while it is pressed.
+    let (code, text) = exoctl(&d, &["estop", "press"]);
+    assert_eq!(code, 0, "{text}");
+    wait_for("fault", || state(&link, &mut latest) == Some(SafetyState::Fault));
+    let (code, text) = exoctl(&d, &["reset"]);
+    assert_eq!(code, 2, "{text}");
+    let (code, text) = exoctl(&d, &["estop", "release"]);
+    assert_eq!(code, 0, "{text}");
+    let mut reset_ok = false;
+    wait_for("reset accepted", || {
+        reset_ok = exoctl(&d, &["reset"]).0 == 0;
+        reset_ok
+    });
+    wait_for("ready after reset", || state(&link, &mut latest) == Some(SafetyState::Ready));
+
+    // A service that dies is restarted; the others stay.
+    let nodes = live_nodes(&link.iox);
+    let pid_of = |nodes: &[service_common::LiveNode], name: &str| nodes.iter().find(|n| n.name == name).map(|n| n.pid);
+    let estimator = pid_of(&nodes, "estimator").expect("estimator running");
+    let io_pid = pid_of(&nodes, "io").expect("io running");
+    send_signal(estimator as u32, ProcessSignal::Kill).expect("kill");
+    wait_for("estimator restarted", || {
+        let nodes = live_nodes(&link.iox);
+        pid_of(&nodes, "estimator").is_some_and(|p| p != estimator)
+    });
+    assert_eq!(pid_of(&live_nodes(&link.iox), "io"), Some(io_pid));
+
+    // Ending exoctl ends the stack.
+    send_signal(up.child.id(), ProcessSignal::Terminate).expect("SIGTERM");
+    let started = Instant::now();
+    let status = loop {
+        if let Some(s) = up.child.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(started.elapsed() < Duration::from_secs(30), "exoctl up did not end");
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    assert!(status.success(), "exoctl up exited with {status}");
+    wait_for("no service left", || {
+        live_nodes(&link.iox).iter().all(|n| n.name == "exoctl")
+    });
+}
