@@ -277,8 +277,9 @@ pub enum SimMode {
 pub struct SimConfig {
     pub mode: SimMode,
     /// Lockstep only: how long a process waits on the wall clock for an input of the current
-    /// cycle before it takes the producer for gone. Plant time is unaffected by it. Generous,
-    /// so that a descheduled process on a loaded machine is not mistaken for a dead one.
+    /// cycle before it takes the producer for gone (the plant waits twice as long for io's and
+    /// the supervisor's outputs). Plant time is unaffected by it. Generous, so that a
+    /// descheduled process on a loaded machine is not mistaken for a dead one.
     pub lockstep_timeout_ms: u64,
     /// Seed of the plant's noise generators.
     pub seed: u64,

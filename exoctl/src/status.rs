@@ -12,6 +12,8 @@ use service_common::live_nodes;
 
 /// How long status waits for the latest samples (the status topics keep one sample of history).
 const GATHER: Duration = Duration::from_millis(400);
+/// Exit code of `status` when no supervisor of this deployment answers.
+const NO_STACK: i32 = 3;
 
 pub fn run(loaded: &LoadedConfig, as_json: bool) -> Result<i32> {
     let link = Link::open(&loaded.config.ipc)?;
@@ -28,7 +30,12 @@ pub fn run(loaded: &LoadedConfig, as_json: bool) -> Result<i32> {
     } else {
         print_text(&report);
     }
-    Ok(0)
+    // Scripts can tell "no stack answering" from a report.
+    Ok(if report["state"].is_null() {
+        NO_STACK
+    } else {
+        0
+    })
 }
 
 /// The status report as JSON (also the model of the text output).

@@ -144,6 +144,22 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
+/// The whole life of a service process: parse `--config`, load and validate the configuration
+/// (exit [`exit::CONFIG_INVALID`] if it is bad), create the iceoryx2 node of the deployment, run
+/// `run` until it returns, and exit with the code its result means.
+pub fn run_service(
+    name: &'static str,
+    run: impl FnOnce(&LoadedConfig, &Node<ipc::Service>) -> Result<()>,
+) -> ! {
+    use clap::Parser;
+    let args = ServiceArgs::parse();
+    let loaded = load_config_or_exit(name, &args);
+    let result = iceoryx_config(&loaded.config.ipc)
+        .and_then(|iox| create_node(name, &iox))
+        .and_then(|node| run(&loaded, &node));
+    exit_with(name, result)
+}
+
 /// Converts the result of a service's `run` into its exit code, printing the error chain.
 pub fn exit_with(service: &str, result: Result<()>) -> ! {
     match result {

@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow};
 use iceoryx2::node::Node;
 use iceoryx2::port::client::Client as IoxClient;
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::server::Server as IoxServer;
@@ -155,13 +155,14 @@ impl<T: Topic> Receiver<T> {
     }
 
     /// Waits up to `timeout` for a notification. True if one arrived. Notifications coalesce:
-    /// drain afterwards.
+    /// drain afterwards. A signal (SIGCONT after SIGSTOP, SIGTERM) ends the wait early with
+    /// false; callers look at [`crate::termination_requested`] and at their inputs anyway.
     pub fn wait(&self, timeout: Duration) -> Result<bool> {
-        let n = self
-            .listener
-            .timed_wait(|_| {}, timeout)
-            .map_err(|e| anyhow!("waiting on {}: {e:?}", T::NAME))?;
-        Ok(n > 0)
+        match self.listener.timed_wait(|_| {}, timeout) {
+            Ok(n) => Ok(n > 0),
+            Err(ListenerWaitError::InterruptSignal) => Ok(false),
+            Err(e) => Err(anyhow!("waiting on {}: {e:?}", T::NAME)),
+        }
     }
 
     /// Consumes pending notifications without waiting.

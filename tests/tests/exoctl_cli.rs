@@ -30,14 +30,21 @@ fn exoctl(d: &Deployment, args: &[&str]) -> (i32, String) {
         .stdin(Stdio::null())
         .output()
         .expect("exoctl runs");
-    let text = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
     (out.status.code().unwrap_or(-1), text)
 }
 
 fn wait_for(what: &str, mut done: impl FnMut() -> bool) {
     let started = Instant::now();
     while !done() {
-        assert!(started.elapsed() < Duration::from_secs(60), "timed out waiting for {what}");
+        assert!(
+            started.elapsed() < Duration::from_secs(60),
+            "timed out waiting for {what}"
+        );
         std::thread::sleep(Duration::from_millis(20));
     }
 }
@@ -62,7 +69,9 @@ fn operator_commands_drive_a_stack_that_exoctl_up_supervises() {
     let mut up = Up { child: up };
     let link = Link::open(&d.loaded.config.ipc).expect("link");
     let mut latest = Latest::default();
-    wait_for("ready", || state(&link, &mut latest) == Some(SafetyState::Ready));
+    wait_for("ready", || {
+        state(&link, &mut latest) == Some(SafetyState::Ready)
+    });
 
     // Enabling without the dead-man is refused, and says why.
     let (code, text) = exoctl(&d, &["enable"]);
@@ -73,27 +82,38 @@ fn operator_commands_drive_a_stack_that_exoctl_up_supervises() {
     assert_eq!(code, 0, "{text}");
     wait_for("dead-man held", || {
         link.poll(&mut latest, |_| {}).expect("poll");
-        latest.status.is_some_and(|s| s.inputs & ipc_types::input_bits::DEADMAN_HELD != 0)
+        latest
+            .status
+            .is_some_and(|s| s.inputs & ipc_types::input_bits::DEADMAN_HELD != 0)
     });
     let (code, text) = exoctl(&d, &["enable"]);
     assert_eq!(code, 0, "{text}");
-    wait_for("enabled", || state(&link, &mut latest) == Some(SafetyState::Enabled));
+    wait_for("enabled", || {
+        state(&link, &mut latest) == Some(SafetyState::Enabled)
+    });
 
     // A move outside the range of motion is refused and names the joint.
     let (code, text) = exoctl(&d, &["move", "--to", "200,0,0,20"]);
     assert_eq!(code, 2, "{text}");
-    assert!(text.contains("out of range") && text.contains("arm_elevation"), "{text}");
+    assert!(
+        text.contains("out of range") && text.contains("arm_elevation"),
+        "{text}"
+    );
     let (code, text) = exoctl(&d, &["move", "--to", "80,10,0,40", "--duration", "1.5"]);
     assert_eq!(code, 0, "{text}");
     wait_for("the arm at the target", || {
         link.poll(&mut latest, |_| {}).expect("poll");
-        latest.truth.is_some_and(|t| (t.q[0].to_degrees() - 80.0).abs() < 0.5 && (t.q[3].to_degrees() - 40.0).abs() < 0.5)
+        latest.truth.is_some_and(|t| {
+            (t.q[0].to_degrees() - 80.0).abs() < 0.5 && (t.q[3].to_degrees() - 40.0).abs() < 0.5
+        })
     });
     let (code, text) = exoctl(&d, &["mode", "transparent"]);
     assert_eq!(code, 0, "{text}");
     wait_for("transparent mode", || {
         link.poll(&mut latest, |_| {}).expect("poll");
-        latest.command.is_some_and(|c| c.mode == ControlMode::Transparent.as_u32())
+        latest
+            .command
+            .is_some_and(|c| c.mode == ControlMode::Transparent.as_u32())
     });
     let (code, text) = exoctl(&d, &["mode", "flying"]);
     assert_ne!(code, 0, "{text}");
@@ -105,7 +125,9 @@ fn operator_commands_drive_a_stack_that_exoctl_up_supervises() {
     // The e-stop latches a fault; reset is refused while it is pressed.
     let (code, text) = exoctl(&d, &["estop", "press"]);
     assert_eq!(code, 0, "{text}");
-    wait_for("fault", || state(&link, &mut latest) == Some(SafetyState::Fault));
+    wait_for("fault", || {
+        state(&link, &mut latest) == Some(SafetyState::Fault)
+    });
     let (code, text) = exoctl(&d, &["reset"]);
     assert_eq!(code, 2, "{text}");
     let (code, text) = exoctl(&d, &["estop", "release"]);
@@ -115,11 +137,15 @@ fn operator_commands_drive_a_stack_that_exoctl_up_supervises() {
         reset_ok = exoctl(&d, &["reset"]).0 == 0;
         reset_ok
     });
-    wait_for("ready after reset", || state(&link, &mut latest) == Some(SafetyState::Ready));
+    wait_for("ready after reset", || {
+        state(&link, &mut latest) == Some(SafetyState::Ready)
+    });
 
     // A service that dies is restarted; the others stay.
     let nodes = live_nodes(&link.iox);
-    let pid_of = |nodes: &[service_common::LiveNode], name: &str| nodes.iter().find(|n| n.name == name).map(|n| n.pid);
+    let pid_of = |nodes: &[service_common::LiveNode], name: &str| {
+        nodes.iter().find(|n| n.name == name).map(|n| n.pid)
+    };
     let estimator = pid_of(&nodes, "estimator").expect("estimator running");
     let io_pid = pid_of(&nodes, "io").expect("io running");
     send_signal(estimator as u32, ProcessSignal::Kill).expect("kill");
@@ -136,7 +162,10 @@ fn operator_commands_drive_a_stack_that_exoctl_up_supervises() {
         if let Some(s) = up.child.try_wait().expect("wait") {
             break s;
         }
-        assert!(started.elapsed() < Duration::from_secs(30), "exoctl up did not end");
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "exoctl up did not end"
+        );
         std::thread::sleep(Duration::from_millis(20));
     };
     assert!(status.success(), "exoctl up exited with {status}");

@@ -185,6 +185,9 @@ fn measure(s: &TestStack, visible: Visible) -> Reaction {
     }
 }
 
+/// `expected`: the faults that may latch first (a dead estimator also starves the controller, so
+/// whichever check sees it first wins; empty: the supervisor itself is gone).
+///
 /// Kills or stops `service` during motion, checks power is gone within `budget_ms` of plant
 /// time, that nothing comes back by itself after the restart, and that reset + enable
 /// continue the therapy.
@@ -193,7 +196,7 @@ fn fault_during_motion(
     signal: ProcessSignal,
     visible: Visible,
     budget_ms: f64,
-    expected: Option<FaultCode>,
+    expected: &[FaultCode],
 ) {
     let mut s = TestStack::start(service, true, &[]);
     s.wait_state(SafetyState::Ready);
@@ -258,12 +261,16 @@ fn fault_during_motion(
         );
     }
 
-    if let Some(code) = expected {
+    if !expected.is_empty() {
         s.wait_state(SafetyState::Fault);
-        assert_eq!(
-            s.latest.status.map(|st| st.fault),
-            Some(code.as_u32()),
-            "latched fault"
+        let latched = s
+            .latest
+            .status
+            .map(|st| st.fault)
+            .and_then(|f| FaultCode::try_from(f).ok());
+        assert!(
+            latched.is_some_and(|f| expected.contains(&f)),
+            "latched fault {latched:?}, expected one of {expected:?}"
         );
     }
 
@@ -283,8 +290,15 @@ fn fault_during_motion(
         s.recorded.truth.iter().all(|t| !t.powered()),
         "power came back without an operator"
     );
+    // (A status computed before a SIGSTOP may still be delivered after SIGCONT; it carries its
+    // old cycle time and io refuses it as stale. What counts is every decision made after.)
+    let t_off = s.recorded.truth.first().map_or(0, |t| t.header.t_ns);
     assert!(
-        s.recorded.status.iter().all(|st| st.relay_closed == 0),
+        s.recorded
+            .status
+            .iter()
+            .filter(|st| st.header.t_ns >= t_off)
+            .all(|st| st.relay_closed == 0),
         "the supervisor closed the relay without an operator"
     );
 
@@ -339,7 +353,7 @@ fn sigkill_controller_during_motion_cuts_power_within_10ms() {
         ProcessSignal::Kill,
         Visible::CommandMissed,
         10.0,
-        Some(FaultCode::ControllerStale),
+        &[FaultCode::ControllerStale, FaultCode::DeadlineMisses],
     );
 }
 
@@ -350,7 +364,11 @@ fn sigkill_estimator_during_motion_cuts_power_within_10ms() {
         ProcessSignal::Kill,
         Visible::CommandMissed,
         10.0,
-        Some(FaultCode::EstimatorStale),
+        &[
+            FaultCode::EstimatorStale,
+            FaultCode::ControllerStale,
+            FaultCode::DeadlineMisses,
+        ],
     );
 }
 
@@ -361,7 +379,7 @@ fn sigkill_io_during_motion_cuts_power_within_10ms() {
         ProcessSignal::Kill,
         Visible::IoOutputMissing,
         10.0,
-        Some(FaultCode::IoStale),
+        &[FaultCode::IoStale],
     );
 }
 
@@ -372,7 +390,7 @@ fn sigkill_supervisor_watchdog_cuts_power_within_30ms() {
         ProcessSignal::Kill,
         Visible::SupervisorOutputMissing,
         30.0,
-        None,
+        &[],
     );
 }
 
@@ -383,7 +401,7 @@ fn sigstop_supervisor_watchdog_cuts_power_within_30ms() {
         ProcessSignal::Stop,
         Visible::SupervisorOutputMissing,
         30.0,
-        None,
+        &[],
     );
 }
 

@@ -3,34 +3,28 @@
 use std::time::Duration;
 
 use anyhow::Result;
-use clap::Parser;
 use controller::Controller;
+use iceoryx2::node::Node;
+use iceoryx2::prelude::ipc;
 use ipc_types::requests::ControllerService;
 use ipc_types::topics::{CONTROL_BUFFER, CommandTopic, EstimateTopic, SafetyStatusTopic};
 use ipc_types::{Estimate, SafetyStatus};
 use robot_model::Patient;
-use service_common::{
-    Receiver, Sender, Server, ServiceArgs, create_node, exit_with, iceoryx_config,
-    load_config_or_exit, log, termination_requested,
-};
+use service_common::{Receiver, Sender, Server, log, termination_requested};
 
 const NAME: &str = "controller";
 const IDLE_WAIT: Duration = Duration::from_millis(100);
 
 fn main() {
-    let args = ServiceArgs::parse();
-    let loaded = load_config_or_exit(NAME, &args);
-    exit_with(NAME, run(&loaded));
+    service_common::run_service(NAME, run)
 }
 
-fn run(loaded: &exo_config::LoadedConfig) -> Result<()> {
+fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
     let cfg = &loaded.config;
-    let iox = iceoryx_config(&cfg.ipc)?;
-    let node = create_node(NAME, &iox)?;
-    let estimate_rx = Receiver::<EstimateTopic>::open(&node, CONTROL_BUFFER)?;
-    let status_rx = Receiver::<SafetyStatusTopic>::open(&node, CONTROL_BUFFER)?;
-    let command_tx = Sender::<CommandTopic>::open(&node)?;
-    let requests = Server::<ControllerService>::open(&node)?;
+    let estimate_rx = Receiver::<EstimateTopic>::open(node, CONTROL_BUFFER)?;
+    let status_rx = Receiver::<SafetyStatusTopic>::open(node, CONTROL_BUFFER)?;
+    let command_tx = Sender::<CommandTopic>::open(node)?;
+    let requests = Server::<ControllerService>::open(node)?;
     let patient = Patient {
         height_m: cfg.patient.height_m,
         mass_kg: cfg.patient.mass_kg,

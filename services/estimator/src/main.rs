@@ -3,30 +3,24 @@
 use std::time::Duration;
 
 use anyhow::Result;
-use clap::Parser;
 use estimator::Estimator;
+use iceoryx2::node::Node;
+use iceoryx2::prelude::ipc;
 use ipc_types::Estimate;
 use ipc_types::topics::{CONTROL_BUFFER, EstimateTopic, RawTopic};
-use service_common::{
-    Receiver, Sender, ServiceArgs, create_node, exit_with, iceoryx_config, load_config_or_exit,
-    log, termination_requested,
-};
+use service_common::{Receiver, Sender, log, termination_requested};
 
 const NAME: &str = "estimator";
 const IDLE_WAIT: Duration = Duration::from_millis(100);
 
 fn main() {
-    let args = ServiceArgs::parse();
-    let loaded = load_config_or_exit(NAME, &args);
-    exit_with(NAME, run(&loaded));
+    service_common::run_service(NAME, run)
 }
 
-fn run(loaded: &exo_config::LoadedConfig) -> Result<()> {
+fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
     let cfg = &loaded.config;
-    let iox = iceoryx_config(&cfg.ipc)?;
-    let node = create_node(NAME, &iox)?;
-    let raw_rx = Receiver::<RawTopic>::open(&node, CONTROL_BUFFER)?;
-    let estimate_tx = Sender::<EstimateTopic>::open(&node)?;
+    let raw_rx = Receiver::<RawTopic>::open(node, CONTROL_BUFFER)?;
+    let estimate_tx = Sender::<EstimateTopic>::open(node)?;
     let mut core = Estimator::new(
         &loaded.robot,
         &cfg.estimator,

@@ -5,17 +5,15 @@
 use std::time::Duration;
 
 use anyhow::Result;
-use clap::Parser;
 use exo_config::SimMode;
+use iceoryx2::node::Node;
+use iceoryx2::prelude::ipc;
 use io::IoCore;
 use ipc_types::topics::{
     AmpOutputsTopic, CONTROL_BUFFER, CommandTopic, HwSensorsTopic, RawTopic, SafetyStatusTopic,
 };
-use ipc_types::{Command, HwSensors, SafetyStatus};
-use service_common::{
-    Receiver, Sender, ServiceArgs, create_node, exit_with, iceoryx_config, load_config_or_exit,
-    log, monotonic_ns, termination_requested,
-};
+use ipc_types::{AmpOutputs, Command, HwSensors, SafetyStatus};
+use service_common::{Receiver, Sender, log, monotonic_ns, termination_requested};
 
 const NAME: &str = "io";
 
@@ -23,40 +21,49 @@ const NAME: &str = "io";
 const IDLE_WAIT: Duration = Duration::from_millis(100);
 
 fn main() {
-    let args = ServiceArgs::parse();
-    let loaded = load_config_or_exit(NAME, &args);
-    exit_with(NAME, run(&loaded));
+    service_common::run_service(NAME, run)
 }
 
-/// The sim_plant backend: the electronics are the plant's iceoryx2 topics. A hardware backend
-/// would read and write the I/O cards behind the same two calls.
+/// The robot's electronics as io sees them: encoder counters, ADCs and digital inputs to read,
+/// amplifier enables and analogue setpoints to write. Nothing else in the stack touches them.
+trait HardwareBackend {
+    /// The newest sample of the electronics, waiting up to `timeout` for one.
+    fn read(&mut self, timeout: Duration) -> Result<Option<HwSensors>>;
+    /// Writes the amplifier enables and setpoints.
+    fn write(&mut self, outputs: &AmpOutputs) -> Result<()>;
+}
+
+/// The sim_plant backend: the electronics are the plant's iceoryx2 topics, and the plant's
+/// samples set the pace. A backend for I/O cards would be the cycle's clock master instead
+/// (absolute-deadline timer) behind the same two calls.
 struct SimBackend {
     sensors: Receiver<HwSensorsTopic>,
     amplifiers: Sender<AmpOutputsTopic>,
 }
 
-impl SimBackend {
-    /// The newest hardware sample, waiting up to `timeout` for one.
-    fn read(&self, timeout: Duration) -> Result<Option<HwSensors>> {
+impl HardwareBackend for SimBackend {
+    fn read(&mut self, timeout: Duration) -> Result<Option<HwSensors>> {
         if let Some(s) = self.sensors.latest()? {
             return Ok(Some(s));
         }
         self.sensors.wait(timeout)?;
         self.sensors.latest()
     }
+
+    fn write(&mut self, outputs: &AmpOutputs) -> Result<()> {
+        self.amplifiers.send(outputs)
+    }
 }
 
-fn run(loaded: &exo_config::LoadedConfig) -> Result<()> {
+fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
     let cfg = &loaded.config;
-    let iox = iceoryx_config(&cfg.ipc)?;
-    let node = create_node(NAME, &iox)?;
-    let backend = SimBackend {
-        sensors: Receiver::open(&node, CONTROL_BUFFER)?,
-        amplifiers: Sender::open(&node)?,
+    let mut backend = SimBackend {
+        sensors: Receiver::open(node, CONTROL_BUFFER)?,
+        amplifiers: Sender::open(node)?,
     };
-    let raw_tx = Sender::<RawTopic>::open(&node)?;
-    let command_rx = Receiver::<CommandTopic>::open(&node, CONTROL_BUFFER)?;
-    let status_rx = Receiver::<SafetyStatusTopic>::open(&node, CONTROL_BUFFER)?;
+    let raw_tx = Sender::<RawTopic>::open(node)?;
+    let command_rx = Receiver::<CommandTopic>::open(node, CONTROL_BUFFER)?;
+    let status_rx = Receiver::<SafetyStatusTopic>::open(node, CONTROL_BUFFER)?;
 
     let period_ns = cfg.cycle.period_ns();
     let lockstep = cfg.sim.mode == SimMode::Lockstep;
@@ -105,10 +112,10 @@ fn run(loaded: &exo_config::LoadedConfig) -> Result<()> {
             command_rx.wait(Duration::from_nanos(deadline - now))?;
         }
         let out = core.output(cycle_t, command.as_ref(), status.as_ref());
-        backend.amplifiers.send(&out)?;
+        backend.write(&out)?;
     }
     // Leave the amplifiers disabled on the way out.
     let off = core.output(0, None, None);
-    backend.amplifiers.send(&off)?;
+    backend.write(&off)?;
     Ok(())
 }

@@ -8,8 +8,9 @@
 use std::time::Duration;
 
 use anyhow::Result;
-use clap::Parser;
 use exo_config::SimMode;
+use iceoryx2::node::Node;
+use iceoryx2::prelude::ipc;
 use ipc_types::requests::SimService;
 use ipc_types::topics::{
     AmpOutputsTopic, CONTROL_BUFFER, ClockTopic, GroundTruthTopic, HwSensorsTopic,
@@ -18,33 +19,31 @@ use ipc_types::topics::{
 use ipc_types::{AmpOutputs, SafetyOutputs, truth_bits};
 use robot_model::Patient;
 use service_common::{
-    Receiver, Sender, Server, ServiceArgs, create_node, exit_with, iceoryx_config,
-    load_config_or_exit, log, monotonic_ns, sleep_until_ns, termination_requested,
+    Receiver, Sender, Server, log, monotonic_ns, sleep_until_ns, termination_requested,
 };
 use sim_plant::Plant;
 
 const NAME: &str = "sim_plant";
 
 fn main() {
-    let args = ServiceArgs::parse();
-    let loaded = load_config_or_exit(NAME, &args);
-    exit_with(NAME, run(&loaded));
+    service_common::run_service(NAME, run)
 }
 
-fn run(loaded: &exo_config::LoadedConfig) -> Result<()> {
+fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
     let cfg = &loaded.config;
-    let iox = iceoryx_config(&cfg.ipc)?;
-    let node = create_node(NAME, &iox)?;
-    let sensors_tx = Sender::<HwSensorsTopic>::open(&node)?;
-    let clock_tx = Sender::<ClockTopic>::open(&node)?;
-    let truth_tx = Sender::<GroundTruthTopic>::open(&node)?;
-    let amp_rx = Receiver::<AmpOutputsTopic>::open(&node, CONTROL_BUFFER)?;
-    let safety_rx = Receiver::<SafetyOutputsTopic>::open(&node, CONTROL_BUFFER)?;
-    let requests = Server::<SimService>::open(&node)?;
+    let sensors_tx = Sender::<HwSensorsTopic>::open(node)?;
+    let clock_tx = Sender::<ClockTopic>::open(node)?;
+    let truth_tx = Sender::<GroundTruthTopic>::open(node)?;
+    let amp_rx = Receiver::<AmpOutputsTopic>::open(node, CONTROL_BUFFER)?;
+    let safety_rx = Receiver::<SafetyOutputsTopic>::open(node, CONTROL_BUFFER)?;
+    let requests = Server::<SimService>::open(node)?;
 
     let period_ns = cfg.cycle.period_ns();
     let lockstep = cfg.sim.mode == SimMode::Lockstep;
-    let timeout = Duration::from_millis(cfg.sim.lockstep_timeout_ms);
+    // io and the supervisor give up on a missing input after lockstep_timeout_ms and still
+    // answer; the plant waits twice as long for their answers, so that it only advances without
+    // one when the process itself is gone (or frozen), never because of their own timeouts.
+    let timeout = Duration::from_millis(2 * cfg.sim.lockstep_timeout_ms);
     let patient = Patient {
         height_m: cfg.patient.height_m,
         mass_kg: cfg.patient.mass_kg,

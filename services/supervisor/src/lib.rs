@@ -190,6 +190,9 @@ struct Limits {
     stop_falling_ratio: f64,
     max_stop_ns: u64,
     watchdog_toggle_cycles: u64,
+    /// A gap in the supervisor's own cycles longer than this (one watchdog pulse period) while
+    /// the relay is closed is a fault.
+    max_own_gap_ns: u64,
     raw: RawLimits,
 }
 
@@ -284,6 +287,11 @@ impl Supervisor {
             stop_falling_ratio: config.stop_falling_ratio,
             max_stop_ns: config.max_stop_ms * ms,
             watchdog_toggle_cycles: config.watchdog_toggle_cycles(period_ns).max(1),
+            max_own_gap_ns: config
+                .watchdog_toggle_cycles(period_ns)
+                .max(1)
+                .saturating_mul(2)
+                .saturating_mul(period_ns),
             raw,
         };
         let monitor = RawMonitor::new(params.len(), &limits.raw);
@@ -474,6 +482,20 @@ impl Supervisor {
                 }
                 self.monitor.restart_stream();
             }
+        }
+        // The supervisor itself missed cycles for as long as the hardware watchdog allows
+        // between pulses (it was stopped or stuck): it cannot vouch for what it did not check,
+        // so with the relay closed that is a fault even if the watchdog has not tripped yet.
+        // Shorter gaps (a descheduled process on a busy machine) are left to the stream checks.
+        if let Some(last) = self.last_now
+            && relay_was_closed
+            && now_ns > last.saturating_add(self.limits.max_own_gap_ns)
+        {
+            fails.set(
+                FaultCode::ClockStale,
+                NO_JOINT,
+                (now_ns - last) as f64 * 1e-6,
+            );
         }
         self.last_now = Some(now_ns);
 

@@ -4,42 +4,36 @@
 use std::time::Duration;
 
 use anyhow::Result;
-use clap::Parser;
 use exo_config::SimMode;
+use iceoryx2::node::Node;
+use iceoryx2::prelude::ipc;
 use ipc_types::requests::OperatorService;
 use ipc_types::topics::{
     CONTROL_BUFFER, ClockTopic, CommandTopic, EstimateTopic, RawTopic, SafetyOutputsTopic,
     SafetyStatusTopic,
 };
 use ipc_types::{Command, Estimate, RawSensors};
-use service_common::{
-    Receiver, Sender, Server, ServiceArgs, create_node, exit_with, iceoryx_config,
-    load_config_or_exit, log, monotonic_ns, termination_requested,
-};
+use service_common::{Receiver, Sender, Server, log, monotonic_ns, termination_requested};
 use supervisor::{Supervisor, SupervisorInputs};
 
 const NAME: &str = "supervisor";
 const IDLE_WAIT: Duration = Duration::from_millis(100);
 
 fn main() {
-    let args = ServiceArgs::parse();
-    let loaded = load_config_or_exit(NAME, &args);
-    exit_with(NAME, run(&loaded));
+    service_common::run_service(NAME, run)
 }
 
-fn run(loaded: &exo_config::LoadedConfig) -> Result<()> {
+fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
     let cfg = &loaded.config;
-    let iox = iceoryx_config(&cfg.ipc)?;
-    let node = create_node(NAME, &iox)?;
     // In simulation the plant's clock is the time base (plant time in lockstep); a production
     // supervisor runs on its own absolute-deadline timer instead.
-    let clock_rx = Receiver::<ClockTopic>::open(&node, CONTROL_BUFFER)?;
-    let raw_rx = Receiver::<RawTopic>::open(&node, CONTROL_BUFFER)?;
-    let estimate_rx = Receiver::<EstimateTopic>::open(&node, CONTROL_BUFFER)?;
-    let command_rx = Receiver::<CommandTopic>::open(&node, CONTROL_BUFFER)?;
-    let status_tx = Sender::<SafetyStatusTopic>::open(&node)?;
-    let outputs_tx = Sender::<SafetyOutputsTopic>::open(&node)?;
-    let requests = Server::<OperatorService>::open(&node)?;
+    let clock_rx = Receiver::<ClockTopic>::open(node, CONTROL_BUFFER)?;
+    let raw_rx = Receiver::<RawTopic>::open(node, CONTROL_BUFFER)?;
+    let estimate_rx = Receiver::<EstimateTopic>::open(node, CONTROL_BUFFER)?;
+    let command_rx = Receiver::<CommandTopic>::open(node, CONTROL_BUFFER)?;
+    let status_tx = Sender::<SafetyStatusTopic>::open(node)?;
+    let outputs_tx = Sender::<SafetyOutputsTopic>::open(node)?;
+    let requests = Server::<OperatorService>::open(node)?;
 
     let period_ns = cfg.cycle.period_ns();
     let lockstep = cfg.sim.mode == SimMode::Lockstep;

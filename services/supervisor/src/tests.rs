@@ -1563,3 +1563,25 @@ fn time_base_going_back_latches_then_recovers_after_reset() {
     assert_eq!(rig.state(), SafetyState::Ready);
     assert!(!rig.relay_closed());
 }
+
+#[test]
+fn cycles_the_supervisor_itself_missed_while_enabled_are_a_fault() {
+    let mut rig = Rig::new();
+    rig.enable();
+    // Frozen (SIGSTOP) for 20 cycles: every producer kept going, so the inputs it finds on
+    // waking are fresh, but nothing was checked in between.
+    rig.t += 20 * PERIOD;
+    let out = rig.cycle();
+    assert_eq!(out.status.fault, FaultCode::ClockStale.as_u32());
+    assert_eq!(out.outputs.relay_close, 0);
+}
+
+#[test]
+fn a_gap_in_the_supervisors_own_cycles_while_ready_is_no_fault() {
+    let mut rig = Rig::new();
+    rig.cycles(400);
+    assert_eq!(rig.state(), SafetyState::Ready);
+    rig.t += 20 * PERIOD;
+    rig.cycles(5);
+    assert_eq!(rig.state(), SafetyState::Ready);
+}
