@@ -307,6 +307,66 @@ impl SimConfig {
     }
 }
 
+/// `[realtime]`: scheduling of the cycle processes in real-time operation (never in lockstep,
+/// where every process runs flat out and real-time priority would starve the machine).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RealtimeConfig {
+    /// Apply SCHED_FIFO with the priorities below, where the process is permitted to.
+    pub enabled: bool,
+    /// Lock all current and future memory (no page faults on the cycle path).
+    pub lock_memory: bool,
+    /// SCHED_FIFO priorities (1..99). The plant stands in for the electronics and sets the
+    /// pace, so it is highest; io and the supervisor, the two processes that can remove motor
+    /// power, come next; estimator and controller after them.
+    pub sim_plant_priority: u64,
+    pub io_priority: u64,
+    pub supervisor_priority: u64,
+    pub estimator_priority: u64,
+    pub controller_priority: u64,
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        Self {
+            enabled: true,
+            lock_memory: true,
+            sim_plant_priority: 90,
+            io_priority: 85,
+            supervisor_priority: 85,
+            estimator_priority: 80,
+            controller_priority: 80,
+        }
+    }
+}
+
+impl RealtimeConfig {
+    /// The configured priority of the named service, if it is a cycle process.
+    pub fn priority_of(&self, service: &str) -> Option<u64> {
+        match service {
+            "sim_plant" => Some(self.sim_plant_priority),
+            "io" => Some(self.io_priority),
+            "supervisor" => Some(self.supervisor_priority),
+            "estimator" => Some(self.estimator_priority),
+            "controller" => Some(self.controller_priority),
+            _ => None,
+        }
+    }
+
+    fn validate(&self) -> Result<(), InvalidValue> {
+        for (key, value) in [
+            ("realtime.sim_plant_priority", self.sim_plant_priority),
+            ("realtime.io_priority", self.io_priority),
+            ("realtime.supervisor_priority", self.supervisor_priority),
+            ("realtime.estimator_priority", self.estimator_priority),
+            ("realtime.controller_priority", self.controller_priority),
+        ] {
+            check_range_u64(key, value, 1, 99)?;
+        }
+        Ok(())
+    }
+}
+
 /// The whole configuration file.
 #[derive(Debug, Clone, PartialEq, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
@@ -316,6 +376,7 @@ pub struct StackConfig {
     pub cycle: CycleConfig,
     pub ipc: IpcConfig,
     pub sim: SimConfig,
+    pub realtime: RealtimeConfig,
     pub io: IoConfig,
     pub estimator: EstimatorConfig,
     pub controller: ControllerConfig,
@@ -384,6 +445,7 @@ impl StackConfig {
         check_range_u64("cycle.rate_hz", self.cycle.rate_hz, 100, 8000)?;
         self.ipc.validate()?;
         self.sim.validate()?;
+        self.realtime.validate()?;
         let period_ns = self.cycle.period_ns();
         self.io.validate(robot, period_ns)?;
         self.estimator.validate(robot, period_ns)?;

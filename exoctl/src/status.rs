@@ -51,6 +51,7 @@ pub fn status_json(loaded: &LoadedConfig, link: &Link, latest: &Latest) -> Value
             json!({
                 "code": code.as_u32(),
                 "name": code.name(),
+                "text": code.description(),
                 "joint": (s.fault_joint != NO_JOINT).then_some(s.fault_joint),
                 "value": s.fault_value,
                 "t_s": s.fault_t_ns as f64 * 1e-9,
@@ -124,8 +125,9 @@ fn print_text(report: &Value) {
     match &report["fault"] {
         Value::Null => println!("fault:  none"),
         f => println!(
-            "fault:  {} (joint {}, value {})",
+            "fault:  {}: {} (joint {}, value {})",
             text(&f["name"]),
+            text(&f["text"]),
             text(&f["joint"]),
             text(&f["value"])
         ),

@@ -165,6 +165,44 @@ wire_enum! {
     }
 }
 
+impl FaultCode {
+    /// One sentence for the operator: what was detected.
+    pub const fn description(self) -> &'static str {
+        match self {
+            Self::None => "no fault",
+            Self::EstopPressed => "the e-stop was pressed",
+            Self::StopTooSlow => "the joints did not slow down during a controlled stop",
+            Self::WatchdogTripped => "the hardware watchdog removed motor power",
+            Self::ControllerStale => "the controller's commands stopped or froze",
+            Self::IoStale => "io's sensor data stopped or froze",
+            Self::EstimatorStale => "the estimator's state estimate stopped or froze",
+            Self::InvalidSample => "a sample held a value that is not finite or out of range",
+            Self::DeadlineMisses => "commands repeatedly missed io's output deadline",
+            Self::SequenceFault => "samples were stale, replayed or out of order",
+            Self::EncoderJump => "an encoder count jumped further than the joint can move",
+            Self::EncoderPotMismatch => "encoder and potentiometer disagree",
+            Self::PotRail => "a potentiometer reads at a supply rail (open or shorted)",
+            Self::SensorStuck => "a sensor is stuck",
+            Self::OverForce => "the force at a cuff exceeded its hard limit",
+            Self::Overspeed => "a joint exceeded its hard speed limit",
+            Self::RangeOfMotion => "a joint left its hard range of motion",
+            Self::CommandInvalid => "a command was not finite or over a limit",
+            Self::Overcurrent => "a motor current exceeded its limit",
+            Self::CurrentNotTracking => "a motor current did not follow its setpoint",
+            Self::CurrentWhileDisabled => {
+                "a motor carried current while its amplifier was disabled"
+            }
+            Self::AmplifierFault => "an amplifier reported a fault",
+            Self::RelayWelded => "the power relay stayed closed when commanded open",
+            Self::EstimatorVerdict => "the estimator judged a joint's sensors inconsistent",
+            Self::ServiceRestarted => "a service restarted while the robot was enabled",
+            Self::Collision => "an unexpected external torque exceeded its hard limit",
+            Self::ClockStale => "the time base stalled, went back, or the supervisor missed cycles",
+            Self::RelayNotClosing => "the power relay did not close when commanded",
+        }
+    }
+}
+
 wire_enum! {
     /// Faults sim_plant can inject (issue "Safety supervision" uses them all).
     PlantFault {

@@ -5,6 +5,7 @@
 //! services and back out. No control or safety decision is made here.
 
 pub mod ports;
+pub mod realtime;
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -156,7 +157,13 @@ pub fn run_service(
     let loaded = load_config_or_exit(name, &args);
     let result = iceoryx_config(&loaded.config.ipc)
         .and_then(|iox| create_node(name, &iox))
-        .and_then(|node| run(&loaded, &node));
+        .and_then(|node| {
+            log(
+                name,
+                format!("real-time: {}", realtime::apply(name, &loaded.config)),
+            );
+            run(&loaded, &node)
+        });
     exit_with(name, result)
 }
 

@@ -34,8 +34,20 @@ struct Loop {
 
 impl Loop {
     fn new(seed: u64) -> Loop {
-        let loaded = StackConfig::load(&integration_tests::repo_root().join("deploy/exo.toml"))
-            .expect("deploy/exo.toml is valid");
+        Loop::with_robot(seed, "robots/armin3.toml")
+    }
+
+    /// The loop with the deployment configuration and the robot file `robot` (from the
+    /// repository root).
+    fn with_robot(seed: u64, robot: &str) -> Loop {
+        let root = integration_tests::repo_root();
+        let text = std::fs::read_to_string(root.join("deploy/exo.toml")).expect("deploy/exo.toml");
+        let text = text.replace(
+            "file = \"../robots/armin3.toml\"",
+            &format!("file = {:?}", root.join(robot)),
+        );
+        let loaded = StackConfig::load_from_str(&text, &root.join("deploy/exo.toml"))
+            .expect("the configuration is valid for this robot");
         let c = &loaded.config;
         let period = c.cycle.period_ns();
         let patient = Patient {
@@ -127,10 +139,15 @@ impl Loop {
     }
 
     fn move_to(&mut self, target_deg: [f64; 4]) -> f64 {
+        self.move_to_all(&target_deg)
+    }
+
+    /// A move of every joint of the robot (degrees, robot joint order).
+    fn move_to_all(&mut self, target_deg: &[f64]) -> f64 {
         let mut req = ControllerRequest {
             kind: controller_kind::MOVE_TO,
             mode: ControlMode::Trajectory.as_u32(),
-            n_joints: 4,
+            n_joints: target_deg.len() as u32,
             ..Default::default()
         };
         for (j, d) in target_deg.iter().enumerate() {
@@ -255,4 +272,23 @@ fn a_minute_of_reaching_with_noise_never_trips() {
             l.status
         );
     }
+}
+
+#[test]
+fn the_six_joint_lower_arm_variant_runs_the_same_cycle_from_its_robot_file() {
+    let mut l = Loop::with_robot(5, "robots/armin3_lower_arm.toml");
+    l.enable();
+    let target = [90.0, 30.0, 10.0, 70.0, 30.0, 20.0];
+    let duration = l.move_to_all(&target);
+    l.run(duration + 0.5);
+    let truth = l.plant.truth();
+    assert_eq!(truth.n_joints, 6);
+    for (j, t) in target.iter().enumerate() {
+        assert!(
+            (truth.q[j] - t * DEG).abs() < 0.5 * DEG,
+            "joint {j}: {:?}",
+            &truth.q[..6]
+        );
+    }
+    assert_eq!(l.state(), Some(SafetyState::Enabled), "{:?}", l.status);
 }

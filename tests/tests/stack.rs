@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use exoctl::stack::{ProcessSignal, default_bin_dir};
 use integration_tests::TestStack;
-use ipc_types::topics::CommandTopic;
+use ipc_types::topics::{CommandTopic, SafetyOutputsTopic, SafetyStatusTopic};
 use ipc_types::{ControlMode, FaultCode, SafetyState, ServiceId, io_flag_bits, truth_bits};
 use service_common::Sender;
 
@@ -430,6 +430,19 @@ fn a_second_command_publisher_is_refused() {
         "{err:#}"
     );
 
+    // Nor may anyone but the supervisor publish safety status or drive the relay.
+    for refused in [
+        Sender::<SafetyStatusTopic>::open(s.link.node()).err(),
+        Sender::<SafetyOutputsTopic>::open(s.link.node()).err(),
+    ] {
+        let err = refused.expect("a second safety publisher must be refused");
+        assert!(
+            err.downcast_ref::<service_common::ports::PortRefused>()
+                .is_some(),
+            "{err:#}"
+        );
+    }
+
     // The stack is undisturbed.
     s.wait_plant(0.2);
     assert_eq!(s.state(), Some(SafetyState::Ready));
@@ -468,4 +481,35 @@ fn the_demo_tracks_within_half_a_degree_and_reports_json() {
     }
     assert!(processes.iter().all(|p| p["pid"].as_u64().is_some()));
     assert!(v["recording"].is_null());
+}
+
+#[test]
+fn in_real_time_the_plant_clock_is_the_monotonic_clock_and_the_arm_follows() {
+    let mut s = TestStack::start("realtime", false, &[]);
+    s.wait_state(SafetyState::Ready);
+    // Real-time mode stamps CLOCK_MONOTONIC (lockstep would start at 0).
+    let lag_ns = service_common::monotonic_ns().abs_diff(s.plant_time());
+    assert!(
+        lag_ns < 1_000_000_000,
+        "plant time is {lag_ns} ns away from CLOCK_MONOTONIC"
+    );
+    s.enable();
+    let target: Vec<f64> = [80.0, 10.0, 0.0, 40.0].iter().map(|d| d * DEG).collect();
+    let r = s
+        .link
+        .move_to(&target, 1.5, ControlMode::Trajectory)
+        .expect("move answered");
+    assert_eq!(r.accepted, 1, "move refused: {}", r.reason);
+    s.wait_plant(2.0);
+    let truth = s.latest.truth.expect("truth");
+    for (j, t) in target.iter().enumerate() {
+        let err = (truth.q[j] - t).abs() / DEG;
+        assert!(err < 0.5, "joint {j} ends {err:.3} deg from the target");
+    }
+    assert_eq!(
+        s.state(),
+        Some(SafetyState::Enabled),
+        "{:?}",
+        s.latest.status
+    );
 }

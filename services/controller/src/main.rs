@@ -45,12 +45,14 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         if let Some(s) = status_rx.latest()? {
             status = Some(s);
         }
-        requests.serve(|req| core.handle_request(req, last_estimate.as_ref()))?;
         if let Some(estimate) = estimate_rx.latest()? {
             let command = core.step(&estimate, status.as_ref());
             command_tx.send(&command)?;
             last_estimate = Some(estimate);
         }
+        // Requests are judged against the status the step just used: an operator who saw
+        // "enabled" and asks for a move right away must not be refused as "not enabled".
+        requests.serve(|req| core.handle_request(req, last_estimate.as_ref()))?;
         if core.mode() != mode {
             mode = core.mode();
             log(NAME, format!("mode {mode}"));

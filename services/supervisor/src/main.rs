@@ -60,7 +60,7 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         let Some(tick) = clock_rx.latest()? else {
             continue;
         };
-        let now = tick.header.t_ns;
+        let mut now = tick.header.t_ns;
         let deadline = if lockstep {
             monotonic_ns() + lockstep_timeout_ns
         } else {
@@ -89,6 +89,12 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
                 break;
             }
             command_rx.wait(Duration::from_nanos(deadline - wall))?;
+        }
+        // If this process fell behind while gathering, the plant's clock has moved on: judge the
+        // inputs at the newest time, so that a sample is never "from the future" only because
+        // the supervisor itself was late (and the gap in its own cycles shows instead).
+        if let Some(newer) = clock_rx.latest()? {
+            now = now.max(newer.header.t_ns);
         }
         requests.serve(|req| core.handle_request(req, now))?;
         let inputs = SupervisorInputs {
