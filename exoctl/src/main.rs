@@ -64,7 +64,8 @@ enum Cmd {
     Deadman { action: PressRelease },
     /// The simulated e-stop button.
     Estop { action: PressRelease },
-    /// Minimum-jerk move to joint positions in degrees, in the robot file's joint order.
+    /// Minimum-jerk move to joint positions in degrees (mm for a prismatic joint), in the robot
+    /// file's joint order.
     Move {
         #[arg(
             long,
@@ -318,7 +319,14 @@ fn move_to(loaded: &LoadedConfig, to_deg: &[f64], duration: f64, impedance: bool
     if !duration.is_finite() || duration < 0.0 {
         bail!("--duration must be a non-negative number of seconds");
     }
-    let target: Vec<f64> = to_deg.iter().map(|d| d.to_radians()).collect();
+    let target: Vec<f64> = to_deg
+        .iter()
+        .zip(&loaded.robot.joints)
+        .map(|(v, joint)| match joint.kind {
+            robot_model::JointKind::Revolute => v.to_radians(),
+            robot_model::JointKind::Prismatic => v * 1e-3,
+        })
+        .collect();
     let mode = if impedance {
         ControlMode::Impedance
     } else {

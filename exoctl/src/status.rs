@@ -12,6 +12,8 @@ use service_common::live_nodes;
 
 /// How long status waits for the latest samples (the status topics keep one sample of history).
 const GATHER: Duration = Duration::from_millis(400);
+/// A status older than this (ms of cycle time) comes from a supervisor that stopped reporting.
+const STALE_MS: f64 = 50.0;
 /// Exit code of `status` when no supervisor of this deployment answers.
 const NO_STACK: i32 = 3;
 
@@ -43,7 +45,20 @@ pub fn status_json(loaded: &LoadedConfig, link: &Link, latest: &Latest) -> Value
     let nodes = live_nodes(&link.iox);
     let node_pid = |name: &str| nodes.iter().find(|n| n.name == name).map(|n| n.pid);
     let dof = loaded.robot.dof();
-    let status = latest.status.filter(|_| node_pid("supervisor").is_some());
+    // The status topic keeps its last sample: a stopped or hung supervisor's status is still
+    // there. Judge its age against the newest sample of the cycle (the plant's, else io's).
+    let newest_t = latest
+        .truth
+        .map(|t| t.header.t_ns)
+        .or(latest.raw.map(|r| r.header.t_ns));
+    let status_age_ms = latest
+        .status
+        .zip(newest_t)
+        .map(|(s, t)| t.saturating_sub(s.header.t_ns) as f64 * 1e-6);
+    let status_stale = status_age_ms.is_some_and(|age| age > STALE_MS);
+    let status = latest
+        .status
+        .filter(|_| node_pid("supervisor").is_some() && !status_stale);
     let state = status.and_then(|s| s.safety_state());
     let fault = status.and_then(|s| {
         let code = FaultCode::try_from(s.fault).ok()?;
@@ -102,6 +117,7 @@ pub fn status_json(loaded: &LoadedConfig, link: &Link, latest: &Latest) -> Value
         "robot": loaded.robot.name,
         "joints": loaded.robot.joints.iter().map(|j| j.name.clone()).collect::<Vec<String>>(),
         "state": state.map(SafetyState::name),
+        "status_age_ms": status_age_ms,
         "relay_closed": status.is_some_and(|s| s.relay_closed == 1),
         "fault": fault,
         "services": services,

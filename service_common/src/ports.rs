@@ -10,7 +10,7 @@ use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::server::Server as IoxServer;
-use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::prelude::{BackpressureStrategy, ipc};
 use iceoryx2::service::port_factory::server::ServerCreateError;
 use ipc_types::requests::{RequestService, open_request_service};
@@ -116,12 +116,26 @@ impl<T: Topic> Receiver<T> {
     /// observers that must not lose samples).
     pub fn open(node: &Node<ipc::Service>, buffer: usize) -> Result<Self> {
         let services = open_topic::<T>(node)?;
-        let subscriber = services
-            .data
-            .subscriber_builder()
-            .buffer_size(buffer)
-            .create()
-            .map_err(|e| anyhow!("creating subscriber of {}: {e:?}", T::NAME))?;
+        let started = Instant::now();
+        // Subscriber slots are shared with observers (exoctl, tests): slots of dead ones are
+        // reclaimed and the creation retried, so a restarting service is not locked out.
+        let subscriber = loop {
+            match services
+                .data
+                .subscriber_builder()
+                .buffer_size(buffer)
+                .create()
+            {
+                Ok(s) => break s,
+                Err(SubscriberCreateError::ExceedsMaxSupportedSubscribers)
+                    if started.elapsed() <= PORT_RETRY =>
+                {
+                    cleanup_dead_nodes(node.config());
+                    std::thread::sleep(Duration::from_millis(50));
+                }
+                Err(e) => return Err(anyhow!("creating subscriber of {}: {e:?}", T::NAME)),
+            }
+        };
         let listener = services
             .event
             .listener_builder()

@@ -279,6 +279,14 @@ fn fault_during_motion(
         s.stack
             .signal(service, ProcessSignal::Continue)
             .expect("SIGCONT");
+        // The resumed supervisor knows it missed cycles with the relay closed: it latches a
+        // fault that needs the operator, rather than carrying on.
+        let t_resume = s.plant_time();
+        s.wait_until("a fault latched by the resumed supervisor", |l| {
+            l.status.is_some_and(|st| {
+                st.header.t_ns > t_resume && st.safety_state() == Some(SafetyState::Fault)
+            })
+        });
     }
     s.stack.release(service).expect("service");
     s.wait_until("all services alive again", |l| {

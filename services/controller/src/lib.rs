@@ -477,7 +477,12 @@ impl Controller {
             Some(last) => t >= last && t - last <= self.max_gap_ns,
         };
         self.last_t_ns = Some(t);
-        let status = safety.filter(|s| t.saturating_sub(s.header.t_ns) <= self.status_max_age_ns);
+        // Fresh in both directions: a status stamped far ahead of the estimate (a time base that
+        // went back) is as unusable as an old one.
+        let status = safety.filter(|s| {
+            t.saturating_sub(s.header.t_ns) <= self.status_max_age_ns
+                && s.header.t_ns.saturating_sub(t) <= self.status_max_age_ns
+        });
         let allowed = status.is_some_and(SafetyStatus::allows_motion);
         self.status_stopping =
             allowed && status.and_then(SafetyStatus::safety_state) == Some(SafetyState::Stopping);
@@ -492,9 +497,13 @@ impl Controller {
             if !self.cat1_stop && self.mode != ControlMode::Passive {
                 self.begin_cat1_stop(est);
             }
-        } else {
-            // Enabled again after a stop: keep holding where the stop ended.
-            self.cat1_stop = false;
+        } else if self.cat1_stop {
+            // Enabled right after a stop: the supervisor always passes through Ready (relay
+            // open) in between, so this controller missed that status and the arm may have moved
+            // unpowered since the stop ended. Never resume the old reference: go passive, the
+            // operator chooses a mode again.
+            self.go_passive();
+            return self.finish(cmd);
         }
 
         let tau = match self.mode {

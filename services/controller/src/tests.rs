@@ -1117,3 +1117,39 @@ fn impedance_mode_yields_to_the_patient_in_proportion_to_its_stiffness() {
         "deflection {deflection}"
     );
 }
+
+#[test]
+fn a_status_from_far_ahead_of_the_estimate_does_not_allow_motion() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    let (mut ctl, _) = enabled_controller(&robot, &config, &home());
+    // The time base went back (a restarted plant) while an old Enabled status lingers.
+    let est = estimate(1, &home(), &[0.0; MAX_JOINTS], dof);
+    let cmd = ctl.step(&est, Some(&status(SafetyState::Enabled, at(10_000))));
+    assert!(zero_current(&cmd));
+    assert_eq!(ctl.mode(), ControlMode::Passive);
+    assert_refused(
+        &ctl.handle_request(&set_mode(ControlMode::Hold), Some(&est)),
+        RejectReason::NotEnabled,
+    );
+}
+
+#[test]
+fn enabled_straight_after_a_stop_goes_passive_instead_of_resuming() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    let (mut ctl, est) = enabled_controller(&robot, &config, &home());
+    assert!(accepted(
+        &ctl.handle_request(&set_mode(ControlMode::Hold), Some(&est))
+    ));
+    let est = estimate(1, &home(), &[0.0; MAX_JOINTS], dof);
+    let cmd = ctl.step(&est, Some(&status(SafetyState::Stopping, at(0))));
+    assert_ne!(cmd.flags & command_flag_bits::STOPPING, 0);
+    // The Ready status in between (relay open) was missed; the next one says Enabled.
+    let est = estimate(2, &deg(&[55.0, 30.0, 0.0, 45.0]), &[0.0; MAX_JOINTS], dof);
+    let cmd = ctl.step(&est, Some(&status(SafetyState::Enabled, at(1))));
+    assert!(zero_current(&cmd));
+    assert_eq!(ctl.mode(), ControlMode::Passive);
+}

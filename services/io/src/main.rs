@@ -76,7 +76,11 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         period_ns,
         service_common::instance_id(),
     );
+    // The supervisor's newest status from before the current cycle (normally that of cycle
+    // n-1), and one that already belongs to this cycle or later, kept for the next one: io
+    // always gates with the status of the previous cycle, so lockstep runs are deterministic.
     let mut status: Option<SafetyStatus> = None;
+    let mut early_status: Option<SafetyStatus> = None;
     log(NAME, "running with the sim_plant backend");
 
     while !termination_requested() {
@@ -90,6 +94,10 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
 
         // Wait for the command computed from this sample, until the output deadline.
         let cycle_t = raw.header.t_ns;
+        if let Some(s) = early_status.filter(|s| s.header.t_ns < cycle_t) {
+            status = Some(s);
+            early_status = None;
+        }
         let deadline = if lockstep {
             monotonic_ns() + lockstep_timeout_ns
         } else {
@@ -102,9 +110,13 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
                     command = Some(*c);
                 }
             })?;
-            if let Some(s) = status_rx.latest()? {
-                status = Some(s);
-            }
+            status_rx.drain(|s| {
+                if s.header.t_ns < cycle_t {
+                    status = Some(*s);
+                } else {
+                    early_status = Some(*s);
+                }
+            })?;
             let now = monotonic_ns();
             if command.is_some() || now >= deadline || termination_requested() {
                 break;
