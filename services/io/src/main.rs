@@ -31,6 +31,8 @@ trait HardwareBackend {
     fn read(&mut self, timeout: Duration) -> Result<Option<HwSensors>>;
     /// Writes the amplifier enables and setpoints.
     fn write(&mut self, outputs: &AmpOutputs) -> Result<()>;
+    /// Drops every enable line and zeroes every setpoint, whatever the cycle (on the way out).
+    fn disable(&mut self) -> Result<()>;
 }
 
 /// The sim_plant backend: the electronics are the plant's iceoryx2 topics, and the plant's
@@ -39,19 +41,35 @@ trait HardwareBackend {
 struct SimBackend {
     sensors: Receiver<HwSensorsTopic>,
     amplifiers: Sender<AmpOutputsTopic>,
+    /// Time of the newest sample read, and the cycle period: the plant applies an output only
+    /// in the cycle it is stamped for.
+    last_t_ns: u64,
+    period_ns: u64,
 }
 
 impl HardwareBackend for SimBackend {
     fn read(&mut self, timeout: Duration) -> Result<Option<HwSensors>> {
-        if let Some(s) = self.sensors.latest()? {
-            return Ok(Some(s));
+        let mut sample = self.sensors.latest()?;
+        if sample.is_none() {
+            self.sensors.wait(timeout)?;
+            sample = self.sensors.latest()?;
         }
-        self.sensors.wait(timeout)?;
-        self.sensors.latest()
+        if let Some(s) = &sample {
+            self.last_t_ns = s.header.t_ns;
+        }
+        Ok(sample)
     }
 
     fn write(&mut self, outputs: &AmpOutputs) -> Result<()> {
         self.amplifiers.send(outputs)
+    }
+
+    fn disable(&mut self) -> Result<()> {
+        // No joints, no enables: the plant's amplifiers drive nothing from the next cycle on
+        // (and drop out by themselves once io's outputs stop).
+        let mut off = AmpOutputs::zeroed();
+        off.header.t_ns = self.last_t_ns.saturating_add(self.period_ns);
+        self.amplifiers.send(&off)
     }
 }
 
@@ -60,7 +78,22 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let mut backend = SimBackend {
         sensors: Receiver::open(node, CONTROL_BUFFER)?,
         amplifiers: Sender::open(node)?,
+        last_t_ns: 0,
+        period_ns: cfg.cycle.period_ns(),
     };
+    let result = cycles(loaded, node, &mut backend);
+    // On every way out, error or SIGTERM, the amplifiers are left disabled.
+    let disabled = backend.disable();
+    result.and(disabled)
+}
+
+/// io's cycle until SIGTERM/SIGINT or an error.
+fn cycles(
+    loaded: &exo_config::LoadedConfig,
+    node: &Node<ipc::Service>,
+    backend: &mut impl HardwareBackend,
+) -> Result<()> {
+    let cfg = &loaded.config;
     let raw_tx = Sender::<RawTopic>::open(node)?;
     let command_rx = Receiver::<CommandTopic>::open(node, CONTROL_BUFFER)?;
     let status_rx = Receiver::<SafetyStatusTopic>::open(node, CONTROL_BUFFER)?;
@@ -126,8 +159,5 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         let out = core.output(cycle_t, command.as_ref(), status.as_ref());
         backend.write(&out)?;
     }
-    // Leave the amplifiers disabled on the way out.
-    let off = core.output(0, None, None);
-    backend.write(&off)?;
     Ok(())
 }
