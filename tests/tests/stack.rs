@@ -59,6 +59,18 @@ fn motion_target(s: &TestStack) -> Vec<f64> {
     target
 }
 
+/// Asserts that every true joint is within half a degree of `target` (rad).
+fn assert_arm_at(s: &TestStack, target: &[f64], when: &str) {
+    let truth = s.latest.truth.expect("truth");
+    for (j, t) in target.iter().enumerate() {
+        let err = (truth.q[j] - t).abs() / DEG;
+        assert!(
+            err < 0.5,
+            "{when}: joint {j} ends {err:.3} deg from the target"
+        );
+    }
+}
+
 #[test]
 fn moves_the_arm_along_a_trajectory_and_reports_status() {
     let mut s = TestStack::start("motion", true, &[]);
@@ -71,11 +83,7 @@ fn moves_the_arm_along_a_trajectory_and_reports_status() {
         .expect("move answered");
     assert_eq!(r.accepted, 1, "move refused: {}", r.reason);
     s.wait_plant(2.5);
-    let truth = s.latest.truth.expect("truth");
-    for (j, t) in target.iter().enumerate() {
-        let err = (truth.q[j] - t).abs() / DEG;
-        assert!(err < 0.5, "joint {j} ends {err:.3} deg from the target");
-    }
+    assert_arm_at(&s, &target, "after the move");
     assert_eq!(s.state(), Some(SafetyState::Enabled));
 
     // exoctl status --json sees the same stack.
@@ -343,14 +351,7 @@ fn fault_during_motion(
         s.latest.estimate.map(|e| e.q)
     );
     s.wait_plant(2.5);
-    let truth = s.latest.truth.expect("truth");
-    for (j, t) in home.iter().enumerate() {
-        let err = (truth.q[j] - t).abs() / DEG;
-        assert!(
-            err < 0.5,
-            "after re-enable joint {j} ends {err:.3} deg from the target"
-        );
-    }
+    assert_arm_at(&s, &home, "after re-enable");
     assert_eq!(s.state(), Some(SafetyState::Enabled));
 }
 
@@ -509,11 +510,7 @@ fn in_real_time_the_plant_clock_is_the_monotonic_clock_and_the_arm_follows() {
         .expect("move answered");
     assert_eq!(r.accepted, 1, "move refused: {}", r.reason);
     s.wait_plant(2.0);
-    let truth = s.latest.truth.expect("truth");
-    for (j, t) in target.iter().enumerate() {
-        let err = (truth.q[j] - t).abs() / DEG;
-        assert!(err < 0.5, "joint {j} ends {err:.3} deg from the target");
-    }
+    assert_arm_at(&s, &target, "after the move");
     assert_eq!(
         s.state(),
         Some(SafetyState::Enabled),
