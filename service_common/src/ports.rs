@@ -214,7 +214,9 @@ impl<S: RequestService> Server<S> {
         Ok(Self { server })
     }
 
-    /// Answers every pending request with `f`. Returns how many were handled.
+    /// Answers every pending request with `f`. Returns how many were handled. A request whose
+    /// client has already given up (it was told "no answer") is dropped unapplied: an operator
+    /// who saw a request fail must not have it take effect later.
     pub fn serve(&self, mut f: impl FnMut(&S::Request) -> S::Response) -> Result<usize> {
         let mut n = 0;
         while let Some(active) = self
@@ -222,6 +224,9 @@ impl<S: RequestService> Server<S> {
             .receive()
             .map_err(|e| anyhow!("receive on {}: {e:?}", S::NAME))?
         {
+            if !active.is_connected() {
+                continue;
+            }
             let response = f(active.payload());
             // A client that gave up has no one to answer; that is not our failure.
             let _ = active.send_copy(response);
@@ -270,5 +275,70 @@ impl<S: RequestService> Client<S> {
             }
             std::thread::sleep(Duration::from_millis(1));
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use std::time::Duration;
+
+    use ipc_types::requests::{OperatorRequest, OperatorResponse, OperatorService, operator_kind};
+
+    use super::{Client, Server};
+    use crate::{create_node, iceoryx_config};
+
+    #[test]
+    fn a_request_whose_client_gave_up_is_never_applied() {
+        let name = format!("sc{}_", std::process::id());
+        let root = std::env::temp_dir().join(format!("exo-sc-test-{}", std::process::id()));
+        let settings = exo_config::IpcConfig {
+            prefix: name,
+            root_path: root.clone(),
+        };
+        let iox = iceoryx_config(&settings).expect("config");
+        let node = create_node("sc_test", &iox).expect("node");
+        let server = Server::<OperatorService>::open(&node).expect("server");
+        let client = Client::<OperatorService>::open(&node).expect("client");
+        let enable = OperatorRequest {
+            kind: operator_kind::ENABLE,
+            _reserved: 0,
+        };
+
+        // Nobody serves in time: the client is told there was no answer.
+        assert!(client.call(enable, Duration::from_millis(5)).is_err());
+        let mut applied = 0;
+        server
+            .serve(|_| {
+                applied += 1;
+                OperatorResponse::default()
+            })
+            .expect("serve");
+        assert_eq!(applied, 0, "a request the operator saw fail was applied");
+
+        // A client that waits is answered.
+        std::thread::scope(|scope| {
+            let waiting = scope.spawn(|| {
+                let c = Client::<OperatorService>::open(&node).expect("client");
+                c.call(enable, Duration::from_secs(5))
+            });
+            let started = std::time::Instant::now();
+            while applied == 0 && started.elapsed() < Duration::from_secs(5) {
+                server
+                    .serve(|_| {
+                        applied += 1;
+                        OperatorResponse {
+                            accepted: 1,
+                            ..Default::default()
+                        }
+                    })
+                    .expect("serve");
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            let answer = waiting.join().expect("client thread").expect("answered");
+            assert_eq!(answer.accepted, 1);
+        });
+        assert_eq!(applied, 1);
+        drop((server, client, node));
+        let _ = std::fs::remove_dir_all(root);
     }
 }
