@@ -108,6 +108,10 @@ pub mod io_flag_bits {
     pub const GATED_BY_STATUS: u32 = 1 << 2;
     /// The hardware sample was invalid (wrong joint count, sequence not advancing) and dropped.
     pub const HW_SAMPLE_INVALID: u32 = 1 << 3;
+    /// The electronics restarted (a new hardware instance: encoder counters start again from
+    /// wherever the arm is), set in the first raw sample after it: absolute referencing must
+    /// be redone.
+    pub const HW_RESTARTED: u32 = 1 << 4;
 }
 
 /// io's sensor sample in SI units, one per cycle.

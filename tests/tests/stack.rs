@@ -518,3 +518,63 @@ fn in_real_time_the_plant_clock_is_the_monotonic_clock_and_the_arm_follows() {
         s.latest.status
     );
 }
+
+#[test]
+fn a_restarted_plant_is_referenced_again_and_needs_the_operator() {
+    let mut s = TestStack::start("plantrestart", true, &[]);
+    s.wait_state(SafetyState::Ready);
+    s.enable();
+    let home: Vec<f64> = [70.0, 10.0, 0.0, 30.0].iter().map(|d| d * DEG).collect();
+    let r = s
+        .link
+        .move_to(&home, 1.5, ControlMode::Trajectory)
+        .expect("move answered");
+    assert_eq!(r.accepted, 1);
+    s.wait_plant(2.0);
+
+    // The robot's electronics power-cycle (the simulated plant dies and comes back): its
+    // clock and encoder counters start again.
+    s.stack
+        .signal("sim_plant", ProcessSignal::Kill)
+        .expect("kill");
+    let old_plant_t = s.plant_time();
+    s.wait_until("the new plant's clock", |l| {
+        l.truth.is_some_and(|t| t.header.t_ns < old_plant_t)
+    });
+    s.wait_until("a latched fault", |l| {
+        l.status
+            .is_some_and(|st| st.safety_state() == Some(SafetyState::Fault))
+    });
+    s.start_recording();
+    s.wait_plant(0.3);
+    assert!(
+        s.recorded.truth.iter().all(|t| !t.powered()),
+        "power came back by itself"
+    );
+    // The estimator referenced the new counters again (announced by io), so a reset succeeds
+    // once every stream is fresh on the new time base, and motion continues after an enable.
+    s.wait_until("referenced again", |l| {
+        l.estimate.is_some_and(|e| e.referenced == 1)
+    });
+    let started = Instant::now();
+    while s.link.reset().expect("reset answered").accepted != 1 {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "reset refused after the restart"
+        );
+        s.wait_plant(0.05);
+    }
+    s.wait_state(SafetyState::Ready);
+    s.enable();
+    let r = s
+        .link
+        .move_to(&home, 2.0, ControlMode::Trajectory)
+        .expect("move answered");
+    assert_eq!(
+        r.accepted, 1,
+        "move refused: {} joint {}",
+        r.reason, r.joint
+    );
+    s.wait_plant(2.5);
+    assert_arm_at(&s, &home, "after the plant restart");
+}

@@ -9,8 +9,10 @@
 //! - `q`, `qd`, `residual`, `end_point`, `humerus_head` are always finite: a non-finite or
 //!   implausible input keeps the last good value and clears that joint's `joint_ok` bit.
 //! - `referenced` turns 1 once, after every joint was still for the referencing window, and
-//!   never turns back or re-references during the life of the instance; before that `q` is the
-//!   raw potentiometer angle and `joint_ok` is 0.
+//!   never turns back or re-references during the life of the instance, except when io
+//!   announces that the electronics restarted (`io_flag_bits::HW_RESTARTED`: the encoder
+//!   counters start from a new zero); before that `q` is the raw potentiometer angle and
+//!   `joint_ok` is 0.
 //! - `joint_ok` of a referenced joint turns 0 after its residual exceeded the speed-dependent
 //!   threshold (base + factor x |qd|, |qd| capped at the joint's maximum speed) for longer than
 //!   the persistence time, and at once for a non-finite or implausible input (a position more
@@ -174,6 +176,12 @@ impl Estimator {
             }
         }
 
+        if raw.io_flags & ipc_types::io_flag_bits::HW_RESTARTED != 0 {
+            // The encoders count from a new zero: the old offset means nothing now. This is the
+            // one announced re-referencing; until it completes, referenced = 0.
+            self.offset = None;
+            self.referencing.restart();
+        }
         if self.offset.is_none() && sample_ok {
             self.offset = self.referencing.add(t_ns, &raw.q_encoder_rel, &pot);
             if let Some(offset) = &self.offset {

@@ -567,3 +567,36 @@ fn forward_kinematics_follows_the_robot_model() {
     let truth = robot.end_point(&pose);
     assert!((robot.end_point(&e.q) - truth).length() < 0.005);
 }
+
+#[test]
+fn restarted_electronics_are_referenced_again_and_only_then() {
+    let robot = armin();
+    let config = EstimatorConfig::default();
+    let pose = still_pose();
+    let (mut est, mut sensors, mut i) = referenced_estimator(&robot, &config, &pose);
+    // The electronics power-cycle with the arm at `pose`: the counters start again from zero.
+    sensors.q_power_up = pose;
+    let mut raw = sensors.sample(at(i), &pose);
+    raw.io_flags |= ipc_types::io_flag_bits::HW_RESTARTED;
+    let e = est.step(&raw);
+    assert_eq!(e.referenced, 0, "the old offset is void after a restart");
+    assert_eq!(e.joint_ok, 0);
+    i += 1;
+    let mut referenced_again = None;
+    for k in 0..300 {
+        let e = est.step(&sensors.sample(at(i + k), &pose));
+        if e.referenced == 1 {
+            referenced_again = Some(e);
+            break;
+        }
+    }
+    let e = referenced_again.expect("referenced again after the restart");
+    for (j, joint) in robot.joints.iter().enumerate() {
+        let error = (e.q[j] - pose[j]).abs();
+        assert!(
+            error < 3.0 * joint.pot.noise_std_rad + 0.002,
+            "joint {j}: {error} rad"
+        );
+    }
+    assert_eq!(e.joint_ok, all_ok(&robot));
+}

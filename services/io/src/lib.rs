@@ -107,6 +107,12 @@ impl IoCore {
             self.pending_flags |= io_flag_bits::HW_SAMPLE_INVALID;
             return None;
         }
+        if self
+            .last_hw
+            .is_some_and(|last| last.instance != hw.header.instance)
+        {
+            self.pending_flags |= io_flag_bits::HW_RESTARTED;
+        }
         self.last_hw = Some(hw.header);
         let mut raw = RawSensors::zeroed();
         raw.header = Header {

@@ -164,7 +164,13 @@ fn invalid_hardware_samples_are_dropped_counted_and_flagged() {
     // A restarted plant (new instance) starts a new sequence.
     let mut h = hw(&robot, 0, T0 + 6 * PERIOD);
     h.header.instance = 6;
-    assert!(io.convert(&h).is_some());
+    let raw = io.convert(&h).unwrap();
+    // ... and says so once, so that the encoders are referenced again downstream.
+    assert_ne!(raw.io_flags & io_flag_bits::HW_RESTARTED, 0);
+    let mut h = hw(&robot, 1, T0 + 7 * PERIOD);
+    h.header.instance = 6;
+    let raw = io.convert(&h).unwrap();
+    assert_eq!(raw.io_flags & io_flag_bits::HW_RESTARTED, 0);
 }
 
 #[test]
