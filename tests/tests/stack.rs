@@ -71,19 +71,32 @@ fn assert_arm_at(s: &TestStack, target: &[f64], when: &str) {
     }
 }
 
+/// Moves along a minimum-jerk trajectory of `duration_s`, waits half a second past its end, and
+/// asserts the move was accepted and the arm arrived.
+fn move_and_arrive(s: &mut TestStack, target: &[f64], duration_s: f64, when: &str) {
+    let r = s
+        .link
+        .move_to(target, duration_s, ControlMode::Trajectory)
+        .expect("move answered");
+    assert_eq!(
+        r.accepted,
+        1,
+        "{when}: move refused: reason {} joint {}; estimate {:?}",
+        r.reason,
+        r.joint,
+        s.latest.estimate.map(|e| e.q)
+    );
+    s.wait_plant(duration_s + 0.5);
+    assert_arm_at(s, target, when);
+}
+
 #[test]
 fn moves_the_arm_along_a_trajectory_and_reports_status() {
     let mut s = TestStack::start("motion", true, &[]);
     s.wait_state(SafetyState::Ready);
     s.enable();
     let target = motion_target(&s);
-    let r = s
-        .link
-        .move_to(&target, 2.0, ControlMode::Trajectory)
-        .expect("move answered");
-    assert_eq!(r.accepted, 1, "move refused: {}", r.reason);
-    s.wait_plant(2.5);
-    assert_arm_at(&s, &target, "after the move");
+    move_and_arrive(&mut s, &target, 2.0, "after the move");
     assert_eq!(s.state(), Some(SafetyState::Enabled));
 
     // exoctl status --json sees the same stack.
@@ -338,20 +351,7 @@ fn fault_during_motion(
         s.wait_plant(0.05);
     }
     s.enable();
-    let r = s
-        .link
-        .move_to(&home, 2.0, ControlMode::Trajectory)
-        .expect("move answered");
-    assert_eq!(
-        r.accepted,
-        1,
-        "move after re-enable refused: reason {} joint {}; estimate {:?}",
-        r.reason,
-        r.joint,
-        s.latest.estimate.map(|e| e.q)
-    );
-    s.wait_plant(2.5);
-    assert_arm_at(&s, &home, "after re-enable");
+    move_and_arrive(&mut s, &home, 2.0, "after re-enable");
     assert_eq!(s.state(), Some(SafetyState::Enabled));
 }
 
@@ -504,13 +504,7 @@ fn in_real_time_the_plant_clock_is_the_monotonic_clock_and_the_arm_follows() {
     );
     s.enable();
     let target: Vec<f64> = [80.0, 10.0, 0.0, 40.0].iter().map(|d| d * DEG).collect();
-    let r = s
-        .link
-        .move_to(&target, 1.5, ControlMode::Trajectory)
-        .expect("move answered");
-    assert_eq!(r.accepted, 1, "move refused: {}", r.reason);
-    s.wait_plant(2.0);
-    assert_arm_at(&s, &target, "after the move");
+    move_and_arrive(&mut s, &target, 1.5, "after the move");
     assert_eq!(
         s.state(),
         Some(SafetyState::Enabled),
@@ -525,12 +519,7 @@ fn a_restarted_plant_is_referenced_again_and_needs_the_operator() {
     s.wait_state(SafetyState::Ready);
     s.enable();
     let home: Vec<f64> = [70.0, 10.0, 0.0, 30.0].iter().map(|d| d * DEG).collect();
-    let r = s
-        .link
-        .move_to(&home, 1.5, ControlMode::Trajectory)
-        .expect("move answered");
-    assert_eq!(r.accepted, 1);
-    s.wait_plant(2.0);
+    move_and_arrive(&mut s, &home, 1.5, "before the plant restart");
 
     // The robot's electronics power-cycle (the simulated plant dies and comes back): its
     // clock and encoder counters start again.
@@ -566,15 +555,5 @@ fn a_restarted_plant_is_referenced_again_and_needs_the_operator() {
     }
     s.wait_state(SafetyState::Ready);
     s.enable();
-    let r = s
-        .link
-        .move_to(&home, 2.0, ControlMode::Trajectory)
-        .expect("move answered");
-    assert_eq!(
-        r.accepted, 1,
-        "move refused: {} joint {}",
-        r.reason, r.joint
-    );
-    s.wait_plant(2.5);
-    assert_arm_at(&s, &home, "after the plant restart");
+    move_and_arrive(&mut s, &home, 2.0, "after the plant restart");
 }
