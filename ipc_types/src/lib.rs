@@ -7,12 +7,14 @@
 //! once here ([`topics`], [`requests`]), so that creator and openers can never disagree.
 
 pub mod codes;
+pub mod recorder;
 pub mod requests;
 pub mod topics;
 
 use iceoryx2::prelude::ZeroCopySend;
 
 pub use codes::*;
+pub use recorder::{MAX_RECORDED_STREAMS, RecorderStatus, recorder_flag_bits};
 
 /// Joints in the largest robot we support (every seed robot fits).
 pub const MAX_JOINTS: usize = 8;
@@ -228,13 +230,23 @@ pub struct SafetyStatus {
     pub services_alive: u32,
     /// Checks failing in this cycle (bit = [`FaultCode`] value - 1, for codes below 33).
     pub failing_checks: u32,
-    pub _reserved: u32,
+    /// [`alarm_bits`]: conditions that do not stop the robot but must be shown to the operator.
+    pub alarms: u32,
     /// The measured value that tripped the latched fault (unit depends on the fault).
     pub fault_value: f64,
     /// Cycle time at which the fault was latched.
     pub fault_t_ns: u64,
     /// Last `seq` seen per [`ServiceId`].
     pub last_seq: [u64; SERVICE_COUNT],
+}
+
+/// Bits of [`SafetyStatus::alarms`].
+pub mod alarm_bits {
+    /// The recorder is not attached, not keeping up, or cannot write (catalogue row 24). With
+    /// the recording policy on, no enable is accepted while it is set.
+    pub const RECORDER: u32 = 1 << 0;
+    /// A soft limit is active (soft overspeed stop, soft force or collision yield).
+    pub const SOFT_LIMIT: u32 = 1 << 1;
 }
 
 /// One cycle of the simulated plant's clock. Paces the supervisor in simulation; in production
@@ -424,7 +436,7 @@ impl_zeroed!(SafetyStatus {
     inputs: 0,
     services_alive: 0,
     failing_checks: 0,
-    _reserved: 0,
+    alarms: 0,
     fault_value: 0.0,
     fault_t_ns: 0,
     last_seq: [0; SERVICE_COUNT],

@@ -39,12 +39,13 @@ pub trait Topic {
     const HISTORY: usize = 0;
 }
 
+/// Declares a [`Topic`] marker type (used by the other modules of this crate too).
 macro_rules! topic {
     ($(#[$meta:meta])* $marker:ident, $payload:ty, $name:literal, $rec:literal $(, history = $h:literal)?) => {
         $(#[$meta])*
         #[derive(Debug, Clone, Copy)]
         pub struct $marker;
-        impl Topic for $marker {
+        impl $crate::topics::Topic for $marker {
             type Payload = $payload;
             const NAME: &'static str = $name;
             const RECORDING_NAME: &'static str = $rec;
@@ -52,6 +53,7 @@ macro_rules! topic {
         }
     };
 }
+pub(crate) use topic as topic_marker;
 
 topic!(
     /// sim_plant (or hardware) -> io: encoder counts, ADC codes, digital inputs.
