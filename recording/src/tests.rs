@@ -1,0 +1,333 @@
+//! Tests of the recording layout: CDR round trips, the Python readers, the chain.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use crate::verify::{VerifyOutcome, verify};
+use crate::write::RecordingWriter;
+use crate::{Sample, SessionMetadata, Stream, read_recording};
+
+fn temp_dir(test: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("exo-recording-{test}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn session() -> SessionMetadata {
+    let config_text = "[patient]\nheight_m = 1.7\n".to_string();
+    let robot_text = "name = \"test robot\"\n".to_string();
+    SessionMetadata {
+        robot_name: "test robot".into(),
+        robot_file: "robot.toml".into(),
+        robot_sha256: crate::sha256_hex(robot_text.as_bytes()),
+        patient_height_m: 1.7,
+        patient_mass_kg: 70.0,
+        config_sha256: crate::sha256_hex(config_text.as_bytes()),
+        config_file: "exo.toml".into(),
+        rate_hz: 1000,
+        sim_mode: "lockstep".into(),
+        software_version: "0.1.0".into(),
+        commit: "abc".into(),
+        start_time_utc: "1970-01-01T00:00:00.000Z".into(),
+        start_unix_ns: 0,
+        recorder_instance: 42,
+        file_index: 1,
+        previous_chain_head: String::new(),
+        config_text,
+        robot_text,
+    }
+}
+
+/// The virtual environment with the PyPI readers that `run-tests.sh` sets up.
+fn python() -> PathBuf {
+    if let Some(p) = std::env::var_os("EXO_PYTHON") {
+        return PathBuf::from(p);
+    }
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    repo.join("target/pyenv/bin/python")
+}
+
+fn python_dump(mode: &str, file: &Path) -> serde_json::Value {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/py/mcap_dump.py");
+    let py = python();
+    let out = Command::new(&py)
+        .arg(&script)
+        .arg(mode)
+        .arg(file)
+        .output()
+        .unwrap_or_else(|e| {
+            panic!(
+                "running {} (set up by run-tests.sh: python3 -m venv target/pyenv && \
+                 target/pyenv/bin/pip install mcap mcap-ros2-support): {e}",
+                py.display()
+            )
+        });
+    let text = String::from_utf8_lossy(&out.stdout);
+    let value: serde_json::Value = serde_json::from_str(&text).unwrap_or_else(|e| {
+        panic!(
+            "python output is not JSON ({e}): {text}\n{}",
+            String::from_utf8_lossy(&out.stderr)
+        )
+    });
+    assert!(
+        out.status.success(),
+        "python {mode} failed: {value}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    value
+}
+
+/// One sample of every stream, then `extra` copies of raw samples in `segments` segments.
+fn write_file(dir: &Path, name: &str, segments: u64, per_segment: u64) -> PathBuf {
+    let path = dir.join(name);
+    let mut w = RecordingWriter::create(&path, &session()).unwrap();
+    let mut t = 0;
+    for s in Stream::ALL {
+        t += 1;
+        w.write(&Sample::example(s), t).unwrap();
+    }
+    for k in 0..segments {
+        for i in 0..per_segment {
+            let mut raw = ipc_types::RawSensors::zeroed();
+            raw.header.seq = k * per_segment + i;
+            raw.header.t_ns = t;
+            raw.q_pot[0] = i as f64;
+            t += 1;
+            w.write(&Sample::Raw(raw), t).unwrap();
+        }
+        w.seal(BTreeMap::new()).unwrap();
+    }
+    let (done, _) = w.finish(BTreeMap::new()).unwrap();
+    assert_eq!(done, path);
+    path
+}
+
+#[test]
+fn every_payload_is_its_packed_struct_behind_the_cdr_header() {
+    for s in Stream::ALL {
+        let sample = Sample::example(s);
+        let mut body = Vec::new();
+        sample.encode(&mut body);
+        assert_eq!(&body[..4], &[0, 1, 0, 0], "{s:?}");
+        assert_eq!(
+            body.len(),
+            4 + Sample::struct_size(s),
+            "{s:?}: CDR needed padding, the fields are not ordered by alignment"
+        );
+        assert_eq!(Sample::decode(s, &body), Ok(sample), "{s:?}");
+        assert!(Sample::decode(s, &body[..body.len() - 1]).is_err());
+    }
+}
+
+#[test]
+fn the_python_readers_decode_every_payload_to_the_same_values() {
+    let dir = temp_dir("python");
+    let path = write_file(&dir, "values.mcap", 1, 3);
+    let dump = python_dump("values", &path);
+    let values = dump["values"].as_array().unwrap();
+    for s in Stream::ALL {
+        let expected: serde_json::Value =
+            serde_json::from_str(&Sample::example(s).to_json()).unwrap();
+        let decoded = values
+            .iter()
+            .find(|v| v["topic"] == s.topic())
+            .unwrap_or_else(|| panic!("{} not decoded", s.topic()));
+        assert_eq!(decoded["fields"], expected, "{}", s.topic());
+    }
+    let names: Vec<&str> = dump["metadata"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|m| m["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(
+        names,
+        vec!["exo.session", "exo.segment.000001", "exo.segment.000002"]
+    );
+    assert_eq!(dump["statistics_messages"], 12 + 3);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_written_file_reads_back_and_verifies() {
+    let dir = temp_dir("roundtrip");
+    let path = write_file(&dir, "a.mcap", 3, 10);
+    let rec = read_recording(&path).unwrap();
+    assert!(rec.complete);
+    assert_eq!(rec.messages.len(), 12 + 30);
+    assert_eq!(rec.metadata.robot_name, "test robot");
+    assert_eq!(rec.metadata.config_text, session().config_text);
+    for (i, m) in rec.messages.iter().enumerate() {
+        assert_eq!(m.sequence as usize, i + 1);
+    }
+    assert_eq!(rec.messages[3].sample, Sample::example(Stream::Raw));
+    match verify(&path).unwrap() {
+        VerifyOutcome::Ok(r) => {
+            assert_eq!((r.segments, r.messages), (4, 42));
+            let raw = r.streams.iter().find(|s| s.topic == "/exo/raw").unwrap();
+            assert_eq!(raw.messages, 31);
+        }
+        other => panic!("{other:?}"),
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_changed_payload_byte_fails_verification_at_its_segment() {
+    let dir = temp_dir("tamper");
+    // Segment 1: 12 examples and 10 raw samples (messages 1..=22); 2: 23..=32; 3: 33..=42.
+    let path = write_file(&dir, "a.mcap", 3, 10);
+    for (sequence, segment) in [(1u32, 1u64), (5, 1), (22, 1), (23, 2), (27, 2), (42, 3)] {
+        for offset in [0usize, 4, 40, 200] {
+            let forged = dir.join(format!("forged-{sequence}-{offset}.mcap"));
+            crate::recover::copy_with(&path, &forged, &mut |seq, data| {
+                if seq == sequence {
+                    let i = offset.min(data.len() - 1);
+                    data[i] ^= 0x01;
+                }
+            })
+            .unwrap();
+            match verify(&forged).unwrap() {
+                VerifyOutcome::Mismatch { mismatch, .. } => {
+                    assert_eq!(mismatch.segment, segment, "message {sequence}: {mismatch}");
+                    assert!(mismatch.what.contains("digest"), "{mismatch}");
+                }
+                other => panic!("message {sequence} changed at {offset}: {other:?}"),
+            }
+        }
+    }
+    // The unchanged copy verifies.
+    let copy = dir.join("copy.mcap");
+    crate::recover::copy_with(&path, &copy, &mut |_, _| {}).unwrap();
+    assert!(matches!(verify(&copy).unwrap(), VerifyOutcome::Ok(_)));
+    // A flipped byte on disk inside a chunk is caught too (CRC or decompression), at the
+    // segment the chunk belongs to.
+    let mut bytes = std::fs::read(&path).unwrap();
+    let middle = bytes.len() / 2;
+    bytes[middle] ^= 0x40;
+    let flipped = dir.join("flipped.mcap");
+    std::fs::write(&flipped, &bytes).unwrap();
+    assert!(
+        matches!(verify(&flipped).unwrap(), VerifyOutcome::Mismatch { .. }),
+        "a flipped byte went unnoticed"
+    );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_cut_off_file_reads_to_its_last_seal_and_recovers_whole() {
+    let dir = temp_dir("cut");
+    let path = dir.join("b.mcap");
+    let mut w = RecordingWriter::create(&path, &session()).unwrap();
+    let part = w.part_path().to_path_buf();
+    let mut t = 0;
+    let mut sealed_len = 0;
+    for k in 0..3u64 {
+        for i in 0..20u64 {
+            let mut raw = ipc_types::RawSensors::zeroed();
+            raw.header.seq = k * 20 + i;
+            t += 1;
+            raw.header.t_ns = t;
+            w.write(&Sample::Raw(raw), t).unwrap();
+        }
+        w.seal(BTreeMap::new()).unwrap();
+        sealed_len = std::fs::metadata(&part).unwrap().len();
+    }
+    // Written after the last seal: lost with the process (the writer buffers until a seal).
+    for i in 0..5u64 {
+        let mut raw = ipc_types::RawSensors::zeroed();
+        raw.header.seq = 60 + i;
+        w.write(&Sample::Raw(raw), t + i).unwrap();
+    }
+    // What a SIGKILL leaves: the file as it is on disk, never finished, plus a torn record.
+    let mut bytes = std::fs::read(&part).unwrap();
+    assert_eq!(
+        bytes.len() as u64,
+        sealed_len,
+        "the writer wrote between seals"
+    );
+    bytes.extend_from_slice(&[0x06, 0x40, 0, 0]);
+    drop(w);
+    let cut = dir.join("b.mcap.part");
+    std::fs::write(&cut, &bytes).unwrap();
+
+    let stream = python_dump("stream", &cut);
+    assert_eq!(stream["topics"]["/exo/raw"], 60, "{stream}");
+    let rec = read_recording(&cut).unwrap();
+    assert!(!rec.complete);
+    assert_eq!((rec.messages.len(), rec.segments), (60, 3));
+    match verify(&cut).unwrap() {
+        VerifyOutcome::Incomplete { report, unsealed } => {
+            assert_eq!((report.segments, report.messages, unsealed), (3, 60, 0))
+        }
+        other => panic!("{other:?}"),
+    }
+
+    let recovered = crate::recover::default_output(&cut);
+    assert_eq!(recovered, path);
+    let r = crate::recover::recover(&cut, &recovered).unwrap();
+    assert_eq!((r.messages, r.segments, r.unsealed), (60, 3, 0));
+    match verify(&recovered).unwrap() {
+        VerifyOutcome::Ok(report) => assert_eq!((report.segments, report.messages), (4, 60)),
+        other => panic!("{other:?}"),
+    }
+    let whole = read_recording(&recovered).unwrap();
+    assert!(whole.complete);
+    assert_eq!(whole.metadata, rec.metadata, "recovery lost metadata");
+    let dump = python_dump("summary", &recovered);
+    assert_eq!(dump["topics"]["/exo/raw"], 60);
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn recovery_seals_messages_written_after_the_last_seal() {
+    let dir = temp_dir("tail");
+    let path = dir.join("c.mcap");
+    let mut w = RecordingWriter::create(&path, &session()).unwrap();
+    let part = w.part_path().to_path_buf();
+    let mut raw = ipc_types::RawSensors::zeroed();
+    w.write(&Sample::Raw(raw), 1).unwrap();
+    w.seal(BTreeMap::new()).unwrap();
+    // More than a chunk (8 MiB) after the seal: a full chunk reaches the disk unsealed.
+    // Incompressible values, so that the chunk also outgrows the write buffer.
+    let n = 20_000u64;
+    let mut x = 0x9e37_79b9_7f4a_7c15u64;
+    for i in 1..=n {
+        raw.header.seq = i;
+        for v in raw.q_pot.iter_mut().chain(raw.q_encoder_rel.iter_mut()) {
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            *v = (x >> 11) as f64;
+        }
+        w.write(&Sample::Raw(raw), 1 + i).unwrap();
+    }
+    let bytes = std::fs::read(&part).unwrap();
+    drop(w);
+    let cut = dir.join("cut.mcap.part");
+    std::fs::write(&cut, &bytes).unwrap();
+    let unsealed = match verify(&cut).unwrap() {
+        VerifyOutcome::Incomplete { report, unsealed } => {
+            assert_eq!(report.segments, 1);
+            assert!(unsealed > 0 && unsealed < n, "{unsealed}");
+            unsealed
+        }
+        other => panic!("{other:?}"),
+    };
+    let out = dir.join("recovered.mcap");
+    let r = crate::recover::recover(&cut, &out).unwrap();
+    assert_eq!(
+        (r.messages, r.segments, r.unsealed),
+        (1 + unsealed, 1, unsealed)
+    );
+    match verify(&out).unwrap() {
+        VerifyOutcome::Ok(report) => {
+            assert_eq!((report.segments, report.recovered_segments), (2, 1));
+            assert_eq!(report.messages, 1 + unsealed);
+        }
+        other => panic!("{other:?}"),
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}

@@ -1,0 +1,381 @@
+//! Verifying a recording: recomputes the hash chain segment by segment, checks that the MCAP
+//! sequence runs without gaps, that the attachments match the hashes in the session record, and
+//! counts per stream the samples and the gaps in their own sequence numbers.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use mcap::records::Record;
+
+use crate::chain::{self, ChannelDescription, Hash, SegmentHasher, keys};
+use crate::read::{RecordingReadError, StreamCounts, counts_from_fields, records};
+use crate::{
+    CONFIG_ATTACHMENT, ROBOT_ATTACHMENT, SEGMENT_METADATA_PREFIX, SESSION_METADATA,
+    SessionMetadata, from_hex, hex,
+};
+
+/// One stream as found in the file.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub struct StreamCheck {
+    pub topic: String,
+    /// Messages on it in this file.
+    pub messages: u64,
+    /// Samples missing between consecutive ones of one publisher instance (header `seq`).
+    pub sequence_gaps: u64,
+    /// Publisher instances seen (a restarted publisher is a new one).
+    pub instances: u64,
+}
+
+/// What a verification found (complete for an OK file; up to the failure otherwise).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct VerifyReport {
+    /// Segments whose chain value matched.
+    pub segments: u64,
+    /// Of those, segments that `exoctl recover` added (messages never sealed by the recorder).
+    pub recovered_segments: u64,
+    /// Messages covered by matching segments.
+    pub messages: u64,
+    /// Chain value of the last matching segment (hex).
+    pub chain_head: String,
+    /// The file ends with a final segment and the MCAP footer.
+    pub complete: bool,
+    pub streams: Vec<StreamCheck>,
+    /// The recorder's own counts from the last matching segment.
+    pub recorder_counts: Vec<StreamCounts>,
+    pub session: Option<SessionMetadata>,
+}
+
+/// The first thing that does not match.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Mismatch {
+    /// The segment (1-based) that does not match; 0 for the session record, schemas, channels
+    /// or attachments (everything before the first segment).
+    pub segment: u64,
+    /// MCAP sequence range the segment covers, as far as known.
+    pub first_sequence: u32,
+    pub last_sequence: u32,
+    pub what: String,
+}
+
+impl std::fmt::Display for Mismatch {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.segment == 0 {
+            write!(f, "the session header does not match: {}", self.what)
+        } else {
+            write!(
+                f,
+                "segment {} (messages {}..={}) does not match: {}",
+                self.segment, self.first_sequence, self.last_sequence, self.what
+            )
+        }
+    }
+}
+
+/// The verdict.
+#[derive(Debug, Clone, PartialEq)]
+pub enum VerifyOutcome {
+    /// Every segment matches, the sequence is continuous, and the file is complete.
+    Ok(VerifyReport),
+    /// Everything present matches, but the file ends early (a killed recorder's file):
+    /// `unsealed` messages after the last segment are not covered by the chain.
+    Incomplete { report: VerifyReport, unsealed: u64 },
+    /// The first segment that does not match, and what matched before it.
+    Mismatch {
+        report: VerifyReport,
+        mismatch: Mismatch,
+    },
+}
+
+#[derive(Debug, Default)]
+struct StreamState {
+    messages: u64,
+    gaps: u64,
+    /// Last seq per publisher instance.
+    last: HashMap<u64, u64>,
+}
+
+/// Verifies the file at `path`.
+pub fn verify(path: &Path) -> Result<VerifyOutcome, RecordingReadError> {
+    let buf = std::fs::read(path).map_err(|error| RecordingReadError::Io {
+        path: path.to_path_buf(),
+        error,
+    })?;
+    let ends_with_magic = buf.ends_with(mcap::MAGIC);
+    let iter = records(&buf).map_err(|error| RecordingReadError::Mcap {
+        path: path.to_path_buf(),
+        error,
+    })?;
+
+    let mut report = VerifyReport::default();
+    let mut schemas: HashMap<u16, (String, Vec<u8>)> = HashMap::new();
+    let mut channels: BTreeMap<u16, (String, String, u16)> = BTreeMap::new();
+    let mut attachments: HashMap<String, Vec<u8>> = HashMap::new();
+    let mut chain: Option<Hash> = None;
+    let mut hasher = SegmentHasher::new();
+    let mut next_sequence: u32 = 1;
+    let mut streams: BTreeMap<String, StreamState> = BTreeMap::new();
+    let mut final_seen = false;
+    let mut footer = false;
+    let mut read_error: Option<String> = None;
+
+    let mismatch = |report: VerifyReport, segment: u64, hasher: &SegmentHasher, what: String| {
+        VerifyOutcome::Mismatch {
+            report,
+            mismatch: Mismatch {
+                segment,
+                first_sequence: hasher.first_sequence.unwrap_or(0),
+                last_sequence: hasher.last_sequence,
+                what,
+            },
+        }
+    };
+
+    for record in iter {
+        let record = match record {
+            Ok(r) => r,
+            Err(e) => {
+                read_error = Some(e.to_string());
+                break;
+            }
+        };
+        let segment = report.segments + 1;
+        match record {
+            Record::Schema { header, data } => {
+                let entry = (header.name.clone(), data.to_vec());
+                if chain.is_some() && schemas.get(&header.id) != Some(&entry) {
+                    return Ok(mismatch(
+                        report,
+                        segment,
+                        &hasher,
+                        format!("schema {} redefined after the session record", header.id),
+                    ));
+                }
+                schemas.insert(header.id, entry);
+            }
+            Record::Channel(c) => {
+                let entry = (c.topic.clone(), c.message_encoding.clone(), c.schema_id);
+                if chain.is_some() && channels.get(&c.id) != Some(&entry) {
+                    return Ok(mismatch(
+                        report,
+                        segment,
+                        &hasher,
+                        format!(
+                            "channel {} ({}) added after the session record",
+                            c.id, c.topic
+                        ),
+                    ));
+                }
+                channels.insert(c.id, entry);
+            }
+            Record::Attachment { header, data, .. } => {
+                attachments.insert(header.name, data.to_vec());
+            }
+            Record::Metadata(m) if m.name == SESSION_METADATA => {
+                if chain.is_some() {
+                    return Ok(mismatch(
+                        report,
+                        segment,
+                        &hasher,
+                        "a second session record".into(),
+                    ));
+                }
+                let session = match SessionMetadata::from_map(&m.metadata) {
+                    Ok(s) => s,
+                    Err(e) => return Ok(mismatch(report, 0, &hasher, e.to_string())),
+                };
+                for (name, expected) in [
+                    (CONFIG_ATTACHMENT, &session.config_sha256),
+                    (ROBOT_ATTACHMENT, &session.robot_sha256),
+                ] {
+                    let actual = attachments.get(name).map(|d| crate::sha256_hex(d));
+                    if actual.as_ref() != Some(expected) {
+                        return Ok(mismatch(
+                            report,
+                            0,
+                            &hasher,
+                            format!(
+                                "attachment {name} does not have the SHA-256 the session record names"
+                            ),
+                        ));
+                    }
+                }
+                let descriptions: Vec<ChannelDescription<'_>> = channels
+                    .iter()
+                    .map(|(id, (topic, encoding, schema_id))| {
+                        let (schema_name, schema_data) = schemas
+                            .get(schema_id)
+                            .map_or(("", &[][..]), |(n, d)| (n.as_str(), d.as_slice()));
+                        ChannelDescription {
+                            id: *id,
+                            topic,
+                            message_encoding: encoding,
+                            schema_name,
+                            schema_data,
+                        }
+                    })
+                    .collect();
+                let genesis = chain::genesis(&m.metadata, &descriptions);
+                chain = Some(genesis);
+                report.chain_head = hex(&genesis);
+                report.session = Some(session);
+            }
+            Record::Message { header, data } => {
+                if chain.is_none() {
+                    return Ok(mismatch(
+                        report,
+                        0,
+                        &hasher,
+                        "a message before the session record".into(),
+                    ));
+                }
+                if header.sequence != next_sequence {
+                    let what = format!(
+                        "message sequence jumps from {} to {} (messages removed, inserted or reordered)",
+                        next_sequence.wrapping_sub(1),
+                        header.sequence
+                    );
+                    return Ok(mismatch(report, segment, &hasher, what));
+                }
+                next_sequence = header.sequence.wrapping_add(1);
+                hasher.add(
+                    header.channel_id,
+                    header.sequence,
+                    header.log_time,
+                    header.publish_time,
+                    &data,
+                );
+                let topic = channels
+                    .get(&header.channel_id)
+                    .map_or_else(|| format!("channel {}", header.channel_id), |c| c.0.clone());
+                let state = streams.entry(topic).or_default();
+                state.messages += 1;
+                if let Some((seq, instance)) = header_seq(&data) {
+                    if let Some(last) = state.last.get(&instance)
+                        && seq > last + 1
+                    {
+                        state.gaps += seq - last - 1;
+                    }
+                    state.last.insert(instance, seq);
+                }
+            }
+            Record::Metadata(m) if m.name.starts_with(SEGMENT_METADATA_PREFIX) => {
+                let Some(prev) = chain else {
+                    return Ok(mismatch(
+                        report,
+                        0,
+                        &hasher,
+                        "a segment before the session record".into(),
+                    ));
+                };
+                let fields = m.metadata;
+                let (digest, range) = hasher.clone().take();
+                let field = |k: &str| fields.get(k).map(String::as_str).unwrap_or("");
+                let checks = [
+                    (keys::INDEX, segment.to_string(), "segment index"),
+                    (
+                        keys::FIRST_SEQUENCE,
+                        range.first_sequence.to_string(),
+                        "first message",
+                    ),
+                    (
+                        keys::LAST_SEQUENCE,
+                        range.last_sequence.to_string(),
+                        "last message",
+                    ),
+                    (keys::MESSAGES, range.messages.to_string(), "message count"),
+                    (
+                        keys::DIGEST,
+                        hex(&digest),
+                        "digest of the messages (a message was changed)",
+                    ),
+                    (
+                        keys::PREV,
+                        hex(&prev),
+                        "link to the previous segment (a segment record was changed or removed)",
+                    ),
+                ];
+                for (key, expected, what) in checks {
+                    if field(key) != expected {
+                        return Ok(mismatch(
+                            report,
+                            segment,
+                            &hasher,
+                            format!("{what}: recorded {:?}, recomputed {expected:?}", field(key)),
+                        ));
+                    }
+                }
+                let value = chain::chain_value(&prev, &digest, &fields);
+                if from_hex(field(keys::CHAIN)).as_deref() != Some(&value[..]) {
+                    return Ok(mismatch(
+                        report,
+                        segment,
+                        &hasher,
+                        "chain value (the segment record was changed)".into(),
+                    ));
+                }
+                chain = Some(value);
+                hasher = SegmentHasher::new();
+                report.segments = segment;
+                report.messages += range.messages;
+                report.chain_head = hex(&value);
+                report.recorder_counts = counts_from_fields(&fields);
+                if field(keys::RECOVERED) == "1" {
+                    report.recovered_segments += 1;
+                }
+                final_seen = field(keys::FINAL) == "1";
+            }
+            Record::Footer(_) => footer = true,
+            _ => {}
+        }
+    }
+    report.streams = streams
+        .into_iter()
+        .map(|(topic, s)| StreamCheck {
+            topic,
+            messages: s.messages,
+            sequence_gaps: s.gaps,
+            instances: s.last.len() as u64,
+        })
+        .collect();
+    if report.session.is_none() {
+        return Err(RecordingReadError::NoSession(path.to_path_buf()));
+    }
+    let segment = report.segments + 1;
+    let unsealed = hasher.messages;
+    if let Some(e) = read_error {
+        // A file that still ends with the MCAP magic was finished: a record that cannot be read
+        // in it was damaged, not cut off.
+        if ends_with_magic {
+            return Ok(mismatch(
+                report,
+                segment,
+                &hasher,
+                format!("unreadable: {e}"),
+            ));
+        }
+        return Ok(VerifyOutcome::Incomplete { report, unsealed });
+    }
+    if !(footer && final_seen) {
+        return Ok(VerifyOutcome::Incomplete { report, unsealed });
+    }
+    if unsealed > 0 {
+        return Ok(mismatch(
+            report,
+            segment,
+            &hasher,
+            format!("{unsealed} messages after the final segment"),
+        ));
+    }
+    report.complete = true;
+    Ok(VerifyOutcome::Ok(report))
+}
+
+/// (seq, instance) of a CDR message body: every payload starts with the header.
+fn header_seq(data: &[u8]) -> Option<(u64, u64)> {
+    let word = |i: usize| -> Option<u64> {
+        Some(u64::from_le_bytes(
+            data.get(4 + 8 * i..12 + 8 * i)?.try_into().ok()?,
+        ))
+    };
+    Some((word(0)?, word(3)?))
+}

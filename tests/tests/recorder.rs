@@ -1,0 +1,405 @@
+//! The recorder against the real binaries: the demo's recording read by the standard Python
+//! readers (CRC-checked, every message of every channel decoded), verified, replayed and
+//! forged; a SIGKILLed recorder that disturbs nothing and leaves a recoverable file; a minute
+//! in real time with both CPUs loaded and no sequence gap; a broken `[recorder]` refused.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use exoctl::stack::{ProcessSignal, default_bin_dir};
+use integration_tests::{TestStack, run_bounded};
+use ipc_types::SafetyState;
+use recording::verify::{VerifyOutcome, verify};
+use serde_json::Value;
+
+fn exoctl(args: &[&str]) -> (Option<i32>, String, String) {
+    let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
+    cmd.args(args);
+    run_bounded(cmd, Duration::from_secs(300))
+}
+
+/// The PyPI readers' view of a file (`tests/py/mcap_dump.py`, in the virtual environment
+/// run-tests.sh sets up).
+fn python(mode: &str, file: &Path) -> Value {
+    let py = std::env::var_os("EXO_PYTHON").map_or_else(
+        || integration_tests::repo_root().join("target/pyenv/bin/python"),
+        PathBuf::from,
+    );
+    let script = integration_tests::repo_root().join("tests/py/mcap_dump.py");
+    let mut cmd = Command::new(&py);
+    cmd.arg(&script).arg(mode).arg(file);
+    let (code, stdout, stderr) = run_bounded(cmd, Duration::from_secs(300));
+    let v: Value = serde_json::from_str(stdout.trim()).unwrap_or_else(|e| {
+        panic!(
+            "{} {mode} ({e}; run-tests.sh sets the readers up): {stdout}\n{stderr}",
+            py.display()
+        )
+    });
+    assert_eq!(
+        code,
+        Some(0),
+        "python {mode} {}: {v}\n{stderr}",
+        file.display()
+    );
+    v
+}
+
+fn files_in(dir: &Path, suffix: &str) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = std::fs::read_dir(dir)
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.path())
+                .filter(|p| p.to_string_lossy().ends_with(suffix))
+                .collect()
+        })
+        .unwrap_or_default();
+    files.sort();
+    files
+}
+
+/// Every channel of the stack is in the file and every message on it decodes.
+fn assert_every_channel_decodes(file: &Path) -> Value {
+    let v = python("summary", file);
+    let topics = v["topics"].as_object().expect("topics");
+    for stream in recording::Stream::ALL {
+        let n = topics
+            .get(stream.topic())
+            .and_then(Value::as_u64)
+            .unwrap_or(0);
+        assert!(n > 0, "no decoded message on {}: {v}", stream.topic());
+    }
+    let total: u64 = topics.values().filter_map(Value::as_u64).sum();
+    assert_eq!(v["statistics_messages"].as_u64(), Some(total), "{v}");
+    v
+}
+
+#[test]
+fn the_demo_records_every_sample_and_its_recording_verifies_and_replays() {
+    let _serial = integration_tests::serial();
+    let deployment = integration_tests::Deployment::new("recdemo", true, &[]);
+    let config = deployment.config_path.to_string_lossy().into_owned();
+    let (code, stdout, stderr) = exoctl(&["--config", &config, "demo", "--json", "--lockstep"]);
+    let v: Value = serde_json::from_str(stdout.trim())
+        .unwrap_or_else(|e| panic!("demo JSON ({e}): {stdout}\n{stderr}"));
+    assert_eq!(code, Some(0), "demo failed: {v}\n{stderr}");
+    let file = PathBuf::from(
+        v["recording"]
+            .as_str()
+            .expect("the demo names its recording"),
+    );
+    let demo_dir = file
+        .parent()
+        .and_then(Path::parent)
+        .map(Path::to_path_buf)
+        .expect("the demo's folder");
+    assert!(file.extension().is_some_and(|e| e == "mcap"), "{v}");
+
+    // The standard readers, CRCs validated: every message on every channel decodes.
+    let py = assert_every_channel_decodes(&file);
+    let names: Vec<&str> = py["metadata"]
+        .as_array()
+        .expect("metadata")
+        .iter()
+        .filter_map(|m| m["name"].as_str())
+        .collect();
+    assert_eq!(names.first(), Some(&"exo.session"));
+    let session = &py["metadata"][0]["metadata"];
+    assert_eq!(session["robot_name"], "ARMin III", "{session}");
+    assert_eq!(session["patient_height_m"], "1.7");
+    assert_eq!(session["config_sha256"].as_str().map(str::len), Some(64));
+
+    // Chain, continuity, and no sequence gap on any topic over the session.
+    let (code, out, err) = exoctl(&["verify", "--json", &file.to_string_lossy()]);
+    let report: Value = serde_json::from_str(out.trim()).unwrap_or_else(|_| panic!("{out}{err}"));
+    assert_eq!(
+        (code, report["verdict"].as_str()),
+        (Some(0), Some("ok")),
+        "{report}"
+    );
+    for s in report["streams"].as_array().expect("streams") {
+        assert_eq!(s["sequence_gaps"], 0, "{s}");
+        assert_eq!(s["recorder_dropped"].as_u64().unwrap_or(0), 0, "{s}");
+        assert_eq!(s["recorder_gaps"].as_u64().unwrap_or(0), 0, "{s}");
+    }
+
+    // The same estimator and supervisor reach the recorded decisions, cycle for cycle.
+    let (code, out, err) = exoctl(&["replay", "--json", &file.to_string_lossy()]);
+    let replay: Value = serde_json::from_str(out.trim()).unwrap_or_else(|_| panic!("{out}{err}"));
+    assert_eq!(code, Some(0), "{replay}");
+    assert_eq!(replay["identical"], true, "{replay}");
+    let steps = replay["supervisor_steps"].as_u64().expect("steps");
+    assert!(steps > 5000, "{replay}");
+    assert!(
+        replay["requests"].as_u64().expect("requests") >= 2,
+        "{replay}"
+    );
+    assert!(
+        replay["estimates"].as_u64().expect("estimates") > 5000,
+        "{replay}"
+    );
+
+    // Any changed payload byte is caught, and the segment named.
+    let rec = recording::read_recording(&file).expect("readable");
+    let total = rec.messages.len() as u32;
+    for sequence in [1, total / 3, total / 2, total] {
+        let forged = demo_dir.join(format!("forged-{sequence}.mcap"));
+        recording::recover::copy_with(&file, &forged, &mut |seq, data| {
+            if seq == sequence {
+                let i = data.len() / 2;
+                data[i] = data[i].wrapping_add(1);
+            }
+        })
+        .expect("forging a copy");
+        let (code, out, _) = exoctl(&["verify", "--json", &forged.to_string_lossy()]);
+        let v: Value = serde_json::from_str(out.trim()).expect("JSON");
+        assert_eq!(code, Some(4), "message {sequence} changed unnoticed: {v}");
+        let first = v["detail"]["first_sequence"].as_u64().expect("range");
+        let last = v["detail"]["last_sequence"].as_u64().expect("range");
+        assert!(
+            (first..=last).contains(&u64::from(sequence)),
+            "message {sequence} is not in the named segment: {v}"
+        );
+        let _ = std::fs::remove_file(&forged);
+    }
+    let _ = std::fs::remove_dir_all(&demo_dir);
+}
+
+#[test]
+fn a_killed_recorder_disturbs_nothing_and_leaves_a_file_that_recovers_whole() {
+    let mut s = TestStack::start("reckill", true, &[]);
+    let recordings = s.deployment.dir.join("recordings");
+    s.wait_state(SafetyState::Ready);
+    s.enable();
+    s.wait_plant(1.0);
+
+    // `exoctl status` reports the recorder.
+    let config = s.deployment.config_path.to_string_lossy().into_owned();
+    let (code, out, err) = exoctl(&["--config", &config, "status", "--json"]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let status: Value = serde_json::from_str(out.trim()).expect("status JSON");
+    let rec = &status["recorder"];
+    assert_eq!(
+        (rec["attached"].clone(), rec["recording"].clone()),
+        (true.into(), true.into()),
+        "{rec}"
+    );
+    assert_eq!(rec["gaps"], 0, "{rec}");
+    assert_eq!(rec["dropped"], 0, "{rec}");
+
+    let truth = s.latest.truth.expect("truth");
+    let raw = s.latest.raw.expect("raw");
+    let killed_at = service_common::monotonic_ns();
+    s.stack
+        .signal("recorder", ProcessSignal::Kill)
+        .expect("SIGKILL");
+    // The stack restarts it (like systemd would); meanwhile the loop runs on.
+    let started = Instant::now();
+    while s.stack.restarts("recorder") == 0 {
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "recorder not restarted"
+        );
+        s.poll();
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    s.wait_plant(1.0);
+    assert_eq!(
+        s.state(),
+        Some(SafetyState::Enabled),
+        "the kill disturbed the loop"
+    );
+    let after = s.latest.truth.expect("truth");
+    assert_eq!(after.io_missing_cycles, truth.io_missing_cycles);
+    assert_eq!(
+        after.supervisor_missing_cycles,
+        truth.supervisor_missing_cycles
+    );
+    assert_eq!(
+        s.latest.raw.expect("raw").commands_missed,
+        raw.commands_missed,
+        "io missed commands"
+    );
+    for other in exoctl::stack::SIM_SERVICES {
+        assert_eq!(s.stack.restarts(other), 0, "{other} restarted");
+    }
+    s.link.disable().expect("disable");
+    s.wait_state(SafetyState::Ready);
+    s.stack.stop(Duration::from_secs(10));
+
+    // The killed recorder's file: read up to its last flush by the streaming readers.
+    let parts = files_in(&recordings, ".mcap.part");
+    assert_eq!(parts.len(), 1, "{parts:?}");
+    let part = &parts[0];
+    let streamed = python("stream", part);
+    let streamed_n = streamed["messages"].as_u64().expect("messages");
+    assert!(streamed_n > 1000, "{streamed}");
+    let partial = recording::read_recording(part).expect("partial read");
+    assert!(!partial.complete);
+    assert_eq!(partial.messages.len() as u64, streamed_n);
+    let last_log = partial
+        .messages
+        .iter()
+        .map(|m| m.log_time_ns)
+        .max()
+        .unwrap_or(0);
+    eprintln!(
+        "SIGKILL lost the samples of the last {:.0} ms before the kill ({} messages kept)",
+        killed_at.saturating_sub(last_log) as f64 * 1e-6,
+        streamed_n
+    );
+    assert!(matches!(
+        verify(part).expect("verify"),
+        VerifyOutcome::Incomplete { .. }
+    ));
+    // `exoctl recover` makes it whole, without losing the metadata.
+    let (code, out, err) = exoctl(&["recover", &part.to_string_lossy()]);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let whole = recording::recover::default_output(part);
+    let (code, out, _) = exoctl(&["verify", &whole.to_string_lossy()]);
+    assert_eq!(code, Some(0), "{out}");
+    let recovered = recording::read_recording(&whole).expect("recovered");
+    assert!(recovered.complete);
+    assert_eq!(recovered.messages.len() as u64, streamed_n);
+    assert_eq!(recovered.metadata, partial.metadata);
+    assert_every_channel_decodes(&whole);
+
+    // The restarted recorder wrote a new file, finished on SIGTERM.
+    let finished: Vec<PathBuf> = files_in(&recordings, ".mcap")
+        .into_iter()
+        .filter(|f| *f != whole)
+        .collect();
+    assert_eq!(finished.len(), 1, "{finished:?}");
+    let second = recording::read_recording(&finished[0]).expect("second file");
+    assert!(second.complete);
+    assert_ne!(
+        second.metadata.recorder_instance,
+        partial.metadata.recorder_instance
+    );
+    assert!(matches!(
+        verify(&finished[0]).expect("verify"),
+        VerifyOutcome::Ok(_)
+    ));
+}
+
+#[test]
+fn a_new_file_starts_at_the_configured_age_and_the_files_chain_without_a_seam() {
+    let mut s = TestStack::start(
+        "recrotate",
+        true,
+        &[("recorder.max_file_s", toml::Value::Integer(1))],
+    );
+    let recordings = s.deployment.dir.join("recordings");
+    s.wait_state(SafetyState::Ready);
+    let started = Instant::now();
+    while started.elapsed() < Duration::from_millis(3500) {
+        s.wait_plant(0.2);
+    }
+    s.stack.stop(Duration::from_secs(10));
+    let files = files_in(&recordings, ".mcap");
+    assert!(files.len() >= 2, "{files:?}");
+    let mut previous_head = String::new();
+    let mut raw_seqs = Vec::new();
+    for (i, f) in files.iter().enumerate() {
+        let rec = recording::read_recording(f).expect("readable");
+        assert_eq!(rec.metadata.file_index, i as u64 + 1, "{}", f.display());
+        assert_eq!(
+            rec.metadata.previous_chain_head,
+            previous_head,
+            "{}",
+            f.display()
+        );
+        previous_head = match verify(f).expect("verify") {
+            VerifyOutcome::Ok(r) => r.chain_head,
+            other => panic!("{}: {other:?}", f.display()),
+        };
+        raw_seqs.extend(rec.messages.iter().filter_map(|m| match m.sample {
+            recording::Sample::Raw(r) => Some(r.header.seq),
+            _ => None,
+        }));
+    }
+    // Not a sample lost or doubled where one file ends and the next begins.
+    assert!(raw_seqs.len() > 1000);
+    for w in raw_seqs.windows(2) {
+        assert_eq!(w[1], w[0] + 1, "raw samples {} -> {}", w[0], w[1]);
+    }
+}
+
+/// A process that keeps one CPU busy until killed.
+fn cpu_hog() -> Child {
+    Command::new("sh")
+        .args(["-c", "while :; do :; done"])
+        .stdin(Stdio::null())
+        .spawn()
+        .expect("starting a CPU hog")
+}
+
+#[test]
+fn a_minute_in_real_time_with_both_cpus_loaded_has_no_sequence_gap() {
+    let mut s = TestStack::start("recload", false, &[]);
+    let mut hogs = vec![cpu_hog(), cpu_hog()];
+    let recordings = s.deployment.dir.join("recordings");
+    s.wait_state(SafetyState::Ready);
+    s.enable();
+    let start = s.plant_time();
+    // wait_plant bounds each wait: a minute in twelve steps.
+    while s.plant_time() < start + 60_000_000_000 {
+        s.wait_plant(5.0);
+    }
+    s.stack.stop(Duration::from_secs(10));
+    for h in &mut hogs {
+        let _ = h.kill();
+        let _ = h.wait();
+    }
+    let files = files_in(&recordings, ".mcap");
+    assert_eq!(files.len(), 1, "{files:?}");
+    let report = match verify(&files[0]).expect("verify") {
+        VerifyOutcome::Ok(r) => r,
+        other => panic!("{other:?}"),
+    };
+    for c in &report.recorder_counts {
+        assert_eq!(c.dropped, 0, "{c:?}");
+    }
+    for st in &report.streams {
+        eprintln!(
+            "{}: {} messages, {} gaps",
+            st.topic, st.messages, st.sequence_gaps
+        );
+        // An estimate gap is one the estimator itself did not publish: it steps every raw
+        // sample it drains and publishes the newest (a late wake-up drains two).
+        if st.topic != "/exo/estimate" {
+            assert_eq!(st.sequence_gaps, 0, "{st:?}");
+        }
+    }
+    for c in &report.recorder_counts {
+        if c.topic != "/exo/estimate" {
+            assert_eq!(c.gaps, 0, "{c:?}");
+        }
+    }
+    let raw = report
+        .streams
+        .iter()
+        .find(|st| st.topic == "/exo/raw")
+        .expect("raw");
+    assert!(raw.messages >= 60_000, "{raw:?}");
+}
+
+#[test]
+fn the_recorder_refuses_a_broken_recorder_section() {
+    let dir = std::env::temp_dir().join(format!("exo-recorder-config-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("folder");
+    let robot = integration_tests::repo_root().join("robots/armin3.toml");
+    let config = dir.join("bad.toml");
+    std::fs::write(
+        &config,
+        format!("[robot]\nfile = {robot:?}\n[recorder]\nflush_interval_ms = 5000\n"),
+    )
+    .expect("writing");
+    let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("recorder"));
+    cmd.arg("--config").arg(&config);
+    let (code, _, stderr) = run_bounded(cmd, Duration::from_secs(30));
+    assert_eq!(code, Some(service_common::exit::CONFIG_INVALID), "{stderr}");
+    assert!(stderr.contains("recorder.flush_interval_ms"), "{stderr}");
+    assert!(stderr.contains("bad.toml"), "{stderr}");
+    let _ = std::fs::remove_dir_all(dir);
+}
