@@ -1,0 +1,44 @@
+//! Lockstep speed: simulated seconds per wall-clock second of the whole stack (the real
+//! binaries in lockstep, enabled and moving through the exercise).
+
+use std::path::Path;
+use std::time::{Duration, Instant};
+
+use anyhow::{Result, bail};
+use exoctl::stack::{SIM_SERVICES, ServiceLogs, Stack};
+
+use crate::deployment::Deployment;
+use crate::driver::Driver;
+
+/// Plant seconds per wall second over `seconds` of wall clock once the arm moves.
+pub fn rtf(source: &Path, bin_dir: &Path, seconds: f64) -> Result<f64> {
+    let dep = Deployment::new(source, "lockstep", true, &[])?;
+    let mut stack = Stack::start(
+        bin_dir,
+        &dep.config_path,
+        &SIM_SERVICES,
+        ServiceLogs::Directory(dep.logs()),
+    )?;
+    let mut driver = Driver::open(&dep.loaded, false)?;
+    let started = Instant::now();
+    while !driver.in_motion() {
+        driver.operate()?;
+        let _ = stack.supervise();
+        if started.elapsed() > Duration::from_secs(60) {
+            bail!("the lockstep stack was not moving within 60 s");
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let t0 = driver.state().map_or(0, |(_, t)| t);
+    let w0 = Instant::now();
+    while w0.elapsed().as_secs_f64() < seconds {
+        driver.operate()?;
+        let _ = stack.supervise();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    driver.poll_status()?;
+    let wall = w0.elapsed().as_secs_f64();
+    let t1 = driver.state().map_or(t0, |(_, t)| t);
+    stack.stop(Duration::from_secs(3));
+    Ok((t1.saturating_sub(t0)) as f64 * 1e-9 / wall)
+}
