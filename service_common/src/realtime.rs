@@ -1,96 +1,556 @@
-//! Real-time setup of a cycle process: SCHED_FIFO priority and locked memory, applied where the
-//! process is permitted to, and reported once either way.
+//! Real-time setup of a cycle process: locked memory, SCHED_FIFO at the configured priority and
+//! a pre-faulted stack, applied where the process is permitted to, never in lockstep; then what
+//! the kernel reports as in effect, for the log (once) and for `exoctl status` (as
+//! [`ServiceInfo`]).
+//!
+//! The kernel's word is what counts: after the setup the process reads its own policy,
+//! priority, locked memory, limits and CPUs back from `/proc/self` (std file reads, no unsafe),
+//! so a unit file's `CPUSchedulingPolicy=` or `CPUAffinity=` shows up as it really is.
 
-use exo_config::{RealtimeConfig, SimMode, StackConfig};
-use iceoryx2_bb_posix::memory_lock::{LockMode, MemoryLock};
-use iceoryx2_bb_posix::process::Process;
+use exo_config::{SimMode, StackConfig};
+use iceoryx2_bb_posix::memory_lock::{LockMode, MemoryLock, MemoryLockAllError};
+use iceoryx2_bb_posix::process::{Process, ProcessGetSchedulerError, ProcessSetSchedulerError};
 use iceoryx2_bb_posix::scheduler::Scheduler;
+use ipc_types::ServiceId;
+use ipc_types::service_info::{RealtimeNote, ServiceInfo, rt_bits};
 
-/// What the real-time setup achieved, for the log (and later for `exoctl status`).
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub struct RealtimeOutcome {
-    /// SCHED_FIFO priority in effect (1..99), if it could be applied.
-    pub fifo_priority: Option<u64>,
-    pub memory_locked: bool,
-    /// Why something was not applied (empty if everything was, or nothing was asked for).
-    pub notes: Vec<String>,
+/// Bytes of stack touched at start: far more than any cycle path uses (the cores keep their
+/// state in fixed-size arrays), far less than the 8 MiB default stack.
+pub const STACK_PREFAULT_BYTES: usize = 256 * 1024;
+
+/// Linux's SCHED_FIFO policy number, as `/proc/<pid>/stat` reports it.
+const SCHED_FIFO: u32 = 1;
+/// Capability bits in `/proc/<pid>/status` `CapEff:`.
+const CAP_IPC_LOCK: u32 = 14;
+const CAP_SYS_NICE: u32 = 23;
+
+/// What the process looks like to the kernel, read from `/proc/self`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct ProcessState {
+    /// Scheduling policy number (0 SCHED_OTHER, 1 SCHED_FIFO, 2 SCHED_RR, ...).
+    pub policy: u32,
+    /// Real-time priority (1..99), 0 under a non-real-time policy.
+    pub rt_priority: u32,
+    /// Locked memory, KiB (VmLck).
+    pub locked_kib: u64,
+    /// Effective capabilities (CapEff).
+    pub capabilities: u64,
+    /// CPUs the process may run on (Cpus_allowed_list), bit per CPU 0..63.
+    pub cpus_allowed: u64,
+    /// Soft RLIMIT_RTPRIO.
+    pub rtprio_limit: u64,
+    /// Soft RLIMIT_MEMLOCK in KiB, `None` for unlimited.
+    pub memlock_limit_kib: Option<u64>,
 }
 
-impl std::fmt::Display for RealtimeOutcome {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self.fifo_priority {
-            Some(p) => write!(f, "SCHED_FIFO priority {p}")?,
-            None => write!(f, "default scheduling")?,
+impl ProcessState {
+    /// Reads this process's state. Fields that cannot be read stay 0 (a report that claims
+    /// less than is true is the safe direction).
+    pub fn of_self() -> Self {
+        let mut state = Self::default();
+        if let Ok(stat) = std::fs::read_to_string("/proc/self/stat")
+            && let Some((policy, prio)) = parse_stat_policy(&stat)
+        {
+            state.policy = policy;
+            state.rt_priority = prio;
         }
-        write!(
-            f,
-            ", memory {}",
-            if self.memory_locked {
-                "locked"
-            } else {
-                "not locked"
+        if let Ok(status) = std::fs::read_to_string("/proc/self/status") {
+            state.locked_kib = status_field(&status, "VmLck:")
+                .and_then(|v| v.trim_end_matches("kB").trim().parse().ok())
+                .unwrap_or(0);
+            state.capabilities = status_field(&status, "CapEff:")
+                .and_then(|v| u64::from_str_radix(v.trim(), 16).ok())
+                .unwrap_or(0);
+            state.cpus_allowed = status_field(&status, "Cpus_allowed_list:")
+                .map(cpu_list_mask)
+                .unwrap_or(0);
+        }
+        if let Ok(limits) = std::fs::read_to_string("/proc/self/limits") {
+            state.rtprio_limit = limit_soft(&limits, "Max realtime priority")
+                .flatten()
+                .unwrap_or(0);
+            state.memlock_limit_kib = limit_soft(&limits, "Max locked memory")
+                .unwrap_or(Some(0))
+                .map(|bytes| bytes / 1024);
+        }
+        state
+    }
+
+    fn has_capability(&self, bit: u32) -> bool {
+        self.capabilities & (1 << bit) != 0
+    }
+
+    /// True if SCHED_FIFO is the policy in effect.
+    pub fn is_fifo(&self) -> bool {
+        self.policy == SCHED_FIFO
+    }
+}
+
+/// The CPUs online (`/sys/devices/system/cpu/online`), bit per CPU 0..63; 0 if unknown.
+pub fn cpus_online() -> u64 {
+    std::fs::read_to_string("/sys/devices/system/cpu/online")
+        .map(|s| cpu_list_mask(&s))
+        .unwrap_or(0)
+}
+
+/// Policy and real-time priority from a `/proc/<pid>/stat` line (fields 41 and 40; the command
+/// name in parentheses may itself contain spaces and parentheses).
+pub fn parse_stat_policy(stat: &str) -> Option<(u32, u32)> {
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let fields: Vec<&str> = rest.split_whitespace().collect();
+    // `rest` starts at field 3 (state).
+    let rt_priority = fields.get(40 - 3)?.parse().ok()?;
+    let policy = fields.get(41 - 3)?.parse().ok()?;
+    Some((policy, rt_priority))
+}
+
+/// The value after `key` on its line of `/proc/<pid>/status`.
+fn status_field<'a>(status: &'a str, key: &str) -> Option<&'a str> {
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix(key))
+        .map(str::trim)
+}
+
+/// The soft limit of the `/proc/<pid>/limits` line starting with `name`: `Some(None)` for
+/// unlimited.
+fn limit_soft(limits: &str, name: &str) -> Option<Option<u64>> {
+    let line = limits.lines().find(|l| l.starts_with(name))?;
+    let soft = line[name.len()..].split_whitespace().next()?;
+    if soft == "unlimited" {
+        Some(None)
+    } else {
+        soft.parse().ok().map(Some)
+    }
+}
+
+/// A CPU list such as `0-3,6` as a bit mask (CPUs above 63 are left out).
+pub fn cpu_list_mask(list: &str) -> u64 {
+    let mut mask = 0u64;
+    for part in list.trim().split(',').filter(|p| !p.is_empty()) {
+        let (lo, hi) = match part.split_once('-') {
+            Some((a, b)) => (a.trim().parse::<u32>(), b.trim().parse::<u32>()),
+            None => (part.trim().parse::<u32>(), part.trim().parse::<u32>()),
+        };
+        if let (Ok(lo), Ok(hi)) = (lo, hi) {
+            for cpu in lo..=hi.min(63) {
+                mask |= 1 << cpu;
             }
-        )?;
-        if !self.notes.is_empty() {
-            write!(f, " ({})", self.notes.join("; "))?;
+        }
+    }
+    mask
+}
+
+/// A bit mask of CPUs as a list (`0-1,3`).
+pub fn cpu_mask_list(mask: u64) -> String {
+    let mut parts = Vec::new();
+    let mut cpu = 0;
+    while cpu < 64 {
+        if mask & (1 << cpu) == 0 {
+            cpu += 1;
+            continue;
+        }
+        let start = cpu;
+        while cpu < 64 && mask & (1 << cpu) != 0 {
+            cpu += 1;
+        }
+        parts.push(if cpu - 1 == start {
+            format!("{start}")
+        } else {
+            format!("{start}-{}", cpu - 1)
+        });
+    }
+    parts.join(",")
+}
+
+/// What the real-time setup asked for and achieved, as the kernel reports it afterwards.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RealtimeReport {
+    /// [`rt_bits`] the configuration asked for.
+    pub requested: u32,
+    /// [`rt_bits`] in effect.
+    pub in_effect: u32,
+    pub fifo_priority_requested: u32,
+    pub state: ProcessState,
+    pub cpus_online: u64,
+    pub scheduling: RealtimeNote,
+    pub memory_lock: RealtimeNote,
+    pub stack_prefault: RealtimeNote,
+    pub affinity: RealtimeNote,
+    /// Why something was refused, in the kernel's words (for the log).
+    pub details: Vec<String>,
+}
+
+impl RealtimeReport {
+    /// True if everything requested is in effect.
+    pub fn complete(&self) -> bool {
+        self.in_effect & self.requested == self.requested
+    }
+
+    /// The report as the [`ServiceInfo`] payload of `service` (header left to the publisher).
+    pub fn service_info(&self, service: ServiceId) -> ServiceInfo {
+        ServiceInfo {
+            service: service.as_u32(),
+            pid: std::process::id(),
+            requested: self.requested,
+            in_effect: self.in_effect,
+            fifo_priority_requested: self.fifo_priority_requested,
+            fifo_priority: if self.state.is_fifo() {
+                self.state.rt_priority
+            } else {
+                0
+            },
+            scheduling_note: self.scheduling.as_u32(),
+            memory_lock_note: self.memory_lock.as_u32(),
+            stack_prefault_note: self.stack_prefault.as_u32(),
+            affinity_note: self.affinity.as_u32(),
+            rtprio_limit: self.state.rtprio_limit.min(u64::from(u32::MAX)) as u32,
+            memlock_limit_kib: self.state.memlock_limit_kib.unwrap_or(u64::MAX),
+            locked_kib: self.state.locked_kib,
+            cpus_allowed: self.state.cpus_allowed,
+            cpus_online: self.cpus_online,
+            ..ServiceInfo::zeroed()
+        }
+    }
+}
+
+impl std::fmt::Display for RealtimeReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.state.is_fifo() {
+            write!(f, "SCHED_FIFO priority {}", self.state.rt_priority)?;
+        } else {
+            write!(f, "default scheduling")?;
+        }
+        if self.requested & rt_bits::FIFO != 0 && self.scheduling != RealtimeNote::Applied {
+            write!(
+                f,
+                " (asked SCHED_FIFO {}: {})",
+                self.fifo_priority_requested,
+                self.scheduling.description()
+            )?;
+        }
+        if self.in_effect & rt_bits::MEMORY_LOCK != 0 {
+            write!(f, ", memory locked ({} KiB)", self.state.locked_kib)?;
+        } else {
+            write!(f, ", memory not locked")?;
+            if self.requested & rt_bits::MEMORY_LOCK != 0 {
+                write!(f, " ({})", self.memory_lock.description())?;
+            }
+        }
+        if self.in_effect & rt_bits::STACK_PREFAULT != 0 {
+            write!(f, ", stack pre-faulted")?;
+        }
+        write!(f, ", CPUs {}", cpu_mask_list(self.state.cpus_allowed))?;
+        if self.in_effect & rt_bits::CPU_AFFINITY != 0 {
+            write!(f, " of {}", cpu_mask_list(self.cpus_online))?;
+        }
+        if !self.details.is_empty() {
+            write!(f, " [{}]", self.details.join("; "))?;
         }
         Ok(())
     }
 }
 
-/// Maps a Linux SCHED_FIFO priority (1..99) onto iceoryx2-bb-posix's 0..255 scale.
-fn posix_scale(priority: u64) -> u8 {
-    let p = priority.clamp(1, 99) as f64;
-    ((p - 1.0) * 255.0 / 98.0).round().clamp(0.0, 255.0) as u8
+/// Touches [`STACK_PREFAULT_BYTES`] of stack below the caller, so that those pages are mapped
+/// (and, with memory locked, stay resident) before the first cycle.
+#[inline(never)]
+pub fn prefault_stack() {
+    let mut block = [0u8; STACK_PREFAULT_BYTES];
+    // One write per page is enough; black_box keeps the compiler from dropping the block.
+    for i in (0..STACK_PREFAULT_BYTES).step_by(4096) {
+        block[i] = 1;
+    }
+    std::hint::black_box(&mut block);
 }
 
-/// Applies `[realtime]` to this process (service `name`) in real-time operation.
-pub fn apply(name: &str, config: &StackConfig) -> RealtimeOutcome {
-    let mut outcome = RealtimeOutcome {
-        fifo_priority: None,
-        memory_locked: false,
-        notes: Vec::new(),
+/// The iceoryx2-bb-posix priority (0..255 over the policy's range) that lands on Linux
+/// priority `priority` (1..99), and its neighbours: the library's integer arithmetic rounds, so
+/// the setup tries them in turn and keeps the one the kernel reports as `priority`.
+fn posix_candidates(priority: u32) -> [u8; 3] {
+    let k = f64::from(priority.clamp(1, 99) - 1);
+    let s = (k * 255.0 / 98.0).ceil().clamp(0.0, 255.0) as u8;
+    [s, s.saturating_add(1), s.saturating_sub(1)]
+}
+
+/// Why a scheduling call failed, as a note and a text.
+fn set_error(e: ProcessSetSchedulerError) -> (RealtimeNote, String) {
+    let note = match e {
+        ProcessSetSchedulerError::InsufficientPermissions => RealtimeNote::PermissionDenied,
+        _ => RealtimeNote::Failed,
     };
-    let rt: &RealtimeConfig = &config.realtime;
-    if !rt.enabled {
-        outcome.notes.push("disabled in the configuration".into());
-        return outcome;
+    (note, format!("SCHED_FIFO refused: {e:?}"))
+}
+
+fn priority_error(e: ProcessGetSchedulerError) -> (RealtimeNote, String) {
+    let note = match e {
+        ProcessGetSchedulerError::InsufficientPermissions => RealtimeNote::PermissionDenied,
+        _ => RealtimeNote::Failed,
+    };
+    (note, format!("priority refused: {e:?}"))
+}
+
+/// Puts this process under SCHED_FIFO `priority`. Returns the note and, on failure, a text.
+fn apply_fifo(priority: u32, before: &ProcessState) -> (RealtimeNote, Option<String>) {
+    let mut me = Process::from_self();
+    if before.is_fifo() && before.rt_priority == priority {
+        return (RealtimeNote::Applied, None);
     }
-    if config.sim.mode == SimMode::Lockstep {
-        outcome.notes.push("not in lockstep".into());
-        return outcome;
+    // Switching the policy starts at the lowest FIFO priority; a process already under
+    // SCHED_FIFO (a unit's CPUSchedulingPolicy=) only changes the priority, so a refused raise
+    // leaves the unit's priority in place rather than the lowest one.
+    let switched = !before.is_fifo();
+    if switched && let Err(e) = me.set_scheduler(Scheduler::Fifo) {
+        let (note, text) = set_error(e);
+        return (note, Some(text));
     }
-    if rt.lock_memory {
-        let current = MemoryLock::lock_all(LockMode::LockAllPagesCurrentlyMapped);
-        let future = MemoryLock::lock_all(LockMode::LockAllPagesThatBecomeMapped);
-        match (current, future) {
-            (Ok(()), Ok(())) => outcome.memory_locked = true,
-            (Err(e), _) | (_, Err(e)) => outcome.notes.push(format!("memory lock refused: {e:?}")),
+    let mut last_error = None;
+    for candidate in posix_candidates(priority) {
+        match me.set_priority(candidate) {
+            Ok(()) => {
+                let now = ProcessState::of_self();
+                if now.is_fifo() && now.rt_priority == priority {
+                    return (RealtimeNote::Applied, None);
+                }
+            }
+            Err(e) => {
+                last_error = Some(priority_error(e));
+                break;
+            }
         }
     }
-    if let Some(priority) = rt.priority_of(name) {
-        let mut me = Process::from_self();
-        match me.set_scheduler(Scheduler::Fifo) {
-            Ok(_) => match me.set_priority(posix_scale(priority)) {
-                Ok(()) => outcome.fifo_priority = Some(priority),
-                Err(e) => outcome.notes.push(format!("priority refused: {e:?}")),
-            },
-            Err(e) => outcome.notes.push(format!("SCHED_FIFO refused: {e:?}")),
+    match last_error {
+        Some((note, text)) => {
+            if switched {
+                // Half-way (SCHED_FIFO at its lowest priority) is not what anyone configured.
+                let _ = me.set_scheduler(Scheduler::Other);
+            } else if let Some(c) = posix_candidates(before.rt_priority).first() {
+                let _ = me.set_priority(*c);
+            }
+            (note, Some(text))
+        }
+        None => (
+            RealtimeNote::NotAsRequested,
+            Some(format!(
+                "asked SCHED_FIFO {priority}, the kernel reports {}",
+                ProcessState::of_self().rt_priority
+            )),
+        ),
+    }
+}
+
+/// Locks all current and future memory. Only where locking is unlimited for this process
+/// (CAP_IPC_LOCK or RLIMIT_MEMLOCK unlimited): with a finite limit every later mapping — the
+/// shared memory of the ports, opened after this — would count against it and could fail.
+fn apply_memory_lock(before: &ProcessState) -> (RealtimeNote, Option<String>) {
+    if !before.has_capability(CAP_IPC_LOCK)
+        && let Some(limit) = before.memlock_limit_kib
+    {
+        return (
+            RealtimeNote::LimitTooLow,
+            Some(format!(
+                "memory not locked: RLIMIT_MEMLOCK is {limit} KiB and there is no CAP_IPC_LOCK \
+                 (set LimitMEMLOCK=infinity)"
+            )),
+        );
+    }
+    let note = |e: MemoryLockAllError| match e {
+        MemoryLockAllError::InsufficientPermissions => RealtimeNote::PermissionDenied,
+        MemoryLockAllError::UnableToLock | MemoryLockAllError::WouldExceedMainMemory => {
+            RealtimeNote::LimitTooLow
+        }
+        _ => RealtimeNote::Failed,
+    };
+    if let Err(e) = MemoryLock::lock_all(LockMode::LockAllPagesCurrentlyMapped) {
+        return (note(e), Some(format!("memory lock refused: {e:?}")));
+    }
+    if let Err(e) = MemoryLock::lock_all(LockMode::LockAllPagesThatBecomeMapped) {
+        MemoryLock::unlock_all();
+        return (note(e), Some(format!("memory lock refused: {e:?}")));
+    }
+    (RealtimeNote::Applied, None)
+}
+
+/// Applies `[realtime]` to this process (service `name`): in real-time operation, where
+/// permitted; in lockstep or where disabled, it leaves (or puts) the process under default
+/// scheduling. Never fails: what could not be applied is in the report.
+pub fn apply(name: &str, config: &StackConfig) -> RealtimeReport {
+    let rt = &config.realtime;
+    let priority = rt.priority_of(name).map(|p| p.min(99) as u32);
+    let mut requested = 0;
+    // Only the cycle processes (those with a priority) ask for anything: the recorder and
+    // exoctl are off the control path.
+    if rt.enabled && priority.is_some() {
+        requested |= rt_bits::FIFO | rt_bits::STACK_PREFAULT;
+        if rt.lock_memory {
+            requested |= rt_bits::MEMORY_LOCK;
         }
     }
-    outcome
+    let lockstep = config.sim.mode == SimMode::Lockstep;
+    let before = ProcessState::of_self();
+    let mut details = Vec::new();
+    let skipped = |bit: u32| {
+        if lockstep && requested & bit != 0 {
+            RealtimeNote::Lockstep
+        } else {
+            RealtimeNote::NotRequested
+        }
+    };
+    let mut scheduling = skipped(rt_bits::FIFO);
+    let mut memory_lock = skipped(rt_bits::MEMORY_LOCK);
+    let mut stack_prefault = skipped(rt_bits::STACK_PREFAULT);
+
+    if lockstep || requested & rt_bits::FIFO == 0 {
+        // A unit's CPUSchedulingPolicy=fifo must not survive into lockstep (flat-out processes
+        // at real-time priority starve the machine) or a configuration that turned it off.
+        if before.policy != 0 {
+            let _ = Process::from_self().set_scheduler(Scheduler::Other);
+        }
+    } else if let Some(p) = priority {
+        let (note, text) = apply_fifo(p, &before);
+        scheduling = note;
+        details.extend(text);
+    }
+    if !lockstep && requested & rt_bits::MEMORY_LOCK != 0 {
+        let (note, text) = apply_memory_lock(&before);
+        memory_lock = note;
+        details.extend(text);
+    }
+    if !lockstep && requested & rt_bits::STACK_PREFAULT != 0 {
+        prefault_stack();
+        stack_prefault = RealtimeNote::Applied;
+    }
+
+    let state = ProcessState::of_self();
+    let online = cpus_online();
+    if scheduling == RealtimeNote::PermissionDenied && !state.has_capability(CAP_SYS_NICE) {
+        details.push(format!(
+            "no CAP_SYS_NICE and RLIMIT_RTPRIO is {} (set LimitRTPRIO=)",
+            state.rtprio_limit
+        ));
+    }
+    let mut in_effect = 0;
+    if state.is_fifo() {
+        in_effect |= rt_bits::FIFO;
+    }
+    if memory_lock == RealtimeNote::Applied && state.locked_kib > 0 {
+        in_effect |= rt_bits::MEMORY_LOCK;
+    }
+    if stack_prefault == RealtimeNote::Applied {
+        in_effect |= rt_bits::STACK_PREFAULT;
+    }
+    let restricted = online != 0 && state.cpus_allowed != 0 && state.cpus_allowed != online;
+    let affinity = if restricted {
+        in_effect |= rt_bits::CPU_AFFINITY;
+        RealtimeNote::Applied
+    } else {
+        RealtimeNote::NotRequested
+    };
+    RealtimeReport {
+        requested,
+        in_effect,
+        fifo_priority_requested: if requested & rt_bits::FIFO != 0 {
+            priority.unwrap_or(0)
+        } else {
+            0
+        },
+        state,
+        cpus_online: online,
+        scheduling,
+        memory_lock,
+        stack_prefault,
+        affinity,
+        details,
+    }
 }
 
 #[cfg(test)]
 mod tests {
-    use super::posix_scale;
+    use super::*;
 
     #[test]
-    fn fifo_priorities_map_onto_the_whole_posix_scale() {
-        assert_eq!(posix_scale(1), 0);
-        assert_eq!(posix_scale(99), 255);
-        assert_eq!(posix_scale(0), 0);
-        assert_eq!(posix_scale(200), 255);
-        assert!(posix_scale(85) > posix_scale(80));
+    fn policy_and_priority_come_from_the_end_of_the_stat_line() {
+        // A command name with spaces and parentheses, SCHED_FIFO (1) priority 85.
+        let mut fields: Vec<String> = (4..=52).map(|i| i.to_string()).collect();
+        fields[40 - 4] = "85".into();
+        fields[41 - 4] = "1".into();
+        let line = format!("1234 (sim (plant) x) S {}", fields.join(" "));
+        assert_eq!(parse_stat_policy(&line), Some((1, 85)));
+        assert_eq!(parse_stat_policy("1234 (io) S 1 2"), None);
+        let own = std::fs::read_to_string("/proc/self/stat").expect("own stat");
+        assert!(parse_stat_policy(&own).is_some());
+    }
+
+    #[test]
+    fn cpu_lists_and_masks_convert_both_ways() {
+        assert_eq!(cpu_list_mask("0-3,6\n"), 0b100_1111);
+        assert_eq!(cpu_list_mask("1"), 0b10);
+        assert_eq!(cpu_list_mask(""), 0);
+        assert_eq!(cpu_mask_list(0b100_1111), "0-3,6");
+        assert_eq!(cpu_mask_list(0b10), "1");
+        assert_eq!(cpu_mask_list(0), "");
+    }
+
+    #[test]
+    fn limits_read_numbers_and_unlimited() {
+        let limits = "Limit                     Soft Limit           Hard Limit           Units\n\
+                      Max locked memory         8388608              8388608              bytes\n\
+                      Max realtime priority     unlimited            unlimited\n";
+        assert_eq!(
+            limit_soft(limits, "Max locked memory"),
+            Some(Some(8_388_608))
+        );
+        assert_eq!(limit_soft(limits, "Max realtime priority"), Some(None));
+        assert_eq!(limit_soft(limits, "Max nice priority"), None);
+        let own = ProcessState::of_self();
+        assert_ne!(own.cpus_allowed, 0, "this process runs on some CPU");
+    }
+
+    #[test]
+    fn the_priority_candidates_start_where_the_library_lands_on_the_linux_priority() {
+        // iceoryx2-bb-posix maps 0..255 onto 1..99 as trunc(s * 98 / 255) + 1 (in f32).
+        let lands = |s: u8| ((s as f32 / 255.0) * 98.0) as u32 + 1;
+        for p in 1..=99 {
+            assert_eq!(lands(posix_candidates(p)[0]), p, "priority {p}");
+        }
+    }
+
+    #[test]
+    fn lockstep_applies_nothing_and_says_why() {
+        let mut config = StackConfig::default();
+        config.sim.mode = SimMode::Lockstep;
+        let report = apply("io", &config);
+        assert_eq!(
+            report.requested,
+            rt_bits::FIFO | rt_bits::MEMORY_LOCK | rt_bits::STACK_PREFAULT
+        );
+        assert_eq!(report.in_effect & !rt_bits::CPU_AFFINITY, 0);
+        assert_eq!(report.scheduling, RealtimeNote::Lockstep);
+        assert_eq!(report.memory_lock, RealtimeNote::Lockstep);
+        assert!(!report.complete());
+        let info = report.service_info(ServiceId::Io);
+        assert_eq!(info.fifo_priority, 0);
+        assert_eq!(info.fifo_priority_requested, 85);
+        assert_eq!(
+            ServiceInfo::note(info.scheduling_note),
+            RealtimeNote::Lockstep
+        );
+    }
+
+    #[test]
+    fn a_process_off_the_control_path_requests_nothing() {
+        let report = apply("recorder", &StackConfig::default());
+        assert_eq!(report.requested, 0);
+        assert_eq!(report.scheduling, RealtimeNote::NotRequested);
+    }
+
+    #[test]
+    fn a_disabled_section_requests_nothing() {
+        let mut config = StackConfig::default();
+        config.realtime.enabled = false;
+        let report = apply("controller", &config);
+        assert_eq!(report.requested, 0);
+        assert!(report.complete());
+        assert_eq!(report.scheduling, RealtimeNote::NotRequested);
+        assert!(report.to_string().starts_with("default scheduling"));
     }
 }

@@ -1,0 +1,92 @@
+#!/usr/bin/env bash
+# Boots the units under a real systemd and checks what `systemd-analyze verify` cannot: that
+# the stack starts in order with its hardening (shared memory works), that a killed service is
+# restarted alone, that a stopped (hung) one is caught by the systemd watchdog, that a bad
+# configuration exits 78 and is not restarted, and that `exoctl status` shows the real-time
+# settings. The container is the host's own /usr with a volatile root (systemd-nspawn
+# --volatile=yes), with the tree of `install.sh --root` bound in; nothing on the machine changes.
+#
+#   sudo deploy/nspawn-check.sh [--bin-dir DIR]      (needs systemd-nspawn: systemd-container)
+#
+# Not part of CI (it boots a container for about a minute); run it after changing a unit.
+set -euo pipefail
+repo=$(cd "$(dirname "$0")/.." && pwd)
+bin_dir="$repo/target/release"
+[ "${1:-}" = --bin-dir ] && bin_dir=$2
+command -v systemd-nspawn >/dev/null || { echo "nspawn-check: systemd-nspawn missing (apt-get install systemd-container)" >&2; exit 2; }
+work=$(mktemp -d /tmp/exo-nspawn-XXXXXX)
+trap 'rm -rf "$work"' EXIT
+"$repo/deploy/install.sh" --root "$work/inst" --bin-dir "$bin_dir" --sim > "$work/install.log"
+mkdir -p "$work/system" "$work/sysusers" "$work/results"
+cp -a "$work/inst/etc/systemd/system/." "$work/system/"
+cp "$work/inst/usr/lib/sysusers.d/exo.conf" "$work/sysusers/"
+cat > "$work/system/exo-check.service" <<'EOF'
+[Unit]
+Description=exo deployment check
+After=exo.target
+[Service]
+Type=oneshot
+ExecStart=/results/check.sh
+StandardOutput=file:/results/check.log
+StandardError=inherit
+EOF
+ln -s /etc/systemd/system/exo-check.service "$work/system/multi-user.target.wants/exo-check.service"
+cat > "$work/results/check.sh" <<'EOF'
+#!/bin/bash
+ok() { echo "ok   $*"; }
+fail() { echo "FAIL $*"; }
+prop() { systemctl show -p "$2" --value "$1"; }
+# Polls a condition (bounded waits, generous for a loaded machine: these are no timing checks).
+within() { local i; for i in $(seq 1 120); do eval "$1" && return 0; sleep 0.25; done; return 1; }
+services="exo-sim-plant exo-supervisor exo-io exo-estimator exo-controller exo-recorder"
+all_active() { for u in $services; do [ "$(prop $u.service ActiveState)" = active ] || return 1; done; }
+within all_active || true
+for u in $services; do
+    [ "$(prop $u.service ActiveState)" = active ] && ok "$u active" || fail "$u $(prop $u.service ActiveState)"
+    echo "     $(prop $u.service StatusText)"
+done
+st=$(setpriv --reuid=exo --regid=exo --clear-groups /opt/exo/bin/exoctl status 2>&1)
+echo "$st" | sed 's/^/     /'
+[ "$(echo "$st" | grep -c 'real-time: SCHED_FIFO')" -ge 5 ] && ok "exoctl status shows real-time settings" || fail "exoctl status"
+io=$(prop exo-io.service MainPID); c=$(prop exo-controller.service MainPID)
+kill -9 "$c"
+within '[ "$(prop exo-controller.service NRestarts)" -ge 1 ] && [ "$(prop exo-controller.service ActiveState)" = active ]' \
+    && ok "killed controller restarted" || fail "controller not restarted"
+[ "$(prop exo-io.service MainPID)" = "$io" ] && ok "io untouched by the controller's restart" || fail "io restarted"
+e=$(prop exo-estimator.service MainPID); kill -STOP "$e"
+within '[ "$(prop exo-estimator.service NRestarts)" -ge 1 ] && [ "$(prop exo-estimator.service ActiveState)" = active ]' \
+    && [ "$(prop exo-estimator.service MainPID)" != "$e" ] \
+    && ok "stopped estimator caught by the watchdog and restarted" || fail "watchdog: $(prop exo-estimator.service Result)"
+mkdir -p /run/exo-bad && sed 's/rate_hz = 1000/rate_hz = 50000/' /etc/exo/exo.toml > /run/exo-bad/exo.toml
+cp -r /etc/exo/robots /run/exo-bad/ && chmod -R a+rX /run/exo-bad
+mkdir -p /run/systemd/system/exo-controller.service.d
+printf '[Service]\nExecStart=\nExecStart=/opt/exo/bin/controller --config /run/exo-bad/exo.toml\n' \
+    > /run/systemd/system/exo-controller.service.d/bad.conf
+systemctl daemon-reload; systemctl reset-failed exo-controller.service
+n0=$(prop exo-controller.service NRestarts); systemctl restart exo-controller.service
+within '[ "$(prop exo-controller.service ActiveState)" = failed ]'; sleep 1
+[ "$(prop exo-controller.service ExecMainStatus)" = 78 ] && [ "$(prop exo-controller.service ActiveState)" = failed ] \
+    && [ "$(prop exo-controller.service NRestarts)" = "$n0" ] && ok "bad configuration: exit 78, not restarted" \
+    || fail "bad configuration: $(prop exo-controller.service ExecMainStatus) $(prop exo-controller.service ActiveState)"
+echo "     $(prop exo-controller.service StatusText)"
+journalctl --no-pager -u 'exo-*' -o short-monotonic > /results/journal.log
+systemctl stop exo.target
+# Stop jobs of the services run beside the target's; give each its TimeoutStopSec to finish.
+for u in $services; do within '[ "$(prop $u.service ActiveState)" != active ]' || fail "$u still active after stop"; done
+ok "exo.target stopped"
+systemctl poweroff
+EOF
+chmod +x "$work/results/check.sh"
+timeout 180 systemd-nspawn --quiet --register=no --keep-unit -D / --volatile=yes -b \
+    --bind-ro="$work/inst/opt/exo:/opt/exo" --bind-ro="$work/inst/etc/exo:/etc/exo" \
+    --bind-ro="$work/system:/etc/systemd/system" --bind-ro="$work/sysusers:/etc/sysusers.d" \
+    --bind="$work/results:/results" systemd.firstboot=off > "$work/boot.log" 2>&1 || true
+if [ ! -s "$work/results/check.log" ]; then
+    echo "nspawn-check: the container did not run the check; its console:" >&2
+    tail -40 "$work/boot.log" >&2
+    exit 1
+fi
+cat "$work/results/check.log"
+grep -q '^FAIL' "$work/results/check.log" && { echo "nspawn-check: FAILED (journal below)"; tail -60 "$work/results/journal.log"; exit 1; }
+grep -q '^ok   exo.target stopped' "$work/results/check.log" || { echo "nspawn-check: incomplete"; exit 1; }
+echo "nspawn-check: all checks passed"

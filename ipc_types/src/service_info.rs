@@ -1,0 +1,199 @@
+//! What every service says about itself once it is ready: its process, and which real-time
+//! settings it asked for, which took effect, and why not (for `exoctl status`, the recorder and
+//! audits: "did this session run with locked memory and SCHED_FIFO?").
+//!
+//! One topic for all services, history 1 per publisher: a late subscriber receives the newest
+//! [`ServiceInfo`] of every running service. A service publishes it once when it is ready (and
+//! again should a setting change); nothing on the control path reads it.
+
+use iceoryx2::prelude::ZeroCopySend;
+
+use crate::codes::wire_enum;
+use crate::topics::Topic;
+use crate::{Header, ServiceId, UnknownCode};
+
+/// Real-time settings, as bits of [`ServiceInfo::requested`] and [`ServiceInfo::in_effect`].
+pub mod rt_bits {
+    /// SCHED_FIFO at the configured priority (in effect: SCHED_FIFO at any priority; the
+    /// priority itself is in [`super::ServiceInfo::fifo_priority`]).
+    pub const FIFO: u32 = 1 << 0;
+    /// All current and future memory locked (`mlockall`).
+    pub const MEMORY_LOCK: u32 = 1 << 1;
+    /// The stack was touched at start, so that the cycle path takes no page fault on it.
+    pub const STACK_PREFAULT: u32 = 1 << 2;
+    /// The process may run on a subset of the online CPUs only (systemd `CPUAffinity=`). Never
+    /// requested by the configuration: the unit file sets it.
+    pub const CPU_AFFINITY: u32 = 1 << 3;
+}
+
+wire_enum! {
+    /// Why a real-time setting is, or is not, in effect.
+    RealtimeNote {
+        /// Asked for and in effect.
+        Applied = 0 => "applied",
+        /// Not asked for (`[realtime]` disables it, or the process is no cycle process).
+        NotRequested = 1 => "not_requested",
+        /// Never in lockstep: every process runs flat out there, and real-time priority would
+        /// starve the machine.
+        Lockstep = 2 => "lockstep",
+        /// The kernel refused: no CAP_SYS_NICE / CAP_IPC_LOCK and the resource limit
+        /// (RLIMIT_RTPRIO, RLIMIT_MEMLOCK) does not allow it.
+        PermissionDenied = 3 => "permission_denied",
+        /// The resource limit or the machine's memory is too small (RLIMIT_MEMLOCK).
+        LimitTooLow = 4 => "limit_too_low",
+        /// Applied, but the kernel reports something else (e.g. another priority).
+        NotAsRequested = 5 => "not_as_requested",
+        /// Any other error (the service's log says which).
+        Failed = 6 => "failed",
+    }
+}
+
+impl RealtimeNote {
+    /// One phrase for the operator.
+    pub const fn description(self) -> &'static str {
+        match self {
+            Self::Applied => "in effect",
+            Self::NotRequested => "not requested",
+            Self::Lockstep => "never in lockstep",
+            Self::PermissionDenied => "refused: no privilege and the resource limit is too low",
+            Self::LimitTooLow => "refused: the resource limit is too low",
+            Self::NotAsRequested => "not as requested",
+            Self::Failed => "failed (see the service's log)",
+        }
+    }
+}
+
+/// A service's report about itself. `header.t_ns` is CLOCK_MONOTONIC at publication (this is
+/// no cycle sample), `header.instance` the publisher's instance, `header.seq` counts its
+/// publications.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[repr(C)]
+#[type_name("exo::ServiceInfo")]
+pub struct ServiceInfo {
+    pub header: Header,
+    /// [`ServiceId`] as u32.
+    pub service: u32,
+    /// Process id.
+    pub pid: u32,
+    /// [`rt_bits`] the configuration asked for.
+    pub requested: u32,
+    /// [`rt_bits`] in effect, as the kernel reports them after the setup.
+    pub in_effect: u32,
+    /// SCHED_FIFO priority the configuration asked for (0: none).
+    pub fifo_priority_requested: u32,
+    /// SCHED_FIFO priority in effect (0: not SCHED_FIFO).
+    pub fifo_priority: u32,
+    /// [`RealtimeNote`] as u32, per setting.
+    pub scheduling_note: u32,
+    pub memory_lock_note: u32,
+    pub stack_prefault_note: u32,
+    pub affinity_note: u32,
+    /// Soft RLIMIT_RTPRIO (the highest SCHED_FIFO priority an unprivileged process may take).
+    pub rtprio_limit: u32,
+    pub _reserved: u32,
+    /// Soft RLIMIT_MEMLOCK in KiB (`u64::MAX`: unlimited).
+    pub memlock_limit_kib: u64,
+    /// Locked memory in KiB (VmLck).
+    pub locked_kib: u64,
+    /// CPUs the process may run on, bit per CPU (CPUs 0..63).
+    pub cpus_allowed: u64,
+    /// CPUs online, bit per CPU (CPUs 0..63).
+    pub cpus_online: u64,
+}
+
+const _: () = assert!(core::mem::size_of::<ServiceInfo>() == 32 + 12 * 4 + 4 * 8);
+
+impl ServiceInfo {
+    /// A report with every field zero (service io, nothing requested, nothing in effect).
+    pub const fn zeroed() -> Self {
+        Self {
+            header: Header {
+                seq: 0,
+                source_seq: 0,
+                t_ns: 0,
+                instance: 0,
+            },
+            service: 0,
+            pid: 0,
+            requested: 0,
+            in_effect: 0,
+            fifo_priority_requested: 0,
+            fifo_priority: 0,
+            scheduling_note: 0,
+            memory_lock_note: 0,
+            stack_prefault_note: 0,
+            affinity_note: 0,
+            rtprio_limit: 0,
+            _reserved: 0,
+            memlock_limit_kib: 0,
+            locked_kib: 0,
+            cpus_allowed: 0,
+            cpus_online: 0,
+        }
+    }
+
+    /// The decoded service; `None` for a value no service has.
+    pub fn service_id(&self) -> Option<ServiceId> {
+        ServiceId::try_from(self.service).ok()
+    }
+
+    /// True if every bit of `bits` was requested.
+    pub fn was_requested(&self, bits: u32) -> bool {
+        self.requested & bits == bits
+    }
+
+    /// True if every bit of `bits` is in effect.
+    pub fn is_in_effect(&self, bits: u32) -> bool {
+        self.in_effect & bits == bits
+    }
+
+    /// Decodes a note field; an unknown value reads as [`RealtimeNote::Failed`].
+    pub fn note(value: u32) -> RealtimeNote {
+        RealtimeNote::try_from(value).unwrap_or(RealtimeNote::Failed)
+    }
+}
+
+impl Default for ServiceInfo {
+    fn default() -> Self {
+        Self::zeroed()
+    }
+}
+
+/// every service -> exoctl, recorder: the service's [`ServiceInfo`], history 1 per publisher.
+#[derive(Debug, Clone, Copy)]
+pub struct ServiceInfoTopic;
+
+impl Topic for ServiceInfoTopic {
+    type Payload = ServiceInfo;
+    const NAME: &'static str = "exo/service_info";
+    const RECORDING_NAME: &'static str = "/exo/service_info";
+    /// One per service of the stack, with room for restarted ones whose dead node has not been
+    /// cleaned up yet.
+    const MAX_PUBLISHERS: usize = 16;
+    const HISTORY: usize = 1;
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn notes_decode_and_unknown_values_read_as_failed() {
+        for note in RealtimeNote::ALL {
+            assert_eq!(ServiceInfo::note(note.as_u32()), *note);
+        }
+        assert_eq!(ServiceInfo::note(999), RealtimeNote::Failed);
+    }
+
+    #[test]
+    fn requested_and_in_effect_bits_are_checked_together() {
+        let info = ServiceInfo {
+            requested: rt_bits::FIFO | rt_bits::MEMORY_LOCK,
+            in_effect: rt_bits::MEMORY_LOCK,
+            ..ServiceInfo::zeroed()
+        };
+        assert!(info.was_requested(rt_bits::FIFO | rt_bits::MEMORY_LOCK));
+        assert!(!info.is_in_effect(rt_bits::FIFO | rt_bits::MEMORY_LOCK));
+        assert!(info.is_in_effect(rt_bits::MEMORY_LOCK));
+    }
+}
