@@ -38,6 +38,13 @@ pub struct ControllerConfig {
     /// Transparent mode viscous damping per joint, Nm s/rad. `None`: 0.3 Nm s/rad: barely felt
     /// at therapy speeds (0.3 Nm at 1 rad/s), enough to stop a compensated joint drifting.
     pub transparent_damping_nm_s_per_rad: Option<Vec<f64>>,
+    /// Viscous damping per joint while the controller yields to an interaction force above
+    /// the supervisor's soft limit (fault catalogue rows 17, 28), Nm s/rad: the yielding arm is
+    /// a gravity-compensated damper, so it follows the force at a speed proportional to it
+    /// instead of accelerating freely. `None`: 0.4 x the joint's maximum torque / its therapy
+    /// speed, so that a push at the supervisor's default soft collision limit moves the joint
+    /// at about its therapy speed (ARMin III: 12.2, 12.7, 10.7, 8.1 Nm s/rad).
+    pub yield_damping_nm_s_per_rad: Option<Vec<f64>>,
     /// Fraction of the model friction compensated in transparent and trajectory feedforward,
     /// 0..1. 0.8: a friction model that is too high would push the arm by itself; leaving
     /// 20 % keeps the net friction dissipative even if the model is 20 % off.
@@ -97,6 +104,7 @@ impl Default for ControllerConfig {
             impedance_stiffness_nm_per_rad: None,
             impedance_damping_nm_s_per_rad: None,
             transparent_damping_nm_s_per_rad: None,
+            yield_damping_nm_s_per_rad: None,
             friction_compensation: 0.8,
             friction_smoothing_rad_s: 0.05,
             soft_rom_min_rad: None,
@@ -190,6 +198,15 @@ impl ControllerConfig {
         resolve(&self.transparent_damping_nm_s_per_rad, robot, |_| 0.3)
     }
 
+    /// Damping while yielding (Nm s/rad).
+    pub fn resolved_yield_damping(&self, robot: &Robot) -> Vec<f64> {
+        resolve(&self.yield_damping_nm_s_per_rad, robot, |j| {
+            let joint = &robot.joints[j];
+            (0.4 * joint.actuator.max_joint_torque() / joint.limits.therapy_speed.max(1e-3))
+                .clamp(0.01, KD_MAX)
+        })
+    }
+
     /// Soft ROM lower limits (rad).
     pub fn resolved_soft_rom_min(&self, robot: &Robot) -> Vec<f64> {
         resolve(&self.soft_rom_min_rad, robot, |j| {
@@ -281,6 +298,9 @@ impl ControllerConfig {
                 0.0,
                 50.0,
             )?;
+        }
+        if let Some(v) = &self.yield_damping_nm_s_per_rad {
+            check_joint_list("controller.yield_damping_nm_s_per_rad", v, n, 0.0, KD_MAX)?;
         }
         check_range(
             "controller.friction_compensation",
@@ -424,6 +444,15 @@ mod tests {
             assert!((kp[j] - inertia[j] * w * w).abs() < 1e-9 * kp[j]);
             assert!((kd[j] - 2.0 * inertia[j] * w).abs() < 1e-9 * kd[j]);
         }
+        // The yield damping lets a push of 0.4 x the maximum torque move at the therapy speed.
+        let yield_d = config.resolved_yield_damping(&robot);
+        for (j, joint) in robot.joints.iter().enumerate() {
+            let speed = 0.4 * joint.actuator.max_joint_torque() / yield_d[j];
+            assert!(
+                (speed - joint.limits.therapy_speed).abs() < 1e-9,
+                "joint {j}"
+            );
+        }
         // At 100 Hz the derived bandwidth drops to 2 Hz.
         assert_eq!(config.resolved_pd_bandwidth_hz(10_000_000), 2.0);
         let soft_min = config.resolved_soft_rom_min(&robot);
@@ -507,6 +536,13 @@ mod tests {
                 "controller.max_torque_nm[0]",
                 ControllerConfig {
                     max_torque_nm: Some(vec![1e4, 1.0, 1.0, 1.0]),
+                    ..Default::default()
+                },
+            ),
+            (
+                "controller.yield_damping_nm_s_per_rad[1]",
+                ControllerConfig {
+                    yield_damping_nm_s_per_rad: Some(vec![5.0, -1.0, 5.0, 5.0]),
                     ..Default::default()
                 },
             ),

@@ -9,6 +9,7 @@ pub mod controller;
 pub mod estimator;
 pub mod io;
 pub mod plant;
+pub mod recorder;
 pub mod supervisor;
 
 use std::path::{Path, PathBuf};
@@ -20,6 +21,7 @@ pub use controller::ControllerConfig;
 pub use estimator::EstimatorConfig;
 pub use io::IoConfig;
 pub use plant::PlantConfig;
+pub use recorder::RecorderConfig;
 pub use supervisor::SupervisorConfig;
 
 /// A configuration problem, always naming where it is.
@@ -283,6 +285,10 @@ pub struct SimConfig {
     pub lockstep_timeout_ms: u64,
     /// Seed of the plant's noise generators.
     pub seed: u64,
+    /// Test benches only: every service serves message-fault injection requests
+    /// (`exoctl inject <service>:<fault>`, the fault campaign). Off by default and in every
+    /// clinical deployment: a tampering port has no place next to a patient.
+    pub fault_injection: bool,
 }
 
 impl Default for SimConfig {
@@ -291,6 +297,7 @@ impl Default for SimConfig {
             mode: SimMode::Realtime,
             lockstep_timeout_ms: 100,
             seed: 1,
+            fault_injection: false,
         }
     }
 }
@@ -382,6 +389,7 @@ pub struct StackConfig {
     pub controller: ControllerConfig,
     pub supervisor: SupervisorConfig,
     pub plant: PlantConfig,
+    pub recorder: RecorderConfig,
 }
 
 /// A validated configuration with its robot loaded.
@@ -452,6 +460,7 @@ impl StackConfig {
         self.controller.validate(robot, period_ns)?;
         self.supervisor.validate(robot, period_ns)?;
         self.plant.validate(robot, period_ns)?;
+        self.recorder.validate()?;
         Ok(())
     }
 }

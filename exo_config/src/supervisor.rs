@@ -120,6 +120,114 @@ pub struct SupervisorConfig {
     /// the hardware watchdog's window of 2..10 ms between edges. The resulting interval must be
     /// within 3..8 ms, keeping a margin for scheduling jitter on both sides of the window.
     pub watchdog_toggle_cycles: Option<u64>,
+    /// A joint's encoder is stuck when its count stopped changing while the joint was moving
+    /// (smoothed encoder speed above `stop_speed`), has not changed for at least this long, and
+    /// its potentiometer moved on beyond noise and lag (`encoder_stuck_pot_sigmas`) [16], ms.
+    /// (At rest a still count is normal; a potentiometer moving then is caught by the
+    /// encoder/pot check. A count that stopped while moving is judged for 10 x this time.)
+    /// Default 10: a joint that really moves changes its count many times within 10 ms (one
+    /// count is 0.004 deg on ARMin III: at 0.4 deg/s it still changes every 10 ms), and
+    /// together with the potentiometer's motion this detects a stuck encoder within about
+    /// 30 ms at 30 deg/s (budget 60 ms).
+    pub encoder_stuck_ms: u64,
+    /// How far the potentiometer must have moved while the encoder count stood still, in
+    /// noise deviations of the difference of two 4-sample potentiometer means (plus two ADC
+    /// codes and the pot's lag at the moment the count stopped) [16]. Default 6: noise alone
+    /// reaches it with probability 2e-9 per sample, and the condition must also hold for
+    /// `sensor_stuck_persist_ms`.
+    pub encoder_stuck_pot_sigmas: f64,
+    /// How long a stuck-sensor condition must hold before the fault latches [16], ms.
+    /// Default 3: consecutive noise excursions are independent, so three in a row never come
+    /// from noise; it adds 3 ms to the 60 ms budget.
+    pub sensor_stuck_persist_ms: u64,
+    /// An F/T sensor is stuck when all six channels repeat the previous sample exactly for this
+    /// long [16], ms; 0 turns the check off (only for a sensor that shows no noise at rest).
+    /// Default 20: a healthy strain-gauge sensor shows several counts of noise per channel (the
+    /// simulated one 10 counts), so six channels repeating for 20 samples in a row never
+    /// happens; a frozen one repeats from the first sample (budget 60 ms).
+    pub ft_stuck_ms: u64,
+    /// Hard limit on the force magnitude |F| at any cuff, N [17]: category 0. Default 150 N,
+    /// the quasi-static limit of ISO/TS 15066's body model for the upper arm (150 N; lower arm
+    /// 160 N), below half the cuff sensors' measuring range (300 N), so the reading is never
+    /// saturated when it trips.
+    pub ft_hard_force_n: f64,
+    /// Hard limit on the torque magnitude |M| at any cuff, Nm [17]: category 0. Default 14 Nm:
+    /// a twist of the humerus cuff (internal/external rotation, which reaches the cuff as a
+    /// pure moment) well above a patient's 10 Nm therapy effort, just below the sensors' 15 Nm
+    /// measuring range so that the reading is not saturated when it trips.
+    pub ft_hard_torque_nm: f64,
+    /// Soft limit on |F| at any cuff, N [17]: the supervisor raises `alarm_bits::SOFT_LIMIT`
+    /// and the controller yields (follows the force, see the controller). Default 30 N: about
+    /// the 3 kg a therapist's hand applies when guiding an arm; a patient moving freely in
+    /// transparent mode with a few Nm (10-20 N at ARMin III's cuffs, levers 12-17 cm) stays
+    /// below it, a harder push (5 Nm at the elbow is 33 N) makes the robot give way instead of
+    /// pushing back. One fifth of the hard limit: yielding comes long before a stop.
+    pub ft_soft_force_n: f64,
+    /// Soft limit on |M| at any cuff, Nm [17] (as `ft_soft_force_n`). Default 4 Nm: the
+    /// internal/external rotation reaches the humerus cuff as a pure moment; a few Nm of
+    /// patient effort stay below it (as 30 N at a 13 cm lever).
+    pub ft_soft_torque_nm: f64,
+    /// Consecutive samples over a hard F/T limit before the fault latches [17]. Default 2:
+    /// one sample is not trusted on its own; 2 cycles plus the reaction stay inside 10 ms.
+    pub over_force_cycles: u64,
+    /// Soft overspeed limit as a multiple of the joint's speed from the robot file (the larger
+    /// of its maximum speed and its therapy speed), confirmed by the potentiometer like the
+    /// hard limit [18]: a category 1 stop, then the fault `overspeed` latches. Default 1.05:
+    /// the robot never moves faster than its own measured top speed in therapy, and 5 % is
+    /// more than two encoder counts per cycle at that speed on every ARMin III axis (at most
+    /// 2.2 % per count), so quantisation of a joint at its top speed never trips it. Must be
+    /// below `overspeed_factor`.
+    pub soft_overspeed_factor: f64,
+    /// Time constant of the momentum observer that estimates the external joint torque from
+    /// the motor currents and the robot-plus-patient model [28], ms. Default 5: a step of
+    /// 1.5 x the hard collision limit is detected in about 12 ms (budget 20 ms); the
+    /// observer's noise from encoder quantisation is ~2 Nm on ARMin III's heaviest axis.
+    pub collision_observer_ms: f64,
+    /// Soft limit on the estimated external torque per joint, Nm [28]: `SOFT_LIMIT` alarm, the
+    /// controller yields; judged on the estimate low-passed over `collision_soft_filter_ms`.
+    /// `None`: 0.4 x the joint's maximum torque plus its static friction (the model cannot know
+    /// stiction, so the estimate is uncertain by that much). ARMin III: 16.1, 14.3, 24.9,
+    /// 14.0 Nm: a patient's 10 Nm therapy effort (the impedance design value) plus the
+    /// filtered estimate's noise (about 1.5 Nm) and friction error stays below it.
+    pub collision_soft_nm: Option<Vec<f64>>,
+    /// Hard limit on the estimated external torque per joint, Nm [28]: category 0
+    /// (`collision`). `None`: 0.5 x the joint's maximum torque plus its static friction
+    /// (ARMin III: 19.8, 17.6, 29.7, 17.2 Nm): above a patient's 10 Nm effort plus the
+    /// unfiltered estimate's noise (about 3 Nm) and friction error, and below what the F/T
+    /// hard limit sees at the cuffs (150 N is 22-25 Nm on ARMin III's elbow and elevation), so
+    /// that a collision not seen by a cuff sensor is caught as well. Must be above the soft
+    /// limit.
+    pub collision_hard_nm: Option<Vec<f64>>,
+    /// Time constant of the low-pass on the external torque estimate for the soft limit, ms
+    /// [28]. Default 10: halves the estimate's noise, and a push of 1.5 x the soft limit still
+    /// makes the controller yield within 20 ms; the hard limit judges the unfiltered estimate.
+    pub collision_soft_filter_ms: f64,
+    /// Consecutive samples over the hard collision limit before the fault latches [28].
+    /// Default 2.
+    pub collision_cycles: u64,
+    /// The residual of a joint closer than this to one of its mechanical end stops is not
+    /// judged [28], rad (m): the stop's reaction is an external torque the model cannot know
+    /// (the unpowered arm rests on the elevation stop). Default 0.02 rad (1.1 deg): the stop's
+    /// compliance plus the supervisor's coarse position error; the soft range of motion keeps
+    /// controlled motion 0.05 rad away from the stops.
+    pub collision_stop_margin_rad: f64,
+    /// A soft limit (F/T or collision) is released once every measure is below this fraction
+    /// of its soft limit for `soft_limit_hold_ms` [17, 28]. Default 0.7 (hysteresis).
+    pub soft_limit_release_fraction: f64,
+    /// Shortest time the `SOFT_LIMIT` alarm stays set after the measures fell below the
+    /// release level, ms [17, 28]. Default 200: the controller yields for at least that long,
+    /// so that it does not chatter between yielding and holding.
+    pub soft_limit_hold_ms: u64,
+    /// Recording policy [24]: with `true`, an enable request is refused
+    /// (`recorder_not_ready`) while the recorder is missing, not fresh, not recording or
+    /// reports a write error. Default `false` for development; the alarm
+    /// `alarm_bits::RECORDER` is shown either way, and an enabled robot is never stopped for
+    /// the recorder (row 24: no stop).
+    pub require_recorder: bool,
+    /// The recorder is fresh while the newest cycle time it has written (its status header's
+    /// `t_ns`) lags the supervisor's time by at most this much [24], ms. Default 1000 (the
+    /// catalogue's 1 s budget; the recorder reports every 100 ms).
+    pub recorder_max_lag_ms: u64,
 }
 
 impl Default for SupervisorConfig {
@@ -153,6 +261,26 @@ impl Default for SupervisorConfig {
             stop_falling_ratio: 0.9,
             max_stop_ms: 150,
             watchdog_toggle_cycles: None,
+            encoder_stuck_ms: 10,
+            encoder_stuck_pot_sigmas: 6.0,
+            sensor_stuck_persist_ms: 3,
+            ft_stuck_ms: 20,
+            ft_hard_force_n: 150.0,
+            ft_hard_torque_nm: 14.0,
+            ft_soft_force_n: 30.0,
+            ft_soft_torque_nm: 4.0,
+            over_force_cycles: 2,
+            soft_overspeed_factor: 1.05,
+            collision_observer_ms: 5.0,
+            collision_soft_nm: None,
+            collision_hard_nm: None,
+            collision_soft_filter_ms: 10.0,
+            collision_cycles: 2,
+            collision_stop_margin_rad: 0.02,
+            soft_limit_release_fraction: 0.7,
+            soft_limit_hold_ms: 200,
+            require_recorder: false,
+            recorder_max_lag_ms: 1000,
         }
     }
 }
@@ -326,7 +454,142 @@ impl SupervisorConfig {
                 ),
             ));
         }
+        check_range_u64("supervisor.encoder_stuck_ms", self.encoder_stuck_ms, 2, 40)?;
+        check_range(
+            "supervisor.encoder_stuck_pot_sigmas",
+            self.encoder_stuck_pot_sigmas,
+            3.0,
+            50.0,
+        )?;
+        check_range_u64(
+            "supervisor.sensor_stuck_persist_ms",
+            self.sensor_stuck_persist_ms,
+            0,
+            15,
+        )?;
+        check_range_u64("supervisor.ft_stuck_ms", self.ft_stuck_ms, 0, 50)?;
+        if self.ft_stuck_ms != 0 && self.ft_stuck_ms.saturating_mul(1_000_000) < 3 * period_ns {
+            return Err(InvalidValue::new(
+                "supervisor.ft_stuck_ms",
+                self.ft_stuck_ms,
+                format!("0 (off) or at least 3 cycles of {period_ns} ns"),
+            ));
+        }
+        let max_force = robot
+            .ft_sensors
+            .iter()
+            .map(|s| s.max_force_n)
+            .fold(f64::INFINITY, f64::min);
+        let max_torque = robot
+            .ft_sensors
+            .iter()
+            .map(|s| s.max_torque_nm)
+            .fold(f64::INFINITY, f64::min);
+        // A hard limit must be reachable: below the smallest measuring range (a saturated
+        // sensor reads its range, never more).
+        check_range(
+            "supervisor.ft_hard_force_n",
+            self.ft_hard_force_n,
+            1.0,
+            max_force.min(1e4),
+        )?;
+        check_range(
+            "supervisor.ft_hard_torque_nm",
+            self.ft_hard_torque_nm,
+            0.1,
+            max_torque.min(1e3),
+        )?;
+        check_range(
+            "supervisor.ft_soft_force_n",
+            self.ft_soft_force_n,
+            1.0,
+            self.ft_hard_force_n,
+        )?;
+        check_range(
+            "supervisor.ft_soft_torque_nm",
+            self.ft_soft_torque_nm,
+            0.1,
+            self.ft_hard_torque_nm,
+        )?;
+        check_range_u64("supervisor.over_force_cycles", self.over_force_cycles, 1, 5)?;
+        check_range(
+            "supervisor.soft_overspeed_factor",
+            self.soft_overspeed_factor,
+            0.5,
+            self.overspeed_factor,
+        )?;
+        // The discrete observer is stable for a time constant of at least one cycle.
+        check_range(
+            "supervisor.collision_observer_ms",
+            self.collision_observer_ms,
+            (period_ns as f64 * 1e-6).max(1.0),
+            15.0,
+        )?;
+        let soft = self.collision_soft_nm(robot);
+        let hard = self.collision_hard_nm(robot);
+        if let Some(v) = &self.collision_soft_nm {
+            check_joint_list("supervisor.collision_soft_nm", v, n, 0.1, 1e4)?;
+        }
+        if let Some(v) = &self.collision_hard_nm {
+            check_joint_list("supervisor.collision_hard_nm", v, n, 0.1, 1e4)?;
+        }
+        for j in 0..n {
+            // partial_cmp: a NaN limit is refused as well.
+            if soft[j].partial_cmp(&hard[j]) != Some(std::cmp::Ordering::Less) {
+                let key = if self.collision_hard_nm.is_some() {
+                    format!("supervisor.collision_hard_nm[{j}]")
+                } else {
+                    format!("supervisor.collision_soft_nm[{j}]")
+                };
+                return Err(InvalidValue::new(
+                    key,
+                    (soft[j], hard[j]),
+                    format!("a soft collision limit of joint {j} below its hard limit"),
+                ));
+            }
+        }
+        check_range(
+            "supervisor.collision_soft_filter_ms",
+            self.collision_soft_filter_ms,
+            0.0,
+            20.0,
+        )?;
+        check_range_u64("supervisor.collision_cycles", self.collision_cycles, 1, 5)?;
+        check_range(
+            "supervisor.collision_stop_margin_rad",
+            self.collision_stop_margin_rad,
+            0.0,
+            0.2,
+        )?;
+        check_range(
+            "supervisor.soft_limit_release_fraction",
+            self.soft_limit_release_fraction,
+            0.1,
+            1.0,
+        )?;
+        check_range_u64(
+            "supervisor.soft_limit_hold_ms",
+            self.soft_limit_hold_ms,
+            0,
+            5000,
+        )?;
+        check_range_u64(
+            "supervisor.recorder_max_lag_ms",
+            self.recorder_max_lag_ms,
+            100,
+            60_000,
+        )?;
         Ok(())
+    }
+
+    /// The soft collision limit per joint ([`Self::collision_soft_nm`] resolved), Nm.
+    pub fn collision_soft_nm(&self, robot: &Robot) -> Vec<f64> {
+        collision_limit(&self.collision_soft_nm, robot, 0.4)
+    }
+
+    /// The hard collision limit per joint ([`Self::collision_hard_nm`] resolved), Nm.
+    pub fn collision_hard_nm(&self, robot: &Robot) -> Vec<f64> {
+        collision_limit(&self.collision_hard_nm, robot, 0.5)
     }
 
     /// The hard range-of-motion margin per joint ([`Self::hard_limit_margin`] resolved).
@@ -371,6 +634,19 @@ impl SupervisorConfig {
     /// The speed window in cycles.
     pub fn speed_window_cycles(&self, period_ns: u64) -> u64 {
         ms_to_cycles_rounded(self.speed_window_ms, period_ns)
+    }
+}
+
+/// A collision limit per joint: the configured list, or `fraction` of the joint's maximum
+/// torque plus its static friction.
+fn collision_limit(list: &Option<Vec<f64>>, robot: &Robot, fraction: f64) -> Vec<f64> {
+    match list {
+        Some(v) => v.clone(),
+        None => robot
+            .joints
+            .iter()
+            .map(|j| fraction * j.actuator.max_joint_torque() + j.friction.static_nm.max(0.0))
+            .collect(),
     }
 }
 
@@ -434,6 +710,36 @@ mod tests {
             ..c
         };
         assert_eq!(c.hard_limit_margin(&r), vec![0.01; 4]);
+    }
+
+    #[test]
+    fn collision_limits_derive_from_the_actuators_and_friction() {
+        let r = robot("armin3.toml");
+        let c = SupervisorConfig::default();
+        let soft = c.collision_soft_nm(&r);
+        let hard = c.collision_hard_nm(&r);
+        let expected_soft = [16.05, 14.26, 24.90, 14.00];
+        let expected_hard = [19.83, 17.59, 29.65, 17.20];
+        for j in 0..r.dof() {
+            assert!(
+                (soft[j] - expected_soft[j]).abs() < 0.01,
+                "soft {j}: {}",
+                soft[j]
+            );
+            assert!(
+                (hard[j] - expected_hard[j]).abs() < 0.01,
+                "hard {j}: {}",
+                hard[j]
+            );
+            // Above a patient's 10 Nm therapy effort on every joint.
+            assert!(soft[j] > 10.0);
+        }
+        let explicit = SupervisorConfig {
+            collision_hard_nm: Some(vec![40.0; 4]),
+            ..c
+        };
+        assert_eq!(explicit.collision_hard_nm(&r), vec![40.0; 4]);
+        assert_eq!(explicit.validate(&r, MS), Ok(()));
     }
 
     #[test]
@@ -558,6 +864,91 @@ mod tests {
                     ..d()
                 },
                 "supervisor.max_stop_ms",
+            ),
+            (
+                SupervisorConfig {
+                    encoder_stuck_pot_sigmas: 1.0,
+                    ..d()
+                },
+                "supervisor.encoder_stuck_pot_sigmas",
+            ),
+            (
+                SupervisorConfig {
+                    ft_stuck_ms: 2,
+                    ..d()
+                },
+                "supervisor.ft_stuck_ms",
+            ),
+            // A hard limit beyond the sensors' measuring range could never trip.
+            (
+                SupervisorConfig {
+                    ft_hard_force_n: 400.0,
+                    ..d()
+                },
+                "supervisor.ft_hard_force_n",
+            ),
+            (
+                SupervisorConfig {
+                    ft_soft_force_n: 200.0,
+                    ..d()
+                },
+                "supervisor.ft_soft_force_n",
+            ),
+            (
+                SupervisorConfig {
+                    ft_soft_torque_nm: 14.5,
+                    ..d()
+                },
+                "supervisor.ft_soft_torque_nm",
+            ),
+            (
+                SupervisorConfig {
+                    soft_overspeed_factor: 1.3,
+                    ..d()
+                },
+                "supervisor.soft_overspeed_factor",
+            ),
+            (
+                SupervisorConfig {
+                    collision_observer_ms: 0.5,
+                    ..d()
+                },
+                "supervisor.collision_observer_ms",
+            ),
+            (
+                SupervisorConfig {
+                    collision_hard_nm: Some(vec![30.0, 30.0, 30.0]),
+                    ..d()
+                },
+                "supervisor.collision_hard_nm",
+            ),
+            (
+                SupervisorConfig {
+                    collision_hard_nm: Some(vec![40.0, 40.0, 10.0, 40.0]),
+                    ..d()
+                },
+                "supervisor.collision_hard_nm[2]",
+            ),
+            (
+                SupervisorConfig {
+                    collision_soft_nm: Some(vec![5.0, 5.0, 5.0, 18.0]),
+                    ..d()
+                },
+                "supervisor.collision_soft_nm[3]",
+            ),
+            (
+                SupervisorConfig {
+                    soft_limit_release_fraction: 1.5,
+                    ..d()
+                },
+                "supervisor.soft_limit_release_fraction",
+            ),
+            (
+                SupervisorConfig {
+                    recorder_max_lag_ms: 10,
+                    ..d()
+                },
+                "supervisor.recorder_max_lag_ms",
             ),
         ];
         for (c, key) in cases {

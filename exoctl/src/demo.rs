@@ -280,6 +280,8 @@ pub fn run(
 ) -> Result<i32> {
     let dir = run_dir("demo");
     let logs = dir.join("logs");
+    // The demo records by default, into its own folder beside its logs.
+    let recordings = dir.join("recordings");
     let stack = start_sim_stack(
         config_path,
         loaded,
@@ -287,6 +289,7 @@ pub fn run(
         bin_dir,
         ServiceLogs::Directory(logs.clone()),
         &dir,
+        Some(&recordings),
     )?;
     let processes = stack.processes();
     let link = Link::open(&loaded.config.ipc)?;
@@ -300,6 +303,9 @@ pub fn run(
     let outcome = demo.exercise();
     let was_enabled_to_end = outcome.is_ok() && demo.state_is(SafetyState::Enabled);
     demo.shut_down();
+    // The recorder finished its file on SIGTERM (renamed from .part); the newest is the last.
+    let recording_files = crate::recorder_cmds::finished_recordings(&recordings);
+    let recording = recording_files.last().cloned();
 
     let dof = loaded.robot.dof();
     let tr = &demo.stats.tracking;
@@ -339,7 +345,8 @@ pub fn run(
         "max_tracking_error_deg": max_deg,
         "faults": demo.stats.faults,
         "processes": processes.iter().map(|(n, p)| json!({"name": n, "pid": p})).collect::<Vec<_>>(),
-        "recording": null,
+        "recording": recording.as_ref().map(|p| p.to_string_lossy().into_owned()),
+        "recording_files": recording_files.iter().map(|p| p.to_string_lossy().into_owned()).collect::<Vec<_>>(),
         "logs": logs.to_string_lossy(),
     });
     if as_json {
@@ -364,6 +371,10 @@ pub fn run(
         }
         println!("faults: {}", demo.stats.faults.len());
         println!("service logs: {}", logs.display());
+        match &recording {
+            Some(r) => println!("recording: {}", r.display()),
+            None => println!("recording: none"),
+        }
     }
     Ok(if ok { 0 } else { 1 })
 }

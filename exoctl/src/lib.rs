@@ -2,7 +2,11 @@
 //! stack up as child processes ([`stack`]), talking to it over iceoryx2 ([`link`]), and writing
 //! the effective configuration of a run ([`effective_config`]).
 
+pub mod campaign;
+pub mod faults;
 pub mod link;
+pub mod replay;
+pub mod report;
 pub mod stack;
 
 use std::path::{Path, PathBuf};
@@ -39,6 +43,20 @@ pub fn effective_config(
         "robot.file",
         toml::Value::String(absolute.to_string_lossy().into_owned()),
     );
+    // The copy lives elsewhere: a relative recordings folder still means the source's.
+    if let Some(dir) = doc
+        .get("recorder")
+        .and_then(|r| r.get("directory"))
+        .and_then(|d| d.as_str())
+        .map(PathBuf::from)
+        .filter(|d| d.is_relative())
+    {
+        set_key(
+            &mut doc,
+            "recorder.directory",
+            toml::Value::String(base.join(dir).to_string_lossy().into_owned()),
+        );
+    }
     for (key, value) in overrides {
         set_key(&mut doc, key, value.clone());
     }

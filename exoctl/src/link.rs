@@ -11,11 +11,16 @@ use ipc_types::requests::{
     ControllerRequest, ControllerResponse, ControllerService, OperatorRequest, OperatorResponse,
     OperatorService, SimRequest, SimResponse, SimService, controller_kind, operator_kind, sim_kind,
 };
+use ipc_types::tamper::{
+    TamperControllerService, TamperEstimatorService, TamperIoService, TamperRequest,
+    TamperResponse, TamperSupervisorService,
+};
 use ipc_types::topics::{
     CommandTopic, EstimateTopic, GroundTruthTopic, RECORDER_BUFFER, RawTopic, SafetyStatusTopic,
 };
 use ipc_types::{
     Command, ControlMode, Estimate, GroundTruth, MAX_JOINTS, PlantFault, RawSensors, SafetyStatus,
+    ServiceId,
 };
 use service_common::{Client, Receiver, create_node, iceoryx_config};
 
@@ -50,6 +55,10 @@ pub struct Link {
     operator: Client<OperatorService>,
     controller: Client<ControllerService>,
     sim: Client<SimService>,
+    tamper_io: Client<TamperIoService>,
+    tamper_estimator: Client<TamperEstimatorService>,
+    tamper_controller: Client<TamperControllerService>,
+    tamper_supervisor: Client<TamperSupervisorService>,
     status: Receiver<SafetyStatusTopic>,
     estimate: Receiver<EstimateTopic>,
     raw: Receiver<RawTopic>,
@@ -65,6 +74,10 @@ impl Link {
             operator: Client::open(&node)?,
             controller: Client::open(&node)?,
             sim: Client::open(&node)?,
+            tamper_io: Client::open(&node)?,
+            tamper_estimator: Client::open(&node)?,
+            tamper_controller: Client::open(&node)?,
+            tamper_supervisor: Client::open(&node)?,
             status: Receiver::open(&node, RECORDER_BUFFER)?,
             estimate: Receiver::open(&node, RECORDER_BUFFER)?,
             raw: Receiver::open(&node, RECORDER_BUFFER)?,
@@ -174,6 +187,18 @@ impl Link {
             duration_ns,
             ..Default::default()
         })
+    }
+
+    /// Sends a message fault to `service`'s shell (needs `sim.fault_injection` in the
+    /// deployment; otherwise nobody answers).
+    pub fn tamper(&self, service: ServiceId, request: TamperRequest) -> Result<TamperResponse> {
+        match service {
+            ServiceId::Io => self.tamper_io.call(request, REQUEST_TIMEOUT),
+            ServiceId::Estimator => self.tamper_estimator.call(request, REQUEST_TIMEOUT),
+            ServiceId::Controller => self.tamper_controller.call(request, REQUEST_TIMEOUT),
+            ServiceId::Supervisor => self.tamper_supervisor.call(request, REQUEST_TIMEOUT),
+            other => Err(anyhow!("{other} takes no message faults")),
+        }
     }
 
     pub fn set_mode(&self, mode: ControlMode) -> Result<ControllerResponse> {

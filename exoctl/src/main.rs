@@ -1,6 +1,7 @@
 //! exoctl: the operator and developer command line of the exo stack.
 
 mod demo;
+mod recorder_cmds;
 mod status;
 
 use std::path::{Path, PathBuf};
@@ -9,8 +10,9 @@ use std::time::Duration;
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use exo_config::{LoadedConfig, StackConfig};
+use exoctl::faults::{FaultSpec, Injection};
 use exoctl::link::Link;
-use exoctl::stack::{SIM_SERVICES, ServiceLogs, Stack, default_bin_dir};
+use exoctl::stack::{SIM_SERVICES, SIM_SERVICES_RECORDED, ServiceLogs, Stack, default_bin_dir};
 use ipc_types::{ControlMode, RejectReason, SafetyState};
 use service_common::{exit, termination_requested};
 
@@ -83,7 +85,75 @@ enum Cmd {
     },
     /// Switch the controller's mode: passive, hold, transparent, impedance.
     Mode { name: String },
+    /// Write a self-contained HTML page about a recording (plots of angles, currents, safety
+    /// state, faults, loop latency; a summary): `<stem>.html` beside it, or in --out.
+    Report {
+        /// The recording (`.mcap`).
+        file: PathBuf,
+        /// Folder for the page (default: the recording's folder).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
+    /// Recompute a recording's hash chain and sequence continuity: prints OK with counts
+    /// (exit 0), the first segment that does not match (exit 4), or INCOMPLETE for a file a
+    /// killed recorder left (exit 5; run `recover`). Exit 1: not readable.
+    Verify {
+        /// The recording (`.mcap`, or a `.mcap.part` left behind).
+        file: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Turn a truncated recording (a killed recorder's `.mcap.part`) into a valid, indexed
+    /// file with all its metadata; the unsealed tail gets a segment marked `recovered`.
+    Recover {
+        file: PathBuf,
+        /// Output file (default: `x.mcap.part` -> `x.mcap`, else `x.recovered.mcap`).
+        #[arg(long)]
+        output: Option<PathBuf>,
+    },
+    /// Feed a recording's inputs through the same estimator and supervisor step functions and
+    /// report whether they reach the recorded decisions cycle for cycle (exit 0), or the first
+    /// divergence (exit 4).
+    Replay {
+        file: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// Injects a fault into the simulated plant (`encoder_jump`, `pot_open`, `external_torque`,
+    /// ..., `estop`, `deadman_release`) or a message fault into a service's output
+    /// (`<stream>:<kind>`, e.g. `controller:freeze`, `io:nan`, `supervisor:hang`; needs
+    /// `sim.fault_injection = true`). Prints the plant time at which it starts.
+    Inject {
+        fault: String,
+        /// Joint (or F/T sensor) index, 0-based in the robot file's order.
+        #[arg(long, default_value_t = 0)]
+        joint: u32,
+        /// Size; the unit depends on the fault (counts, counts/s, rad/s, N, Nm, A, s).
+        #[arg(long, default_value_t = 0.0, allow_hyphen_values = true)]
+        magnitude: f64,
+        /// Start, in seconds of plant time from now (0 = the next cycle).
+        #[arg(long, default_value_t = 0.0)]
+        at: f64,
+        /// How long a plant fault lasts, s (0 = until cleared).
+        #[arg(long, default_value_t = 0.0)]
+        duration: f64,
+        /// Samples a message fault affects (0 = until cleared).
+        #[arg(long, default_value_t = 0)]
+        count: u32,
+    },
     /// Bring up the simulated ARMin III, run a reach exercise, shut down.
+    /// Runs every row of the fault catalogue against a fresh simulated stack in lockstep and
+    /// reports detection, reaction, reaction time (plant time) and excursion per row. Exits 1 if
+    /// any row fails.
+    Campaign {
+        #[arg(long)]
+        json: bool,
+        /// Only this row (e.g. `6` for 6a-6e, or `6b`).
+        #[arg(long)]
+        only: Option<String>,
+        #[arg(long)]
+        bin_dir: Option<PathBuf>,
+    },
     Demo {
         #[arg(long)]
         json: bool,
@@ -98,6 +168,20 @@ fn main() {
     // Installs the SIGINT/SIGTERM handlers before anything else starts.
     let _ = termination_requested();
     let cli = Cli::parse();
+    // A report reads only the recording (which carries its own configuration): it needs no
+    // configuration file.
+    if let Cmd::Report { file, out } = &cli.command {
+        std::process::exit(report(file, out.as_deref()));
+    }
+    // So do the recorder's offline commands.
+    match &cli.command {
+        Cmd::Verify { file, json } => std::process::exit(recorder_cmds::verify_cmd(file, *json)),
+        Cmd::Recover { file, output } => {
+            std::process::exit(recorder_cmds::recover_cmd(file, output.as_deref()))
+        }
+        Cmd::Replay { file, json } => std::process::exit(recorder_cmds::replay_cmd(file, *json)),
+        _ => {}
+    }
     let loaded = match StackConfig::load(&cli.config) {
         Ok(l) => l,
         Err(e) => {
@@ -162,6 +246,23 @@ fn run(cli: &Cli, loaded: &LoadedConfig) -> Result<i32> {
                 loaded,
             )
         }
+        Cmd::Report { file, out } => Ok(report(file, out.as_deref())),
+        Cmd::Verify { file, json } => Ok(recorder_cmds::verify_cmd(file, *json)),
+        Cmd::Recover { file, output } => Ok(recorder_cmds::recover_cmd(file, output.as_deref())),
+        Cmd::Replay { file, json } => Ok(recorder_cmds::replay_cmd(file, *json)),
+        Cmd::Inject {
+            fault,
+            joint,
+            magnitude,
+            at,
+            duration,
+            count,
+        } => inject(loaded, fault, *joint, *magnitude, *at, *duration, *count),
+        Cmd::Campaign {
+            json,
+            only,
+            bin_dir,
+        } => campaign(&cli.config, *json, only.as_deref(), bin_dir.as_deref()),
         Cmd::Demo {
             json,
             lockstep,
@@ -170,7 +271,122 @@ fn run(cli: &Cli, loaded: &LoadedConfig) -> Result<i32> {
     }
 }
 
+/// `exoctl report`: writes the page and prints its path; exit code 1 if that failed.
+fn report(file: &Path, out: Option<&Path>) -> i32 {
+    match exoctl::report::convert::write_report(file, out) {
+        Ok(path) => {
+            println!("{}", path.display());
+            0
+        }
+        Err(e) => {
+            eprintln!("exoctl: report: {e}");
+            1
+        }
+    }
+}
+
 /// The folder for a run's effective configuration and logs.
+fn inject(
+    loaded: &LoadedConfig,
+    fault: &str,
+    joint: u32,
+    magnitude: f64,
+    at_s: f64,
+    duration_s: f64,
+    count: u32,
+) -> Result<i32> {
+    let fault = FaultSpec::parse(fault)?;
+    for (name, v) in [("--at", at_s), ("--duration", duration_s)] {
+        if !v.is_finite() || v < 0.0 {
+            bail!("{name} {v}: must be a number of seconds >= 0");
+        }
+    }
+    if !magnitude.is_finite() {
+        bail!("--magnitude {magnitude}: must be a finite number");
+    }
+    let link = Link::open(&loaded.config.ipc)?;
+    // Plant time now, from the ground truth (history 1: the newest sample arrives at once).
+    let mut latest = exoctl::link::Latest::default();
+    let seen = link.wait_until(
+        &mut latest,
+        Duration::from_secs(3),
+        |_| {},
+        |l| l.truth.is_some(),
+    )?;
+    let Some(truth) = latest.truth.filter(|_| seen) else {
+        bail!(
+            "no simulated plant is running under ipc prefix {:?}",
+            loaded.config.ipc.prefix
+        );
+    };
+    let at_ns = truth.header.t_ns + (at_s * 1e9) as u64;
+    let injection = Injection {
+        fault,
+        joint,
+        magnitude,
+        at_ns,
+        duration_ns: (duration_s * 1e9) as u64,
+        count,
+    };
+    exoctl::faults::inject(&link, &injection)?;
+    println!(
+        "inject {}: accepted, starts at plant time {:.3} s",
+        fault.name(),
+        at_ns as f64 * 1e-9
+    );
+    Ok(0)
+}
+
+fn campaign(
+    config: &Path,
+    as_json: bool,
+    only: Option<&str>,
+    bin_dir: Option<&Path>,
+) -> Result<i32> {
+    let bin_dir = match bin_dir {
+        Some(d) => d.to_path_buf(),
+        None => default_bin_dir()?,
+    };
+    let work = run_dir("campaign");
+    let results = exoctl::campaign::run(config, &bin_dir, only, &work, |r| {
+        let ms = r.reaction_ms.map_or("-".to_string(), |m| format!("{m:.1}"));
+        let budget = r.budget_ms.map_or("-".to_string(), |b| format!("{b:.0}"));
+        eprintln!(
+            "row {:<4} {:<4} {:<55} {:>6} / {:>4} ms  {:>6.2} deg  {}{}",
+            r.row,
+            if r.pass { "ok" } else { "FAIL" },
+            r.fault,
+            ms,
+            budget,
+            r.excursion_deg,
+            r.reaction,
+            if r.note.is_empty() {
+                String::new()
+            } else {
+                format!(" [{}]", r.note)
+            }
+        );
+    })?;
+    let passed = results.iter().filter(|r| r.pass).count();
+    let failed = results.len() - passed;
+    if as_json {
+        println!(
+            "{}",
+            serde_json::to_string(&serde_json::json!({
+                "rows": results,
+                "passed": passed,
+                "failed": failed,
+            }))?
+        );
+    } else {
+        println!("campaign: {passed} passed, {failed} failed");
+    }
+    if failed == 0 {
+        let _ = std::fs::remove_dir_all(&work);
+    }
+    Ok(if failed == 0 { 0 } else { 1 })
+}
+
 pub(crate) fn run_dir(kind: &str) -> PathBuf {
     std::env::temp_dir().join(format!("exo-{kind}-{}", std::process::id()))
 }
@@ -193,6 +409,7 @@ pub(crate) fn ensure_no_stack_running(loaded: &LoadedConfig) -> Result<()> {
     Ok(())
 }
 
+/// Starts the simulated stack with its recorder; `recordings` overrides `recorder.directory`.
 pub(crate) fn start_sim_stack(
     config_path: &Path,
     loaded: &LoadedConfig,
@@ -200,19 +417,23 @@ pub(crate) fn start_sim_stack(
     bin_dir: Option<&Path>,
     logs: ServiceLogs,
     dir: &Path,
+    recordings: Option<&Path>,
 ) -> Result<Stack> {
     ensure_no_stack_running(loaded)?;
     let mode = if lockstep { "lockstep" } else { "realtime" };
-    let effective = exoctl::effective_config(
-        config_path,
-        &dir.join("exo.toml"),
-        &[("sim.mode", toml::Value::String(mode.into()))],
-    )?;
+    let mut overrides = vec![("sim.mode", toml::Value::String(mode.into()))];
+    if let Some(r) = recordings {
+        overrides.push((
+            "recorder.directory",
+            toml::Value::String(r.to_string_lossy().into_owned()),
+        ));
+    }
+    let effective = exoctl::effective_config(config_path, &dir.join("exo.toml"), &overrides)?;
     let bin_dir = match bin_dir {
         Some(d) => d.to_path_buf(),
         None => default_bin_dir()?,
     };
-    Stack::start(&bin_dir, &effective, &SIM_SERVICES, logs)
+    Stack::start(&bin_dir, &effective, &SIM_SERVICES_RECORDED, logs)
 }
 
 fn up(
@@ -229,6 +450,7 @@ fn up(
         bin_dir,
         ServiceLogs::Inherit,
         &dir,
+        None,
     )?;
     for (name, pid) in stack.processes() {
         eprintln!("exoctl: started {name} (pid {pid})");

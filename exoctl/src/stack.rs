@@ -15,6 +15,21 @@ use service_common::exit;
 /// The services of a simulated stack, in start order.
 pub const SIM_SERVICES: [&str; 5] = ["sim_plant", "supervisor", "io", "estimator", "controller"];
 
+/// The recorder service. Not on the control path: it is restarted like the others, but its
+/// failure (or absence) never stops anything.
+pub const RECORDER: &str = "recorder";
+
+/// The simulated stack with its recorder, in start order: the recorder first, so that the
+/// recording starts with the stack's first cycle.
+pub const SIM_SERVICES_RECORDED: [&str; 6] = [
+    RECORDER,
+    "sim_plant",
+    "supervisor",
+    "io",
+    "estimator",
+    "controller",
+];
+
 /// How long after an exit a service is started again (systemd `RestartSec=`).
 pub const RESTART_DELAY: Duration = Duration::from_millis(200);
 
@@ -94,6 +109,8 @@ pub struct Stack {
     logs: ServiceLogs,
     services: Vec<Managed>,
     auto_restart: bool,
+    /// Extra environment of every service process (test benches: e.g. a faked wall clock).
+    env: Vec<(String, String)>,
 }
 
 impl Stack {
@@ -103,6 +120,17 @@ impl Stack {
         config: &Path,
         services: &[&str],
         logs: ServiceLogs,
+    ) -> Result<Stack> {
+        Self::start_with_env(bin_dir, config, services, logs, &[])
+    }
+
+    /// [`Self::start`] with extra environment variables for every service (and its restarts).
+    pub fn start_with_env(
+        bin_dir: &Path,
+        config: &Path,
+        services: &[&str],
+        logs: ServiceLogs,
+        env: &[(String, String)],
     ) -> Result<Stack> {
         for name in services {
             let path = bin_dir.join(name);
@@ -129,9 +157,21 @@ impl Stack {
                 })
                 .collect(),
             auto_restart: true,
+            env: env.to_vec(),
         };
         for i in 0..stack.services.len() {
-            stack.spawn(i)?;
+            let pid = stack.spawn(i)?;
+            if stack.services[i].name == RECORDER && i + 1 < stack.services.len() {
+                // A subscriber misses what a publisher sent before it existed: let the
+                // recorder open its subscribers before the services it records start. Its
+                // failure never stops anything: after the wait the stack starts regardless.
+                if !wait_for_recorder(config, pid, RECORDER_READY_WAIT) {
+                    eprintln!(
+                        "exoctl: the recorder did not report ready within {RECORDER_READY_WAIT:?}; \
+                         starting the stack anyway"
+                    );
+                }
+            }
         }
         Ok(stack)
     }
@@ -143,7 +183,8 @@ impl Stack {
             .arg("--config")
             .arg(&self.config)
             .stdin(Stdio::null())
-            .stdout(Stdio::null());
+            .stdout(Stdio::null())
+            .envs(self.env.iter().map(|(k, v)| (k.as_str(), v.as_str())));
         match &self.logs {
             ServiceLogs::Inherit => {
                 command.stderr(Stdio::inherit());
@@ -281,12 +322,25 @@ impl Stack {
     /// Stops every service: SIGTERM, then SIGKILL for those still there after `grace`.
     pub fn stop(&mut self, grace: Duration) {
         self.auto_restart = false;
-        for m in &self.services {
-            if let Some(child) = &m.child {
-                // A stopped (SIGSTOP) child cannot act on SIGTERM until continued.
-                let _ = send_signal(child.id(), ProcessSignal::Continue);
-                let _ = send_signal(child.id(), ProcessSignal::Terminate);
-            }
+        // A stopped (SIGSTOP) child cannot act on SIGTERM until continued. SIGCONT goes only to
+        // stopped children, and SIGTERM only once they run again: a SIGCONT pending together
+        // with SIGTERM is delivered after it (signals arrive in number order), and the
+        // services' signal flag keeps only the last signal, so the termination would be lost.
+        let pids: Vec<u32> = self
+            .services
+            .iter()
+            .filter_map(|m| m.child.as_ref().map(Child::id))
+            .collect();
+        for pid in pids.iter().filter(|p| is_stopped(**p)) {
+            let _ = send_signal(*pid, ProcessSignal::Continue);
+        }
+        let resumed = Instant::now();
+        while pids.iter().any(|p| is_stopped(*p)) && resumed.elapsed() < Duration::from_millis(500)
+        {
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        for pid in &pids {
+            let _ = send_signal(*pid, ProcessSignal::Terminate);
         }
         let started = Instant::now();
         loop {
@@ -331,6 +385,52 @@ impl Drop for Stack {
     fn drop(&mut self) {
         self.stop(Duration::from_secs(3));
     }
+}
+
+/// How long [`Stack::start`] waits for the recorder to be ready before it starts the rest.
+pub const RECORDER_READY_WAIT: Duration = Duration::from_secs(5);
+
+/// Waits until the recorder `pid` of the deployment configured in `config` publishes its
+/// heartbeat (it does once every subscriber is open). False after `timeout`.
+fn wait_for_recorder(config: &Path, pid: u32, timeout: Duration) -> bool {
+    use ipc_types::recorder::RecorderStatusTopic;
+    let Ok(loaded) = exo_config::StackConfig::load(config) else {
+        return false;
+    };
+    let Ok(iox) = service_common::iceoryx_config(&loaded.config.ipc) else {
+        return false;
+    };
+    let Ok(node) = service_common::create_node("exoctl_stack", &iox) else {
+        return false;
+    };
+    let Ok(rx) = service_common::Receiver::<RecorderStatusTopic>::open(
+        &node,
+        ipc_types::topics::CONTROL_BUFFER,
+    ) else {
+        return false;
+    };
+    let started = Instant::now();
+    while started.elapsed() < timeout {
+        let alive = service_common::live_nodes(&iox)
+            .iter()
+            .any(|n| n.name == RECORDER && u32::try_from(n.pid) == Ok(pid));
+        if alive && matches!(rx.latest(), Ok(Some(_))) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    false
+}
+
+/// True if process `pid` is stopped (state `T` in `/proc/<pid>/stat`).
+fn is_stopped(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|stat| {
+            stat.rsplit_once(')')
+                .map(|(_, rest)| rest.trim_start().starts_with('T'))
+        })
+        .unwrap_or(false)
 }
 
 /// Human description of an exit status.

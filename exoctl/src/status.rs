@@ -1,14 +1,19 @@
-//! `exoctl status`: the safety state, the services, the joints and (in simulation) the plant.
+//! `exoctl status`: the safety state, the services (with the real-time settings each one has in
+//! effect), the joints and (in simulation) the plant.
 
-use std::time::Duration;
+use std::collections::HashMap;
+use std::time::{Duration, Instant};
 
 use anyhow::Result;
 use exo_config::LoadedConfig;
 use exoctl::deg;
 use exoctl::link::{Latest, Link};
+use ipc_types::service_info::{RealtimeNote, ServiceInfo, ServiceInfoTopic, rt_bits};
+use ipc_types::topics::RECORDER_BUFFER;
 use ipc_types::{FaultCode, NO_JOINT, SafetyState, ServiceId};
 use serde_json::{Value, json};
-use service_common::live_nodes;
+use service_common::realtime::cpu_mask_list;
+use service_common::{Receiver, live_nodes};
 
 /// How long status waits for the latest samples (the status topics keep one sample of history).
 const GATHER: Duration = Duration::from_millis(400);
@@ -26,11 +31,19 @@ pub fn run(loaded: &LoadedConfig, as_json: bool) -> Result<i32> {
         |_| {},
         |l| l.status.is_some() && l.estimate.is_some() && l.truth.is_some(),
     )?;
-    let report = status_json(loaded, &link, &latest);
+    let infos = gather_service_info(&link, GATHER)?;
+    let mut report = status_json(loaded, &link, &latest);
+    add_realtime(&mut report, &infos);
+    let recorder_pid = live_nodes(&link.iox)
+        .into_iter()
+        .find(|n| n.name == "recorder")
+        .map(|n| n.pid);
+    report["recorder"] = crate::recorder_cmds::status_json(&link, &latest, recorder_pid);
     if as_json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_text(&report);
+        crate::recorder_cmds::print_status(&report["recorder"]);
     }
     // Scripts can tell "no stack answering" from a report.
     Ok(if report["state"].is_null() {
@@ -156,6 +169,9 @@ fn print_text(report: &Value) {
                 text(&s["pid"]),
                 text(&s["last_seq"])
             );
+            if let Some(line) = realtime_text(&s["realtime"]) {
+                println!("  {:<11} real-time: {line}", "");
+            }
         }
     }
     let joints: Vec<String> = match &report["joints"] {
@@ -182,5 +198,154 @@ fn print_text(report: &Value) {
             p["t_s"].as_f64().unwrap_or(0.0),
             angles(&p["q_true_deg"])
         );
+    }
+}
+
+/// The newest [`ServiceInfo`] of every live service of the deployment, by service name. Waits
+/// up to `timeout` for services whose info has not arrived yet (a publisher hands its history
+/// to a new subscriber within [`service_common::presence::INFO_REFRESH`]).
+fn gather_service_info(link: &Link, timeout: Duration) -> Result<HashMap<String, ServiceInfo>> {
+    let receiver = Receiver::<ServiceInfoTopic>::open(link.node(), RECORDER_BUFFER)?;
+    let expected: HashMap<String, i32> = live_nodes(&link.iox)
+        .into_iter()
+        .filter(|n| ServiceId::from_name(&n.name).is_some())
+        .map(|n| (n.name, n.pid))
+        .collect();
+    let started = Instant::now();
+    let mut infos: HashMap<String, ServiceInfo> = HashMap::new();
+    loop {
+        receiver.drain(|info| {
+            if let Some(id) = info.service_id()
+                && expected.get(id.name()) == Some(&(info.pid as i32))
+            {
+                infos.insert(id.name().to_string(), *info);
+            }
+        })?;
+        if expected.keys().all(|k| infos.contains_key(k)) || started.elapsed() >= timeout {
+            return Ok(infos);
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// One real-time setting as JSON: requested, in effect, and the reason where they differ.
+fn setting_json(info: &ServiceInfo, bit: u32, note: u32) -> Value {
+    let note = ServiceInfo::note(note);
+    json!({
+        "requested": info.was_requested(bit),
+        "in_effect": info.is_in_effect(bit),
+        "note": note.name(),
+        "reason": note.description(),
+    })
+}
+
+/// What `info` says about the service's real-time settings.
+pub fn realtime_json(info: &ServiceInfo) -> Value {
+    let mut fifo = setting_json(info, rt_bits::FIFO, info.scheduling_note);
+    fifo["priority"] = json!((info.fifo_priority > 0).then_some(info.fifo_priority));
+    fifo["requested_priority"] =
+        json!((info.fifo_priority_requested > 0).then_some(info.fifo_priority_requested));
+    let mut lock = setting_json(info, rt_bits::MEMORY_LOCK, info.memory_lock_note);
+    lock["locked_kib"] = json!(info.locked_kib);
+    json!({
+        "sched_fifo": fifo,
+        "memory_lock": lock,
+        "stack_prefault": setting_json(info, rt_bits::STACK_PREFAULT, info.stack_prefault_note),
+        "cpus": {
+            "allowed": cpu_mask_list(info.cpus_allowed),
+            "online": cpu_mask_list(info.cpus_online),
+            "pinned": info.is_in_effect(rt_bits::CPU_AFFINITY),
+        },
+        "rtprio_limit": info.rtprio_limit,
+        "memlock_limit_kib": (info.memlock_limit_kib != u64::MAX).then_some(info.memlock_limit_kib),
+    })
+}
+
+/// Adds `realtime` (or null where the service sent no info) to every service of the report.
+fn add_realtime(report: &mut Value, infos: &HashMap<String, ServiceInfo>) {
+    if let Value::Object(services) = &mut report["services"] {
+        for (name, entry) in services.iter_mut() {
+            entry["realtime"] = infos.get(name).map_or(Value::Null, realtime_json);
+        }
+    }
+    if let (Value::Object(recorder), Some(info)) = (&mut report["recorder"], infos.get("recorder"))
+    {
+        recorder.insert("realtime".into(), realtime_json(info));
+    }
+}
+
+/// One line: each setting yes/no, with the reason for a requested one that is not in effect.
+fn realtime_text(rt: &Value) -> Option<String> {
+    if !rt.is_object() {
+        return None;
+    }
+    let yes_no = |v: &Value, what: String| -> String {
+        let in_effect = v["in_effect"].as_bool().unwrap_or(false);
+        let mut text = format!("{what}: {}", if in_effect { "yes" } else { "no" });
+        if v["requested"].as_bool().unwrap_or(false) && !in_effect {
+            text += &format!(" ({})", v["reason"].as_str().unwrap_or("?"));
+        } else if !in_effect && v["note"] == RealtimeNote::NotRequested.name() {
+            text += " (not requested)";
+        }
+        text
+    };
+    let fifo = &rt["sched_fifo"];
+    let fifo_name = match (
+        fifo["priority"].as_u64(),
+        fifo["requested_priority"].as_u64(),
+    ) {
+        (Some(p), Some(asked)) if p != asked => format!("SCHED_FIFO {p} (asked {asked})"),
+        (Some(p), _) => format!("SCHED_FIFO {p}"),
+        (None, Some(asked)) => format!("SCHED_FIFO {asked}"),
+        (None, None) => "SCHED_FIFO".to_string(),
+    };
+    let lock = &rt["memory_lock"];
+    let mut lock_text = yes_no(lock, "memory locked".into());
+    if lock["in_effect"].as_bool().unwrap_or(false) {
+        lock_text += &format!(" ({} KiB)", lock["locked_kib"]);
+    }
+    let cpus = &rt["cpus"];
+    Some(format!(
+        "{}; {}; {}; CPUs {}{}",
+        yes_no(fifo, fifo_name),
+        lock_text,
+        yes_no(&rt["stack_prefault"], "stack pre-faulted".into()),
+        cpus["allowed"].as_str().unwrap_or("?"),
+        if cpus["pinned"].as_bool().unwrap_or(false) {
+            format!(" of {}", cpus["online"].as_str().unwrap_or("?"))
+        } else {
+            String::new()
+        }
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_real_time_line_says_yes_no_and_why_not() {
+        let info = ServiceInfo {
+            requested: rt_bits::FIFO | rt_bits::MEMORY_LOCK | rt_bits::STACK_PREFAULT,
+            in_effect: rt_bits::MEMORY_LOCK | rt_bits::STACK_PREFAULT,
+            fifo_priority_requested: 85,
+            scheduling_note: RealtimeNote::PermissionDenied.as_u32(),
+            locked_kib: 9000,
+            cpus_allowed: 0b11,
+            cpus_online: 0b11,
+            ..ServiceInfo::zeroed()
+        };
+        let rt = realtime_json(&info);
+        assert_eq!(rt["sched_fifo"]["in_effect"], false);
+        assert_eq!(rt["sched_fifo"]["note"], "permission_denied");
+        assert_eq!(rt["memory_lock"]["in_effect"], true);
+        let line = realtime_text(&rt).expect("a line");
+        assert!(
+            line.starts_with("SCHED_FIFO 85: no (refused: no privilege"),
+            "{line}"
+        );
+        assert!(line.contains("memory locked: yes (9000 KiB)"), "{line}");
+        assert!(line.ends_with("CPUs 0-1"), "{line}");
+        assert_eq!(realtime_text(&Value::Null), None);
     }
 }

@@ -39,6 +39,7 @@ macro_rules! wire_enum {
         }
     };
 }
+pub(crate) use wire_enum;
 
 /// A `u32` that is not a valid code of the named enumeration.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -239,5 +240,8 @@ wire_enum! {
         OutOfRange = 9 => "out_of_range",
         EstopPressed = 10 => "estop_pressed",
         Busy = 11 => "busy",
+        /// The recording policy (`supervisor.require_recorder`) is on and the recorder is
+        /// missing, not keeping up or cannot write (fault catalogue row 24).
+        RecorderNotReady = 12 => "recorder_not_ready",
     }
 }

@@ -7,8 +7,11 @@
 //! once here ([`topics`], [`requests`]), so that creator and openers can never disagree.
 
 pub mod codes;
+pub mod events;
 pub mod recorder;
 pub mod requests;
+pub mod service_info;
+pub mod tamper;
 pub mod topics;
 
 use iceoryx2::prelude::ZeroCopySend;

@@ -91,9 +91,10 @@ pub struct ControllerResponse {
 
 /// Kinds of [`SimRequest`].
 pub mod sim_kind {
-    /// `magnitude` 1 = press/hold, 0 = release.
+    /// `magnitude` 1 = press/hold, 0 = release; at plant time `at_ns` if that is later than
+    /// now (a test bench places it on an exact cycle), else at once.
     pub const DEADMAN: u32 = 1;
-    /// `magnitude` 1 = press, 0 = release.
+    /// `magnitude` 1 = press, 0 = release; `at_ns` as for DEADMAN.
     pub const ESTOP: u32 = 2;
     /// Inject `fault` on `joint` with `magnitude`, starting at plant time `at_ns` (0 = now).
     pub const INJECT: u32 = 3;
@@ -153,13 +154,15 @@ macro_rules! request_service {
         $(#[$meta])*
         #[derive(Debug, Clone, Copy)]
         pub struct $marker;
-        impl RequestService for $marker {
+        impl $crate::requests::RequestService for $marker {
             type Request = $req;
             type Response = $resp;
             const NAME: &'static str = $name;
         }
     };
 }
+
+pub(crate) use request_service as request_service_marker;
 
 request_service!(
     /// exoctl -> supervisor: enable, disable, reset.

@@ -144,7 +144,8 @@ pub fn open_topic<T: Topic>(node: &Node<ipc::Service>) -> Result<TopicServices<T
     let event = node
         .service_builder(&name)
         .event()
-        .max_notifiers(4)
+        // One notifier per publisher (and a few for restarts, as before).
+        .max_notifiers(T::MAX_PUBLISHERS.max(4))
         .max_listeners(MAX_SUBSCRIBERS)
         .max_nodes(MAX_NODES)
         .open_or_create()

@@ -1,13 +1,19 @@
 //! Shell helpers shared by the service binaries: configuration loading, the iceoryx2 node and
-//! typed ports, waiting on events, time, signals and exit codes.
+//! typed ports, waiting on events, time, signals, exit codes, the log, real-time setup and the
+//! service's presence towards systemd and `exoctl status`.
 //!
 //! Everything here is "thin shell": it moves bytes and time into the pure step functions of the
 //! services and back out. No control or safety decision is made here.
 
+pub mod logging;
+pub mod notify;
 pub mod ports;
+pub mod presence;
 pub mod realtime;
+pub mod tamper;
 
 use std::path::PathBuf;
+use std::sync::OnceLock;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
@@ -19,6 +25,9 @@ use iceoryx2::prelude::{FileName, NodeName, NodeState, Path as IoxPath, Semantic
 use iceoryx2_bb_posix::clock::{ClockType, Time};
 
 pub use ports::{Client, Receiver, Sender, Server};
+pub use presence::Presence;
+/// The services log through this (`service_common::tracing::warn!(...)`).
+pub use tracing;
 
 /// Process exit codes. systemd's `RestartPreventExitStatus=` uses [`exit::CONFIG_INVALID`] so
 /// that a bad configuration is not restarted in a loop.
@@ -39,24 +48,41 @@ pub struct ServiceArgs {
     /// The stack's configuration file (TOML).
     #[arg(long, default_value = "/etc/exo/exo.toml")]
     pub config: PathBuf,
+    /// Validate the configuration (and the robot file it names), say so, and exit: 0 if it is
+    /// valid, 78 if not. Opens no shared memory.
+    #[arg(long)]
+    pub check_config: bool,
 }
 
-/// Loads and validates the configuration, or prints why not and exits with
-/// [`exit::CONFIG_INVALID`].
+/// Loads and validates the configuration, or logs why not and exits with
+/// [`exit::CONFIG_INVALID`] (telling systemd why, where it listens).
 pub fn load_config_or_exit(service: &str, args: &ServiceArgs) -> LoadedConfig {
     match StackConfig::load(&args.config) {
         Ok(loaded) => loaded,
         Err(e) => {
-            eprintln!("{service}: configuration invalid: {e}");
+            logging::error_line(service, &format!("configuration invalid: {e}"));
+            let notifier = notify::SystemdNotifier::from_env();
+            if let Ok(n) = notifier {
+                let _ = n.status(&format!("configuration invalid: {e}"));
+            }
             std::process::exit(exit::CONFIG_INVALID);
         }
     }
 }
 
-/// Prints a line to stderr, prefixed with the service name (journald picks it up). Use it for
-/// state transitions and faults, never once per cycle.
+/// Logs a line at info level (journald picks it up). Use it for state transitions and
+/// faults, never once per cycle. The service name comes from the log's set-up; `service`
+/// stays for the callers' sake.
 pub fn log(service: &str, message: impl std::fmt::Display) {
-    eprintln!("{service}: {message}");
+    let _ = service;
+    tracing::info!("{message}");
+}
+
+static REALTIME: OnceLock<realtime::RealtimeReport> = OnceLock::new();
+
+/// What this process's real-time setup achieved (set by [`run_service`] before `run`).
+pub fn realtime_report() -> Option<&'static realtime::RealtimeReport> {
+    REALTIME.get()
 }
 
 /// The iceoryx2 configuration of a deployment: the global defaults with the deployment's prefix
@@ -125,8 +151,29 @@ pub fn instance_id() -> u64 {
 
 static TERMINATION: AtomicBool = AtomicBool::new(false);
 
-/// True once SIGINT or SIGTERM arrived (sticky). iceoryx2's node installs the handlers.
+/// Sets [`TERMINATION`] from the signal handler (an atomic store: async-signal-safe).
+fn on_termination_signal(_: iceoryx2_bb_posix::signal::FetchableSignal) {
+    TERMINATION.store(true, Ordering::Relaxed);
+}
+
+static ON_TERMINATION: fn(iceoryx2_bb_posix::signal::FetchableSignal) = on_termination_signal;
+
+/// True once SIGINT or SIGTERM arrived (sticky). The first call registers a handler that sets
+/// the flag itself: iceoryx2 keeps only the last signal, so a SIGCONT right after SIGTERM (as
+/// systemd sends when stopping a unit) would otherwise erase the stop request.
 pub fn termination_requested() -> bool {
+    static REGISTERED: std::sync::Once = std::sync::Once::new();
+    REGISTERED.call_once(|| {
+        use iceoryx2_bb_posix::signal::{NonFatalFetchableSignal, SignalHandler};
+        let signals = vec![
+            NonFatalFetchableSignal::Terminate.into(),
+            NonFatalFetchableSignal::Interrupt.into(),
+        ];
+        // Kept for the life of the process: dropping the guard would unregister it.
+        if let Ok(guard) = SignalHandler::register_multiple_signals(&signals, &ON_TERMINATION) {
+            std::mem::forget(guard);
+        }
+    });
     if TERMINATION.load(Ordering::Relaxed) {
         return true;
     }
@@ -153,15 +200,28 @@ pub fn run_service(
     run: impl FnOnce(&LoadedConfig, &Node<ipc::Service>) -> Result<()>,
 ) -> ! {
     use clap::Parser;
+    logging::init(name);
     let args = ServiceArgs::parse();
     let loaded = load_config_or_exit(name, &args);
+    if args.check_config {
+        tracing::info!(
+            "configuration valid: {} (robot {} from {})",
+            loaded.path.display(),
+            loaded.robot.name,
+            loaded.robot_path.display()
+        );
+        std::process::exit(exit::OK);
+    }
     let result = iceoryx_config(&loaded.config.ipc)
         .and_then(|iox| create_node(name, &iox))
         .and_then(|node| {
-            log(
-                name,
-                format!("real-time: {}", realtime::apply(name, &loaded.config)),
-            );
+            // Before the ports: their shared memory is mapped after mlockall and so locked too.
+            let report = REALTIME.get_or_init(|| realtime::apply(name, &loaded.config));
+            if report.complete() {
+                tracing::info!("real-time: {report}");
+            } else {
+                tracing::warn!("real-time: {report}");
+            }
             run(&loaded, &node)
         });
     exit_with(name, result)
@@ -169,13 +229,17 @@ pub fn run_service(
 
 /// Converts the result of a service's `run` into its exit code, printing the error chain.
 pub fn exit_with(service: &str, result: Result<()>) -> ! {
+    let notifier =
+        notify::SystemdNotifier::from_env().unwrap_or_else(|_| notify::SystemdNotifier::disabled());
     match result {
         Ok(()) => {
+            let _ = notifier.stopping();
             log(service, "stopped");
             std::process::exit(exit::OK)
         }
         Err(e) => {
-            eprintln!("{service}: error: {e:#}");
+            let _ = notifier.status(&format!("failed: {e:#}"));
+            logging::error_line(service, &format!("{e:#}"));
             let code = if e.downcast_ref::<ports::PortRefused>().is_some() {
                 exit::IPC_FAILURE
             } else {

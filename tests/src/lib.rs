@@ -2,13 +2,14 @@
 //! bounded waits in plant time and wall time, and cleanup.
 
 use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
 use exo_config::{LoadedConfig, StackConfig};
 use exoctl::link::{Latest, Link, Observed};
-use exoctl::stack::{SIM_SERVICES, ServiceLogs, Stack, default_bin_dir};
+use exoctl::stack::{SIM_SERVICES_RECORDED, ServiceLogs, Stack, default_bin_dir};
 use ipc_types::{GroundTruth, RawSensors, SafetyState, SafetyStatus};
 
 /// The repository root.
@@ -23,6 +24,12 @@ pub fn repo_root() -> PathBuf {
 /// gets slower, not more deterministic, when two compete.
 static SERIAL: Mutex<()> = Mutex::new(());
 static COUNTER: AtomicU32 = AtomicU32::new(0);
+
+/// The lock every [`TestStack`] holds, for a multi-process test that runs a stack another way
+/// (e.g. `exoctl demo` as a child process).
+pub fn serial() -> MutexGuard<'static, ()> {
+    SERIAL.lock().unwrap_or_else(|p| p.into_inner())
+}
 
 /// A unique name for this test's deployment.
 pub fn unique_name(test: &str) -> String {
@@ -61,6 +68,11 @@ impl Deployment {
             (
                 "sim.mode",
                 toml::Value::String(if lockstep { "lockstep" } else { "realtime" }.into()),
+            ),
+            // Every test stack records, into its own folder (removed with the deployment).
+            (
+                "recorder.directory",
+                toml::Value::String(dir.join("recordings").to_string_lossy().into_owned()),
             ),
         ];
         all.extend(overrides.iter().cloned());
@@ -142,7 +154,7 @@ impl TestStack {
         let stack = Stack::start(
             &bin_dir,
             &deployment.config_path,
-            &SIM_SERVICES,
+            &SIM_SERVICES_RECORDED,
             ServiceLogs::Directory(deployment.dir.join("logs")),
         )
         .expect("starting the stack (build the binaries first: cargo build --release)");
@@ -246,5 +258,35 @@ impl TestStack {
         self.poll();
         self.recorded = Recorded::default();
         self.recording = true;
+    }
+}
+
+/// Runs a command with a wall-clock bound; returns (exit code, stdout, stderr). Panics, with
+/// the command's stderr, if it does not finish in time.
+pub fn run_bounded(mut command: Command, timeout: Duration) -> (Option<i32>, String, String) {
+    let mut child = command
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("spawning");
+    let started = Instant::now();
+    loop {
+        if let Some(status) = child.try_wait().expect("waiting") {
+            let out = child.wait_with_output().expect("output");
+            return (
+                status.code(),
+                String::from_utf8_lossy(&out.stdout).into_owned(),
+                String::from_utf8_lossy(&out.stderr).into_owned(),
+            );
+        }
+        if started.elapsed() > timeout {
+            let _ = child.kill();
+            let out = child.wait_with_output().expect("output");
+            panic!(
+                "command did not finish within {timeout:?}; stderr: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
     }
 }

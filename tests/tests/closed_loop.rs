@@ -64,7 +64,7 @@ impl Loop {
                 period,
                 4,
             ),
-            supervisor: Supervisor::new(&loaded.robot, &c.supervisor, period, 5),
+            supervisor: Supervisor::new(&loaded.robot, &patient, &c.supervisor, period, 5),
             status: None,
             last_estimate: None,
             last_command: None,
@@ -85,6 +85,7 @@ impl Loop {
             raw: Some(&raw),
             estimate: Some(&estimate),
             command: Some(&command),
+            recorder: None,
         };
         let out = self.supervisor.step(&inputs, raw.header.t_ns);
         self.status = Some(out.status);

@@ -2,45 +2,16 @@
 //! reaction to killed and stopped services within the fault catalogue's budgets, re-arming only
 //! through the operator, and refusal of a second publisher.
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use exoctl::stack::{ProcessSignal, default_bin_dir};
-use integration_tests::TestStack;
+use integration_tests::{TestStack, run_bounded};
 use ipc_types::topics::{CommandTopic, SafetyOutputsTopic, SafetyStatusTopic};
 use ipc_types::{ControlMode, FaultCode, SafetyState, ServiceId, io_flag_bits, truth_bits};
 use service_common::Sender;
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
-
-/// Runs a command with a wall-clock bound; returns (exit code, stdout, stderr).
-fn run_bounded(mut command: Command, timeout: Duration) -> (Option<i32>, String, String) {
-    let mut child = command
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .expect("spawning");
-    let started = Instant::now();
-    loop {
-        if let Some(status) = child.try_wait().expect("waiting") {
-            let out = child.wait_with_output().expect("output");
-            return (
-                status.code(),
-                String::from_utf8_lossy(&out.stdout).into_owned(),
-                String::from_utf8_lossy(&out.stderr).into_owned(),
-            );
-        }
-        if started.elapsed() > timeout {
-            let _ = child.kill();
-            let out = child.wait_with_output().expect("output");
-            panic!(
-                "command did not finish within {timeout:?}; stderr: {}",
-                String::from_utf8_lossy(&out.stderr)
-            );
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
-}
 
 fn all_streams_alive(status: &ipc_types::SafetyStatus) -> bool {
     [ServiceId::Io, ServiceId::Estimator, ServiceId::Controller]
@@ -460,6 +431,8 @@ fn a_second_command_publisher_is_refused() {
 
 #[test]
 fn the_demo_tracks_within_half_a_degree_and_reports_json() {
+    // Not a TestStack, but a stack all the same: one at a time.
+    let _serial = integration_tests::serial();
     let deployment = integration_tests::Deployment::new("demo", true, &[]);
     let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
     cmd.arg("--config")
@@ -489,7 +462,16 @@ fn the_demo_tracks_within_half_a_degree_and_reports_json() {
         assert!(names.contains(&name), "{name} missing from {names:?}");
     }
     assert!(processes.iter().all(|p| p["pid"].as_u64().is_some()));
-    assert!(v["recording"].is_null());
+    // The demo records by default (checked in recorder.rs).
+    let recording = v["recording"].as_str().unwrap_or_default();
+    assert!(recording.ends_with(".mcap"), "{v}");
+    // The demo's folder (logs and recordings) is this test's to remove.
+    if let Some(demo_dir) = std::path::Path::new(recording)
+        .parent()
+        .and_then(|p| p.parent())
+    {
+        let _ = std::fs::remove_dir_all(demo_dir);
+    }
 }
 
 #[test]
@@ -556,4 +538,30 @@ fn a_restarted_plant_is_referenced_again_and_needs_the_operator() {
     s.wait_state(SafetyState::Ready);
     s.enable();
     move_and_arrive(&mut s, &home, 2.0, "after the plant restart");
+}
+
+#[test]
+fn a_sigterm_followed_by_sigcont_still_ends_the_service_cleanly() {
+    // systemd stops a unit with SIGTERM and then SIGCONT; for a stopped (frozen) process both
+    // are pending at once and the kernel delivers SIGTERM first: the stop request must survive
+    // the SIGCONT that follows.
+    let mut s = TestStack::start("sigterm_sigcont", true, &[]);
+    s.wait_state(SafetyState::Ready);
+    s.stack.hold_down("controller").expect("controller");
+    let pid = s.stack.pid("controller").expect("controller running");
+    exoctl::stack::send_signal(pid, ProcessSignal::Stop).expect("SIGSTOP");
+    std::thread::sleep(Duration::from_millis(50));
+    exoctl::stack::send_signal(pid, ProcessSignal::Terminate).expect("SIGTERM");
+    exoctl::stack::send_signal(pid, ProcessSignal::Continue).expect("SIGCONT");
+    let started = Instant::now();
+    while s.stack.last_exit("controller").is_none() {
+        assert!(
+            started.elapsed() < Duration::from_secs(10),
+            "the controller ignored SIGTERM followed by SIGCONT"
+        );
+        s.poll();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let status = s.stack.last_exit("controller").expect("exit status");
+    assert_eq!(status.code(), Some(0), "not a clean exit: {status:?}");
 }

@@ -14,7 +14,26 @@
 //! - In the supervisor's Stopping state the controller decelerates every joint at its configured
 //!   rate to rest and holds there (mode hold, flag STOPPING).
 //! - The reference never leaves the soft range of motion (flag AT_SOFT_LIMIT when clamped); in
-//!   transparent mode a virtual spring-damper wall holds the patient at the soft limits.
+//!   transparent and impedance mode (and while yielding) a virtual spring-damper wall holds the
+//!   patient at the soft limits (flag AT_SOFT_LIMIT while the arm is beyond one) [row 19].
+//! - Yielding [rows 17, 28]: while the supervisor's status carries `alarm_bits::SOFT_LIMIT` (a
+//!   cuff force or the estimated external torque over its soft limit) and motion is allowed
+//!   and no category 1 stop is under way, the controller yields (flag YIELDING): in every mode
+//!   with a reference it drives the transparent law instead, with the heavier yield damping
+//!   (gravity and friction compensated, a viscous damper `yield_damping_nm_s_per_rad`, the
+//!   soft-ROM wall), so the arm follows the interaction force in every direction at a speed
+//!   proportional to it instead of being pushed back (or accelerating freely); a wrench at a
+//!   cuff loads several joints, so yielding in all of them is the simple conservative choice. Motion requests other than
+//!   passive, transparent and STOP are refused (`Busy`) meanwhile. When the alarm clears the
+//!   arm is held where it is (decelerated to rest from the measured state): a trajectory
+//!   becomes a hold, impedance keeps its gains around the new point; nothing springs back to
+//!   the old reference and nothing resumes.
+//! - An estimate that does not move the stream forward is dropped, not acted on: from the same
+//!   estimator instance, a sequence number that does not increase (replayed, reordered) or a
+//!   time that goes back (stale). [`Controller::step`] then returns its previous command
+//!   unchanged (same header), which every consumer treats as "nothing new". The third stale
+//!   sample in a row is taken as a new time base (a restarted plant) and the controller drops
+//!   to passive.
 //! - Every output is finite; |torque| <= the torque limit and |current| <= the current limit of
 //!   each joint. A non-finite intermediate value gives zero current and passive.
 //! - A trajectory ends holding the target: the mode stays trajectory (or impedance), only the
@@ -30,7 +49,7 @@ use exo_config::ControllerConfig;
 use ipc_types::requests::{ControllerRequest, ControllerResponse, controller_kind};
 use ipc_types::{
     Command, ControlMode, Estimate, Header, JointArray, MAX_JOINTS, NO_JOINT, RejectReason,
-    SafetyState, SafetyStatus, command_flag_bits,
+    SafetyState, SafetyStatus, alarm_bits, command_flag_bits,
 };
 use robot_model::Robot;
 
@@ -65,6 +84,7 @@ struct JointParams {
     impedance_k: JointArray,
     impedance_d: JointArray,
     transparent_d: JointArray,
+    yield_d: JointArray,
     wall_k: JointArray,
     wall_d: JointArray,
     soft_min: JointArray,
@@ -119,7 +139,18 @@ pub struct Controller {
     /// that began outside it (so that the reference never jumps to the soft limit).
     ref_min: JointArray,
     ref_max: JointArray,
+    /// Yielding to an interaction force (the supervisor's SOFT_LIMIT alarm).
+    yielding: bool,
+    /// Header of the last estimate acted on, the command returned for it, and stale samples
+    /// (time going back) dropped in a row.
+    last_input: Option<Header>,
+    last_command: Option<Command>,
+    stale_in_row: u32,
 }
+
+/// Stale estimates (same instance, sequence advancing, time going back) dropped in a row after
+/// which the next one is taken as a new time base.
+const STALE_REBASE: u32 = 3;
 
 /// How far outside the robot's range of motion a move may still start: the end-stop
 /// penetration under gravity plus the estimate's quantisation, with margin.
@@ -154,6 +185,7 @@ impl Controller {
             impedance_k: to_array(&config.resolved_impedance_stiffness(robot)),
             impedance_d: to_array(&config.resolved_impedance_damping(robot)),
             transparent_d: to_array(&config.resolved_transparent_damping(robot)),
+            yield_d: to_array(&config.resolved_yield_damping(robot)),
             wall_k: to_array(&config.resolved_wall_stiffness(robot)),
             wall_d: to_array(&config.resolved_wall_damping(robot)),
             soft_min: to_array(&config.resolved_soft_rom_min(robot)),
@@ -188,6 +220,10 @@ impl Controller {
             status_stopping: false,
             ref_min: p.soft_min,
             ref_max: p.soft_max,
+            yielding: false,
+            last_input: None,
+            last_command: None,
+            stale_in_row: 0,
         }
     }
 
@@ -204,6 +240,7 @@ impl Controller {
         self.reference = None;
         self.last_ref = None;
         self.cat1_stop = false;
+        self.yielding = false;
     }
 
     /// The response to a request: accepted when `reason` is `None`, with the mode after it.
@@ -228,7 +265,9 @@ impl Controller {
     /// - SET_MODE passive is always accepted. SET_MODE hold / impedance / transparent and
     ///   MOVE_TO need motion allowed in the last step and not a category 1 stop (else
     ///   NotEnabled) and a referenced, valid `latest` (else NotReferenced). SET_MODE trajectory
-    ///   is refused (InvalidRequest): a trajectory needs a target, use MOVE_TO.
+    ///   is refused (InvalidRequest): a trajectory needs a target, use MOVE_TO. While the
+    ///   controller yields to an interaction force, hold, impedance and MOVE_TO are refused
+    ///   (Busy); transparent is accepted.
     /// - Hold and impedance start from the present state and decelerate it to rest at the stop
     ///   deceleration (so a joint that is moving is not jerked to a halt); that rest point is the
     ///   hold point. The present state must lie inside the soft ROM (else OutOfRange + joint).
@@ -276,6 +315,9 @@ impl Controller {
         if !self.motion_allowed || self.status_stopping {
             return Some(RejectReason::NotEnabled);
         }
+        if self.yielding {
+            return Some(RejectReason::Busy);
+        }
         match latest {
             Some(est) if self.estimate_valid(est) => None,
             _ => Some(RejectReason::NotReferenced),
@@ -283,7 +325,11 @@ impl Controller {
     }
 
     fn set_mode(&mut self, mode: ControlMode, latest: Option<&Estimate>) -> ControllerResponse {
-        if let Some(reason) = self.motion_refusal(latest) {
+        // Transparent is the law a yielding controller drives anyway: it may be chosen then.
+        let refusal = self
+            .motion_refusal(latest)
+            .filter(|r| !(*r == RejectReason::Busy && mode == ControlMode::Transparent));
+        if let Some(reason) = refusal {
             return self.answer(reason);
         }
         let Some(est) = latest else {
@@ -470,7 +516,31 @@ impl Controller {
     /// One estimate in, one command out (header: own seq, `source_seq = est.header.seq`,
     /// `t_ns = est.header.t_ns`, instance). `safety` is the latest status seen (None = none
     /// yet); it counts only if at most `status_max_age_cycles` older than the estimate.
+    ///
+    /// An estimate that does not move its stream forward (see the module documentation) is
+    /// dropped: the previous command is returned unchanged and nothing else changes.
     pub fn step(&mut self, est: &Estimate, safety: Option<&SafetyStatus>) -> Command {
+        if let (Some(last), Some(previous)) = (self.last_input, self.last_command)
+            && last.instance == est.header.instance
+        {
+            let replayed = est.header.seq <= last.seq;
+            let stale = est.header.t_ns < last.t_ns;
+            if replayed || (stale && self.stale_in_row + 1 < STALE_REBASE) {
+                if !replayed {
+                    self.stale_in_row += 1;
+                }
+                return previous;
+            }
+        }
+        self.stale_in_row = 0;
+        self.last_input = Some(est.header);
+        let cmd = self.step_accepted(est, safety);
+        self.last_command = Some(cmd);
+        cmd
+    }
+
+    /// [`Self::step`] for an estimate that moves the stream forward.
+    fn step_accepted(&mut self, est: &Estimate, safety: Option<&SafetyStatus>) -> Command {
         let t = est.header.t_ns;
         let in_sequence = match self.last_t_ns {
             None => true,
@@ -487,6 +557,7 @@ impl Controller {
         self.status_stopping =
             allowed && status.and_then(SafetyStatus::safety_state) == Some(SafetyState::Stopping);
         self.motion_allowed = allowed && in_sequence && self.estimate_valid(est);
+        let soft_limit = status.is_some_and(|s| s.alarms & alarm_bits::SOFT_LIMIT != 0);
 
         let mut cmd = self.passive_command(est);
         if !self.motion_allowed {
@@ -497,6 +568,8 @@ impl Controller {
             if !self.cat1_stop && self.mode != ControlMode::Passive {
                 self.begin_cat1_stop(est);
             }
+            // The stop takes precedence over yielding; it starts from the measured state.
+            self.yielding = false;
         } else if self.cat1_stop {
             // Enabled right after a stop: the supervisor always passes through Ready (relay
             // open) in between, so this controller missed that status and the arm may have moved
@@ -506,10 +579,24 @@ impl Controller {
             return self.finish(cmd);
         }
 
+        if !self.status_stopping {
+            if soft_limit {
+                self.yielding = true;
+            } else if self.yielding {
+                self.end_yield(est);
+            }
+        }
+        if self.yielding {
+            cmd.flags |= command_flag_bits::YIELDING;
+        }
         let tau = match self.mode {
             ControlMode::Passive => {
                 self.last_ref = None;
                 return self.finish(cmd);
+            }
+            _ if self.yielding => {
+                self.last_ref = None;
+                self.transparent_torque(est, &mut cmd)
             }
             ControlMode::Transparent => {
                 self.last_ref = None;
@@ -538,7 +625,20 @@ impl Controller {
                 } else {
                     (self.p.kp, self.p.kd)
                 };
-                self.tracking_torque(est, &r, &kp, &kd)
+                let mut tau = self.tracking_torque(est, &r, &kp, &kd);
+                if self.mode == ControlMode::Impedance {
+                    // The soft impedance spring alone would let a patient push far beyond the
+                    // soft limit: the wall holds there, as in transparent mode.
+                    let (q, qd) = self.measured(est);
+                    for j in 0..self.dof {
+                        let (lo, hi) = (self.ref_min[j], self.ref_max[j]);
+                        if let Some(wall) = self.wall_torque(j, q[j], qd[j], lo, hi) {
+                            tau[j] += wall;
+                            cmd.flags |= command_flag_bits::AT_SOFT_LIMIT;
+                        }
+                    }
+                }
+                tau
             }
         };
         if self.cat1_stop {
@@ -554,12 +654,39 @@ impl Controller {
         self.finish(cmd)
     }
 
-    /// Starts the category 1 stop: the present reference (or, in transparent mode, the measured
-    /// state) decelerates at the stop rate and then holds, with the hold gains.
+    /// The interaction force went away: the arm is held where it is now (decelerated to rest
+    /// from the measured state); a trajectory becomes a hold, impedance keeps its gains,
+    /// transparent stays transparent. The old reference is gone.
+    fn end_yield(&mut self, est: &Estimate) {
+        self.yielding = false;
+        let new_mode = match self.mode {
+            ControlMode::Passive | ControlMode::Transparent => return,
+            ControlMode::Impedance => ControlMode::Impedance,
+            ControlMode::Hold | ControlMode::Trajectory => ControlMode::Hold,
+        };
+        let (q, qd) = self.measured(est);
+        for j in 0..self.dof {
+            self.ref_min[j] = self.p.soft_min[j].min(q[j]);
+            self.ref_max[j] = self.p.soft_max[j].max(q[j]);
+        }
+        self.reference = Some(Reference::Ramp(StopRamp::new(
+            est.header.t_ns,
+            &q,
+            &qd,
+            &self.p.stop_decel,
+            self.dof,
+        )));
+        self.last_ref = None;
+        self.mode = new_mode;
+    }
+
+    /// Starts the category 1 stop: the present reference (or, in transparent mode or while
+    /// yielding, the measured state) decelerates at the stop rate and then holds, with the hold
+    /// gains.
     fn begin_cat1_stop(&mut self, est: &Estimate) {
         let t = est.header.t_ns;
         let start = match (self.mode, self.reference) {
-            (ControlMode::Hold | ControlMode::Trajectory, Some(r)) => r.eval(t),
+            (ControlMode::Hold | ControlMode::Trajectory, Some(r)) if !self.yielding => r.eval(t),
             _ => {
                 let mut s = RefState::default();
                 s.q[..self.dof].copy_from_slice(&est.q[..self.dof]);
@@ -628,8 +755,9 @@ impl Controller {
         tau
     }
 
-    /// Gravity and friction compensation with a little damping, and a spring-damper wall
-    /// beyond the soft ROM: G(q) - spring(q) + friction(qd) (fraction) - b qd + wall.
+    /// Gravity and friction compensation with a little damping (the yield damping while
+    /// yielding), and a spring-damper wall beyond the soft ROM:
+    /// G(q) - spring(q) + friction(qd) (fraction) - b qd + wall.
     fn transparent_torque(&self, est: &Estimate, cmd: &mut Command) -> JointArray {
         let (q, qd) = self.measured(est);
         let gravity = self.robot.gravity_torque(&q);
@@ -637,24 +765,40 @@ impl Controller {
         let friction = self.robot.friction_torque(&qd, self.friction_smoothing);
         let mut tau = [0.0; MAX_JOINTS];
         for j in 0..self.dof {
-            tau[j] = gravity[j] - spring[j] + self.friction_fraction * friction[j]
-                - self.p.transparent_d[j] * qd[j];
-            let (lo, hi) = (self.p.soft_min[j], self.p.soft_max[j]);
-            // Damp only motion further into the wall, so that the wall does not hold the arm
-            // back when the patient moves out of it.
-            if q[j] < lo {
-                tau[j] += self.p.wall_k[j] * (lo - q[j]) - self.p.wall_d[j] * qd[j].min(0.0);
-                cmd.q_ref[j] = lo;
-                cmd.qd_ref[j] = 0.0;
-                cmd.flags |= command_flag_bits::AT_SOFT_LIMIT;
-            } else if q[j] > hi {
-                tau[j] += self.p.wall_k[j] * (hi - q[j]) - self.p.wall_d[j] * qd[j].max(0.0);
-                cmd.q_ref[j] = hi;
+            let b = if self.yielding {
+                self.p.yield_d[j]
+            } else {
+                self.p.transparent_d[j]
+            };
+            tau[j] = gravity[j] - spring[j] + self.friction_fraction * friction[j] - b * qd[j];
+            // The soft ROM, widened to where a move that started outside it began (a yield
+            // during such a move must not throw the arm back to the soft limit).
+            let (lo, hi) = if self.mode == ControlMode::Transparent {
+                (self.p.soft_min[j], self.p.soft_max[j])
+            } else {
+                (self.ref_min[j], self.ref_max[j])
+            };
+            if let Some(wall) = self.wall_torque(j, q[j], qd[j], lo, hi) {
+                tau[j] += wall;
+                cmd.q_ref[j] = q[j].clamp(lo, hi);
                 cmd.qd_ref[j] = 0.0;
                 cmd.flags |= command_flag_bits::AT_SOFT_LIMIT;
             }
         }
         tau
+    }
+
+    /// The virtual wall's torque on joint `j` at position `q`, speed `qd` with the free range
+    /// `lo..hi`: None inside it. Damps only motion further into the wall, so that the wall does
+    /// not hold the arm back when the patient moves out of it.
+    fn wall_torque(&self, j: usize, q: f64, qd: f64, lo: f64, hi: f64) -> Option<f64> {
+        if q < lo {
+            Some(self.p.wall_k[j] * (lo - q) - self.p.wall_d[j] * qd.min(0.0))
+        } else if q > hi {
+            Some(self.p.wall_k[j] * (hi - q) - self.p.wall_d[j] * qd.max(0.0))
+        } else {
+            None
+        }
     }
 
     /// Clamps the torque to the torque limit, converts it to current clamped to the current

@@ -284,19 +284,21 @@ fn a_gap_in_the_estimates_drops_to_passive_instead_of_jumping_along_the_trajecto
     );
     assert!(zero_current(&cmd));
     assert_eq!(ctl.mode(), ControlMode::Passive);
-    // Time going backwards is no better.
+    // A new time base (time going back for good, e.g. a restarted plant) is no better: after
+    // the stale samples that are dropped (see tests::safety), passive.
     let (mut ctl, est) = enabled_controller(&robot, &config, &q);
     assert!(accepted(
         &ctl.handle_request(&set_mode(ControlMode::Hold), Some(&est))
     ));
-    ctl.step(
-        &estimate(10, &q, &[0.0; MAX_JOINTS], dof),
-        Some(&enabled(10)),
-    );
-    let cmd = ctl.step(
-        &estimate(5, &q, &[0.0; MAX_JOINTS], dof),
-        Some(&enabled(10)),
-    );
+    for i in 1..=10 {
+        ctl.step(&estimate(i, &q, &[0.0; MAX_JOINTS], dof), Some(&enabled(i)));
+    }
+    let mut cmd = Command::zeroed();
+    for k in 0..3 {
+        let mut e = estimate(11 + k, &q, &[0.0; MAX_JOINTS], dof);
+        e.header.t_ns = at(5 + k);
+        cmd = ctl.step(&e, Some(&enabled(5 + k)));
+    }
     assert!(zero_current(&cmd));
     assert_eq!(ctl.mode(), ControlMode::Passive);
 }
@@ -1153,3 +1155,5 @@ fn enabled_straight_after_a_stop_goes_passive_instead_of_resuming() {
     assert!(zero_current(&cmd));
     assert_eq!(ctl.mode(), ControlMode::Passive);
 }
+
+mod safety;

@@ -20,6 +20,13 @@
 //!   the threshold (latching is the supervisor's job).
 //! - The residual compares the potentiometer with the encoder position passed through a model
 //!   of the potentiometer's first-order lag, so that it stays small at therapy speeds.
+//! - A raw sample that does not move the stream forward is dropped, not acted on (fault
+//!   catalogue row 11): from the same io instance, a sequence number that does not increase
+//!   (replayed, reordered) or a time that goes back (stale). [`Estimator::step`] then returns
+//!   its previous estimate unchanged (same header), which every consumer treats as "nothing
+//!   new". Time going back is accepted when io announces restarted electronics
+//!   (`HW_RESTARTED`, a restarted plant) and on the third stale sample in a row (a new time
+//!   base; the supervisor has latched a sequence fault by then).
 
 // Per-joint loops index several parallel arrays by joint; the index reads better than zips.
 #![allow(clippy::needless_range_loop)]
@@ -74,7 +81,16 @@ pub struct Estimator {
     residual: JointArray,
     end_point: [f64; 3],
     humerus_head: [f64; 3],
+    /// Header of the last raw sample acted on, the estimate returned for it, and stale samples
+    /// dropped in a row.
+    last_input: Option<Header>,
+    last_output: Option<Estimate>,
+    stale_in_row: u32,
 }
+
+/// Stale raw samples (same instance, sequence advancing, time going back) dropped in a row
+/// after which the next one is taken as a new time base.
+const STALE_REBASE: u32 = 3;
 
 /// How far beyond its mechanical end stops a reading may lie before it is taken for a sensor
 /// fault: 0.2 rad (11 deg) covers end-stop compliance and pot calibration error many times over.
@@ -150,6 +166,9 @@ impl Estimator {
             residual: [0.0; MAX_JOINTS],
             end_point: [0.0; 3],
             humerus_head: [0.0; 3],
+            last_input: None,
+            last_output: None,
+            stale_in_row: 0,
         }
     }
 
@@ -159,8 +178,31 @@ impl Estimator {
     }
 
     /// One raw sample in, one estimate out (header: own seq counting from 0,
-    /// `source_seq = raw.header.seq`, `t_ns = raw.header.t_ns`, `instance`).
+    /// `source_seq = raw.header.seq`, `t_ns = raw.header.t_ns`, `instance`). A sample that does
+    /// not move the raw stream forward is dropped: the previous estimate comes back unchanged.
     pub fn step(&mut self, raw: &RawSensors) -> Estimate {
+        if let (Some(last), Some(previous)) = (self.last_input, self.last_output)
+            && last.instance == raw.header.instance
+        {
+            let replayed = raw.header.seq <= last.seq;
+            let restarted = raw.io_flags & ipc_types::io_flag_bits::HW_RESTARTED != 0;
+            let stale = raw.header.t_ns < last.t_ns && !restarted;
+            if replayed || (stale && self.stale_in_row + 1 < STALE_REBASE) {
+                if !replayed {
+                    self.stale_in_row += 1;
+                }
+                return previous;
+            }
+        }
+        self.stale_in_row = 0;
+        self.last_input = Some(raw.header);
+        let estimate = self.step_accepted(raw);
+        self.last_output = Some(estimate);
+        estimate
+    }
+
+    /// [`Self::step`] for a sample that moves the stream forward.
+    fn step_accepted(&mut self, raw: &RawSensors) -> Estimate {
         let t_ns = raw.header.t_ns;
         // A sample with the wrong joint count cannot be trusted joint by joint: treat every
         // input as bad (hold the outputs, clear every verdict).

@@ -7,7 +7,9 @@ use estimator::Estimator;
 use iceoryx2::node::Node;
 use iceoryx2::prelude::ipc;
 use ipc_types::Estimate;
+use ipc_types::tamper::TamperEstimatorService;
 use ipc_types::topics::{CONTROL_BUFFER, EstimateTopic, RawTopic};
+use service_common::tamper::{self, Tamper};
 use service_common::{Receiver, Sender, log, termination_requested};
 
 const NAME: &str = "estimator";
@@ -21,21 +23,37 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let cfg = &loaded.config;
     let raw_rx = Receiver::<RawTopic>::open(node, CONTROL_BUFFER)?;
     let estimate_tx = Sender::<EstimateTopic>::open(node)?;
+    let mut tamper = Tamper::<TamperEstimatorService, Estimate, Estimate>::open(
+        node,
+        cfg.sim.fault_injection,
+        loaded.robot.dof(),
+        1,
+    )?;
     let mut core = Estimator::new(
         &loaded.robot,
         &cfg.estimator,
         cfg.cycle.period_ns(),
         service_common::instance_id(),
     );
+    let mut presence = service_common::Presence::announce(NAME, node);
     log(NAME, "running");
     while !termination_requested() {
+        presence.tick();
         raw_rx.wait(IDLE_WAIT)?;
         // Every sample goes through the filters in order; only the newest estimate is worth
         // publishing if several queued up.
         let mut newest: Option<Estimate> = None;
         raw_rx.drain(|raw| newest = Some(core.step(raw)))?;
+        if let Some(request) = tamper.serve()? {
+            log(NAME, tamper::describe(&request));
+        }
         if let Some(estimate) = newest {
-            estimate_tx.send(&estimate)?;
+            if tamper.hangs_at(estimate.header.t_ns) {
+                log(NAME, "fault injection: hanging");
+                tamper::hang();
+                break;
+            }
+            tamper::send_tampered(&estimate_tx, &mut tamper.primary, estimate)?;
         }
     }
     Ok(())

@@ -310,6 +310,8 @@ fn bad_time_steps_reset_the_velocity_filter_instead_of_producing_garbage() {
     // A gap of 2 s: the difference across it is not a velocity; the filter restarts at 0.
     let mut sensors2 = Sensors::new(&robot, power_up_pose());
     sensors2.pot_lagged = q_at(2200);
+    // The same io instance: its sequence numbers continue.
+    sensors2.seq = sensors.seq;
     let e = est.step(&sensors2.sample(at(i0 + 2200), &q_at(2200)));
     assert_eq!(e.qd[0], 0.0);
     let mut e = e;
@@ -599,4 +601,55 @@ fn restarted_electronics_are_referenced_again_and_only_then() {
         );
     }
     assert_eq!(e.joint_ok, all_ok(&robot));
+}
+
+#[test]
+fn replayed_reordered_and_stale_samples_are_dropped_not_acted_on() {
+    let robot = armin();
+    let config = EstimatorConfig::default();
+    let pose = still_pose();
+    let (mut est, mut sensors, i) = referenced_estimator(&robot, &config, &pose);
+    let old = sensors.sample(at(i), &pose);
+    let good = est.step(&old);
+    let mut moved = pose;
+    moved[0] += 0.3;
+    // The same sample again, and one with an older sequence number (reordered) that says the
+    // arm is elsewhere: the previous estimate comes back unchanged, header and all.
+    let mut reordered = sensors.sample(at(i + 1), &moved);
+    reordered.header.seq = old.header.seq - 1;
+    for (what, raw) in [("replayed", old), ("reordered", reordered)] {
+        assert_eq!(est.step(&raw), good, "{what}");
+    }
+    // The stream goes on where it was, with nothing of the dropped samples in it.
+    let next = est.step(&sensors.sample(at(i + 2), &pose));
+    assert_eq!(next.header.seq, good.header.seq + 1);
+    assert!((next.q[0] - pose[0]).abs() < 0.01);
+    assert_eq!(next.joint_ok, all_ok(&robot));
+    // Stale (sequence advancing, time going back): dropped twice, the third is a new time base.
+    for k in 0..2 {
+        let stale = sensors.sample(at(i), &pose);
+        assert_eq!(est.step(&stale), next, "stale {k}");
+    }
+    let rebased = est.step(&sensors.sample(at(i), &pose));
+    assert_eq!(rebased.header.t_ns, at(i));
+    assert_eq!(rebased.header.seq, next.header.seq + 1);
+    assert!(rebased.q.iter().chain(&rebased.qd).all(|v| v.is_finite()));
+    // Restarted electronics announce themselves: time going back is accepted at once.
+    let (mut est, mut sensors, i) = referenced_estimator(&robot, &config, &pose);
+    let before = est.step(&sensors.sample(at(i), &pose));
+    let mut raw = sensors.sample(at(3), &pose);
+    raw.io_flags |= ipc_types::io_flag_bits::HW_RESTARTED;
+    let e = est.step(&raw);
+    assert_eq!(e.header.t_ns, at(3));
+    assert_eq!(e.header.seq, before.header.seq + 1);
+    assert_eq!(e.referenced, 0);
+    // A restarted io (new instance) counts from 0: accepted.
+    let (mut est, mut sensors, i) = referenced_estimator(&robot, &config, &pose);
+    let before = est.step(&sensors.sample(at(i), &pose));
+    sensors.seq = 0;
+    let mut raw = sensors.sample(at(i + 1), &pose);
+    raw.header.instance = 10;
+    let e = est.step(&raw);
+    assert_eq!(e.header.source_seq, 0);
+    assert_eq!(e.header.seq, before.header.seq + 1);
 }

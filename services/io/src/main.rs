@@ -9,10 +9,12 @@ use exo_config::SimMode;
 use iceoryx2::node::Node;
 use iceoryx2::prelude::ipc;
 use io::IoCore;
+use ipc_types::tamper::TamperIoService;
 use ipc_types::topics::{
     AmpOutputsTopic, CONTROL_BUFFER, CommandTopic, HwSensorsTopic, RawTopic, SafetyStatusTopic,
 };
-use ipc_types::{AmpOutputs, Command, HwSensors, SafetyStatus};
+use ipc_types::{AmpOutputs, Command, HwSensors, RawSensors, SafetyStatus};
+use service_common::tamper::{self, Tamper, TamperOutput};
 use service_common::{Receiver, Sender, log, monotonic_ns, termination_requested};
 
 const NAME: &str = "io";
@@ -97,6 +99,12 @@ fn cycles(
     let raw_tx = Sender::<RawTopic>::open(node)?;
     let command_rx = Receiver::<CommandTopic>::open(node, CONTROL_BUFFER)?;
     let status_rx = Receiver::<SafetyStatusTopic>::open(node, CONTROL_BUFFER)?;
+    let mut tamper = Tamper::<TamperIoService, RawSensors, AmpOutputs>::open(
+        node,
+        cfg.sim.fault_injection,
+        loaded.robot.dof(),
+        2,
+    )?;
 
     let period_ns = cfg.cycle.period_ns();
     let lockstep = cfg.sim.mode == SimMode::Lockstep;
@@ -114,16 +122,26 @@ fn cycles(
     // always gates with the status of the previous cycle, so lockstep runs are deterministic.
     let mut status: Option<SafetyStatus> = None;
     let mut early_status: Option<SafetyStatus> = None;
+    let mut presence = service_common::Presence::announce(NAME, node);
     log(NAME, "running with the sim_plant backend");
 
     while !termination_requested() {
+        presence.tick();
         let Some(hw) = backend.read(IDLE_WAIT)? else {
             continue;
         };
+        if let Some(request) = tamper.serve()? {
+            log(NAME, tamper::describe(&request));
+        }
         let Some(raw) = core.convert(&hw) else {
             continue;
         };
-        raw_tx.send(&raw)?;
+        if tamper.hangs_at(raw.header.t_ns) {
+            log(NAME, "fault injection: hanging");
+            tamper::hang();
+            break;
+        }
+        tamper::send_tampered(&raw_tx, &mut tamper.primary, raw)?;
 
         // Wait for the command computed from this sample, until the output deadline.
         let cycle_t = raw.header.t_ns;
@@ -157,7 +175,14 @@ fn cycles(
             command_rx.wait(Duration::from_nanos(deadline - now))?;
         }
         let out = core.output(cycle_t, command.as_ref(), status.as_ref());
-        backend.write(&out)?;
+        match tamper.secondary.apply(out) {
+            TamperOutput::One(a) => backend.write(&a)?,
+            TamperOutput::Two(a, b) => {
+                backend.write(&a)?;
+                backend.write(&b)?;
+            }
+            TamperOutput::Nothing => {}
+        }
     }
     Ok(())
 }

@@ -70,6 +70,11 @@
 //! | `relay_welded` | - | once closed the relay stays closed (command, watchdog, e-stop ignored) |
 //! | `external_torque` | Nm (+-1000) | torque on the joint through the cuffs (moves the arm, seen by the F/T sensors) |
 //! | `watchdog_line_stuck` | - | the watchdog line keeps its level whatever the supervisor writes |
+//!
+//! Besides injected faults, an enabled amplifier that receives a setpoint that is not finite or
+//! beyond its current limit refuses it: it stops driving and raises its fault input until its
+//! enable line goes low (a digitally commanded amplifier validating its input). No such value
+//! ever becomes motor current.
 
 // Per-joint arrays are indexed in parallel (state, constants, outputs): index loops read best.
 #![allow(clippy::needless_range_loop)]
@@ -141,6 +146,9 @@ impl NoiseDraws {
     }
 }
 
+/// Dead-man and e-stop changes that can wait for their plant time at once.
+const MAX_SCHEDULED_SWITCHES: usize = 4;
+
 /// The simulated robot, its electronics and its patient.
 #[derive(Debug, Clone)]
 pub struct Plant {
@@ -175,9 +183,16 @@ pub struct Plant {
 
     estop_pressed: bool,
     deadman_held: bool,
+    /// Dead-man and e-stop changes requested for a later plant time (kind, on, at_ns), so a
+    /// test bench can place them on an exact cycle.
+    scheduled_switches: [Option<(u32, bool, u64)>; MAX_SCHEDULED_SWITCHES],
     patient_torque: JointVector,
 
     last_amp: AmpOutputs,
+    /// Amplifiers that refused a setpoint (not finite, or beyond their current limit) and
+    /// show it on their fault output until their enable line goes low — as a digitally
+    /// commanded amplifier validates its input; such a value never becomes current.
+    amp_setpoint_fault: u32,
     io_received_prev: bool,
     relay_commanded_closed: bool,
     line_level: bool,
@@ -291,8 +306,10 @@ impl Plant {
             current_a: [0.0; MAX_JOINTS],
             estop_pressed: false,
             deadman_held: false,
+            scheduled_switches: [None; MAX_SCHEDULED_SWITCHES],
             patient_torque: [0.0; MAX_JOINTS],
             last_amp: AmpOutputs::zeroed(),
+            amp_setpoint_fault: 0,
             io_received_prev: false,
             relay_commanded_closed: false,
             line_level: false,
@@ -555,7 +572,9 @@ impl Plant {
             s.encoder_counts[j] = self.encoder_count(j, t, true);
             s.pot_adc[j] = self.pot_code(j, t);
             s.current_adc[j] = self.current_code(j, t);
-            if self.faults.has(PlantFault::AmpFault, j, t) {
+            if self.faults.has(PlantFault::AmpFault, j, t)
+                || self.amp_setpoint_fault & (1 << j) != 0
+            {
                 s.amp_fault |= 1 << j;
             }
         }
@@ -649,8 +668,15 @@ impl Plant {
         self.amp_driving = 0;
         for j in 0..self.n_joints {
             let limit = self.joints[j].current_limit_a;
-            let faulted = self.faults.has(PlantFault::AmpFault, j, t);
             let enabled = self.last_amp.enable & (1 << j) != 0;
+            let setpoint = self.last_amp.current_a[j];
+            if !enabled {
+                self.amp_setpoint_fault &= !(1 << j);
+            } else if self.io_received && (!setpoint.is_finite() || setpoint.abs() > limit) {
+                self.amp_setpoint_fault |= 1 << j;
+            }
+            let faulted = self.faults.has(PlantFault::AmpFault, j, t)
+                || self.amp_setpoint_fault & (1 << j) != 0;
             let mut drive = powered && outputs_fresh && layout_ok && enabled && !faulted;
             if drive {
                 target[j] = finite_or_zero(self.last_amp.current_a[j]).clamp(-limit, limit);
@@ -768,7 +794,30 @@ impl Plant {
         self.cycle += 1;
         self.noise = NoiseDraws::draw(&mut self.rng, self.n_joints, self.n_ft);
         let t_next = self.t_ns();
+        for i in 0..MAX_SCHEDULED_SWITCHES {
+            if let Some((kind, on, at_ns)) = self.scheduled_switches[i]
+                && at_ns <= t_next
+            {
+                self.scheduled_switches[i] = None;
+                match kind {
+                    sim_kind::DEADMAN => self.deadman_held = on,
+                    _ => self.set_estop(on),
+                }
+            }
+        }
         self.freeze_stuck_sensors(t_next);
+    }
+
+    /// Presses or releases the e-stop now.
+    fn set_estop(&mut self, pressed: bool) {
+        self.estop_pressed = pressed;
+        if pressed {
+            // The e-stop is in the relay chain: power goes now, not at the next step.
+            self.restart_interlock = true;
+            let t = self.t_ns();
+            self.relay_closed =
+                self.relay_closed && self.faults.has_global(PlantFault::RelayWelded, t);
+        }
     }
 
     /// Applies an operator's simulated input or fault injection (between cycles). Requests come
@@ -802,16 +851,17 @@ impl Plant {
             }
         };
         match req.kind {
-            sim_kind::DEADMAN => self.deadman_held = switch(req.magnitude)?,
-            sim_kind::ESTOP => {
-                self.estop_pressed = switch(req.magnitude)?;
-                if self.estop_pressed {
-                    // The e-stop is in the relay chain: power goes now, not at the next step.
-                    self.restart_interlock = true;
-                    self.relay_closed =
-                        self.relay_closed && self.faults.has_global(PlantFault::RelayWelded, t);
-                }
+            sim_kind::DEADMAN | sim_kind::ESTOP if req.at_ns > t => {
+                let on = switch(req.magnitude)?;
+                let slot = self
+                    .scheduled_switches
+                    .iter_mut()
+                    .find(|s| s.is_none())
+                    .ok_or(RejectReason::Busy)?;
+                *slot = Some((req.kind, on, req.at_ns));
             }
+            sim_kind::DEADMAN => self.deadman_held = switch(req.magnitude)?,
+            sim_kind::ESTOP => self.set_estop(switch(req.magnitude)?),
             sim_kind::INJECT => {
                 let fault = FaultTable::build(req, t, self.n_joints, self.n_ft)?;
                 if !self.faults.insert(fault, t) {

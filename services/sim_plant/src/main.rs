@@ -11,6 +11,7 @@ use anyhow::Result;
 use exo_config::SimMode;
 use iceoryx2::node::Node;
 use iceoryx2::prelude::ipc;
+use ipc_types::events::{EventStamp, OperatorEvent, OperatorEventTopic};
 use ipc_types::requests::SimService;
 use ipc_types::topics::{
     AmpOutputsTopic, CONTROL_BUFFER, ClockTopic, GroundTruthTopic, HwSensorsTopic,
@@ -37,6 +38,10 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let amp_rx = Receiver::<AmpOutputsTopic>::open(node, CONTROL_BUFFER)?;
     let safety_rx = Receiver::<SafetyOutputsTopic>::open(node, CONTROL_BUFFER)?;
     let requests = Server::<SimService>::open(node)?;
+    // Every handled request, for the recorder (request-response is invisible to it).
+    let events_tx = Sender::<OperatorEventTopic>::open(node)?;
+    // Ready before t0 is taken: the first real-time cycle must not start late.
+    let mut presence = service_common::Presence::announce(NAME, node);
 
     let period_ns = cfg.cycle.period_ns();
     let lockstep = cfg.sim.mode == SimMode::Lockstep;
@@ -53,6 +58,7 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     } else {
         monotonic_ns() + period_ns
     };
+    let instance = service_common::instance_id();
     let mut plant = Plant::new(
         &loaded.robot,
         &patient,
@@ -60,8 +66,9 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         period_ns,
         t0,
         cfg.sim.seed,
-        service_common::instance_id(),
+        instance,
     );
+    let mut stamp = EventStamp::new(instance);
     let lockstep_flag = if lockstep { truth_bits::LOCKSTEP } else { 0 };
     log(
         NAME,
@@ -83,7 +90,14 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     publish_truth(&plant)?;
 
     while !termination_requested() {
-        requests.serve(|req| plant.apply_request(req))?;
+        presence.tick();
+        requests.serve(|req| {
+            let resp = plant.apply_request(req);
+            // An audit record that cannot be sent is no reason to stop: the recorder sees the
+            // missing seq as a gap.
+            let _ = events_tx.send(&stamp.stamp(OperatorEvent::sim_request(req, &resp)));
+            resp
+        })?;
         let cycle_t = plant.t_ns();
         if !lockstep {
             sleep_until_ns(cycle_t);

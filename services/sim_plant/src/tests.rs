@@ -1254,6 +1254,68 @@ fn invalid_requests_are_refused() {
 }
 
 #[test]
+fn a_dead_man_release_and_an_estop_can_be_placed_on_an_exact_cycle() {
+    let mut p = new_plant(&PlantConfig::default());
+    let hold = request(sim_kind::DEADMAN, PlantFault::None, 0, 1.0, 0, 0);
+    assert_eq!(p.apply_request(&hold).accepted, 1);
+    let t0 = p.t_ns();
+    let release_at = t0 + 5_000_000;
+    let release = request(sim_kind::DEADMAN, PlantFault::None, 0, 0.0, release_at, 0);
+    assert_eq!(p.apply_request(&release).accepted, 1);
+    let estop_at = t0 + 8_000_000;
+    let press = request(sim_kind::ESTOP, PlantFault::None, 0, 1.0, estop_at, 0);
+    assert_eq!(p.apply_request(&press).accepted, 1);
+    // Still held until the cycle at release_at; the e-stop waits for its own time.
+    while p.t_ns() < release_at {
+        assert!(
+            p.sensors().inputs & input_bits::DEADMAN_HELD != 0,
+            "released early at {}",
+            p.t_ns()
+        );
+        p.step(None, None);
+    }
+    assert_eq!(p.t_ns(), release_at);
+    assert!(p.sensors().inputs & input_bits::DEADMAN_HELD == 0);
+    assert!(p.sensors().inputs & input_bits::ESTOP_PRESSED == 0);
+    while p.t_ns() < estop_at {
+        p.step(None, None);
+    }
+    assert!(p.sensors().inputs & input_bits::ESTOP_PRESSED != 0);
+    assert!(p.truth().flags & truth_bits::ESTOP_PRESSED != 0);
+}
+
+#[test]
+fn an_amplifier_refuses_a_setpoint_that_is_not_finite_or_over_its_limit() {
+    let mut p = new_plant(&PlantConfig::default());
+    p.apply_request(&request(sim_kind::DEADMAN, PlantFault::None, 0, 1.0, 0, 0));
+    let limit = armin().joints[1].actuator.current_limit_a;
+    for bad in [f64::NAN, f64::INFINITY, 2.0 * limit] {
+        let mut amp = AmpOutputs::zeroed();
+        amp.n_joints = 4;
+        let mut safety = SafetyOutputs::zeroed();
+        safety.relay_close = 1;
+        for k in 0..5u32 {
+            amp.header.t_ns = p.t_ns();
+            amp.enable = 0b1111;
+            amp.current_a = [0.0; MAX_JOINTS];
+            amp.current_a[1] = if k >= 2 { bad } else { 0.1 };
+            safety.header.t_ns = p.t_ns();
+            safety.watchdog_level = k % 2;
+            p.step(Some(&amp), Some(&safety));
+            let t = p.truth();
+            assert!(t.motor_current_a[1].is_finite() && t.motor_current_a[1].abs() <= limit);
+        }
+        assert_ne!(p.sensors().amp_fault & 0b10, 0, "{bad}: no fault shown");
+        assert_eq!(p.truth().motor_current_a[1], 0.0, "{bad}: still driving");
+        // Disabling clears it.
+        amp.enable = 0;
+        amp.header.t_ns = p.t_ns();
+        p.step(Some(&amp), Some(&safety));
+        assert_eq!(p.sensors().amp_fault & 0b10, 0);
+    }
+}
+
+#[test]
 fn same_seed_and_inputs_give_identical_samples() {
     let run = |seed: u64| {
         let mut p = Plant::new(

@@ -12,6 +12,8 @@ use ipc_types::{
 };
 use robot_model::Robot;
 
+use crate::collision::{CollisionObserver, SETTLE_TIME_CONSTANTS};
+
 /// A measured current above this multiple of the joint's limit cannot be real (the amplifier
 /// cannot deliver it): the raw sample is invalid rather than an overcurrent.
 const PHYSICAL_CURRENT_FACTOR: f64 = 4.0;
@@ -25,6 +27,15 @@ const PHYSICAL_FT_FACTOR: f64 = 2.0;
 const POT_CONFIRM_SIGMAS: f64 = 4.5;
 /// io's SI values must agree with its counts and codes to this (relative) precision.
 const CONVERSION_TOLERANCE: f64 = 1e-6;
+/// Potentiometer samples averaged on each side of the stuck-encoder comparison [16].
+const STUCK_AVERAGE: usize = 4;
+/// A count that stopped while the joint moved is judged for this many times
+/// `encoder_stuck_ms` [16] (100 ms by default: a stuck encoder on a joint moving at 0.1 rad/s
+/// has shown by then; a joint that stopped has a settled potentiometer after 5 lag constants).
+const STUCK_JUDGED_FACTOR: u64 = 10;
+/// A kinematic point (end point, humerus head) farther than this from the base is not
+/// physical, m: ARMin III's reach is under 1 m.
+const PHYSICAL_POINT_M: f64 = 10.0;
 /// Ring length of the speed window (the configuration allows at most this minus one cycles).
 pub(crate) const RING: usize = exo_config::supervisor::MAX_SPEED_WINDOW_CYCLES as usize + 1;
 
@@ -120,12 +131,27 @@ pub(crate) struct JointParams {
     pub current_limit: f64,
     pub enc_pot_tolerance: f64,
     pub pot_lag_s: f64,
+    /// Mechanical end stops (rad, m).
+    pub stop_min: f64,
+    pub stop_max: f64,
+    /// Soft overspeed limit [18].
+    pub soft_overspeed: f64,
+    /// Potentiometer motion (4-sample means) that a still encoder must not see [16], without
+    /// the lag allowance.
+    pub stuck_pot_motion: f64,
+    /// Soft and hard limits on the estimated external torque [28].
+    pub collision_soft: f64,
+    pub collision_hard: f64,
+    /// Largest joint torque the motor can produce (for command validation).
+    pub max_torque: f64,
 }
 
 impl JointParams {
     pub(crate) fn resolve(robot: &Robot, config: &SupervisorConfig) -> Vec<JointParams> {
         let margins = config.hard_limit_margin(robot);
         let tolerances = config.enc_pot_tolerance(robot);
+        let collision_soft = config.collision_soft_nm(robot);
+        let collision_hard = config.collision_hard_nm(robot);
         robot
             .joints
             .iter()
@@ -154,6 +180,19 @@ impl JointParams {
                     current_limit: joint.actuator.current_limit_a,
                     enc_pot_tolerance: tolerances.get(j).copied().unwrap_or(0.0),
                     pot_lag_s: joint.pot.lag_time_constant_s.max(0.0),
+                    stop_min: l.stop_min,
+                    stop_max: l.stop_max,
+                    soft_overspeed: config.soft_overspeed_factor * speed,
+                    // The difference of two means of STUCK_AVERAGE noisy samples has
+                    // sqrt(2 / STUCK_AVERAGE) deviations; quantisation of both sensors on top.
+                    stuck_pot_motion: config.encoder_stuck_pot_sigmas
+                        * joint.pot.noise_std_rad
+                        * (2.0 / STUCK_AVERAGE as f64).sqrt()
+                        + 2.0 * pot_code_width(joint)
+                        + 2.0 * joint.rad_per_count(),
+                    collision_soft: collision_soft.get(j).copied().unwrap_or(f64::MAX),
+                    collision_hard: collision_hard.get(j).copied().unwrap_or(f64::MAX),
+                    max_torque: joint.actuator.max_joint_torque(),
                 }
             })
             .collect()
@@ -284,9 +323,13 @@ pub(crate) fn validate_estimate(est: &Estimate, params: &[JointParams]) -> Optio
         if est.qd[j].abs() > PHYSICAL_SPEED_FACTOR * p.speed {
             return bad(est.qd[j]);
         }
+        // A residual larger than the physical range is not a measurement.
+        if est.residual[j].abs() > p.physical_max - p.physical_min {
+            return bad(est.residual[j]);
+        }
     }
     for &v in est.end_point.iter().chain(est.humerus_head.iter()) {
-        if !v.is_finite() {
+        if !v.is_finite() || v.abs() > PHYSICAL_POINT_M {
             return Some(Failure {
                 joint: NO_JOINT,
                 value: v,
@@ -296,7 +339,9 @@ pub(crate) fn validate_estimate(est: &Estimate, params: &[JointParams]) -> Optio
     None
 }
 
-/// Validates a command [20]: joint count, mode, every value finite, currents within limits.
+/// Validates a command [20]: joint count, mode, every value finite, currents within limits,
+/// the torque within what the motor can produce, the reference position physical (or 0, what
+/// a passive controller reports for a value it lacks) and the reference speed physical.
 pub(crate) fn validate_command(cmd: &Command, params: &[JointParams]) -> Option<Failure> {
     if cmd.n_joints as usize != params.len() {
         return Some(Failure {
@@ -329,6 +374,15 @@ pub(crate) fn validate_command(cmd: &Command, params: &[JointParams]) -> Option<
         }
         if cmd.current_a[j].abs() > p.current_limit {
             return bad(cmd.current_a[j]);
+        }
+        if cmd.torque_nm[j].abs() > p.max_torque * (1.0 + CONVERSION_TOLERANCE) + 1e-9 {
+            return bad(cmd.torque_nm[j]);
+        }
+        if cmd.q_ref[j] < p.physical_min.min(0.0) || cmd.q_ref[j] > p.physical_max.max(0.0) {
+            return bad(cmd.q_ref[j]);
+        }
+        if cmd.qd_ref[j].abs() > PHYSICAL_SPEED_FACTOR * p.speed {
+            return bad(cmd.qd_ref[j]);
         }
     }
     None
@@ -388,6 +442,22 @@ pub(crate) struct RawLimits {
     pub miss_consecutive: u64,
     pub miss_window: usize,
     pub miss_max: usize,
+    pub stuck_ns: u64,
+    pub stuck_persist_ns: u64,
+    /// Below this smoothed speed a joint is at rest (the category 1 stop's end speed).
+    pub rest_speed: f64,
+    /// 0: the F/T stuck check is off.
+    pub ft_stuck_ns: u64,
+    pub ft_hard_force: f64,
+    pub ft_hard_torque: f64,
+    pub ft_soft_force: f64,
+    pub ft_soft_torque: f64,
+    pub over_force_cycles: u64,
+    pub collision_time_constant_s: f64,
+    pub collision_soft_filter_s: f64,
+    pub collision_settle_ns: u64,
+    pub collision_cycles: u64,
+    pub collision_stop_margin: f64,
 }
 
 impl RawLimits {
@@ -413,8 +483,52 @@ impl RawLimits {
             miss_window,
             // "More than 2 %": the check fails above this many misses in the window.
             miss_max: (config.deadline_miss_max_fraction * miss_window as f64).floor() as usize,
+            stuck_ns: config.encoder_stuck_ms * ms,
+            rest_speed: config.stop_speed,
+            stuck_persist_ns: config.sensor_stuck_persist_ms * ms,
+            ft_stuck_ns: config.ft_stuck_ms * ms,
+            ft_hard_force: config.ft_hard_force_n,
+            ft_hard_torque: config.ft_hard_torque_nm,
+            ft_soft_force: config.ft_soft_force_n,
+            ft_soft_torque: config.ft_soft_torque_nm,
+            over_force_cycles: config.over_force_cycles.max(1),
+            collision_time_constant_s: config.collision_observer_ms * 1e-3,
+            collision_soft_filter_s: config.collision_soft_filter_ms * 1e-3,
+            collision_settle_ns: (SETTLE_TIME_CONSTANTS * config.collision_observer_ms * 1e6)
+                as u64,
+            collision_cycles: config.collision_cycles.max(1),
+            collision_stop_margin: config.collision_stop_margin_rad,
         }
     }
+}
+
+/// A run of samples in which a joint's encoder count did not change [16].
+#[derive(Debug, Clone, Copy)]
+struct Still {
+    /// Time of the first sample with this count.
+    since_ns: u64,
+    /// Mean of the last potentiometer samples when the count stopped.
+    pot_ref: f64,
+    /// Allowance for the potentiometer still catching up (its lag) after a real stop.
+    allowance: f64,
+    /// The joint was moving when the count stopped: only then is a potentiometer that moves on
+    /// the sign of a stuck encoder. At rest a still count is normal and a moving potentiometer
+    /// is the potentiometer's fault (the encoder/pot check's job).
+    moving: bool,
+    /// Sign of the motion before the count stopped.
+    direction: f64,
+}
+
+/// What the soft limits saw on the last raw sample [17, 18, 28]: each measure as a multiple of
+/// its soft limit (above 1: over it).
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub(crate) struct SoftSignals {
+    /// Largest |F| / soft force or |M| / soft torque over the cuffs.
+    pub ft_ratio: f64,
+    /// Largest |estimated external torque| / soft limit over the judged joints.
+    pub collision_ratio: f64,
+    /// A joint over its soft speed limit (confirmed by the potentiometer): joint and speed.
+    pub overspeed: Option<Failure>,
 }
 
 /// The supervisor's own coarse monitoring of io's raw data: baselines, windows and timers.
@@ -454,10 +568,33 @@ pub(crate) struct RawMonitor {
     inputs: u32,
     /// Result of the checks on the last new raw sample (kept until the next one).
     fails: FailSet,
+    /// Soft overspeed: consecutive confirmed samples per joint [18].
+    soft_overspeed_count: [u64; MAX_JOINTS],
+    /// Stuck encoder [16]: the current run of an unchanged count, and its persistence.
+    still: [Option<Still>; MAX_JOINTS],
+    enc_stuck: [Persist; MAX_JOINTS],
+    /// |encoder speed| of the previous step per joint.
+    step_speed: [f64; MAX_JOINTS],
+    /// F/T of the previous valid sample, and how long each sensor has repeated it [16].
+    ft_prev: Option<[[f64; 6]; MAX_FT_SENSORS]>,
+    ft_same: [Persist; MAX_FT_SENSORS],
+    /// Consecutive samples over a hard F/T limit [17].
+    over_force_count: u64,
+    /// External torque estimate [28], consecutive samples over the hard limit per joint, and
+    /// since when motor power is on.
+    observer: CollisionObserver,
+    /// The estimate low-passed for the soft limit, and the time of its last update.
+    residual_soft: [f64; MAX_JOINTS],
+    residual_soft_t: Option<u64>,
+    collision_count: [u64; MAX_JOINTS],
+    powered_since: Option<u64>,
+    /// Soft-limit measures of the last new raw sample.
+    soft: SoftSignals,
 }
 
 impl RawMonitor {
-    pub(crate) fn new(n: usize, limits: &RawLimits) -> Self {
+    /// `model`: the robot with the patient (for the external torque estimate).
+    pub(crate) fn new(n: usize, limits: &RawLimits, model: &Robot) -> Self {
         RawMonitor {
             n,
             previous: None,
@@ -484,6 +621,19 @@ impl RawMonitor {
             window_speed: [0.0; MAX_JOINTS],
             inputs: 0,
             fails: FailSet::new(),
+            soft_overspeed_count: [0; MAX_JOINTS],
+            still: [None; MAX_JOINTS],
+            enc_stuck: [Persist::default(); MAX_JOINTS],
+            step_speed: [0.0; MAX_JOINTS],
+            ft_prev: None,
+            ft_same: [Persist::default(); MAX_FT_SENSORS],
+            over_force_count: 0,
+            observer: CollisionObserver::new(model, limits.collision_time_constant_s),
+            residual_soft: [0.0; MAX_JOINTS],
+            residual_soft_t: None,
+            collision_count: [0; MAX_JOINTS],
+            powered_since: None,
+            soft: SoftSignals::default(),
         }
     }
 
@@ -503,21 +653,37 @@ impl RawMonitor {
         self.disabled = [Persist::default(); MAX_JOINTS];
         self.tracking = [Persist::default(); MAX_JOINTS];
         self.window_speed = [0.0; MAX_JOINTS];
+        self.soft_overspeed_count = [0; MAX_JOINTS];
+        self.still = [None; MAX_JOINTS];
+        self.enc_stuck = [Persist::default(); MAX_JOINTS];
+        self.step_speed = [0.0; MAX_JOINTS];
+        self.ft_prev = None;
+        self.ft_same = [Persist::default(); MAX_FT_SENSORS];
+        self.over_force_count = 0;
+        self.observer.reset();
+        self.residual_soft = [0.0; MAX_JOINTS];
+        self.residual_soft_t = None;
+        self.collision_count = [0; MAX_JOINTS];
+        self.powered_since = None;
+        self.soft = SoftSignals::default();
     }
 
     /// The sample was invalid: its checks cannot run; it must not become a baseline.
     pub(crate) fn invalid_sample(&mut self, failure: Failure) {
+        self.soft = SoftSignals::default();
         self.fails = FailSet::new();
         self.fails
             .set(FaultCode::InvalidSample, failure.joint, failure.value);
     }
 
     /// Runs every raw check on a new, valid sample. `relay_commanded` is the relay command of
-    /// the previous cycle (what the sample's relay feedback and watchdog status reflect).
+    /// the previous cycle (what the sample's relay feedback and watchdog status reflect);
+    /// `model` is the robot with the patient (dynamics of the external torque estimate).
     pub(crate) fn check(
         &mut self,
         raw: &RawSensors,
         robot: &Robot,
+        model: &Robot,
         params: &[JointParams],
         limits: &RawLimits,
         relay_commanded: bool,
@@ -586,7 +752,36 @@ impl RawMonitor {
             (self.ring_head + RING - back) % RING
         });
 
-        // Encoder steps [13] and overspeed [18].
+        // Hard range of motion from the encoder with the coarse reference [19], so that a
+        // potentiometer that fails (at a rail, or drifting inside its range) cannot hide it.
+        if let Some(offset) = self.offset {
+            for (j, p) in params.iter().enumerate() {
+                let q = enc[j] + offset[j];
+                if q < p.hard_min || q > p.hard_max {
+                    f.set(FaultCode::RangeOfMotion, j as u32, q);
+                }
+            }
+        }
+
+        // Mean of the last STUCK_AVERAGE potentiometer samples (this one included) [16].
+        let mut pot_mean = pot;
+        let back = self.ring_len.min(STUCK_AVERAGE - 1);
+        for k in 1..=back {
+            let idx = (self.ring_head + RING - k) % RING;
+            for (m, p) in pot_mean.iter_mut().zip(self.ring_pot[idx].iter()).take(n) {
+                *m += p;
+            }
+        }
+        for m in pot_mean.iter_mut().take(n) {
+            *m /= (back + 1) as f64;
+        }
+
+        // Encoder steps [13], overspeed [18] and a stuck encoder [16]. `still_moving`: joints
+        // whose count stopped while moving but whose potentiometer moved on in the same
+        // direction beyond the lag allowance (the arm still moves: evidence of a stuck encoder,
+        // with the motion so far).
+        let mut soft = SoftSignals::default();
+        let mut still_moving: [Option<f64>; MAX_JOINTS] = [None; MAX_JOINTS];
         if let Some((t_prev, counts_prev)) = self.previous {
             let dt_ns = t.saturating_sub(t_prev);
             let dt = dt_ns as f64 * 1e-9;
@@ -610,6 +805,53 @@ impl RawMonitor {
                 if self.overspeed_count[j] >= limits.overspeed_cycles {
                     f.set(FaultCode::Overspeed, j as u32, v);
                 }
+                if v.abs() > p.soft_overspeed && pot_moved * v.signum() > p.pot_confirm {
+                    self.soft_overspeed_count[j] += 1;
+                } else {
+                    self.soft_overspeed_count[j] = 0;
+                }
+                if self.soft_overspeed_count[j] >= limits.overspeed_cycles
+                    && soft.overspeed.is_none()
+                {
+                    soft.overspeed = Some(Failure {
+                        joint: j as u32,
+                        value: v,
+                    });
+                }
+                // The count stands still while the potentiometer moves on [16]. The reference
+                // is the pot mean when the count stopped; a joint that really stopped lets its
+                // lagging pot catch up by at most its lag error (bounded by the envelope), plus
+                // the delay of the mean.
+                if step == 0 {
+                    let still = *self.still[j].get_or_insert(Still {
+                        since_ns: t_prev,
+                        pot_ref: pot_mean[j],
+                        allowance: limits.lag_factor
+                            * (self.lag_envelope[j]
+                                + 0.5 * (STUCK_AVERAGE - 1) as f64 * dt * self.step_speed[j]),
+                        moving: self.window_speed[j].abs() > limits.rest_speed,
+                        direction: self.window_speed[j].signum(),
+                    });
+                    let moved = pot_mean[j] - still.pot_ref;
+                    // Judged for a bounded time: a joint that really stopped has a settled
+                    // potentiometer long before, and a still count after that is a resting
+                    // joint (a potentiometer moving then is the encoder/pot check's case).
+                    let still_for = t.saturating_sub(still.since_ns);
+                    let judged = still.moving && still_for < STUCK_JUDGED_FACTOR * limits.stuck_ns;
+                    if judged && moved * still.direction > still.allowance {
+                        still_moving[j] = Some(moved);
+                    }
+                    let stuck = judged
+                        && still_for >= limits.stuck_ns
+                        && moved.abs() > p.stuck_pot_motion + still.allowance;
+                    if self.enc_stuck[j].update(stuck, t, limits.stuck_persist_ns) {
+                        f.set(FaultCode::SensorStuck, j as u32, moved);
+                    }
+                } else {
+                    self.still[j] = None;
+                    self.enc_stuck[j] = Persist::default();
+                }
+                self.step_speed[j] = v.abs();
                 // Bound on the potentiometer's lag error e (e' = qd - e / tau): the same
                 // first-order filter driven by |qd| bounds |e| from above.
                 if p.pot_lag_s > 0.0 {
@@ -677,6 +919,129 @@ impl RawMonitor {
             }
         }
 
+        // Cuff forces: hard limits [17] and a sensor without variance [16].
+        let n_ft = raw.n_ft as usize;
+        let mut over_force: Option<f64> = None;
+        let mut collision: Option<Failure> = None;
+        for (s, w) in raw.ft.iter().enumerate().take(n_ft.min(MAX_FT_SENSORS)) {
+            let force = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+            let torque = (w[3] * w[3] + w[4] * w[4] + w[5] * w[5]).sqrt();
+            if force > limits.ft_hard_force {
+                over_force = over_force.or(Some(force));
+            } else if torque > limits.ft_hard_torque {
+                over_force = over_force.or(Some(torque));
+            }
+            soft.ft_ratio = soft
+                .ft_ratio
+                .max(force / limits.ft_soft_force)
+                .max(torque / limits.ft_soft_torque);
+            if limits.ft_stuck_ns > 0 {
+                let same = self.ft_prev.is_some_and(|prev| prev[s] == *w);
+                if self.ft_same[s].update(same, t, limits.ft_stuck_ns) {
+                    f.set(FaultCode::SensorStuck, NO_JOINT, s as f64);
+                }
+            }
+        }
+        self.ft_prev = Some(raw.ft);
+        match over_force {
+            Some(value) => {
+                self.over_force_count += 1;
+                if self.over_force_count >= limits.over_force_cycles {
+                    f.set(FaultCode::OverForce, NO_JOINT, value);
+                }
+            }
+            None => self.over_force_count = 0,
+        }
+
+        // External torque [28], from the absolute position once the coarse reference is done.
+        // Judged only with motor power on for the settle time, and not next to an end stop.
+        if powered {
+            self.powered_since.get_or_insert(t);
+        } else {
+            self.powered_since = None;
+        }
+        match self.offset {
+            Some(offset) => {
+                let mut q = [0.0; MAX_JOINTS];
+                for j in 0..n {
+                    q[j] = enc[j] + offset[j];
+                }
+                let residual = *self
+                    .observer
+                    .update(model, t, &q, &enc, &raw.current_measured_a);
+                let alpha = match self.residual_soft_t {
+                    Some(last) if t > last && limits.collision_soft_filter_s > 0.0 => {
+                        1.0 - (-((t - last) as f64 * 1e-9) / limits.collision_soft_filter_s).exp()
+                    }
+                    Some(_) if limits.collision_soft_filter_s > 0.0 => 0.0,
+                    _ => 1.0,
+                };
+                self.residual_soft_t = Some(t);
+                for (soft, r) in self.residual_soft.iter_mut().zip(residual.iter()).take(n) {
+                    *soft += alpha * (r - *soft);
+                }
+                let armed = self
+                    .powered_since
+                    .is_some_and(|since| t.saturating_sub(since) >= limits.collision_settle_ns)
+                    && self.observer.settled(t, limits.collision_settle_ns);
+                // An encoder whose count stopped dead while moving makes the observer see the
+                // abrupt stop (and the controller pushing against a joint that seems not to
+                // move) as an external torque. Until the stuck-encoder check has had its time
+                // to decide, the hard collision limit waits; if it trips while a joint's
+                // potentiometer shows the arm moving on, the fault names that encoder instead
+                // (the relay opens in the same cycle either way). A real collision that stops a
+                // joint dead is still caught within the 20 ms budget.
+                let undecided = (0..n).any(|j| {
+                    self.still[j].is_some_and(|s| {
+                        s.moving
+                            && t.saturating_sub(s.since_ns)
+                                < limits.stuck_ns + limits.stuck_persist_ns
+                    })
+                });
+                for (j, p) in params.iter().enumerate() {
+                    let near_stop = q[j] < p.stop_min + limits.collision_stop_margin
+                        || q[j] > p.stop_max - limits.collision_stop_margin;
+                    if !armed || near_stop {
+                        self.collision_count[j] = 0;
+                        continue;
+                    }
+                    let r = residual[j];
+                    soft.collision_ratio = soft
+                        .collision_ratio
+                        .max(self.residual_soft[j].abs() / p.collision_soft);
+                    if undecided {
+                        continue;
+                    }
+                    if r.abs() > p.collision_hard {
+                        self.collision_count[j] += 1;
+                    } else {
+                        self.collision_count[j] = 0;
+                    }
+                    if self.collision_count[j] >= limits.collision_cycles && collision.is_none() {
+                        collision = Some(Failure {
+                            joint: j as u32,
+                            value: r,
+                        });
+                    }
+                }
+            }
+            None => {
+                self.observer.reset();
+                self.residual_soft_t = None;
+            }
+        }
+        if let Some(c) = collision {
+            match still_moving.iter().take(n).position(|m| m.is_some()) {
+                Some(j) => f.set(
+                    FaultCode::SensorStuck,
+                    j as u32,
+                    still_moving[j].unwrap_or(0.0),
+                ),
+                None => f.set(FaultCode::Collision, c.joint, c.value),
+            }
+        }
+        self.soft = soft;
+
         // Deadline misses reported by io for its previous cycle [10].
         let missed =
             raw.io_flags & (io_flag_bits::COMMAND_MISSED | io_flag_bits::COMMAND_REJECTED) != 0;
@@ -738,5 +1103,16 @@ impl RawMonitor {
     /// True if the relay was ever seen welded.
     pub(crate) fn relay_welded(&self) -> bool {
         self.relay_welded
+    }
+
+    /// Soft-limit measures of the last new raw sample.
+    pub(crate) fn soft(&self) -> &SoftSignals {
+        &self.soft
+    }
+
+    /// The external torque estimate per joint after the last new raw sample, Nm (N).
+    #[cfg(test)]
+    pub(crate) fn external_torque(&self) -> &[f64; MAX_JOINTS] {
+        self.observer.residual()
     }
 }

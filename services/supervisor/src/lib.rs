@@ -9,10 +9,15 @@
 //! - **Ready**: all of that, no fault, relay open. An enable request with the dead-man held and
 //!   no check failing closes the relay.
 //! - **Enabled**: relay closed while the dead-man is held.
-//! - **Stopping**: category 1 stop after a dead-man release or a disable request: the relay
-//!   stays closed while the controller decelerates; it opens (-> Ready) when every joint is
-//!   below the stop speed or after the longest stop time; a speed not falling within 50 ms is a
-//!   category 0 fault ([`FaultCode::StopTooSlow`]).
+//! - **Stopping**: category 1 stop after a dead-man release, a disable request or a soft
+//!   overspeed: the relay stays closed while the controller decelerates; it opens when every
+//!   joint is below the stop speed or after the longest stop time; a speed not falling within
+//!   50 ms is a category 0 fault ([`FaultCode::StopTooSlow`]). A pause (dead-man, disable)
+//!   ends in Ready with nothing latched: releasing the dead-man is how a therapist pauses. A
+//!   stop caused by a soft limit (soft overspeed, fault catalogue row 18) ends in Fault with
+//!   [`FaultCode::Overspeed`] latched (joint and speed of the violation), so that the operator
+//!   sees why the robot stopped and must reset; during that stop the status carries
+//!   `alarm_bits::SOFT_LIMIT`.
 //! - **Fault**: latched, relay open. Leaving it needs every check passing, an operator reset
 //!   (-> Ready, or Off while a service is not yet alive), and then a new enable request with the
 //!   dead-man held.
@@ -33,18 +38,43 @@
 //! A restarted service (new header instance) never re-enables anything: nothing but an enable
 //! request closes the relay, and a restart while the relay is closed is a fault
 //! ([`FaultCode::ServiceRestarted`]).
+//!
+//! Over-force at a cuff and the collision check (the estimated external torque) latch only
+//! with the relay closed, like overspeed; a stuck sensor is broken equipment and latches in
+//! every state.
+//!
+//! # Soft limits and alarms
+//!
+//! `SafetyStatus::alarms` carries what does not stop the robot by itself:
+//! - `SOFT_LIMIT`: a cuff force or torque over its soft limit, or the estimated external joint
+//!   torque over its soft limit (rows 17, 28) — the controller yields while it is set; it is
+//!   released with hysteresis (below a fraction of the soft limit for a hold time). Also set
+//!   while a joint is over its soft speed limit and during the category 1 stop that causes.
+//! - `RECORDER`: the recorder's heartbeat is missing, older than the maximum lag, not
+//!   recording, or reports a write error (row 24). Never a stop; with the recording policy on
+//!   (`supervisor.require_recorder`) an enable request is refused meanwhile.
+//!
+//! # Invariants (property-tested)
+//!
+//! Relay closed implies that no check failed in that cycle, no fault is latched, and either
+//! Enabled with the dead-man held or Stopping for at most the longest stop time (the dead-man
+//! may be released during a stop: that is how a pause begins). After a fault the relay closes
+//! only after an accepted reset and then an accepted enable with the dead-man held. No output
+//! carries NaN or infinity.
 
 mod checks;
+mod collision;
 mod stream;
 
 use checks::{FailSet, Failure, FtRange, JointParams, RawLimits, RawMonitor};
 use exo_config::SupervisorConfig;
 use ipc_types::requests::{OperatorRequest, OperatorResponse, operator_kind};
 use ipc_types::{
-    Command, Estimate, FaultCode, Header, MAX_JOINTS, NO_JOINT, RawSensors, RejectReason,
-    SERVICE_COUNT, SafetyOutputs, SafetyState, SafetyStatus, ServiceId, input_bits,
+    Command, Estimate, FaultCode, Header, MAX_JOINTS, NO_JOINT, RawSensors, RecorderStatus,
+    RejectReason, SERVICE_COUNT, SafetyOutputs, SafetyState, SafetyStatus, ServiceId, alarm_bits,
+    input_bits, recorder_flag_bits,
 };
-use robot_model::Robot;
+use robot_model::{Patient, Robot};
 use stream::{Observation, StreamTracker};
 
 /// What the supervisor has in one cycle: the latest sample of each stream it received.
@@ -56,6 +86,9 @@ pub struct SupervisorInputs<'a> {
     pub estimate: Option<&'a Estimate>,
     /// Latest command received (None: never).
     pub command: Option<&'a Command>,
+    /// Latest recorder heartbeat received (None: never; no recorder attached). Only the
+    /// recording policy reads it (alarm, enable refusal): it never stops an enabled robot.
+    pub recorder: Option<&'a RecorderStatus>,
 }
 
 /// A change of safety state made by [`Supervisor::step`], for the log.
@@ -116,8 +149,11 @@ const LATCH_PRIORITY: &[FaultCode] = &[
     FaultCode::AmplifierFault,
     FaultCode::PotRail,
     FaultCode::EncoderJump,
+    FaultCode::SensorStuck,
     FaultCode::Overspeed,
     FaultCode::RangeOfMotion,
+    FaultCode::Collision,
+    FaultCode::OverForce,
     FaultCode::EncoderPotMismatch,
     FaultCode::EstimatorVerdict,
     FaultCode::Overcurrent,
@@ -137,6 +173,8 @@ fn latches_when_relay_open(code: FaultCode) -> bool {
             | FaultCode::DeadlineMisses
             | FaultCode::RangeOfMotion
             | FaultCode::Overspeed
+            | FaultCode::OverForce
+            | FaultCode::Collision
             | FaultCode::StopTooSlow
             | FaultCode::ServiceRestarted
     )
@@ -158,8 +196,11 @@ fn fault_text(code: FaultCode) -> &'static str {
         FaultCode::EncoderJump => "encoder step larger than the joint's speed allows",
         FaultCode::EncoderPotMismatch => "encoder and potentiometer disagree",
         FaultCode::PotRail => "potentiometer reading at a supply rail (open or shorted)",
-        FaultCode::SensorStuck => "sensor stuck",
-        FaultCode::OverForce => "interaction force over the hard limit",
+        FaultCode::SensorStuck => {
+            "encoder count standing still while the potentiometer moves, or an F/T sensor \
+             repeating its reading exactly"
+        }
+        FaultCode::OverForce => "force or torque at a cuff over the hard limit",
         FaultCode::Overspeed => "joint speed over the hard limit",
         FaultCode::RangeOfMotion => "joint beyond the hard range-of-motion limit",
         FaultCode::CommandInvalid => "command non-finite, over a current limit or malformed",
@@ -172,7 +213,9 @@ fn fault_text(code: FaultCode) -> &'static str {
             "estimator reports a joint inconsistent or lost its reference"
         }
         FaultCode::ServiceRestarted => "a service restarted while the relay was closed",
-        FaultCode::Collision => "collision",
+        FaultCode::Collision => {
+            "estimated external joint torque over the hard limit (collision or spasm)"
+        }
         FaultCode::ClockStale => "the supervisor's time base did not advance",
         FaultCode::RelayNotClosing => "relay feedback open while commanded closed",
     }
@@ -193,6 +236,10 @@ struct Limits {
     /// A gap in the supervisor's own cycles longer than this (one watchdog pulse period) while
     /// the relay is closed is a fault.
     max_own_gap_ns: u64,
+    soft_release_fraction: f64,
+    soft_hold_ns: u64,
+    require_recorder: bool,
+    recorder_max_lag_ns: u64,
     raw: RawLimits,
 }
 
@@ -218,12 +265,41 @@ struct Stop {
     start_ns: u64,
     /// |smoothed speed| per joint when the stop began.
     initial_speed: [f64; MAX_JOINTS],
+    /// The soft limit that caused the stop (soft overspeed): latched as a fault once stopped.
+    /// None: an operator's pause (dead-man release or disable), back to Ready.
+    cause: Option<Latched>,
+}
+
+/// A value for the status: the status never carries NaN or infinity (a non-finite value that
+/// tripped a check is reported as +-f64::MAX, NaN as +f64::MAX).
+fn finite_value(v: f64) -> f64 {
+    if v.is_finite() {
+        v
+    } else if v == f64::NEG_INFINITY {
+        -f64::MAX
+    } else {
+        f64::MAX
+    }
+}
+
+/// True if the recorder's heartbeat says it is recording, can write, and has written a cycle
+/// within `max_lag_ns` of `now_ns` (in either direction: a heartbeat from another time base
+/// is not fresh either).
+fn recorder_fresh(recorder: Option<&RecorderStatus>, now_ns: u64, max_lag_ns: u64) -> bool {
+    recorder.is_some_and(|r| {
+        r.flags & recorder_flag_bits::RECORDING != 0
+            && r.flags & recorder_flag_bits::WRITE_ERROR == 0
+            && r.header.t_ns != 0
+            && now_ns.abs_diff(r.header.t_ns) <= max_lag_ns
+    })
 }
 
 /// The supervisor: one per supervisor process instance.
 #[derive(Debug, Clone)]
 pub struct Supervisor {
     robot: Robot,
+    /// The robot with the patient's arm: the dynamics of the external torque estimate.
+    model: Robot,
     params: Vec<JointParams>,
     ft: Vec<FtRange>,
     limits: Limits,
@@ -254,13 +330,24 @@ pub struct Supervisor {
     /// State at the end of the last step, and why a request changed it since.
     state_after_step: SafetyState,
     request_text: &'static str,
+    /// A soft F/T or collision limit is active (alarm SOFT_LIMIT; the controller yields), and
+    /// since when the measures are below the release level.
+    soft_active: bool,
+    soft_below_since: Option<u64>,
+    /// A joint was over its soft speed limit in the last step (refuses enable).
+    soft_overspeed: bool,
+    /// The recorder was fresh in the last step.
+    recorder_ok: bool,
 }
 
 impl Supervisor {
-    /// A supervisor for `robot` with the (validated) `config` at cycle period `period_ns`,
-    /// publishing with header instance `instance`. It starts Off with the relay open.
+    /// A supervisor for `robot` (as loaded from the robot file) and the `patient` strapped in
+    /// (whose arm's masses the external torque estimate needs), with the (validated) `config`
+    /// at cycle period `period_ns`, publishing with header instance `instance`. It starts Off
+    /// with the relay open.
     pub fn new(
         robot: &Robot,
+        patient: &Patient,
         config: &SupervisorConfig,
         period_ns: u64,
         instance: u64,
@@ -292,11 +379,17 @@ impl Supervisor {
                 .max(1)
                 .saturating_mul(2)
                 .saturating_mul(period_ns),
+            soft_release_fraction: config.soft_limit_release_fraction,
+            soft_hold_ns: config.soft_limit_hold_ms * ms,
+            require_recorder: config.require_recorder,
+            recorder_max_lag_ns: config.recorder_max_lag_ms * ms,
             raw,
         };
-        let monitor = RawMonitor::new(params.len(), &limits.raw);
+        let model = robot.with_patient(patient);
+        let monitor = RawMonitor::new(params.len(), &limits.raw, &model);
         Supervisor {
             robot: robot.clone(),
+            model,
             params,
             ft,
             limits,
@@ -322,6 +415,10 @@ impl Supervisor {
             last_now: None,
             state_after_step: SafetyState::Off,
             request_text: "",
+            soft_active: false,
+            soft_below_since: None,
+            soft_overspeed: false,
+            recorder_ok: false,
         }
     }
 
@@ -342,7 +439,8 @@ impl Supervisor {
     ///   in the next step's output (if that step's checks pass and the dead-man is still held).
     ///   Refused with FaultLatched (Fault), ServicesNotReady / NotReferenced (Off), Busy
     ///   (Stopping), InvalidRequest (already Enabled), EstopPressed, FaultPersists (a check
-    ///   failing), ServicesNotReady (watchdog tripped), DeadmanNotHeld.
+    ///   failing, or a joint over its soft speed limit), ServicesNotReady (watchdog tripped),
+    ///   RecorderNotReady (recording policy on and the recorder not fresh), DeadmanNotHeld.
     /// - disable: Enabled -> Stopping (category 1 stop); accepted without change in Stopping;
     ///   refused with NotEnabled otherwise.
     /// - reset: only in Fault (NotInFault otherwise); refused with FaultPersists while any check
@@ -393,6 +491,12 @@ impl Supervisor {
         if inputs & input_bits::WATCHDOG_TRIPPED != 0 {
             return Err(RejectReason::ServicesNotReady);
         }
+        if self.soft_overspeed {
+            return Err(RejectReason::FaultPersists);
+        }
+        if self.limits.require_recorder && !self.recorder_ok {
+            return Err(RejectReason::RecorderNotReady);
+        }
         if inputs & input_bits::DEADMAN_HELD == 0 {
             return Err(RejectReason::DeadmanNotHeld);
         }
@@ -403,7 +507,7 @@ impl Supervisor {
     fn request_disable(&mut self, now_ns: u64) -> Result<(), RejectReason> {
         match self.state {
             SafetyState::Enabled => {
-                self.begin_stop(now_ns);
+                self.begin_stop(now_ns, None);
                 Ok(())
             }
             SafetyState::Stopping => Ok(()),
@@ -427,8 +531,9 @@ impl Supervisor {
         Ok(())
     }
 
-    /// Enters the category 1 stop (or, if the relay never closed, goes straight to Ready).
-    fn begin_stop(&mut self, now_ns: u64) {
+    /// Enters the category 1 stop (or, if the relay never closed, goes straight to Ready);
+    /// `cause`: the soft limit to latch once stopped.
+    fn begin_stop(&mut self, now_ns: u64, cause: Option<Latched>) {
         if !self.relay_closed {
             self.state = SafetyState::Ready;
             return;
@@ -443,6 +548,7 @@ impl Supervisor {
         self.stop = Some(Stop {
             start_ns: now_ns,
             initial_speed,
+            cause,
         });
         self.state = SafetyState::Stopping;
     }
@@ -454,11 +560,15 @@ impl Supervisor {
     /// in every state.
     ///
     /// Fault values: stale streams: age of the newest sample, ms; sequence fault: dropped
-    /// samples in a row; invalid sample/command: the offending value (or the joint count);
-    /// encoder jump: counts; encoder/pot mismatch: residual, rad; pot rail: ADC code;
-    /// overspeed: rad/s; range of motion: potentiometer position, rad; currents: A; amplifier
-    /// fault: the fault bits; relay not closing: ms; deadline misses: misses in a row or in the
-    /// window; stop too slow: rad/s; service restarted: the [`ServiceId`]; clock: ns back.
+    /// samples in a row; invalid sample/command: the offending value (or the joint count; a
+    /// non-finite value is reported as +-f64::MAX); encoder jump: counts; encoder/pot mismatch:
+    /// residual, rad; pot rail: ADC code; overspeed (hard, or soft after its category 1 stop):
+    /// rad/s; range of motion: potentiometer or encoder position, rad; sensor stuck: the
+    /// potentiometer's motion while the encoder stood still, rad (joint set), or the F/T
+    /// sensor's index (joint [`NO_JOINT`]); over-force: |F| in N or |M| in Nm; collision: the
+    /// estimated external torque, Nm; currents: A; amplifier fault: the fault bits; relay not
+    /// closing: ms; deadline misses: misses in a row or in the window; stop too slow: rad/s;
+    /// service restarted: the [`ServiceId`]; clock: ns back.
     pub fn step(&mut self, inputs: &SupervisorInputs, now_ns: u64) -> SupervisorOutputs {
         // The transition reported covers request-made changes since the last step too.
         let from = self.state_after_step;
@@ -518,6 +628,7 @@ impl Supervisor {
                 None => self.monitor.check(
                     raw,
                     &self.robot,
+                    &self.model,
                     &self.params,
                     &self.limits.raw,
                     relay_was_closed,
@@ -653,6 +764,28 @@ impl Supervisor {
             }
         }
 
+        // Soft limits [17, 28]: an F/T or collision measure over its soft limit sets the alarm
+        // (the controller yields); it clears once every measure stayed below the release level
+        // for the hold time.
+        let soft = *self.monitor.soft();
+        let measure = soft.ft_ratio.max(soft.collision_ratio);
+        if measure > 1.0 {
+            self.soft_active = true;
+            self.soft_below_since = None;
+        } else if self.soft_active {
+            if measure < self.limits.soft_release_fraction {
+                let since = *self.soft_below_since.get_or_insert(now_ns);
+                if now_ns.saturating_sub(since) >= self.limits.soft_hold_ns {
+                    self.soft_active = false;
+                    self.soft_below_since = None;
+                }
+            } else {
+                self.soft_below_since = None;
+            }
+        }
+        self.soft_overspeed = soft.overspeed.is_some();
+        self.recorder_ok = recorder_fresh(inputs.recorder, now_ns, self.limits.recorder_max_lag_ns);
+
         // State machine.
         let mut text = if self.state != from {
             self.request_text
@@ -673,12 +806,41 @@ impl Supervisor {
                 self.fault = Latched {
                     code,
                     joint: f.joint,
-                    value: f.value,
+                    value: finite_value(f.value),
                     t_ns: now_ns,
                 };
                 self.state = SafetyState::Fault;
                 self.stop = None;
                 text = fault_text(code);
+            }
+        }
+        // Soft overspeed [18] with the relay closed: a category 1 stop that latches the fault
+        // once the joints are stopped (the operator must see why the robot stopped; a dead-man
+        // pause latches nothing).
+        if let (Some(Failure { joint, value }), true) = (soft.overspeed, relay_phase) {
+            let cause = Latched {
+                code: FaultCode::Overspeed,
+                joint,
+                value: finite_value(value),
+                t_ns: now_ns,
+            };
+            match self.state {
+                SafetyState::Enabled => {
+                    self.begin_stop(now_ns, Some(cause));
+                    text = if self.state == SafetyState::Stopping {
+                        "soft overspeed: category 1 stop, the fault latches once stopped"
+                    } else {
+                        "soft overspeed before the relay closed"
+                    };
+                }
+                SafetyState::Stopping => {
+                    if let Some(stop) = &mut self.stop
+                        && stop.cause.is_none()
+                    {
+                        stop.cause = Some(cause);
+                    }
+                }
+                _ => {}
             }
         }
         let deadman = self.monitor.inputs() & input_bits::DEADMAN_HELD != 0;
@@ -692,7 +854,7 @@ impl Supervisor {
                 text = "a service is not alive, fresh or referenced";
             }
             SafetyState::Enabled if !deadman => {
-                self.begin_stop(now_ns);
+                self.begin_stop(now_ns, None);
                 text = if self.state == SafetyState::Stopping {
                     "dead-man released: category 1 stop"
                 } else {
@@ -701,9 +863,21 @@ impl Supervisor {
             }
             SafetyState::Stopping => {
                 if let Some(why) = stop_complete {
-                    self.state = SafetyState::Ready;
+                    match self.stop.and_then(|s| s.cause) {
+                        Some(cause) => {
+                            self.fault = Latched {
+                                t_ns: now_ns,
+                                ..cause
+                            };
+                            self.state = SafetyState::Fault;
+                            text = "category 1 stop after a soft limit complete: fault latched";
+                        }
+                        None => {
+                            self.state = SafetyState::Ready;
+                            text = why;
+                        }
+                    }
                     self.stop = None;
-                    text = why;
                 }
             }
             _ => {}
@@ -736,6 +910,12 @@ impl Supervisor {
             }
         }
         status.failing_checks = fails.bits();
+        if !self.recorder_ok {
+            status.alarms |= alarm_bits::RECORDER;
+        }
+        if self.soft_active || self.soft_overspeed || self.stop.is_some_and(|s| s.cause.is_some()) {
+            status.alarms |= alarm_bits::SOFT_LIMIT;
+        }
         status.fault_value = self.fault.value;
         status.fault_t_ns = self.fault.t_ns;
         let mut last_seq = [0u64; SERVICE_COUNT];

@@ -7,12 +7,18 @@ use anyhow::Result;
 use exo_config::SimMode;
 use iceoryx2::node::Node;
 use iceoryx2::prelude::ipc;
+use ipc_types::events::{
+    EventStamp, OperatorEvent, OperatorEventTopic, SupervisorCycle, SupervisorCycleTopic,
+};
+use ipc_types::recorder::RecorderStatusTopic;
 use ipc_types::requests::OperatorService;
+use ipc_types::tamper::TamperSupervisorService;
 use ipc_types::topics::{
     CONTROL_BUFFER, ClockTopic, CommandTopic, EstimateTopic, RawTopic, SafetyOutputsTopic,
     SafetyStatusTopic,
 };
-use ipc_types::{Command, Estimate, RawSensors};
+use ipc_types::{Command, Estimate, RawSensors, RecorderStatus, SafetyOutputs, SafetyStatus};
+use service_common::tamper::{self, Tamper};
 use service_common::{Receiver, Sender, Server, log, monotonic_ns, termination_requested};
 use supervisor::{Supervisor, SupervisorInputs};
 
@@ -31,29 +37,58 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let raw_rx = Receiver::<RawTopic>::open(node, CONTROL_BUFFER)?;
     let estimate_rx = Receiver::<EstimateTopic>::open(node, CONTROL_BUFFER)?;
     let command_rx = Receiver::<CommandTopic>::open(node, CONTROL_BUFFER)?;
+    // The recorder's heartbeat, for the recording policy (alarm; enable refused with the policy
+    // on); never a reason to stop an enabled robot.
+    let recorder_rx = Receiver::<RecorderStatusTopic>::open(node, CONTROL_BUFFER)?;
     let status_tx = Sender::<SafetyStatusTopic>::open(node)?;
     let outputs_tx = Sender::<SafetyOutputsTopic>::open(node)?;
     let requests = Server::<OperatorService>::open(node)?;
+    let events_tx = Sender::<OperatorEventTopic>::open(node)?;
+    let cycle_tx = Sender::<SupervisorCycleTopic>::open(node)?;
+    let mut tamper = Tamper::<TamperSupervisorService, SafetyStatus, SafetyOutputs>::open(
+        node,
+        cfg.sim.fault_injection,
+        loaded.robot.dof(),
+        2,
+    )?;
+    let mut fast_pulse_level = 0;
 
     let period_ns = cfg.cycle.period_ns();
     let lockstep = cfg.sim.mode == SimMode::Lockstep;
     let lockstep_timeout_ns = cfg.sim.lockstep_timeout_ms * 1_000_000;
     // The safety output must reach the plant before its next sample instant.
     let input_deadline_ns = period_ns * 7 / 10;
+    let patient = robot_model::Patient {
+        height_m: cfg.patient.height_m,
+        mass_kg: cfg.patient.mass_kg,
+    };
+    let instance = service_common::instance_id();
     let mut core = Supervisor::new(
         &loaded.robot,
+        &patient,
         &cfg.supervisor,
         period_ns,
-        service_common::instance_id(),
+        instance,
     );
+    let mut audit = Audit {
+        events_tx,
+        cycle_tx,
+        stamp: EventStamp::new(instance),
+        instance,
+        next_step: 0,
+        requests: 0,
+    };
     let mut raw: Option<RawSensors> = None;
     let mut estimate: Option<Estimate> = None;
     let mut command: Option<Command> = None;
+    let mut recorder: Option<RecorderStatus> = None;
     let mut last_cycle_t: u64 = 0;
+    let mut presence = service_common::Presence::announce(NAME, node);
     log(NAME, format!("running, state {}", core.state()));
 
     while !termination_requested() {
-        requests.serve(|req| core.handle_request(req, last_cycle_t))?;
+        presence.tick();
+        requests.serve(|req| audit.request(&mut core, req, last_cycle_t))?;
         if !clock_rx.wait(IDLE_WAIT)? {
             continue;
         }
@@ -96,20 +131,103 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         if let Some(newer) = clock_rx.latest()? {
             now = now.max(newer.header.t_ns);
         }
-        requests.serve(|req| core.handle_request(req, now))?;
+        requests.serve(|req| audit.request(&mut core, req, now))?;
+        if let Some(request) = tamper.serve()? {
+            log(NAME, tamper::describe(&request));
+        }
+        if tamper.hangs_at(now) {
+            log(NAME, "fault injection: hanging");
+            tamper::hang();
+            break;
+        }
+        if let Some(r) = recorder_rx.latest()? {
+            recorder = Some(r);
+        }
         let inputs = SupervisorInputs {
             raw: raw.as_ref(),
             estimate: estimate.as_ref(),
             command: command.as_ref(),
+            recorder: recorder.as_ref(),
         };
-        let out = core.step(&inputs, now);
+        let mut out = core.step(&inputs, now);
+        if tamper.secondary.pulses_fast_at(now) {
+            fast_pulse_level ^= 1;
+            out.outputs.watchdog_level = fast_pulse_level;
+        }
         // Status first: io must see it before the plant starts the next cycle.
-        status_tx.send(&out.status)?;
-        outputs_tx.send(&out.outputs)?;
+        tamper::send_tampered(&status_tx, &mut tamper.primary, out.status)?;
+        tamper::send_tampered(&outputs_tx, &mut tamper.secondary, out.outputs)?;
+        audit.step(
+            &out,
+            now,
+            [
+                raw.as_ref().map(|r| &r.header),
+                estimate.as_ref().map(|e| &e.header),
+                command.as_ref().map(|c| &c.header),
+                recorder.as_ref().map(|r| &r.header),
+            ],
+        );
         if let Some(t) = &out.transition {
             log(NAME, t);
+            presence.status(&t.to_string());
         }
         last_cycle_t = now;
     }
     Ok(())
+}
+
+/// What the recorder and `exoctl replay` need beyond the status: every handled request, every
+/// transition, and which samples each step judged. Published after the status and outputs and
+/// never waited for; a record that cannot be sent is no reason to stop the safety process (the
+/// recorder sees its missing seq as a gap).
+struct Audit {
+    events_tx: Sender<OperatorEventTopic>,
+    cycle_tx: Sender<SupervisorCycleTopic>,
+    stamp: EventStamp,
+    instance: u64,
+    /// Status seq of the next step.
+    next_step: u64,
+    /// Requests handled since the last step.
+    requests: u32,
+}
+
+impl Audit {
+    fn request(
+        &mut self,
+        core: &mut Supervisor,
+        req: &ipc_types::requests::OperatorRequest,
+        t_ns: u64,
+    ) -> ipc_types::requests::OperatorResponse {
+        let resp = core.handle_request(req, t_ns);
+        let event = OperatorEvent::operator_request(req, &resp, t_ns, self.next_step);
+        let _ = self.events_tx.send(&self.stamp.stamp(event));
+        self.requests += 1;
+        resp
+    }
+
+    fn step(
+        &mut self,
+        out: &supervisor::SupervisorOutputs,
+        now: u64,
+        inputs: [Option<&ipc_types::Header>; 4],
+    ) {
+        let seq = out.status.header.seq;
+        let cycle = SupervisorCycle::new(seq, now, self.instance, inputs, self.requests);
+        let _ = self.cycle_tx.send(&cycle);
+        if let Some(t) = &out.transition {
+            let event = OperatorEvent::transition(
+                t.from,
+                t.to,
+                t.fault,
+                t.fault_joint,
+                t.fault_value,
+                t.text,
+                now,
+                seq,
+            );
+            let _ = self.events_tx.send(&self.stamp.stamp(event));
+        }
+        self.requests = 0;
+        self.next_step = seq + 1;
+    }
 }

@@ -6,8 +6,7 @@ use std::sync::OnceLock;
 
 use super::*;
 use ipc_types::requests::OperatorRequest;
-use ipc_types::{ControlMode, io_flag_bits, joint_mask};
-use proptest::prelude::*;
+use ipc_types::{ControlMode, MAX_FT_SENSORS, alarm_bits, io_flag_bits, joint_mask};
 
 const PERIOD: u64 = 1_000_000;
 /// Plant time of the first cycle: not zero (cores must not assume t_0 == 0).
@@ -22,8 +21,32 @@ fn robot() -> &'static Robot {
     })
 }
 
+fn patient() -> Patient {
+    Patient {
+        height_m: 1.70,
+        mass_kg: 70.0,
+    }
+}
+
 fn config() -> SupervisorConfig {
     SupervisorConfig::default()
+}
+
+/// The robot with the patient's arm (what the supervisor's dynamics use).
+fn model() -> &'static Robot {
+    static MODEL: OnceLock<Robot> = OnceLock::new();
+    MODEL.get_or_init(|| robot().with_patient(&patient()))
+}
+
+/// The default configuration with the collision limits out of reach: the synthetic rig moves
+/// the joints along prescribed paths, not by physics, so its currents only agree with the
+/// motion when it computes them from the model ([`Rig::physical`]).
+fn rig_config() -> SupervisorConfig {
+    SupervisorConfig {
+        collision_soft_nm: Some(vec![5e3; robot().dof()]),
+        collision_hard_nm: Some(vec![1e4; robot().dof()]),
+        ..config()
+    }
 }
 
 /// splitmix64 with Box-Muller: deterministic noise for the synthetic sensors.
@@ -75,6 +98,20 @@ struct Rig {
     pot_offset: [f64; MAX_JOINTS],
     count_offset: [i64; MAX_JOINTS],
     current_offset: [f64; MAX_JOINTS],
+    /// Encoder counts frozen at this value (a stuck encoder).
+    encoder_frozen: [Option<i64>; MAX_JOINTS],
+    /// True wrench at each cuff (N, Nm); the sensor adds noise and quantisation.
+    ft: [[f64; 6]; MAX_FT_SENSORS],
+    /// F/T reading frozen at this value (a stuck sensor).
+    ft_frozen: Option<[[f64; 6]; MAX_FT_SENSORS]>,
+    /// The controller commands the current the motion needs (inverse dynamics of the true path
+    /// with the patient's arm, friction included) plus `command_current`; false: only
+    /// `command_current`.
+    dynamic_current: bool,
+    /// True joint velocity of the previous cycle (for the acceleration).
+    qd_prev: [f64; MAX_JOINTS],
+    /// The recorder's heartbeat passed to the supervisor.
+    recorder: Option<RecorderStatus>,
     /// Streams never received at all (passed as None).
     absent: [bool; 3],
     /// Which producers publish a new sample this cycle.
@@ -91,7 +128,15 @@ struct Rig {
 
 impl Rig {
     fn new() -> Rig {
-        Rig::with_config(&config())
+        Rig::with_config(&rig_config())
+    }
+
+    /// A rig whose controller commands the currents the motion needs, with the default
+    /// configuration (collision limits included).
+    fn physical() -> Rig {
+        let mut rig = Rig::with_config(&config());
+        rig.dynamic_current = true;
+        rig
     }
 
     /// A rig whose joint `j` is at `q` at power-up.
@@ -119,7 +164,7 @@ impl Rig {
         raw.header.instance = 1;
         Rig {
             robot,
-            sup: Supervisor::new(robot, config, PERIOD, 99),
+            sup: Supervisor::new(robot, &patient(), config, PERIOD, 99),
             n,
             t: T0 - PERIOD,
             q,
@@ -133,6 +178,12 @@ impl Rig {
             pot_offset: [0.0; MAX_JOINTS],
             count_offset: [0; MAX_JOINTS],
             current_offset: [0.0; MAX_JOINTS],
+            encoder_frozen: [None; MAX_JOINTS],
+            ft: [[0.0; 6]; MAX_FT_SENSORS],
+            ft_frozen: None,
+            dynamic_current: false,
+            qd_prev: [0.0; MAX_JOINTS],
+            recorder: None,
             absent: [false; 3],
             produce_raw: true,
             produce_est: true,
@@ -173,8 +224,10 @@ impl Rig {
             };
         let powered = self.relay_closed();
         for (j, joint) in self.robot.joints.iter().enumerate() {
-            let counts = ((self.q[j] - self.q0[j]) / joint.rad_per_count()).round() as i64
-                + self.count_offset[j];
+            let counts = self.encoder_frozen[j].unwrap_or(
+                ((self.q[j] - self.q0[j]) / joint.rad_per_count()).round() as i64
+                    + self.count_offset[j],
+            );
             raw.encoder_counts[j] = counts;
             raw.q_encoder_rel[j] = counts as f64 * joint.rad_per_count();
             let tau = joint.pot.lag_time_constant_s;
@@ -203,7 +256,51 @@ impl Rig {
         } else {
             0
         };
+        // Cuff sensors: the simulated plant's noise (0.1 N, 0.005 Nm), quantised to counts.
+        for (s, sensor) in self
+            .robot
+            .ft_sensors
+            .iter()
+            .enumerate()
+            .take(MAX_FT_SENSORS)
+        {
+            for k in 0..6 {
+                let (std, per_count) = if k < 3 {
+                    (0.1, sensor.n_per_count)
+                } else {
+                    (0.005, sensor.nm_per_count)
+                };
+                let reading = self.ft[s][k] + std * self.noise.gauss();
+                raw.ft[s][k] = (reading / per_count).round() * per_count;
+            }
+        }
+        if let Some(frozen) = self.ft_frozen {
+            raw.ft = frozen;
+        }
         raw
+    }
+
+    /// The current the true motion needs, A (clamped to the limits): M qdd + C qd + G - spring +
+    /// friction, from the true path's backward differences.
+    fn dynamic_currents(&self) -> [f64; MAX_JOINTS] {
+        let dt = PERIOD as f64 * 1e-9;
+        let mut qd = [0.0; MAX_JOINTS];
+        let mut qdd = [0.0; MAX_JOINTS];
+        for j in 0..self.n {
+            qd[j] = (self.q[j] - self.q_prev[j]) / dt;
+            qdd[j] = (qd[j] - self.qd_prev[j]) / dt;
+        }
+        let m = model();
+        let tau = m.inverse_dynamics(&self.q, &qd, &qdd);
+        let spring = m.spring_torque(&self.q);
+        let friction = m.friction_torque(&qd, 0.05);
+        let mut current = [0.0; MAX_JOINTS];
+        for (j, joint) in m.joints.iter().enumerate() {
+            let limit = joint.actuator.current_limit_a;
+            current[j] = ((tau[j] - spring[j] + friction[j]) / joint.actuator.torque_per_amp())
+                .clamp(-limit, limit);
+        }
+        current
     }
 
     fn make_estimate(&mut self) -> Estimate {
@@ -237,6 +334,16 @@ impl Rig {
         cmd.n_joints = self.n as u32;
         cmd.mode = ControlMode::Hold.as_u32();
         cmd.current_a = self.command_current;
+        if self.dynamic_current {
+            let dynamic = self.dynamic_currents();
+            for (c, d) in cmd.current_a.iter_mut().zip(dynamic.iter()).take(self.n) {
+                *c += d;
+            }
+        }
+        for (j, joint) in self.robot.joints.iter().enumerate() {
+            let tpa = joint.actuator.torque_per_amp();
+            cmd.torque_nm[j] = cmd.current_a[j] * tpa;
+        }
         cmd.q_ref = self.q;
         cmd
     }
@@ -253,6 +360,9 @@ impl Rig {
         }
         if self.produce_cmd {
             self.samples.cmd = self.make_command();
+        }
+        for j in 0..self.n {
+            self.qd_prev[j] = (self.q[j] - self.q_prev[j]) / (PERIOD as f64 * 1e-9);
         }
         self.q_prev = self.q;
         tamper(&mut self.samples);
@@ -274,6 +384,7 @@ impl Rig {
             raw: (!self.absent[0]).then_some(&self.samples.raw),
             estimate: (!self.absent[1]).then_some(&self.samples.est),
             command: (!self.absent[2]).then_some(&self.samples.cmd),
+            recorder: self.recorder.as_ref(),
         };
         let out = self.sup.step(&inputs, self.t);
         check_output_invariants(&out);
@@ -1364,6 +1475,7 @@ fn supervisor_time_not_advancing_is_a_fault() {
         raw: Some(&rig.samples.raw),
         estimate: Some(&rig.samples.est),
         command: Some(&rig.samples.cmd),
+        recorder: None,
     };
     let out = rig.sup.step(&inputs, rig.t);
     assert_eq!(out.status.fault, FaultCode::ClockStale.as_u32());
@@ -1426,126 +1538,6 @@ fn top_speed_reversals_never_trip_the_encoder_pot_check() {
     }
 }
 
-// ---------------------------------------------------------------------------------------------
-// Property tests of the invariants in shared/notes/safety.md
-
-#[derive(Debug, Clone, Copy)]
-enum Event {
-    Normal,
-    RawStale,
-    EstimateStale,
-    CommandStale,
-    RawNan,
-    CommandOverLimit,
-    EstimateNotReferenced,
-    EstopPress,
-    EstopRelease,
-    DeadmanPress,
-    DeadmanRelease,
-    Enable,
-    Disable,
-    Reset,
-    Move,
-    PotRail,
-    Miss,
-}
-
-fn event() -> impl Strategy<Value = Event> {
-    prop_oneof![
-        30 => Just(Event::Normal),
-        2 => Just(Event::RawStale),
-        2 => Just(Event::EstimateStale),
-        2 => Just(Event::CommandStale),
-        1 => Just(Event::RawNan),
-        1 => Just(Event::CommandOverLimit),
-        1 => Just(Event::EstimateNotReferenced),
-        1 => Just(Event::EstopPress),
-        3 => Just(Event::EstopRelease),
-        4 => Just(Event::DeadmanPress),
-        2 => Just(Event::DeadmanRelease),
-        6 => Just(Event::Enable),
-        2 => Just(Event::Disable),
-        6 => Just(Event::Reset),
-        4 => Just(Event::Move),
-        1 => Just(Event::PotRail),
-        1 => Just(Event::Miss),
-    ]
-}
-
-proptest! {
-    #![proptest_config(ProptestConfig { cases: 128, ..ProptestConfig::default() })]
-
-    /// Over random sequences of samples, inputs and requests: the relay is closed only when
-    /// every check passed in that cycle and the dead-man is held (Enabled) or in Stopping; after
-    /// any fault it stays open until a reset and then a fresh enable with the dead-man held.
-    #[test]
-    fn relay_invariants_hold_for_random_sequences(events in prop::collection::vec((event(), 1usize..30), 1..60)) {
-        let mut rig = Rig::new();
-        rig.buttons = input_bits::DEADMAN_HELD;
-        // Whether a fault happened since the last accepted enable.
-        let mut fault_since_enable = false;
-        let mut reset_since_fault = true;
-        for (ev, repeat) in events {
-            for _ in 0..repeat {
-                rig.produce_raw = !matches!(ev, Event::RawStale);
-                rig.produce_est = !matches!(ev, Event::EstimateStale);
-                rig.produce_cmd = !matches!(ev, Event::CommandStale);
-                match ev {
-                    Event::EstopPress => rig.buttons |= input_bits::ESTOP_PRESSED,
-                    Event::EstopRelease => rig.buttons &= !input_bits::ESTOP_PRESSED,
-                    Event::DeadmanPress => rig.buttons |= input_bits::DEADMAN_HELD,
-                    Event::DeadmanRelease => rig.buttons &= !input_bits::DEADMAN_HELD,
-                    Event::Move => {
-                        for j in 0..rig.n {
-                            rig.q[j] += 0.3 * robot().joints[j].limits.therapy_speed * 1e-3;
-                        }
-                    }
-                    _ => {}
-                }
-                for (kind, is_ev) in [
-                    (operator_kind::ENABLE, matches!(ev, Event::Enable)),
-                    (operator_kind::DISABLE, matches!(ev, Event::Disable)),
-                    (operator_kind::RESET, matches!(ev, Event::Reset)),
-                ] {
-                    if !is_ev {
-                        continue;
-                    }
-                    let r = rig.request(kind);
-                    if r.accepted == 1 && kind == operator_kind::ENABLE {
-                        prop_assert!(reset_since_fault, "enabled after a fault without a reset");
-                        prop_assert!(rig.sup.monitor.inputs() & input_bits::DEADMAN_HELD != 0);
-                        fault_since_enable = false;
-                    }
-                    if r.accepted == 1 && kind == operator_kind::RESET {
-                        reset_since_fault = true;
-                    }
-                }
-                let out = rig.cycle_with(|s| match ev {
-                    Event::RawNan => s.raw.q_pot[0] = f64::NAN,
-                    Event::CommandOverLimit => s.cmd.current_a[1] = 11.0,
-                    Event::EstimateNotReferenced => s.est.referenced = 0,
-                    Event::PotRail => set_pot_code(&mut s.raw, 2, 0),
-                    Event::Miss => s.raw.io_flags = io_flag_bits::COMMAND_MISSED,
-                    _ => {}
-                });
-                if out.status.state == SafetyState::Fault.as_u32() {
-                    fault_since_enable = true;
-                    reset_since_fault = false;
-                }
-                if out.outputs.relay_close == 1 {
-                    prop_assert!(!fault_since_enable, "relay closed after a fault without reset and enable");
-                    prop_assert_eq!(out.status.failing_checks, 0);
-                    let state = out.status.safety_state();
-                    prop_assert!(
-                        (state == Some(SafetyState::Enabled) && out.status.inputs & input_bits::DEADMAN_HELD != 0)
-                            || state == Some(SafetyState::Stopping)
-                    );
-                }
-            }
-        }
-    }
-}
-
 #[test]
 fn time_base_going_back_latches_then_recovers_after_reset() {
     let mut rig = Rig::new();
@@ -1585,3 +1577,6 @@ fn a_gap_in_the_supervisors_own_cycles_while_ready_is_no_fault() {
     rig.cycles(5);
     assert_eq!(rig.state(), SafetyState::Ready);
 }
+
+mod catalogue;
+mod properties;
