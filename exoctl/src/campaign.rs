@@ -23,7 +23,9 @@ use serde::Serialize;
 
 use crate::faults::{FaultSpec, Injection, inject};
 use crate::link::{Latest, Link, Observed};
-use crate::stack::{ProcessSignal, SIM_SERVICES, ServiceLogs, Stack};
+use crate::stack::{
+    ProcessSignal, RECORDER, SIM_SERVICES, SIM_SERVICES_RECORDED, ServiceLogs, Stack,
+};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 /// Wall-clock bound of any single wait (a stack that does not come up, a plant that stalls).
@@ -72,6 +74,8 @@ enum Expect {
     Flag(u32),
     /// The robot stays enabled and powered over the observation window.
     NoStop,
+    /// The recorder alarm within the budget, the robot staying enabled (row 24).
+    Alarm,
 }
 
 /// How the fault is produced.
@@ -104,6 +108,9 @@ enum Trigger {
     /// CLOCK_REALTIME of every service jumps back a day and then forward (libfaketime), then an
     /// encoder jump must still be caught in time (row 12).
     ClockJump,
+    /// The recorder is killed during a session with the recording policy on (row 24): no stop,
+    /// the alarm within the budget, and no new enable until a recorder runs again.
+    RecorderKilled,
 }
 
 /// libfaketime, which fakes CLOCK_REALTIME for the processes it is preloaded into (Debian
@@ -660,6 +667,14 @@ fn catalogue() -> Vec<RowSpec> {
             Expect::Cat0(&[F::RelayWelded, F::EncoderJump]),
         ),
         row(
+            "24",
+            "recorder killed during a session (recording required)",
+            Some(1000.0),
+            Trigger::RecorderKilled,
+            V::AtInjection,
+            Expect::Alarm,
+        ),
+        row(
             "25",
             "reset while the fault persists",
             None,
@@ -790,6 +805,7 @@ impl Bench {
         id: &str,
         work: &Path,
         faked_clock: bool,
+        recorded: bool,
     ) -> Result<Bench> {
         let name = format!("campaign{}_{}", std::process::id(), id);
         let dir = work.join(&name);
@@ -806,6 +822,14 @@ impl Bench {
             // so the rows of dead processes take seconds, not minutes.
             ("sim.lockstep_timeout_ms", toml::Value::Integer(20)),
         ];
+        let mut overrides = overrides.to_vec();
+        if recorded {
+            overrides.push(("supervisor.require_recorder", toml::Value::Boolean(true)));
+            overrides.push((
+                "recorder.directory",
+                toml::Value::String(dir.join("recordings").to_string_lossy().into_owned()),
+            ));
+        }
         let config_path = crate::effective_config(source, &dir.join("exo.toml"), &overrides)?;
         let loaded = StackConfig::load(&config_path)?;
         let mut env = Vec::new();
@@ -816,10 +840,15 @@ impl Bench {
             std::fs::write(dir.join("faketime"), "+0\n")?;
             env = faketime_env(&dir);
         }
+        let services: &[&str] = if recorded {
+            &SIM_SERVICES_RECORDED
+        } else {
+            &SIM_SERVICES
+        };
         let stack = Stack::start_with_env(
             bin_dir,
             &config_path,
-            &SIM_SERVICES,
+            services,
             ServiceLogs::Directory(dir.join("logs")),
             &env,
         )?;
@@ -1024,7 +1053,8 @@ pub fn run(
 
 fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result<RowResult> {
     let faked_clock = matches!(spec.trigger, Trigger::ClockJump);
-    let mut b = Bench::start(config, bin_dir, spec.id, work, faked_clock)?;
+    let recorded = matches!(spec.trigger, Trigger::RecorderKilled);
+    let mut b = Bench::start(config, bin_dir, spec.id, work, faked_clock, recorded)?;
     let mut at_ns = b.prepare(spec.mode)?;
     let mut quiet_from: Option<u64> = None;
     let period = b.loaded.config.cycle.period_ns();
@@ -1187,6 +1217,12 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
                 },
             )?;
         }
+        Trigger::RecorderKilled => {
+            b.wait_plant_until(at_ns)?;
+            b.stack.hold_down(RECORDER)?;
+            at_ns = b.plant_time();
+            b.stack.signal(RECORDER, ProcessSignal::Kill)?;
+        }
         Trigger::Rogue(service) => {
             b.wait_plant_until(at_ns)?;
             let (code, stderr) = run_rogue(&b.bin_dir.join(service), &b.config_path)?;
@@ -1205,6 +1241,7 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
         (_, Visible::MissesInWindow(_)) => 1_500_000_000,
         (_, Visible::SpeedAbove(_) | Visible::SoftRomCrossed(_)) => 1_500_000_000,
         (Expect::NoStop, _) => 500_000_000,
+        (Expect::Alarm, _) => 1_500_000_000,
         _ => ((spec.budget_ms.unwrap_or(50.0) * 4.0 + 300.0) * 1e6) as u64,
     };
     let until = at_ns + window_ns;
@@ -1397,6 +1434,39 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
             );
             result.pass = flagged.is_some_and(|t| within(ms(t))) && stayed;
         }
+        Expect::Alarm => {
+            let alarmed = obs
+                .status
+                .iter()
+                .find(|s| {
+                    s.header.t_ns >= t_visible && s.alarms & ipc_types::alarm_bits::RECORDER != 0
+                })
+                .map(|s| s.header.t_ns);
+            let stayed = obs
+                .truth
+                .iter()
+                .filter(|t| t.header.t_ns >= t_visible)
+                .all(|t| t.flags & truth_bits::RELAY_CLOSED != 0)
+                && obs.status.iter().all(|s| s.fault == 0);
+            result.detected = alarmed.is_some();
+            result.detection = alarmed.map(|_| "recorder alarm".to_string());
+            result.reaction_ms = alarmed.map(ms);
+            result.excursion_deg = excursion(u64::MAX);
+            result.reaction = format!(
+                "{}{}",
+                if alarmed.is_some() {
+                    "recorder alarm raised"
+                } else {
+                    "no alarm"
+                },
+                if stayed {
+                    ", robot stayed enabled (no stop)"
+                } else {
+                    ", the robot STOPPED"
+                }
+            );
+            result.pass = alarmed.is_some_and(|t| within(ms(t))) && stayed;
+        }
         Expect::NoStop => {
             // A dropped sample may gate the amplifiers for a cycle; the robot must stay enabled
             // (relay closed, no fault) and be driving again at the end.
@@ -1506,6 +1576,28 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
                 }
             );
             result.pass &= !relay_closed_again && reset.accepted == 1 && re_enabled;
+        }
+        Trigger::RecorderKilled => {
+            // A new session may not start without a recorder: disable, then try to enable.
+            b.link.disable()?;
+            b.wait_until("ready after the disable", |l| {
+                l.status
+                    .is_some_and(|s| s.safety_state() == Some(SafetyState::Ready))
+            })?;
+            let refused = b.link.enable()?;
+            let reason = ipc_types::RejectReason::try_from(refused.reason).ok();
+            b.stack.release(RECORDER)?;
+            result.reaction = format!(
+                "{}; a new enable without a recorder: {}",
+                result.reaction,
+                if refused.accepted == 0 {
+                    format!("refused ({})", reason.map_or("?", |r| r.name()))
+                } else {
+                    "ACCEPTED".into()
+                }
+            );
+            result.pass &=
+                refused.accepted == 0 && reason == Some(ipc_types::RejectReason::RecorderNotReady);
         }
         Trigger::WeldedRelay => {
             let r = b.link.reset()?;

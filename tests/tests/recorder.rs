@@ -365,16 +365,10 @@ fn a_minute_in_real_time_with_both_cpus_loaded_has_no_sequence_gap() {
             "{}: {} messages, {} gaps",
             st.topic, st.messages, st.sequence_gaps
         );
-        // An estimate gap is one the estimator itself did not publish: it steps every raw
-        // sample it drains and publishes the newest (a late wake-up drains two).
-        if st.topic != "/exo/estimate" {
-            assert_eq!(st.sequence_gaps, 0, "{st:?}");
-        }
+        assert_eq!(st.sequence_gaps, 0, "{st:?}");
     }
     for c in &report.recorder_counts {
-        if c.topic != "/exo/estimate" {
-            assert_eq!(c.gaps, 0, "{c:?}");
-        }
+        assert_eq!(c.gaps, 0, "{c:?}");
     }
     let raw = report
         .streams

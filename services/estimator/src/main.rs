@@ -37,23 +37,25 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     );
     let mut presence = service_common::Presence::announce(NAME, node);
     log(NAME, "running");
+    // Raw samples queued while this process was descheduled; allocated once.
+    let mut estimates: Vec<Estimate> = Vec::with_capacity(CONTROL_BUFFER);
     while !termination_requested() {
         presence.tick();
         raw_rx.wait(IDLE_WAIT)?;
-        // Every sample goes through the filters in order; only the newest estimate is worth
-        // publishing if several queued up.
-        let mut newest: Option<Estimate> = None;
-        raw_rx.drain(|raw| newest = Some(core.step(raw)))?;
+        // Every sample goes through the filters in order, and every estimate is published (in
+        // order): consumers take the newest, and a recording of the session has no gaps.
+        estimates.clear();
+        raw_rx.drain(|raw| estimates.push(core.step(raw)))?;
         if let Some(request) = tamper.serve()? {
             log(NAME, tamper::describe(&request));
         }
-        if let Some(estimate) = newest {
-            if tamper.hangs_at(estimate.header.t_ns) {
-                log(NAME, "fault injection: hanging");
-                tamper::hang();
-                break;
-            }
-            tamper::send_tampered(&estimate_tx, &mut tamper.primary, estimate)?;
+        if estimates.iter().any(|e| tamper.hangs_at(e.header.t_ns)) {
+            log(NAME, "fault injection: hanging");
+            tamper::hang();
+            break;
+        }
+        for estimate in &estimates {
+            tamper::send_tampered(&estimate_tx, &mut tamper.primary, *estimate)?;
         }
     }
     Ok(())
