@@ -1094,15 +1094,8 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
         }
         Trigger::PatientPush { joint, torque_nm } => {
             b.wait_plant_until(at_ns.saturating_sub(period))?;
-            let r = b.link.sim(ipc_types::requests::SimRequest {
-                kind: ipc_types::requests::sim_kind::PATIENT_TORQUE,
-                joint,
-                magnitude: torque_nm,
-                ..Default::default()
-            })?;
-            if r.accepted != 1 {
-                bail!("patient torque refused: reason {}", r.reason);
-            }
+            // The push acts from the cycle the plant applied it, which may be later than asked.
+            at_ns = patient_push(&b.link, joint, torque_nm)?;
         }
         Trigger::PushAtSoftLimit { joint, torque_nm } => {
             let j = joint as usize;
@@ -1140,49 +1133,17 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
             }
             at_ns = b.plant_time() + 50_000_000;
             b.wait_plant_until(at_ns.saturating_sub(period))?;
-            let r = b.link.sim(ipc_types::requests::SimRequest {
-                kind: ipc_types::requests::sim_kind::PATIENT_TORQUE,
-                joint,
-                magnitude: torque_nm,
-                ..Default::default()
-            })?;
-            if r.accepted != 1 {
-                bail!("patient torque refused: reason {}", r.reason);
-            }
+            // The push acts from the cycle the plant applied it, which may be later than asked.
+            at_ns = patient_push(&b.link, joint, torque_nm)?;
         }
-        Trigger::ResetWhilePersisting => inject(
-            &b.link,
-            &Injection {
-                fault: FaultSpec::Plant(PlantFault::PotOpen),
-                joint: 0,
-                magnitude: 0.0,
-                at_ns,
-                duration_ns: 0,
-                count: 0,
-            },
-        )?,
+        Trigger::ResetWhilePersisting => inject_plant(&b.link, PlantFault::PotOpen, 0.0, at_ns)?,
         Trigger::WeldedRelay => {
-            inject(
+            inject_plant(&b.link, PlantFault::RelayWelded, 0.0, at_ns)?;
+            inject_plant(
                 &b.link,
-                &Injection {
-                    fault: FaultSpec::Plant(PlantFault::RelayWelded),
-                    joint: 0,
-                    magnitude: 0.0,
-                    at_ns,
-                    duration_ns: 0,
-                    count: 0,
-                },
-            )?;
-            inject(
-                &b.link,
-                &Injection {
-                    fault: FaultSpec::Plant(PlantFault::EncoderJump),
-                    joint: 0,
-                    magnitude: 1_000.0,
-                    at_ns: at_ns + 5 * period,
-                    duration_ns: 0,
-                    count: 0,
-                },
+                PlantFault::EncoderJump,
+                1_000.0,
+                at_ns + 5 * period,
             )?;
         }
         Trigger::ClockJump => {
@@ -1205,17 +1166,7 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
                 extra_pass = false;
                 note.push_str("; the faked clock did not jump");
             }
-            inject(
-                &b.link,
-                &Injection {
-                    fault: FaultSpec::Plant(PlantFault::EncoderJump),
-                    joint: 0,
-                    magnitude: 1_000.0,
-                    at_ns,
-                    duration_ns: 0,
-                    count: 0,
-                },
-            )?;
+            inject_plant(&b.link, PlantFault::EncoderJump, 1_000.0, at_ns)?;
         }
         Trigger::RecorderKilled => {
             b.wait_plant_until(at_ns)?;
@@ -1442,12 +1393,7 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
                     s.header.t_ns >= t_visible && s.alarms & ipc_types::alarm_bits::RECORDER != 0
                 })
                 .map(|s| s.header.t_ns);
-            let stayed = obs
-                .truth
-                .iter()
-                .filter(|t| t.header.t_ns >= t_visible)
-                .all(|t| t.flags & truth_bits::RELAY_CLOSED != 0)
-                && obs.status.iter().all(|s| s.fault == 0);
+            let stayed = stayed_enabled(obs, t_visible);
             result.detected = alarmed.is_some();
             result.detection = alarmed.map(|_| "recorder alarm".to_string());
             result.reaction_ms = alarmed.map(ms);
@@ -1475,13 +1421,8 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
                 .iter()
                 .filter(|t| t.header.t_ns >= t_visible && !Bench::motor_powered(t))
                 .count();
-            let stayed = obs
-                .truth
-                .iter()
-                .filter(|t| t.header.t_ns >= t_visible)
-                .all(|t| t.flags & truth_bits::RELAY_CLOSED != 0)
-                && obs.truth.last().is_some_and(Bench::motor_powered)
-                && obs.status.iter().all(|s| s.fault == 0);
+            let stayed = stayed_enabled(obs, t_visible)
+                && obs.truth.last().is_some_and(Bench::motor_powered);
             if gated > 0 {
                 result.note = format!(
                     "{}amplifiers gated off for {gated} cycle(s)",
@@ -1647,6 +1588,46 @@ fn sep(note: &str) -> String {
     } else {
         format!("{note}; ")
     }
+}
+
+/// The robot stayed enabled from `from` on: the relay closed in every observed cycle and no
+/// fault latched (rows whose correct reaction is not to stop).
+fn stayed_enabled(obs: &Observation, from: u64) -> bool {
+    obs.truth
+        .iter()
+        .filter(|t| t.header.t_ns >= from)
+        .all(|t| t.flags & truth_bits::RELAY_CLOSED != 0)
+        && obs.status.iter().all(|s| s.fault == 0)
+}
+
+/// Injects a plant fault of the whole arm or joint 0, lasting until cleared, at `at_ns`.
+fn inject_plant(link: &Link, fault: PlantFault, magnitude: f64, at_ns: u64) -> Result<()> {
+    inject(
+        link,
+        &Injection {
+            fault: FaultSpec::Plant(fault),
+            joint: 0,
+            magnitude,
+            at_ns,
+            duration_ns: 0,
+            count: 0,
+        },
+    )
+}
+
+/// The virtual patient pushes on `joint` with `torque_nm` from now on; returns the plant time
+/// at which the plant applied it.
+fn patient_push(link: &Link, joint: u32, torque_nm: f64) -> Result<u64> {
+    let r = link.sim(ipc_types::requests::SimRequest {
+        kind: ipc_types::requests::sim_kind::PATIENT_TORQUE,
+        joint,
+        magnitude: torque_nm,
+        ..Default::default()
+    })?;
+    if r.accepted != 1 {
+        bail!("patient torque refused: reason {}", r.reason);
+    }
+    Ok(r.t_ns)
 }
 
 /// The first cycle at or after `from` from which motor power stayed off to the end of `truth`.
