@@ -44,6 +44,9 @@ impl Deployment {
                 "sim.mode",
                 toml::Value::String(if lockstep { "lockstep" } else { "realtime" }.into()),
             ),
+            // Lockstep as fast as the processes allow: plant time, not the wall clock, is what
+            // every check and budget runs on.
+            ("sim.real_time_factor", toml::Value::Float(0.0)),
         ];
         all.extend(overrides.iter().cloned());
         let config_path = exoctl::effective_config(source, &dir.join("exo.toml"), &all)?;

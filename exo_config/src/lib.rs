@@ -265,12 +265,26 @@ impl IpcConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum SimMode {
-    /// The plant paces the cycle on the wall clock.
-    #[default]
+    /// The plant paces the cycle on the wall clock (CLOCK_MONOTONIC), as the electronics would:
+    /// for real-time tests and benchmarks. A scheduling stall of the host longer than the
+    /// staleness budget stops the robot (correctly: a stream was stale).
     Realtime,
     /// The plant advances one period when io's and the supervisor's outputs for the cycle
-    /// have arrived (or a wall-clock timeout says a process is gone).
+    /// have arrived (or a wall-clock timeout says a process is gone), then waits for the wall
+    /// clock to catch up with plant time / [`SimConfig::real_time_factor`]. Deterministic; a
+    /// host stall slows simulated time down instead of stopping the robot. The default.
+    #[default]
     Lockstep,
+}
+
+impl SimMode {
+    /// The configuration's spelling.
+    pub const fn name(self) -> &'static str {
+        match self {
+            Self::Realtime => "realtime",
+            Self::Lockstep => "lockstep",
+        }
+    }
 }
 
 /// `[sim]`: simulation settings (ignored with real hardware).
@@ -278,6 +292,13 @@ pub enum SimMode {
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
     pub mode: SimMode,
+    /// Lockstep only: simulated seconds per wall-clock second. 1.0 (the default) looks like
+    /// real time to a person watching; 0 runs as fast as the processes allow (the tests and the
+    /// fault campaign). The plant never runs ahead of `t0 + plant_time / factor`; after a
+    /// stall it does not race to catch up but carries on from where the wall clock is, so a
+    /// stall only slows simulated time down. No safety check, threshold or budget depends on
+    /// it: they all run in plant time.
+    pub real_time_factor: f64,
     /// Lockstep only: how long a process waits on the wall clock for an input of the current
     /// cycle before it takes the producer for gone (the plant waits twice as long for io's and
     /// the supervisor's outputs). Plant time is unaffected by it. Generous, so that a
@@ -294,7 +315,8 @@ pub struct SimConfig {
 impl Default for SimConfig {
     fn default() -> Self {
         Self {
-            mode: SimMode::Realtime,
+            mode: SimMode::Lockstep,
+            real_time_factor: 1.0,
             lockstep_timeout_ms: 100,
             seed: 1,
             fault_injection: false,
@@ -303,7 +325,30 @@ impl Default for SimConfig {
 }
 
 impl SimConfig {
+    /// The smallest real-time factor other than 0 (as fast as possible): slower than this a
+    /// demo would look frozen.
+    pub const MIN_REAL_TIME_FACTOR: f64 = 0.01;
+    /// The largest real-time factor.
+    pub const MAX_REAL_TIME_FACTOR: f64 = 100.0;
+
+    /// True if the plant waits for the wall clock (lockstep with a factor above 0).
+    pub fn paced(&self) -> bool {
+        self.mode == SimMode::Lockstep && self.real_time_factor > 0.0
+    }
+
     fn validate(&self) -> Result<(), InvalidValue> {
+        let f = self.real_time_factor;
+        if !(f == 0.0 || (Self::MIN_REAL_TIME_FACTOR..=Self::MAX_REAL_TIME_FACTOR).contains(&f)) {
+            return Err(InvalidValue::new(
+                "sim.real_time_factor",
+                f,
+                format!(
+                    "0 (as fast as possible) or {} to {}",
+                    Self::MIN_REAL_TIME_FACTOR,
+                    Self::MAX_REAL_TIME_FACTOR
+                ),
+            ));
+        }
         check_range_u64(
             "sim.lockstep_timeout_ms",
             self.lockstep_timeout_ms,
@@ -331,6 +376,11 @@ pub struct RealtimeConfig {
     pub supervisor_priority: u64,
     pub estimator_priority: u64,
     pub controller_priority: u64,
+    /// Before its first real-time cycle, every cycle process measures for this long how late the
+    /// machine wakes it at its priority (an in-process cyclictest), logs the figures against the
+    /// staleness budget and publishes them (`exoctl status`). 0: no probe. It never refuses to
+    /// run: it tells the operator whether stops for stale streams are to be expected.
+    pub probe_ms: u64,
 }
 
 impl Default for RealtimeConfig {
@@ -343,6 +393,7 @@ impl Default for RealtimeConfig {
             supervisor_priority: 85,
             estimator_priority: 80,
             controller_priority: 80,
+            probe_ms: 2000,
         }
     }
 }
@@ -370,6 +421,7 @@ impl RealtimeConfig {
         ] {
             check_range_u64(key, value, 1, 99)?;
         }
+        check_range_u64("realtime.probe_ms", self.probe_ms, 0, 10_000)?;
         Ok(())
     }
 }

@@ -817,6 +817,8 @@ impl Bench {
                 toml::Value::String(root_path.to_string_lossy().into_owned()),
             ),
             ("sim.mode", toml::Value::String("lockstep".into())),
+            // As fast as the processes allow: reaction times are plant time either way.
+            ("sim.real_time_factor", toml::Value::Float(0.0)),
             ("sim.fault_injection", toml::Value::Boolean(true)),
             // A gone io or supervisor costs the lockstep plant two of these per cycle; short,
             // so the rows of dead processes take seconds, not minutes.

@@ -6,13 +6,13 @@ use std::path::Path;
 use std::time::Duration;
 
 use anyhow::{Result, anyhow, bail};
-use exo_config::LoadedConfig;
+use exo_config::{LoadedConfig, SimMode};
 use exoctl::link::{Latest, Link, Observed};
 use exoctl::stack::{ServiceLogs, Stack};
-use ipc_types::{ControlMode, FaultCode, MAX_JOINTS, SafetyState, command_flag_bits};
+use ipc_types::{ControlMode, FaultCode, MAX_JOINTS, NO_JOINT, SafetyState, command_flag_bits};
 use serde_json::json;
 
-use crate::{run_dir, start_sim_stack};
+use crate::{Pacing, pacing_text, run_dir, start_sim_stack};
 
 /// The reach, in degrees for the first four joints (ARMin III: elevation, plane of elevation,
 /// internal rotation, elbow): raise the arm, swing it forward, bend the elbow, and back.
@@ -50,6 +50,12 @@ struct Stats {
     last_fault: u32,
     missed_at_start: Option<u64>,
     missed_now: u64,
+    /// (plant time, wall time) of the first truth sample of the exercise and of the newest.
+    pace_start: Option<(u64, u64)>,
+    pace_now: (u64, u64),
+    stalls: StallWatch,
+    /// The first fault latched during the run: code, joint, plant time.
+    first_fault: Option<(FaultCode, u32, u64)>,
 }
 
 impl Stats {
@@ -59,12 +65,16 @@ impl Stats {
             Observed::Truth(t) => {
                 self.first_cycle.get_or_insert(t.header.seq);
                 self.last_cycle = t.header.seq;
+                self.pace_now = (t.header.t_ns, t.wall_ns);
+                self.stalls.observe_truth(t);
                 push_bounded(&mut self.truths, (t.header.t_ns, t.q), KEEP);
             }
             Observed::Estimate(e) => push_bounded(&mut self.estimates, (e.header.t_ns, e.q), KEEP),
             Observed::Raw(r) => {
                 self.missed_at_start.get_or_insert(r.commands_missed);
                 self.missed_now = r.commands_missed;
+                self.stalls
+                    .observe_commands_missed(r.header.t_ns, r.commands_missed);
             }
             Observed::Command(c) => {
                 if c.flags & command_flag_bits::TRAJECTORY_ACTIVE == 0 {
@@ -93,6 +103,11 @@ impl Stats {
             Observed::Status(s) => {
                 if s.fault != self.last_fault && s.fault != 0 {
                     let name = FaultCode::try_from(s.fault).map_or("unknown", |f| f.name());
+                    if self.first_fault.is_none()
+                        && let Ok(code) = FaultCode::try_from(s.fault)
+                    {
+                        self.first_fault = Some((code, s.fault_joint, s.fault_t_ns));
+                    }
                     self.faults.push(json!({ "code": s.fault, "name": name, "joint": s.fault_joint, "t_s": s.fault_t_ns as f64 * 1e-9 }));
                 }
                 self.last_fault = s.fault;
@@ -107,6 +122,243 @@ impl Stats {
     fn mark_start(&mut self) {
         self.first_cycle = Some(self.last_cycle);
         self.missed_at_start = Some(self.missed_now);
+        self.pace_start = Some(self.pace_now);
+    }
+
+    /// Simulated seconds per wall second over the exercise (`None` before a second passed).
+    fn achieved_factor(&self) -> Option<f64> {
+        let (p0, w0) = self.pace_start?;
+        let (p1, w1) = self.pace_now;
+        let wall = w1.checked_sub(w0).filter(|w| *w >= 1_000_000_000)?;
+        Some(p1.saturating_sub(p0) as f64 / wall as f64)
+    }
+}
+
+/// A gap in the stack's own cycle timing: how long one part of the cycle did not keep up.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Gap {
+    /// Plant time at which the gap ended (or was seen), ns.
+    t_ns: u64,
+    /// Which part of the cycle: the plant's own wake-up, or whose output the cycle missed.
+    source: &'static str,
+    gap_ns: u64,
+}
+
+/// Gaps in the cycle timing as the stack itself records it: the plant's lateness on the wall
+/// clock (real time), the cycles in which io's or the supervisor's output did not reach the
+/// plant, and the cycles in which io had no command by its deadline (estimator or controller
+/// late). A scheduling stall of the machine shows here; a fault of the stack mostly does not.
+#[derive(Debug, Default)]
+struct StallWatch {
+    period_ns: u64,
+    real_time: bool,
+    last: Option<(u64, u64, u64)>,
+    io_run: u64,
+    supervisor_run: u64,
+    commands_missed: Option<u64>,
+    command_run: u64,
+    gaps: VecDeque<Gap>,
+}
+
+impl StallWatch {
+    fn new(period_ns: u64, real_time: bool) -> Self {
+        Self {
+            period_ns,
+            real_time,
+            ..Self::default()
+        }
+    }
+
+    fn push(&mut self, gap: Gap) {
+        push_bounded(&mut self.gaps, gap, 512);
+    }
+
+    /// A run of `run` missed cycles that ended at `t_ns` becomes a gap.
+    fn end_run(&mut self, run: &mut u64, t_ns: u64, source: &'static str) {
+        if *run > 0 {
+            let gap_ns = *run * self.period_ns;
+            *run = 0;
+            self.push(Gap {
+                t_ns,
+                source,
+                gap_ns,
+            });
+        }
+    }
+
+    fn observe_truth(&mut self, t: &ipc_types::GroundTruth) {
+        let now = t.header.t_ns;
+        if self.real_time {
+            let late = t.wall_ns.saturating_sub(now);
+            if late > self.period_ns {
+                self.push(Gap {
+                    t_ns: now,
+                    source: "the plant's own wake-up (the cycle's clock)",
+                    gap_ns: late,
+                });
+            }
+        }
+        if let Some((_, io_before, sup_before)) = self.last {
+            let mut io_run = self.io_run;
+            if t.io_missing_cycles > io_before {
+                io_run += t.io_missing_cycles - io_before;
+            } else {
+                self.end_run(&mut io_run, now, "io's output to the amplifiers");
+            }
+            self.io_run = io_run;
+            let mut sup_run = self.supervisor_run;
+            if t.supervisor_missing_cycles > sup_before {
+                sup_run += t.supervisor_missing_cycles - sup_before;
+            } else {
+                self.end_run(
+                    &mut sup_run,
+                    now,
+                    "the supervisor's relay and watchdog output",
+                );
+            }
+            self.supervisor_run = sup_run;
+        }
+        self.last = Some((now, t.io_missing_cycles, t.supervisor_missing_cycles));
+    }
+
+    fn observe_commands_missed(&mut self, t_ns: u64, missed: u64) {
+        if let Some(before) = self.commands_missed {
+            let mut run = self.command_run;
+            if missed > before {
+                run += missed - before;
+            } else {
+                self.end_run(
+                    &mut run,
+                    t_ns,
+                    "the estimator's and controller's command at io's deadline",
+                );
+            }
+            self.command_run = run;
+        }
+        self.commands_missed = Some(missed);
+    }
+
+    /// The largest gap seen from `before_ns` before plant time `t_ns` to `after_ns` after it,
+    /// runs still open included.
+    fn largest_near(&self, t_ns: u64, before_ns: u64, after_ns: u64) -> Option<Gap> {
+        let now = self.last.map_or(t_ns, |l| l.0);
+        let open = [
+            (self.io_run, "io's output to the amplifiers"),
+            (
+                self.supervisor_run,
+                "the supervisor's relay and watchdog output",
+            ),
+            (
+                self.command_run,
+                "the estimator's and controller's command at io's deadline",
+            ),
+        ]
+        .into_iter()
+        .filter(|(run, _)| *run > 0)
+        .map(|(run, source)| Gap {
+            t_ns: now,
+            source,
+            gap_ns: run * self.period_ns,
+        });
+        self.gaps
+            .iter()
+            .copied()
+            .chain(open)
+            .filter(|g| g.t_ns + before_ns >= t_ns && g.t_ns <= t_ns + after_ns)
+            .max_by_key(|g| g.gap_ns)
+    }
+}
+
+/// What stopped a run, told apart for the operator: a scheduling stall of the machine, or a fault
+/// of the stack.
+#[derive(Debug, Clone, PartialEq)]
+struct StopCause {
+    /// `machine_stall` or `stack_fault`.
+    kind: &'static str,
+    fault: FaultCode,
+    /// The stream the fault is about, where it is a timing fault.
+    stream: Option<&'static str>,
+    gap: Option<Gap>,
+    text: String,
+}
+
+/// The stream a timing fault is about (`None`: the fault is no timing fault).
+fn timing_stream(fault: FaultCode) -> Option<&'static str> {
+    match fault {
+        FaultCode::IoStale => Some("io's raw sensor data (exo/raw)"),
+        FaultCode::EstimatorStale => Some("the estimator's estimates (exo/estimate)"),
+        FaultCode::ControllerStale => Some("the controller's commands (exo/command)"),
+        FaultCode::DeadlineMisses => Some("the commands at io's output deadline"),
+        FaultCode::SequenceFault => Some("a stream's sample times (stale samples)"),
+        FaultCode::ClockStale => Some("the plant's clock (exo/sim/clock)"),
+        FaultCode::WatchdogTripped => Some("the supervisor's watchdog pulses"),
+        _ => None,
+    }
+}
+
+/// Tells a stall of the machine from a fault of the stack: a timing fault with a gap in the
+/// cycle timing at least as long as the staleness budget is the machine; anything else is the
+/// stack.
+fn stop_cause(
+    fault: FaultCode,
+    joint: u32,
+    fault_t_ns: u64,
+    gap: Option<Gap>,
+    budget_ns: u64,
+) -> StopCause {
+    let ms = |ns: u64| ns as f64 * 1e-6;
+    let at = format!("plant time {:.3} s", fault_t_ns as f64 * 1e-9);
+    let stream = timing_stream(fault);
+    let joint_text = if joint == NO_JOINT {
+        String::new()
+    } else {
+        format!(", joint {}", joint + 1)
+    };
+    match (stream, gap) {
+        (Some(stream), Some(g)) if g.gap_ns >= budget_ns => StopCause {
+            kind: "machine_stall",
+            fault,
+            stream: Some(stream),
+            gap,
+            text: format!(
+                "a scheduling stall of this machine stopped the robot, correctly: {stream} went \
+                 stale ({}, at {at}) while the stack's own cycle timing saw a gap of {:.1} ms in \
+                 {} (streams are judged stale after {:.1} ms). Nothing is wrong with the stack; \
+                 on a busy or virtual machine run without --realtime (simulated time)",
+                fault.name(),
+                ms(g.gap_ns),
+                g.source,
+                ms(budget_ns)
+            ),
+        },
+        (Some(stream), _) => StopCause {
+            kind: "stack_fault",
+            fault,
+            stream: Some(stream),
+            gap,
+            text: format!(
+                "a fault of the stack: {stream} went stale ({}, at {at}) with no gap as long as \
+                 the staleness budget ({:.1} ms) in the cycle timing{}",
+                fault.name(),
+                ms(budget_ns),
+                gap.map_or(String::new(), |g| format!(
+                    " (largest {:.1} ms in {})",
+                    ms(g.gap_ns),
+                    g.source
+                ))
+            ),
+        },
+        (None, _) => StopCause {
+            kind: "stack_fault",
+            fault,
+            stream: None,
+            gap,
+            text: format!(
+                "a fault of the stack: {} ({}{joint_text}, at {at})",
+                fault.description(),
+                fault.name()
+            ),
+        },
     }
 }
 
@@ -164,7 +416,15 @@ impl Demo<'_> {
     /// Waits `seconds` of plant time.
     fn wait_plant(&mut self, seconds: f64) -> Result<()> {
         let until = self.plant_time() + (seconds * 1e9) as u64;
-        let wall = Duration::from_secs_f64(seconds * 4.0 + 10.0);
+        // Bounded on the wall clock by the pace: a slow factor takes longer, a stack that stopped
+        // advancing is noticed.
+        let sim = &self.loaded.config.sim;
+        let wall_per_plant = if sim.paced() {
+            1.0 / sim.real_time_factor
+        } else {
+            1.0
+        };
+        let wall = Duration::from_secs_f64(seconds * wall_per_plant * 4.0 + 10.0);
         self.wait_for("plant time", wall, |l| {
             l.truth.is_some_and(|t| t.header.t_ns >= until)
         })?;
@@ -275,31 +535,64 @@ pub fn run(
     config_path: &Path,
     loaded: &LoadedConfig,
     as_json: bool,
-    lockstep: bool,
+    pacing: &Pacing,
     bin_dir: Option<&Path>,
 ) -> Result<i32> {
     let dir = run_dir("demo");
     let logs = dir.join("logs");
     // The demo records by default, into its own folder beside its logs.
     let recordings = dir.join("recordings");
-    let stack = start_sim_stack(
+    let (stack, effective) = start_sim_stack(
         config_path,
         loaded,
-        lockstep,
+        pacing,
         bin_dir,
         ServiceLogs::Directory(logs.clone()),
         &dir,
         Some(&recordings),
     )?;
+    let real_time = effective.config.sim.mode == SimMode::Realtime;
+    eprintln!("demo: {}", pacing_text(&effective));
     let processes = stack.processes();
-    let link = Link::open(&loaded.config.ipc)?;
+    let link = Link::open(&effective.config.ipc)?;
+    let period_ns = effective.config.cycle.period_ns();
+    let budget_ns = effective.config.supervisor.max_stale_cycles * period_ns;
     let mut demo = Demo {
         stack,
         link,
         latest: Latest::default(),
-        stats: Stats::default(),
-        loaded,
+        stats: Stats {
+            stalls: StallWatch::new(period_ns, real_time),
+            ..Stats::default()
+        },
+        loaded: &effective,
     };
+    // In real time every cycle service measures the machine before its first cycle: say what
+    // it found before the exercise starts.
+    let mut probe = serde_json::Value::Null;
+    if real_time {
+        let started = std::time::Instant::now();
+        let wait = Duration::from_millis(effective.config.realtime.probe_ms * 3 + 10_000);
+        loop {
+            let _ = demo.poll();
+            match crate::status::probe_summary(&effective, Duration::from_millis(300)) {
+                Ok(Some((text, figures))) => {
+                    eprintln!("demo: {text}");
+                    probe = figures;
+                    break;
+                }
+                Ok(None) if started.elapsed() < wait => {}
+                Ok(None) => {
+                    eprintln!("demo: the services' wake-up probes did not arrive in {wait:?}");
+                    break;
+                }
+                Err(e) => {
+                    eprintln!("demo: the wake-up probes could not be read: {e:#}");
+                    break;
+                }
+            }
+        }
+    }
     let outcome = demo.exercise();
     let was_enabled_to_end = outcome.is_ok() && demo.state_is(SafetyState::Enabled);
     demo.shut_down();
@@ -334,21 +627,44 @@ pub fn run(
     let tracking_ok = rms_deg.iter().all(|e| e.is_finite() && *e <= 0.5);
     let ok = outcome.is_ok() && was_enabled_to_end && demo.stats.faults.is_empty() && tracking_ok;
     let error = outcome.as_ref().err().map(|e| format!("{e:#}"));
+    let cause = demo.stats.first_fault.map(|(fault, joint, t_ns)| {
+        let gap = demo
+            .stats
+            .stalls
+            .largest_near(t_ns, 500_000_000, 50_000_000);
+        stop_cause(fault, joint, t_ns, gap, budget_ns)
+    });
+    let achieved = demo.stats.achieved_factor();
+    let sim = &effective.config.sim;
     let summary = json!({
         "ok": ok,
         "error": error,
-        "mode": if lockstep { "lockstep" } else { "realtime" },
+        "mode": sim.mode.name(),
+        "real_time_factor": achieved,
+        "real_time_factor_configured": sim.paced().then_some(sim.real_time_factor),
         "cycles": cycles,
         "missed_cycles": missed,
         "rms_tracking_error_deg": rms_deg,
         "rms_tracking_error_true_deg": rms_true_deg,
         "max_tracking_error_deg": max_deg,
         "faults": demo.stats.faults,
+        "stop_cause": cause.as_ref().map(|c| json!({
+            "kind": c.kind,
+            "fault": c.fault.name(),
+            "stream": c.stream,
+            "gap_ms": c.gap.map(|g| g.gap_ns as f64 * 1e-6),
+            "gap_in": c.gap.map(|g| g.source),
+            "text": c.text,
+        })),
+        "wake_up_probe": probe,
         "processes": processes.iter().map(|(n, p)| json!({"name": n, "pid": p})).collect::<Vec<_>>(),
         "recording": recording.as_ref().map(|p| p.to_string_lossy().into_owned()),
         "recording_files": recording_files.iter().map(|p| p.to_string_lossy().into_owned()).collect::<Vec<_>>(),
         "logs": logs.to_string_lossy(),
     });
+    if let Some(c) = &cause {
+        eprintln!("demo: stopped: {}", c.text);
+    }
     if as_json {
         println!("{}", serde_json::to_string(&summary)?);
     } else {
@@ -357,6 +673,10 @@ pub fn run(
             eprintln!("demo: {e}");
         }
         println!("cycles: {cycles}, missed: {missed}");
+        match achieved {
+            Some(f) => println!("simulated time ran at {f:.3} x the wall clock"),
+            None => println!("simulated time: too short a run to measure its pace"),
+        }
         let joints: Vec<&str> = loaded
             .robot
             .joints
@@ -377,4 +697,98 @@ pub fn run(
         }
     }
     Ok(if ok { 0 } else { 1 })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ipc_types::GroundTruth;
+
+    const MS: u64 = 1_000_000;
+
+    fn truth(t_ms: u64, wall_ms: u64, io_missing: u64) -> GroundTruth {
+        let mut t = GroundTruth::zeroed();
+        t.header.t_ns = t_ms * MS;
+        t.wall_ns = wall_ms * MS;
+        t.io_missing_cycles = io_missing;
+        t
+    }
+
+    #[test]
+    fn a_stale_stream_during_a_gap_in_the_cycle_timing_is_a_stall_of_the_machine() {
+        let mut watch = StallWatch::new(MS, true);
+        // The plant keeps its clock, but io's output misses 5 cycles in a row (io descheduled).
+        for (i, t) in (100..=110).enumerate() {
+            let missing = (i as u64).saturating_sub(3).min(5);
+            watch.observe_truth(&truth(t, t, missing));
+        }
+        let gap = watch.largest_near(106 * MS, 500 * MS, 50 * MS);
+        assert_eq!(
+            gap.map(|g| (g.gap_ns, g.source)),
+            Some((5 * MS, "io's output to the amplifiers"))
+        );
+        let cause = stop_cause(FaultCode::IoStale, NO_JOINT, 106 * MS, gap, 3 * MS);
+        assert_eq!(cause.kind, "machine_stall");
+        assert!(
+            cause
+                .text
+                .contains("io's raw sensor data (exo/raw) went stale (io_stale"),
+            "{}",
+            cause.text
+        );
+        assert!(cause.text.contains("a gap of 5.0 ms"), "{}", cause.text);
+    }
+
+    #[test]
+    fn the_plant_waking_late_is_a_gap_in_real_time_only() {
+        let mut rt = StallWatch::new(MS, true);
+        rt.observe_truth(&truth(200, 204, 0));
+        assert_eq!(
+            rt.largest_near(200 * MS, 10 * MS, 10 * MS)
+                .map(|g| g.gap_ns),
+            Some(4 * MS)
+        );
+        let mut lockstep = StallWatch::new(MS, false);
+        lockstep.observe_truth(&truth(200, 90_000, 0));
+        assert_eq!(lockstep.largest_near(200 * MS, 10 * MS, 10 * MS), None);
+    }
+
+    #[test]
+    fn a_stale_stream_without_a_gap_and_any_other_fault_are_faults_of_the_stack() {
+        let small = Some(Gap {
+            t_ns: 10 * MS,
+            source: "io's output to the amplifiers",
+            gap_ns: MS,
+        });
+        let stale = stop_cause(FaultCode::ControllerStale, NO_JOINT, 10 * MS, small, 3 * MS);
+        assert_eq!(stale.kind, "stack_fault");
+        assert!(
+            stale
+                .text
+                .contains("the controller's commands (exo/command)")
+        );
+        assert!(stale.text.contains("largest 1.0 ms"), "{}", stale.text);
+        let other = stop_cause(FaultCode::EncoderJump, 1, 10 * MS, None, 3 * MS);
+        assert_eq!(other.kind, "stack_fault");
+        assert_eq!(other.stream, None);
+        assert!(
+            other.text.contains("encoder_jump, joint 2"),
+            "{}",
+            other.text
+        );
+    }
+
+    #[test]
+    fn missed_commands_in_a_row_are_one_gap() {
+        let mut watch = StallWatch::new(MS, false);
+        for (t, missed) in [(1, 0), (2, 1), (3, 2), (4, 3), (5, 4), (6, 4)] {
+            watch.observe_commands_missed(t * MS, missed);
+        }
+        let gap = watch.largest_near(6 * MS, 10 * MS, 0).expect("a gap");
+        assert_eq!(gap.gap_ns, 4 * MS);
+        assert_eq!(
+            gap.source,
+            "the estimator's and controller's command at io's deadline"
+        );
+    }
 }

@@ -23,11 +23,70 @@ use service_common::{exit, termination_requested};
     about = "Operate and develop the exo exoskeleton stack"
 )]
 struct Cli {
-    /// The stack's configuration file.
-    #[arg(long, global = true, default_value = "/etc/exo/exo.toml")]
-    config: PathBuf,
+    /// The stack's configuration file [default: $EXO_CONFIG, else /etc/exo/exo.toml; from a
+    /// checkout of the repository: deploy/exo.toml].
+    #[arg(long, global = true)]
+    config: Option<PathBuf>,
     #[command(subcommand)]
     command: Cmd,
+}
+
+/// The configuration file of the control PC.
+const SYSTEM_CONFIG: &str = "/etc/exo/exo.toml";
+
+/// Where the configuration comes from: `--config`, else `EXO_CONFIG`, else the control PC's
+/// file where it exists. `None`, with what was tried, when there is none.
+fn config_path(given: Option<&Path>, env: Option<&std::ffi::OsStr>) -> Result<PathBuf, String> {
+    if let Some(p) = given {
+        return Ok(p.to_path_buf());
+    }
+    if let Some(e) = env.filter(|e| !e.is_empty()) {
+        return Ok(PathBuf::from(e));
+    }
+    if Path::new(SYSTEM_CONFIG).is_file() {
+        return Ok(PathBuf::from(SYSTEM_CONFIG));
+    }
+    Err(format!(
+        "no configuration file: no --config given, EXO_CONFIG is not set, and {SYSTEM_CONFIG} \
+         does not exist. From a checkout of the repository use `--config deploy/exo.toml` \
+         (or `export EXO_CONFIG=deploy/exo.toml`)"
+    ))
+}
+
+/// How the simulated plant is paced (`up --sim`, `demo`).
+#[derive(Debug, Clone, Copy, clap::Args)]
+struct Pacing {
+    /// Real time: the plant paces the cycle on CLOCK_MONOTONIC, as the electronics would. On a
+    /// busy or virtual machine a scheduling stall longer than the staleness budget then stops
+    /// the robot (correctly); the machine's wake-up latency is measured and printed first.
+    #[arg(long, conflicts_with_all = ["fast", "real_time_factor"])]
+    realtime: bool,
+    /// Simulated time as fast as the processes allow (lockstep, real-time factor 0):
+    /// deterministic, for tests.
+    #[arg(long, alias = "lockstep", conflicts_with = "real_time_factor")]
+    fast: bool,
+    /// Simulated seconds per wall-clock second in lockstep (default: `sim.real_time_factor`
+    /// of the configuration, 1.0 in the repository's).
+    #[arg(long, value_name = "FACTOR")]
+    real_time_factor: Option<f64>,
+}
+
+impl Pacing {
+    /// The `[sim]` overrides this choice means, given the configuration's own factor.
+    fn overrides(&self, configured_factor: f64) -> Vec<(&'static str, toml::Value)> {
+        if self.realtime {
+            return vec![("sim.mode", toml::Value::String("realtime".into()))];
+        }
+        let factor = if self.fast {
+            0.0
+        } else {
+            self.real_time_factor.unwrap_or(configured_factor)
+        };
+        vec![
+            ("sim.mode", toml::Value::String("lockstep".into())),
+            ("sim.real_time_factor", toml::Value::Float(factor)),
+        ]
+    }
 }
 
 #[derive(Debug, Clone, Copy, ValueEnum)]
@@ -38,15 +97,16 @@ enum PressRelease {
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
-    /// Bring the stack up as child processes (development); Ctrl-C ends it.
+    /// Bring the stack up as child processes (development); Ctrl-C ends it. With --sim the
+    /// plant runs in simulated time paced to the wall clock unless --realtime or --fast says
+    /// otherwise.
     Up {
         /// Run against the simulated robot (the only backend `up` supports; on the control PC
         /// the services run under systemd).
         #[arg(long)]
         sim: bool,
-        /// Lockstep simulation: deterministic, as fast as the processes allow.
-        #[arg(long)]
-        lockstep: bool,
+        #[command(flatten)]
+        pacing: Pacing,
         /// Folder with the service binaries (default: beside exoctl).
         #[arg(long)]
         bin_dir: Option<PathBuf>,
@@ -141,24 +201,32 @@ enum Cmd {
         #[arg(long, default_value_t = 0)]
         count: u32,
     },
-    /// Bring up the simulated ARMin III, run a reach exercise, shut down.
-    /// Runs every row of the fault catalogue against a fresh simulated stack in lockstep and
-    /// reports detection, reaction, reaction time (plant time) and excursion per row. Exits 1 if
+    /// Run every row of the fault catalogue against a fresh simulated stack in lockstep and
+    /// report detection, reaction, reaction time (plant time) and excursion per row. Exits 1 if
     /// any row fails.
     Campaign {
+        /// One JSON object on stdout instead of the table.
         #[arg(long)]
         json: bool,
         /// Only this row (e.g. `6` for 6a-6e, or `6b`).
         #[arg(long)]
         only: Option<String>,
+        /// Folder with the service binaries (default: beside exoctl).
         #[arg(long)]
         bin_dir: Option<PathBuf>,
     },
+    /// Bring up the simulated robot with its recorder, press the dead-man, enable, run a reach
+    /// exercise of minimum-jerk moves, disable and shut down; report tracking, cycles, missed
+    /// cycles, faults and the real-time factor. Exits 0 when the exercise completed without a
+    /// fault. Runs in simulated time paced to the wall clock unless --realtime or --fast.
     Demo {
+        /// One JSON object on stdout (`ok`, `mode`, `cycles`, `missed_cycles`, tracking,
+        /// `faults`, `real_time_factor`, `recording`, ...) instead of the text summary.
         #[arg(long)]
         json: bool,
-        #[arg(long)]
-        lockstep: bool,
+        #[command(flatten)]
+        pacing: Pacing,
+        /// Folder with the service binaries (default: beside exoctl).
         #[arg(long)]
         bin_dir: Option<PathBuf>,
     },
@@ -182,14 +250,24 @@ fn main() {
         Cmd::Replay { file, json } => std::process::exit(recorder_cmds::replay_cmd(file, *json)),
         _ => {}
     }
-    let loaded = match StackConfig::load(&cli.config) {
+    let config = match config_path(
+        cli.config.as_deref(),
+        std::env::var_os("EXO_CONFIG").as_deref(),
+    ) {
+        Ok(p) => p,
+        Err(e) => {
+            eprintln!("exoctl: {e}");
+            std::process::exit(exit::CONFIG_INVALID);
+        }
+    };
+    let loaded = match StackConfig::load(&config) {
         Ok(l) => l,
         Err(e) => {
             eprintln!("exoctl: configuration invalid: {e}");
             std::process::exit(exit::CONFIG_INVALID);
         }
     };
-    match run(&cli, &loaded) {
+    match run(&cli, &config, &loaded) {
         Ok(code) => std::process::exit(code),
         Err(e) => {
             eprintln!("exoctl: {e:#}");
@@ -198,11 +276,11 @@ fn main() {
     }
 }
 
-fn run(cli: &Cli, loaded: &LoadedConfig) -> Result<i32> {
+fn run(cli: &Cli, config: &Path, loaded: &LoadedConfig) -> Result<i32> {
     match &cli.command {
         Cmd::Up {
             sim,
-            lockstep,
+            pacing,
             bin_dir,
         } => {
             if !sim {
@@ -210,7 +288,7 @@ fn run(cli: &Cli, loaded: &LoadedConfig) -> Result<i32> {
                     "`exoctl up` runs the simulated robot only: pass --sim (on the control PC the services run as systemd units)"
                 );
             }
-            up(&cli.config, loaded, *lockstep, bin_dir.as_deref())
+            up(config, loaded, pacing, bin_dir.as_deref())
         }
         Cmd::Status { json } => status::run(loaded, *json),
         Cmd::Enable => operator(loaded, |l| l.enable(), "enable"),
@@ -262,12 +340,12 @@ fn run(cli: &Cli, loaded: &LoadedConfig) -> Result<i32> {
             json,
             only,
             bin_dir,
-        } => campaign(&cli.config, *json, only.as_deref(), bin_dir.as_deref()),
+        } => campaign(config, *json, only.as_deref(), bin_dir.as_deref()),
         Cmd::Demo {
             json,
-            lockstep,
+            pacing,
             bin_dir,
-        } => demo::run(&cli.config, loaded, *json, *lockstep, bin_dir.as_deref()),
+        } => demo::run(config, loaded, *json, pacing, bin_dir.as_deref()),
     }
 }
 
@@ -409,19 +487,19 @@ pub(crate) fn ensure_no_stack_running(loaded: &LoadedConfig) -> Result<()> {
     Ok(())
 }
 
-/// Starts the simulated stack with its recorder; `recordings` overrides `recorder.directory`.
+/// Starts the simulated stack with its recorder, paced as `pacing` says; `recordings` overrides
+/// `recorder.directory`. Returns the stack and the effective configuration it runs with.
 pub(crate) fn start_sim_stack(
     config_path: &Path,
     loaded: &LoadedConfig,
-    lockstep: bool,
+    pacing: &Pacing,
     bin_dir: Option<&Path>,
     logs: ServiceLogs,
     dir: &Path,
     recordings: Option<&Path>,
-) -> Result<Stack> {
+) -> Result<(Stack, LoadedConfig)> {
     ensure_no_stack_running(loaded)?;
-    let mode = if lockstep { "lockstep" } else { "realtime" };
-    let mut overrides = vec![("sim.mode", toml::Value::String(mode.into()))];
+    let mut overrides = pacing.overrides(loaded.config.sim.real_time_factor);
     if let Some(r) = recordings {
         overrides.push((
             "recorder.directory",
@@ -429,24 +507,43 @@ pub(crate) fn start_sim_stack(
         ));
     }
     let effective = exoctl::effective_config(config_path, &dir.join("exo.toml"), &overrides)?;
+    let effective_loaded = StackConfig::load(&effective)
+        .map_err(|e| anyhow!("the effective configuration is invalid: {e}"))?;
     let bin_dir = match bin_dir {
         Some(d) => d.to_path_buf(),
         None => default_bin_dir()?,
     };
-    Stack::start(&bin_dir, &effective, &SIM_SERVICES_RECORDED, logs)
+    let stack = Stack::start(&bin_dir, &effective, &SIM_SERVICES_RECORDED, logs)?;
+    Ok((stack, effective_loaded))
+}
+
+/// One line about how the stack is paced, for the operator.
+pub(crate) fn pacing_text(loaded: &LoadedConfig) -> String {
+    let sim = &loaded.config.sim;
+    if sim.mode == exo_config::SimMode::Realtime {
+        "real time: the plant paces the cycle on CLOCK_MONOTONIC".to_string()
+    } else if sim.paced() {
+        format!(
+            "simulated time, paced to {} x the wall clock (a stall of this machine slows it down; \
+             --realtime for real time)",
+            sim.real_time_factor
+        )
+    } else {
+        "simulated time, as fast as the processes allow".to_string()
+    }
 }
 
 fn up(
     config_path: &Path,
     loaded: &LoadedConfig,
-    lockstep: bool,
+    pacing: &Pacing,
     bin_dir: Option<&Path>,
 ) -> Result<i32> {
     let dir = run_dir("up");
-    let mut stack = start_sim_stack(
+    let (mut stack, effective) = start_sim_stack(
         config_path,
         loaded,
-        lockstep,
+        pacing,
         bin_dir,
         ServiceLogs::Inherit,
         &dir,
@@ -456,12 +553,23 @@ fn up(
         eprintln!("exoctl: started {name} (pid {pid})");
     }
     eprintln!(
-        "exoctl: stack up (ipc prefix {:?}); Ctrl-C ends it",
-        loaded.config.ipc.prefix
+        "exoctl: stack up (ipc prefix {:?}), {}; Ctrl-C ends it",
+        loaded.config.ipc.prefix,
+        pacing_text(&effective)
     );
+    let mut probe_reported = effective.config.sim.mode != exo_config::SimMode::Realtime;
     while !termination_requested() {
         for event in stack.supervise() {
             eprintln!("exoctl: {event}");
+        }
+        if !probe_reported {
+            // The services measure the machine before their first real-time cycle.
+            if let Ok(Some((text, _))) =
+                status::probe_summary(&effective, Duration::from_millis(200))
+            {
+                eprintln!("exoctl: {text}");
+                probe_reported = true;
+            }
         }
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -561,4 +669,63 @@ fn move_to(loaded: &LoadedConfig, to_deg: &[f64], duration: f64, impedance: bool
         println!("move: {:.2} s", r.duration_s);
     }
     Ok(code)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_configuration_comes_from_the_option_then_the_environment() {
+        let given = Path::new("/a/given.toml");
+        let env = std::ffi::OsStr::new("/from/env.toml");
+        assert_eq!(config_path(Some(given), Some(env)), Ok(given.to_path_buf()));
+        assert_eq!(
+            config_path(None, Some(env)),
+            Ok(PathBuf::from("/from/env.toml"))
+        );
+    }
+
+    #[test]
+    fn without_any_configuration_the_error_says_what_to_pass() {
+        let empty = std::ffi::OsStr::new("");
+        match config_path(None, Some(empty)) {
+            // The control PC's file exists on this machine: it is the one taken.
+            Ok(p) => assert_eq!(p, PathBuf::from(SYSTEM_CONFIG)),
+            Err(e) => {
+                assert!(e.contains("EXO_CONFIG"), "{e}");
+                assert!(e.contains("--config deploy/exo.toml"), "{e}");
+                assert!(e.contains(SYSTEM_CONFIG), "{e}");
+            }
+        }
+    }
+
+    #[test]
+    fn pacing_options_become_sim_overrides() {
+        let pacing = |realtime, fast, factor| Pacing {
+            realtime,
+            fast,
+            real_time_factor: factor,
+        };
+        let mode = |o: &[(&str, toml::Value)]| {
+            o.iter()
+                .find(|(k, _)| *k == "sim.mode")
+                .and_then(|(_, v)| v.as_str().map(String::from))
+        };
+        let factor = |o: &[(&str, toml::Value)]| {
+            o.iter()
+                .find(|(k, _)| *k == "sim.real_time_factor")
+                .and_then(|(_, v)| v.as_float())
+        };
+        let default = pacing(false, false, None).overrides(1.0);
+        assert_eq!(mode(&default).as_deref(), Some("lockstep"));
+        assert_eq!(factor(&default), Some(1.0));
+        let fast = pacing(false, true, None).overrides(1.0);
+        assert_eq!(factor(&fast), Some(0.0));
+        let given = pacing(false, false, Some(2.5)).overrides(1.0);
+        assert_eq!(factor(&given), Some(2.5));
+        let rt = pacing(true, false, None).overrides(1.0);
+        assert_eq!(mode(&rt).as_deref(), Some("realtime"));
+        assert_eq!(factor(&rt), None);
+    }
 }

@@ -13,6 +13,7 @@ use ipc_types::topics::RECORDER_BUFFER;
 use ipc_types::{FaultCode, NO_JOINT, SafetyState, ServiceId};
 use serde_json::{Value, json};
 use service_common::realtime::cpu_mask_list;
+use service_common::wakeup_probe::{ProbeVerdict, WakeupProbe};
 use service_common::{Receiver, live_nodes};
 
 /// How long status waits for the latest samples (the status topics keep one sample of history).
@@ -31,7 +32,7 @@ pub fn run(loaded: &LoadedConfig, as_json: bool) -> Result<i32> {
         |_| {},
         |l| l.status.is_some() && l.estimate.is_some() && l.truth.is_some(),
     )?;
-    let infos = gather_service_info(&link, GATHER)?;
+    let infos = gather_service_info(link.node(), &link.iox, GATHER)?;
     let mut report = status_json(loaded, &link, &latest);
     add_realtime(&mut report, &infos);
     let recorder_pid = live_nodes(&link.iox)
@@ -124,6 +125,7 @@ pub fn status_json(loaded: &LoadedConfig, link: &Link, latest: &Latest) -> Value
                 "q_true_deg": t.q[..dof].iter().map(|q| deg(*q)).collect::<Vec<f64>>(),
                 "t_s": t.header.t_ns as f64 * 1e-9,
                 "lockstep": t.flags & ipc_types::truth_bits::LOCKSTEP != 0,
+                "real_time_factor": (t.real_time_factor > 0.0).then_some(t.real_time_factor),
             })
         });
     json!({
@@ -172,6 +174,9 @@ fn print_text(report: &Value) {
             if let Some(line) = realtime_text(&s["realtime"]) {
                 println!("  {:<11} real-time: {line}", "");
             }
+            if let Some(probe) = s["realtime"]["wake_up_probe"]["text"].as_str() {
+                println!("  {:<11} wake-up probe: {probe}", "");
+            }
         }
     }
     let joints: Vec<String> = match &report["joints"] {
@@ -198,15 +203,22 @@ fn print_text(report: &Value) {
             p["t_s"].as_f64().unwrap_or(0.0),
             angles(&p["q_true_deg"])
         );
+        if let Some(f) = p["real_time_factor"].as_f64() {
+            println!("plant: simulated time runs at {f:.3} x the wall clock");
+        }
     }
 }
 
 /// The newest [`ServiceInfo`] of every live service of the deployment, by service name. Waits
 /// up to `timeout` for services whose info has not arrived yet (a publisher hands its history
 /// to a new subscriber within [`service_common::presence::INFO_REFRESH`]).
-fn gather_service_info(link: &Link, timeout: Duration) -> Result<HashMap<String, ServiceInfo>> {
-    let receiver = Receiver::<ServiceInfoTopic>::open(link.node(), RECORDER_BUFFER)?;
-    let expected: HashMap<String, i32> = live_nodes(&link.iox)
+fn gather_service_info(
+    node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    iox: &iceoryx2::config::Config,
+    timeout: Duration,
+) -> Result<HashMap<String, ServiceInfo>> {
+    let receiver = Receiver::<ServiceInfoTopic>::open(node, RECORDER_BUFFER)?;
+    let expected: HashMap<String, i32> = live_nodes(iox)
         .into_iter()
         .filter(|n| ServiceId::from_name(&n.name).is_some())
         .map(|n| (n.name, n.pid))
@@ -258,7 +270,67 @@ pub fn realtime_json(info: &ServiceInfo) -> Value {
         },
         "rtprio_limit": info.rtprio_limit,
         "memlock_limit_kib": (info.memlock_limit_kib != u64::MAX).then_some(info.memlock_limit_kib),
+        "wake_up_probe": WakeupProbe::from_info(info).map_or(Value::Null, |p| probe_json(&p)),
     })
+}
+
+/// A wake-up probe's figures as JSON (milliseconds), with the sentence the service logged.
+pub fn probe_json(p: &WakeupProbe) -> Value {
+    let ms = |ns: u64| ns as f64 * 1e-6;
+    json!({
+        "wakeups": p.wakeups,
+        "duration_s": p.duration_ns as f64 * 1e-9,
+        "p50_late_ms": ms(p.p50_late_ns),
+        "p99_late_ms": ms(p.p99_late_ns),
+        "max_late_ms": ms(p.max_late_ns),
+        "over_budget": p.over_budget,
+        "stale_budget_ms": ms(p.budget_ns),
+        "verdict": match p.verdict() {
+            ProbeVerdict::WithinBudget => "within_budget",
+            ProbeVerdict::CloseToBudget => "close_to_budget",
+            ProbeVerdict::OverBudget => "over_budget",
+        },
+        "text": p.describe(),
+    })
+}
+
+/// The cycle services' wake-up probes, once every live cycle service of the stack has published
+/// one (waiting up to `timeout` for their reports): the worst of them in one sentence, and each
+/// service's figures. `None` while a cycle service has not reported its probe yet.
+pub fn probe_summary(loaded: &LoadedConfig, timeout: Duration) -> Result<Option<(String, Value)>> {
+    let iox = service_common::iceoryx_config(&loaded.config.ipc)?;
+    let node = service_common::create_node("exoctl", &iox)?;
+    let infos = gather_service_info(&node, &iox, timeout)?;
+    let cycle = [
+        ServiceId::SimPlant,
+        ServiceId::Io,
+        ServiceId::Estimator,
+        ServiceId::Controller,
+        ServiceId::Supervisor,
+    ];
+    let mut probes = Vec::new();
+    for id in cycle {
+        match infos.get(id.name()).and_then(WakeupProbe::from_info) {
+            Some(p) => probes.push((id, p)),
+            None => return Ok(None),
+        }
+    }
+    let Some((worst_id, worst)) = probes.iter().max_by_key(|(_, p)| p.max_late_ns) else {
+        return Ok(None);
+    };
+    let per_service: serde_json::Map<String, Value> = probes
+        .iter()
+        .map(|(id, p)| (id.name().to_string(), probe_json(p)))
+        .collect();
+    Ok(Some((
+        format!(
+            "wake-up probe ({} services, worst {}): {}",
+            probes.len(),
+            worst_id.name(),
+            worst.describe()
+        ),
+        Value::Object(per_service),
+    )))
 }
 
 /// Adds `realtime` (or null where the service sent no info) to every service of the report.

@@ -300,6 +300,13 @@ pub struct GroundTruth {
     pub io_missing_cycles: u64,
     /// Cycles in which the supervisor's output did not arrive.
     pub supervisor_missing_cycles: u64,
+    /// CLOCK_MONOTONIC at which the plant published this sample, ns. In real time
+    /// `wall_ns - header.t_ns` is how late the plant itself woke up for the cycle.
+    pub wall_ns: u64,
+    /// Simulated seconds per wall-clock second over the last second of wall time (0 until a
+    /// second has passed). About 1 in real time and in paced lockstep at factor 1; below the
+    /// configured factor when the machine cannot keep up.
+    pub real_time_factor: f64,
     /// True joint position, rad.
     pub q: JointArray,
     /// True joint velocity, rad/s.
@@ -322,7 +329,7 @@ const _: () = assert!(core::mem::size_of::<Estimate>() == 32 + 16 + 64 * 3 + 48)
 const _: () = assert!(core::mem::size_of::<Command>() == 32 + 16 + 64 * 4);
 const _: () = assert!(core::mem::size_of::<SafetyStatus>() == 32 + 32 + 16 + 8 * SERVICE_COUNT);
 const _: () = assert!(core::mem::size_of::<ClockTick>() == 40);
-const _: () = assert!(core::mem::size_of::<GroundTruth>() == 32 + 24 + 32 + 64 * 5);
+const _: () = assert!(core::mem::size_of::<GroundTruth>() == 32 + 24 + 32 + 16 + 64 * 5);
 
 /// Joint index meaning "no joint".
 pub const NO_JOINT: u32 = u32::MAX;
@@ -460,6 +467,8 @@ impl_zeroed!(GroundTruth {
     fault_start_ns: 0,
     io_missing_cycles: 0,
     supervisor_missing_cycles: 0,
+    wall_ns: 0,
+    real_time_factor: 0.0,
     q: J0,
     qd: J0,
     motor_current_a: J0,

@@ -99,9 +99,19 @@ pub struct ServiceInfo {
     pub cpus_allowed: u64,
     /// CPUs online, bit per CPU (CPUs 0..63).
     pub cpus_online: u64,
+    /// The wake-up probe run before the first real-time cycle (all zero: no probe ran, as in
+    /// lockstep): wake-ups measured, how many came later than the staleness budget, how long it
+    /// ran, the budget, and the median, 99th percentile and largest lateness, all ns.
+    pub probe_wakeups: u64,
+    pub probe_over_budget: u64,
+    pub probe_duration_ns: u64,
+    pub probe_budget_ns: u64,
+    pub probe_p50_late_ns: u64,
+    pub probe_p99_late_ns: u64,
+    pub probe_max_late_ns: u64,
 }
 
-const _: () = assert!(core::mem::size_of::<ServiceInfo>() == 32 + 12 * 4 + 4 * 8);
+const _: () = assert!(core::mem::size_of::<ServiceInfo>() == 32 + 12 * 4 + 11 * 8);
 
 impl ServiceInfo {
     /// A report with every field zero (service io, nothing requested, nothing in effect).
@@ -129,6 +139,13 @@ impl ServiceInfo {
             locked_kib: 0,
             cpus_allowed: 0,
             cpus_online: 0,
+            probe_wakeups: 0,
+            probe_over_budget: 0,
+            probe_duration_ns: 0,
+            probe_budget_ns: 0,
+            probe_p50_late_ns: 0,
+            probe_p99_late_ns: 0,
+            probe_max_late_ns: 0,
         }
     }
 
@@ -145,6 +162,11 @@ impl ServiceInfo {
     /// True if every bit of `bits` is in effect.
     pub fn is_in_effect(&self, bits: u32) -> bool {
         self.in_effect & bits == bits
+    }
+
+    /// True if the service ran the wake-up probe.
+    pub fn probed(&self) -> bool {
+        self.probe_wakeups > 0
     }
 
     /// Decodes a note field; an unknown value reads as [`RealtimeNote::Failed`].

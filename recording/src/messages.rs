@@ -109,6 +109,8 @@ cdr_message!(GroundTruth {
     fault_start_ns: u64,
     io_missing_cycles: u64,
     supervisor_missing_cycles: u64,
+    wall_ns: u64,
+    real_time_factor: f64,
     q: [f64; 8],
     qd: [f64; 8],
     motor_current_a: [f64; 8],

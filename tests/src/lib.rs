@@ -69,6 +69,9 @@ impl Deployment {
                 "sim.mode",
                 toml::Value::String(if lockstep { "lockstep" } else { "realtime" }.into()),
             ),
+            // Lockstep as fast as the processes allow: plant time, not the wall clock, is what
+            // every check and budget runs on.
+            ("sim.real_time_factor", toml::Value::Float(0.0)),
             // Every test stack records, into its own folder (removed with the deployment).
             (
                 "recorder.directory",

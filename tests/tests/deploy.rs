@@ -455,6 +455,16 @@ fn the_control_pc_configuration_differs_from_the_repository_one_only_in_machine_
         Some("robots/armin3.toml".to_string())
     );
     assert_eq!(
+        take(&mut pc, "sim", "mode").and_then(|v| v.as_str().map(String::from)),
+        Some("realtime".to_string()),
+        "on the control PC the cycle runs in real time (a sim plant there is a test bench)"
+    );
+    assert_eq!(
+        take(&mut repo, "sim", "mode").and_then(|v| v.as_str().map(String::from)),
+        Some("lockstep".to_string()),
+        "from the repository the simulated plant runs in paced simulated time"
+    );
+    assert_eq!(
         take(&mut pc, "supervisor", "require_recorder").and_then(|v| v.as_bool()),
         Some(true),
         "clinical sessions on the control PC are recorded: no enable without a recorder"

@@ -173,3 +173,69 @@ fn operator_commands_drive_a_stack_that_exoctl_up_supervises() {
         live_nodes(&link.iox).iter().all(|n| n.name == "exoctl")
     });
 }
+
+fn exoctl_bare(args: &[&str], env: &[(&str, &std::ffi::OsStr)]) -> (i32, String) {
+    let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
+    cmd.args(args).stdin(Stdio::null()).env_remove("EXO_CONFIG");
+    for (k, v) in env {
+        cmd.env(k, v);
+    }
+    let out = cmd.output().expect("exoctl runs");
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out.status.code().unwrap_or(-1), text)
+}
+
+#[test]
+fn the_demo_and_the_campaign_explain_themselves() {
+    let (code, demo) = exoctl_bare(&["demo", "--help"], &[]);
+    assert_eq!(code, 0, "{demo}");
+    for text in [
+        "reach exercise",
+        "--realtime",
+        "CLOCK_MONOTONIC",
+        "--fast",
+        "--real-time-factor",
+        "--json",
+        "--bin-dir",
+    ] {
+        assert!(demo.contains(text), "`demo --help` lacks {text:?}:\n{demo}");
+    }
+    let (code, campaign) = exoctl_bare(&["campaign", "--help"], &[]);
+    assert_eq!(code, 0, "{campaign}");
+    assert!(campaign.contains("fault catalogue"), "{campaign}");
+    assert!(
+        !campaign.contains("reach exercise"),
+        "the demo's text sits on the campaign:\n{campaign}"
+    );
+    // --realtime and --fast contradict each other.
+    let (code, both) = exoctl_bare(&["demo", "--realtime", "--fast"], &[]);
+    assert_eq!(code, 2, "{both}");
+}
+
+#[test]
+fn exo_config_names_the_configuration_file() {
+    let d = Deployment::new("exoconfig", true, &[]);
+    // No stack runs under this deployment's prefix: status answers 3 (no stack), which means it
+    // read the file EXO_CONFIG named.
+    let (code, text) = exoctl_bare(
+        &["status", "--json"],
+        &[("EXO_CONFIG", d.config_path.as_os_str())],
+    );
+    assert_eq!(code, 3, "{text}");
+    // A file that does not exist is named in the error.
+    let missing = d.dir.join("no-such.toml");
+    let (code, text) = exoctl_bare(&["status"], &[("EXO_CONFIG", missing.as_os_str())]);
+    assert_eq!(code, service_common::exit::CONFIG_INVALID, "{text}");
+    assert!(text.contains("no-such.toml"), "{text}");
+    // --config wins over EXO_CONFIG.
+    let config = d.config_path.to_string_lossy().into_owned();
+    let (code, text) = exoctl_bare(
+        &["--config", &config, "status", "--json"],
+        &[("EXO_CONFIG", missing.as_os_str())],
+    );
+    assert_eq!(code, 3, "{text}");
+}

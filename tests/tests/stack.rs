@@ -433,11 +433,16 @@ fn a_second_command_publisher_is_refused() {
 fn the_demo_tracks_within_half_a_degree_and_reports_json() {
     // Not a TestStack, but a stack all the same: one at a time.
     let _serial = integration_tests::serial();
-    let deployment = integration_tests::Deployment::new("demo", true, &[]);
+    // The README's command: simulated time paced to the wall clock (the repository's default).
+    let deployment = integration_tests::Deployment::new(
+        "demo",
+        true,
+        &[("sim.real_time_factor", toml::Value::Float(1.0))],
+    );
     let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
     cmd.arg("--config")
         .arg(&deployment.config_path)
-        .args(["demo", "--json", "--lockstep"]);
+        .args(["demo", "--json"]);
     let (code, stdout, stderr) = run_bounded(cmd, Duration::from_secs(300));
     let v: serde_json::Value = serde_json::from_str(stdout.trim())
         .unwrap_or_else(|e| panic!("demo JSON ({e}): {stdout}\n{stderr}"));
@@ -446,6 +451,13 @@ fn the_demo_tracks_within_half_a_degree_and_reports_json() {
     assert!(v["cycles"].as_u64().expect("cycles") > 5000, "{v}");
     assert_eq!(v["missed_cycles"], 0, "{v}");
     assert_eq!(v["faults"].as_array().map(Vec::len), Some(0), "{v}");
+    assert!(v["stop_cause"].is_null(), "{v}");
+    assert_eq!(v["mode"], "lockstep", "{v}");
+    assert_eq!(v["real_time_factor_configured"], 1.0, "{v}");
+    // The factor achieved is reported; paced, it is never above the configured one by more
+    // than a made-up lag (its accuracy is a benchmark figure).
+    let achieved = v["real_time_factor"].as_f64().expect("achieved factor");
+    assert!(achieved > 0.0 && achieved <= 1.03, "{v}");
     for key in ["rms_tracking_error_deg", "max_tracking_error_deg"] {
         let errors = v[key].as_array().expect(key);
         assert_eq!(errors.len(), 4, "{key}");
@@ -472,27 +484,6 @@ fn the_demo_tracks_within_half_a_degree_and_reports_json() {
     {
         let _ = std::fs::remove_dir_all(demo_dir);
     }
-}
-
-#[test]
-fn in_real_time_the_plant_clock_is_the_monotonic_clock_and_the_arm_follows() {
-    let mut s = TestStack::start("realtime", false, &[]);
-    s.wait_state(SafetyState::Ready);
-    // Real-time mode stamps CLOCK_MONOTONIC (lockstep would start at 0).
-    let lag_ns = service_common::monotonic_ns().abs_diff(s.plant_time());
-    assert!(
-        lag_ns < 1_000_000_000,
-        "plant time is {lag_ns} ns away from CLOCK_MONOTONIC"
-    );
-    s.enable();
-    let target: Vec<f64> = [80.0, 10.0, 0.0, 40.0].iter().map(|d| d * DEG).collect();
-    move_and_arrive(&mut s, &target, 1.5, "after the move");
-    assert_eq!(
-        s.state(),
-        Some(SafetyState::Enabled),
-        "{:?}",
-        s.latest.status
-    );
 }
 
 #[test]

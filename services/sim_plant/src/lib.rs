@@ -81,6 +81,7 @@
 
 mod faults;
 mod ft;
+pub mod pacing;
 mod rng;
 mod solve;
 mod watchdog;

@@ -3,7 +3,9 @@
 //! Real time: the plant paces the cycle on CLOCK_MONOTONIC. Lockstep: it advances one period
 //! only when io's amplifier output and the supervisor's safety output for the current cycle have
 //! arrived, or a wall-clock timeout says a process is gone (plant time keeps advancing then, so
-//! the hardware watchdog and every budget still run in plant time).
+//! the hardware watchdog and every budget still run in plant time); with a real-time factor
+//! above 0 it then waits for the wall clock to catch up with plant time (paced lockstep, the
+//! default: see `sim_plant::pacing`).
 
 use std::time::Duration;
 
@@ -23,6 +25,7 @@ use service_common::{
     Receiver, Sender, Server, log, monotonic_ns, sleep_until_ns, termination_requested,
 };
 use sim_plant::Plant;
+use sim_plant::pacing::{Pacer, RateMeter};
 
 const NAME: &str = "sim_plant";
 
@@ -70,24 +73,38 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     );
     let mut stamp = EventStamp::new(instance);
     let lockstep_flag = if lockstep { truth_bits::LOCKSTEP } else { 0 };
+    let pace = if !lockstep {
+        "real time".to_string()
+    } else if cfg.sim.paced() {
+        format!(
+            "lockstep paced to {} x the wall clock",
+            cfg.sim.real_time_factor
+        )
+    } else {
+        "lockstep, as fast as possible".to_string()
+    };
     log(
         NAME,
         format!(
-            "running {} at {} Hz ({}), patient {} m / {} kg",
-            loaded.robot.name,
-            cfg.cycle.rate_hz,
-            if lockstep { "lockstep" } else { "real time" },
-            cfg.patient.height_m,
-            cfg.patient.mass_kg
+            "running {} at {} Hz ({pace}), patient {} m / {} kg",
+            loaded.robot.name, cfg.cycle.rate_hz, cfg.patient.height_m, cfg.patient.mass_kg
         ),
     );
+    let mut pacer = cfg
+        .sim
+        .paced()
+        .then(|| Pacer::new(cfg.sim.real_time_factor, plant.t_ns(), monotonic_ns()));
+    let mut rate = RateMeter::default();
+    let mut stalls_logged = 0;
 
-    let publish_truth = |plant: &Plant| -> Result<()> {
+    let publish_truth = |plant: &Plant, factor: f64| -> Result<()> {
         let mut truth = plant.truth();
         truth.flags |= lockstep_flag;
+        truth.wall_ns = monotonic_ns();
+        truth.real_time_factor = factor;
         truth_tx.send(&truth)
     };
-    publish_truth(&plant)?;
+    publish_truth(&plant, 0.0)?;
 
     while !termination_requested() {
         presence.tick();
@@ -101,6 +118,22 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         let cycle_t = plant.t_ns();
         if !lockstep {
             sleep_until_ns(cycle_t);
+        } else if let Some(pacer) = &mut pacer {
+            if let Some(at) = pacer.wake_at(cycle_t, monotonic_ns()) {
+                sleep_until_ns(at);
+            }
+            if pacer.stalls > stalls_logged {
+                stalls_logged = pacer.stalls;
+                log(
+                    NAME,
+                    format!(
+                        "the machine stalled at plant time {:.3} s: simulated time slowed down \
+                         ({} stall(s) so far); no check is affected",
+                        cycle_t as f64 * 1e-9,
+                        pacer.stalls
+                    ),
+                );
+            }
         }
         sensors_tx.send(&plant.sensors())?;
         clock_tx.send(&plant.tick())?;
@@ -143,7 +176,8 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
             collect(&mut amp, &mut safety)?;
         }
         plant.step(amp.as_ref(), safety.as_ref());
-        publish_truth(&plant)?;
+        let factor = rate.observe(plant.t_ns(), monotonic_ns());
+        publish_truth(&plant, factor)?;
     }
     Ok(())
 }

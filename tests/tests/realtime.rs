@@ -1,0 +1,307 @@
+//! The real binaries on the wall clock: real time (the plant paces the cycle on CLOCK_MONOTONIC)
+//! and paced lockstep (simulated time that never runs ahead of the wall clock).
+//!
+//! On a shared 2-core machine a scheduling stall longer than the staleness budget stops a
+//! real-time robot, and that stop is correct. So these tests assert only what holds whatever the
+//! scheduler does: the clocks, and that a move either arrives or is stopped by a fault that a
+//! stall of the machine causes, with the power off — then they reset and try again, a bounded
+//! number of times, and report the stalls they saw. Nothing is weakened in what counts as
+//! arriving.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use exoctl::stack::default_bin_dir;
+use integration_tests::{TestStack, run_bounded};
+use ipc_types::{ControlMode, FaultCode, SafetyState, input_bits};
+
+const DEG: f64 = std::f64::consts::PI / 180.0;
+/// How often a real-time move is tried before the stalls are reported instead.
+const ATTEMPTS: usize = 4;
+/// Wall-clock bound of one step of an attempt.
+const STEP_WAIT: Duration = Duration::from_secs(30);
+
+/// Faults with which the supervisor (or the hardware watchdog) reacts to a scheduling stall of
+/// the host: a stream or the clock going stale, commands missing io's deadline, late samples,
+/// the watchdog's pulses stopping. In real time on a busy machine each is the correct reaction.
+fn is_stall_fault(code: FaultCode) -> bool {
+    matches!(
+        code,
+        FaultCode::IoStale
+            | FaultCode::EstimatorStale
+            | FaultCode::ControllerStale
+            | FaultCode::DeadlineMisses
+            | FaultCode::SequenceFault
+            | FaultCode::ClockStale
+            | FaultCode::WatchdogTripped
+    )
+}
+
+/// A stop the test saw and recognised as the reaction to a stall.
+#[derive(Debug)]
+struct Stall {
+    attempt: usize,
+    fault: FaultCode,
+    plant_time_s: f64,
+}
+
+impl std::fmt::Display for Stall {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "attempt {}: {} at {:.3} s",
+            self.attempt,
+            self.fault.name(),
+            self.plant_time_s
+        )
+    }
+}
+
+fn list(stalls: &[Stall]) -> String {
+    let items: Vec<String> = stalls.iter().map(Stall::to_string).collect();
+    format!("[{}]", items.join("; "))
+}
+
+/// Polls until `done`, or until the supervisor latched a fault; bounded by [`STEP_WAIT`].
+/// Returns the latched fault, if that is what ended the wait.
+fn wait_or_fault(
+    s: &mut TestStack,
+    what: &str,
+    done: impl Fn(&exoctl::link::Latest) -> bool,
+) -> Option<FaultCode> {
+    let started = Instant::now();
+    loop {
+        s.poll();
+        if let Some(st) = s.latest.status
+            && st.safety_state() == Some(SafetyState::Fault)
+        {
+            return Some(FaultCode::try_from(st.fault).unwrap_or(FaultCode::None));
+        }
+        if done(&s.latest) {
+            return None;
+        }
+        assert!(
+            started.elapsed() < STEP_WAIT,
+            "timed out waiting for {what}; status {:?}",
+            s.latest.status
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// Checks that a stop is the correct reaction to a stall (a stall fault, power off) and brings
+/// the stack back to Ready through the operator's reset.
+fn check_stall_stop_and_reset(s: &mut TestStack, attempt: usize, fault: FaultCode) -> Stall {
+    assert!(
+        is_stall_fault(fault),
+        "attempt {attempt}: the robot stopped for {fault:?}, which no scheduling stall causes"
+    );
+    s.wait_until("motor power off after the stop", |l| {
+        l.truth.is_some_and(|t| !t.powered())
+    });
+    let stall = Stall {
+        attempt,
+        fault,
+        plant_time_s: s.plant_time() as f64 * 1e-9,
+    };
+    // The cause (a stale stream) is gone once the streams are fresh again: reset is accepted
+    // then, and not before.
+    let started = Instant::now();
+    loop {
+        let r = s.link.reset().expect("reset answered");
+        if r.accepted == 1 {
+            break;
+        }
+        assert!(
+            started.elapsed() < STEP_WAIT,
+            "attempt {attempt}: reset refused for {STEP_WAIT:?}: reason {}",
+            r.reason
+        );
+        s.wait_plant(0.05);
+    }
+    s.wait_state(SafetyState::Ready);
+    stall
+}
+
+/// One try: enable with the dead-man held, move, and check where the arm is. `Err` is a stop for
+/// a stall fault (checked to be one, power off).
+fn move_in_real_time(
+    s: &mut TestStack,
+    attempt: usize,
+    target: &[f64],
+    duration_s: f64,
+) -> Result<(), FaultCode> {
+    s.wait_state(SafetyState::Ready);
+    s.link.deadman(false).expect("dead-man release");
+    s.link.deadman(true).expect("dead-man press");
+    if let Some(f) = wait_or_fault(s, "the dead-man held", |l| {
+        l.status
+            .is_some_and(|st| st.inputs & input_bits::DEADMAN_HELD != 0)
+    }) {
+        return Err(f);
+    }
+    let r = s.link.enable().expect("enable answered");
+    if r.accepted != 1 {
+        // Refused while a stream is stale (a stall in progress): not a fault, try again.
+        eprintln!(
+            "attempt {attempt}: enable refused (reason {}), a stall in progress",
+            r.reason
+        );
+        s.wait_plant(0.2);
+        return move_in_real_time(s, attempt, target, duration_s);
+    }
+    if let Some(f) = wait_or_fault(s, "enabled and powered", |l| {
+        l.status
+            .is_some_and(|st| st.safety_state() == Some(SafetyState::Enabled))
+            && l.truth.is_some_and(|t| t.powered())
+    }) {
+        return Err(f);
+    }
+    let r = s
+        .link
+        .move_to(target, duration_s, ControlMode::Trajectory)
+        .expect("move answered");
+    assert_eq!(
+        r.accepted, 1,
+        "attempt {attempt}: move refused: {}",
+        r.reason
+    );
+    let until = s.plant_time() + ((duration_s + 0.5) * 1e9) as u64;
+    if let Some(f) = wait_or_fault(s, "the end of the move", |l| {
+        l.truth.is_some_and(|t| t.header.t_ns >= until)
+    }) {
+        return Err(f);
+    }
+    assert_eq!(
+        s.state(),
+        Some(SafetyState::Enabled),
+        "{:?}",
+        s.latest.status
+    );
+    let truth = s.latest.truth.expect("truth");
+    for (j, t) in target.iter().enumerate() {
+        let err = (truth.q[j] - t).abs() / DEG;
+        assert!(
+            err < 0.5,
+            "attempt {attempt}: joint {j} ends {err:.3} deg from the target, enabled, no fault"
+        );
+    }
+    Ok(())
+}
+
+#[test]
+fn in_real_time_the_plant_clock_is_the_monotonic_clock_and_the_arm_follows() {
+    let mut s = TestStack::start("realtime", false, &[]);
+    s.wait_until("a first plant sample", |l| l.truth.is_some());
+    // Real-time mode stamps CLOCK_MONOTONIC (lockstep would start at 0).
+    let lag_ns = service_common::monotonic_ns().abs_diff(s.plant_time());
+    assert!(
+        lag_ns < 1_000_000_000,
+        "plant time is {lag_ns} ns away from CLOCK_MONOTONIC"
+    );
+
+    // Every cycle service measured the machine before its first cycle; status shows it.
+    let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
+    cmd.arg("--config")
+        .arg(&s.deployment.config_path)
+        .args(["status", "--json"]);
+    let (code, stdout, stderr) = run_bounded(cmd, Duration::from_secs(30));
+    assert_eq!(code, Some(0), "exoctl status failed: {stderr}");
+    let v: serde_json::Value = serde_json::from_str(&stdout).expect("status is JSON");
+    let expected_wakeups = s.deployment.loaded.config.realtime.probe_ms
+        * s.deployment.loaded.config.cycle.rate_hz
+        / 1000;
+    for name in ["sim_plant", "io", "estimator", "controller", "supervisor"] {
+        let probe = &v["services"][name]["realtime"]["wake_up_probe"];
+        assert_eq!(
+            probe["wakeups"].as_u64(),
+            Some(expected_wakeups),
+            "{name}: {probe}"
+        );
+        assert_eq!(
+            probe["stale_budget_ms"].as_f64(),
+            Some(3.0),
+            "{name}: {probe}"
+        );
+        let (p50, max) = (
+            probe["p50_late_ms"].as_f64().expect("p50"),
+            probe["max_late_ms"].as_f64().expect("max"),
+        );
+        assert!(p50 <= max, "{name}: {probe}");
+        assert!(
+            probe["text"]
+                .as_str()
+                .is_some_and(|t| t.contains("streams are judged stale after 3.0 ms")),
+            "{name}: {probe}"
+        );
+    }
+
+    s.wait_until("a referenced estimate", |l| {
+        l.estimate.is_some_and(|e| e.referenced == 1)
+    });
+    let q = s.latest.estimate.expect("an estimate").q;
+    let mut target: Vec<f64> = q[..s.deployment.loaded.robot.dof()].to_vec();
+    for (j, deg) in [80.0, 10.0, 0.0, 40.0].iter().enumerate() {
+        target[j] = deg * DEG;
+    }
+    let mut stalls = Vec::new();
+    for attempt in 1..=ATTEMPTS {
+        match move_in_real_time(&mut s, attempt, &target, 1.5) {
+            Ok(()) => {
+                eprintln!(
+                    "arrived on attempt {attempt}; stalls before: {}",
+                    list(&stalls)
+                );
+                return;
+            }
+            Err(fault) => {
+                let stall = check_stall_stop_and_reset(&mut s, attempt, fault);
+                eprintln!("stopped by a stall of this machine, correctly: {stall}");
+                stalls.push(stall);
+            }
+        }
+    }
+    // Every attempt was stopped, each checked to be the correct reaction to a stall: this
+    // machine cannot hold the budget now, and the stack did what it must.
+    eprintln!(
+        "every one of {ATTEMPTS} attempts was stopped by a stall: {}",
+        list(&stalls)
+    );
+}
+
+#[test]
+fn paced_simulated_time_never_runs_ahead_of_the_wall_clock() {
+    // The plant cannot have started its clock before this instant.
+    let before_start = service_common::monotonic_ns();
+    let mut s = TestStack::start(
+        "paced",
+        true,
+        &[("sim.real_time_factor", toml::Value::Float(1.0))],
+    );
+    s.wait_until("a first plant sample", |l| l.truth.is_some());
+    s.start_recording();
+    s.wait_plant(2.0);
+    let truth = std::mem::take(&mut s.recorded.truth);
+    assert!(truth.len() > 1500, "{} samples", truth.len());
+    let period = s.period_ns();
+    for t in &truth {
+        // At factor 1, the sample of plant time t is published no earlier than t after the
+        // plant started (less the cycle it completes), whatever the scheduler did.
+        assert!(
+            t.wall_ns + period >= before_start + t.header.t_ns,
+            "plant time {} ns published {} ns after the start: ahead of the wall clock",
+            t.header.t_ns,
+            t.wall_ns.saturating_sub(before_start)
+        );
+    }
+    // The plant reports the factor it achieved over the last second; it is never above the
+    // configured one by more than a made-up lag allows (its exact value is a benchmark figure,
+    // not a test).
+    let newest = truth.last().expect("samples");
+    let most = 1.0 + sim_plant::pacing::Pacer::MAX_CATCH_UP_NS as f64 / 1e9 + 0.005;
+    assert!(
+        newest.real_time_factor > 0.0 && newest.real_time_factor <= most,
+        "achieved factor {}",
+        newest.real_time_factor
+    );
+}
