@@ -12,6 +12,7 @@ use glam::{DAffine3, DMat3, DQuat, DVec3, EulerRot};
 use nalgebra::Matrix3;
 use serde::Deserialize;
 
+use crate::plausible::{RangeApplies, plausible_range};
 use crate::{
     Actuator, BodyPoint, CurrentMonitor, Dh, DhConvention, Encoder, Friction, FtSensor, Joint,
     JointKind, JointLimits, Link, MAX_JOINTS, PatientFitModel, Potentiometer, Robot,
@@ -317,6 +318,23 @@ struct Validator<'a> {
 
 type Res<T> = Result<T, RobotLoadError>;
 
+/// The numbers of one key's value: a number, a pair or a vector.
+trait Numbers: std::fmt::Debug {
+    fn numbers(&self) -> &[f64];
+}
+
+impl Numbers for f64 {
+    fn numbers(&self) -> &[f64] {
+        std::slice::from_ref(self)
+    }
+}
+
+impl<const N: usize> Numbers for [f64; N] {
+    fn numbers(&self) -> &[f64] {
+        self
+    }
+}
+
 impl Validator<'_> {
     fn invalid(
         &self,
@@ -329,6 +347,32 @@ impl Validator<'_> {
             key: key.to_string(),
             value: format!("{value:?}"),
             allowed: allowed.into(),
+        }
+    }
+
+    /// Checks the value at `key`, as written in the file, against its plausible range
+    /// ([`crate::PLAUSIBLE_RANGES`]); non-finite numbers are never plausible.
+    fn plausible(&self, key: &str, v: &impl Numbers) -> Res<()> {
+        let Some(range) = plausible_range(key) else {
+            // Fail safe: a number without a documented range is not accepted.
+            return Err(self.invalid(
+                key,
+                v,
+                "a key with a plausible range (none is defined for it: add it to robot_model's PLAUSIBLE_RANGES)",
+            ));
+        };
+        let numbers = v.numbers();
+        let ok = match range.applies {
+            RangeApplies::Each => numbers.iter().all(|x| range.contains(*x)),
+            RangeApplies::Length => {
+                numbers.iter().all(|x| x.is_finite())
+                    && range.contains(numbers.iter().map(|x| x * x).sum::<f64>().sqrt())
+            }
+        };
+        if ok {
+            Ok(())
+        } else {
+            Err(self.invalid(key, v, range.describe()))
         }
     }
 
@@ -383,7 +427,7 @@ impl Validator<'_> {
 
     /// Picks the key matching the joint kind (`deg` for revolute, `m` for prismatic) and
     /// converts it to SI with `to_si`; the other form must be absent.
-    fn by_kind<T: std::fmt::Debug + Copy>(
+    fn by_kind<T: Numbers + Copy>(
         &self,
         prefix: &str,
         kind: JointKind,
@@ -408,7 +452,10 @@ impl Validator<'_> {
         }
         let full = format!("{prefix}.{want_key}");
         match want {
-            Some(v) => Ok((full, to_si(v))),
+            Some(v) => {
+                self.plausible(&full, &v)?;
+                Ok((full, to_si(v)))
+            }
             None => Err(self.invalid(
                 &full,
                 "missing",
@@ -468,10 +515,13 @@ impl Validator<'_> {
             RawConvention::Standard => DhConvention::Standard,
             RawConvention::Modified => DhConvention::Modified,
         };
+        self.plausible("gravity_m_s2", &raw.gravity_m_s2)?;
         let gravity = self.finite3("gravity_m_s2", raw.gravity_m_s2)?;
         let base = match &raw.base {
             None => DAffine3::IDENTITY,
             Some(p) => {
+                self.plausible("base.translation_m", &p.translation_m)?;
+                self.plausible("base.rpy_deg", &p.rpy_deg)?;
                 let t = self.finite3("base.translation_m", p.translation_m)?;
                 let rpy = self.finite3("base.rpy_deg", p.rpy_deg)?;
                 let rot = DQuat::from_euler(
@@ -520,6 +570,11 @@ impl Validator<'_> {
                 if joints[joint].kind != JointKind::Revolute {
                     return Err(self.invalid("spring.joint", &s.joint, "a revolute joint"));
                 }
+                self.plausible("spring.stiffness_n_per_m", &s.stiffness_n_per_m)?;
+                self.plausible("spring.dc_m", &s.dc_m)?;
+                self.plausible("spring.cf_m", &s.cf_m)?;
+                self.plausible("spring.cable_offset_m", &s.cable_offset_m)?;
+                self.plausible("spring.zero_angle_deg", &s.zero_angle_deg)?;
                 let dc_m = self.positive("spring.dc_m", s.dc_m)?;
                 let cf_m = self.positive("spring.cf_m", s.cf_m)?;
                 let cable_offset_m =
@@ -555,6 +610,11 @@ impl Validator<'_> {
                     "a non-empty name no other sensor has",
                 ));
             }
+            self.plausible(&format!("{p}.position_m"), &f.position_m)?;
+            self.plausible(&format!("{p}.n_per_count"), &f.n_per_count)?;
+            self.plausible(&format!("{p}.nm_per_count"), &f.nm_per_count)?;
+            self.plausible(&format!("{p}.max_force_n"), &f.max_force_n)?;
+            self.plausible(&format!("{p}.max_torque_nm"), &f.max_torque_nm)?;
             ft_sensors.push(FtSensor {
                 name: f.name.clone(),
                 link: self.joint_ref(&format!("{p}.link"), &f.link, &names)?,
@@ -589,6 +649,8 @@ impl Validator<'_> {
                     "true only for segment = \"hand\"",
                 ));
             }
+            self.plausible(&format!("{p}.proximal_m"), &a.proximal_m)?;
+            self.plausible(&format!("{p}.direction"), &a.direction)?;
             let dir = self.finite3(&format!("{p}.direction"), a.direction)?;
             if (dir.length() - 1.0).abs() > 1e-3 {
                 return Err(self.invalid(
@@ -609,6 +671,11 @@ impl Validator<'_> {
         let patient_fit = match &raw.patient_fit {
             None => None,
             Some(f) => {
+                self.plausible("patient_fit.d_ref_mm", &f.d_ref_mm)?;
+                self.plausible("patient_fit.h_ref_cm", &f.h_ref_cm)?;
+                self.plausible("patient_fit.q3_mm", &f.q3_mm)?;
+                self.plausible("patient_fit.height_range_cm", &f.height_range_cm)?;
+                self.plausible("patient_fit.phi_range_deg", &f.phi_range_deg)?;
                 let h = self.ordered("patient_fit.height_range_cm", f.height_range_cm)?;
                 if h[0] <= 0.0 {
                     return Err(self.invalid("patient_fit.height_range_cm", h, "heights > 0"));
@@ -651,6 +718,7 @@ impl Validator<'_> {
     }
 
     fn point(&self, key: &str, p: &RawPoint, names: &[String]) -> Res<BodyPoint> {
+        self.plausible(&format!("{key}.offset_m"), &p.offset_m)?;
         Ok(BodyPoint {
             link: self.joint_ref(&format!("{key}.link"), &p.link, names)?,
             offset_m: self.finite3(&format!("{key}.offset_m"), p.offset_m)?,
@@ -663,6 +731,10 @@ impl Validator<'_> {
             RawKind::Revolute => JointKind::Revolute,
             RawKind::Prismatic => JointKind::Prismatic,
         };
+        self.plausible(&format!("{p}.dh.a_m"), &rj.dh.a_m)?;
+        self.plausible(&format!("{p}.dh.alpha_deg"), &rj.dh.alpha_deg)?;
+        self.plausible(&format!("{p}.dh.d_m"), &rj.dh.d_m)?;
+        self.plausible(&format!("{p}.dh.theta_offset_deg"), &rj.dh.theta_offset_deg)?;
         let dh = Dh {
             a: self.finite(&format!("{p}.dh.a_m"), rj.dh.a_m)?,
             alpha: self
@@ -772,6 +844,7 @@ impl Validator<'_> {
             ));
         }
         for (s, r) in a.gear_stages.iter().enumerate() {
+            self.plausible(&format!("{ap}.gear_stages[{s}]"), r)?;
             self.positive(&format!("{ap}.gear_stages[{s}]"), *r)?;
         }
         let lead_m_per_rev = match (kind, a.lead_m_per_rev) {
@@ -784,6 +857,7 @@ impl Validator<'_> {
                 ));
             }
             (JointKind::Prismatic, Some(v)) => {
+                self.plausible(&format!("{ap}.lead_m_per_rev"), &v)?;
                 Some(self.positive(&format!("{ap}.lead_m_per_rev"), v)?)
             }
             (JointKind::Prismatic, None) => {
@@ -794,6 +868,13 @@ impl Validator<'_> {
                 ));
             }
         };
+        self.plausible(
+            &format!("{ap}.torque_constant_nm_per_a"),
+            &a.torque_constant_nm_per_a,
+        )?;
+        self.plausible(&format!("{ap}.current_limit_a"), &a.current_limit_a)?;
+        self.plausible(&format!("{ap}.rotor_inertia_kgm2"), &a.rotor_inertia_kgm2)?;
+        self.plausible(&format!("{ap}.efficiency"), &a.efficiency)?;
         let actuator = Actuator {
             gear_stages: a.gear_stages.clone(),
             lead_m_per_rev,
@@ -814,6 +895,10 @@ impl Validator<'_> {
             },
         };
 
+        self.plausible(
+            &format!("{p}.encoder.counts_per_motor_rev"),
+            &rj.encoder.counts_per_motor_rev,
+        )?;
         let encoder = Encoder {
             counts_per_motor_rev: self.positive(
                 &format!("{p}.encoder.counts_per_motor_rev"),
@@ -823,9 +908,7 @@ impl Validator<'_> {
 
         let pp = format!("{p}.pot");
         let rp = &rj.pot;
-        if rp.adc_bits == 0 || rp.adc_bits > 32 {
-            return Err(self.invalid(&format!("{pp}.adc_bits"), rp.adc_bits, "1 to 32"));
-        }
+        self.plausible(&format!("{pp}.adc_bits"), &f64::from(rp.adc_bits))?;
         let adc_max_code = if rp.adc_bits == 32 {
             u32::MAX
         } else {
@@ -867,6 +950,10 @@ impl Validator<'_> {
             scalar_si,
         )?;
         self.non_negative(&noise_key, noise)?;
+        self.plausible(
+            &format!("{pp}.lag_time_constant_s"),
+            &rp.lag_time_constant_s,
+        )?;
         let pot = Potentiometer {
             adc_max_code,
             angle_min: range[0],
@@ -882,6 +969,10 @@ impl Validator<'_> {
             )?,
         };
 
+        self.plausible(
+            &format!("{p}.current_monitor.amps_per_code"),
+            &rj.current_monitor.amps_per_code,
+        )?;
         let current_monitor = CurrentMonitor {
             amps_per_code: self.positive(
                 &format!("{p}.current_monitor.amps_per_code"),
@@ -946,6 +1037,9 @@ impl Validator<'_> {
                     if part.name.trim().is_empty() {
                         return Err(self.invalid(&format!("{pp}.name"), &part.name, "a non-empty name"));
                     }
+                    self.plausible(&format!("{pp}.mass_kg"), &part.mass_kg)?;
+                    self.plausible(&format!("{pp}.com_m"), &part.com_m)?;
+                    self.plausible(&format!("{pp}.inertia_kgm2"), &part.inertia_kgm2)?;
                     let m = self.positive(&format!("{pp}.mass_kg"), part.mass_kg)?;
                     let c = self.finite3(&format!("{pp}.com_m"), part.com_m)?;
                     let inertia = self.inertia(&format!("{pp}.inertia_kgm2"), part.inertia_kgm2, [0.0; 3])?;
@@ -954,6 +1048,12 @@ impl Validator<'_> {
                 Ok(combine_bodies(&bodies))
             }
             (None, Some(m), Some(c), Some(i)) => {
+                self.plausible(&format!("{p}.mass_kg"), &m)?;
+                self.plausible(&format!("{p}.com_m"), &c)?;
+                self.plausible(&format!("{p}.inertia_kgm2"), &i)?;
+                if let Some(products) = &l.inertia_products_kgm2 {
+                    self.plausible(&format!("{p}.inertia_products_kgm2"), products)?;
+                }
                 let mass_kg = self.positive(&format!("{p}.mass_kg"), m)?;
                 let com = self.finite3(&format!("{p}.com_m"), c)?;
                 let products = l.inertia_products_kgm2.unwrap_or([0.0; 3]);

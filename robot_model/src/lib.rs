@@ -88,6 +88,7 @@ mod description;
 mod dynamics;
 mod kinematics;
 mod patient;
+mod plausible;
 #[cfg(test)]
 mod tests;
 
@@ -96,6 +97,7 @@ use std::path::{Path, PathBuf};
 use glam::{DAffine3, DVec3};
 
 pub use patient::{Patient, PatientFit, SegmentData};
+pub use plausible::{PLAUSIBLE_RANGES, PlausibleRange, RangeApplies, plausible_range};
 
 /// Joints in the largest robot supported (equals `ipc_types::MAX_JOINTS`).
 pub const MAX_JOINTS: usize = 8;

@@ -361,3 +361,251 @@ fn unreadable_file_names_the_file() {
     assert!(matches!(err, RobotLoadError::Read { .. }));
     assert!(err.to_string().contains("/nonexistent/robot.toml"), "{err}");
 }
+
+/// The absurd values found in review, each refused with its key, its value and the range.
+#[test]
+fn absurd_physical_values_are_refused_with_key_value_and_range() {
+    let cases = [
+        (
+            "current_limit_a = 3.0",
+            "current_limit_a = 1e6",
+            "joints[2].actuator.current_limit_a",
+            "1000000.0",
+        ),
+        // Would have switched the overspeed check off.
+        (
+            "max_speed_deg_s = 102.0",
+            "max_speed_deg_s = 1e9",
+            "joints[2].limits.max_speed_deg_s",
+            "1000000000.0",
+        ),
+        (
+            "torque_constant_nm_per_a = 0.052 # printed as \"0.052 mNm/A\", meant 0.052 Nm/A (see axis 1)\ncurrent_limit_a = 3.0",
+            "torque_constant_nm_per_a = 1e-9\ncurrent_limit_a = 3.0",
+            "joints[2].actuator.torque_constant_nm_per_a",
+            "1e-9",
+        ),
+        (
+            "counts_per_motor_rev = 1000.0    # section 2.6",
+            "counts_per_motor_rev = 1e-12    # section 2.6",
+            "joints[0].encoder.counts_per_motor_rev",
+            "1e-12",
+        ),
+        (
+            "com_m = [0.17, 0.0, 0.0]",
+            "com_m = [0.17, 0.0, 1e30]",
+            "joints[3].link.com_m",
+            "1e30",
+        ),
+    ];
+    for (from, to, key, shown_value) in cases {
+        let err = load_modified(from, to);
+        assert_invalid(&err, key);
+        let shown = err.to_string();
+        assert!(shown.contains("plausible range"), "{shown}");
+        let RobotLoadError::Invalid { value, .. } = &err else {
+            unreachable!("assert_invalid checked the variant")
+        };
+        assert!(value.contains(shown_value), "{value} vs {to}");
+    }
+}
+
+#[test]
+fn non_finite_values_are_always_refused() {
+    for v in ["nan", "inf", "-inf"] {
+        let err = load_modified("current_limit_a = 3.0", &format!("current_limit_a = {v}"));
+        assert_invalid(&err, "joints[2].actuator.current_limit_a");
+        let err = load_modified(
+            "stiffness_n_per_m = 10185.0",
+            &format!("stiffness_n_per_m = {v}"),
+        );
+        assert_invalid(&err, "spring.stiffness_n_per_m");
+        // Lower bounds of 0 do not let a negative infinity through either.
+        let err = load_modified(
+            "rotor_inertia_kgm2 = 1.0e-5",
+            &format!("rotor_inertia_kgm2 = {v}"),
+        );
+        assert_invalid(&err, "joints[3].actuator.rotor_inertia_kgm2");
+    }
+}
+
+#[test]
+fn gravity_must_be_earths_in_any_direction() {
+    // A slipped unit (cm/s^2 read as m/s^2 gives 981) and no gravity at all are refused.
+    for bad in ["[0.0, 0.0, -981.0]", "[0.0, 0.0, 0.0]", "[0.0, 0.0, -1.0]"] {
+        let err = load_modified(
+            "gravity_m_s2 = [0.0, 0.0, -9.81]",
+            &format!("gravity_m_s2 = {bad}"),
+        );
+        assert_invalid(&err, "gravity_m_s2");
+    }
+    // A tilted base: gravity in another direction is fine.
+    let text = armin3_text().replacen(
+        "gravity_m_s2 = [0.0, 0.0, -9.81]",
+        "gravity_m_s2 = [0.0, -6.9367, -6.9367]",
+        1,
+    );
+    assert!(Robot::from_toml_str(&text, Path::new("x.toml")).is_ok());
+}
+
+#[test]
+fn the_range_table_is_well_formed() {
+    for (i, r) in crate::PLAUSIBLE_RANGES.iter().enumerate() {
+        assert!(
+            r.min.is_finite() && r.max.is_finite() && r.min < r.max,
+            "{r:?}"
+        );
+        assert!(!r.why.trim().is_empty(), "{r:?}");
+        assert!(
+            crate::PLAUSIBLE_RANGES[i + 1..]
+                .iter()
+                .all(|o| o.key != r.key),
+            "{} twice",
+            r.key
+        );
+    }
+    assert_eq!(
+        crate::plausible_range("joints[2].actuator.gear_stages[1]").map(|r| r.key),
+        Some("gear_stages")
+    );
+    assert_eq!(
+        crate::plausible_range("gravity_m_s2").map(|r| r.key),
+        Some("gravity_m_s2")
+    );
+    assert!(crate::plausible_range("joints[0].pot.code_range").is_none());
+}
+
+/// One step of a path into a TOML document.
+#[derive(Debug, Clone)]
+enum Step {
+    Key(String),
+    Index(usize),
+}
+
+/// The dotted key of a path, as errors name it (`joints[2].actuator.current_limit_a`).
+fn dotted(path: &[Step]) -> String {
+    let mut s = String::new();
+    for step in path {
+        match step {
+            Step::Key(k) if s.is_empty() => s.push_str(k),
+            Step::Key(k) => {
+                s.push('.');
+                s.push_str(k);
+            }
+            Step::Index(i) => s.push_str(&format!("[{i}]")),
+        }
+    }
+    s
+}
+
+/// Every number in a TOML value with its path.
+fn numeric_leaves(v: &toml::Value, path: &mut Vec<Step>, out: &mut Vec<(Vec<Step>, toml::Value)>) {
+    match v {
+        toml::Value::Table(t) => {
+            for (k, item) in t {
+                path.push(Step::Key(k.clone()));
+                numeric_leaves(item, path, out);
+                path.pop();
+            }
+        }
+        toml::Value::Array(items) => {
+            for (i, item) in items.iter().enumerate() {
+                path.push(Step::Index(i));
+                numeric_leaves(item, path, out);
+                path.pop();
+            }
+        }
+        toml::Value::Integer(_) | toml::Value::Float(_) => out.push((path.clone(), v.clone())),
+        _ => {}
+    }
+}
+
+fn leaf_mut<'a>(v: &'a mut toml::Value, path: &[Step]) -> &'a mut toml::Value {
+    path.iter().fold(v, |v, step| match step {
+        Step::Key(k) => &mut v[k.as_str()],
+        Step::Index(i) => &mut v[*i],
+    })
+}
+
+/// Codes of the potentiometer's converter are not physical quantities: they are checked against
+/// the converter's bits.
+const NOT_PHYSICAL: &[&str] = &["code_range"];
+
+/// Every number in both shipped robot files has a plausible range and lies in it; set just
+/// outside it (or to a non-finite value) it is refused, with its key named. This is also what
+/// says which range a newly added key still lacks.
+#[test]
+fn every_number_of_the_shipped_robot_files_is_range_checked_on_load() {
+    for file in ["armin3.toml", "armin3_lower_arm.toml"] {
+        let text = std::fs::read_to_string(super::util::robots_dir().join(file)).unwrap();
+        let doc: toml::Value = toml::from_str(&text).unwrap();
+        let mut leaves = Vec::new();
+        numeric_leaves(&doc, &mut Vec::new(), &mut leaves);
+        assert!(leaves.len() > 100, "{file}: {} numbers", leaves.len());
+        let mut checked = 0;
+        for (path, value) in &leaves {
+            let key = dotted(path);
+            let Some(Step::Key(name)) = path.iter().rev().find(|s| matches!(s, Step::Key(_)))
+            else {
+                unreachable!("every leaf is under a key")
+            };
+            if NOT_PHYSICAL.contains(&name.as_str()) {
+                continue;
+            }
+            let range = crate::plausible_range(&key)
+                .unwrap_or_else(|| panic!("{file}: no plausible range for `{key}`"));
+            // The array's key names the whole vector or pair (`com_m`); a list of separate
+            // quantities names the element (`gear_stages[1]`).
+            let vector_key = match path.last() {
+                Some(Step::Index(_)) => dotted(&path[..path.len() - 1]),
+                _ => key.clone(),
+            };
+            let as_f64 = value
+                .as_float()
+                .or(value.as_integer().map(|i| i as f64))
+                .unwrap();
+            if range.applies == crate::RangeApplies::Each {
+                assert!(
+                    range.contains(as_f64),
+                    "{file}: `{key}` = {as_f64} outside {range:?}"
+                );
+            }
+            let above = range.max * 2.0 + 1.0;
+            let below = if range.min > 0.0 {
+                range.min / 2.0
+            } else {
+                range.min * 2.0 - 1.0
+            };
+            let mut outside = vec![above];
+            if range.applies == crate::RangeApplies::Each {
+                outside.push(below);
+            }
+            let integer = value.is_integer();
+            if !integer {
+                outside.extend([f64::NAN, f64::INFINITY, f64::NEG_INFINITY]);
+            }
+            for bad in outside {
+                let mut edited = doc.clone();
+                *leaf_mut(&mut edited, path) = if integer {
+                    toml::Value::Integer(bad as i64)
+                } else {
+                    toml::Value::Float(bad)
+                };
+                let edited_text = toml::to_string(&edited).unwrap();
+                let Err(err) = Robot::from_toml_str(&edited_text, Path::new("robots/edited.toml"))
+                else {
+                    panic!("{file}: `{key}` = {bad} was accepted");
+                };
+                match &err {
+                    RobotLoadError::Invalid { key: got, .. } => assert!(
+                        *got == key || *got == vector_key,
+                        "{file}: `{key}` = {bad} refused at `{got}`: {err}"
+                    ),
+                    other => panic!("{file}: `{key}` = {bad}: {other}"),
+                }
+                checked += 1;
+            }
+        }
+        assert!(checked > 300, "{file}: {checked} refusals checked");
+    }
+}

@@ -79,8 +79,8 @@ impl TestJoint {
         let (kind, limits, pot, friction, lead) = if self.prismatic {
             (
                 "prismatic",
-                "rom_m = [-1.0, 1.0]\nend_stops_m = [-1.1, 1.1]\nmax_speed_m_s = 1.0\ntherapy_speed_m_s = 0.5",
-                "range_m = [-1.2, 1.2]\nnoise_std_m = 0.0001",
+                "rom_m = [-0.3, 0.3]\nend_stops_m = [-0.35, 0.35]\nmax_speed_m_s = 1.0\ntherapy_speed_m_s = 0.5",
+                "range_m = [-0.4, 0.4]\nnoise_std_m = 0.0001",
                 "static_n = 1.0\nviscous_n_s_per_m = 2.0",
                 "lead_m_per_rev = 0.01\n",
             )
