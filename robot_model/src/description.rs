@@ -12,7 +12,7 @@ use glam::{DAffine3, DMat3, DQuat, DVec3, EulerRot};
 use nalgebra::Matrix3;
 use serde::Deserialize;
 
-use crate::plausible::{RangeApplies, plausible_range};
+use crate::plausible::{RangeApplies, derived_range, plausible_range};
 use crate::{
     Actuator, BodyPoint, CurrentMonitor, Dh, DhConvention, Encoder, Friction, FtSensor, Joint,
     JointKind, JointLimits, Link, MAX_JOINTS, PatientFitModel, Potentiometer, Robot,
@@ -373,6 +373,23 @@ impl Validator<'_> {
             Ok(())
         } else {
             Err(self.invalid(key, v, range.describe()))
+        }
+    }
+
+    /// Checks a quantity computed from the file's numbers against its range in
+    /// [`crate::DERIVED_RANGES`]; the error names `key`, the number that sets it.
+    fn derived(&self, key: &str, written: impl std::fmt::Debug, name: &str, value: f64) -> Res<()> {
+        match derived_range(name) {
+            Some(range) if range.contains(value) => Ok(()),
+            Some(range) => Err(self.invalid(
+                key,
+                written,
+                format!(
+                    "a value for which the {name} ({value}) is from {} to {} (plausible range: {})",
+                    range.min, range.max, range.why
+                ),
+            )),
+            None => Err(self.invalid(key, written, format!("a defined range for {name}"))),
         }
     }
 
@@ -898,6 +915,22 @@ impl Validator<'_> {
         self.plausible(
             &format!("{p}.encoder.counts_per_motor_rev"),
             &rj.encoder.counts_per_motor_rev,
+        )?;
+        self.derived(
+            &format!("{ap}.gear_stages"),
+            &a.gear_stages,
+            "gear_ratio",
+            actuator.gear_ratio(),
+        )?;
+        let peak = match kind {
+            JointKind::Revolute => "peak_joint_torque_nm",
+            JointKind::Prismatic => "peak_joint_force_n",
+        };
+        self.derived(
+            &format!("{ap}.current_limit_a"),
+            a.current_limit_a,
+            peak,
+            actuator.max_joint_torque(),
         )?;
         let encoder = Encoder {
             counts_per_motor_rev: self.positive(

@@ -2,8 +2,9 @@
 //!
 //! A robot is a TOML file (`robots/armin3.toml`, `robots/armin3_lower_arm.toml`); a new robot is a
 //! new file, not new code. [`Robot::load`] parses it (unknown keys refused), converts it to SI
-//! and validates every value; errors name the file, the dotted key
-//! (`joints[2].actuator.current_limit_a`), the value and what is allowed ([`RobotLoadError`]).
+//! and validates every value, first against its plausible range ([`PLAUSIBLE_RANGES`]: what
+//! hardware of this class can have), then against the others; errors name the file, the dotted
+//! key (`joints[2].actuator.current_limit_a`), the value and what is allowed ([`RobotLoadError`]).
 //! Kinematics use glam ([`glam::DAffine3`]), dynamics nalgebra; every function of [`Robot`]
 //! except loading and [`Robot::with_patient`] works on fixed-size arrays and never allocates, so it
 //! may run on the cycle path.
@@ -97,7 +98,9 @@ use std::path::{Path, PathBuf};
 use glam::{DAffine3, DVec3};
 
 pub use patient::{Patient, PatientFit, SegmentData};
-pub use plausible::{PLAUSIBLE_RANGES, PlausibleRange, RangeApplies, plausible_range};
+pub use plausible::{
+    DERIVED_RANGES, PLAUSIBLE_RANGES, PlausibleRange, RangeApplies, plausible_range,
+};
 
 /// Joints in the largest robot supported (equals `ipc_types::MAX_JOINTS`).
 pub const MAX_JOINTS: usize = 8;

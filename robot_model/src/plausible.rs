@@ -430,6 +430,34 @@ pub const PLAUSIBLE_RANGES: &[PlausibleRange] = &[
     ),
 ];
 
+/// Plausible ranges of quantities the file does not write but its numbers imply; each is checked
+/// after the numbers it is computed from and reported at the key that sets it.
+pub const DERIVED_RANGES: &[PlausibleRange] = &[
+    PlausibleRange::each(
+        "gear_ratio",
+        1.0,
+        1000.0,
+        "the product of the gear stages: from direct drive to a harmonic drive with belt or cable stages (ARMin III 100-435, CINVESRobot-1 161, MEDARM 5-8)",
+    ),
+    PlausibleRange::each(
+        "peak_joint_torque_nm",
+        0.01,
+        500.0,
+        "torque constant x gear ratio x efficiency x current limit of a revolute joint; the strongest arm exoskeleton joints have 100-150 Nm (CINVESRobot-1 142 Nm nominal, MEDARM 91 Nm peak, ARMin III 32-48 Nm)",
+    ),
+    PlausibleRange::each(
+        "peak_joint_force_n",
+        1.0,
+        5000.0,
+        "the same through the lead screw of a prismatic joint: a linear elevation drive lifts an arm and the robot's links, some hundred newtons",
+    ),
+];
+
+/// The derived range called `name` in [`DERIVED_RANGES`].
+pub(crate) fn derived_range(name: &str) -> Option<&'static PlausibleRange> {
+    DERIVED_RANGES.iter().find(|r| r.key == name)
+}
+
 /// The plausible range of the key at `dotted` (`joints[2].actuator.current_limit_a`,
 /// `joints[2].actuator.gear_stages[1]`), found by its last key name.
 pub fn plausible_range(dotted: &str) -> Option<&'static PlausibleRange> {

@@ -1,5 +1,6 @@
 //! Every service started with a broken configuration — a missing key, a value of the wrong type
-//! or out of range, an unknown key, a robot file that is missing or malformed, no file at all —
+//! or out of range, an unknown key, a robot file that is missing, malformed or holds a value no
+//! robot of its kind can have, no file at all —
 //! exits with the configuration exit code (78, which systemd's `RestartPreventExitStatus=` does
 //! not restart) and a message naming the file, the key, the value and what is allowed; it never
 //! comes up half-way. `--check-config` says the same without starting anything.
@@ -47,6 +48,10 @@ fn cases(dir: &Path) -> Vec<Case> {
     );
     let bad_limit_path = dir.join("bad_limit_robot.toml");
     std::fs::write(&bad_limit_path, bad_limit).expect("writing the robot file");
+    // A robot file whose value is positive but no robot of its kind can have.
+    let implausible = robot_text.replacen("current_limit_a = 3.0", "current_limit_a = 1e6", 1);
+    let implausible_path = dir.join("implausible_robot.toml");
+    std::fs::write(&implausible_path, implausible).expect("writing the robot file");
     let garbled_path = dir.join("garbled_robot.toml");
     let cut = robot_text
         .find("[[joints]]")
@@ -93,6 +98,17 @@ fn cases(dir: &Path) -> Vec<Case> {
             name: "robot_value_out_of_range.toml",
             text: format!("[robot]\nfile = {:?}\n", bad_limit_path.to_string_lossy()),
             expected: s(&["robot.file", "bad_limit_robot.toml", "current_limit_a"]),
+        },
+        Case {
+            name: "robot_value_implausible.toml",
+            text: format!("[robot]\nfile = {:?}\n", implausible_path.to_string_lossy()),
+            expected: s(&[
+                "robot.file",
+                "implausible_robot.toml",
+                "joints[2].actuator.current_limit_a",
+                "1000000",
+                "plausible range",
+            ]),
         },
         Case {
             name: "robot_not_toml.toml",

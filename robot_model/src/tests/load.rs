@@ -448,8 +448,32 @@ fn gravity_must_be_earths_in_any_direction() {
     assert!(Robot::from_toml_str(&text, Path::new("x.toml")).is_ok());
 }
 
+/// A torque no arm needs, from numbers each plausible on its own, is refused at the key that sets it.
+#[test]
+fn implied_gear_ratio_and_peak_torque_are_range_checked() {
+    // 200 * 200 = 40000: each stage is plausible, the ratio is not.
+    let err = load_modified("gear_stages = [30.0, 14.5]", "gear_stages = [200.0, 200.0]");
+    assert_invalid(&err, "joints[2].actuator.gear_stages");
+    assert!(err.to_string().contains("gear_ratio"), "{err}");
+    // Axis 3 at 40 A: 0.052 Nm/A * 435 * 0.70 * 40 A = 633 Nm.
+    let err = load_modified("current_limit_a = 3.0", "current_limit_a = 40.0");
+    assert_invalid(&err, "joints[2].actuator.current_limit_a");
+    assert!(err.to_string().contains("peak_joint_torque_nm"), "{err}");
+    // The shipped axes stay well inside: ARMin III's axis 3 has 47.5 Nm.
+    let peak = super::util::armin3().joints[2].actuator.max_joint_torque();
+    assert!(peak > 40.0 && peak < 50.0, "{peak}");
+}
+
 #[test]
 fn the_range_table_is_well_formed() {
+    for r in crate::DERIVED_RANGES {
+        assert!(r.min < r.max && !r.why.trim().is_empty(), "{r:?}");
+        assert!(
+            crate::plausible_range(r.key).is_none(),
+            "{} is also a file key",
+            r.key
+        );
+    }
     for (i, r) in crate::PLAUSIBLE_RANGES.iter().enumerate() {
         assert!(
             r.min.is_finite() && r.max.is_finite() && r.min < r.max,
