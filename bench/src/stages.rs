@@ -344,6 +344,7 @@ pub fn supervisor_stage<X: Transport>(
         &cfg.supervisor,
         period_ns,
         service_common::instance_id(),
+        &supervisor::RestoredState::FirstStart,
     );
     let mut operator = SafetyOperator::default();
     let mut raw: Option<RawSensors> = None;

@@ -75,6 +75,8 @@ struct SafetyOutputsDef {
     header: Header,
     relay_close: u32,
     watchdog_level: u32,
+    watchdog_reset: u32,
+    _reserved: u32,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -234,6 +236,8 @@ mod tests {
             header,
             relay_close: 1,
             watchdog_level: 1,
+            watchdog_reset: 1,
+            _reserved: 0,
         });
         round_trip(ClockTick {
             header,

@@ -18,11 +18,12 @@ use estimator::Estimator;
 use exo_config::StackConfig;
 use ipc_types::events::{OperatorEvent, SupervisorCycle, cycle_input_bits, event_kind};
 use ipc_types::{
-    Command, Estimate, RawSensors, RecorderStatus, SafetyOutputs, SafetyStatus, ServiceId,
+    Command, Estimate, FaultCode, RawSensors, RecorderStatus, SafetyOutputs, SafetyState,
+    SafetyStatus, ServiceId,
 };
 use recording::{Recording, Sample};
 use robot_model::{Patient, Robot};
-use supervisor::{Supervisor, SupervisorInputs};
+use supervisor::{PersistedState, RestoredState, Supervisor, SupervisorInputs};
 
 /// The first place where the replay does not reach what was recorded.
 #[derive(Debug, Clone, PartialEq)]
@@ -223,6 +224,28 @@ pub fn replay(rec: &Recording) -> Result<ReplayReport, ReplayError> {
     Ok(report)
 }
 
+/// What a supervisor instance started with, as its first status shows it: a fault it did not
+/// latch in that step (its time is not the step's) was restored from its predecessor's state.
+fn restored_state(first: Option<&SafetyStatus>) -> RestoredState {
+    let Some(st) = first else {
+        return RestoredState::FirstStart;
+    };
+    match (st.safety_state(), FaultCode::try_from(st.fault)) {
+        (Some(SafetyState::Fault), Ok(fault))
+            if fault != FaultCode::None && st.fault_t_ns != st.header.t_ns =>
+        {
+            RestoredState::Persisted(PersistedState {
+                state: SafetyState::Fault,
+                fault,
+                fault_joint: st.fault_joint,
+                fault_value: st.fault_value,
+                fault_t_ns: st.fault_t_ns,
+            })
+        }
+        _ => RestoredState::FirstStart,
+    }
+}
+
 fn replay_supervisor(s: &Setup, ix: &Index, report: &mut ReplayReport) -> Result<(), ReplayError> {
     let period_ns = s.config.cycle.period_ns();
     let patient = Patient {
@@ -245,6 +268,7 @@ fn replay_supervisor(s: &Setup, ix: &Index, report: &mut ReplayReport) -> Result
                 &s.config.supervisor,
                 period_ns,
                 instance,
+                &restored_state(ix.status.get(&(instance, 0))),
             );
             core = Some((instance, sup));
             report.supervisor_instances += 1;

@@ -163,6 +163,10 @@ wire_enum! {
         /// The relay feedback disagrees with the command in the opening direction (relay did not
         /// close when commanded).
         RelayNotClosing = 27 => "relay_not_closing",
+        /// Rows 3, 4, 27: the supervisor started and its last persisted state had the relay
+        /// closed (Enabled or Stopping: it was killed or stopped while power was on), or its
+        /// persisted state could not be read.
+        SupervisorRestarted = 28 => "supervisor_restarted",
     }
 }
 
@@ -200,6 +204,10 @@ impl FaultCode {
             Self::Collision => "an unexpected external torque exceeded its hard limit",
             Self::ClockStale => "the time base stalled, went back, or the supervisor missed cycles",
             Self::RelayNotClosing => "the power relay did not close when commanded",
+            Self::SupervisorRestarted => {
+                "the supervisor restarted after it ended with motor power on, or could not read \
+                 its last state"
+            }
         }
     }
 }

@@ -51,8 +51,14 @@ pub mod input_bits {
     pub const DEADMAN_HELD: u32 = 1 << 1;
     /// Relay auxiliary contact: the motor power relay is closed.
     pub const RELAY_FEEDBACK_CLOSED: u32 = 1 << 2;
-    /// Status output of the hardware watchdog: it has tripped (latched until power cycle/reset).
+    /// Status output of the hardware watchdog: it holds the relay open now (at power-up, and
+    /// after a trip until its pulses are in window again with the relay commanded open).
     pub const WATCHDOG_TRIPPED: u32 = 1 << 3;
+    /// Status output of the hardware watchdog's restart latch: it tripped while the relay was
+    /// commanded closed, and holds motor power off until the supervisor pulses
+    /// [`SafetyOutputs::watchdog_reset`](crate::SafetyOutputs::watchdog_reset) after an
+    /// operator reset. Never set at power-up.
+    pub const WATCHDOG_LATCHED: u32 = 1 << 4;
 }
 
 /// The robot's electronics as read in one cycle: what the ADCs and counters deliver, before io
@@ -101,6 +107,11 @@ pub struct SafetyOutputs {
     pub relay_close: u32,
     /// Level of the watchdog pulse line (0 or 1); the watchdog wants edges within its window.
     pub watchdog_level: u32,
+    /// The watchdog's manual reset line (0 or 1): a rising edge while the relay is commanded
+    /// open clears its restart latch ([`input_bits::WATCHDOG_LATCHED`]). The supervisor raises
+    /// it only after an accepted operator reset.
+    pub watchdog_reset: u32,
+    pub _reserved: u32,
 }
 
 /// Bits of [`RawSensors::io_flags`]: what io did in the previous cycle.
@@ -315,7 +326,7 @@ pub struct GroundTruth {
 const _: () = assert!(core::mem::size_of::<Header>() == 32);
 const _: () = assert!(core::mem::size_of::<HwSensors>() == 32 + 16 + 64 + 32 + 32 + 48);
 const _: () = assert!(core::mem::size_of::<AmpOutputs>() == 32 + 8 + 64);
-const _: () = assert!(core::mem::size_of::<SafetyOutputs>() == 32 + 8);
+const _: () = assert!(core::mem::size_of::<SafetyOutputs>() == 32 + 16);
 const _: () =
     assert!(core::mem::size_of::<RawSensors>() == 32 + 24 + 16 + 64 * 2 + 32 + 64 * 3 + 96);
 const _: () = assert!(core::mem::size_of::<Estimate>() == 32 + 16 + 64 * 3 + 48);
@@ -387,7 +398,9 @@ impl_zeroed!(AmpOutputs {
 impl_zeroed!(SafetyOutputs {
     header: H0,
     relay_close: 0,
-    watchdog_level: 0
+    watchdog_level: 0,
+    watchdog_reset: 0,
+    _reserved: 0,
 });
 impl_zeroed!(RawSensors {
     header: H0,

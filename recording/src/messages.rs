@@ -31,6 +31,8 @@ cdr_message!(SafetyOutputs {
     header: Header,
     relay_close: u32,
     watchdog_level: u32,
+    watchdog_reset: u32,
+    _reserved as "reserved": u32,
 });
 
 cdr_message!(RawSensors {

@@ -33,8 +33,12 @@
 //!   amplifier carries no current (its bridge is off). The current follows the setpoint with a
 //!   first-order lag, exactly discretised, and never exceeds the joint's current limit. A
 //!   non-finite setpoint drives zero current. An output with the wrong joint count drives nothing.
-//! - Relay: closed while commanded closed, the watchdog is armed, the e-stop is released, and no
-//!   restart interlock is set. The interlock (as in a safety relay with monitored restart) is set
+//! - Relay: closed while commanded closed, the watchdog is armed and not latched, the e-stop is
+//!   released, and no restart interlock is set. The watchdog latches a trip that happens while
+//!   the relay is commanded closed (never the power-up state) and keeps power off until a
+//!   rising edge of `SafetyOutputs::watchdog_reset` with the relay commanded open: the
+//!   supervisor sends it only after an operator reset (`input_bits::WATCHDOG_LATCHED` shows the
+//!   latch). A new plant (a power cycle) starts unlatched. The interlock (as in a safety relay with monitored restart) is set
 //!   whenever the e-stop or the watchdog holds the relay open and is cleared only once the
 //!   command has been seen open: releasing the e-stop never re-closes the relay by itself.
 //!   A welded relay stays closed once closed, whatever the command, watchdog or e-stop.
@@ -196,6 +200,8 @@ pub struct Plant {
     io_received_prev: bool,
     relay_commanded_closed: bool,
     line_level: bool,
+    /// Level of the watchdog's manual reset line (kept while the supervisor is silent).
+    reset_level: bool,
     relay_closed: bool,
     restart_interlock: bool,
     watchdog: Watchdog,
@@ -313,6 +319,7 @@ impl Plant {
             io_received_prev: false,
             relay_commanded_closed: false,
             line_level: false,
+            reset_level: false,
             relay_closed: false,
             restart_interlock: true,
             watchdog: Watchdog::new(
@@ -398,6 +405,9 @@ impl Plant {
         }
         if self.watchdog.tripped() {
             bits |= input_bits::WATCHDOG_TRIPPED;
+        }
+        if self.watchdog.latched() {
+            bits |= input_bits::WATCHDOG_LATCHED;
         }
         bits
     }
@@ -636,13 +646,16 @@ impl Plant {
                 if !self.faults.has_global(PlantFault::WatchdogLineStuck, t) {
                     self.line_level = out.watchdog_level != 0;
                 }
+                self.reset_level = out.watchdog_reset == 1;
             }
             // Digital outputs keep their level while the supervisor is silent.
             None => self.supervisor_missing_cycles += 1,
         }
         self.watchdog
             .observe(self.line_level, t, self.relay_commanded_closed);
-        let chain_ok = !self.watchdog.tripped() && !self.estop_pressed;
+        self.watchdog
+            .observe_reset(self.reset_level, self.relay_commanded_closed);
+        let chain_ok = !self.watchdog.holds_relay_open() && !self.estop_pressed;
         if !chain_ok {
             self.restart_interlock = true;
         } else if !self.relay_commanded_closed {

@@ -57,6 +57,8 @@ struct Pulser {
     relay_close: u32,
     half_period_cycles: u64,
     pulsing: bool,
+    /// Level of the watchdog's manual reset line.
+    reset: u32,
 }
 
 impl Pulser {
@@ -67,6 +69,7 @@ impl Pulser {
             relay_close: 0,
             half_period_cycles: 5,
             pulsing: true,
+            reset: 0,
         }
     }
 
@@ -79,6 +82,8 @@ impl Pulser {
             header: Header::default(),
             relay_close: self.relay_close,
             watchdog_level: self.level,
+            watchdog_reset: self.reset,
+            _reserved: 0,
         }
     }
 }
@@ -651,6 +656,77 @@ fn watchdog_rearms_only_while_the_relay_is_commanded_open() {
         "not before 3 in-window intervals (took {cycles} cycles)"
     );
     assert!(!powered(&p));
+    assert!(
+        p.sensors().inputs & input_bits::WATCHDOG_LATCHED == 0,
+        "the power-up state never latches"
+    );
+    sup.relay_close = 1;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    assert!(powered(&p));
+}
+
+fn latched(p: &Plant) -> bool {
+    p.sensors().inputs & input_bits::WATCHDOG_LATCHED != 0
+}
+
+#[test]
+fn a_watchdog_trip_with_power_on_holds_power_off_until_the_reset_line() {
+    let mut p = new_plant(&quiet());
+    let mut sup = Pulser::new();
+    power_on(&mut p, &mut sup, &no_current());
+    assert!(!latched(&p));
+    // The supervisor is killed with the relay commanded closed: its outputs keep their level.
+    for _ in 0..20 {
+        p.step(Some(&no_current()), None);
+    }
+    assert!(tripped(&p) && latched(&p) && !powered(&p));
+    // A restarted supervisor pulses in window with the relay open: the watchdog re-arms, but
+    // the latch holds power off, whatever the relay command.
+    sup.relay_close = 0;
+    for _ in 0..40 {
+        p.step(Some(&no_current()), Some(&sup.next()));
+    }
+    assert!(!tripped(&p) && latched(&p));
+    sup.relay_close = 1;
+    for _ in 0..40 {
+        p.step(Some(&no_current()), Some(&sup.next()));
+        assert!(!powered(&p), "power returned without a reset");
+    }
+    // A reset edge while the relay is commanded closed is ignored.
+    sup.reset = 1;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    assert!(latched(&p) && !powered(&p));
+    // The line held high is no new edge: opening the relay does not reset.
+    sup.relay_close = 0;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    assert!(latched(&p));
+    // A fresh edge with the relay open clears the latch; only a new close command powers.
+    sup.reset = 0;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    sup.reset = 1;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    assert!(!latched(&p) && !powered(&p));
+    sup.reset = 0;
+    sup.relay_close = 1;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    assert!(powered(&p));
+}
+
+#[test]
+fn a_watchdog_trip_with_the_relay_open_does_not_latch() {
+    let mut p = new_plant(&quiet());
+    let mut sup = Pulser::new();
+    for _ in 0..30 {
+        p.step(Some(&no_current()), Some(&sup.next()));
+    }
+    assert!(!tripped(&p));
+    for _ in 0..20 {
+        p.step(Some(&no_current()), None);
+    }
+    assert!(tripped(&p) && !latched(&p));
+    for _ in 0..30 {
+        p.step(Some(&no_current()), Some(&sup.next()));
+    }
     sup.relay_close = 1;
     p.step(Some(&no_current()), Some(&sup.next()));
     assert!(powered(&p));
@@ -668,6 +744,8 @@ fn relay_never_closes_while_watchdog_tripped_or_estop_pressed() {
         sup.relay_close = u32::from(!r.is_multiple_of(3));
         sup.pulsing = !(r >> 8).is_multiple_of(10);
         sup.half_period_cycles = if (r >> 16).is_multiple_of(20) { 1 } else { 5 };
+        // Now and then an operator reset (the latch would otherwise keep power off for good).
+        sup.reset = u32::from((r >> 40).is_multiple_of(4));
         if block % 2 == 0 && (r >> 24).is_multiple_of(5) {
             let press = (r >> 32).is_multiple_of(2);
             p.apply_request(&request(
@@ -690,8 +768,8 @@ fn relay_never_closes_while_watchdog_tripped_or_estop_pressed() {
             if t.flags & truth_bits::RELAY_CLOSED != 0 {
                 closed_cycles += 1;
                 assert!(
-                    s.inputs & input_bits::WATCHDOG_TRIPPED == 0,
-                    "closed while the watchdog is tripped"
+                    s.inputs & (input_bits::WATCHDOG_TRIPPED | input_bits::WATCHDOG_LATCHED) == 0,
+                    "closed while the watchdog is tripped or latched"
                 );
                 assert!(
                     s.inputs & input_bits::ESTOP_PRESSED == 0,

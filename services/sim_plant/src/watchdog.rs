@@ -7,12 +7,23 @@
 /// closer than the minimum interval. It starts tripped (power-up) and re-arms only after a
 /// number of consecutive in-window edge intervals during which the relay was commanded open:
 /// a supervisor that resumes pulsing can never close the relay by that alone.
+///
+/// Like a safety relay with a manual reset, a trip while the relay was commanded closed (motor
+/// power was wanted, so this is never the power-up state) also sets the restart latch: it holds
+/// the relay open after the watchdog has re-armed, until a rising edge of the reset line while
+/// the relay is commanded open. A supervisor that is killed, stopped or stuck while the robot
+/// moves therefore cannot bring power back by restarting and pulsing: only the reset it sends
+/// after an operator's reset can.
 #[derive(Debug, Clone)]
 pub(crate) struct Watchdog {
     min_interval_ns: u64,
     max_interval_ns: u64,
     rearm_edges: u32,
     tripped: bool,
+    /// The restart latch (see the type's documentation).
+    latched: bool,
+    /// The reset line level the watchdog last saw (for its rising edge).
+    reset_level: bool,
     level: bool,
     last_edge_ns: Option<u64>,
     rearm_count: u32,
@@ -26,6 +37,8 @@ impl Watchdog {
             max_interval_ns,
             rearm_edges: rearm_edges.max(1),
             tripped: true,
+            latched: false,
+            reset_level: false,
             level: false,
             last_edge_ns: None,
             rearm_count: 0,
@@ -37,15 +50,40 @@ impl Watchdog {
         self.tripped
     }
 
+    /// True while the restart latch holds the relay open (a trip with the relay commanded
+    /// closed, not yet reset).
+    pub(crate) fn latched(&self) -> bool {
+        self.latched
+    }
+
+    /// True while either the watchdog or its restart latch holds the relay open.
+    pub(crate) fn holds_relay_open(&self) -> bool {
+        self.tripped || self.latched
+    }
+
+    /// Observes the manual reset line: a rising edge while the relay is commanded open clears
+    /// the restart latch. A line held high does nothing more (only an edge resets), and an edge
+    /// with the relay commanded closed is ignored: a reset never closes the relay by itself.
+    pub(crate) fn observe_reset(&mut self, level: bool, relay_commanded_closed: bool) {
+        let rising = level && !self.reset_level;
+        self.reset_level = level;
+        if rising && !relay_commanded_closed {
+            self.latched = false;
+        }
+    }
+
     /// The line level the watchdog last saw.
     #[cfg(test)]
     pub(crate) fn level(&self) -> bool {
         self.level
     }
 
-    fn trip(&mut self) {
+    fn trip(&mut self, relay_commanded_closed: bool) {
         self.tripped = true;
         self.rearm_count = 0;
+        if relay_commanded_closed {
+            self.latched = true;
+        }
     }
 
     fn in_window(&self, interval_ns: u64) -> bool {
@@ -82,10 +120,12 @@ impl Watchdog {
             return;
         }
         match (edge, interval) {
-            (true, Some(iv)) if !self.in_window(iv) => self.trip(),
-            (false, Some(elapsed)) if elapsed > self.max_interval_ns => self.trip(),
+            (true, Some(iv)) if !self.in_window(iv) => self.trip(relay_commanded_closed),
+            (false, Some(elapsed)) if elapsed > self.max_interval_ns => {
+                self.trip(relay_commanded_closed)
+            }
             // Armed without any edge cannot happen (re-arming records one); stay safe anyway.
-            (false, None) => self.trip(),
+            (false, None) => self.trip(relay_commanded_closed),
             _ => {}
         }
     }
@@ -116,6 +156,68 @@ mod tests {
         assert!(wd.tripped());
         pulse(&mut wd, 15, 5, 1);
         assert!(!wd.tripped());
+    }
+
+    /// Arms the watchdog (relay open), then keeps pulsing with the relay commanded closed until
+    /// `stop_ms`, then goes silent with the relay still commanded closed (a killed supervisor's
+    /// outputs keep their level) until `until_ms`.
+    fn armed_then_silent(wd: &mut Watchdog, stop_ms: u64, until_ms: u64) {
+        let t = pulse(wd, 0, 5, 4);
+        assert!(!wd.tripped());
+        let mut t = t + 5;
+        while t <= stop_ms {
+            wd.observe(!wd.level(), t * MS, true);
+            t += 5;
+        }
+        for ms in stop_ms + 1..=until_ms {
+            wd.observe(wd.level(), ms * MS, true);
+        }
+    }
+
+    #[test]
+    fn never_latches_from_the_power_up_state() {
+        let mut wd = Watchdog::new(2 * MS, 10 * MS, 3);
+        // Silence and too-fast edges at power-up, with the relay commanded closed or open.
+        for ms in 0..50 {
+            wd.observe(ms % 2 == 0, ms * MS, ms % 3 == 0);
+        }
+        assert!(wd.tripped());
+        assert!(!wd.latched());
+        pulse(&mut wd, 100, 5, 4);
+        assert!(!wd.holds_relay_open());
+    }
+
+    #[test]
+    fn a_trip_with_the_relay_closed_latches_until_a_reset_edge_with_the_relay_open() {
+        let mut wd = Watchdog::new(2 * MS, 10 * MS, 3);
+        armed_then_silent(&mut wd, 60, 80);
+        assert!(wd.tripped() && wd.latched());
+        // A restarted supervisor pulses in window with the relay open: the watchdog re-arms,
+        // the latch still holds the relay open.
+        pulse(&mut wd, 100, 5, 10);
+        assert!(!wd.tripped());
+        assert!(wd.latched() && wd.holds_relay_open());
+        // A reset edge while the relay is commanded closed is ignored.
+        wd.observe_reset(true, true);
+        assert!(wd.latched());
+        // The line already high: no edge, no reset.
+        wd.observe_reset(true, false);
+        assert!(wd.latched());
+        wd.observe_reset(false, false);
+        wd.observe_reset(true, false);
+        assert!(!wd.latched() && !wd.holds_relay_open());
+    }
+
+    #[test]
+    fn a_trip_with_the_relay_open_does_not_latch() {
+        let mut wd = Watchdog::new(2 * MS, 10 * MS, 3);
+        pulse(&mut wd, 0, 5, 4);
+        assert!(!wd.tripped());
+        for ms in 16..40 {
+            wd.observe(wd.level(), ms * MS, false);
+        }
+        assert!(wd.tripped());
+        assert!(!wd.latched());
     }
 
     #[test]

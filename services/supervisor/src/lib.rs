@@ -39,6 +39,20 @@
 //! request closes the relay, and a restart while the relay is closed is a fault
 //! ([`FaultCode::ServiceRestarted`]).
 //!
+//! # Restart of the supervisor itself
+//!
+//! The process persists its state and latched fault ([`PersistedState`]) before it publishes
+//! an output with a new state, and hands what it finds at start to [`Supervisor::new`]
+//! ([`RestoredState`]): a persisted Enabled or Stopping (it ended with the relay closed: killed
+//! or stopped while power was on) or an unreadable state starts in Fault with
+//! [`FaultCode::SupervisorRestarted`]; a persisted fault starts in that fault; Off, Ready or no
+//! state at all start Off. The hardware watchdog latches a trip that happened with the relay
+//! commanded closed (`input_bits::WATCHDOG_LATCHED`); that bit, outside Fault and not caused by
+//! this supervisor's own reset, latches [`FaultCode::WatchdogTripped`], so a lost or stale
+//! state file still cannot skip the operator. An accepted reset raises the watchdog's reset line
+//! (`SafetyOutputs::watchdog_reset`) for [`WATCHDOG_RESET_PULSE_CYCLES`]; the latch must read
+//! clear within [`WATCHDOG_RESET_GRACE_CYCLES`], and enable is refused until it does.
+//!
 //! Over-force at a cuff and the collision check (the estimated external torque) latch only
 //! with the relay closed, like overspeed; a stuck sensor is broken equipment and latches in
 //! every state.
@@ -64,7 +78,10 @@
 
 mod checks;
 mod collision;
+mod persist;
 mod stream;
+
+pub use persist::{PersistedState, RestoredState};
 
 use checks::{FailSet, Failure, FtRange, JointParams, RawLimits, RawMonitor};
 use exo_config::SupervisorConfig;
@@ -130,6 +147,17 @@ pub struct SupervisorOutputs {
     /// State change this cycle (for the log: from, to, fault, text).
     pub transition: Option<Transition>,
 }
+
+/// Cycles for which the watchdog reset line is high after an accepted operator reset (the plant
+/// acts on its rising edge; a few cycles so that one lost output does not lose the reset).
+pub const WATCHDOG_RESET_PULSE_CYCLES: u32 = 3;
+/// Cycles after an accepted reset during which the watchdog's restart latch may still read set
+/// (the reset travels to the plant and back through io); still set after that is a fault.
+pub const WATCHDOG_RESET_GRACE_CYCLES: u32 = 20;
+
+/// Fault value of [`FaultCode::SupervisorRestarted`] for an unreadable persisted state (else
+/// the value is the persisted [`SafetyState`]'s code).
+pub const RESTORED_UNREADABLE: f64 = -1.0;
 
 /// Order in which simultaneously failing checks are latched: the first one is the cause
 /// recorded in the status.
@@ -218,6 +246,10 @@ fn fault_text(code: FaultCode) -> &'static str {
         }
         FaultCode::ClockStale => "the supervisor's time base did not advance",
         FaultCode::RelayNotClosing => "relay feedback open while commanded closed",
+        FaultCode::SupervisorRestarted => {
+            "supervisor started after its previous instance ended with the relay closed, or \
+             with its persisted state unreadable"
+        }
     }
 }
 
@@ -338,20 +370,65 @@ pub struct Supervisor {
     soft_overspeed: bool,
     /// The recorder was fresh in the last step.
     recorder_ok: bool,
+    /// Cycles the watchdog reset line stays high (after an accepted reset).
+    watchdog_reset_cycles: u32,
+    /// Cycles the watchdog's restart latch may still read set (after an accepted reset).
+    watchdog_latch_grace: u32,
+    /// The state could not be persisted: no enable until the process restarts.
+    persist_failed: bool,
+}
+
+/// The state and latched fault a supervisor starts with, from what its previous instance left.
+fn restore(restored: &RestoredState) -> (SafetyState, Latched) {
+    let restarted = |value: f64| {
+        (
+            SafetyState::Fault,
+            Latched {
+                code: FaultCode::SupervisorRestarted,
+                joint: NO_JOINT,
+                value,
+                t_ns: 0,
+            },
+        )
+    };
+    match restored {
+        RestoredState::FirstStart => (SafetyState::Off, NO_FAULT),
+        RestoredState::Unreadable => restarted(RESTORED_UNREADABLE),
+        RestoredState::Persisted(p) => match p.state {
+            SafetyState::Off | SafetyState::Ready => (SafetyState::Off, NO_FAULT),
+            SafetyState::Enabled | SafetyState::Stopping => {
+                restarted(f64::from(p.state.as_u32()))
+            }
+            SafetyState::Fault if p.fault == FaultCode::None => restarted(RESTORED_UNREADABLE),
+            SafetyState::Fault => (
+                SafetyState::Fault,
+                Latched {
+                    code: p.fault,
+                    joint: p.fault_joint,
+                    value: finite_value(p.fault_value),
+                    t_ns: p.fault_t_ns,
+                },
+            ),
+        },
+    }
 }
 
 impl Supervisor {
     /// A supervisor for `robot` (as loaded from the robot file) and the `patient` strapped in
     /// (whose arm's masses the external torque estimate needs), with the (validated) `config`
     /// at cycle period `period_ns`, publishing with header instance `instance`. It starts Off
-    /// with the relay open.
+    /// with the relay open, or in Fault if `restored` (what the previous instance persisted) says
+    /// so (see the module documentation); a fault it starts with is reported as a transition
+    /// from Off by the first step.
     pub fn new(
         robot: &Robot,
         patient: &Patient,
         config: &SupervisorConfig,
         period_ns: u64,
         instance: u64,
+        restored: &RestoredState,
     ) -> Supervisor {
+        let (state, fault) = restore(restored);
         let params = JointParams::resolve(robot, config);
         let raw = RawLimits::new(config, period_ns);
         let ft = robot
@@ -395,8 +472,8 @@ impl Supervisor {
             limits,
             instance,
             seq: 0,
-            state: SafetyState::Off,
-            fault: NO_FAULT,
+            state,
+            fault,
             stop: None,
             raw_stream: StreamTracker::new(),
             estimate_stream: StreamTracker::new(),
@@ -414,12 +491,37 @@ impl Supervisor {
             watchdog_count: 0,
             last_now: None,
             state_after_step: SafetyState::Off,
-            request_text: "",
+            request_text: if state == SafetyState::Fault {
+                "restored at start: the previous supervisor's state"
+            } else {
+                ""
+            },
             soft_active: false,
             soft_below_since: None,
             soft_overspeed: false,
             recorder_ok: false,
+            watchdog_reset_cycles: 0,
+            watchdog_latch_grace: 0,
+            persist_failed: false,
         }
+    }
+
+    /// What the process persists: the state and latched fault. Called after a step (then it is
+    /// the state that step's outputs show) and at start.
+    pub fn persisted(&self) -> PersistedState {
+        PersistedState {
+            state: self.state,
+            fault: self.fault.code,
+            fault_joint: self.fault.joint,
+            fault_value: self.fault.value,
+            fault_t_ns: self.fault.t_ns,
+        }
+    }
+
+    /// The process could not persist a state: enable is refused from now on (a restart after
+    /// a kill would not know the relay was closed), so that the operator has it repaired.
+    pub fn persist_failed(&mut self) {
+        self.persist_failed = true;
     }
 
     /// The current safety state.
@@ -439,13 +541,15 @@ impl Supervisor {
     ///   in the next step's output (if that step's checks pass and the dead-man is still held).
     ///   Refused with FaultLatched (Fault), ServicesNotReady / NotReferenced (Off), Busy
     ///   (Stopping), InvalidRequest (already Enabled), EstopPressed, FaultPersists (a check
-    ///   failing, or a joint over its soft speed limit), ServicesNotReady (watchdog tripped),
+    ///   failing, or a joint over its soft speed limit), ServicesNotReady (watchdog tripped or its restart latch set,
+    ///   or the state could not be persisted),
     ///   RecorderNotReady (recording policy on and the recorder not fresh), DeadmanNotHeld.
     /// - disable: Enabled -> Stopping (category 1 stop); accepted without change in Stopping;
     ///   refused with NotEnabled otherwise.
     /// - reset: only in Fault (NotInFault otherwise); refused with FaultPersists while any check
     ///   fails or the relay was ever seen welded; then -> Ready if every service is alive,
-    ///   else Off. The relay stays open: only a new enable closes it.
+    ///   else Off. The relay stays open: only a new enable closes it. An accepted reset also
+    ///   pulses the hardware watchdog's reset line, which clears its restart latch.
     pub fn handle_request(&mut self, req: &OperatorRequest, now_ns: u64) -> OperatorResponse {
         let result = match req.kind {
             operator_kind::ENABLE => self.request_enable(),
@@ -488,7 +592,9 @@ impl Supervisor {
         if !self.all_alive {
             return Err(RejectReason::ServicesNotReady);
         }
-        if inputs & input_bits::WATCHDOG_TRIPPED != 0 {
+        if inputs & (input_bits::WATCHDOG_TRIPPED | input_bits::WATCHDOG_LATCHED) != 0
+            || self.persist_failed
+        {
             return Err(RejectReason::ServicesNotReady);
         }
         if self.soft_overspeed {
@@ -523,6 +629,9 @@ impl Supervisor {
             return Err(RejectReason::FaultPersists);
         }
         self.fault = NO_FAULT;
+        // The watchdog's restart latch (if set) clears on the reset line.
+        self.watchdog_reset_cycles = WATCHDOG_RESET_PULSE_CYCLES;
+        self.watchdog_latch_grace = WATCHDOG_RESET_GRACE_CYCLES;
         self.state = if self.all_alive {
             SafetyState::Ready
         } else {
@@ -568,7 +677,9 @@ impl Supervisor {
     /// sensor's index (joint [`NO_JOINT`]); over-force: |F| in N or |M| in Nm; collision: the
     /// estimated external torque, Nm; currents: A; amplifier fault: the fault bits; relay not
     /// closing: ms; deadline misses: misses in a row or in the window; stop too slow: rad/s;
-    /// service restarted: the [`ServiceId`]; clock: ns back.
+    /// service restarted: the [`ServiceId`]; clock: ns back; watchdog tripped: 1 (tripped with the
+    /// relay closed) or 2 (its restart latch set, not reset by this supervisor); supervisor
+    /// restarted: the persisted [`SafetyState`]'s code, or [`RESTORED_UNREADABLE`].
     pub fn step(&mut self, inputs: &SupervisorInputs, now_ns: u64) -> SupervisorOutputs {
         // The transition reported covers request-made changes since the last step too.
         let from = self.state_after_step;
@@ -786,6 +897,16 @@ impl Supervisor {
         self.soft_overspeed = soft.overspeed.is_some();
         self.recorder_ok = recorder_fresh(inputs.recorder, now_ns, self.limits.recorder_max_lag_ns);
 
+        // The hardware watchdog's restart latch [3-5]: it tripped with the relay commanded
+        // closed and this supervisor has not reset it (a restart whose state file was lost, or a
+        // reset that did not reach the watchdog). In Fault it is what the reset will clear.
+        if self.monitor.inputs() & input_bits::WATCHDOG_LATCHED != 0
+            && self.state != SafetyState::Fault
+            && self.watchdog_latch_grace == 0
+        {
+            fails.set(FaultCode::WatchdogTripped, NO_JOINT, 2.0);
+        }
+
         // State machine.
         let mut text = if self.state != from {
             self.request_text
@@ -935,7 +1056,11 @@ impl Supervisor {
             header,
             relay_close: u32::from(self.relay_closed),
             watchdog_level: self.watchdog_level,
+            watchdog_reset: u32::from(self.watchdog_reset_cycles > 0),
+            _reserved: 0,
         };
+        self.watchdog_reset_cycles = self.watchdog_reset_cycles.saturating_sub(1);
+        self.watchdog_latch_grace = self.watchdog_latch_grace.saturating_sub(1);
         self.state_after_step = self.state;
         let transition = (self.state != from).then(|| Transition {
             from,

@@ -1,9 +1,10 @@
 //! supervisor process: the one safety process. Owns the relay command and the watchdog pulse
 //! line; evaluates every check once per cycle of the time base.
 
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use exo_config::SimMode;
 use iceoryx2::node::Node;
 use iceoryx2::prelude::ipc;
@@ -20,7 +21,7 @@ use ipc_types::topics::{
 use ipc_types::{Command, Estimate, RawSensors, RecorderStatus, SafetyOutputs, SafetyStatus};
 use service_common::tamper::{self, Tamper};
 use service_common::{Receiver, Sender, Server, log, monotonic_ns, termination_requested};
-use supervisor::{Supervisor, SupervisorInputs};
+use supervisor::{PersistedState, RestoredState, Supervisor, SupervisorInputs};
 
 const NAME: &str = "supervisor";
 const IDLE_WAIT: Duration = Duration::from_millis(100);
@@ -63,13 +64,26 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         mass_kg: cfg.patient.mass_kg,
     };
     let instance = service_common::instance_id();
+    // Only now, with every port open (a second supervisor has been refused above), is this the
+    // deployment's supervisor: read what the previous one left, and persist at once (a state
+    // file that cannot be written is no way to run).
+    let state_path = state_file(&cfg.ipc);
+    let restored = read_state(&state_path);
+    log(
+        NAME,
+        format!("{}: {}", state_path.display(), describe(&restored)),
+    );
     let mut core = Supervisor::new(
         &loaded.robot,
         &patient,
         &cfg.supervisor,
         period_ns,
         instance,
+        &restored,
     );
+    let mut persisted = core.persisted();
+    write_state(&state_path, &persisted)
+        .with_context(|| format!("writing the supervisor state {}", state_path.display()))?;
     let mut audit = Audit {
         events_tx,
         cycle_tx,
@@ -150,6 +164,25 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
             recorder: recorder.as_ref(),
         };
         let mut out = core.step(&inputs, now);
+        // Persist a new state before any output shows it: a supervisor killed after this
+        // knows at its restart what its outputs said (only on a change, never every cycle).
+        let now_persisted = core.persisted();
+        if now_persisted != persisted {
+            match write_state(&state_path, &now_persisted) {
+                Ok(()) => persisted = now_persisted,
+                Err(e) => {
+                    log(
+                        NAME,
+                        format!(
+                            "error: cannot persist the state to {}: {e}; enable refused from now on",
+                            state_path.display()
+                        ),
+                    );
+                    core.persist_failed();
+                    persisted = now_persisted;
+                }
+            }
+        }
         if tamper.secondary.pulses_fast_at(now) {
             fast_pulse_level ^= 1;
             out.outputs.watchdog_level = fast_pulse_level;
@@ -229,5 +262,49 @@ impl Audit {
         }
         self.requests = 0;
         self.next_step = seq + 1;
+    }
+}
+
+/// The supervisor's state file: in the deployment's runtime directory (iceoryx2's root path, on
+/// tmpfs), one per deployment prefix. Like the robot's watchdog latch after a power cycle, it
+/// is gone after a reboot.
+fn state_file(ipc: &exo_config::IpcConfig) -> PathBuf {
+    ipc.root_path.join(format!("{}supervisor.state", ipc.prefix))
+}
+
+/// What the previous supervisor left: nothing (first start), its state, or something that
+/// cannot be read (never taken as "no fault").
+fn read_state(path: &Path) -> RestoredState {
+    match std::fs::read(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => RestoredState::FirstStart,
+        Err(_) => RestoredState::Unreadable,
+        Ok(bytes) => std::str::from_utf8(&bytes)
+            .ok()
+            .and_then(PersistedState::parse)
+            .map_or(RestoredState::Unreadable, RestoredState::Persisted),
+    }
+}
+
+/// Writes the state to a temporary file and renames it over the state file, so that a kill at
+/// any moment leaves either the old or the new state, never a partial one. No fsync: the file
+/// lives on tmpfs, and a cycle must not wait for a disk.
+fn write_state(path: &Path, state: &PersistedState) -> std::io::Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    std::fs::write(&tmp, state.encode())?;
+    std::fs::rename(&tmp, path)
+}
+
+fn describe(restored: &RestoredState) -> String {
+    match restored {
+        RestoredState::FirstStart => "no previous state (first start)".into(),
+        RestoredState::Unreadable => "previous state unreadable: starting in fault".into(),
+        RestoredState::Persisted(p) if p.fault != ipc_types::FaultCode::None => {
+            format!("previous state {} (fault {})", p.state, p.fault)
+        }
+        RestoredState::Persisted(p) => format!("previous state {}", p.state),
     }
 }

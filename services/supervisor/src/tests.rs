@@ -164,7 +164,7 @@ impl Rig {
         raw.header.instance = 1;
         Rig {
             robot,
-            sup: Supervisor::new(robot, &patient(), config, PERIOD, 99),
+            sup: Supervisor::new(robot, &patient(), config, PERIOD, 99, &RestoredState::FirstStart),
             n,
             t: T0 - PERIOD,
             q,
@@ -1580,3 +1580,154 @@ fn a_gap_in_the_supervisors_own_cycles_while_ready_is_no_fault() {
 
 mod catalogue;
 mod properties;
+
+impl Rig {
+    /// A rig whose supervisor starts from `restored` (what its previous instance left).
+    fn restored(restored: RestoredState) -> Rig {
+        let mut rig = Rig::new();
+        rig.sup = Supervisor::new(rig.robot, &patient(), &rig_config(), PERIOD, 99, &restored);
+        rig
+    }
+
+    /// Asserts that the supervisor is in Fault with `code` and refuses a plain enable with the
+    /// dead-man held; lets every stream become fresh.
+    fn assert_fault_refusing_enable(&mut self, code: FaultCode) {
+        self.buttons |= input_bits::DEADMAN_HELD;
+        for _ in 0..100 {
+            let out = self.cycle();
+            assert_eq!(out.status.state, SafetyState::Fault.as_u32());
+            assert_eq!(out.status.fault, code.as_u32());
+            assert_eq!(out.outputs.relay_close, 0);
+        }
+        let r = self.request(operator_kind::ENABLE);
+        assert_eq!(
+            (r.accepted, r.reason),
+            (0, RejectReason::FaultLatched.as_u32())
+        );
+        assert_eq!(self.cycle().outputs.relay_close, 0);
+    }
+
+    /// An accepted reset: returns the watchdog reset line of the following cycles.
+    fn reset_and_watch_the_reset_line(&mut self, cycles: usize) -> Vec<u32> {
+        let r = self.request(operator_kind::RESET);
+        assert_eq!(r.accepted, 1, "{r:?}");
+        (0..cycles)
+            .map(|_| self.cycle().outputs.watchdog_reset)
+            .collect()
+    }
+}
+
+fn persisted(state: SafetyState) -> RestoredState {
+    RestoredState::Persisted(PersistedState {
+        state,
+        fault: FaultCode::None,
+        fault_joint: NO_JOINT,
+        fault_value: 0.0,
+        fault_t_ns: 0,
+    })
+}
+
+#[test]
+fn a_supervisor_that_ended_with_the_relay_closed_restarts_in_fault() {
+    for state in [SafetyState::Enabled, SafetyState::Stopping] {
+        let mut rig = Rig::restored(persisted(state));
+        assert_eq!(rig.sup.state(), SafetyState::Fault);
+        let first = rig.cycle();
+        let tr = first.transition.expect("the restored fault is reported");
+        assert_eq!(
+            (tr.from, tr.to, tr.fault),
+            (
+                SafetyState::Off,
+                SafetyState::Fault,
+                FaultCode::SupervisorRestarted
+            )
+        );
+        assert_eq!(first.status.fault_value, f64::from(state.as_u32()));
+        assert_eq!(first.outputs.relay_close, 0);
+        rig.assert_fault_refusing_enable(FaultCode::SupervisorRestarted);
+        // Reset, then a fresh enable with the dead-man held: accepted.
+        let line = rig.reset_and_watch_the_reset_line(10);
+        assert_eq!(line, [1, 1, 1, 0, 0, 0, 0, 0, 0, 0]);
+        assert_eq!(rig.state(), SafetyState::Ready);
+        rig.enable();
+        assert_eq!(rig.sup.persisted().state, SafetyState::Enabled);
+    }
+}
+
+#[test]
+fn an_unreadable_persisted_state_starts_in_fault() {
+    let mut rig = Rig::restored(RestoredState::Unreadable);
+    let first = rig.cycle();
+    assert_eq!(first.status.state, SafetyState::Fault.as_u32());
+    assert_eq!(first.status.fault_value, RESTORED_UNREADABLE);
+    rig.assert_fault_refusing_enable(FaultCode::SupervisorRestarted);
+    rig.reset_and_watch_the_reset_line(1);
+    rig.enable();
+}
+
+#[test]
+fn a_persisted_fault_survives_the_restart_and_a_pause_does_not() {
+    let mut rig = Rig::restored(RestoredState::Persisted(PersistedState {
+        state: SafetyState::Fault,
+        fault: FaultCode::PotRail,
+        fault_joint: 2,
+        fault_value: 4095.0,
+        fault_t_ns: 123,
+    }));
+    rig.assert_fault_refusing_enable(FaultCode::PotRail);
+    let st = rig.cycle().status;
+    assert_eq!((st.fault_joint, st.fault_value, st.fault_t_ns), (2, 4095.0, 123));
+    // What it persists is what it restored.
+    assert_eq!(rig.sup.persisted().fault, FaultCode::PotRail);
+    for state in [SafetyState::Off, SafetyState::Ready] {
+        let mut rig = Rig::restored(persisted(state));
+        assert_eq!(rig.sup.state(), SafetyState::Off);
+        rig.enable();
+    }
+}
+
+#[test]
+fn the_watchdog_restart_latch_at_start_latches_watchdog_tripped_until_reset() {
+    // No persisted state (a lost file), but the watchdog latched a trip with power on.
+    let mut rig = Rig::restored(RestoredState::FirstStart);
+    rig.buttons |= input_bits::WATCHDOG_LATCHED;
+    rig.expect_fault(FaultCode::WatchdogTripped, 3, |_| {});
+    assert_eq!(rig.last.map(|o| o.status.fault_value), Some(2.0));
+    rig.assert_fault_refusing_enable(FaultCode::WatchdogTripped);
+    // The reset goes out on the reset line; the watchdog clears its latch after the edge.
+    let line = rig.reset_and_watch_the_reset_line(1);
+    assert_eq!(line, [1]);
+    rig.buttons &= !input_bits::WATCHDOG_LATCHED;
+    rig.cycles(5);
+    rig.enable();
+}
+
+#[test]
+fn a_watchdog_latch_that_the_reset_did_not_clear_refuses_enable_and_latches_again() {
+    let mut rig = Rig::restored(persisted(SafetyState::Enabled));
+    rig.buttons |= input_bits::WATCHDOG_LATCHED;
+    rig.assert_fault_refusing_enable(FaultCode::SupervisorRestarted);
+    rig.reset_and_watch_the_reset_line(2);
+    assert_eq!(rig.state(), SafetyState::Ready);
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::ServicesNotReady.as_u32())
+    );
+    let k = rig.expect_fault(FaultCode::WatchdogTripped, 30, |_| {});
+    assert_eq!(k + 2, WATCHDOG_RESET_GRACE_CYCLES as usize + 1);
+}
+
+#[test]
+fn a_supervisor_that_cannot_persist_refuses_enable() {
+    let mut rig = Rig::new();
+    rig.start();
+    rig.sup.persist_failed();
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.cycle();
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::ServicesNotReady.as_u32())
+    );
+}
