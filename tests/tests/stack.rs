@@ -8,7 +8,10 @@ use std::time::{Duration, Instant};
 use exoctl::stack::{ProcessSignal, default_bin_dir};
 use integration_tests::{TestStack, run_bounded};
 use ipc_types::topics::{CommandTopic, SafetyOutputsTopic, SafetyStatusTopic};
-use ipc_types::{ControlMode, FaultCode, SafetyState, ServiceId, io_flag_bits, truth_bits};
+use ipc_types::{
+    ControlMode, FaultCode, RejectReason, SafetyState, ServiceId, input_bits, io_flag_bits,
+    truth_bits,
+};
 use service_common::Sender;
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
@@ -179,6 +182,8 @@ fn measure(s: &TestStack, visible: Visible) -> Reaction {
 
 /// `expected`: the faults that may latch first (a dead estimator also starves the controller, so
 /// whichever check sees it first wins; empty: the supervisor itself is gone).
+/// `expected_after_restart`: the faults the restarted or resumed service must be in (the
+/// supervisor's own restart), checked together with the refusal of a plain enable.
 ///
 /// Kills or stops `service` during motion, checks power is gone within `budget_ms` of plant
 /// time, that nothing comes back by itself after the restart, and that reset + enable
@@ -189,6 +194,7 @@ fn fault_during_motion(
     visible: Visible,
     budget_ms: f64,
     expected: &[FaultCode],
+    expected_after_restart: &[FaultCode],
 ) {
     let mut s = TestStack::start(service, true, &[]);
     s.wait_state(SafetyState::Ready);
@@ -284,6 +290,30 @@ fn fault_during_motion(
     s.wait_until("all services alive again", |l| {
         l.status.is_some_and(|st| all_streams_alive(&st))
     });
+    if !expected_after_restart.is_empty() {
+        // The supervisor that runs now (restarted or resumed) starts from Fault with the cause,
+        // and a plain enable — the dead-man still held — is refused.
+        s.wait_until("the supervisor in fault with a cause", |l| {
+            l.status.is_some_and(|st| {
+                st.safety_state() == Some(SafetyState::Fault)
+                    && FaultCode::try_from(st.fault).is_ok_and(|f| f != FaultCode::None)
+            })
+        });
+        let st = s.latest.status.expect("status");
+        let fault = FaultCode::try_from(st.fault).ok();
+        assert!(
+            fault.is_some_and(|f| expected_after_restart.contains(&f)),
+            "after the {signal:?} the supervisor is in fault {fault:?}, expected one of \
+             {expected_after_restart:?}"
+        );
+        assert_ne!(st.inputs & input_bits::DEADMAN_HELD, 0, "dead-man held");
+        let r = s.link.enable().expect("enable answered");
+        assert_eq!(
+            (r.accepted, r.reason),
+            (0, RejectReason::FaultLatched.as_u32()),
+            "a plain enable after the {signal:?} of the supervisor"
+        );
+    }
     s.start_recording();
     s.wait_plant(0.3);
     assert!(
@@ -334,6 +364,7 @@ fn sigkill_controller_during_motion_cuts_power_within_10ms() {
         Visible::CommandMissed,
         10.0,
         &[FaultCode::ControllerStale, FaultCode::DeadlineMisses],
+        &[],
     );
 }
 
@@ -349,6 +380,7 @@ fn sigkill_estimator_during_motion_cuts_power_within_10ms() {
             FaultCode::ControllerStale,
             FaultCode::DeadlineMisses,
         ],
+        &[],
     );
 }
 
@@ -360,6 +392,7 @@ fn sigkill_io_during_motion_cuts_power_within_10ms() {
         Visible::IoOutputMissing,
         10.0,
         &[FaultCode::IoStale],
+        &[],
     );
 }
 
@@ -371,6 +404,8 @@ fn sigkill_supervisor_watchdog_cuts_power_within_30ms() {
         Visible::SupervisorOutputMissing,
         30.0,
         &[],
+        // It persisted Enabled before it was killed.
+        &[FaultCode::SupervisorRestarted],
     );
 }
 
@@ -382,6 +417,9 @@ fn sigstop_supervisor_watchdog_cuts_power_within_30ms() {
         Visible::SupervisorOutputMissing,
         30.0,
         &[],
+        // Resumed, it sees the gap in its own cycles (or the tripped watchdog) with the relay
+        // closed.
+        &[FaultCode::ClockStale, FaultCode::WatchdogTripped],
     );
 }
 
