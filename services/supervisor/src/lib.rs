@@ -396,9 +396,7 @@ fn restore(restored: &RestoredState) -> (SafetyState, Latched) {
         RestoredState::Unreadable => restarted(RESTORED_UNREADABLE),
         RestoredState::Persisted(p) => match p.state {
             SafetyState::Off | SafetyState::Ready => (SafetyState::Off, NO_FAULT),
-            SafetyState::Enabled | SafetyState::Stopping => {
-                restarted(f64::from(p.state.as_u32()))
-            }
+            SafetyState::Enabled | SafetyState::Stopping => restarted(f64::from(p.state.as_u32())),
             SafetyState::Fault if p.fault == FaultCode::None => restarted(RESTORED_UNREADABLE),
             SafetyState::Fault => (
                 SafetyState::Fault,

@@ -269,7 +269,8 @@ impl Audit {
 /// tmpfs), one per deployment prefix. Like the robot's watchdog latch after a power cycle, it
 /// is gone after a reboot.
 fn state_file(ipc: &exo_config::IpcConfig) -> PathBuf {
-    ipc.root_path.join(format!("{}supervisor.state", ipc.prefix))
+    ipc.root_path
+        .join(format!("{}supervisor.state", ipc.prefix))
 }
 
 /// What the previous supervisor left: nothing (first start), its state, or something that

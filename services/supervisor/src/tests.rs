@@ -164,7 +164,14 @@ impl Rig {
         raw.header.instance = 1;
         Rig {
             robot,
-            sup: Supervisor::new(robot, &patient(), config, PERIOD, 99, &RestoredState::FirstStart),
+            sup: Supervisor::new(
+                robot,
+                &patient(),
+                config,
+                PERIOD,
+                99,
+                &RestoredState::FirstStart,
+            ),
             n,
             t: T0 - PERIOD,
             q,
@@ -1676,7 +1683,10 @@ fn a_persisted_fault_survives_the_restart_and_a_pause_does_not() {
     }));
     rig.assert_fault_refusing_enable(FaultCode::PotRail);
     let st = rig.cycle().status;
-    assert_eq!((st.fault_joint, st.fault_value, st.fault_t_ns), (2, 4095.0, 123));
+    assert_eq!(
+        (st.fault_joint, st.fault_value, st.fault_t_ns),
+        (2, 4095.0, 123)
+    );
     // What it persists is what it restored.
     assert_eq!(rig.sup.persisted().fault, FaultCode::PotRail);
     for state in [SafetyState::Off, SafetyState::Ready] {
