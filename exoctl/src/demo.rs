@@ -123,6 +123,10 @@ impl Stats {
         self.first_cycle = Some(self.last_cycle);
         self.missed_at_start = Some(self.missed_now);
         self.pace_start = Some(self.pace_now);
+        // A fault latched before the exercise (and reset by the demo, which says so) is not
+        // one of the run's.
+        self.faults.clear();
+        self.first_fault = None;
     }
 
     /// Simulated seconds per wall second over the exercise (`None` before a second passed).
@@ -445,11 +449,41 @@ impl Demo<'_> {
 
     fn exercise(&mut self) -> Result<()> {
         eprintln!("demo: waiting for all services");
-        self.wait_for("all services ready", STARTUP_TIMEOUT, |l| {
-            l.status
-                .is_some_and(|s| s.safety_state() == Some(SafetyState::Ready))
-                && l.truth.is_some()
-        })?;
+        let ready_or_fault = |l: &Latest| {
+            l.truth.is_some()
+                && l.status.is_some_and(|s| {
+                    matches!(
+                        s.safety_state(),
+                        Some(SafetyState::Ready | SafetyState::Fault)
+                    )
+                })
+        };
+        self.wait_for("all services ready", STARTUP_TIMEOUT, ready_or_fault)?;
+        if let Some(s) = self.latest.status
+            && s.safety_state() == Some(SafetyState::Fault)
+        {
+            // A fault latched before this run (a stack stopped while powered leaves the
+            // supervisor's persisted state, the watchdog its latch): the demo is the operator
+            // here, and says so before it resets.
+            let fault = FaultCode::try_from(s.fault).unwrap_or(FaultCode::None);
+            eprintln!(
+                "demo: the stack starts in Fault ({}: {}); resetting it as the operator",
+                fault.name(),
+                fault.description()
+            );
+            let r = self.link.reset()?;
+            if r.accepted != 1 {
+                bail!(
+                    "reset of the latched fault {} refused: {}",
+                    fault.name(),
+                    ipc_types::RejectReason::try_from(r.reason).map_or("unknown", |x| x.name())
+                );
+            }
+            self.wait_for("ready after the reset", STARTUP_TIMEOUT, |l| {
+                l.status
+                    .is_some_and(|s| s.safety_state() == Some(SafetyState::Ready))
+            })?;
+        }
         self.stats.mark_start();
         eprintln!("demo: all services alive; pressing the dead-man and enabling");
         let r = self.link.deadman(true)?;
