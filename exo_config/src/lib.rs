@@ -174,7 +174,7 @@ impl Default for RobotSection {
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PatientConfig {
-    /// Body height, m. ARMin III fits 1.50..2.10 m (seed 004, Table 4).
+    /// Body height, m. ARMin III fits 1.50..2.10 m (the ARMin III paper (Nef, Guidali, Riener 2009), Table 4).
     pub height_m: f64,
     /// Body mass, kg.
     pub mass_kg: f64,

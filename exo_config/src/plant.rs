@@ -37,7 +37,7 @@ pub struct PlantConfig {
     /// the supervisor toggles every 5 ms, a faster line means a runaway pulse loop.
     pub watchdog_min_interval_ms: f64,
     /// Hardware watchdog: no edge for longer than this trips it, ms. Default 10 ms: ARMin III's
-    /// watchdog wants 100 Hz service pulses (seed 004, 2.7), i.e. an edge every 5 ms; 10 ms
+    /// watchdog wants 100 Hz service pulses (the ARMin III paper (Nef, Guidali, Riener 2009), 2.7), i.e. an edge every 5 ms; 10 ms
     /// tolerates one missed toggle.
     pub watchdog_max_interval_ms: f64,
     /// Consecutive in-window edge intervals, with the relay commanded open, before a tripped

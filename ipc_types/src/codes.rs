@@ -57,7 +57,7 @@ impl core::fmt::Display for UnknownCode {
 impl std::error::Error for UnknownCode {}
 
 wire_enum! {
-    /// The supervisor's safety state (brief section 5).
+    /// The supervisor's safety state (ARCHITECTURE.md, safety state and latching).
     SafetyState {
         /// Relay open, waiting for all services to be alive and fresh.
         Off = 0 => "off",
@@ -105,7 +105,7 @@ wire_enum! {
 
 wire_enum! {
     /// Faults the supervisor latches. Doc comments name the row of the fault catalogue
-    /// (shared/notes/safety.md).
+    /// (SAFETY.md).
     FaultCode {
         None = 0 => "none",
         /// Row 1.

@@ -16,7 +16,7 @@
 //! order: 0 arm elevation (axis 1, M1), 1 plane of elevation (axis 2, M2), 2 internal/external
 //! rotation (axis 3, M3), 3 elbow (axis 4, M4). The kinematic chain runs in a different order,
 //! [`Robot::chain_order`], listing joint indices from the base outwards: ARMin III rotates M2,
-//! then M1, M3, M4 (seed 004, Fig. 8), so `chain_order == [1, 0, 2, 3]`. Entries of a
+//! then M1, M3, M4 (the ARMin III paper (Nef, Guidali, Riener 2009), Fig. 8), so `chain_order == [1, 0, 2, 3]`. Entries of a
 //! [`JointVector`] at index >= [`Robot::dof`] are 0; a [`MassMatrix`] is the identity there.
 //!
 //! # Units and signs
@@ -49,7 +49,7 @@
 //! rotation about the humerus (0 = forearm forward with the arm down and the elbow at 90 deg);
 //! theta4 = 0 elbow extended, positive = flexion.
 //!
-//! # ARMin III numbers (seed 004)
+//! # ARMin III numbers (the ARMin III paper (Nef, Guidali, Riener 2009))
 //!
 //! - The robot file is written for the reference subject (h = 170 cm): shoulder offset d = 36 mm
 //!   (P1) and upper arm length lu = 30 cm (P2), lu measured from the arm-elevation axis a1 to the
@@ -241,7 +241,7 @@ pub struct CurrentMonitor {
     pub amps_per_code: f64,
 }
 
-/// Joint friction, eq. (16) of seed 004: `tau_f = sgn(w) tau_s + c w`, joint side.
+/// Joint friction, eq. (16) of the ARMin III paper (Nef, Guidali, Riener 2009): `tau_f = sgn(w) tau_s + c w`, joint side.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Friction {
     /// Breakaway (static) torque tau_s, Nm (N for prismatic).
@@ -338,7 +338,7 @@ pub struct FtSensor {
     pub max_torque_nm: f64,
 }
 
-/// Passive spring weight compensation on one revolute joint (seed 004, eq. (18)-(20), Fig. 9).
+/// Passive spring weight compensation on one revolute joint (the ARMin III paper (Nef, Guidali, Riener 2009), eq. (18)-(20), Fig. 9).
 ///
 /// A spring of stiffness `k` pulls a cable from the deviation point D to the fixation point F on
 /// the joint's flange (centre C). With `|DC|`, `|CF|` and the joint angle measured from
@@ -412,7 +412,7 @@ pub struct SegmentAttachment {
     pub after_forearm: bool,
 }
 
-/// ARMin III patient fit, eq. (14)-(15) of seed 004: `d = d_ref h / h_ref`,
+/// ARMin III patient fit, eq. (14)-(15) of the ARMin III paper (Nef, Guidali, Riener 2009): `d = d_ref h / h_ref`,
 /// `phi = asin(d / q3)`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PatientFitModel {

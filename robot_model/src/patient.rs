@@ -18,7 +18,7 @@ pub struct Patient {
     pub mass_kg: f64,
 }
 
-/// Setting of ARMin III's passive shoulder joint P1 for a patient (seed 004, eq. (14)-(15)).
+/// Setting of ARMin III's passive shoulder joint P1 for a patient (the ARMin III paper (Nef, Guidali, Riener 2009), eq. (14)-(15)).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PatientFit {
     /// Distance d between the arm-elevation axis and the humerus head, m.

@@ -50,7 +50,7 @@ fn every_catalogue_row_is_detected_and_reacted_to_within_its_budget() {
     assert_eq!(v["failed"], 0);
     assert_eq!(v["passed"].as_u64(), Some(rows.len() as u64));
     assert_eq!(status.code(), Some(0), "exit status with every row passing");
-    // Every catalogue row of shared/notes/safety.md has at least one campaign row.
+    // Every catalogue row (SAFETY.md) has at least one campaign row.
     for n in 1..=28 {
         assert!(
             rows.iter().any(|r| {

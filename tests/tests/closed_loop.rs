@@ -1,5 +1,5 @@
 //! The whole cycle of the pure cores wired together in one process, exactly as the processes
-//! wire them over iceoryx2 (brief section 4), without shared memory: tracking accuracy of the
+//! wire them over iceoryx2 (the cycle contract, ARCHITECTURE.md), without shared memory: tracking accuracy of the
 //! demo reach, determinism, and no false trips in normal motion.
 
 use controller::Controller;

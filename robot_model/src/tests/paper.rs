@@ -1,4 +1,4 @@
-//! Acceptance tests from the ARMin III paper (seed 004): gravity on M1 (eq. (17)), the spring
+//! Acceptance tests from the ARMin III paper (the ARMin III paper (Nef, Guidali, Riener 2009)): gravity on M1 (eq. (17)), the spring
 //! compensation (eq. (18)-(20), section 3.3) and the patient fit (eq. (14)-(15), Table 4).
 
 use super::util::{armin3, deg};

@@ -1,7 +1,7 @@
 //! The io service's pure core: converts the robot's counts and ADC codes to SI units, and gates
 //! the amplifier outputs on the supervisor's status and the command's freshness and validity.
 //!
-//! io is the last software layer between a command and the motors (brief section 5, layer 1):
+//! io is the last software layer between a command and the motors (layer 1 of the fail-safe layers in ARCHITECTURE.md):
 //! whatever arrives, [`IoCore::output`] writes a nonzero current only when the supervisor's
 //! fresh status allows motion and the command belongs to this cycle, is finite and within every
 //! joint's current limit. Anything else writes zero with the enables off. A command over a limit

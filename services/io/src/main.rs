@@ -109,7 +109,7 @@ fn cycles(
     let period_ns = cfg.cycle.period_ns();
     let lockstep = cfg.sim.mode == SimMode::Lockstep;
     let lockstep_timeout_ns = cfg.sim.lockstep_timeout_ms * 1_000_000;
-    // A command later than this misses the cycle: io writes zero and counts a miss (brief section 4).
+    // A command later than this misses the cycle: io writes zero and counts a miss (the cycle contract, ARCHITECTURE.md).
     let output_deadline_ns = period_ns * 9 / 10;
     let mut core = IoCore::new(
         &loaded.robot,

@@ -24,7 +24,7 @@
 //!   evaluated once per cycle (they change by well under a percent within a millisecond), the
 //!   other terms every substep.
 //! - With the paper's spring and a passive patient arm the residual torque on the arm-elevation
-//!   axis is above its breakaway torque in most postures (the spring of seed 004, eq. (20), is
+//!   axis is above its breakaway torque in most postures (the spring of the ARMin III paper (Nef, Guidali, Riener 2009), eq. (20), is
 //!   sized for the robot's own masses): without power the arm then sinks onto the lower end stop
 //!   and rests there. The plant reproduces this; it does not hide it.
 //! - Amplifiers: an amplifier drives only while its enable bit is high, motor power is on, and an

@@ -199,7 +199,7 @@ fn posture(deg: [f64; 4]) -> PlantConfig {
 
 #[test]
 fn unpowered_robot_is_held_by_spring_and_friction() {
-    // The robot alone near the spring's equilibrium (seed 004, 3.3: 77 deg elbow extended):
+    // The robot alone near the spring's equilibrium (the ARMin III paper (Nef, Guidali, Riener 2009), 3.3: 77 deg elbow extended):
     // the residual torques are below the breakaway torques, so it must not move.
     let no_patient = Patient {
         height_m: 1.70,

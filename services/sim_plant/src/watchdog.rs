@@ -1,4 +1,4 @@
-//! The windowed hardware watchdog of the relay circuit (brief section 5, layer 3): it watches the
+//! The windowed hardware watchdog of the relay circuit (layer 3 of the fail-safe layers in ARCHITECTURE.md): it watches the
 //! edges of the supervisor's pulse line and removes motor power when they stop or come too fast.
 
 /// State of the simulated watchdog circuit.

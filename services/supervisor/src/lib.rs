@@ -1,6 +1,6 @@
 //! The supervisor service's pure core: liveness and freshness of every stream, its own coarse
 //! checks on io's raw data, the estimator's verdict as a second channel, e-stop and dead-man,
-//! the safety state machine, the relay command and the watchdog pulses (brief section 5).
+//! the safety state machine, the relay command and the watchdog pulses (ARCHITECTURE.md, safety state and latching).
 //!
 //! # States
 //!

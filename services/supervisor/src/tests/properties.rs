@@ -1,4 +1,4 @@
-//! Property tests of the invariants at the end of shared/notes/safety.md, on
+//! Property tests of the invariants of the fault catalogue (SAFETY.md), on
 //! [`Supervisor::step`] and [`Supervisor::handle_request`] over random sequences of samples,
 //! sensor and equipment faults, stream faults, buttons and operator requests:
 //!
