@@ -1,6 +1,13 @@
-//! A connection to a running stack over iceoryx2: operator requests, simulated inputs, and
-//! observers of every topic.
+//! A connection to a running stack over iceoryx2, in two parts that are opened apart:
+//! [`Observers`] (subscribers of the main topics, which never take a service's slot) and
+//! [`Requests`] (operator requests, simulated inputs and fault injection, each client opened
+//! only when a request of its kind is first sent; stops go over the stop services with a client
+//! of their own for each request). [`Link`] holds both.
+//!
+//! Why: every client takes one of a request service's few slots. An observer such as
+//! `exoctl status` therefore holds none, and a stop never needs one that others could hold.
 
+use std::cell::OnceCell;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow};
@@ -9,7 +16,8 @@ use iceoryx2::node::Node;
 use iceoryx2::prelude::ipc;
 use ipc_types::requests::{
     ControllerRequest, ControllerResponse, ControllerService, OperatorRequest, OperatorResponse,
-    OperatorService, SimRequest, SimResponse, SimService, controller_kind, operator_kind, sim_kind,
+    OperatorService, SimRequest, SimResponse, SimService, SimStopService, SupervisorStopService,
+    controller_kind, operator_kind, sim_kind,
 };
 use ipc_types::tamper::{
     TamperControllerService, TamperEstimatorService, TamperIoService, TamperRequest,
@@ -22,7 +30,7 @@ use ipc_types::{
     Command, ControlMode, Estimate, GroundTruth, MAX_JOINTS, PlantFault, RawSensors, SafetyStatus,
     ServiceId,
 };
-use service_common::{Client, Receiver, create_node, iceoryx_config};
+use service_common::{Client, Observer, create_node, iceoryx_config, stop_request};
 
 /// How long exoctl waits for a service to answer a request.
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(3);
@@ -47,47 +55,36 @@ pub struct Latest {
     pub truth: Option<GroundTruth>,
 }
 
-/// A connection to the stack of one deployment (its iceoryx2 prefix and root).
+/// Subscribers of the main topics of one deployment (its iceoryx2 prefix and root): what
+/// `exoctl status`, the campaign, the demo and the tests watch. Opens no request client.
 #[derive(Debug)]
-pub struct Link {
+pub struct Observers {
     pub iox: iceoryx2::config::Config,
     node: Node<ipc::Service>,
-    operator: Client<OperatorService>,
-    controller: Client<ControllerService>,
-    sim: Client<SimService>,
-    tamper_io: Client<TamperIoService>,
-    tamper_estimator: Client<TamperEstimatorService>,
-    tamper_controller: Client<TamperControllerService>,
-    tamper_supervisor: Client<TamperSupervisorService>,
-    status: Receiver<SafetyStatusTopic>,
-    estimate: Receiver<EstimateTopic>,
-    raw: Receiver<RawTopic>,
-    command: Receiver<CommandTopic>,
-    truth: Receiver<GroundTruthTopic>,
+    status: Observer<SafetyStatusTopic>,
+    estimate: Observer<EstimateTopic>,
+    raw: Observer<RawTopic>,
+    command: Observer<CommandTopic>,
+    truth: Observer<GroundTruthTopic>,
 }
 
-impl Link {
-    pub fn open(ipc_settings: &IpcConfig) -> Result<Link> {
+impl Observers {
+    /// Fails (with `service_common::ObserverRefused`) if a topic has no observer slot left.
+    pub fn open(ipc_settings: &IpcConfig) -> Result<Observers> {
         let iox = iceoryx_config(ipc_settings)?;
         let node = create_node("exoctl", &iox)?;
-        Ok(Link {
-            operator: Client::open(&node)?,
-            controller: Client::open(&node)?,
-            sim: Client::open(&node)?,
-            tamper_io: Client::open(&node)?,
-            tamper_estimator: Client::open(&node)?,
-            tamper_controller: Client::open(&node)?,
-            tamper_supervisor: Client::open(&node)?,
-            status: Receiver::open(&node, RECORDER_BUFFER)?,
-            estimate: Receiver::open(&node, RECORDER_BUFFER)?,
-            raw: Receiver::open(&node, RECORDER_BUFFER)?,
-            command: Receiver::open(&node, RECORDER_BUFFER)?,
-            truth: Receiver::open(&node, RECORDER_BUFFER)?,
+        Ok(Observers {
+            status: Observer::open(&node, RECORDER_BUFFER)?,
+            estimate: Observer::open(&node, RECORDER_BUFFER)?,
+            raw: Observer::open(&node, RECORDER_BUFFER)?,
+            command: Observer::open(&node, RECORDER_BUFFER)?,
+            truth: Observer::open(&node, RECORDER_BUFFER)?,
             iox,
             node,
         })
     }
 
+    /// The observers' node, for further observers.
     pub fn node(&self) -> &Node<ipc::Service> {
         &self.node
     }
@@ -138,10 +135,89 @@ impl Link {
             std::thread::sleep(Duration::from_millis(2));
         }
     }
+}
+
+/// The value in `cell`, opened by `open` on first use.
+fn lazy<T>(cell: &OnceCell<T>, open: impl FnOnce() -> Result<T>) -> Result<&T> {
+    if let Some(value) = cell.get() {
+        return Ok(value);
+    }
+    let value = open()?;
+    Ok(cell.get_or_init(|| value))
+}
+
+/// Requests to the services of one deployment. Opening it touches no shared memory: the node
+/// and each client are created when the first request that needs them is sent, and kept for
+/// later requests of the same kind. A stop (disable, dead-man release, e-stop press) goes over
+/// the stop service of the supervisor or the plant instead, with a client that exists only for
+/// that one request, so that no other client, stalled or not, can lock it out.
+#[derive(Debug)]
+pub struct Requests {
+    iox: iceoryx2::config::Config,
+    node: OnceCell<Node<ipc::Service>>,
+    operator: OnceCell<Client<OperatorService>>,
+    controller: OnceCell<Client<ControllerService>>,
+    sim: OnceCell<Client<SimService>>,
+    tamper_io: OnceCell<Client<TamperIoService>>,
+    tamper_estimator: OnceCell<Client<TamperEstimatorService>>,
+    tamper_controller: OnceCell<Client<TamperControllerService>>,
+    tamper_supervisor: OnceCell<Client<TamperSupervisorService>>,
+}
+
+impl Requests {
+    pub fn open(ipc_settings: &IpcConfig) -> Result<Requests> {
+        Ok(Requests {
+            iox: iceoryx_config(ipc_settings)?,
+            node: OnceCell::new(),
+            operator: OnceCell::new(),
+            controller: OnceCell::new(),
+            sim: OnceCell::new(),
+            tamper_io: OnceCell::new(),
+            tamper_estimator: OnceCell::new(),
+            tamper_controller: OnceCell::new(),
+            tamper_supervisor: OnceCell::new(),
+        })
+    }
+
+    fn node(&self) -> Result<&Node<ipc::Service>> {
+        lazy(&self.node, || create_node("exoctl", &self.iox))
+    }
+
+    /// `cell`'s client, opened on first use.
+    fn client<'a, S: ipc_types::requests::RequestService>(
+        &'a self,
+        cell: &'a OnceCell<Client<S>>,
+    ) -> Result<&'a Client<S>> {
+        let node = self.node()?;
+        lazy(cell, || Client::open(node))
+    }
+
+    /// Request kinds whose client is open (for tests: what a command took).
+    pub fn open_clients(&self) -> Vec<&'static str> {
+        use ipc_types::requests::RequestService;
+        fn name<S: RequestService>(cell: &OnceCell<Client<S>>) -> Option<&'static str> {
+            cell.get().map(|_| S::NAME)
+        }
+        [
+            name(&self.operator),
+            name(&self.controller),
+            name(&self.sim),
+            name(&self.tamper_io),
+            name(&self.tamper_estimator),
+            name(&self.tamper_controller),
+            name(&self.tamper_supervisor),
+        ]
+        .into_iter()
+        .flatten()
+        .collect()
+    }
 
     fn operator(&self, kind: u32) -> Result<OperatorResponse> {
-        self.operator
-            .call(OperatorRequest { kind, _reserved: 0 }, REQUEST_TIMEOUT)
+        let request = OperatorRequest { kind, _reserved: 0 };
+        if request.is_stop() {
+            return stop_request::<SupervisorStopService>(self.node()?, request, REQUEST_TIMEOUT);
+        }
+        self.client(&self.operator)?.call(request, REQUEST_TIMEOUT)
     }
     pub fn enable(&self) -> Result<OperatorResponse> {
         self.operator(operator_kind::ENABLE)
@@ -153,8 +229,13 @@ impl Link {
         self.operator(operator_kind::RESET)
     }
 
+    /// A request to the simulated plant; a stop (dead-man release, e-stop press) goes over
+    /// its stop service.
     pub fn sim(&self, request: SimRequest) -> Result<SimResponse> {
-        self.sim.call(request, REQUEST_TIMEOUT)
+        if request.is_stop() {
+            return stop_request::<SimStopService>(self.node()?, request, REQUEST_TIMEOUT);
+        }
+        self.client(&self.sim)?.call(request, REQUEST_TIMEOUT)
     }
     pub fn deadman(&self, held: bool) -> Result<SimResponse> {
         self.sim(SimRequest {
@@ -193,16 +274,22 @@ impl Link {
     /// deployment; otherwise nobody answers).
     pub fn tamper(&self, service: ServiceId, request: TamperRequest) -> Result<TamperResponse> {
         match service {
-            ServiceId::Io => self.tamper_io.call(request, REQUEST_TIMEOUT),
-            ServiceId::Estimator => self.tamper_estimator.call(request, REQUEST_TIMEOUT),
-            ServiceId::Controller => self.tamper_controller.call(request, REQUEST_TIMEOUT),
-            ServiceId::Supervisor => self.tamper_supervisor.call(request, REQUEST_TIMEOUT),
+            ServiceId::Io => self.client(&self.tamper_io)?.call(request, REQUEST_TIMEOUT),
+            ServiceId::Estimator => self
+                .client(&self.tamper_estimator)?
+                .call(request, REQUEST_TIMEOUT),
+            ServiceId::Controller => self
+                .client(&self.tamper_controller)?
+                .call(request, REQUEST_TIMEOUT),
+            ServiceId::Supervisor => self
+                .client(&self.tamper_supervisor)?
+                .call(request, REQUEST_TIMEOUT),
             other => Err(anyhow!("{other} takes no message faults")),
         }
     }
 
     pub fn set_mode(&self, mode: ControlMode) -> Result<ControllerResponse> {
-        self.controller.call(
+        self.client(&self.controller)?.call(
             ControllerRequest {
                 kind: controller_kind::SET_MODE,
                 mode: mode.as_u32(),
@@ -234,16 +321,98 @@ impl Link {
             ..Default::default()
         };
         request.target[..target.len()].copy_from_slice(target);
-        self.controller.call(request, REQUEST_TIMEOUT)
+        self.client(&self.controller)?
+            .call(request, REQUEST_TIMEOUT)
     }
 
     pub fn stop_motion(&self) -> Result<ControllerResponse> {
-        self.controller.call(
+        self.client(&self.controller)?.call(
             ControllerRequest {
                 kind: controller_kind::STOP,
                 ..Default::default()
             },
             REQUEST_TIMEOUT,
         )
+    }
+}
+
+/// Observers and requests of one deployment together (campaign, demo, tests).
+#[derive(Debug)]
+pub struct Link {
+    pub iox: iceoryx2::config::Config,
+    pub observers: Observers,
+    pub requests: Requests,
+}
+
+impl Link {
+    pub fn open(ipc_settings: &IpcConfig) -> Result<Link> {
+        let observers = Observers::open(ipc_settings)?;
+        Ok(Link {
+            iox: observers.iox.clone(),
+            requests: Requests::open(ipc_settings)?,
+            observers,
+        })
+    }
+
+    pub fn node(&self) -> &Node<ipc::Service> {
+        self.observers.node()
+    }
+    pub fn poll(&self, latest: &mut Latest, each: impl FnMut(Observed<'_>)) -> Result<()> {
+        self.observers.poll(latest, each)
+    }
+    pub fn wait_until(
+        &self,
+        latest: &mut Latest,
+        timeout: Duration,
+        each: impl FnMut(Observed<'_>),
+        done: impl FnMut(&Latest) -> bool,
+    ) -> Result<bool> {
+        self.observers.wait_until(latest, timeout, each, done)
+    }
+    pub fn enable(&self) -> Result<OperatorResponse> {
+        self.requests.enable()
+    }
+    pub fn disable(&self) -> Result<OperatorResponse> {
+        self.requests.disable()
+    }
+    pub fn reset(&self) -> Result<OperatorResponse> {
+        self.requests.reset()
+    }
+    pub fn sim(&self, request: SimRequest) -> Result<SimResponse> {
+        self.requests.sim(request)
+    }
+    pub fn deadman(&self, held: bool) -> Result<SimResponse> {
+        self.requests.deadman(held)
+    }
+    pub fn estop(&self, pressed: bool) -> Result<SimResponse> {
+        self.requests.estop(pressed)
+    }
+    pub fn inject(
+        &self,
+        fault: PlantFault,
+        joint: u32,
+        magnitude: f64,
+        at_ns: u64,
+        duration_ns: u64,
+    ) -> Result<SimResponse> {
+        self.requests
+            .inject(fault, joint, magnitude, at_ns, duration_ns)
+    }
+    pub fn tamper(&self, service: ServiceId, request: TamperRequest) -> Result<TamperResponse> {
+        self.requests.tamper(service, request)
+    }
+    pub fn set_mode(&self, mode: ControlMode) -> Result<ControllerResponse> {
+        self.requests.set_mode(mode)
+    }
+    pub fn move_to(
+        &self,
+        target: &[f64],
+        duration_s: f64,
+        mode: ControlMode,
+    ) -> Result<ControllerResponse> {
+        self.requests.move_to(target, duration_s, mode)
+    }
+    pub fn stop_motion(&self) -> Result<ControllerResponse> {
+        self.requests.stop_motion()
     }
 }

@@ -11,7 +11,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use clap::{Parser, Subcommand, ValueEnum};
 use exo_config::{LoadedConfig, StackConfig};
 use exoctl::faults::{FaultSpec, Injection};
-use exoctl::link::Link;
+use exoctl::link::{Link, Requests};
 use exoctl::stack::{SIM_SERVICES, SIM_SERVICES_RECORDED, ServiceLogs, Stack, default_bin_dir};
 use ipc_types::{ControlMode, RejectReason, SafetyState};
 use service_common::{exit, termination_requested};
@@ -236,7 +236,7 @@ fn run(cli: &Cli, loaded: &LoadedConfig) -> Result<i32> {
                 let names: Vec<&str> = ControlMode::ALL.iter().map(|m| m.name()).collect();
                 anyhow!("unknown mode {name:?}; one of: {}", names.join(", "))
             })?;
-            let link = Link::open(&loaded.config.ipc)?;
+            let link = Requests::open(&loaded.config.ipc)?;
             let r = link.set_mode(mode)?;
             report_controller(
                 r.accepted,
@@ -477,10 +477,10 @@ fn reason_text(reason: u32) -> String {
 
 fn operator(
     loaded: &LoadedConfig,
-    call: impl Fn(&Link) -> Result<ipc_types::requests::OperatorResponse>,
+    call: impl Fn(&Requests) -> Result<ipc_types::requests::OperatorResponse>,
     what: &str,
 ) -> Result<i32> {
-    let link = Link::open(&loaded.config.ipc)?;
+    let link = Requests::open(&loaded.config.ipc)?;
     let r = call(&link).with_context(|| format!("{what}: the supervisor did not answer"))?;
     let state = SafetyState::try_from(r.state).map_or("unknown", |s| s.name());
     if r.accepted == 1 {
@@ -494,10 +494,10 @@ fn operator(
 
 fn sim_input(
     loaded: &LoadedConfig,
-    call: impl Fn(&Link) -> Result<ipc_types::requests::SimResponse>,
+    call: impl Fn(&Requests) -> Result<ipc_types::requests::SimResponse>,
     what: &str,
 ) -> Result<i32> {
-    let link = Link::open(&loaded.config.ipc)?;
+    let link = Requests::open(&loaded.config.ipc)?;
     let r = call(&link).with_context(|| format!("{what}: the simulated plant did not answer"))?;
     if r.accepted == 1 {
         println!("{what}: done at plant time {:.3} s", r.t_ns as f64 * 1e-9);
@@ -554,7 +554,7 @@ fn move_to(loaded: &LoadedConfig, to_deg: &[f64], duration: f64, impedance: bool
     } else {
         ControlMode::Trajectory
     };
-    let link = Link::open(&loaded.config.ipc)?;
+    let link = Requests::open(&loaded.config.ipc)?;
     let r = link.move_to(&target, duration, mode)?;
     let code = report_controller(r.accepted, r.reason, "move", r.joint, loaded)?;
     if r.accepted == 1 {

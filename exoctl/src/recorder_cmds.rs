@@ -5,7 +5,7 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use exoctl::link::{Latest, Link};
+use exoctl::link::{Latest, Observers};
 use exoctl::replay::replay;
 use ipc_types::recorder::{RecorderStatus, RecorderStatusTopic, recorder_flag_bits};
 use ipc_types::topics::CONTROL_BUFFER;
@@ -13,7 +13,7 @@ use recording::Stream;
 use recording::recover::{default_output, recover};
 use recording::verify::{VerifyOutcome, VerifyReport, verify};
 use serde_json::{Value, json};
-use service_common::Receiver;
+use service_common::Observer;
 
 /// Exit codes of `verify` and `replay` beyond 0 (OK) and 1 (the file cannot be read).
 pub mod code {
@@ -229,8 +229,8 @@ pub fn replay_cmd(file: &Path, as_json: bool) -> i32 {
 }
 
 /// The recorder's heartbeat, if a recorder of this deployment publishes one.
-fn latest_heartbeat(link: &Link, wait: Duration) -> Option<RecorderStatus> {
-    let rx = Receiver::<RecorderStatusTopic>::open(link.node(), CONTROL_BUFFER).ok()?;
+fn latest_heartbeat(link: &Observers, wait: Duration) -> Option<RecorderStatus> {
+    let rx = Observer::<RecorderStatusTopic>::open(link.node(), CONTROL_BUFFER).ok()?;
     let started = Instant::now();
     loop {
         if let Ok(Some(s)) = rx.latest() {
@@ -244,7 +244,7 @@ fn latest_heartbeat(link: &Link, wait: Duration) -> Option<RecorderStatus> {
 }
 
 /// The recorder's part of `exoctl status`: attached, recording, lag behind the stack, counts.
-pub fn status_json(link: &Link, latest: &Latest, recorder_pid: Option<i32>) -> Value {
+pub fn status_json(link: &Observers, latest: &Latest, recorder_pid: Option<i32>) -> Value {
     let beat = recorder_pid.and(latest_heartbeat(link, Duration::from_millis(300)));
     let Some(s) = beat else {
         return json!({ "attached": false, "pid": recorder_pid });

@@ -265,7 +265,11 @@ fn replay_supervisor(s: &Setup, ix: &Index, report: &mut ReplayReport) -> Result
             let Some((req, recorded)) = e.as_operator_request() else {
                 continue;
             };
-            let replayed = sup.handle_request(&req, e.header.t_ns);
+            let replayed = if e.came_over_stop_service() {
+                sup.handle_stop_request(&req, e.header.t_ns)
+            } else {
+                sup.handle_request(&req, e.header.t_ns)
+            };
             report.requests += 1;
             if replayed != recorded {
                 report.divergence = Some(Divergence {

@@ -403,7 +403,7 @@ fn wait_for_recorder(config: &Path, pid: u32, timeout: Duration) -> bool {
     let Ok(node) = service_common::create_node("exoctl_stack", &iox) else {
         return false;
     };
-    let Ok(rx) = service_common::Receiver::<RecorderStatusTopic>::open(
+    let Ok(rx) = service_common::Observer::<RecorderStatusTopic>::open(
         &node,
         ipc_types::topics::CONTROL_BUFFER,
     ) else {

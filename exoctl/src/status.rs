@@ -7,13 +7,13 @@ use std::time::{Duration, Instant};
 use anyhow::Result;
 use exo_config::LoadedConfig;
 use exoctl::deg;
-use exoctl::link::{Latest, Link};
+use exoctl::link::{Latest, Observers};
 use ipc_types::service_info::{RealtimeNote, ServiceInfo, ServiceInfoTopic, rt_bits};
 use ipc_types::topics::RECORDER_BUFFER;
 use ipc_types::{FaultCode, NO_JOINT, SafetyState, ServiceId};
 use serde_json::{Value, json};
 use service_common::realtime::cpu_mask_list;
-use service_common::{Receiver, live_nodes};
+use service_common::{Observer, live_nodes};
 
 /// How long status waits for the latest samples (the status topics keep one sample of history).
 const GATHER: Duration = Duration::from_millis(400);
@@ -23,7 +23,8 @@ const STALE_MS: f64 = 50.0;
 const NO_STACK: i32 = 3;
 
 pub fn run(loaded: &LoadedConfig, as_json: bool) -> Result<i32> {
-    let link = Link::open(&loaded.config.ipc)?;
+    // Observers only: status sends no request, so it holds no request service's client slot.
+    let link = Observers::open(&loaded.config.ipc)?;
     let mut latest = Latest::default();
     link.wait_until(
         &mut latest,
@@ -54,7 +55,7 @@ pub fn run(loaded: &LoadedConfig, as_json: bool) -> Result<i32> {
 }
 
 /// The status report as JSON (also the model of the text output).
-pub fn status_json(loaded: &LoadedConfig, link: &Link, latest: &Latest) -> Value {
+pub fn status_json(loaded: &LoadedConfig, link: &Observers, latest: &Latest) -> Value {
     let nodes = live_nodes(&link.iox);
     let node_pid = |name: &str| nodes.iter().find(|n| n.name == name).map(|n| n.pid);
     let dof = loaded.robot.dof();
@@ -204,8 +205,11 @@ fn print_text(report: &Value) {
 /// The newest [`ServiceInfo`] of every live service of the deployment, by service name. Waits
 /// up to `timeout` for services whose info has not arrived yet (a publisher hands its history
 /// to a new subscriber within [`service_common::presence::INFO_REFRESH`]).
-fn gather_service_info(link: &Link, timeout: Duration) -> Result<HashMap<String, ServiceInfo>> {
-    let receiver = Receiver::<ServiceInfoTopic>::open(link.node(), RECORDER_BUFFER)?;
+fn gather_service_info(
+    link: &Observers,
+    timeout: Duration,
+) -> Result<HashMap<String, ServiceInfo>> {
+    let receiver = Observer::<ServiceInfoTopic>::open(link.node(), RECORDER_BUFFER)?;
     let expected: HashMap<String, i32> = live_nodes(&link.iox)
         .into_iter()
         .filter(|n| ServiceId::from_name(&n.name).is_some())

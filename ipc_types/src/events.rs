@@ -66,7 +66,9 @@ pub struct OperatorEvent {
     /// the joint out of range; transition: the fault's joint ([`NO_JOINT`] where none).
     pub joint: u32,
     /// Controller request: the [`crate::ControlMode`] asked for; sim request: the
-    /// [`crate::PlantFault`]; transition: the [`SafetyState`] before.
+    /// [`crate::PlantFault`]; operator request: 1 if it came over the stop service
+    /// ([`crate::requests::SupervisorStopService`]), else 0; transition: the [`SafetyState`]
+    /// before.
     pub request_code: u32,
     /// Operator response: [`SafetyState`] after; controller response: [`crate::ControlMode`]
     /// after; transition: the [`SafetyState`] after.
@@ -142,6 +144,24 @@ impl OperatorEvent {
             fault: resp.fault,
             ..Self::default()
         }
+    }
+
+    /// The supervisor handled `req`, which came over its stop service.
+    pub fn operator_stop_request(
+        req: &OperatorRequest,
+        resp: &OperatorResponse,
+        t_ns: u64,
+        next_step_seq: u64,
+    ) -> Self {
+        Self {
+            request_code: 1,
+            ..Self::operator_request(req, resp, t_ns, next_step_seq)
+        }
+    }
+
+    /// True for an operator request that came over the stop service.
+    pub fn came_over_stop_service(&self) -> bool {
+        self.kind == event_kind::OPERATOR_REQUEST && self.request_code == 1
     }
 
     /// The controller handled `req`, judged against the estimate `estimate` (seq, t_ns), if any.

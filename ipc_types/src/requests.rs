@@ -31,6 +31,14 @@ pub struct OperatorRequest {
     pub _reserved: u32,
 }
 
+impl OperatorRequest {
+    /// A request that only ever takes motion away (disable): the only kind the supervisor's
+    /// stop service accepts.
+    pub fn is_stop(&self) -> bool {
+        self.kind == operator_kind::DISABLE
+    }
+}
+
 /// The supervisor's answer.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
@@ -123,6 +131,18 @@ pub struct SimRequest {
     pub duration_ns: u64,
 }
 
+impl SimRequest {
+    /// A request that only ever takes motion away (dead-man release, e-stop press): the only
+    /// kinds the plant's stop service accepts.
+    pub fn is_stop(&self) -> bool {
+        match self.kind {
+            sim_kind::DEADMAN => self.magnitude == 0.0,
+            sim_kind::ESTOP => self.magnitude == 1.0,
+            _ => false,
+        }
+    }
+}
+
 /// The plant's answer.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[repr(C)]
@@ -142,15 +162,27 @@ const _: () = assert!(core::mem::size_of::<ControllerResponse>() == 24);
 const _: () = assert!(core::mem::size_of::<SimRequest>() == 40);
 const _: () = assert!(core::mem::size_of::<SimResponse>() == 16);
 
+/// Clients one ordinary request service may have at once. Only commands that send a request
+/// open a client (observers such as `exoctl status` open none), so this bounds concurrent or
+/// stalled exoctl and test processes, with headroom; stop requests never depend on it (see
+/// [`STOP_CLIENTS`]).
+pub const REQUEST_CLIENTS: usize = 16;
+/// Clients a stop service may have at once. A stop client lives only for the one request it
+/// sends, so exhausting these takes that many processes frozen inside a stop; even then the
+/// stop each of them sent was delivered.
+pub const STOP_CLIENTS: usize = 32;
+
 /// One request-response service of the stack.
 pub trait RequestService {
     type Request: Debug + Copy + ZeroCopySend + 'static;
     type Response: Debug + Copy + ZeroCopySend + 'static;
     const NAME: &'static str;
+    /// Clients the service admits at once.
+    const MAX_CLIENTS: usize = REQUEST_CLIENTS;
 }
 
 macro_rules! request_service {
-    ($(#[$meta:meta])* $marker:ident, $req:ty, $resp:ty, $name:literal) => {
+    ($(#[$meta:meta])* $marker:ident, $req:ty, $resp:ty, $name:literal $(, max_clients = $c:expr)?) => {
         $(#[$meta])*
         #[derive(Debug, Clone, Copy)]
         pub struct $marker;
@@ -158,6 +190,7 @@ macro_rules! request_service {
             type Request = $req;
             type Response = $resp;
             const NAME: &'static str = $name;
+            $(const MAX_CLIENTS: usize = $c;)?
         }
     };
 }
@@ -175,6 +208,19 @@ request_service!(
 request_service!(
     /// exoctl -> sim_plant: dead-man, e-stop, fault injection (simulation only).
     SimService, SimRequest, SimResponse, "exo/sim/request"
+);
+request_service!(
+    /// exoctl -> supervisor: disable only (anything else is refused). Kept apart from
+    /// [`OperatorService`] so that clients holding that service's slots (stalled or many
+    /// exoctl processes) can never lock out a stop; its clients exist only for one request.
+    SupervisorStopService, OperatorRequest, OperatorResponse, "exo/supervisor/stop",
+    max_clients = STOP_CLIENTS
+);
+request_service!(
+    /// exoctl -> sim_plant: dead-man release and e-stop press only (anything else is refused),
+    /// apart from [`SimService`] for the same reason as [`SupervisorStopService`].
+    SimStopService, SimRequest, SimResponse, "exo/sim/stop",
+    max_clients = STOP_CLIENTS
 );
 
 /// Opening a request-response service failed.
@@ -205,7 +251,7 @@ pub type RequestPortFactory<S> = request_response::PortFactory<
 >;
 
 /// Opens or creates request-response service `S` with the one QoS the stack uses: one server
-/// (a second server of the same service is refused), several clients.
+/// (a second server of the same service is refused), up to `S::MAX_CLIENTS` clients.
 pub fn open_request_service<S: RequestService>(
     node: &Node<ipc::Service>,
 ) -> Result<RequestPortFactory<S>, RequestOpenError> {
@@ -213,7 +259,7 @@ pub fn open_request_service<S: RequestService>(
     node.service_builder(&name)
         .request_response::<S::Request, S::Response>()
         .max_servers(1)
-        .max_clients(8)
+        .max_clients(S::MAX_CLIENTS)
         .max_nodes(MAX_NODES)
         .max_active_requests_per_client(4)
         .max_response_buffer_size(4)
@@ -227,4 +273,31 @@ pub fn open_request_service<S: RequestService>(
 pub fn joint_index(joint: u32, n_joints: usize) -> Option<usize> {
     let j = joint as usize;
     (j < n_joints && j < MAX_JOINTS).then_some(j)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_requests_that_take_motion_away_are_stops() {
+        let op = |kind| OperatorRequest { kind, _reserved: 0 };
+        assert!(op(operator_kind::DISABLE).is_stop());
+        assert!(!op(operator_kind::ENABLE).is_stop());
+        assert!(!op(operator_kind::RESET).is_stop());
+        assert!(!op(99).is_stop());
+        let sim = |kind, magnitude| SimRequest {
+            kind,
+            magnitude,
+            ..Default::default()
+        };
+        assert!(sim(sim_kind::DEADMAN, 0.0).is_stop());
+        assert!(!sim(sim_kind::DEADMAN, 1.0).is_stop(), "a press is no stop");
+        assert!(sim(sim_kind::ESTOP, 1.0).is_stop());
+        assert!(!sim(sim_kind::ESTOP, 0.0).is_stop(), "a release is no stop");
+        assert!(!sim(sim_kind::ESTOP, f64::NAN).is_stop());
+        assert!(!sim(sim_kind::INJECT, 0.0).is_stop());
+        assert!(!sim(sim_kind::CLEAR_FAULTS, 0.0).is_stop());
+        assert!(!sim(sim_kind::PATIENT_TORQUE, 0.0).is_stop());
+    }
 }

@@ -19,8 +19,19 @@ use crate::{
 /// Nodes one service may have: every process of the stack, several exoctl instances and
 /// restarted processes whose dead node has not been cleaned up yet.
 pub const MAX_NODES: usize = 48;
-/// Subscribers one topic may have (stack, recorder, several exoctl/test observers).
-pub const MAX_SUBSCRIBERS: usize = 16;
+/// The most services of the stack that subscribe to one topic (io, supervisor and recorder to
+/// `exo/command`; three to `exo/raw`, `exo/estimate` and `exo/safety` as well).
+pub const STACK_SUBSCRIBERS: usize = 3;
+/// Subscriber slots an observer always leaves free (`service_common::Observer` refuses to be
+/// the one that takes them): room for every service of the stack that subscribes to the topic
+/// (they may start after the observers), for a restarted instance whose dead predecessor is
+/// not cleaned up yet and for a second instance that is being refused.
+pub const SERVICE_SUBSCRIBER_RESERVE: usize = 8;
+/// Observers (`exoctl status`, tests, campaign, demo; stalled ones too) that fit on every topic
+/// while the stack runs; one more is refused, never a service.
+pub const MAX_OBSERVERS: usize = 16;
+/// Subscribers one topic may have.
+pub const MAX_SUBSCRIBERS: usize = STACK_SUBSCRIBERS + SERVICE_SUBSCRIBER_RESERVE + MAX_OBSERVERS;
 /// Buffer of a subscriber on the control path: small, so a consumer always sees recent data.
 pub const CONTROL_BUFFER: usize = 4;
 /// Buffer of the recorder and other observers that must not lose samples.

@@ -1,5 +1,6 @@
 //! Typed ports over the services defined in `ipc_types`: a [`Sender`] publishes and notifies, a
-//! [`Receiver`] waits and drains, [`Server`] and [`Client`] carry operator requests.
+//! [`Receiver`] waits and drains, an [`Observer`] drains without ever taking a service's slot,
+//! [`Server`] and [`Client`] carry operator requests, [`stop_request`] a stop.
 
 use std::time::{Duration, Instant};
 
@@ -12,9 +13,13 @@ use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::server::Server as IoxServer;
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
 use iceoryx2::prelude::{BackpressureStrategy, ipc};
+use iceoryx2::service::port_factory::PortFactory;
+use iceoryx2::service::port_factory::client::ClientCreateError;
 use iceoryx2::service::port_factory::server::ServerCreateError;
 use ipc_types::requests::{RequestService, open_request_service};
-use ipc_types::topics::{Topic, open_topic};
+use ipc_types::topics::{
+    MAX_OBSERVERS, MAX_SUBSCRIBERS, SERVICE_SUBSCRIBER_RESERVE, Topic, open_topic,
+};
 
 use crate::cleanup_dead_nodes;
 
@@ -188,6 +193,100 @@ impl<T: Topic> Receiver<T> {
     }
 }
 
+/// An observer's subscriber of topic `T` (exoctl, tests): no listener, and never one of the
+/// [`SERVICE_SUBSCRIBER_RESERVE`] slots the services need, so that observers — stalled ones
+/// included — can never lock a service out of its inputs. Polled with [`Observer::drain`].
+#[derive(Debug)]
+pub struct Observer<T: Topic> {
+    subscriber: Subscriber<ipc::Service, T::Payload, ()>,
+}
+
+/// An observer was refused: the topic's observer slots are taken.
+#[derive(Debug)]
+pub struct ObserverRefused {
+    pub topic: &'static str,
+    pub subscribers: usize,
+}
+
+impl std::fmt::Display for ObserverRefused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "refused: {} has {} subscribers; observers (exoctl status, tests) may not take the \
+             last {SERVICE_SUBSCRIBER_RESERVE} of its {MAX_SUBSCRIBERS} slots, kept for the \
+             services (about {MAX_OBSERVERS} observers fit while the stack runs): are exoctl \
+             processes stalled or left running?",
+            self.topic, self.subscribers
+        )
+    }
+}
+
+impl std::error::Error for ObserverRefused {}
+
+/// True if an observer that made the topic's subscriber count `subscribers` leaves the
+/// services their reserve.
+pub fn observer_fits(subscribers: usize) -> bool {
+    subscribers + SERVICE_SUBSCRIBER_RESERVE <= MAX_SUBSCRIBERS
+}
+
+impl<T: Topic> Observer<T> {
+    /// Subscribes with a buffer of `buffer` samples. Fails with [`ObserverRefused`] if that
+    /// would leave fewer than [`SERVICE_SUBSCRIBER_RESERVE`] slots free (slots of dead
+    /// processes are reclaimed first).
+    pub fn open(node: &Node<ipc::Service>, buffer: usize) -> Result<Self> {
+        let services = open_topic::<T>(node)?;
+        let mut cleaned = false;
+        loop {
+            // Counted after creating, so that observers racing each other each see the others
+            // (two racing ones may both give up; never both stay).
+            let subscriber = match services
+                .data
+                .subscriber_builder()
+                .buffer_size(buffer)
+                .create()
+            {
+                Ok(s) => Some(s),
+                Err(SubscriberCreateError::ExceedsMaxSupportedSubscribers) => None,
+                Err(e) => return Err(anyhow!("creating subscriber of {}: {e:?}", T::NAME)),
+            };
+            let subscribers = services.data.dynamic_config().number_of_subscribers();
+            if let Some(subscriber) = subscriber.filter(|_| observer_fits(subscribers)) {
+                return Ok(Self { subscriber });
+            }
+            if cleaned {
+                return Err(ObserverRefused {
+                    topic: T::NAME,
+                    subscribers,
+                }
+                .into());
+            }
+            cleanup_dead_nodes(node.config());
+            cleaned = true;
+        }
+    }
+
+    /// Calls `f` with every sample received since the last call, oldest first.
+    pub fn drain(&self, mut f: impl FnMut(&T::Payload)) -> Result<usize> {
+        let mut n = 0;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| anyhow!("receive on {}: {e:?}", T::NAME))?
+        {
+            f(sample.payload());
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// Drains the subscriber and returns the newest sample, if any arrived.
+    pub fn latest(&self) -> Result<Option<T::Payload>> {
+        let mut latest = None;
+        self.drain(|p| latest = Some(*p))?;
+        Ok(latest)
+    }
+}
+
 /// The one server of request service `S`.
 #[derive(Debug)]
 pub struct Server<S: RequestService> {
@@ -243,13 +342,34 @@ pub struct Client<S: RequestService> {
 }
 
 impl<S: RequestService> Client<S> {
+    /// Creates a client; while the service's client slots are exhausted, reclaims those of dead
+    /// processes and retries for up to [`PORT_RETRY`].
     pub fn open(node: &Node<ipc::Service>) -> Result<Self> {
+        Self::open_within(node, PORT_RETRY)
+    }
+
+    /// As [`Client::open`], retrying for up to `patience`.
+    pub fn open_within(node: &Node<ipc::Service>, patience: Duration) -> Result<Self> {
         let factory = open_request_service::<S>(node)?;
-        let client = factory
-            .client_builder()
-            .create()
-            .map_err(|e| anyhow!("creating client of {}: {e:?}", S::NAME))?;
-        Ok(Self { client })
+        let started = Instant::now();
+        loop {
+            match factory.client_builder().create() {
+                Ok(client) => return Ok(Self { client }),
+                Err(ClientCreateError::ExceedsMaxSupportedClients)
+                    if started.elapsed() <= patience =>
+                {
+                    cleanup_dead_nodes(node.config());
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+                Err(e) => {
+                    return Err(anyhow!(
+                        "creating client of {} ({} clients allowed): {e:?}",
+                        S::NAME,
+                        S::MAX_CLIENTS
+                    ));
+                }
+            }
+        }
     }
 
     /// Sends `request` and waits up to `timeout` for the answer.
@@ -278,14 +398,141 @@ impl<S: RequestService> Client<S> {
     }
 }
 
+/// Sends one stop request on stop service `S` with a client that exists only for this call:
+/// a stalled or killed process can hold a stop client only for the moment of its own stop, and
+/// exhausted slots are retried (reclaiming dead processes' slots) within `timeout`, which
+/// bounds the whole call.
+pub fn stop_request<S: RequestService>(
+    node: &Node<ipc::Service>,
+    request: S::Request,
+    timeout: Duration,
+) -> Result<S::Response> {
+    let started = Instant::now();
+    let client = Client::<S>::open_within(node, timeout)?;
+    client.call(request, timeout.saturating_sub(started.elapsed()))
+}
+
 #[cfg(test)]
 mod tests {
     use std::time::Duration;
 
     use ipc_types::requests::{OperatorRequest, OperatorResponse, OperatorService, operator_kind};
 
-    use super::{Client, Server};
+    use ipc_types::SafetyStatus;
+    use ipc_types::requests::{REQUEST_CLIENTS, STOP_CLIENTS, SupervisorStopService};
+    use ipc_types::topics::{
+        CONTROL_BUFFER, MAX_SUBSCRIBERS, RECORDER_BUFFER, SERVICE_SUBSCRIBER_RESERVE,
+        SafetyStatusTopic,
+    };
+
+    use super::{Client, Observer, Receiver, Sender, Server, stop_request};
     use crate::{create_node, iceoryx_config};
+
+    /// A node in a deployment of its own; the folder to remove afterwards.
+    fn test_node(
+        tag: &str,
+    ) -> (
+        iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+        std::path::PathBuf,
+    ) {
+        let settings = exo_config::IpcConfig {
+            prefix: format!("sc{}{tag}_", std::process::id()),
+            root_path: std::env::temp_dir().join(format!("exo-sc-{tag}-{}", std::process::id())),
+        };
+        let iox = iceoryx_config(&settings).expect("config");
+        (
+            create_node("sc_test", &iox).expect("node"),
+            settings.root_path,
+        )
+    }
+
+    fn disable() -> OperatorRequest {
+        OperatorRequest {
+            kind: operator_kind::DISABLE,
+            _reserved: 0,
+        }
+    }
+
+    #[test]
+    fn observers_never_take_the_slots_kept_for_the_services() {
+        let (node, root) = test_node("obs");
+        let publisher = Sender::<SafetyStatusTopic>::open(&node).expect("publisher");
+        let mut observers = Vec::new();
+        let refusal = loop {
+            match Observer::<SafetyStatusTopic>::open(&node, RECORDER_BUFFER) {
+                Ok(o) => observers.push(o),
+                Err(e) => break e.to_string(),
+            }
+            assert!(
+                observers.len() <= MAX_SUBSCRIBERS,
+                "observers never refused"
+            );
+        };
+        assert_eq!(
+            observers.len(),
+            MAX_SUBSCRIBERS - SERVICE_SUBSCRIBER_RESERVE
+        );
+        assert!(
+            refusal.contains("refused") && refusal.contains("exo/safety"),
+            "{refusal}"
+        );
+        // Every reserved slot is still there for a service.
+        let services: Vec<Receiver<SafetyStatusTopic>> = (0..SERVICE_SUBSCRIBER_RESERVE)
+            .map(|_| Receiver::open(&node, CONTROL_BUFFER).expect("a service's subscriber"))
+            .collect();
+        // The observers that were admitted see what is published.
+        publisher.send(&SafetyStatus::default()).expect("send");
+        assert!(observers[0].latest().expect("receive").is_some());
+        drop((services, observers, publisher, node));
+        let _ = std::fs::remove_dir_all(root);
+    }
+
+    #[test]
+    fn a_stop_gets_through_while_other_clients_hold_every_ordinary_slot() {
+        let (node, root) = test_node("stop");
+        let hogs: Vec<Client<OperatorService>> = (0..REQUEST_CLIENTS)
+            .map(|_| Client::open(&node).expect("client"))
+            .collect();
+        assert!(
+            Client::<OperatorService>::open_within(&node, Duration::ZERO).is_err(),
+            "the ordinary service admitted more clients than it allows"
+        );
+        // Stop clients held by processes frozen in the middle of a stop: every slot but none.
+        let frozen: Vec<Client<SupervisorStopService>> = (0..STOP_CLIENTS)
+            .map(|_| Client::open(&node).expect("stop client"))
+            .collect();
+        let server = Server::<SupervisorStopService>::open(&node).expect("server");
+        let mut served = Vec::new();
+        std::thread::scope(|scope| {
+            let stopping = scope.spawn(|| {
+                stop_request::<SupervisorStopService>(&node, disable(), Duration::from_secs(20))
+            });
+            // The stopper retries until a frozen one goes away (here: ends).
+            std::thread::sleep(Duration::from_millis(50));
+            drop(frozen);
+            let started = std::time::Instant::now();
+            while served.is_empty() && started.elapsed() < Duration::from_secs(20) {
+                server
+                    .serve(|req| {
+                        served.push(*req);
+                        OperatorResponse {
+                            accepted: 1,
+                            ..Default::default()
+                        }
+                    })
+                    .expect("serve");
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            let answer = stopping
+                .join()
+                .expect("stopper")
+                .expect("the stop was answered");
+            assert_eq!(answer.accepted, 1);
+        });
+        assert_eq!(served, vec![disable()]);
+        drop((hogs, server, node));
+        let _ = std::fs::remove_dir_all(root);
+    }
 
     #[test]
     fn a_request_whose_client_gave_up_is_never_applied() {

@@ -820,6 +820,20 @@ impl Plant {
         }
     }
 
+    /// A request that came over the stop service: applied as [`Plant::apply_request`] if it is
+    /// a stop (dead-man release, e-stop press), else refused with InvalidRequest without any
+    /// effect, so that the path kept free for stops can never press the dead-man or inject.
+    pub fn apply_stop_request(&mut self, req: &SimRequest) -> SimResponse {
+        if req.is_stop() {
+            return self.apply_request(req);
+        }
+        SimResponse {
+            accepted: 0,
+            reason: RejectReason::InvalidRequest.as_u32(),
+            t_ns: self.t_ns(),
+        }
+    }
+
     /// Applies an operator's simulated input or fault injection (between cycles). Requests come
     /// from another process: anything invalid is refused, never panics.
     pub fn apply_request(&mut self, req: &SimRequest) -> SimResponse {

@@ -12,7 +12,7 @@ use exo_config::SimMode;
 use iceoryx2::node::Node;
 use iceoryx2::prelude::ipc;
 use ipc_types::events::{EventStamp, OperatorEvent, OperatorEventTopic};
-use ipc_types::requests::SimService;
+use ipc_types::requests::{SimService, SimStopService};
 use ipc_types::topics::{
     AmpOutputsTopic, CONTROL_BUFFER, ClockTopic, GroundTruthTopic, HwSensorsTopic,
     SafetyOutputsTopic,
@@ -38,6 +38,9 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let amp_rx = Receiver::<AmpOutputsTopic>::open(node, CONTROL_BUFFER)?;
     let safety_rx = Receiver::<SafetyOutputsTopic>::open(node, CONTROL_BUFFER)?;
     let requests = Server::<SimService>::open(node)?;
+    // Dead-man release and e-stop press only, apart from the ordinary service (as the
+    // supervisor's stop service).
+    let stop_requests = Server::<SimStopService>::open(node)?;
     // Every handled request, for the recorder (request-response is invisible to it).
     let events_tx = Sender::<OperatorEventTopic>::open(node)?;
     // Ready before t0 is taken: the first real-time cycle must not start late.
@@ -91,6 +94,11 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
 
     while !termination_requested() {
         presence.tick();
+        stop_requests.serve(|req| {
+            let resp = plant.apply_stop_request(req);
+            let _ = events_tx.send(&stamp.stamp(OperatorEvent::sim_request(req, &resp)));
+            resp
+        })?;
         requests.serve(|req| {
             let resp = plant.apply_request(req);
             // An audit record that cannot be sent is no reason to stop: the recorder sees the

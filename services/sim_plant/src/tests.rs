@@ -1532,3 +1532,44 @@ fn plant_config_validation_names_the_key() {
     assert_eq!((parsed.substeps, parsed.amp_bandwidth_hz), (20, 2000.0));
     assert!(toml::from_str::<PlantConfig>("substep = 20").is_err());
 }
+
+#[test]
+fn the_stop_service_releases_the_dead_man_and_presses_the_estop_and_nothing_else() {
+    let mut p = new_plant(&PlantConfig::default());
+    let held = |p: &Plant| p.sensors().inputs & input_bits::DEADMAN_HELD != 0;
+    let none = PlantFault::None;
+    // A press, an injection, a patient torque and an e-stop release are refused there.
+    for req in [
+        request(sim_kind::DEADMAN, none, 0, 1.0, 0, 0),
+        request(sim_kind::INJECT, PlantFault::EncoderJump, 0, 1.0, 0, 0),
+        request(sim_kind::PATIENT_TORQUE, none, 0, 1.0, 0, 0),
+        request(sim_kind::ESTOP, none, 0, 0.0, 0, 0),
+        request(sim_kind::CLEAR_FAULTS, none, 0, 0.0, 0, 0),
+    ] {
+        let r = p.apply_stop_request(&req);
+        assert_eq!(
+            (r.accepted, r.reason),
+            (0, RejectReason::InvalidRequest.as_u32()),
+            "{req:?}"
+        );
+    }
+    let t = p.truth();
+    assert_eq!(
+        (t.fault_kind, held(&p)),
+        (0, false),
+        "a refused request acted"
+    );
+    assert!(t.patient_torque_nm.iter().all(|&x| x == 0.0));
+    // The stops themselves act as over the ordinary service.
+    assert_eq!(
+        p.apply_request(&request(sim_kind::DEADMAN, none, 0, 1.0, 0, 0))
+            .accepted,
+        1
+    );
+    let release = request(sim_kind::DEADMAN, none, 0, 0.0, 0, 0);
+    assert_eq!(p.apply_stop_request(&release).accepted, 1);
+    assert!(!held(&p));
+    let press = request(sim_kind::ESTOP, none, 0, 1.0, 0, 0);
+    assert_eq!(p.apply_stop_request(&press).accepted, 1);
+    assert!(p.sensors().inputs & input_bits::ESTOP_PRESSED != 0);
+}

@@ -447,6 +447,25 @@ impl Supervisor {
     ///   fails or the relay was ever seen welded; then -> Ready if every service is alive,
     ///   else Off. The relay stays open: only a new enable closes it.
     pub fn handle_request(&mut self, req: &OperatorRequest, now_ns: u64) -> OperatorResponse {
+        self.handle(req, now_ns)
+    }
+
+    /// A request that came over the stop service: handled as [`Supervisor::handle_request`] if
+    /// it is a stop (disable), else refused with InvalidRequest without any effect, so that the
+    /// path kept free for stops can never enable or reset anything.
+    pub fn handle_stop_request(&mut self, req: &OperatorRequest, now_ns: u64) -> OperatorResponse {
+        if req.is_stop() {
+            return self.handle(req, now_ns);
+        }
+        OperatorResponse {
+            accepted: 0,
+            reason: RejectReason::InvalidRequest.as_u32(),
+            state: self.state.as_u32(),
+            fault: self.fault.code.as_u32(),
+        }
+    }
+
+    fn handle(&mut self, req: &OperatorRequest, now_ns: u64) -> OperatorResponse {
         let result = match req.kind {
             operator_kind::ENABLE => self.request_enable(),
             operator_kind::DISABLE => self.request_disable(now_ns),

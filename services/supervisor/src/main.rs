@@ -11,7 +11,7 @@ use ipc_types::events::{
     EventStamp, OperatorEvent, OperatorEventTopic, SupervisorCycle, SupervisorCycleTopic,
 };
 use ipc_types::recorder::RecorderStatusTopic;
-use ipc_types::requests::OperatorService;
+use ipc_types::requests::{OperatorService, SupervisorStopService};
 use ipc_types::tamper::TamperSupervisorService;
 use ipc_types::topics::{
     CONTROL_BUFFER, ClockTopic, CommandTopic, EstimateTopic, RawTopic, SafetyOutputsTopic,
@@ -43,6 +43,9 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let status_tx = Sender::<SafetyStatusTopic>::open(node)?;
     let outputs_tx = Sender::<SafetyOutputsTopic>::open(node)?;
     let requests = Server::<OperatorService>::open(node)?;
+    // Disable only, apart from the operator service: its clients exist only for one stop, so
+    // clients hogging the operator service can never lock a stop out.
+    let stop_requests = Server::<SupervisorStopService>::open(node)?;
     let events_tx = Sender::<OperatorEventTopic>::open(node)?;
     let cycle_tx = Sender::<SupervisorCycleTopic>::open(node)?;
     let mut tamper = Tamper::<TamperSupervisorService, SafetyStatus, SafetyOutputs>::open(
@@ -88,7 +91,9 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
 
     while !termination_requested() {
         presence.tick();
-        requests.serve(|req| audit.request(&mut core, req, last_cycle_t))?;
+        stop_requests
+            .serve(|req| audit.request(&mut core, req, last_cycle_t, RequestPath::Stop))?;
+        requests.serve(|req| audit.request(&mut core, req, last_cycle_t, RequestPath::Operator))?;
         if !clock_rx.wait(IDLE_WAIT)? {
             continue;
         }
@@ -131,7 +136,8 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         if let Some(newer) = clock_rx.latest()? {
             now = now.max(newer.header.t_ns);
         }
-        requests.serve(|req| audit.request(&mut core, req, now))?;
+        stop_requests.serve(|req| audit.request(&mut core, req, now, RequestPath::Stop))?;
+        requests.serve(|req| audit.request(&mut core, req, now, RequestPath::Operator))?;
         if let Some(request) = tamper.serve()? {
             log(NAME, tamper::describe(&request));
         }
@@ -176,6 +182,13 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     Ok(())
 }
 
+/// The service a request came over.
+#[derive(Debug, Clone, Copy)]
+enum RequestPath {
+    Operator,
+    Stop,
+}
+
 /// What the recorder and `exoctl replay` need beyond the status: every handled request, every
 /// transition, and which samples each step judged. Published after the status and outputs and
 /// never waited for; a record that cannot be sent is no reason to stop the safety process (the
@@ -197,9 +210,20 @@ impl Audit {
         core: &mut Supervisor,
         req: &ipc_types::requests::OperatorRequest,
         t_ns: u64,
+        path: RequestPath,
     ) -> ipc_types::requests::OperatorResponse {
-        let resp = core.handle_request(req, t_ns);
-        let event = OperatorEvent::operator_request(req, &resp, t_ns, self.next_step);
+        let (resp, event) = match path {
+            RequestPath::Operator => {
+                let resp = core.handle_request(req, t_ns);
+                let event = OperatorEvent::operator_request(req, &resp, t_ns, self.next_step);
+                (resp, event)
+            }
+            RequestPath::Stop => {
+                let resp = core.handle_stop_request(req, t_ns);
+                let event = OperatorEvent::operator_stop_request(req, &resp, t_ns, self.next_step);
+                (resp, event)
+            }
+        };
         let _ = self.events_tx.send(&self.stamp.stamp(event));
         self.requests += 1;
         resp

@@ -1580,3 +1580,38 @@ fn a_gap_in_the_supervisors_own_cycles_while_ready_is_no_fault() {
 
 mod catalogue;
 mod properties;
+
+#[test]
+fn the_stop_service_disables_and_refuses_enable_and_reset_without_effect() {
+    let mut rig = Rig::new();
+    rig.start();
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.cycle();
+    let over_stop = |rig: &mut Rig, kind| {
+        rig.sup
+            .handle_stop_request(&OperatorRequest { kind, _reserved: 0 }, rig.t)
+    };
+    for kind in [operator_kind::ENABLE, operator_kind::RESET, 0, 99] {
+        let r = over_stop(&mut rig, kind);
+        assert_eq!(
+            (r.accepted, r.reason, r.state),
+            (
+                0,
+                RejectReason::InvalidRequest.as_u32(),
+                SafetyState::Ready.as_u32()
+            ),
+            "kind {kind}"
+        );
+        assert_eq!(
+            rig.cycle().outputs.relay_close,
+            0,
+            "kind {kind} closed the relay"
+        );
+    }
+    rig.enable();
+    let r = over_stop(&mut rig, operator_kind::DISABLE);
+    assert_eq!((r.accepted, r.state), (1, SafetyState::Stopping.as_u32()));
+    let out = rig.cycle();
+    assert_eq!(out.status.state, SafetyState::Ready.as_u32());
+    assert_eq!(out.outputs.relay_close, 0);
+}
