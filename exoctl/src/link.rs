@@ -416,3 +416,66 @@ impl Link {
         self.requests.stop_motion()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use ipc_types::requests::RequestService;
+    use service_common::{Server, client_count};
+
+    use super::*;
+
+    fn clients<S: RequestService>(node: &Node<ipc::Service>) -> usize {
+        client_count::<S>(node).unwrap_or(usize::MAX)
+    }
+
+    fn all_clients(node: &Node<ipc::Service>) -> [usize; 5] {
+        [
+            clients::<OperatorService>(node),
+            clients::<SupervisorStopService>(node),
+            clients::<ControllerService>(node),
+            clients::<SimService>(node),
+            clients::<SimStopService>(node),
+        ]
+    }
+
+    #[test]
+    fn observing_opens_no_client_and_a_stop_keeps_none() {
+        let settings = IpcConfig {
+            prefix: format!("link{}_", std::process::id()),
+            root_path: std::env::temp_dir().join(format!("exo-link-test-{}", std::process::id())),
+        };
+        let iox = iceoryx_config(&settings).expect("config");
+        let probe = create_node("probe", &iox).expect("node");
+        let link = Link::open(&settings).expect("link");
+        assert_eq!(all_clients(&probe), [0; 5], "observing took a client");
+        assert!(link.requests.open_clients().is_empty());
+
+        // A disable answered by a supervisor's stop service leaves no client behind.
+        let answered = std::sync::atomic::AtomicBool::new(false);
+        std::thread::scope(|scope| {
+            scope.spawn(|| {
+                let node = create_node("stop_server", &iox).expect("node");
+                let server = Server::<SupervisorStopService>::open(&node).expect("server");
+                let started = Instant::now();
+                while !answered.load(std::sync::atomic::Ordering::Relaxed)
+                    && started.elapsed() < Duration::from_secs(20)
+                {
+                    server
+                        .serve(|req| OperatorResponse {
+                            accepted: u32::from(req.is_stop()),
+                            ..Default::default()
+                        })
+                        .expect("serve");
+                    std::thread::sleep(Duration::from_millis(1));
+                }
+            });
+            let r = link.disable();
+            answered.store(true, std::sync::atomic::Ordering::Relaxed);
+            assert_eq!(r.expect("disable answered").accepted, 1);
+        });
+        assert_eq!(all_clients(&probe), [0; 5], "the stop kept its client");
+        assert!(link.requests.open_clients().is_empty());
+        drop((link, probe));
+        let _ = std::fs::remove_dir_all(&settings.root_path);
+    }
+}

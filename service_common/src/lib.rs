@@ -24,7 +24,10 @@ use iceoryx2::prelude::{CallbackProgression, Node};
 use iceoryx2::prelude::{FileName, NodeName, NodeState, Path as IoxPath, SemanticString, ipc};
 use iceoryx2_bb_posix::clock::{ClockType, Time};
 
-pub use ports::{Client, Observer, ObserverRefused, Receiver, Sender, Server, stop_request};
+pub use ports::{
+    Client, Observer, ObserverRefused, Receiver, Sender, Server, client_count, stop_request,
+    subscriber_count,
+};
 pub use presence::Presence;
 /// The services log through this (`service_common::tracing::warn!(...)`).
 pub use tracing;

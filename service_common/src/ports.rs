@@ -398,6 +398,21 @@ impl<S: RequestService> Client<S> {
     }
 }
 
+/// Subscribers topic `T` has now (services and observers of every process).
+pub fn subscriber_count<T: Topic>(node: &Node<ipc::Service>) -> Result<usize> {
+    Ok(open_topic::<T>(node)?
+        .data
+        .dynamic_config()
+        .number_of_subscribers())
+}
+
+/// Clients request service `S` has now (of every process).
+pub fn client_count<S: RequestService>(node: &Node<ipc::Service>) -> Result<usize> {
+    Ok(open_request_service::<S>(node)?
+        .dynamic_config()
+        .number_of_clients())
+}
+
 /// Sends one stop request on stop service `S` with a client that exists only for this call:
 /// a stalled or killed process can hold a stop client only for the moment of its own stop, and
 /// exhausted slots are retried (reclaiming dead processes' slots) within `timeout`, which

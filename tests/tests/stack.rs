@@ -565,3 +565,223 @@ fn a_sigterm_followed_by_sigcont_still_ends_the_service_cleanly() {
     let status = s.stack.last_exit("controller").expect("exit status");
     assert_eq!(status.code(), Some(0), "not a clean exit: {status:?}");
 }
+
+/// `exoctl status` processes frozen with SIGSTOP while they hold their observers; continued and
+/// killed in every outcome of the test.
+struct Stalled {
+    children: Vec<std::process::Child>,
+}
+
+impl Drop for Stalled {
+    fn drop(&mut self) {
+        for child in &mut self.children {
+            let _ = exoctl::stack::send_signal(child.id(), ProcessSignal::Continue);
+            let _ = child.kill();
+            let _ = child.wait();
+        }
+    }
+}
+
+fn is_stopped(pid: u32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat"))
+        .ok()
+        .and_then(|stat| {
+            stat.rsplit_once(')')
+                .and_then(|(_, rest)| rest.split_whitespace().next().map(|s| s == "T"))
+        })
+        .unwrap_or(false)
+}
+
+/// Starts `n` `exoctl status` processes and freezes each one while it holds its ports: the last
+/// observer status opens is on the service-info topic, after those of the main topics.
+fn stall_status_processes(s: &TestStack, n: usize) -> Stalled {
+    let subscribers = || {
+        service_common::subscriber_count::<ipc_types::service_info::ServiceInfoTopic>(s.link.node())
+            .expect("service-info topic")
+    };
+    let mut stalled = Stalled {
+        children: Vec::new(),
+    };
+    let started = Instant::now();
+    while stalled.children.len() < n {
+        assert!(
+            started.elapsed() < integration_tests::WAIT,
+            "could not freeze {n} exoctl status processes holding their ports"
+        );
+        let before = subscribers();
+        let mut child = Command::new(default_bin_dir().expect("bin dir").join("exoctl"))
+            .arg("--config")
+            .arg(&s.deployment.config_path)
+            .arg("status")
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .expect("exoctl status starts");
+        let pid = child.id();
+        let spawned = Instant::now();
+        // Caught holding its observers, or it finished first (then another one is started).
+        while child.try_wait().ok().flatten().is_none()
+            && subscribers() <= before
+            && spawned.elapsed() < Duration::from_secs(10)
+        {
+            std::thread::sleep(Duration::from_micros(200));
+        }
+        let _ = exoctl::stack::send_signal(pid, ProcessSignal::Stop);
+        let frozen = Instant::now();
+        while !is_stopped(pid)
+            && child.try_wait().ok().flatten().is_none()
+            && frozen.elapsed() < Duration::from_secs(5)
+        {
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        let holds_ports = is_stopped(pid) && subscribers() > before;
+        stalled.children.push(child);
+        if !holds_ports {
+            // Too late: end it and try again.
+            if let Some(mut late) = stalled.children.pop() {
+                let _ = exoctl::stack::send_signal(pid, ProcessSignal::Continue);
+                let _ = late.kill();
+                let _ = late.wait();
+            }
+        }
+    }
+    stalled
+}
+
+fn request_clients<S: ipc_types::requests::RequestService>(s: &TestStack) -> usize {
+    service_common::client_count::<S>(s.link.node()).expect("request service")
+}
+
+/// Runs `exoctl ARGS` against the stack; (exit code, stdout and stderr).
+fn exoctl_cmd(s: &TestStack, args: &[&str]) -> (Option<i32>, String) {
+    let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
+    cmd.arg("--config")
+        .arg(&s.deployment.config_path)
+        .args(args);
+    let (code, stdout, stderr) = run_bounded(cmd, Duration::from_secs(30));
+    (code, format!("{stdout}{stderr}"))
+}
+
+/// Starts a 3 s move and waits until the arm is moving.
+fn start_moving(s: &mut TestStack, target: &[f64]) {
+    let r = s
+        .link
+        .move_to(target, 3.0, ControlMode::Trajectory)
+        .expect("move answered");
+    assert_eq!(r.accepted, 1, "move refused: reason {}", r.reason);
+    s.wait_until("the arm moving", |l| {
+        l.truth
+            .is_some_and(|t| t.qd.iter().any(|v| v.abs() > 5.0 * DEG))
+    });
+}
+
+/// Plant time (ns) of the first recorded ground truth without motor power.
+fn first_unpowered_ns(s: &TestStack) -> u64 {
+    s.recorded
+        .truth
+        .iter()
+        .find(|t| !t.powered())
+        .map(|t| t.header.t_ns)
+        .expect("a recorded unpowered sample")
+}
+
+/// Plant time (ns) printed by `exoctl deadman` / `exoctl estop`: "... done at plant time X s".
+fn plant_time_of(text: &str) -> u64 {
+    let seconds: f64 = text
+        .split("plant time ")
+        .nth(1)
+        .and_then(|rest| rest.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .unwrap_or_else(|| panic!("no plant time in {text:?}"));
+    (seconds * 1e9) as u64
+}
+
+#[test]
+fn stalled_status_processes_never_lock_out_disable_the_dead_man_or_the_estop() {
+    use ipc_types::requests::{OperatorService, SimService, SimStopService, SupervisorStopService};
+    let mut s = TestStack::start("lockout", true, &[]);
+    s.wait_state(SafetyState::Ready);
+    s.enable();
+    let clients_before = [
+        request_clients::<OperatorService>(&s),
+        request_clients::<SupervisorStopService>(&s),
+        request_clients::<SimService>(&s),
+        request_clients::<SimStopService>(&s),
+    ];
+
+    let stalled = stall_status_processes(&s, 10);
+    // They hold observers only: not one request client among them.
+    let clients_now = [
+        request_clients::<OperatorService>(&s),
+        request_clients::<SupervisorStopService>(&s),
+        request_clients::<SimService>(&s),
+        request_clients::<SimStopService>(&s),
+    ];
+    assert_eq!(
+        clients_now, clients_before,
+        "stalled observers hold request clients"
+    );
+    // One more observer still gets its slots.
+    let (code, text) = exoctl_cmd(&s, &["status"]);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains("state:  enabled"), "{text}");
+
+    let target = motion_target(&s);
+    // A second target inside the range of motion, to move back towards.
+    let mut back = target.clone();
+    back[0] = 70.0 * DEG;
+    back[3] = 40.0 * DEG;
+
+    // Disable while moving: a controlled stop, then the relay opens.
+    start_moving(&mut s, &target);
+    let (code, text) = exoctl_cmd(&s, &["disable"]);
+    assert_eq!(code, Some(0), "{text}");
+    assert!(text.contains("disable: accepted"), "{text}");
+    s.wait_state(SafetyState::Ready);
+    s.wait_until("power off after disable", |l| {
+        l.truth.is_some_and(|t| !t.powered())
+    });
+
+    // The dead-man released while moving: power off within row 2's budget of plant time.
+    s.enable();
+    start_moving(&mut s, &back);
+    s.start_recording();
+    let (code, text) = exoctl_cmd(&s, &["deadman", "release"]);
+    assert_eq!(code, Some(0), "{text}");
+    let released_ns = plant_time_of(&text);
+    s.wait_until("power off after the dead-man release", |l| {
+        l.truth.is_some_and(|t| !t.powered())
+    });
+    let off_ns = first_unpowered_ns(&s);
+    assert!(
+        off_ns.saturating_sub(released_ns) <= 200_000_000,
+        "power off {} ms of plant time after the release",
+        off_ns.saturating_sub(released_ns) as f64 * 1e-6
+    );
+    s.wait_state(SafetyState::Ready);
+
+    // The e-stop pressed while moving: power off at once, fault latched.
+    s.enable();
+    start_moving(&mut s, &target);
+    s.start_recording();
+    let (code, text) = exoctl_cmd(&s, &["estop", "press"]);
+    assert_eq!(code, Some(0), "{text}");
+    let pressed_ns = plant_time_of(&text);
+    s.wait_state(SafetyState::Fault);
+    s.wait_until("power off after the e-stop", |l| {
+        l.truth.is_some_and(|t| !t.powered())
+    });
+    let off_ns = first_unpowered_ns(&s);
+    assert!(
+        off_ns.saturating_sub(pressed_ns) <= 10_000_000,
+        "e-stop: power off {} ms of plant time after the press",
+        off_ns.saturating_sub(pressed_ns) as f64 * 1e-6
+    );
+
+    // The stalled processes held their ports all along.
+    for child in &stalled.children {
+        assert!(is_stopped(child.id()), "a stalled status process went away");
+    }
+    drop(stalled);
+}
