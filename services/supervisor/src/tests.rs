@@ -1740,4 +1740,37 @@ fn a_supervisor_that_cannot_persist_refuses_enable() {
         (r.accepted, r.reason),
         (0, RejectReason::ServicesNotReady.as_u32())
     );
+#[test]
+fn the_stop_service_disables_and_refuses_enable_and_reset_without_effect() {
+    let mut rig = Rig::new();
+    rig.start();
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.cycle();
+    let over_stop = |rig: &mut Rig, kind| {
+        rig.sup
+            .handle_stop_request(&OperatorRequest { kind, _reserved: 0 }, rig.t)
+    };
+    for kind in [operator_kind::ENABLE, operator_kind::RESET, 0, 99] {
+        let r = over_stop(&mut rig, kind);
+        assert_eq!(
+            (r.accepted, r.reason, r.state),
+            (
+                0,
+                RejectReason::InvalidRequest.as_u32(),
+                SafetyState::Ready.as_u32()
+            ),
+            "kind {kind}"
+        );
+        assert_eq!(
+            rig.cycle().outputs.relay_close,
+            0,
+            "kind {kind} closed the relay"
+        );
+    }
+    rig.enable();
+    let r = over_stop(&mut rig, operator_kind::DISABLE);
+    assert_eq!((r.accepted, r.state), (1, SafetyState::Stopping.as_u32()));
+    let out = rig.cycle();
+    assert_eq!(out.status.state, SafetyState::Ready.as_u32());
+    assert_eq!(out.outputs.relay_close, 0);
 }
