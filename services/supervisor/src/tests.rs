@@ -1740,6 +1740,8 @@ fn a_supervisor_that_cannot_persist_refuses_enable() {
         (r.accepted, r.reason),
         (0, RejectReason::ServicesNotReady.as_u32())
     );
+}
+
 #[test]
 fn the_stop_service_disables_and_refuses_enable_and_reset_without_effect() {
     let mut rig = Rig::new();
