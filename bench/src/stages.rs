@@ -342,6 +342,7 @@ pub fn supervisor_stage<X: Transport>(
         &loaded.robot,
         &patient,
         &cfg.supervisor,
+        &cfg.controller.patient_soft_rom(&loaded.robot),
         period_ns,
         service_common::instance_id(),
     );

@@ -123,6 +123,13 @@ impl Default for ControllerConfig {
     }
 }
 
+/// The patient's soft range of motion, per joint (rad, m for prismatic joints).
+#[derive(Debug, Clone, PartialEq)]
+pub struct SoftRom {
+    pub min: Vec<f64>,
+    pub max: Vec<f64>,
+}
+
 /// Bounds of the gains, so that a typo (an extra zero) is refused rather than driven.
 const KP_MAX: f64 = 20_000.0;
 const KD_MAX: f64 = 1_000.0;
@@ -205,6 +212,17 @@ impl ControllerConfig {
             (0.4 * joint.actuator.max_joint_torque() / joint.limits.therapy_speed.max(1e-3))
                 .clamp(0.01, KD_MAX)
         })
+    }
+
+    /// The patient's soft range of motion per joint: the one place it is derived from the
+    /// configuration, used by the controller (references and virtual walls) and by the
+    /// supervisor (its independent patient range check), so that the two cannot disagree
+    /// about the same file.
+    pub fn patient_soft_rom(&self, robot: &Robot) -> SoftRom {
+        SoftRom {
+            min: self.resolved_soft_rom_min(robot),
+            max: self.resolved_soft_rom_max(robot),
+        }
     }
 
     /// Soft ROM lower limits (rad).

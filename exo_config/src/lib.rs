@@ -402,6 +402,9 @@ pub struct LoadedConfig {
     pub robot_path: PathBuf,
     /// The configuration file's text, for recordings and hashes.
     pub text: String,
+    /// The robot file's text as it was loaded, for hashes: with the configuration text it is
+    /// everything that determines a service's behaviour.
+    pub robot_text: String,
 }
 
 impl StackConfig {
@@ -432,6 +435,12 @@ impl StackConfig {
             robot_file: config.robot.file.clone(),
             message: e.to_string(),
         })?;
+        // Read once more for the hash: the file loaded a moment ago exists.
+        let robot_text = std::fs::read_to_string(&robot_path).map_err(|e| ConfigError::Robot {
+            file: path.to_path_buf(),
+            robot_file: config.robot.file.clone(),
+            message: e.to_string(),
+        })?;
         config.validate(&robot).map_err(|e| ConfigError::Invalid {
             file: path.to_path_buf(),
             key: e.key,
@@ -444,6 +453,7 @@ impl StackConfig {
             robot,
             robot_path,
             text: text.to_string(),
+            robot_text,
         })
     }
 

@@ -43,6 +43,29 @@ pub struct SupervisorConfig {
     /// beyond the stop means a broken stop or a bad potentiometer. Patient-specific hard limits
     /// inside the ROM are a separate, narrower check.
     pub hard_limit_margin: Option<Vec<f64>>,
+    /// How far beyond the patient's soft range of motion (the controller's `soft_rom_*` keys,
+    /// derived by the same function the controller uses) a joint may be, by potentiometer or
+    /// by encoder, before the supervisor's own patient range check fails [19], degrees (mm
+    /// for a prismatic joint). Category 0 (`patient_range`) with the relay closed; with it
+    /// open an enable is refused. Default 5 deg: above what normal therapy shows beyond the
+    /// soft range (a patient pushing 10 Nm into the 300 Nm/rad virtual wall gets 1.9 deg past
+    /// it; references are clamped to the range and the PD is critically damped), and above
+    /// the derived soft range's own margin to the end stops (0.05 rad = 2.9 deg) plus stop
+    /// penetration and potentiometer noise (about 1 deg), so that an arm resting on an end
+    /// stop with the default range still lets the robot enable. A narrower patient range
+    /// makes it the check that catches a controller driving the arm out of it.
+    pub patient_rom_margin_deg: f64,
+    /// Patient speed limit as a multiple of each joint's therapy speed (robot file), judged
+    /// on the encoder speed confirmed by the potentiometer like the robot's overspeed limits
+    /// [18]: category 0 (`therapy_overspeed`) after `overspeed_cycles` samples with the relay
+    /// closed; with it open an enable is refused. Default 1.5: the controller's trajectories
+    /// peak at the therapy speed at most (automatic durations at half of it), yielding to a
+    /// push at the hard collision limit moves a joint at 1.25 x its therapy speed, and
+    /// transparent mode (no speed limit in the controller, the patient moves the arm) stays
+    /// well below it with therapy-level efforts. Must be at most `soft_overspeed_factor` x
+    /// the robot's speed to mean anything; it is the tighter limit on every ARMin III axis
+    /// whose therapy speed is below its top speed (elevation: 107 against 185 deg/s).
+    pub therapy_speed_factor: f64,
     /// Width of the band at each supply rail of a potentiometer ADC, as a fraction of the ADC's
     /// full scale, in which a reading means an open or shorted potentiometer [15]. Default
     /// 0.005 (0.5 %): a broken wire or short drives the input to within a few codes of a rail,
@@ -240,6 +263,8 @@ impl Default for SupervisorConfig {
             deadline_miss_window_ms: 1000,
             deadline_miss_max_fraction: 0.02,
             hard_limit_margin: None,
+            patient_rom_margin_deg: 5.0,
+            therapy_speed_factor: 1.5,
             pot_rail_margin: 0.005,
             overspeed_factor: 1.2,
             overspeed_cycles: 2,
@@ -326,6 +351,18 @@ impl SupervisorConfig {
         if let Some(m) = &self.hard_limit_margin {
             check_joint_list("supervisor.hard_limit_margin", m, n, 0.0, 0.5)?;
         }
+        check_range(
+            "supervisor.patient_rom_margin_deg",
+            self.patient_rom_margin_deg,
+            0.5,
+            30.0,
+        )?;
+        check_range(
+            "supervisor.therapy_speed_factor",
+            self.therapy_speed_factor,
+            1.1,
+            4.0,
+        )?;
         check_range("supervisor.pot_rail_margin", self.pot_rail_margin, 0.0, 0.1)?;
         for (j, joint) in robot.joints.iter().enumerate() {
             let max = f64::from(joint.pot.adc_max_code);
@@ -607,6 +644,19 @@ impl SupervisorConfig {
                 })
                 .collect(),
         }
+    }
+
+    /// The patient range margin per joint in the joint's unit (rad, m for prismatic joints):
+    /// [`Self::patient_rom_margin_deg`] converted.
+    pub fn patient_rom_margin(&self, robot: &Robot) -> Vec<f64> {
+        robot
+            .joints
+            .iter()
+            .map(|j| match j.kind {
+                robot_model::JointKind::Revolute => self.patient_rom_margin_deg.to_radians(),
+                robot_model::JointKind::Prismatic => self.patient_rom_margin_deg * 1e-3,
+            })
+            .collect()
     }
 
     /// The coarse encoder/pot tolerance per joint ([`Self::enc_pot_tolerance`] resolved).
@@ -949,6 +999,21 @@ mod tests {
                     ..d()
                 },
                 "supervisor.recorder_max_lag_ms",
+            ),
+            (
+                SupervisorConfig {
+                    patient_rom_margin_deg: 0.0,
+                    ..d()
+                },
+                "supervisor.patient_rom_margin_deg",
+            ),
+            // Below 1: the controller's own trajectories (peak = therapy speed) would trip it.
+            (
+                SupervisorConfig {
+                    therapy_speed_factor: 1.0,
+                    ..d()
+                },
+                "supervisor.therapy_speed_factor",
             ),
         ];
         for (c, key) in cases {

@@ -243,6 +243,7 @@ fn replay_supervisor(s: &Setup, ix: &Index, report: &mut ReplayReport) -> Result
                 &s.robot,
                 &patient,
                 &s.config.supervisor,
+                &s.config.controller.patient_soft_rom(&s.robot),
                 period_ns,
                 instance,
             );

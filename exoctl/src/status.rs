@@ -39,6 +39,7 @@ pub fn run(loaded: &LoadedConfig, as_json: bool) -> Result<i32> {
         .find(|n| n.name == "recorder")
         .map(|n| n.pid);
     report["recorder"] = crate::recorder_cmds::status_json(&link, &latest, recorder_pid);
+    add_config_hashes(&mut report, loaded, &infos);
     if as_json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -146,6 +147,7 @@ fn print_text(report: &Value) {
         other => other.to_string(),
     };
     println!("robot:  {}", text(&report["robot"]));
+    println!("config: {} (this file)", text(&report["config_hash"]));
     println!(
         "state:  {}   relay closed: {}",
         text(&report["state"]),
@@ -171,6 +173,14 @@ fn print_text(report: &Value) {
             );
             if let Some(line) = realtime_text(&s["realtime"]) {
                 println!("  {:<11} real-time: {line}", "");
+            }
+            if let Some(hash) = s["config_hash"].as_str() {
+                let differs = if s["config_hash"] == report["config_hash"] {
+                    ""
+                } else {
+                    " (differs from this file)"
+                };
+                println!("  {:<11} config: {hash}{differs}", "");
             }
         }
     }
@@ -271,6 +281,35 @@ fn add_realtime(report: &mut Value, infos: &HashMap<String, ServiceInfo>) {
     if let (Value::Object(recorder), Some(info)) = (&mut report["recorder"], infos.get("recorder"))
     {
         recorder.insert("realtime".into(), realtime_json(info));
+    }
+}
+
+/// Adds `config_hash` (hex, or null where the service sent no info) to every service of the
+/// report, and at the top the hash of the files exoctl itself read: a service whose hash
+/// differs runs with another configuration or robot file (the supervisor refuses to enable).
+fn add_config_hashes(
+    report: &mut Value,
+    loaded: &LoadedConfig,
+    infos: &HashMap<String, ServiceInfo>,
+) {
+    let own = service_common::config_hash(&loaded.text, &loaded.robot_text);
+    report["config_hash"] = json!(
+        ServiceInfo {
+            config_hash: own,
+            ..ServiceInfo::zeroed()
+        }
+        .config_hash_hex()
+    );
+    if let Value::Object(services) = &mut report["services"] {
+        for (name, entry) in services.iter_mut() {
+            entry["config_hash"] = infos
+                .get(name)
+                .map_or(Value::Null, |i| json!(i.config_hash_hex()));
+        }
+    }
+    if let (Value::Object(recorder), Some(info)) = (&mut report["recorder"], infos.get("recorder"))
+    {
+        recorder.insert("config_hash".into(), json!(info.config_hash_hex()));
     }
 }
 

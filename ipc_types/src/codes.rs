@@ -163,6 +163,12 @@ wire_enum! {
         /// The relay feedback disagrees with the command in the opening direction (relay did not
         /// close when commanded).
         RelayNotClosing = 27 => "relay_not_closing",
+        /// Row 19 (the patient's limit): a joint beyond the patient's soft range of motion plus
+        /// the supervisor's margin.
+        PatientRange = 28 => "patient_range",
+        /// Row 18 (the patient's limit): a joint faster than its therapy speed times the
+        /// supervisor's factor.
+        TherapyOverspeed = 29 => "therapy_overspeed",
     }
 }
 
@@ -200,6 +206,8 @@ impl FaultCode {
             Self::Collision => "an unexpected external torque exceeded its hard limit",
             Self::ClockStale => "the time base stalled, went back, or the supervisor missed cycles",
             Self::RelayNotClosing => "the power relay did not close when commanded",
+            Self::PatientRange => "a joint left the patient's range of motion",
+            Self::TherapyOverspeed => "a joint exceeded the patient's therapy speed limit",
         }
     }
 }
@@ -243,5 +251,8 @@ wire_enum! {
         /// The recording policy (`supervisor.require_recorder`) is on and the recorder is
         /// missing, not keeping up or cannot write (fault catalogue row 24).
         RecorderNotReady = 12 => "recorder_not_ready",
+        /// A service of the stack runs with another configuration or robot file than the
+        /// supervisor (its `ServiceInfo::config_hash` differs).
+        ConfigurationMismatch = 13 => "configuration_mismatch",
     }
 }

@@ -99,9 +99,18 @@ pub struct ServiceInfo {
     pub cpus_allowed: u64,
     /// CPUs online, bit per CPU (CPUs 0..63).
     pub cpus_online: u64,
+    /// What the service runs with: the first 16 bytes of the SHA-256 of its configuration
+    /// file's text and its robot file's text (all zero: not known). Every service of one stack
+    /// reads the same files, so the hashes must agree; the supervisor refuses to enable while
+    /// one differs from its own.
+    pub config_hash: [u8; CONFIG_HASH_BYTES],
 }
 
-const _: () = assert!(core::mem::size_of::<ServiceInfo>() == 32 + 12 * 4 + 4 * 8);
+/// Length of [`ServiceInfo::config_hash`].
+pub const CONFIG_HASH_BYTES: usize = 16;
+
+const _: () =
+    assert!(core::mem::size_of::<ServiceInfo>() == 32 + 12 * 4 + 4 * 8 + CONFIG_HASH_BYTES);
 
 impl ServiceInfo {
     /// A report with every field zero (service io, nothing requested, nothing in effect).
@@ -129,6 +138,7 @@ impl ServiceInfo {
             locked_kib: 0,
             cpus_allowed: 0,
             cpus_online: 0,
+            config_hash: [0; CONFIG_HASH_BYTES],
         }
     }
 
@@ -145,6 +155,14 @@ impl ServiceInfo {
     /// True if every bit of `bits` is in effect.
     pub fn is_in_effect(&self, bits: u32) -> bool {
         self.in_effect & bits == bits
+    }
+
+    /// The configuration hash as lowercase hex (32 digits).
+    pub fn config_hash_hex(&self) -> String {
+        self.config_hash
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
     }
 
     /// Decodes a note field; an unknown value reads as [`RealtimeNote::Failed`].

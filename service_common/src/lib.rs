@@ -78,6 +78,36 @@ pub fn log(service: &str, message: impl std::fmt::Display) {
     tracing::info!("{message}");
 }
 
+/// What a service runs with, as [`ipc_types::ServiceInfo::config_hash`] carries it: the
+/// first bytes of SHA-256 over the configuration file's text and the robot file's text, each
+/// preceded by its length (so that no split of the same bytes between the two files hashes
+/// alike). Exactly the files' texts: every service of a stack reads the same files (exoctl
+/// writes one effective configuration per stack), and a service started by hand with another
+/// file, or a file edited between two starts, hashes differently.
+pub fn config_hash(
+    config_text: &str,
+    robot_text: &str,
+) -> [u8; ipc_types::service_info::CONFIG_HASH_BYTES] {
+    use sha2::{Digest, Sha256};
+    let mut hasher = Sha256::new();
+    hasher.update(b"exo configuration v1\0");
+    for text in [config_text, robot_text] {
+        hasher.update((text.len() as u64).to_le_bytes());
+        hasher.update(text.as_bytes());
+    }
+    let digest = hasher.finalize();
+    let mut hash = [0u8; ipc_types::service_info::CONFIG_HASH_BYTES];
+    hash.copy_from_slice(&digest[..ipc_types::service_info::CONFIG_HASH_BYTES]);
+    hash
+}
+
+static CONFIG_HASH: OnceLock<[u8; ipc_types::service_info::CONFIG_HASH_BYTES]> = OnceLock::new();
+
+/// This process's [`config_hash`] (set by [`run_service`] before `run`; all zero before).
+pub fn own_config_hash() -> [u8; ipc_types::service_info::CONFIG_HASH_BYTES] {
+    CONFIG_HASH.get().copied().unwrap_or_default()
+}
+
 static REALTIME: OnceLock<realtime::RealtimeReport> = OnceLock::new();
 
 /// What this process's real-time setup achieved (set by [`run_service`] before `run`).
@@ -212,6 +242,7 @@ pub fn run_service(
         );
         std::process::exit(exit::OK);
     }
+    CONFIG_HASH.get_or_init(|| config_hash(&loaded.text, &loaded.robot_text));
     let result = iceoryx_config(&loaded.config.ipc)
         .and_then(|iox| create_node(name, &iox))
         .and_then(|node| {
@@ -273,4 +304,29 @@ pub fn live_nodes(config: &iceoryx2::config::Config) -> Vec<LiveNode> {
         CallbackProgression::Continue
     });
     nodes
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_config_hash_changes_with_either_file_and_with_nothing_else() {
+        let a = config_hash("[robot]\nfile = \"r.toml\"\n", "name = \"ARMin III\"\n");
+        assert_eq!(
+            a,
+            config_hash("[robot]\nfile = \"r.toml\"\n", "name = \"ARMin III\"\n")
+        );
+        assert_ne!(
+            a,
+            config_hash("[robot]\nfile = \"r.toml\"\n\n", "name = \"ARMin III\"\n")
+        );
+        assert_ne!(
+            a,
+            config_hash("[robot]\nfile = \"r.toml\"\n", "name = \"ARMin IV\"\n")
+        );
+        // The same bytes split differently between the two files are other files.
+        assert_ne!(config_hash("ab", "c"), config_hash("a", "bc"));
+        assert_ne!(a, [0; ipc_types::service_info::CONFIG_HASH_BYTES]);
+    }
 }

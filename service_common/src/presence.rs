@@ -80,6 +80,7 @@ impl Presence {
                 payload.locked_kib = crate::realtime::ProcessState::of_self().locked_kib;
                 payload.header.t_ns = monotonic_ns();
                 payload.header.instance = instance_id();
+                payload.config_hash = crate::own_config_hash();
                 let published = create_info_publisher(node).and_then(|publisher| {
                     let sample = publisher
                         .loan_uninit()

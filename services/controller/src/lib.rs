@@ -166,6 +166,7 @@ impl Controller {
         instance: u64,
     ) -> Controller {
         let dof = robot.dof().min(MAX_JOINTS);
+        let soft_rom = config.patient_soft_rom(robot);
         let mut torque_per_amp = [0.0; MAX_JOINTS];
         let mut current_limit = [0.0; MAX_JOINTS];
         let mut therapy_speed = [0.0; MAX_JOINTS];
@@ -188,8 +189,8 @@ impl Controller {
             yield_d: to_array(&config.resolved_yield_damping(robot)),
             wall_k: to_array(&config.resolved_wall_stiffness(robot)),
             wall_d: to_array(&config.resolved_wall_damping(robot)),
-            soft_min: to_array(&config.resolved_soft_rom_min(robot)),
-            soft_max: to_array(&config.resolved_soft_rom_max(robot)),
+            soft_min: to_array(&soft_rom.min),
+            soft_max: to_array(&soft_rom.max),
             rom_min,
             rom_max,
             stop_decel: to_array(&config.resolved_stop_deceleration(robot)),

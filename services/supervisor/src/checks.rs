@@ -6,6 +6,7 @@
 //! of the robot (io's SI values are cross-checked against the codes instead).
 
 use exo_config::SupervisorConfig;
+use exo_config::controller::SoftRom;
 use ipc_types::{
     Command, ControlMode, Estimate, FaultCode, MAX_FT_SENSORS, MAX_JOINTS, NO_JOINT, RawSensors,
     input_bits, io_flag_bits, joint_mask,
@@ -144,11 +145,23 @@ pub(crate) struct JointParams {
     pub collision_hard: f64,
     /// Largest joint torque the motor can produce (for command validation).
     pub max_torque: f64,
+    /// The patient's range: the soft range of motion plus the supervisor's margin [19].
+    pub patient_min: f64,
+    pub patient_max: f64,
+    /// The patient's speed limit: therapy speed times the supervisor's factor [18].
+    pub therapy_overspeed: f64,
 }
 
 impl JointParams {
-    pub(crate) fn resolve(robot: &Robot, config: &SupervisorConfig) -> Vec<JointParams> {
+    /// `patient_rom`: the patient's soft range of motion, from the same configuration keys and
+    /// function as the controller's.
+    pub(crate) fn resolve(
+        robot: &Robot,
+        config: &SupervisorConfig,
+        patient_rom: &SoftRom,
+    ) -> Vec<JointParams> {
         let margins = config.hard_limit_margin(robot);
+        let patient_margins = config.patient_rom_margin(robot);
         let tolerances = config.enc_pot_tolerance(robot);
         let collision_soft = config.collision_soft_nm(robot);
         let collision_hard = config.collision_hard_nm(robot);
@@ -163,10 +176,23 @@ impl JointParams {
                 let speed = l.max_speed.max(l.therapy_speed);
                 let adc = f64::from(joint.pot.adc_max_code);
                 let margin = margins.get(j).copied().unwrap_or(0.0);
+                let hard_min = l.rom_min - margin;
+                let hard_max = l.rom_max + margin;
+                let patient_margin = patient_margins.get(j).copied().unwrap_or(0.0);
+                // A joint the patient file does not cover keeps the robot's hard range; the
+                // patient's range never reaches beyond it (the hard check is the outer one).
+                let patient_min = patient_rom
+                    .min
+                    .get(j)
+                    .map_or(hard_min, |m| (m - patient_margin).max(hard_min));
+                let patient_max = patient_rom
+                    .max
+                    .get(j)
+                    .map_or(hard_max, |m| (m + patient_margin).min(hard_max));
                 JointParams {
                     rad_per_count: joint.rad_per_count(),
-                    hard_min: l.rom_min - margin,
-                    hard_max: l.rom_max + margin,
+                    hard_min,
+                    hard_max,
                     physical_min: l.stop_min - span,
                     physical_max: l.stop_max + span,
                     physical_rel: 2.0 * span,
@@ -193,6 +219,9 @@ impl JointParams {
                     collision_soft: collision_soft.get(j).copied().unwrap_or(f64::MAX),
                     collision_hard: collision_hard.get(j).copied().unwrap_or(f64::MAX),
                     max_torque: joint.actuator.max_joint_torque(),
+                    patient_min,
+                    patient_max,
+                    therapy_overspeed: config.therapy_speed_factor * l.therapy_speed,
                 }
             })
             .collect()
@@ -550,6 +579,8 @@ pub(crate) struct RawMonitor {
     reference_sum: [f64; MAX_JOINTS],
     offset: Option<[f64; MAX_JOINTS]>,
     overspeed_count: [u64; MAX_JOINTS],
+    /// Consecutive confirmed samples over the patient's speed limit per joint [18].
+    therapy_overspeed_count: [u64; MAX_JOINTS],
     enc_pot: [Persist; MAX_JOINTS],
     overcurrent: [Persist; MAX_JOINTS],
     disabled: [Persist; MAX_JOINTS],
@@ -608,6 +639,7 @@ impl RawMonitor {
             reference_sum: [0.0; MAX_JOINTS],
             offset: None,
             overspeed_count: [0; MAX_JOINTS],
+            therapy_overspeed_count: [0; MAX_JOINTS],
             enc_pot: [Persist::default(); MAX_JOINTS],
             overcurrent: [Persist::default(); MAX_JOINTS],
             disabled: [Persist::default(); MAX_JOINTS],
@@ -648,6 +680,7 @@ impl RawMonitor {
         self.reference_sum = [0.0; MAX_JOINTS];
         self.offset = None;
         self.overspeed_count = [0; MAX_JOINTS];
+        self.therapy_overspeed_count = [0; MAX_JOINTS];
         self.enc_pot = [Persist::default(); MAX_JOINTS];
         self.overcurrent = [Persist::default(); MAX_JOINTS];
         self.disabled = [Persist::default(); MAX_JOINTS];
@@ -743,6 +776,10 @@ impl RawMonitor {
             } else if pot[j] < p.hard_min || pot[j] > p.hard_max {
                 // Hard range of motion from the potentiometer [19] (not from a railed one).
                 f.set(FaultCode::RangeOfMotion, j as u32, pot[j]);
+            } else if pot[j] < p.patient_min || pot[j] > p.patient_max {
+                // The patient's range from the potentiometer [19]: a controller that drives
+                // the arm out of it (faulty, or started with another file) is stopped here.
+                f.set(FaultCode::PatientRange, j as u32, pot[j]);
             }
         }
 
@@ -759,6 +796,8 @@ impl RawMonitor {
                 let q = enc[j] + offset[j];
                 if q < p.hard_min || q > p.hard_max {
                     f.set(FaultCode::RangeOfMotion, j as u32, q);
+                } else if q < p.patient_min || q > p.patient_max {
+                    f.set(FaultCode::PatientRange, j as u32, q);
                 }
             }
         }
@@ -804,6 +843,15 @@ impl RawMonitor {
                 }
                 if self.overspeed_count[j] >= limits.overspeed_cycles {
                     f.set(FaultCode::Overspeed, j as u32, v);
+                }
+                // The patient's speed limit, confirmed the same way [18].
+                if v.abs() > p.therapy_overspeed && pot_moved * v.signum() > p.pot_confirm {
+                    self.therapy_overspeed_count[j] += 1;
+                } else {
+                    self.therapy_overspeed_count[j] = 0;
+                }
+                if self.therapy_overspeed_count[j] >= limits.overspeed_cycles {
+                    f.set(FaultCode::TherapyOverspeed, j as u32, v);
                 }
                 if v.abs() > p.soft_overspeed && pot_moved * v.signum() > p.pot_confirm {
                     self.soft_overspeed_count[j] += 1;

@@ -68,6 +68,7 @@ mod stream;
 
 use checks::{FailSet, Failure, FtRange, JointParams, RawLimits, RawMonitor};
 use exo_config::SupervisorConfig;
+use exo_config::controller::SoftRom;
 use ipc_types::requests::{OperatorRequest, OperatorResponse, operator_kind};
 use ipc_types::{
     Command, Estimate, FaultCode, Header, MAX_JOINTS, NO_JOINT, RawSensors, RecorderStatus,
@@ -151,7 +152,9 @@ const LATCH_PRIORITY: &[FaultCode] = &[
     FaultCode::EncoderJump,
     FaultCode::SensorStuck,
     FaultCode::Overspeed,
+    FaultCode::TherapyOverspeed,
     FaultCode::RangeOfMotion,
+    FaultCode::PatientRange,
     FaultCode::Collision,
     FaultCode::OverForce,
     FaultCode::EncoderPotMismatch,
@@ -172,7 +175,9 @@ fn latches_when_relay_open(code: FaultCode) -> bool {
             | FaultCode::ControllerStale
             | FaultCode::DeadlineMisses
             | FaultCode::RangeOfMotion
+            | FaultCode::PatientRange
             | FaultCode::Overspeed
+            | FaultCode::TherapyOverspeed
             | FaultCode::OverForce
             | FaultCode::Collision
             | FaultCode::StopTooSlow
@@ -218,6 +223,12 @@ fn fault_text(code: FaultCode) -> &'static str {
         }
         FaultCode::ClockStale => "the supervisor's time base did not advance",
         FaultCode::RelayNotClosing => "relay feedback open while commanded closed",
+        FaultCode::PatientRange => {
+            "joint beyond the patient's soft range of motion plus the supervisor's margin"
+        }
+        FaultCode::TherapyOverspeed => {
+            "joint speed over the patient's therapy speed times the supervisor's factor"
+        }
     }
 }
 
@@ -338,21 +349,26 @@ pub struct Supervisor {
     soft_overspeed: bool,
     /// The recorder was fresh in the last step.
     recorder_ok: bool,
+    /// A service of the stack that runs with another configuration or robot file than this
+    /// supervisor, as the shell last found it (refuses enable).
+    configuration_mismatch: Option<ServiceId>,
 }
 
 impl Supervisor {
     /// A supervisor for `robot` (as loaded from the robot file) and the `patient` strapped in
     /// (whose arm's masses the external torque estimate needs), with the (validated) `config`
-    /// at cycle period `period_ns`, publishing with header instance `instance`. It starts Off
-    /// with the relay open.
+    /// and the patient's soft range of motion `patient_rom` (`ControllerConfig::
+    /// patient_soft_rom` of the same file) at cycle period `period_ns`, publishing with header
+    /// instance `instance`. It starts Off with the relay open.
     pub fn new(
         robot: &Robot,
         patient: &Patient,
         config: &SupervisorConfig,
+        patient_rom: &SoftRom,
         period_ns: u64,
         instance: u64,
     ) -> Supervisor {
-        let params = JointParams::resolve(robot, config);
+        let params = JointParams::resolve(robot, config, patient_rom);
         let raw = RawLimits::new(config, period_ns);
         let ft = robot
             .ft_sensors
@@ -419,7 +435,22 @@ impl Supervisor {
             soft_below_since: None,
             soft_overspeed: false,
             recorder_ok: false,
+            configuration_mismatch: None,
         }
+    }
+
+    /// The shell's verdict on the stack's configuration: `Some(service)` while that service
+    /// runs with another configuration or robot file than this supervisor (its reported hash
+    /// differs), None while every service that reported agrees. Enable is refused meanwhile
+    /// ([`RejectReason::ConfigurationMismatch`]); an enabled robot is not stopped for it (a
+    /// service restarted while enabled is a fault anyway).
+    pub fn set_configuration_mismatch(&mut self, service: Option<ServiceId>) {
+        self.configuration_mismatch = service;
+    }
+
+    /// The service named by the last [`Self::set_configuration_mismatch`].
+    pub fn configuration_mismatch(&self) -> Option<ServiceId> {
+        self.configuration_mismatch
     }
 
     /// The current safety state.
@@ -440,7 +471,9 @@ impl Supervisor {
     ///   Refused with FaultLatched (Fault), ServicesNotReady / NotReferenced (Off), Busy
     ///   (Stopping), InvalidRequest (already Enabled), EstopPressed, FaultPersists (a check
     ///   failing, or a joint over its soft speed limit), ServicesNotReady (watchdog tripped),
-    ///   RecorderNotReady (recording policy on and the recorder not fresh), DeadmanNotHeld.
+    ///   RecorderNotReady (recording policy on and the recorder not fresh),
+    ///   ConfigurationMismatch (a service runs with another configuration or robot file),
+    ///   DeadmanNotHeld.
     /// - disable: Enabled -> Stopping (category 1 stop); accepted without change in Stopping;
     ///   refused with NotEnabled otherwise.
     /// - reset: only in Fault (NotInFault otherwise); refused with FaultPersists while any check
@@ -477,6 +510,9 @@ impl Supervisor {
             SafetyState::Stopping => return Err(RejectReason::Busy),
             SafetyState::Enabled => return Err(RejectReason::InvalidRequest),
             SafetyState::Ready => {}
+        }
+        if self.configuration_mismatch.is_some() {
+            return Err(RejectReason::ConfigurationMismatch);
         }
         let inputs = self.monitor.inputs();
         if inputs & input_bits::ESTOP_PRESSED != 0 {

@@ -11,19 +11,25 @@ use ipc_types::events::{
     EventStamp, OperatorEvent, OperatorEventTopic, SupervisorCycle, SupervisorCycleTopic,
 };
 use ipc_types::recorder::RecorderStatusTopic;
-use ipc_types::requests::OperatorService;
+use ipc_types::requests::{OperatorService, operator_kind};
+use ipc_types::service_info::{ServiceInfo, ServiceInfoTopic};
 use ipc_types::tamper::TamperSupervisorService;
 use ipc_types::topics::{
-    CONTROL_BUFFER, ClockTopic, CommandTopic, EstimateTopic, RawTopic, SafetyOutputsTopic,
-    SafetyStatusTopic,
+    CONTROL_BUFFER, ClockTopic, CommandTopic, EstimateTopic, RECORDER_BUFFER, RawTopic,
+    SafetyOutputsTopic, SafetyStatusTopic,
 };
-use ipc_types::{Command, Estimate, RawSensors, RecorderStatus, SafetyOutputs, SafetyStatus};
+use ipc_types::{
+    Command, Estimate, RawSensors, RecorderStatus, SafetyOutputs, SafetyStatus, ServiceId,
+};
 use service_common::tamper::{self, Tamper};
 use service_common::{Receiver, Sender, Server, log, monotonic_ns, termination_requested};
 use supervisor::{Supervisor, SupervisorInputs};
 
 const NAME: &str = "supervisor";
 const IDLE_WAIT: Duration = Duration::from_millis(100);
+/// Cycles between two drains of the other services' `ServiceInfo` (off the hot path: the
+/// verdict only matters for an enable request, which drains again anyway).
+const SERVICE_INFO_DRAIN_CYCLES: u64 = 100;
 
 fn main() {
     service_common::run_service(NAME, run)
@@ -40,6 +46,14 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     // The recorder's heartbeat, for the recording policy (alarm; enable refused with the policy
     // on); never a reason to stop an enabled robot.
     let recorder_rx = Receiver::<RecorderStatusTopic>::open(node, CONTROL_BUFFER)?;
+    // What every service reports about itself, for the configuration check (enable refused
+    // while a service runs with other files); never read on the cycle's path.
+    let mut configs = ConfigWatch {
+        rx: Receiver::<ServiceInfoTopic>::open(node, RECORDER_BUFFER)?,
+        own: service_common::own_config_hash(),
+        iox: node.config().clone(),
+        newest: Vec::new(),
+    };
     let status_tx = Sender::<SafetyStatusTopic>::open(node)?;
     let outputs_tx = Sender::<SafetyOutputsTopic>::open(node)?;
     let requests = Server::<OperatorService>::open(node)?;
@@ -67,6 +81,7 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         &loaded.robot,
         &patient,
         &cfg.supervisor,
+        &cfg.controller.patient_soft_rom(&loaded.robot),
         period_ns,
         instance,
     );
@@ -83,12 +98,16 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let mut command: Option<Command> = None;
     let mut recorder: Option<RecorderStatus> = None;
     let mut last_cycle_t: u64 = 0;
+    let mut cycles: u64 = 0;
     let mut presence = service_common::Presence::announce(NAME, node);
     log(NAME, format!("running, state {}", core.state()));
 
     while !termination_requested() {
         presence.tick();
-        requests.serve(|req| audit.request(&mut core, req, last_cycle_t))?;
+        requests.serve(|req| {
+            configs.before_request(&mut core, req);
+            audit.request(&mut core, req, last_cycle_t)
+        })?;
         if !clock_rx.wait(IDLE_WAIT)? {
             continue;
         }
@@ -131,7 +150,10 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         if let Some(newer) = clock_rx.latest()? {
             now = now.max(newer.header.t_ns);
         }
-        requests.serve(|req| audit.request(&mut core, req, now))?;
+        requests.serve(|req| {
+            configs.before_request(&mut core, req);
+            audit.request(&mut core, req, now)
+        })?;
         if let Some(request) = tamper.serve()? {
             log(NAME, tamper::describe(&request));
         }
@@ -172,8 +194,88 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
             presence.status(&t.to_string());
         }
         last_cycle_t = now;
+        cycles += 1;
+        if cycles.is_multiple_of(SERVICE_INFO_DRAIN_CYCLES) {
+            configs.drain(&mut core, false);
+        }
     }
     Ok(())
+}
+
+/// The configuration check's shell: the newest `ServiceInfo` of every service, compared with
+/// the supervisor's own configuration hash; the verdict goes into the core, which refuses an
+/// enable while a service differs.
+struct ConfigWatch {
+    rx: Receiver<ServiceInfoTopic>,
+    own: [u8; ipc_types::service_info::CONFIG_HASH_BYTES],
+    iox: iceoryx2::config::Config,
+    /// Newest info per service (by publication time).
+    newest: Vec<ServiceInfo>,
+}
+
+impl ConfigWatch {
+    /// Takes what arrived; with `prune_dead`, first forgets services whose process is gone
+    /// (a killed service's last word is no reason to refuse forever). Passes the verdict on.
+    fn drain(&mut self, core: &mut Supervisor, prune_dead: bool) {
+        let newest = &mut self.newest;
+        let drained =
+            self.rx.drain(
+                |info| match newest.iter_mut().find(|n| n.service == info.service) {
+                    Some(n) if n.header.t_ns <= info.header.t_ns => *n = *info,
+                    Some(_) => {}
+                    None => newest.push(*info),
+                },
+            );
+        if let Err(e) = drained {
+            log(NAME, format!("service info not received: {e:#}"));
+        }
+        if prune_dead {
+            let live = service_common::live_nodes(&self.iox);
+            self.newest.retain(|info| {
+                live.iter().any(|n| {
+                    n.pid == info.pid as i32
+                        && ServiceId::from_name(&n.name).map(|id| id.as_u32()) == Some(info.service)
+                })
+            });
+        }
+        let mismatch = self
+            .newest
+            .iter()
+            .filter(|info| info.service != ServiceId::Supervisor.as_u32())
+            .find(|info| info.config_hash != self.own);
+        core.set_configuration_mismatch(mismatch.and_then(ServiceInfo::service_id));
+    }
+
+    /// Before a request is handled: an enable is judged against what the services report now,
+    /// and a refusal for a mismatch names the service in the log.
+    fn before_request(
+        &mut self,
+        core: &mut Supervisor,
+        req: &ipc_types::requests::OperatorRequest,
+    ) {
+        if req.kind != operator_kind::ENABLE {
+            return;
+        }
+        self.drain(core, true);
+        if let Some(service) = core.configuration_mismatch()
+            && let Some(info) = self.newest.iter().find(|i| i.service == service.as_u32())
+        {
+            let own = ServiceInfo {
+                config_hash: self.own,
+                ..ServiceInfo::zeroed()
+            };
+            log(
+                NAME,
+                format!(
+                    "enable refused: configuration_mismatch: {service} (pid {}) runs with \
+                     configuration hash {}, the supervisor with {}",
+                    info.pid,
+                    info.config_hash_hex(),
+                    own.config_hash_hex()
+                ),
+            );
+        }
+    }
 }
 
 /// What the recorder and `exoctl replay` need beyond the status: every handled request, every

@@ -40,11 +40,15 @@ fn model() -> &'static Robot {
 
 /// The default configuration with the collision limits out of reach: the synthetic rig moves
 /// the joints along prescribed paths, not by physics, so its currents only agree with the
-/// motion when it computes them from the model ([`Rig::physical`]).
+/// motion when it computes them from the model ([`Rig::physical`]). The patient's speed limit
+/// is put above the robot's hard overspeed limit on every joint too: the robot's own speed
+/// limits are tested at the robot's top speeds; the patient's limit has its own tests with
+/// the default factor (`tests/limits.rs`).
 fn rig_config() -> SupervisorConfig {
     SupervisorConfig {
         collision_soft_nm: Some(vec![5e3; robot().dof()]),
         collision_hard_nm: Some(vec![1e4; robot().dof()]),
+        therapy_speed_factor: 4.0,
         ..config()
     }
 }
@@ -150,6 +154,12 @@ impl Rig {
     }
 
     fn with_config(config: &SupervisorConfig) -> Rig {
+        let soft_rom = exo_config::ControllerConfig::default().patient_soft_rom(robot());
+        Rig::with_patient_rom(config, &soft_rom)
+    }
+
+    /// A rig whose supervisor judges the patient's soft range of motion `soft_rom`.
+    fn with_patient_rom(config: &SupervisorConfig, soft_rom: &SoftRom) -> Rig {
         let robot = robot();
         let n = robot.dof();
         let mut q = [0.0; MAX_JOINTS];
@@ -164,7 +174,7 @@ impl Rig {
         raw.header.instance = 1;
         Rig {
             robot,
-            sup: Supervisor::new(robot, &patient(), config, PERIOD, 99),
+            sup: Supervisor::new(robot, &patient(), config, soft_rom, PERIOD, 99),
             n,
             t: T0 - PERIOD,
             q,
@@ -1579,4 +1589,5 @@ fn a_gap_in_the_supervisors_own_cycles_while_ready_is_no_fault() {
 }
 
 mod catalogue;
+mod limits;
 mod properties;
