@@ -99,6 +99,17 @@ enum Trigger {
     /// The arm is brought a few degrees inside the joint's upper soft limit, the controller
     /// made transparent, and the patient pushes towards the limit with this torque (Nm).
     PushAtSoftLimit { joint: u32, torque_nm: f64 },
+    /// The stack runs with the joint's soft upper limit narrowed to `soft_max_deg` (a
+    /// patient's range well inside the robot's) and the supervisor's patient margin
+    /// `margin_deg`; the arm is brought 1 deg inside the soft limit, and then the controller's
+    /// command stream carries a constant `current_a` on the joint (a controller driving the
+    /// arm out of the patient's range, slower than the therapy speed limit).
+    PastPatientRange {
+        joint: u32,
+        soft_max_deg: f64,
+        margin_deg: f64,
+        current_a: f64,
+    },
     /// A persistent fault, then reset attempts while it persists (row 25).
     ResetWhilePersisting,
     /// A service killed, restarted, and the relay watched (row 27).
@@ -138,6 +149,12 @@ enum Visible {
     RelayCommandedOpen,
     /// The first cycle the joint's true position is beyond its soft range of motion.
     SoftRomCrossed(usize),
+    /// The first cycle a joint's true speed exceeds its therapy speed times
+    /// `supervisor.therapy_speed_factor`.
+    TherapySpeedAbove,
+    /// The first cycle the joint's true position is beyond the patient's range the supervisor
+    /// judges: the soft range of motion plus `supervisor.patient_rom_margin_deg`.
+    PatientRomCrossed(usize),
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -149,6 +166,10 @@ struct RowSpec {
     visible: Visible,
     expect: Expect,
     mode: ControlMode,
+    /// The row tests the robot's own speed limits: the patient's therapy speed limit (which
+    /// is tighter on most joints and would catch the runaway first, row 18c) is lifted out
+    /// of reach for it.
+    robot_speed_limits_only: bool,
 }
 
 fn plant(fault: PlantFault, joint: u32, magnitude: f64, duration_s: f64) -> Trigger {
@@ -198,6 +219,7 @@ fn row(
         visible,
         expect,
         mode: ControlMode::Trajectory,
+        robot_speed_limits_only: false,
     }
 }
 
@@ -599,26 +621,40 @@ fn catalogue() -> Vec<RowSpec> {
                 Expect::Flag(command_flag_bits::YIELDING),
             )
         },
+        RowSpec {
+            robot_speed_limits_only: true,
+            ..row(
+                "18a",
+                "overspeed above the soft limit (a runaway command)",
+                Some(5.0),
+                message(S::Controller, P, K::HUGE, 3, 6.0, 0),
+                V::SpeedAbove(1.05),
+                Expect::SoftStop,
+            )
+        },
+        RowSpec {
+            robot_speed_limits_only: true,
+            ..row(
+                "18b",
+                "overspeed above the hard limit",
+                Some(5.0),
+                message(S::Controller, P, K::HUGE, 3, 10.0, 0),
+                V::SpeedAbove(1.2),
+                Expect::Cat0(&[
+                    F::Overspeed,
+                    F::StopTooSlow,
+                    F::Collision,
+                    F::CurrentNotTracking,
+                ]),
+            )
+        },
         row(
-            "18a",
-            "overspeed above the soft limit (a runaway command)",
+            "18c",
+            "a runaway command above the patient's therapy speed limit",
             Some(5.0),
             message(S::Controller, P, K::HUGE, 3, 6.0, 0),
-            V::SpeedAbove(1.05),
-            Expect::SoftStop,
-        ),
-        row(
-            "18b",
-            "overspeed above the hard limit",
-            Some(5.0),
-            message(S::Controller, P, K::HUGE, 3, 10.0, 0),
-            V::SpeedAbove(1.2),
-            Expect::Cat0(&[
-                F::Overspeed,
-                F::StopTooSlow,
-                F::Collision,
-                F::CurrentNotTracking,
-            ]),
+            V::TherapySpeedAbove,
+            Expect::Cat0(&[F::TherapyOverspeed]),
         ),
         RowSpec {
             mode: M::Transparent,
@@ -634,6 +670,19 @@ fn catalogue() -> Vec<RowSpec> {
                 Expect::Flag(command_flag_bits::AT_SOFT_LIMIT),
             )
         },
+        row(
+            "19b",
+            "command stream drives a joint past the patient's range",
+            Some(5.0),
+            Trigger::PastPatientRange {
+                joint: 3,
+                soft_max_deg: 90.0,
+                margin_deg: 5.0,
+                current_a: 2.0,
+            },
+            V::PatientRomCrossed(3),
+            Expect::Cat0(&[F::PatientRange]),
+        ),
         row(
             "20",
             "command over the current limit",
@@ -744,6 +793,45 @@ fn catalogue() -> Vec<RowSpec> {
     rows
 }
 
+/// Configuration a row needs beyond the bench's own (row 19b: a patient's narrower range).
+fn row_overrides(config: &Path, spec: &RowSpec) -> Result<Vec<(&'static str, toml::Value)>> {
+    if spec.robot_speed_limits_only {
+        return Ok(vec![(
+            "supervisor.therapy_speed_factor",
+            toml::Value::Float(4.0),
+        )]);
+    }
+    let Trigger::PastPatientRange {
+        joint,
+        soft_max_deg,
+        margin_deg,
+        ..
+    } = spec.trigger
+    else {
+        return Ok(Vec::new());
+    };
+    let loaded = StackConfig::load(config)?;
+    let mut soft_max = loaded
+        .config
+        .controller
+        .resolved_soft_rom_max(&loaded.robot);
+    let j = joint as usize;
+    if j >= soft_max.len() {
+        bail!("row {}: the robot has no joint {j}", spec.id);
+    }
+    soft_max[j] = soft_max_deg * DEG;
+    Ok(vec![
+        (
+            "controller.soft_rom_max_rad",
+            toml::Value::Array(soft_max.into_iter().map(toml::Value::Float).collect()),
+        ),
+        (
+            "supervisor.patient_rom_margin_deg",
+            toml::Value::Float(margin_deg),
+        ),
+    ])
+}
+
 /// Sort key: row number, then variant letter.
 fn row_order(id: &str) -> (u32, String) {
     let digits: String = id.chars().take_while(|c| c.is_ascii_digit()).collect();
@@ -806,6 +894,7 @@ impl Bench {
         work: &Path,
         faked_clock: bool,
         recorded: bool,
+        extra: &[(&str, toml::Value)],
     ) -> Result<Bench> {
         let name = format!("campaign{}_{}", std::process::id(), id);
         let dir = work.join(&name);
@@ -823,6 +912,7 @@ impl Bench {
             ("sim.lockstep_timeout_ms", toml::Value::Integer(20)),
         ];
         let mut overrides = overrides.to_vec();
+        overrides.extend(extra.iter().cloned());
         if recorded {
             overrides.push(("supervisor.require_recorder", toml::Value::Boolean(true)));
             overrides.push((
@@ -1054,7 +1144,16 @@ pub fn run(
 fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result<RowResult> {
     let faked_clock = matches!(spec.trigger, Trigger::ClockJump);
     let recorded = matches!(spec.trigger, Trigger::RecorderKilled);
-    let mut b = Bench::start(config, bin_dir, spec.id, work, faked_clock, recorded)?;
+    let extra = row_overrides(config, spec)?;
+    let mut b = Bench::start(
+        config,
+        bin_dir,
+        spec.id,
+        work,
+        faked_clock,
+        recorded,
+        &extra,
+    )?;
     let mut at_ns = b.prepare(spec.mode)?;
     let mut quiet_from: Option<u64> = None;
     let period = b.loaded.config.cycle.period_ns();
@@ -1136,6 +1235,50 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
             // The push acts from the cycle the plant applied it, which may be later than asked.
             at_ns = patient_push(&b.link, joint, torque_nm)?;
         }
+        Trigger::PastPatientRange {
+            joint, current_a, ..
+        } => {
+            let j = joint as usize;
+            let hi = b
+                .loaded
+                .config
+                .controller
+                .patient_soft_rom(&b.loaded.robot)
+                .max;
+            let dof = b.loaded.robot.dof();
+            let q = b.latest.estimate.ok_or_else(|| anyhow!("no estimate"))?.q;
+            let mut target: Vec<f64> = q[..dof].to_vec();
+            for (k, deg) in [60.0, 0.0].iter().enumerate().take(dof) {
+                target[k] = deg * DEG;
+            }
+            target[j] = hi[j] - DEG;
+            let r = b.link.move_to(&target, 3.0, ControlMode::Trajectory)?;
+            if r.accepted != 1 {
+                bail!(
+                    "move near the patient's limit refused: reason {} joint {}",
+                    r.reason,
+                    r.joint
+                );
+            }
+            let t = b.plant_time();
+            b.wait_plant_until(t + ((r.duration_s + 0.3) * 1e9) as u64)?;
+            at_ns = b.plant_time() + 50_000_000;
+            inject(
+                &b.link,
+                &Injection {
+                    fault: FaultSpec::Message {
+                        service: ServiceId::Controller,
+                        stream: tamper_stream::PRIMARY,
+                        kind: tamper_kind::HUGE,
+                    },
+                    joint,
+                    magnitude: current_a,
+                    at_ns,
+                    duration_ns: 0,
+                    count: 0,
+                },
+            )?;
+        }
         Trigger::ResetWhilePersisting => inject_plant(&b.link, PlantFault::PotOpen, 0.0, at_ns)?,
         Trigger::WeldedRelay => {
             inject_plant(&b.link, PlantFault::RelayWelded, 0.0, at_ns)?;
@@ -1190,7 +1333,13 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
     // Observe long enough for the slowest budget, the soft reactions and the no-stop rows.
     let window_ns = match (spec.expect, spec.visible) {
         (_, Visible::MissesInWindow(_)) => 1_500_000_000,
-        (_, Visible::SpeedAbove(_) | Visible::SoftRomCrossed(_)) => 1_500_000_000,
+        (
+            _,
+            Visible::SpeedAbove(_)
+            | Visible::TherapySpeedAbove
+            | Visible::SoftRomCrossed(_)
+            | Visible::PatientRomCrossed(_),
+        ) => 1_500_000_000,
         (Expect::NoStop, _) => 500_000_000,
         (Expect::Alarm, _) => 1_500_000_000,
         _ => ((spec.budget_ms.unwrap_or(50.0) * 4.0 + 300.0) * 1e6) as u64,
@@ -1705,6 +1854,22 @@ fn visible_time(
                 })
                 .map(|t| t.header.t_ns)
         }
+        Visible::TherapySpeedAbove => {
+            let factor = loaded.config.supervisor.therapy_speed_factor;
+            let limits: Vec<f64> = loaded
+                .robot
+                .joints
+                .iter()
+                .map(|j| factor * j.limits.therapy_speed)
+                .collect();
+            obs.truth
+                .iter()
+                .find(|t| {
+                    t.header.t_ns >= at_ns
+                        && limits.iter().enumerate().any(|(j, l)| t.qd[j].abs() > *l)
+                })
+                .map(|t| t.header.t_ns)
+        }
         Visible::MissesInWindow(n) => {
             let window = 1_000_000_000u64;
             let misses: Vec<u64> = obs
@@ -1733,6 +1898,17 @@ fn visible_time(
             obs.truth
                 .iter()
                 .find(|t| t.header.t_ns >= at_ns && (t.q[j] > hi[j] || t.q[j] < lo[j]))
+                .map(|t| t.header.t_ns)
+        }
+        Visible::PatientRomCrossed(j) => {
+            let rom = loaded.config.controller.patient_soft_rom(&loaded.robot);
+            let margin = loaded.config.supervisor.patient_rom_margin(&loaded.robot);
+            obs.truth
+                .iter()
+                .find(|t| {
+                    t.header.t_ns >= at_ns
+                        && (t.q[j] > rom.max[j] + margin[j] || t.q[j] < rom.min[j] - margin[j])
+                })
                 .map(|t| t.header.t_ns)
         }
         Visible::RelayCommandedOpen => obs

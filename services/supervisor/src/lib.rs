@@ -29,7 +29,8 @@
 //! check latches a fault at once and the relay opens in that cycle's output (category 0).
 //! While the relay is open (Off, Ready), checks that describe the robot's motion or the
 //! services' timing — stale streams (services may just be starting), deadline misses, range of
-//! motion and overspeed (the unpowered arm may be moved by hand) — do not latch: they keep the
+//! motion and overspeed, the robot's and the patient's (the unpowered arm may be moved by hand
+//! or rest outside the patient's range) — do not latch: they keep the
 //! state Off (stale streams) or make an enable request fail. Checks that show broken equipment
 //! — e-stop, invalid or out-of-order samples, sensor faults (encoder jump, encoder/pot mismatch,
 //! potentiometer at a rail), currents, amplifier fault, relay feedback, the estimator's verdict

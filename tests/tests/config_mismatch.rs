@@ -1,0 +1,114 @@
+//! A service running with another configuration than the stack's: the real binaries in
+//! lockstep, the stack's controller replaced by one started by hand with a file whose soft range
+//! of motion is wider than the supervisor's. The supervisor must refuse to enable, naming the
+//! controller, and enable again once the stack's own controller is back.
+
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use exoctl::stack::{ProcessSignal, default_bin_dir};
+use integration_tests::{TestStack, WAIT};
+use ipc_types::{RejectReason, SafetyState, ServiceId};
+
+/// Kills the hand-started process however the test ends.
+struct Reaped(Child);
+
+impl Drop for Reaped {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Presses the dead-man (fresh edge) and asks for enable; returns the answer.
+fn request_enable(s: &mut TestStack) -> ipc_types::requests::OperatorResponse {
+    s.link.deadman(false).expect("dead-man release");
+    s.wait_until("dead-man released", |l| {
+        l.status
+            .is_some_and(|st| st.inputs & ipc_types::input_bits::DEADMAN_HELD == 0)
+    });
+    s.link.deadman(true).expect("dead-man press");
+    s.wait_until("dead-man held", |l| {
+        l.status
+            .is_some_and(|st| st.inputs & ipc_types::input_bits::DEADMAN_HELD != 0)
+    });
+    s.link.enable().expect("enable answered")
+}
+
+#[test]
+fn a_controller_with_a_wider_soft_range_than_the_supervisors_refuses_enable() {
+    let mut s = TestStack::start("config_mismatch", true, &[]);
+    s.wait_state(SafetyState::Ready);
+
+    // The same deployment with the soft range reaching the robot's whole range of motion.
+    let wide = exoctl::effective_config(
+        &s.deployment.config_path,
+        &s.deployment.dir.join("wide.toml"),
+        &[("controller.soft_rom_margin_rad", toml::Value::Float(0.0))],
+    )
+    .expect("writing the wider configuration");
+    s.stack
+        .hold_down("controller")
+        .expect("hold the controller");
+    s.stack
+        .signal("controller", ProcessSignal::Kill)
+        .expect("kill the controller");
+    s.wait_until("the controller's stream gone", |l| {
+        l.status
+            .is_some_and(|st| st.safety_state() == Some(SafetyState::Off))
+    });
+    let bin = default_bin_dir().expect("binary folder").join("controller");
+    let log =
+        std::fs::File::create(s.deployment.dir.join("logs/controller-wide.log")).expect("log file");
+    let hand_started = Reaped(
+        Command::new(bin)
+            .arg("--config")
+            .arg(&wide)
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("starting the controller by hand"),
+    );
+    s.wait_state(SafetyState::Ready);
+
+    // Its stream is fresh and nothing fails: only the configuration tells it apart.
+    let r = request_enable(&mut s);
+    assert_eq!(
+        (r.accepted, RejectReason::try_from(r.reason)),
+        (0, Ok(RejectReason::ConfigurationMismatch)),
+        "enable with a controller on another configuration"
+    );
+    s.wait_plant(0.05);
+    assert_eq!(s.state(), Some(SafetyState::Ready));
+    assert!(s.latest.truth.is_some_and(|t| !t.powered()));
+    let supervisor_log = s.deployment.dir.join("logs/supervisor.log");
+    let started = Instant::now();
+    loop {
+        let text = std::fs::read_to_string(&supervisor_log).unwrap_or_default();
+        if text.contains(&format!(
+            "enable refused: configuration_mismatch: {}",
+            ServiceId::Controller
+        )) {
+            break;
+        }
+        assert!(
+            started.elapsed() < WAIT,
+            "the supervisor's log does not name the controller: {supervisor_log:?}"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+
+    // The stack's own controller back: enable accepted.
+    drop(hand_started);
+    s.wait_until("the hand-started controller gone", |l| {
+        l.status
+            .is_some_and(|st| st.safety_state() == Some(SafetyState::Off))
+    });
+    s.stack
+        .release("controller")
+        .expect("release the controller");
+    s.wait_state(SafetyState::Ready);
+    let r = request_enable(&mut s);
+    assert_eq!(r.accepted, 1, "enable refused: reason {}", r.reason);
+    s.wait_state(SafetyState::Enabled);
+}
