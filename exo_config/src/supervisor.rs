@@ -58,13 +58,15 @@ pub struct SupervisorConfig {
     /// Patient speed limit as a multiple of each joint's therapy speed (robot file), judged
     /// on the encoder speed confirmed by the potentiometer like the robot's overspeed limits
     /// [18]: category 0 (`therapy_overspeed`) after `overspeed_cycles` samples with the relay
-    /// closed; with it open an enable is refused. Default 1.5: the controller's trajectories
+    /// closed; with it open an enable is refused. Default 2.0: the controller's trajectories
     /// peak at the therapy speed at most (automatic durations at half of it), yielding to a
     /// push at the hard collision limit moves a joint at 1.25 x its therapy speed, and
-    /// transparent mode (no speed limit in the controller, the patient moves the arm) stays
-    /// well below it with therapy-level efforts. Must be at most `soft_overspeed_factor` x
-    /// the robot's speed to mean anything; it is the tighter limit on every ARMin III axis
-    /// whose therapy speed is below its top speed (elevation: 107 against 185 deg/s).
+    /// transparent mode has no speed limit in the controller (the patient moves the arm
+    /// against 0.3 Nm s/rad of damping): a 2 Nm push swings ARMin III's elbow at 1.5 x its
+    /// therapy speed (130-140 deg/s). 2.0 keeps a third above that; it is the tighter limit
+    /// wherever the therapy speed is below half the robot's top speed (elevation: 142 against
+    /// 185 deg/s; plane of elevation: 120 against 187 deg/s), elsewhere the robot's own limits
+    /// bind first.
     pub therapy_speed_factor: f64,
     /// Width of the band at each supply rail of a potentiometer ADC, as a fraction of the ADC's
     /// full scale, in which a reading means an open or shorted potentiometer [15]. Default
@@ -264,7 +266,7 @@ impl Default for SupervisorConfig {
             deadline_miss_max_fraction: 0.02,
             hard_limit_margin: None,
             patient_rom_margin_deg: 5.0,
-            therapy_speed_factor: 1.5,
+            therapy_speed_factor: 2.0,
             pot_rail_margin: 0.005,
             overspeed_factor: 1.2,
             overspeed_cycles: 2,

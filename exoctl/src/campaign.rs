@@ -167,8 +167,7 @@ struct RowSpec {
     expect: Expect,
     mode: ControlMode,
     /// The row tests the robot's own speed limits: the patient's therapy speed limit (which
-    /// is tighter on most joints and would catch the runaway first, row 18c) is lifted out
-    /// of reach for it.
+    /// may be the tighter one and catch the runaway first, row 18c) is lifted out of reach.
     robot_speed_limits_only: bool,
 }
 
@@ -652,7 +651,7 @@ fn catalogue() -> Vec<RowSpec> {
             "18c",
             "a runaway command above the patient's therapy speed limit",
             Some(5.0),
-            message(S::Controller, P, K::HUGE, 3, 6.0, 0),
+            message(S::Controller, P, K::HUGE, 0, 10.0, 0),
             V::TherapySpeedAbove,
             Expect::Cat0(&[F::TherapyOverspeed]),
         ),

@@ -84,7 +84,8 @@ fn a_joint_driven_past_the_patients_range_is_stopped_within_5_ms() {
 #[test]
 fn a_joint_faster_than_its_therapy_speed_times_the_factor_is_category_0() {
     let c = patient_config();
-    for j in [0, 1, ELBOW] {
+    // The joints whose patient limit lies below the robot's soft speed limit.
+    for j in [0, 1] {
         let mut rig = Rig::with_patient_rom(&c, &narrow_elbow());
         rig.q[j] = robot().joints[j].limits.rom_min + 0.35;
         rig.q_prev[j] = rig.q[j];
@@ -173,7 +174,7 @@ fn with_the_relay_open_the_patients_limits_only_refuse_enable() {
         (0, RejectReason::FaultPersists.as_u32())
     );
     // Moved fast by hand inside the range: nothing latches, enable refused meanwhile.
-    let v = 2.0 * c.therapy_speed_factor * therapy_speed(ELBOW);
+    let v = 1.3 * c.therapy_speed_factor * therapy_speed(ELBOW);
     for _ in 0..30 {
         rig.q[ELBOW] -= v * DT;
         rig.cycle();
