@@ -128,12 +128,10 @@ fn therapy_inside_the_patients_range_and_speeds_trips_nothing() {
     // its therapy speed as the peak speed (a sine between the soft limits).
     let mid: Vec<f64> = (0..n).map(|j| 0.5 * (rom.min[j] + rom.max[j])).collect();
     let amp: Vec<f64> = (0..n).map(|j| 0.5 * (rom.max[j] - rom.min[j])).collect();
-    for j in 0..n {
-        rig.q[j] = mid[j];
-        rig.q_prev[j] = mid[j];
-        rig.q0[j] = mid[j];
-        rig.pot_lagged[j] = mid[j];
-    }
+    rig.q[..n].copy_from_slice(&mid);
+    rig.q_prev[..n].copy_from_slice(&mid);
+    rig.q0[..n].copy_from_slice(&mid);
+    rig.pot_lagged[..n].copy_from_slice(&mid);
     rig.enable();
     let mut phase = vec![0.0; n];
     for _ in 0..6000 {
