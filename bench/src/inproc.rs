@@ -77,6 +77,7 @@ impl Cycle {
                 &loaded.robot,
                 &patient,
                 &c.supervisor,
+                &c.controller.patient_soft_rom(&loaded.robot),
                 period,
                 5,
                 &supervisor::RestoredState::FirstStart,

@@ -167,6 +167,12 @@ wire_enum! {
         /// closed (Enabled or Stopping: it was killed or stopped while power was on), or its
         /// persisted state could not be read.
         SupervisorRestarted = 28 => "supervisor_restarted",
+        /// Row 19 (the patient's limit): a joint beyond the patient's soft range of motion plus
+        /// the supervisor's margin.
+        PatientRange = 29 => "patient_range",
+        /// Row 18 (the patient's limit): a joint faster than its therapy speed times the
+        /// supervisor's factor.
+        TherapyOverspeed = 30 => "therapy_overspeed",
     }
 }
 
@@ -208,6 +214,8 @@ impl FaultCode {
                 "the supervisor restarted after it ended with motor power on, or could not read \
                  its last state"
             }
+            Self::PatientRange => "a joint left the patient's range of motion",
+            Self::TherapyOverspeed => "a joint exceeded the patient's therapy speed limit",
         }
     }
 }
@@ -251,5 +259,8 @@ wire_enum! {
         /// The recording policy (`supervisor.require_recorder`) is on and the recorder is
         /// missing, not keeping up or cannot write (fault catalogue row 24).
         RecorderNotReady = 12 => "recorder_not_ready",
+        /// A service of the stack runs with another configuration or robot file than the
+        /// supervisor (its `ServiceInfo::config_hash` differs).
+        ConfigurationMismatch = 13 => "configuration_mismatch",
     }
 }

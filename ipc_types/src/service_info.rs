@@ -109,9 +109,18 @@ pub struct ServiceInfo {
     pub probe_p50_late_ns: u64,
     pub probe_p99_late_ns: u64,
     pub probe_max_late_ns: u64,
+    /// What the service runs with: the first 16 bytes of the SHA-256 of its configuration
+    /// file's text and its robot file's text (all zero: not known). Every service of one stack
+    /// reads the same files, so the hashes must agree; the supervisor refuses to enable while
+    /// one differs from its own.
+    pub config_hash: [u8; CONFIG_HASH_BYTES],
 }
 
-const _: () = assert!(core::mem::size_of::<ServiceInfo>() == 32 + 12 * 4 + 11 * 8);
+/// Length of [`ServiceInfo::config_hash`].
+pub const CONFIG_HASH_BYTES: usize = 16;
+
+const _: () =
+    assert!(core::mem::size_of::<ServiceInfo>() == 32 + 12 * 4 + 11 * 8 + CONFIG_HASH_BYTES);
 
 impl ServiceInfo {
     /// A report with every field zero (service io, nothing requested, nothing in effect).
@@ -146,6 +155,7 @@ impl ServiceInfo {
             probe_p50_late_ns: 0,
             probe_p99_late_ns: 0,
             probe_max_late_ns: 0,
+            config_hash: [0; CONFIG_HASH_BYTES],
         }
     }
 
@@ -167,6 +177,14 @@ impl ServiceInfo {
     /// True if the service ran the wake-up probe.
     pub fn probed(&self) -> bool {
         self.probe_wakeups > 0
+    }
+
+    /// The configuration hash as lowercase hex (32 digits).
+    pub fn config_hash_hex(&self) -> String {
+        self.config_hash
+            .iter()
+            .map(|b| format!("{b:02x}"))
+            .collect()
     }
 
     /// Decodes a note field; an unknown value reads as [`RealtimeNote::Failed`].

@@ -83,6 +83,7 @@ impl Presence {
                 if let Some(probe) = crate::wakeup_probe() {
                     probe.fill(&mut payload);
                 }
+                payload.config_hash = crate::own_config_hash();
                 let published = create_info_publisher(node).and_then(|publisher| {
                     let sample = publisher
                         .loan_uninit()

@@ -68,6 +68,7 @@ impl Loop {
                 &loaded.robot,
                 &patient,
                 &c.supervisor,
+                &c.controller.patient_soft_rom(&loaded.robot),
                 period,
                 5,
                 &supervisor::RestoredState::FirstStart,

@@ -75,6 +75,7 @@ impl RecordedLoop {
                 &loaded.robot,
                 &patient,
                 &c.supervisor,
+                &c.controller.patient_soft_rom(&loaded.robot),
                 period,
                 5,
                 &supervisor::RestoredState::FirstStart,

@@ -29,7 +29,8 @@
 //! check latches a fault at once and the relay opens in that cycle's output (category 0).
 //! While the relay is open (Off, Ready), checks that describe the robot's motion or the
 //! services' timing — stale streams (services may just be starting), deadline misses, range of
-//! motion and overspeed (the unpowered arm may be moved by hand) — do not latch: they keep the
+//! motion and overspeed, the robot's and the patient's (the unpowered arm may be moved by hand
+//! or rest outside the patient's range) — do not latch: they keep the
 //! state Off (stale streams) or make an enable request fail. Checks that show broken equipment
 //! — e-stop, invalid or out-of-order samples, sensor faults (encoder jump, encoder/pot mismatch,
 //! potentiometer at a rail), currents, amplifier fault, relay feedback, the estimator's verdict
@@ -85,6 +86,7 @@ pub use persist::{PersistedState, RestoredState};
 
 use checks::{FailSet, Failure, FtRange, JointParams, RawLimits, RawMonitor};
 use exo_config::SupervisorConfig;
+use exo_config::controller::SoftRom;
 use ipc_types::requests::{OperatorRequest, OperatorResponse, operator_kind};
 use ipc_types::{
     Command, Estimate, FaultCode, Header, MAX_JOINTS, NO_JOINT, RawSensors, RecorderStatus,
@@ -179,7 +181,9 @@ const LATCH_PRIORITY: &[FaultCode] = &[
     FaultCode::EncoderJump,
     FaultCode::SensorStuck,
     FaultCode::Overspeed,
+    FaultCode::TherapyOverspeed,
     FaultCode::RangeOfMotion,
+    FaultCode::PatientRange,
     FaultCode::Collision,
     FaultCode::OverForce,
     FaultCode::EncoderPotMismatch,
@@ -200,7 +204,9 @@ fn latches_when_relay_open(code: FaultCode) -> bool {
             | FaultCode::ControllerStale
             | FaultCode::DeadlineMisses
             | FaultCode::RangeOfMotion
+            | FaultCode::PatientRange
             | FaultCode::Overspeed
+            | FaultCode::TherapyOverspeed
             | FaultCode::OverForce
             | FaultCode::Collision
             | FaultCode::StopTooSlow
@@ -249,6 +255,12 @@ fn fault_text(code: FaultCode) -> &'static str {
         FaultCode::SupervisorRestarted => {
             "supervisor started after its previous instance ended with the relay closed, or \
              with its persisted state unreadable"
+        }
+        FaultCode::PatientRange => {
+            "joint beyond the patient's soft range of motion plus the supervisor's margin"
+        }
+        FaultCode::TherapyOverspeed => {
+            "joint speed over the patient's therapy speed times the supervisor's factor"
         }
     }
 }
@@ -376,6 +388,9 @@ pub struct Supervisor {
     watchdog_latch_grace: u32,
     /// The state could not be persisted: no enable until the process restarts.
     persist_failed: bool,
+    /// A service of the stack that runs with another configuration or robot file than this
+    /// supervisor, as the shell last found it (refuses enable).
+    configuration_mismatch: Option<ServiceId>,
 }
 
 /// The state and latched fault a supervisor starts with, from what its previous instance left.
@@ -414,20 +429,22 @@ fn restore(restored: &RestoredState) -> (SafetyState, Latched) {
 impl Supervisor {
     /// A supervisor for `robot` (as loaded from the robot file) and the `patient` strapped in
     /// (whose arm's masses the external torque estimate needs), with the (validated) `config`
-    /// at cycle period `period_ns`, publishing with header instance `instance`. It starts Off
-    /// with the relay open, or in Fault if `restored` (what the previous instance persisted) says
-    /// so (see the module documentation); a fault it starts with is reported as a transition
-    /// from Off by the first step.
+    /// and the patient's soft range of motion `patient_rom` (`ControllerConfig::
+    /// patient_soft_rom` of the same file) at cycle period `period_ns`, publishing with header
+    /// instance `instance`. It starts Off with the relay open, or in Fault if `restored` (what the
+    /// previous instance persisted) says so (see the module documentation); a fault it starts
+    /// with is reported as a transition from Off by the first step.
     pub fn new(
         robot: &Robot,
         patient: &Patient,
         config: &SupervisorConfig,
+        patient_rom: &SoftRom,
         period_ns: u64,
         instance: u64,
         restored: &RestoredState,
     ) -> Supervisor {
         let (state, fault) = restore(restored);
-        let params = JointParams::resolve(robot, config);
+        let params = JointParams::resolve(robot, config, patient_rom);
         let raw = RawLimits::new(config, period_ns);
         let ft = robot
             .ft_sensors
@@ -501,6 +518,7 @@ impl Supervisor {
             watchdog_reset_cycles: 0,
             watchdog_latch_grace: 0,
             persist_failed: false,
+            configuration_mismatch: None,
         }
     }
 
@@ -522,6 +540,20 @@ impl Supervisor {
         self.persist_failed = true;
     }
 
+    /// The shell's verdict on the stack's configuration: `Some(service)` while that service
+    /// runs with another configuration or robot file than this supervisor (its reported hash
+    /// differs), None while every service that reported agrees. Enable is refused meanwhile
+    /// ([`RejectReason::ConfigurationMismatch`]); an enabled robot is not stopped for it (a
+    /// service restarted while enabled is a fault anyway).
+    pub fn set_configuration_mismatch(&mut self, service: Option<ServiceId>) {
+        self.configuration_mismatch = service;
+    }
+
+    /// The service named by the last [`Self::set_configuration_mismatch`].
+    pub fn configuration_mismatch(&self) -> Option<ServiceId> {
+        self.configuration_mismatch
+    }
+
     /// The current safety state.
     pub fn state(&self) -> SafetyState {
         self.state
@@ -539,9 +571,11 @@ impl Supervisor {
     ///   in the next step's output (if that step's checks pass and the dead-man is still held).
     ///   Refused with FaultLatched (Fault), ServicesNotReady / NotReferenced (Off), Busy
     ///   (Stopping), InvalidRequest (already Enabled), EstopPressed, FaultPersists (a check
-    ///   failing, or a joint over its soft speed limit), ServicesNotReady (watchdog tripped or its restart latch set,
-    ///   or the state could not be persisted),
-    ///   RecorderNotReady (recording policy on and the recorder not fresh), DeadmanNotHeld.
+    ///   failing, or a joint over its soft speed limit), ServicesNotReady (watchdog tripped or its
+    ///   restart latch set, or the state could not be persisted),
+    ///   RecorderNotReady (recording policy on and the recorder not fresh),
+    ///   ConfigurationMismatch (a service runs with another configuration or robot file),
+    ///   DeadmanNotHeld.
     /// - disable: Enabled -> Stopping (category 1 stop); accepted without change in Stopping;
     ///   refused with NotEnabled otherwise.
     /// - reset: only in Fault (NotInFault otherwise); refused with FaultPersists while any check
@@ -598,6 +632,9 @@ impl Supervisor {
             SafetyState::Stopping => return Err(RejectReason::Busy),
             SafetyState::Enabled => return Err(RejectReason::InvalidRequest),
             SafetyState::Ready => {}
+        }
+        if self.configuration_mismatch.is_some() {
+            return Err(RejectReason::ConfigurationMismatch);
         }
         let inputs = self.monitor.inputs();
         if inputs & input_bits::ESTOP_PRESSED != 0 {
