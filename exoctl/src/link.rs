@@ -452,10 +452,12 @@ mod tests {
 
         // A disable answered by a supervisor's stop service leaves no client behind.
         let answered = std::sync::atomic::AtomicBool::new(false);
+        let serving = std::sync::atomic::AtomicBool::new(false);
         std::thread::scope(|scope| {
             scope.spawn(|| {
                 let node = create_node("stop_server", &iox).expect("node");
                 let server = Server::<SupervisorStopService>::open(&node).expect("server");
+                serving.store(true, std::sync::atomic::Ordering::Relaxed);
                 let started = Instant::now();
                 while !answered.load(std::sync::atomic::Ordering::Relaxed)
                     && started.elapsed() < Duration::from_secs(20)
@@ -469,6 +471,14 @@ mod tests {
                     std::thread::sleep(Duration::from_millis(1));
                 }
             });
+            // The stop goes to a server that exists (on a loaded machine creating it can take
+            // longer than a request's timeout); bounded like the server's loop.
+            let started = Instant::now();
+            while !serving.load(std::sync::atomic::Ordering::Relaxed)
+                && started.elapsed() < Duration::from_secs(20)
+            {
+                std::thread::sleep(Duration::from_millis(1));
+            }
             let r = link.disable();
             answered.store(true, std::sync::atomic::Ordering::Relaxed);
             assert_eq!(r.expect("disable answered").accepted, 1);
