@@ -1,5 +1,6 @@
 //! Lockstep speed: simulated seconds per wall-clock second of the whole stack (the real
-//! binaries in lockstep, enabled and moving through the exercise).
+//! binaries in lockstep, enabled and moving through the exercise), as fast as possible and paced
+//! to the wall clock (how close paced simulated time keeps to the factor it is set to).
 
 use std::path::Path;
 use std::time::{Duration, Instant};
@@ -10,9 +11,15 @@ use exoctl::stack::{SIM_SERVICES, ServiceLogs, Stack};
 use crate::deployment::Deployment;
 use crate::driver::Driver;
 
-/// Plant seconds per wall second over `seconds` of wall clock once the arm moves.
-pub fn rtf(source: &Path, bin_dir: &Path, seconds: f64) -> Result<f64> {
-    let dep = Deployment::new(source, "lockstep", true, &[])?;
+/// Plant seconds per wall second over `seconds` of wall clock once the arm moves, with
+/// `sim.real_time_factor = factor` (0: as fast as possible).
+pub fn rtf(source: &Path, bin_dir: &Path, seconds: f64, factor: f64) -> Result<f64> {
+    let dep = Deployment::new(
+        source,
+        "lockstep",
+        true,
+        &[("sim.real_time_factor", toml::Value::Float(factor))],
+    )?;
     let mut stack = Stack::start(
         bin_dir,
         &dep.config_path,

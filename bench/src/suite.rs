@@ -311,10 +311,23 @@ pub fn run(s: &Settings) -> Value {
         Value::Null
     } else {
         log(format!("lockstep: {} s", s.lockstep_duration_s));
-        match lockstep::rtf(&s.config, &s.bin_dir, s.lockstep_duration_s) {
+        match lockstep::rtf(&s.config, &s.bin_dir, s.lockstep_duration_s, 0.0) {
             Ok(rtf) => json!(round(rtf, 2)),
             Err(e) => {
                 errors.push(format!("lockstep: {e:#}"));
+                Value::Null
+            }
+        }
+    };
+    // Paced lockstep at factor 1 (the demo's default): the factor achieved over the same span.
+    let paced_rtf = if s.skips("lockstep") {
+        Value::Null
+    } else {
+        log(format!("paced lockstep: {} s", s.lockstep_duration_s));
+        match lockstep::rtf(&s.config, &s.bin_dir, s.lockstep_duration_s, 1.0) {
+            Ok(rtf) => json!(round(rtf, 4)),
+            Err(e) => {
+                errors.push(format!("paced lockstep: {e:#}"));
                 Value::Null
             }
         }
@@ -348,6 +361,7 @@ pub fn run(s: &Settings) -> Value {
         "rates": rate_rows,
         "reaction_ms": Value::Object(reaction_json),
         "lockstep_rtf": lockstep_rtf,
+        "paced_rtf": paced_rtf,
         "cpu_us_per_cycle": cpu_real,
         "cpu_us_per_cycle_variants": Value::Object(cpu_variants),
         "recorder": recorder_json,
@@ -473,8 +487,9 @@ pub fn human(report: &Value) -> String {
         }
     }
     out += &format!(
-        "\nlockstep: {} simulated s per wall s\n",
-        num(&report["lockstep_rtf"])
+        "\nlockstep: {} simulated s per wall s as fast as possible, {} paced at factor 1\n",
+        num(&report["lockstep_rtf"]),
+        num(&report["paced_rtf"])
     );
     out += "\nCPU per cycle, us (from /proc over the latency windows)\n";
     if let Some(map) = report["cpu_us_per_cycle_variants"].as_object() {

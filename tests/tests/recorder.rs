@@ -342,10 +342,15 @@ fn a_minute_in_real_time_with_both_cpus_loaded_has_no_sequence_gap() {
     s.wait_state(SafetyState::Ready);
     s.enable();
     let start = s.plant_time();
+    let io_missing = |s: &TestStack| s.latest.truth.map_or(0, |t| t.io_missing_cycles);
+    let io_missing_at_start = io_missing(&s);
     // wait_plant bounds each wait: a minute in twelve steps.
     while s.plant_time() < start + 60_000_000_000 {
         s.wait_plant(5.0);
     }
+    // In real time io reads the newest sensors: a cycle it woke too late for has no raw sample
+    // (and no output at the plant, which counts it). That is the machine, not a recording gap.
+    let io_skipped = io_missing(&s) - io_missing_at_start;
     s.stack.stop(Duration::from_secs(10));
     for h in &mut hogs {
         let _ = h.kill();
@@ -375,7 +380,10 @@ fn a_minute_in_real_time_with_both_cpus_loaded_has_no_sequence_gap() {
         .iter()
         .find(|st| st.topic == "/exo/raw")
         .expect("raw");
-    assert!(raw.messages >= 60_000, "{raw:?}");
+    assert!(
+        raw.messages + io_skipped >= 60_000,
+        "{raw:?}, {io_skipped} cycles without io's output"
+    );
 }
 
 #[test]
