@@ -5,7 +5,7 @@
 
 use integration_tests::TestStack;
 use ipc_types::requests::{SimRequest, sim_kind};
-use ipc_types::{ControlMode, SafetyState};
+use ipc_types::{ControlMode, RejectReason, SafetyState};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 /// Plant time of therapy, s (the issue asks for at least ten minutes).
@@ -88,7 +88,16 @@ fn ten_minutes_of_normal_therapy_trip_nothing() {
                 patient_torque(&s, 0, 0.0);
                 transparent_s += 3.0;
                 let r = s.link.set_mode(ControlMode::Hold).expect("mode answered");
-                assert_eq!(r.accepted, 1, "hold refused: {}", r.reason);
+                // The request lands at whatever cycle the controller is in (wall-clock timing):
+                // the patient's last push may have left a joint in the virtual wall of the soft
+                // range, where the controller refuses to hold (it holds only inside). The next
+                // block's reach starts from there and brings the arm back; refusing is no trip.
+                assert!(
+                    r.accepted == 1 || r.reason == RejectReason::OutOfRange.as_u32(),
+                    "hold refused: reason {} joint {}",
+                    r.reason,
+                    r.joint
+                );
                 s.wait_plant(0.3);
             }
         }
