@@ -420,18 +420,30 @@ impl Demo<'_> {
     /// Waits `seconds` of plant time.
     fn wait_plant(&mut self, seconds: f64) -> Result<()> {
         let until = self.plant_time() + (seconds * 1e9) as u64;
-        // Bounded on the wall clock by the pace: a slow factor takes longer, a stack that stopped
-        // advancing is noticed.
-        let sim = &self.loaded.config.sim;
-        let wall_per_plant = if sim.paced() {
-            1.0 / sim.real_time_factor
-        } else {
-            1.0
-        };
-        let wall = Duration::from_secs_f64(seconds * wall_per_plant * 4.0 + 10.0);
-        self.wait_for("plant time", wall, |l| {
-            l.truth.is_some_and(|t| t.header.t_ns >= until)
-        })?;
+        // Bounded by progress, not by a total: on a busy machine paced simulated time runs
+        // slower than configured (that is the point of it), but a stack whose plant time stops
+        // advancing for this long has stopped.
+        const NO_PROGRESS: Duration = Duration::from_secs(10);
+        let mut last = (self.plant_time(), std::time::Instant::now());
+        loop {
+            self.poll()?;
+            let now = self.plant_time();
+            if now >= until {
+                break;
+            }
+            if now != last.0 {
+                last = (now, std::time::Instant::now());
+            } else if last.1.elapsed() > NO_PROGRESS {
+                bail!(
+                    "plant time stopped at {:.3} s: no progress for {NO_PROGRESS:?}",
+                    now as f64 * 1e-9
+                );
+            }
+            if service_common::termination_requested() {
+                bail!("interrupted");
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
         if let Some(s) = self.latest.status
             && s.safety_state() != Some(SafetyState::Enabled)
         {
