@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 
 use exoctl::stack::default_bin_dir;
 use integration_tests::{TestStack, run_bounded};
-use ipc_types::{ControlMode, FaultCode, SafetyState, input_bits};
+use ipc_types::{ControlMode, FaultCode, RejectReason, SafetyState, input_bits};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 /// How often a real-time move is tried before the stalls are reported instead.
@@ -37,22 +37,32 @@ fn is_stall_fault(code: FaultCode) -> bool {
     )
 }
 
+/// Why an attempt did not arrive: a fault the supervisor latched, or an enable it kept refusing
+/// because a stream was stale (a stall in progress, no fault).
+#[derive(Debug, Clone, Copy)]
+enum Stop {
+    Fault(FaultCode),
+    NeverEnabled(u32),
+}
+
 /// A stop the test saw and recognised as the reaction to a stall.
 #[derive(Debug)]
 struct Stall {
     attempt: usize,
-    fault: FaultCode,
+    stop: Stop,
     plant_time_s: f64,
 }
 
 impl std::fmt::Display for Stall {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let what = match self.stop {
+            Stop::Fault(code) => code.name().to_string(),
+            Stop::NeverEnabled(reason) => format!("enable refused for {STEP_WAIT:?} ({reason})"),
+        };
         write!(
             f,
-            "attempt {}: {} at {:.3} s",
-            self.attempt,
-            self.fault.name(),
-            self.plant_time_s
+            "attempt {}: {what} at {:.3} s",
+            self.attempt, self.plant_time_s
         )
     }
 }
@@ -91,7 +101,26 @@ fn wait_or_fault(
 
 /// Checks that a stop is the correct reaction to a stall (a stall fault, power off) and brings
 /// the stack back to Ready through the operator's reset.
-fn check_stall_stop_and_reset(s: &mut TestStack, attempt: usize, fault: FaultCode) -> Stall {
+fn check_stall_stop_and_reset(s: &mut TestStack, attempt: usize, stop: Stop) -> Stall {
+    let stall = Stall {
+        attempt,
+        stop,
+        plant_time_s: s.plant_time() as f64 * 1e-9,
+    };
+    let fault = match stop {
+        Stop::Fault(fault) => fault,
+        Stop::NeverEnabled(reason) => {
+            // Refused while a stream was stale: nothing was powered, nothing to reset.
+            // Off while a stream is stale; NotReferenced in the cycle it is fresh again.
+            assert!(
+                [RejectReason::ServicesNotReady, RejectReason::NotReferenced]
+                    .iter()
+                    .any(|r| r.as_u32() == reason),
+                "attempt {attempt}: enable refused ({reason}) for a reason no stall causes"
+            );
+            return stall;
+        }
+    };
     assert!(
         is_stall_fault(fault),
         "attempt {attempt}: the robot stopped for {fault:?}, which no scheduling stall causes"
@@ -99,11 +128,6 @@ fn check_stall_stop_and_reset(s: &mut TestStack, attempt: usize, fault: FaultCod
     s.wait_until("motor power off after the stop", |l| {
         l.truth.is_some_and(|t| !t.powered())
     });
-    let stall = Stall {
-        attempt,
-        fault,
-        plant_time_s: s.plant_time() as f64 * 1e-9,
-    };
     // The cause (a stale stream) is gone once the streams are fresh again: reset is accepted
     // then, and not before.
     let started = Instant::now();
@@ -130,32 +154,41 @@ fn move_in_real_time(
     attempt: usize,
     target: &[f64],
     duration_s: f64,
-) -> Result<(), FaultCode> {
-    s.wait_state(SafetyState::Ready);
+) -> Result<(), Stop> {
     s.link.deadman(false).expect("dead-man release");
     s.link.deadman(true).expect("dead-man press");
     if let Some(f) = wait_or_fault(s, "the dead-man held", |l| {
         l.status
             .is_some_and(|st| st.inputs & input_bits::DEADMAN_HELD != 0)
     }) {
-        return Err(f);
+        return Err(Stop::Fault(f));
     }
-    let r = s.link.enable().expect("enable answered");
-    if r.accepted != 1 {
-        // Refused while a stream is stale (a stall in progress): not a fault, try again.
-        eprintln!(
-            "attempt {attempt}: enable refused (reason {}), a stall in progress",
-            r.reason
-        );
-        s.wait_plant(0.2);
-        return move_in_real_time(s, attempt, target, duration_s);
+    // While a stall keeps a stream stale the supervisor is not Ready and refuses enable (no
+    // fault): try again, for a bounded time.
+    let started = Instant::now();
+    loop {
+        let r = s.link.enable().expect("enable answered");
+        if r.accepted == 1 {
+            break;
+        }
+        if started.elapsed() > STEP_WAIT {
+            return Err(Stop::NeverEnabled(r.reason));
+        }
+        s.wait_plant(0.05);
+        if let Some(st) = s.latest.status
+            && st.safety_state() == Some(SafetyState::Fault)
+        {
+            return Err(Stop::Fault(
+                FaultCode::try_from(st.fault).unwrap_or(FaultCode::None),
+            ));
+        }
     }
     if let Some(f) = wait_or_fault(s, "enabled and powered", |l| {
         l.status
             .is_some_and(|st| st.safety_state() == Some(SafetyState::Enabled))
             && l.truth.is_some_and(|t| t.powered())
     }) {
-        return Err(f);
+        return Err(Stop::Fault(f));
     }
     let r = s
         .link
@@ -170,7 +203,7 @@ fn move_in_real_time(
     if let Some(f) = wait_or_fault(s, "the end of the move", |l| {
         l.truth.is_some_and(|t| t.header.t_ns >= until)
     }) {
-        return Err(f);
+        return Err(Stop::Fault(f));
     }
     assert_eq!(
         s.state(),
@@ -254,8 +287,8 @@ fn in_real_time_the_plant_clock_is_the_monotonic_clock_and_the_arm_follows() {
                 );
                 return;
             }
-            Err(fault) => {
-                let stall = check_stall_stop_and_reset(&mut s, attempt, fault);
+            Err(stop) => {
+                let stall = check_stall_stop_and_reset(&mut s, attempt, stop);
                 eprintln!("stopped by a stall of this machine, correctly: {stall}");
                 stalls.push(stall);
             }
