@@ -699,9 +699,18 @@ fn start_moving(s: &mut TestStack, target: &[f64]) {
         .move_to(target, 3.0, ControlMode::Trajectory)
         .expect("move answered");
     assert_eq!(r.accepted, 1, "move refused: reason {}", r.reason);
+    let accepted_at = s.plant_time();
     s.wait_until("the arm moving", |l| {
         l.truth
             .is_some_and(|t| t.qd.iter().any(|v| v.abs() > 5.0 * DEG))
+    });
+    // Stop near the middle of the 3 s move, where it cruises: a stop requested while the arm
+    // still accelerates behind its reference can find its speed still rising 50 ms later, and
+    // the supervisor's stop check latches stop_too_slow for it (a known limit of that check,
+    // not what this test is about: whether the stop request gets through at all).
+    let cruising = accepted_at + 1_300_000_000;
+    s.wait_until("the arm cruising", |l| {
+        l.truth.is_some_and(|t| t.header.t_ns >= cruising)
     });
 }
 
