@@ -1,5 +1,5 @@
 //! `[supervisor]` section of the configuration file: thresholds and time limits of the safety
-//! checks (fault catalogue, shared/notes/safety.md; row numbers in brackets below).
+//! checks (fault catalogue in SAFETY.md; row numbers in brackets below).
 //!
 //! Counts of cycles are used where the catalogue counts samples ("3 in a row"); everything the
 //! catalogue states in milliseconds is configured in milliseconds and converted with the cycle
@@ -141,7 +141,7 @@ pub struct SupervisorConfig {
     /// 150, leaving 50 ms of the 200 ms budget for detection and the relay.
     pub max_stop_ms: u64,
     /// Cycles between edges of the watchdog pulse line. `None`: 5 ms worth of cycles (a 100 Hz
-    /// square wave, ARMin III's 100 Hz service pulses, seed 004 section 2.7), in the middle of
+    /// square wave, ARMin III's 100 Hz service pulses, Nef, Guidali, Riener 2009, section 2.7), in the middle of
     /// the hardware watchdog's window of 2..10 ms between edges. The resulting interval must be
     /// within 3..8 ms, keeping a margin for scheduling jitter on both sides of the window.
     pub watchdog_toggle_cycles: Option<u64>,

@@ -1,4 +1,4 @@
-//! The fault campaign: every row of the fault catalogue (shared/notes/safety.md) run against a
+//! The fault campaign: every row of the fault catalogue (SAFETY.md) run against a
 //! fresh simulated stack in lockstep, with the reaction, its time in plant time and the arm's
 //! true motion measured from the ground truth.
 //!
@@ -222,7 +222,7 @@ fn row(
     }
 }
 
-/// The catalogue, row by row (numbers as in shared/notes/safety.md).
+/// The catalogue, row by row (numbers as in SAFETY.md).
 fn catalogue() -> Vec<RowSpec> {
     use ControlMode as M;
     use FaultCode as F;
