@@ -153,17 +153,8 @@ impl<T: Topic> Receiver<T> {
     }
 
     /// Calls `f` with every sample received since the last call, oldest first.
-    pub fn drain(&self, mut f: impl FnMut(&T::Payload)) -> Result<usize> {
-        let mut n = 0;
-        while let Some(sample) = self
-            .subscriber
-            .receive()
-            .map_err(|e| anyhow!("receive on {}: {e:?}", T::NAME))?
-        {
-            f(sample.payload());
-            n += 1;
-        }
-        Ok(n)
+    pub fn drain(&self, f: impl FnMut(&T::Payload)) -> Result<usize> {
+        drain_subscriber::<T>(&self.subscriber, f)
     }
 
     /// Drains the subscriber and returns the newest sample, if any arrived.
@@ -266,17 +257,8 @@ impl<T: Topic> Observer<T> {
     }
 
     /// Calls `f` with every sample received since the last call, oldest first.
-    pub fn drain(&self, mut f: impl FnMut(&T::Payload)) -> Result<usize> {
-        let mut n = 0;
-        while let Some(sample) = self
-            .subscriber
-            .receive()
-            .map_err(|e| anyhow!("receive on {}: {e:?}", T::NAME))?
-        {
-            f(sample.payload());
-            n += 1;
-        }
-        Ok(n)
+    pub fn drain(&self, f: impl FnMut(&T::Payload)) -> Result<usize> {
+        drain_subscriber::<T>(&self.subscriber, f)
     }
 
     /// Drains the subscriber and returns the newest sample, if any arrived.
@@ -425,6 +407,23 @@ pub fn stop_request<S: RequestService>(
     let started = Instant::now();
     let client = Client::<S>::open_within(node, timeout)?;
     client.call(request, timeout.saturating_sub(started.elapsed()))
+}
+
+/// Calls `f` with every sample `subscriber` received since the last call, oldest first (the
+/// drain of [`Receiver`] and [`Observer`] alike).
+fn drain_subscriber<T: Topic>(
+    subscriber: &Subscriber<ipc::Service, T::Payload, ()>,
+    mut f: impl FnMut(&T::Payload),
+) -> Result<usize> {
+    let mut n = 0;
+    while let Some(sample) = subscriber
+        .receive()
+        .map_err(|e| anyhow!("receive on {}: {e:?}", T::NAME))?
+    {
+        f(sample.payload());
+        n += 1;
+    }
+    Ok(n)
 }
 
 #[cfg(test)]
