@@ -145,10 +145,17 @@ mod tests {
     fn this_thread_has_a_policy_and_uses_cpu_time() {
         let tid = current_tid().expect("tid");
         let before = thread_cpu_ns(tid).expect("schedstat");
+        // Spin for 20 ms of wall time (several scheduler ticks on any kernel), then sleep once:
+        // the kernel folds a running task's time into schedstat only at a tick or when the
+        // task is switched out, so a short spin alone can read the same figure twice.
+        let start = std::time::Instant::now();
         let mut x = 0u64;
-        for i in 0..2_000_000u64 {
-            x = std::hint::black_box(x.wrapping_add(i * i));
+        while start.elapsed() < std::time::Duration::from_millis(20) {
+            for i in 0..10_000u64 {
+                x = std::hint::black_box(x.wrapping_add(i * i));
+            }
         }
+        std::thread::sleep(std::time::Duration::from_millis(1));
         let after = thread_cpu_ns(tid).expect("schedstat");
         assert!(after > before, "{before} -> {after}");
         assert!(current_thread_policy().starts_with("SCHED_"));
