@@ -33,6 +33,63 @@ const WAIT: Duration = Duration::from_secs(60);
 /// Plant time from the start of the move to the fault: the arm is moving at speed then.
 const FAULT_AFTER_S: f64 = 0.6;
 
+/// The descent after power-off is observed for at most this much plant time: a few seconds is
+/// long enough for an unbraked arm to reach its end stop and short enough for CI.
+pub const DESCENT_MAX_NS: u64 = 3_000_000_000;
+/// And for at most this much wall clock: with io or the supervisor gone the lockstep plant
+/// advances only after a timeout per cycle (the descent is then reported as not at rest).
+const DESCENT_MAX_WALL: Duration = Duration::from_secs(10);
+/// The arm is at rest when every joint is slower than this ...
+pub const REST_SPEED_DEG_S: f64 = 0.5;
+/// ... for this long.
+pub const REST_HOLD_NS: u64 = 200_000_000;
+
+/// What the arm did after motor power went off at `t_off`.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct Descent {
+    joint_deg: Vec<f64>,
+    joint_peak_deg_s: Vec<f64>,
+    end_stop_impact_deg_s: Option<f64>,
+    at_rest: bool,
+}
+
+/// The descent in `truth` from `t_off` on, for the joints' end stops `stops` (rad or m).
+fn descent(truth: &[GroundTruth], t_off: u64, stops: &[(f64, f64)]) -> Descent {
+    let dof = stops.len();
+    let after: Vec<&GroundTruth> = truth.iter().filter(|t| t.header.t_ns >= t_off).collect();
+    let mut d = Descent {
+        joint_deg: vec![0.0; dof],
+        joint_peak_deg_s: vec![0.0; dof],
+        ..Descent::default()
+    };
+    let Some(first) = after.first() else {
+        return d;
+    };
+    let beyond = |t: &GroundTruth, j: usize| t.q[j] <= stops[j].0 || t.q[j] >= stops[j].1;
+    let mut still_since: Option<u64> = None;
+    for (i, t) in after.iter().enumerate() {
+        for j in 0..dof {
+            d.joint_deg[j] = d.joint_deg[j].max((t.q[j] - first.q[j]).abs() / DEG);
+            d.joint_peak_deg_s[j] = d.joint_peak_deg_s[j].max(t.qd[j].abs() / DEG);
+            // Reaching a stop: the speed in the last cycle before contact or the first in it.
+            if i > 0 && beyond(t, j) && !beyond(after[i - 1], j) {
+                let v = after[i - 1].qd[j].abs().max(t.qd[j].abs()) / DEG;
+                d.end_stop_impact_deg_s = Some(d.end_stop_impact_deg_s.map_or(v, |w| w.max(v)));
+            }
+        }
+        let still = (0..dof).all(|j| t.qd[j].abs() / DEG < REST_SPEED_DEG_S);
+        still_since = if still {
+            still_since.or(Some(t.header.t_ns))
+        } else {
+            None
+        };
+        if still_since.is_some_and(|s| t.header.t_ns >= s + REST_HOLD_NS) {
+            d.at_rest = true;
+        }
+    }
+    d
+}
+
 /// One row's outcome, as `exoctl campaign --json` prints it.
 #[derive(Debug, Clone, Serialize)]
 pub struct RowResult {
@@ -52,6 +109,21 @@ pub struct RowResult {
     /// Largest true joint motion from the fault becoming visible to the reaction (for rows
     /// without a stop: over the observation window).
     pub excursion_deg: f64,
+    /// The descent after power-off (ground truth, from the cycle motor power went off until the
+    /// arm is at rest or [`DESCENT_MAX_NS`] of plant time): largest travel of the worst joint;
+    /// None if power stayed on.
+    pub descent_deg: Option<f64>,
+    /// Peak speed of the worst joint over the descent.
+    pub descent_peak_deg_s: Option<f64>,
+    /// Travel per joint over the descent (empty if power stayed on).
+    pub descent_joint_deg: Vec<f64>,
+    /// Peak speed per joint over the descent.
+    pub descent_joint_peak_deg_s: Vec<f64>,
+    /// Fastest speed at which a joint reached an end stop during the descent; None if none did.
+    pub end_stop_impact_deg_s: Option<f64>,
+    /// The arm came to rest within the observation (all joints slower than
+    /// [`REST_SPEED_DEG_S`] for [`REST_HOLD_NS`]).
+    pub descent_at_rest: bool,
     /// Every amplifier current in every cycle was finite and within the joint's limit.
     pub amplifier_safe: bool,
     pub pass: bool,
@@ -983,7 +1055,7 @@ impl Bench {
             if done(&self.latest) {
                 return Ok(());
             }
-            if started.elapsed() > WAIT {
+            if started.elapsed() > WAIT + DESCENT_MAX_WALL {
                 bail!(
                     "timed out waiting for {what}; logs in {}",
                     self.dir.join("logs").display()
@@ -1131,6 +1203,12 @@ pub fn run(
                 reaction_ms: None,
                 budget_ms: spec.budget_ms,
                 excursion_deg: 0.0,
+                descent_deg: None,
+                descent_peak_deg_s: None,
+                descent_joint_deg: Vec::new(),
+                descent_joint_peak_deg_s: Vec::new(),
+                end_stop_impact_deg_s: None,
+                descent_at_rest: false,
                 amplifier_safe: true,
                 pass: false,
                 note: format!("{e:#}"),
@@ -1349,12 +1427,29 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
     // Stop early once motor power has been off for a while: with io or the supervisor gone the
     // lockstep plant advances only after a timeout per cycle.
     const OFF_LONG_ENOUGH_NS: u64 = 40_000_000;
+    let stops: Vec<(f64, f64)> = b
+        .loaded
+        .robot
+        .joints
+        .iter()
+        .map(|j| (j.limits.stop_min, j.limits.stop_max))
+        .collect();
+    let mut off_wall: Option<Instant> = None;
     let started = Instant::now();
     loop {
         b.poll()?;
         let now = b.plant_time();
         let off_since = final_off(&b.seen.truth, at_ns);
-        if now >= until || off_since.is_some_and(|o| now >= o + OFF_LONG_ENOUGH_NS) {
+        // With power off, observe the descent until the arm is at rest (bounded).
+        let descended = off_since.is_none_or(|o| {
+            now >= o + DESCENT_MAX_NS
+                || off_wall.is_some_and(|w: Instant| w.elapsed() > DESCENT_MAX_WALL)
+                || descent(&b.seen.truth, o, &stops).at_rest
+        });
+        if off_since.is_some() && off_wall.is_none() {
+            off_wall = Some(Instant::now());
+        }
+        if descended && (now >= until || off_since.is_some_and(|o| now >= o + OFF_LONG_ENOUGH_NS)) {
             break;
         }
         if started.elapsed() > WAIT {
@@ -1433,10 +1528,25 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
         reaction_ms: None,
         budget_ms: spec.budget_ms,
         excursion_deg: 0.0,
+        descent_deg: None,
+        descent_peak_deg_s: None,
+        descent_joint_deg: Vec::new(),
+        descent_joint_peak_deg_s: Vec::new(),
+        end_stop_impact_deg_s: None,
+        descent_at_rest: false,
         amplifier_safe,
         pass: false,
         note,
     };
+    if let Some(t_off) = off {
+        let d = descent(&obs.truth, t_off, &stops);
+        result.descent_deg = Some(d.joint_deg.iter().copied().fold(0.0, f64::max));
+        result.descent_peak_deg_s = Some(d.joint_peak_deg_s.iter().copied().fold(0.0, f64::max));
+        result.end_stop_impact_deg_s = d.end_stop_impact_deg_s;
+        result.descent_at_rest = d.at_rest;
+        result.descent_joint_deg = d.joint_deg;
+        result.descent_joint_peak_deg_s = d.joint_peak_deg_s;
+    }
     let within = |ms: f64| spec.budget_ms.is_none_or(|b| ms <= b + 1e-9);
     match spec.expect {
         Expect::Cat0(codes) => {
@@ -1995,5 +2105,38 @@ fn run_rogue(binary: &Path, config: &Path) -> Result<(Option<i32>, String)> {
             return Ok((None, "still running after 20 s: it was NOT refused".into()));
         }
         std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn sample(t_ms: u64, q_deg: f64, qd_deg_s: f64) -> GroundTruth {
+        let mut g = GroundTruth::zeroed();
+        g.header.t_ns = t_ms * 1_000_000;
+        g.q[0] = q_deg * DEG;
+        g.qd[0] = qd_deg_s * DEG;
+        g
+    }
+
+    #[test]
+    fn descent_reports_travel_peak_speed_stop_impact_and_rest() {
+        // Power off at 10 ms; the joint falls from 100 to 46 deg, hits the stop at 80 deg/s and
+        // rests there for longer than the rest hold.
+        let mut truth = vec![sample(0, 101.0, 0.0)];
+        truth.extend((0..=54).map(|i| sample(10 + i, 100.0 - i as f64, 80.0 * i as f64 / 54.0)));
+        truth.extend((0..300).map(|i| sample(70 + i, 45.9, 0.0)));
+        let d = descent(&truth, 10_000_000, &[(46.0 * DEG, 140.0 * DEG)]);
+        assert!((d.joint_deg[0] - 54.1).abs() < 1e-6, "{d:?}");
+        assert!((d.joint_peak_deg_s[0] - 80.0).abs() < 1e-6, "{d:?}");
+        assert!(
+            d.end_stop_impact_deg_s
+                .is_some_and(|v| (v - 80.0).abs() < 1e-6)
+        );
+        assert!(d.at_rest);
+        // Still moving at the end: not at rest, no stop reached.
+        let d = descent(&truth[..30], 10_000_000, &[(46.0 * DEG, 140.0 * DEG)]);
+        assert!(!d.at_rest && d.end_stop_impact_deg_s.is_none(), "{d:?}");
     }
 }

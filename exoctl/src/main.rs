@@ -430,13 +430,26 @@ fn campaign(
         let ms = r.reaction_ms.map_or("-".to_string(), |m| format!("{m:.1}"));
         let budget = r.budget_ms.map_or("-".to_string(), |b| format!("{b:.0}"));
         eprintln!(
-            "row {:<4} {:<4} {:<55} {:>6} / {:>4} ms  {:>6.2} deg  {}{}",
+            "row {:<4} {:<4} {:<55} {:>6} / {:>4} ms  {:>6.2} deg  descent {}  {}{}",
             r.row,
             if r.pass { "ok" } else { "FAIL" },
             r.fault,
             ms,
             budget,
             r.excursion_deg,
+            match (r.descent_deg, r.descent_peak_deg_s) {
+                (Some(d), Some(v)) => format!(
+                    "{d:.1} deg, peak {v:.1} deg/s, end stop {}{}",
+                    r.end_stop_impact_deg_s
+                        .map_or("not hit".to_string(), |s| format!("hit at {s:.1} deg/s")),
+                    if r.descent_at_rest {
+                        ""
+                    } else {
+                        ", not at rest"
+                    }
+                ),
+                _ => "- (power on)".to_string(),
+            },
             r.reaction,
             if r.note.is_empty() {
                 String::new()

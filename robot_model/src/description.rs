@@ -16,7 +16,7 @@ use crate::plausible::{RangeApplies, derived_range, plausible_range};
 use crate::{
     Actuator, BodyPoint, CurrentMonitor, Dh, DhConvention, Encoder, Friction, FtSensor, Joint,
     JointKind, JointLimits, Link, MAX_JOINTS, PatientFitModel, Potentiometer, Robot,
-    RobotLoadError, Segment, SegmentAttachment, SpringCompensation,
+    RobotLoadError, Segment, SegmentAttachment, SpringCompensation, UnpoweredHold,
 };
 
 /// Most force/torque sensors a robot may have (equals `ipc_types::MAX_FT_SENSORS`).
@@ -120,6 +120,19 @@ struct RawActuator {
     current_limit_a: f64,
     rotor_inertia_kgm2: f64,
     efficiency: f64,
+    winding_resistance_ohm: f64,
+    /// Required: every robot file says how each joint is held without power.
+    unpowered_hold: RawHold,
+    brake_torque_nm: Option<f64>,
+    brake_force_n: Option<f64>,
+}
+
+#[derive(Debug, Clone, Copy, Deserialize)]
+#[serde(rename_all = "snake_case")]
+enum RawHold {
+    None,
+    DynamicBraking,
+    Brake,
 }
 
 #[derive(Debug, Deserialize)]
@@ -892,6 +905,15 @@ impl Validator<'_> {
         self.plausible(&format!("{ap}.current_limit_a"), &a.current_limit_a)?;
         self.plausible(&format!("{ap}.rotor_inertia_kgm2"), &a.rotor_inertia_kgm2)?;
         self.plausible(&format!("{ap}.efficiency"), &a.efficiency)?;
+        self.plausible(
+            &format!("{ap}.winding_resistance_ohm"),
+            &a.winding_resistance_ohm,
+        )?;
+        let winding_resistance_ohm = self.positive(
+            &format!("{ap}.winding_resistance_ohm"),
+            a.winding_resistance_ohm,
+        )?;
+        let unpowered_hold = self.unpowered_hold(&ap, kind, a)?;
         let actuator = Actuator {
             gear_stages: a.gear_stages.clone(),
             lead_m_per_rev,
@@ -910,6 +932,8 @@ impl Validator<'_> {
                     return Err(self.invalid(&key, a.efficiency, "a number > 0 and <= 1"));
                 }
             },
+            winding_resistance_ohm,
+            unpowered_hold,
         };
 
         self.plausible(
@@ -1049,6 +1073,52 @@ impl Validator<'_> {
             friction,
             link,
         })
+    }
+
+    /// `unpowered_hold` with its brake torque (`brake_torque_nm`, `brake_force_n` on a prismatic
+    /// joint): required with a brake, refused without one (a torque that holds nothing would
+    /// mislead the reader of the file).
+    fn unpowered_hold(&self, ap: &str, kind: JointKind, a: &RawActuator) -> Res<UnpoweredHold> {
+        let (key, other, value, other_value) = match kind {
+            JointKind::Revolute => (
+                "brake_torque_nm",
+                "brake_force_n",
+                a.brake_torque_nm,
+                a.brake_force_n,
+            ),
+            JointKind::Prismatic => (
+                "brake_force_n",
+                "brake_torque_nm",
+                a.brake_force_n,
+                a.brake_torque_nm,
+            ),
+        };
+        let key = format!("{ap}.{key}");
+        if let Some(v) = other_value {
+            return Err(self.invalid(
+                &format!("{ap}.{other}"),
+                v,
+                format!("no {other} on a {kind:?} joint (use {key})").to_lowercase(),
+            ));
+        }
+        match (a.unpowered_hold, value) {
+            (RawHold::Brake, Some(v)) => {
+                self.plausible(&key, &v)?;
+                Ok(UnpoweredHold::Brake {
+                    holding_torque: self.positive(&key, v)?,
+                })
+            }
+            (RawHold::Brake, None) => Err(self.invalid(
+                &key,
+                "missing",
+                "the brake's joint-side holding torque, required with unpowered_hold = \"brake\"",
+            )),
+            (_, Some(v)) => {
+                Err(self.invalid(&key, v, "no brake torque unless unpowered_hold = \"brake\""))
+            }
+            (RawHold::None, None) => Ok(UnpoweredHold::Nothing),
+            (RawHold::DynamicBraking, None) => Ok(UnpoweredHold::DynamicBraking),
+        }
     }
 
     fn link(&self, p: &str, l: &RawLink) -> Res<Link> {

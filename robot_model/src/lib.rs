@@ -175,6 +175,29 @@ pub struct Actuator {
     pub rotor_inertia_kgm2: f64,
     /// Fraction of the motor torque that reaches the joint (0..=1).
     pub efficiency: f64,
+    /// Motor terminal resistance (winding plus brushes), ohm: sets the dynamic braking torque of
+    /// shorted windings.
+    pub winding_resistance_ohm: f64,
+    /// What holds the joint when motor power is off, besides friction and a spring.
+    pub unpowered_hold: UnpoweredHold,
+}
+
+/// How a joint is held while the power relay is open, besides its friction and any spring: what
+/// decides whether a stop that removes power lets the patient's arm fall.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum UnpoweredHold {
+    /// Nothing: friction (and a spring) alone.
+    Nothing,
+    /// The relay's rest contact shorts the motor windings: the back-EMF drives a current that
+    /// brakes the joint with `k_t^2 / R * N^2 * qd` (see [`Actuator::dynamic_braking_damping`]).
+    DynamicBraking,
+    /// A holding brake that engages when the relay opens (spring-applied, released by power):
+    /// holds up to `holding_torque` at the joint (Nm, N for prismatic), slips beyond it with that
+    /// torque.
+    Brake {
+        /// Joint-side holding torque (Nm) or force (N).
+        holding_torque: f64,
+    },
 }
 
 impl Actuator {
@@ -199,6 +222,33 @@ impl Actuator {
     /// Joint torque (or force) at the current limit.
     pub fn max_joint_torque(&self) -> f64 {
         self.torque_per_amp() * self.current_limit_a
+    }
+
+    /// Joint-side viscous coefficient of shorted windings, `k_t^2 / R * N^2` (Nm s/rad, or N s/m
+    /// for a prismatic joint, N the transmission): the back-EMF `k_t N qd` drives `k_t N qd / R`
+    /// through the short, which brakes with `k_t N` per ampere. Winding inductance (an electrical
+    /// time constant well under a millisecond) is neglected.
+    pub fn dynamic_braking_damping(&self) -> f64 {
+        let n = self.transmission();
+        self.torque_constant_nm_per_a * self.torque_constant_nm_per_a / self.winding_resistance_ohm
+            * n
+            * n
+    }
+
+    /// Viscous coefficient that acts while power is off: the dynamic braking's, or 0.
+    pub fn unpowered_damping(&self) -> f64 {
+        match self.unpowered_hold {
+            UnpoweredHold::DynamicBraking => self.dynamic_braking_damping(),
+            _ => 0.0,
+        }
+    }
+
+    /// Holding torque (or force) of a brake while power is off, or 0.
+    pub fn unpowered_holding_torque(&self) -> f64 {
+        match self.unpowered_hold {
+            UnpoweredHold::Brake { holding_torque } => holding_torque,
+            _ => 0.0,
+        }
     }
 
     /// Rotor inertia seen at the joint: rotor inertia * transmission^2.

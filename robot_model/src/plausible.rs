@@ -222,6 +222,24 @@ pub const PLAUSIBLE_RANGES: &[PlausibleRange] = &[
         1.0,
         "harmonic drives, belts and cables 0.5-0.95, self-locking spindles down to 0.2",
     ),
+    PlausibleRange::each(
+        "winding_resistance_ohm",
+        0.05,
+        100.0,
+        "terminal resistance of 10-500 W DC motors for 12-48 V: about 0.1 ohm (large, low-voltage windings) to some tens of ohms (small, high-voltage ones); Maxon RE 35 windings 0.3-2 ohm",
+    ),
+    PlausibleRange::each(
+        "brake_torque_nm",
+        0.1,
+        500.0,
+        "joint-side holding torque of a motor brake through the gear train, at most the joint's peak torque class",
+    ),
+    PlausibleRange::each(
+        "brake_force_n",
+        1.0,
+        5000.0,
+        "holding force of a brake on a spindle-driven linear axis, at most its peak force class",
+    ),
     // --- sensors ------------------------------------------------------------------------------
     PlausibleRange::each(
         "counts_per_motor_rev",

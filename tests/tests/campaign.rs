@@ -69,6 +69,9 @@ fn every_catalogue_row_is_detected_and_reacted_to_within_its_budget() {
             "reaction_ms",
             "budget_ms",
             "excursion_deg",
+            "descent_deg",
+            "descent_peak_deg_s",
+            "end_stop_impact_deg_s",
             "pass",
         ] {
             assert!(r.get(key).is_some(), "row {} lacks {key}", r["row"]);

@@ -633,3 +633,114 @@ fn every_number_of_the_shipped_robot_files_is_range_checked_on_load() {
         assert!(checked > 300, "{file}: {checked} refusals checked");
     }
 }
+
+// --- how a joint is held without power ----------------------------------------------------------
+
+#[test]
+fn armin3_declares_every_joint_unbraked_with_its_winding_resistance() {
+    use crate::UnpoweredHold;
+    for r in [armin3(), armin3_lower_arm()] {
+        for j in &r.joints {
+            assert_eq!(
+                j.actuator.unpowered_hold,
+                UnpoweredHold::Nothing,
+                "{}",
+                j.name
+            );
+            assert_eq!(j.actuator.unpowered_damping(), 0.0);
+            assert_eq!(j.actuator.unpowered_holding_torque(), 0.0);
+        }
+    }
+    let r = armin3();
+    let a = &r.joints[0].actuator;
+    assert_eq!(a.winding_resistance_ohm, 1.1);
+    // k_t^2 / R * N^2, as the file's comment says: 24.6 Nm s/rad if the windings were shorted.
+    assert!((a.dynamic_braking_damping() - 0.052 * 0.052 / 1.1 * 1.0e4).abs() < 1e-9);
+}
+
+#[test]
+fn dynamic_braking_and_a_brake_load_as_declared() {
+    use crate::UnpoweredHold;
+    let text = armin3_text().replacen(
+        "unpowered_hold = \"none\"",
+        "unpowered_hold = \"dynamic_braking\"",
+        1,
+    );
+    let r = Robot::from_toml_str(&text, Path::new("robots/edited.toml")).unwrap();
+    let a = &r.joints[0].actuator;
+    assert_eq!(a.unpowered_hold, UnpoweredHold::DynamicBraking);
+    assert!(
+        (a.unpowered_damping() - 24.58).abs() < 0.01,
+        "{}",
+        a.unpowered_damping()
+    );
+    assert_eq!(r.joints[1].actuator.unpowered_hold, UnpoweredHold::Nothing);
+
+    let text = armin3_text().replacen(
+        "unpowered_hold = \"none\"",
+        "unpowered_hold = \"brake\"\nbrake_torque_nm = 30.0",
+        1,
+    );
+    let r = Robot::from_toml_str(&text, Path::new("robots/edited.toml")).unwrap();
+    let a = &r.joints[0].actuator;
+    assert_eq!(
+        a.unpowered_hold,
+        UnpoweredHold::Brake {
+            holding_torque: 30.0
+        }
+    );
+    assert_eq!(a.unpowered_holding_torque(), 30.0);
+    assert_eq!(a.unpowered_damping(), 0.0);
+}
+
+#[test]
+fn how_a_joint_is_held_without_power_must_be_declared() {
+    let err = load_modified("unpowered_hold = \"none\"", "");
+    assert_parse(&err, "joints[0].actuator.unpowered_hold");
+    assert!(err.to_string().contains("missing field"), "{err}");
+    let err = load_modified("winding_resistance_ohm = 1.1\n", "");
+    assert_parse(&err, "joints[0].actuator.winding_resistance_ohm");
+}
+
+#[test]
+fn unknown_ways_of_holding_and_misplaced_brake_torques_are_refused() {
+    let err = load_modified("unpowered_hold = \"none\"", "unpowered_hold = \"magic\"");
+    assert_parse(&err, "joints[0].actuator.unpowered_hold");
+    assert!(err.to_string().contains("magic"), "{err}");
+
+    // A brake without its torque, a torque without a brake, a torque that is no torque.
+    let err = load_modified("unpowered_hold = \"none\"", "unpowered_hold = \"brake\"");
+    assert_invalid(&err, "joints[0].actuator.brake_torque_nm");
+    assert!(err.to_string().contains("missing"), "{err}");
+    let err = load_modified(
+        "unpowered_hold = \"none\"",
+        "unpowered_hold = \"dynamic_braking\"\nbrake_torque_nm = 20.0",
+    );
+    assert_invalid(&err, "joints[0].actuator.brake_torque_nm");
+    for bad in ["-5.0", "0.0", "2000.0", "nan"] {
+        let err = load_modified(
+            "unpowered_hold = \"none\"",
+            &format!("unpowered_hold = \"brake\"\nbrake_torque_nm = {bad}"),
+        );
+        assert_invalid(&err, "joints[0].actuator.brake_torque_nm");
+    }
+    // A force is for prismatic joints.
+    let err = load_modified(
+        "unpowered_hold = \"none\"",
+        "unpowered_hold = \"brake\"\nbrake_force_n = 200.0",
+    );
+    assert_invalid(&err, "joints[0].actuator.brake_force_n");
+}
+
+#[test]
+fn implausible_winding_resistances_are_refused_with_the_key() {
+    // 1.1 mohm (a slipped unit) or a megaohm would make dynamic braking absurdly strong or nil.
+    for bad in ["0.0011", "1.1e6", "-1.1", "0.0", "inf"] {
+        let err = load_modified(
+            "winding_resistance_ohm = 1.1\n",
+            &format!("winding_resistance_ohm = {bad}\n"),
+        );
+        assert_invalid(&err, "joints[0].actuator.winding_resistance_ohm");
+        assert!(err.to_string().contains("ohm"), "{err}");
+    }
+}

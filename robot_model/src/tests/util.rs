@@ -111,6 +111,8 @@ gear_stages = [{gear:?}]
 current_limit_a = 5.0
 rotor_inertia_kgm2 = {rotor:?}
 efficiency = 0.8
+winding_resistance_ohm = 1.0
+unpowered_hold = "none"
 [joints.encoder]
 counts_per_motor_rev = 4000.0
 [joints.pot]

@@ -27,6 +27,12 @@
 //!   axis is above its breakaway torque in most postures (the spring of the ARMin III paper (Nef, Guidali, Riener 2009), eq. (20), is
 //!   sized for the robot's own masses): without power the arm then sinks onto the lower end stop
 //!   and rests there. The plant reproduces this; it does not hide it.
+//! - Without power (relay open) each joint is held as its robot file declares
+//!   (`Actuator::unpowered_hold`): by friction and the spring alone, by a holding brake that
+//!   engages in the cycle the relay opens (its torque adds to the breakaway torque: it holds below
+//!   it and slips beyond it with that torque; a real brake's engagement delay of some ten
+//!   milliseconds is not modelled), or by dynamic braking (windings shorted by the relay's rest
+//!   contact: viscous `k_t^2 / R * N^2 * qd`). Both are taken implicitly like friction.
 //! - Amplifiers: an amplifier drives only while its enable bit is high, motor power is on, and an
 //!   io output arrived in this cycle or the previous one (the analogue outputs hold their value
 //!   for one missed cycle; from the second missed cycle on the amplifiers are off). A disabled
@@ -121,6 +127,10 @@ struct JointConstants {
     stop_max: f64,
     friction_static: f64,
     friction_viscous: f64,
+    /// Viscous coefficient added while the relay is open (dynamic braking of shorted windings).
+    unpowered_damping: f64,
+    /// Breakaway torque added while the relay is open (a holding brake).
+    brake_torque: f64,
 }
 
 /// Standard normal samples drawn for one sample instant (drawn in a fixed order every cycle).
@@ -282,6 +292,8 @@ impl Plant {
                 stop_max: joint.limits.stop_max,
                 friction_static: joint.friction.static_nm,
                 friction_viscous: joint.friction.viscous_nm_s_per_rad,
+                unpowered_damping: joint.actuator.unpowered_damping(),
+                brake_torque: joint.actuator.unpowered_holding_torque(),
             };
         }
         let amp_tau = 1.0 / (2.0 * core::f64::consts::PI * config.amp_bandwidth_hz.max(1.0));
@@ -716,13 +728,25 @@ impl Plant {
         target
     }
 
-    /// Joint torque of the smoothed friction model and its slope d(torque)/d(speed).
+    /// Joint torque of the smoothed friction model and its slope d(torque)/d(speed), with what
+    /// holds the joint while the relay is open: a brake adds to the breakaway torque (it holds
+    /// below its torque and slips with it beyond), shorted windings add viscous damping. Both act
+    /// exactly while the relay's contacts are open (a welded relay keeps the motor powered and
+    /// the brake released).
     fn friction(&self, j: usize, w: f64) -> (f64, f64) {
         let c = &self.joints[j];
+        let (coulomb, viscous) = if self.relay_closed {
+            (c.friction_static, c.friction_viscous)
+        } else {
+            (
+                c.friction_static + c.brake_torque,
+                c.friction_viscous + c.unpowered_damping,
+            )
+        };
         let th = (w / self.friction_smoothing).tanh();
         (
-            c.friction_static * th + c.friction_viscous * w,
-            c.friction_static * (1.0 - th * th) / self.friction_smoothing + c.friction_viscous,
+            coulomb * th + viscous * w,
+            coulomb * (1.0 - th * th) / self.friction_smoothing + viscous,
         )
     }
 

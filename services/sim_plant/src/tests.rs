@@ -1651,3 +1651,165 @@ fn the_stop_service_releases_the_dead_man_and_presses_the_estop_and_nothing_else
     assert_eq!(p.apply_stop_request(&press).accepted, 1);
     assert!(p.sensors().inputs & input_bits::ESTOP_PRESSED != 0);
 }
+
+// --- Holding without power (the robot file's `unpowered_hold`) ---------------------------------
+
+/// ARMin III with every joint's `unpowered_hold = "none"` replaced by `hold`.
+fn armin_held_by(hold: &str) -> Robot {
+    let path = concat!(env!("CARGO_MANIFEST_DIR"), "/../../robots/armin3.toml");
+    let text = std::fs::read_to_string(path).unwrap();
+    assert!(text.contains("unpowered_hold = \"none\""));
+    let text = text.replace("unpowered_hold = \"none\"", hold);
+    Robot::from_toml_str(&text, Path::new("robots/edited.toml")).unwrap()
+}
+
+/// The review's posture: the arm raised to 100 deg elevation, elbow at 70 deg.
+const RAISED: [f64; 4] = [100.0, 0.0, 0.0, 70.0];
+
+/// Runs the unpowered plant; returns the peak speed per joint (rad/s) and the final truth.
+fn descend(p: &mut Plant, cycles: usize) -> ([f64; 4], ipc_types::GroundTruth) {
+    let mut peak = [0.0f64; 4];
+    for _ in 0..cycles {
+        p.step(None, None);
+        assert!(!powered(p));
+        let t = p.truth();
+        for j in 0..4 {
+            assert!(t.q[j].is_finite() && t.qd[j].is_finite());
+            peak[j] = peak[j].max(t.qd[j].abs());
+        }
+    }
+    (peak, p.truth())
+}
+
+#[test]
+fn without_any_hold_the_raised_arm_falls_onto_the_elevation_stop() {
+    // What the review found, and what ARMin III as declared (friction and spring only) does.
+    let robot = armin();
+    let mut p = Plant::new(&robot, &patient(), &posture(RAISED), PERIOD, T0, 1, 1);
+    let (peak, t) = descend(&mut p, 3000);
+    assert!(
+        (t.q[0] - robot.joints[0].limits.stop_min).abs() < 0.5 * DEG,
+        "on the lower stop: {} deg",
+        t.q[0] / DEG
+    );
+    assert!(
+        peak[0] > 60.0 * DEG,
+        "a fall, not a sinking: {} deg/s",
+        peak[0] / DEG
+    );
+    assert!(
+        peak[3] > 30.0 * DEG,
+        "the elbow falls too: {} deg/s",
+        peak[3] / DEG
+    );
+}
+
+#[test]
+fn dynamic_braking_bounds_the_descent_to_the_analytic_terminal_speed() {
+    // With shorted windings the joint sinks at the speed where the braking torque
+    // (k_t^2 / R * N^2 + viscous friction) * qd balances the residual torque
+    // |spring - gravity| - breakaway; inertia settles to it within tens of milliseconds.
+    let robot = armin_held_by("unpowered_hold = \"dynamic_braking\"");
+    let loaded = robot.with_patient(&patient());
+    let damping: Vec<f64> = robot
+        .joints
+        .iter()
+        .map(|j| j.actuator.dynamic_braking_damping() + j.friction.viscous_nm_s_per_rad)
+        .collect();
+    assert!((damping[0] - 24.79).abs() < 0.01, "{damping:?}");
+    let mut p = Plant::new(&robot, &patient(), &posture(RAISED), PERIOD, T0, 1, 1);
+    let q0 = p.truth().q;
+    let mut peak = [0.0f64; 4];
+    let mut terminal_max = [0.0f64; 4];
+    for cycle in 0..3000 {
+        p.step(None, None);
+        assert!(!powered(&p));
+        let t = p.truth();
+        let mut q = [0.0; MAX_JOINTS];
+        q[..4].copy_from_slice(&t.q[..4]);
+        let g = loaded.gravity_torque(&q);
+        let s = loaded.spring_torque(&q);
+        for j in 0..4 {
+            let residual = (s[j] - g[j]).abs() - robot.joints[j].friction.static_nm;
+            let terminal = residual.max(0.0) / damping[j];
+            terminal_max[j] = terminal_max[j].max(terminal);
+            peak[j] = peak[j].max(t.qd[j].abs());
+            if cycle >= 100 && t.q[0] > robot.joints[0].limits.stop_min + 1.0 * DEG {
+                assert!(
+                    (t.qd[j].abs() - terminal).abs() < 0.1 * terminal + 0.2 * DEG,
+                    "joint {j} at {} deg: {} deg/s, terminal {} deg/s",
+                    t.q[j] / DEG,
+                    t.qd[j] / DEG,
+                    terminal / DEG
+                );
+            }
+        }
+    }
+    for j in 0..4 {
+        assert!(
+            peak[j] <= 1.05 * terminal_max[j] + 0.2 * DEG,
+            "joint {j}: peak {} deg/s above the terminal {} deg/s",
+            peak[j] / DEG,
+            terminal_max[j] / DEG
+        );
+    }
+    // It still sinks (slowly): dynamic braking slows the arm, it does not hold it.
+    let t = p.truth();
+    assert!(
+        q0[0] - t.q[0] > 5.0 * DEG,
+        "sank {} deg",
+        (q0[0] - t.q[0]) / DEG
+    );
+    assert!(peak[0] < 40.0 * DEG, "{} deg/s", peak[0] / DEG);
+}
+
+#[test]
+fn a_brake_holds_the_raised_arm_below_its_torque_and_slips_beyond_it() {
+    let robot = armin_held_by("unpowered_hold = \"brake\"\nbrake_torque_nm = 30.0");
+    let mut p = Plant::new(&robot, &patient(), &posture(RAISED), PERIOD, T0, 1, 1);
+    let dev = run_unpowered(&mut p, 2000);
+    assert!(
+        dev.iter().all(|&d| d < 0.2 * DEG),
+        "held: moved {:?} deg",
+        dev.map(|d| d / DEG)
+    );
+    // A brake weaker than the residual torque on the elevation slips: the arm descends, but
+    // slower than with no brake at all.
+    let weak = armin_held_by("unpowered_hold = \"brake\"\nbrake_torque_nm = 2.0");
+    let mut p = Plant::new(&weak, &patient(), &posture(RAISED), PERIOD, T0, 1, 1);
+    let (peak_weak, t) = descend(&mut p, 3000);
+    assert!(
+        RAISED[0] * DEG - t.q[0] > 10.0 * DEG,
+        "slipped to {} deg",
+        t.q[0] / DEG
+    );
+    let mut p = Plant::new(&armin(), &patient(), &posture(RAISED), PERIOD, T0, 1, 1);
+    let (peak_none, _) = descend(&mut p, 3000);
+    assert!(
+        peak_weak[0] < peak_none[0],
+        "{} vs {} deg/s",
+        peak_weak[0] / DEG,
+        peak_none[0] / DEG
+    );
+}
+
+#[test]
+fn the_hold_acts_only_without_power() {
+    // With the relay closed a brake is released and the windings are driven, not shorted: the
+    // holding current keeps the arm still and no braking torque shows.
+    let robot = armin_held_by("unpowered_hold = \"brake\"\nbrake_torque_nm = 30.0");
+    let mut p = Plant::new(&robot, &patient(), &posture(RAISED), PERIOD, T0, 1, 1);
+    let mut sup = Pulser::new();
+    // A push on the elbow that the brake (30 Nm) would hold but friction (1.2 Nm) does not.
+    power_on(&mut p, &mut sup, &no_current());
+    assert!(powered(&p));
+    let q0 = p.truth().q;
+    for _ in 0..300 {
+        p.step(Some(&no_current()), Some(&sup.next()));
+    }
+    assert!(powered(&p));
+    assert!(
+        (p.truth().q[0] - q0[0]).abs() > 5.0 * DEG,
+        "powered without current the brake is released and the arm moves"
+    );
+}
