@@ -1358,7 +1358,9 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
                 },
             )?;
         }
-        Trigger::ResetWhilePersisting => inject_plant(&b.link, PlantFault::PotOpen, 0.0, at_ns)?,
+        Trigger::ResetWhilePersisting => {
+            inject_plant(&b.link, PlantFault::PotOpen, 0.0, at_ns)?;
+        }
         Trigger::WeldedRelay => {
             inject_plant(&b.link, PlantFault::RelayWelded, 0.0, at_ns)?;
             inject_plant(
@@ -1388,7 +1390,8 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
                 extra_pass = false;
                 note.push_str("; the faked clock did not jump");
             }
-            inject_plant(&b.link, PlantFault::EncoderJump, 1_000.0, at_ns)?;
+            // On a loaded machine the fast plant may pass `at_ns` before the request arrives.
+            at_ns = inject_plant(&b.link, PlantFault::EncoderJump, 1_000.0, at_ns)?;
         }
         Trigger::RecorderKilled => {
             b.wait_plant_until(at_ns)?;
@@ -1861,18 +1864,16 @@ fn stayed_enabled(obs: &Observation, from: u64) -> bool {
 }
 
 /// Injects a plant fault of the whole arm or joint 0, lasting until cleared, at `at_ns`.
-fn inject_plant(link: &Link, fault: PlantFault, magnitude: f64, at_ns: u64) -> Result<()> {
-    inject(
-        link,
-        &Injection {
-            fault: FaultSpec::Plant(fault),
-            joint: 0,
-            magnitude,
-            at_ns,
-            duration_ns: 0,
-            count: 0,
-        },
-    )
+fn inject_plant(link: &Link, fault: PlantFault, magnitude: f64, at_ns: u64) -> Result<u64> {
+    let r = link.inject(fault, 0, magnitude, at_ns, 0)?;
+    if r.accepted != 1 {
+        let text = ipc_types::RejectReason::try_from(r.reason)
+            .map_or_else(|e| e.to_string(), |r| r.name().into());
+        bail!("{} refused: {text}", fault.name());
+    }
+    // The plant starts a fault asked for a time already past at once: the fault acts from the
+    // later of the two, and that is when it became visible.
+    Ok(at_ns.max(r.t_ns))
 }
 
 /// The virtual patient pushes on `joint` with `torque_nm` from now on; returns the plant time
