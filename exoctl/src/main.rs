@@ -271,7 +271,13 @@ fn main() {
         Ok(code) => std::process::exit(code),
         Err(e) => {
             eprintln!("exoctl: {e:#}");
-            std::process::exit(1);
+            // A service that differs from exo's contract (or a refused port) exits as the
+            // services do; everything else is 1.
+            std::process::exit(if service_common::is_ipc_refusal(&e) {
+                exit::IPC_FAILURE
+            } else {
+                1
+            });
         }
     }
 }

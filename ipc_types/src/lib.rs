@@ -4,9 +4,12 @@
 //! ([`MAX_JOINTS`]) with the active joint count inside the sample. Every sample starts with a
 //! [`Header`]. Enumerations travel as `u32` and are decoded with `TryFrom`, so that a value from
 //! another process can never panic a consumer. Service names, payload types and QoS are defined
-//! once here ([`topics`], [`requests`]), so that creator and openers can never disagree.
+//! once here ([`topics`], [`requests`]), each service's static configuration as one contract
+//! ([`contract`]) that builds it and that every opener checks it against, so that creator and
+//! openers can never disagree.
 
 pub mod codes;
+pub mod contract;
 pub mod events;
 pub mod recorder;
 pub mod requests;

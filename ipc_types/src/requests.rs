@@ -6,9 +6,10 @@ use core::fmt::Debug;
 use iceoryx2::node::Node;
 use iceoryx2::prelude::{ZeroCopySend, ipc};
 use iceoryx2::service::builder::request_response::RequestResponseOpenOrCreateError;
-use iceoryx2::service::port_factory::request_response;
+use iceoryx2::service::port_factory::{PortFactory, request_response};
 
-use crate::topics::{MAX_NODES, service_name};
+use crate::contract::{ContractMismatch, RequestResponseContract, check};
+use crate::topics::service_name;
 use crate::{JointArray, MAX_JOINTS};
 
 /// Kinds of [`OperatorRequest`].
@@ -228,6 +229,8 @@ request_service!(
 pub enum RequestOpenError {
     InvalidName(&'static str),
     RequestResponse(&'static str, RequestResponseOpenOrCreateError),
+    /// The service exists with another static configuration than exo's contract for it.
+    Contract(ContractMismatch),
 }
 
 impl core::fmt::Display for RequestOpenError {
@@ -235,11 +238,20 @@ impl core::fmt::Display for RequestOpenError {
         match self {
             Self::InvalidName(n) => write!(f, "invalid service name {n:?}"),
             Self::RequestResponse(n, e) => write!(f, "request-response service {n}: {e:?}"),
+            // The mismatch itself is the source, printed after this.
+            Self::Contract(_) => write!(f, "refused to use a service"),
         }
     }
 }
 
-impl std::error::Error for RequestOpenError {}
+impl std::error::Error for RequestOpenError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            Self::Contract(mismatch) => Some(mismatch),
+            _ => None,
+        }
+    }
+}
 
 /// Port factory of request-response service `S`.
 pub type RequestPortFactory<S> = request_response::PortFactory<
@@ -250,23 +262,43 @@ pub type RequestPortFactory<S> = request_response::PortFactory<
     (),
 >;
 
-/// Opens or creates request-response service `S` with the one QoS the stack uses: one server
-/// (a second server of the same service is refused), up to `S::MAX_CLIENTS` clients.
+/// Opens or creates request-response service `S`, built from its contract
+/// ([`RequestResponseContract::of`]: one server — a second server of the same service is
+/// refused —, up to `S::MAX_CLIENTS` clients), and refuses it ([`RequestOpenError::Contract`])
+/// if what it opened differs from that contract in any key (iceoryx2 itself would accept a
+/// service created with more servers).
 pub fn open_request_service<S: RequestService>(
     node: &Node<ipc::Service>,
 ) -> Result<RequestPortFactory<S>, RequestOpenError> {
     let name = service_name(S::NAME).map_err(|_| RequestOpenError::InvalidName(S::NAME))?;
-    node.service_builder(&name)
+    let contract = RequestResponseContract::of::<S>();
+    let factory = node
+        .service_builder(&name)
         .request_response::<S::Request, S::Response>()
-        .max_servers(1)
-        .max_clients(S::MAX_CLIENTS)
-        .max_nodes(MAX_NODES)
-        .max_active_requests_per_client(4)
-        .max_response_buffer_size(4)
-        .enable_safe_overflow_for_requests(true)
-        .enable_safe_overflow_for_responses(true)
+        .max_servers(contract.max_servers)
+        .max_clients(contract.max_clients)
+        .max_nodes(contract.max_nodes)
+        .max_active_requests_per_client(contract.max_active_requests_per_client)
+        .max_response_buffer_size(contract.max_response_buffer_size)
+        .max_loaned_requests(contract.max_loaned_requests)
+        .max_borrowed_responses_per_pending_response(
+            contract.max_borrowed_responses_per_pending_response,
+        )
+        .enable_safe_overflow_for_requests(contract.safe_overflow_for_requests)
+        .enable_safe_overflow_for_responses(contract.safe_overflow_for_responses)
+        .enable_fire_and_forget_requests(contract.fire_and_forget_requests)
         .open_or_create()
-        .map_err(|e| RequestOpenError::RequestResponse(S::NAME, e))
+        .map_err(|e| RequestOpenError::RequestResponse(S::NAME, e))?;
+    check(
+        S::NAME,
+        &contract,
+        &RequestResponseContract::found(
+            factory.static_config(),
+            factory.attributes().number_of_attributes(),
+        ),
+    )
+    .map_err(RequestOpenError::Contract)?;
+    Ok(factory)
 }
 
 /// Decodes a joint index that came from another process.

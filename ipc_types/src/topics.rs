@@ -6,11 +6,12 @@
 use core::fmt::Debug;
 
 use iceoryx2::node::Node;
-use iceoryx2::prelude::{ServiceName, ZeroCopySend, ipc};
+use iceoryx2::prelude::{EventId, ServiceName, ZeroCopySend, ipc};
 use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
-use iceoryx2::service::port_factory::{event, publish_subscribe};
+use iceoryx2::service::port_factory::{PortFactory, event, publish_subscribe};
 
+use crate::contract::{ContractMismatch, EventContract, PubSubContract, check};
 use crate::{
     AmpOutputs, ClockTick, Command, Estimate, GroundTruth, HwSensors, RawSensors, SafetyOutputs,
     SafetyStatus,
@@ -112,6 +113,8 @@ pub enum TopicOpenError {
     PublishSubscribe(&'static str, PublishSubscribeOpenOrCreateError),
     /// The event service could not be opened or created.
     Event(&'static str, EventOpenOrCreateError),
+    /// The service exists with another static configuration than exo's contract for it.
+    Contract(ContractMismatch),
 }
 
 impl core::fmt::Display for TopicOpenError {
@@ -120,11 +123,20 @@ impl core::fmt::Display for TopicOpenError {
             Self::InvalidName(n) => write!(f, "invalid service name {n:?}"),
             Self::PublishSubscribe(n, e) => write!(f, "publish-subscribe service {n}: {e:?}"),
             Self::Event(n, e) => write!(f, "event service {n}: {e:?}"),
+            // The mismatch itself is the source, printed after this.
+            Self::Contract(_) => write!(f, "refused to use a service"),
         }
     }
 }
 
-impl std::error::Error for TopicOpenError {}
+impl std::error::Error for TopicOpenError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            Self::Contract(mismatch) => Some(mismatch),
+            _ => None,
+        }
+    }
+}
 
 /// The two services of one topic, opened (or created) with the one QoS the stack uses.
 #[derive(Debug)]
@@ -137,29 +149,69 @@ pub(crate) fn service_name(name: &'static str) -> Result<ServiceName, TopicOpenE
     ServiceName::new(name).map_err(|_| TopicOpenError::InvalidName(name))
 }
 
-/// Opens or creates the publish-subscribe and event services of topic `T`.
+/// Opens or creates the publish-subscribe and event services of topic `T`, built from their
+/// contracts ([`PubSubContract::of`], [`EventContract::of`]), and refuses them
+/// ([`TopicOpenError::Contract`]) if what it opened differs from those contracts in any key:
+/// iceoryx2 itself would accept a service created with larger limits, e.g. more publishers.
 pub fn open_topic<T: Topic>(node: &Node<ipc::Service>) -> Result<TopicServices<T>, TopicOpenError> {
     let name = service_name(T::NAME)?;
+    let data_contract = PubSubContract::of::<T>();
     let data = node
         .service_builder(&name)
         .publish_subscribe::<T::Payload>()
-        .max_publishers(T::MAX_PUBLISHERS)
-        .max_subscribers(MAX_SUBSCRIBERS)
-        .max_nodes(MAX_NODES)
-        .subscriber_max_buffer_size(RECORDER_BUFFER)
-        .history_size(T::HISTORY)
-        .enable_safe_overflow(true)
-        .subscriber_max_borrowed_samples(2)
+        .max_publishers(data_contract.max_publishers)
+        .max_subscribers(data_contract.max_subscribers)
+        .max_nodes(data_contract.max_nodes)
+        .subscriber_max_buffer_size(data_contract.subscriber_max_buffer_size)
+        .history_size(data_contract.history_size)
+        .enable_safe_overflow(data_contract.safe_overflow)
+        .subscriber_max_borrowed_samples(data_contract.subscriber_max_borrowed_samples)
         .open_or_create()
         .map_err(|e| TopicOpenError::PublishSubscribe(T::NAME, e))?;
-    let event = node
+    check(
+        T::NAME,
+        &data_contract,
+        &PubSubContract::found(
+            data.static_config(),
+            data.attributes().number_of_attributes(),
+        ),
+    )
+    .map_err(TopicOpenError::Contract)?;
+    let event_contract = EventContract::of::<T>();
+    let builder = node
         .service_builder(&name)
         .event()
-        // One notifier per publisher (and a few for restarts, as before).
-        .max_notifiers(T::MAX_PUBLISHERS.max(4))
-        .max_listeners(MAX_SUBSCRIBERS)
-        .max_nodes(MAX_NODES)
+        .max_notifiers(event_contract.max_notifiers)
+        .max_listeners(event_contract.max_listeners)
+        .max_nodes(event_contract.max_nodes)
+        .event_id_max_value(event_contract.event_id_max_value);
+    let builder = match event_contract.deadline {
+        Some(d) => builder.deadline(d),
+        None => builder.disable_deadline(),
+    };
+    let builder = match event_contract.notifier_created_event {
+        Some(id) => builder.notifier_created_event(EventId::new(id)),
+        None => builder.disable_notifier_created_event(),
+    };
+    let builder = match event_contract.notifier_dropped_event {
+        Some(id) => builder.notifier_dropped_event(EventId::new(id)),
+        None => builder.disable_notifier_dropped_event(),
+    };
+    let builder = match event_contract.notifier_dead_event {
+        Some(id) => builder.notifier_dead_event(EventId::new(id)),
+        None => builder.disable_notifier_dead_event(),
+    };
+    let event = builder
         .open_or_create()
         .map_err(|e| TopicOpenError::Event(T::NAME, e))?;
+    check(
+        T::NAME,
+        &event_contract,
+        &EventContract::found(
+            event.static_config(),
+            event.attributes().number_of_attributes(),
+        ),
+    )
+    .map_err(TopicOpenError::Contract)?;
     Ok(TopicServices { data, event })
 }

@@ -40,7 +40,8 @@ pub mod exit {
     pub const OK: i32 = 0;
     /// The configuration (or the robot file it names) is invalid (sysexits EX_CONFIG).
     pub const CONFIG_INVALID: i32 = 78;
-    /// Shared memory could not be set up, or a port was refused (e.g. a second publisher).
+    /// Shared memory could not be set up, a port was refused (e.g. a second publisher), or a
+    /// service differs from exo's contract for it (sysexits EX_UNAVAILABLE).
     pub const IPC_FAILURE: i32 = 69;
     /// Any other runtime failure.
     pub const RUNTIME_FAILURE: i32 = 70;
@@ -311,7 +312,7 @@ pub fn exit_with(service: &str, result: Result<()>) -> ! {
         Err(e) => {
             let _ = notifier.status(&format!("failed: {e:#}"));
             logging::error_line(service, &format!("{e:#}"));
-            let code = if e.downcast_ref::<ports::PortRefused>().is_some() {
+            let code = if is_ipc_refusal(&e) {
                 exit::IPC_FAILURE
             } else {
                 exit::RUNTIME_FAILURE
@@ -319,6 +320,16 @@ pub fn exit_with(service: &str, result: Result<()>) -> ! {
             std::process::exit(code)
         }
     }
+}
+
+/// True if `error` means that this deployment's shared memory is not as exo defines it: a port
+/// was refused (another live process holds the one publisher or server slot), or a service
+/// differs from exo's contract for it (`ipc_types::contract`), wherever in the error's chain.
+pub fn is_ipc_refusal(error: &anyhow::Error) -> bool {
+    error.downcast_ref::<ports::PortRefused>().is_some()
+        || error
+            .chain()
+            .any(|cause| cause.is::<ipc_types::contract::ContractMismatch>())
 }
 
 /// A live process of the deployment, as iceoryx2's node registry sees it.

@@ -548,6 +548,108 @@ mod tests {
         let _ = std::fs::remove_dir_all(root);
     }
 
+    /// Creates `exo/command` as exo's contract says, but with `max_publishers` publishers.
+    fn precreate_command_topic(
+        node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+        max_publishers: usize,
+    ) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+        iceoryx2::prelude::ipc::Service,
+        ipc_types::Command,
+        (),
+    > {
+        use ipc_types::contract::PubSubContract;
+        use ipc_types::topics::{CommandTopic, Topic};
+        let c = PubSubContract::of::<CommandTopic>();
+        let name = iceoryx2::prelude::ServiceName::new(CommandTopic::NAME).expect("name");
+        node.service_builder(&name)
+            .publish_subscribe::<ipc_types::Command>()
+            .max_publishers(max_publishers)
+            .max_subscribers(c.max_subscribers)
+            .max_nodes(c.max_nodes)
+            .subscriber_max_buffer_size(c.subscriber_max_buffer_size)
+            .history_size(c.history_size)
+            .enable_safe_overflow(c.safe_overflow)
+            .subscriber_max_borrowed_samples(c.subscriber_max_borrowed_samples)
+            .create()
+            .expect("pre-creating exo/command")
+    }
+
+    #[test]
+    fn a_topic_created_with_room_for_more_publishers_is_refused_by_every_port() {
+        use ipc_types::topics::CommandTopic;
+        let (node, root) = test_node("contract");
+        let foreign = precreate_command_topic(&node, 4);
+        let refusals = [
+            Sender::<CommandTopic>::open(&node).map(|_| ()),
+            Receiver::<CommandTopic>::open(&node, CONTROL_BUFFER).map(|_| ()),
+            Observer::<CommandTopic>::open(&node, RECORDER_BUFFER).map(|_| ()),
+            crate::subscriber_count::<CommandTopic>(&node).map(|_| ()),
+        ];
+        for refusal in refusals {
+            let e = refusal.expect_err("a service with 4 publisher slots was used");
+            assert!(crate::is_ipc_refusal(&e), "{e:#}");
+            let text = format!("{e:#}");
+            assert!(
+                text.contains("exo/command (publish-subscribe)")
+                    && text.contains("max_publishers is 4, exo's contract says 1"),
+                "{text}"
+            );
+        }
+        drop((foreign, node));
+        let _ = std::fs::remove_dir_all(root);
+    }
+
+    #[test]
+    fn a_topic_created_as_contracted_is_used() {
+        use ipc_types::topics::CommandTopic;
+        let (node, root) = test_node("contract_ok");
+        let created = precreate_command_topic(&node, 1);
+        let sender = Sender::<CommandTopic>::open(&node).expect("the contracted service");
+        let receiver = Receiver::<CommandTopic>::open(&node, CONTROL_BUFFER).expect("receiver");
+        sender.send(&ipc_types::Command::zeroed()).expect("send");
+        assert!(receiver.latest().expect("receive").is_some());
+        drop((sender, receiver, created, node));
+        let _ = std::fs::remove_dir_all(root);
+    }
+
+    #[test]
+    fn a_request_service_created_with_room_for_two_servers_is_refused() {
+        use ipc_types::contract::RequestResponseContract;
+        use ipc_types::requests::RequestService;
+        use ipc_types::requests::{ControllerRequest, ControllerResponse, ControllerService};
+        let (node, root) = test_node("contract_rr");
+        let c = RequestResponseContract::of::<ControllerService>();
+        let name = iceoryx2::prelude::ServiceName::new(ControllerService::NAME).expect("name");
+        let foreign = node
+            .service_builder(&name)
+            .request_response::<ControllerRequest, ControllerResponse>()
+            .max_servers(2)
+            .max_clients(c.max_clients)
+            .max_nodes(c.max_nodes)
+            .max_active_requests_per_client(c.max_active_requests_per_client)
+            .max_response_buffer_size(c.max_response_buffer_size)
+            .enable_safe_overflow_for_requests(c.safe_overflow_for_requests)
+            .enable_safe_overflow_for_responses(c.safe_overflow_for_responses)
+            .create()
+            .expect("pre-creating exo/controller/request");
+        let refusals = [
+            Server::<ControllerService>::open(&node).map(|_| ()),
+            Client::<ControllerService>::open(&node).map(|_| ()),
+        ];
+        for refusal in refusals {
+            let e = refusal.expect_err("a service with 2 server slots was used");
+            assert!(crate::is_ipc_refusal(&e), "{e:#}");
+            let text = format!("{e:#}");
+            assert!(
+                text.contains("exo/controller/request (request-response)")
+                    && text.contains("max_servers is 2, exo's contract says 1"),
+                "{text}"
+            );
+        }
+        drop((foreign, node));
+        let _ = std::fs::remove_dir_all(root);
+    }
+
     #[test]
     fn a_request_whose_client_gave_up_is_never_applied() {
         let name = format!("sc{}_", std::process::id());

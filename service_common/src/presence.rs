@@ -16,6 +16,7 @@ use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::{BackpressureStrategy, ipc};
 use ipc_types::ServiceId;
+use ipc_types::contract::ContractMismatch;
 use ipc_types::service_info::{ServiceInfo, ServiceInfoTopic};
 use ipc_types::topics::open_topic;
 
@@ -67,8 +68,10 @@ fn create_info_publisher(
 impl Presence {
     /// Announces service `name` as ready: publishes its [`ServiceInfo`] and tells systemd
     /// `READY=1` (where `$NOTIFY_SOCKET` is set). Call it once every port of the service is
-    /// open. Problems with either are logged once and never stop the service.
-    pub fn announce(name: &str, node: &Node<ipc::Service>) -> Presence {
+    /// open. Problems with either are logged once and never stop the service, except one:
+    /// an `exo/service_info` service that differs from exo's contract for it is refused like
+    /// every other service (the error; the caller exits).
+    pub fn announce(name: &str, node: &Node<ipc::Service>) -> Result<Presence> {
         let notifier = SystemdNotifier::from_env().unwrap_or_else(|e| {
             tracing::warn!("systemd notification off: {e}");
             SystemdNotifier::disabled()
@@ -96,6 +99,7 @@ impl Presence {
                 });
                 match published {
                     Ok(p) => Some(p),
+                    Err(e) if e.chain().any(|c| c.is::<ContractMismatch>()) => return Err(e),
                     Err(e) => {
                         tracing::warn!(
                             "service info not published (exoctl status will not show it): {e:#}"
@@ -127,13 +131,13 @@ impl Presence {
                 w.interval().as_millis()
             );
         }
-        Presence {
+        Ok(Presence {
             notifier,
             watchdog,
             info,
             next_refresh_ns: 0,
             watchdog_failure_logged: false,
-        }
+        })
     }
 
     /// Once per loop iteration: a keep-alive when one is due, and new subscribers of the info.

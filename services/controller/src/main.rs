@@ -48,7 +48,7 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let mut status: Option<SafetyStatus> = None;
     let mut last_estimate: Option<Estimate> = None;
     let mut mode = core.mode();
-    let mut presence = service_common::Presence::announce(NAME, node);
+    let mut presence = service_common::Presence::announce(NAME, node)?;
     log(NAME, format!("running, mode {mode}"));
     while !termination_requested() {
         presence.tick();

@@ -35,7 +35,7 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         cfg.cycle.period_ns(),
         service_common::instance_id(),
     );
-    let mut presence = service_common::Presence::announce(NAME, node);
+    let mut presence = service_common::Presence::announce(NAME, node)?;
     log(NAME, "running");
     // Raw samples queued while this process was descheduled; allocated once.
     let mut estimates: Vec<Estimate> = Vec::with_capacity(CONTROL_BUFFER);

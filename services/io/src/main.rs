@@ -122,7 +122,7 @@ fn cycles(
     // always gates with the status of the previous cycle, so lockstep runs are deterministic.
     let mut status: Option<SafetyStatus> = None;
     let mut early_status: Option<SafetyStatus> = None;
-    let mut presence = service_common::Presence::announce(NAME, node);
+    let mut presence = service_common::Presence::announce(NAME, node)?;
     log(NAME, "running with the sim_plant backend");
 
     while !termination_requested() {

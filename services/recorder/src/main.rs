@@ -135,7 +135,7 @@ fn run(loaded: &LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
             .spawn(move || write_loop(queue_rx, session, &dir, &cfg, &shared))
             .context("starting the writer thread")?
     };
-    let mut presence = service_common::Presence::announce(NAME, node);
+    let mut presence = service_common::Presence::announce(NAME, node)?;
     log(NAME, format!("recording into {}", dir.display()));
 
     let mut counters = Counters::default();

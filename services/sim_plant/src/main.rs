@@ -47,7 +47,7 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     // Every handled request, for the recorder (request-response is invisible to it).
     let events_tx = Sender::<OperatorEventTopic>::open(node)?;
     // Ready before t0 is taken: the first real-time cycle must not start late.
-    let mut presence = service_common::Presence::announce(NAME, node);
+    let mut presence = service_common::Presence::announce(NAME, node)?;
 
     let period_ns = cfg.cycle.period_ns();
     let lockstep = cfg.sim.mode == SimMode::Lockstep;

@@ -116,7 +116,7 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let mut recorder: Option<RecorderStatus> = None;
     let mut last_cycle_t: u64 = 0;
     let mut cycles: u64 = 0;
-    let mut presence = service_common::Presence::announce(NAME, node);
+    let mut presence = service_common::Presence::announce(NAME, node)?;
     log(NAME, format!("running, state {}", core.state()));
 
     while !termination_requested() {
