@@ -1,0 +1,149 @@
+//! Exact service contracts against the real binaries: a service that another process created
+//! before the stack with other limits than exo's (room for four command publishers, two
+//! controller servers) makes every process that opens it refuse to start with exit code 69 and
+//! a line naming the service, the key and both values; a stack on services it created itself
+//! starts, and a restarted service passes the check against the services that survived it.
+
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use exoctl::stack::{ProcessSignal, default_bin_dir};
+use integration_tests::{Deployment, TestStack, run_bounded};
+use ipc_types::contract::{PubSubContract, RequestResponseContract};
+use ipc_types::requests::{
+    ControllerRequest, ControllerResponse, ControllerService, RequestService,
+};
+use ipc_types::topics::{CommandTopic, Topic};
+use ipc_types::{Command as CommandSample, SafetyState};
+use service_common::{create_node, exit, iceoryx_config};
+
+/// Bound for one process that is expected to refuse at once.
+const REFUSAL_BOUND: Duration = Duration::from_secs(30);
+
+/// Runs `binary --config <deployment's file> [args]` and returns (exit code, stderr).
+fn run(binary: &str, deployment: &Deployment, args: &[&str]) -> (Option<i32>, String) {
+    let mut command = Command::new(default_bin_dir().expect("bin dir").join(binary));
+    command
+        .arg("--config")
+        .arg(&deployment.config_path)
+        .args(args);
+    let (code, _, stderr) = run_bounded(command, REFUSAL_BOUND);
+    (code, stderr)
+}
+
+/// Asserts that `binary` refused with 69 and a line naming `expected` (service and values).
+fn assert_refused(binary: &str, deployment: &Deployment, args: &[&str], expected: &[&str]) {
+    let (code, stderr) = run(binary, deployment, args);
+    assert_eq!(
+        code,
+        Some(exit::IPC_FAILURE),
+        "{binary} {args:?} did not refuse; stderr: {stderr}"
+    );
+    let line = stderr
+        .lines()
+        .find(|l| expected.iter().all(|e| l.contains(e)))
+        .unwrap_or_else(|| panic!("{binary}: no line naming {expected:?}; stderr: {stderr}"));
+    assert!(line.contains("refused"), "{binary}: {line}");
+    eprintln!("{binary} {args:?} refused as it should: {line}");
+}
+
+#[test]
+fn a_command_topic_created_with_four_publisher_slots_makes_every_process_that_opens_it_refuse() {
+    let _serial = integration_tests::serial();
+    let deployment = Deployment::new("contract_cmd", true, &[]);
+    let iox = iceoryx_config(&deployment.loaded.config.ipc).expect("iceoryx2 config");
+    let node = create_node("foreign", &iox).expect("node");
+    // What a foreign process could do before the stack starts: exo's contract, but four
+    // publishers instead of one (iceoryx2 would open it for anyone asking for one).
+    let c = PubSubContract::of::<CommandTopic>();
+    let name = iceoryx2::prelude::ServiceName::new(CommandTopic::NAME).expect("name");
+    let foreign = node
+        .service_builder(&name)
+        .publish_subscribe::<CommandSample>()
+        .max_publishers(4)
+        .max_subscribers(c.max_subscribers)
+        .max_nodes(c.max_nodes)
+        .subscriber_max_buffer_size(c.subscriber_max_buffer_size)
+        .history_size(c.history_size)
+        .enable_safe_overflow(c.safe_overflow)
+        .subscriber_max_borrowed_samples(c.subscriber_max_borrowed_samples)
+        .create()
+        .expect("pre-creating exo/command");
+
+    let expected = [
+        "exo/command (publish-subscribe)",
+        "max_publishers is 4, exo's contract says 1",
+    ];
+    // Its publisher, its subscribers, the recorder, and the operator's observers.
+    for binary in ["controller", "io", "supervisor", "recorder"] {
+        assert_refused(binary, &deployment, &[], &expected);
+    }
+    assert_refused("exoctl", &deployment, &["status"], &expected);
+    drop((foreign, node));
+}
+
+#[test]
+fn a_controller_request_service_created_with_two_server_slots_makes_its_openers_refuse() {
+    let _serial = integration_tests::serial();
+    let deployment = Deployment::new("contract_rr", true, &[]);
+    let iox = iceoryx_config(&deployment.loaded.config.ipc).expect("iceoryx2 config");
+    let node = create_node("foreign", &iox).expect("node");
+    let c = RequestResponseContract::of::<ControllerService>();
+    let name = iceoryx2::prelude::ServiceName::new(ControllerService::NAME).expect("name");
+    let foreign = node
+        .service_builder(&name)
+        .request_response::<ControllerRequest, ControllerResponse>()
+        .max_servers(2)
+        .max_clients(c.max_clients)
+        .max_nodes(c.max_nodes)
+        .max_active_requests_per_client(c.max_active_requests_per_client)
+        .max_response_buffer_size(c.max_response_buffer_size)
+        .enable_safe_overflow_for_requests(c.safe_overflow_for_requests)
+        .enable_safe_overflow_for_responses(c.safe_overflow_for_responses)
+        .create()
+        .expect("pre-creating exo/controller/request");
+
+    let expected = [
+        "exo/controller/request (request-response)",
+        "max_servers is 2, exo's contract says 1",
+    ];
+    // The server, and the operator's client (opened for the request it sends).
+    assert_refused("controller", &deployment, &[], &expected);
+    assert_refused("exoctl", &deployment, &["mode", "hold"], &expected);
+    drop((foreign, node));
+}
+
+#[test]
+fn a_stack_on_its_own_services_starts_and_a_restarted_service_passes_the_check() {
+    let mut s = TestStack::start("contract_ok", true, &[]);
+    s.wait_state(SafetyState::Ready);
+    // An observer opens every topic the stack created.
+    let (code, stderr) = run("exoctl", &s.deployment, &["status", "--json"]);
+    assert_eq!(code, Some(0), "exoctl status: {stderr}");
+
+    // A restarted controller opens the services that survived it (created by itself and by
+    // the others) and must find them as contracted: it publishes commands again.
+    s.wait_until("a command", |l| l.command.is_some());
+    let first_instance = s.latest.command.map(|c| c.header.instance);
+    s.stack
+        .signal("controller", ProcessSignal::Kill)
+        .expect("SIGKILL the controller");
+    let started = Instant::now();
+    while s.stack.restarts("controller") == 0 {
+        s.poll();
+        assert!(
+            started.elapsed() < integration_tests::WAIT,
+            "the controller was not restarted"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    s.wait_until("commands of the restarted controller", |l| {
+        l.command
+            .is_some_and(|c| Some(c.header.instance) != first_instance)
+    });
+    assert_eq!(
+        s.stack.restarts("controller"),
+        1,
+        "the restarted controller was refused and restarted again"
+    );
+}
