@@ -460,6 +460,19 @@ mod tests {
         )
     }
 
+    /// Removes what [`test_node`]'s deployment left: its root and its segments in /dev/shm.
+    fn remove_test_deployment(tag: &str, root: std::path::PathBuf) {
+        let _ = std::fs::remove_dir_all(root);
+        let prefix = format!("sc{}{tag}_", std::process::id());
+        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+            for e in entries.flatten() {
+                if e.file_name().to_string_lossy().starts_with(&prefix) {
+                    let _ = std::fs::remove_file(e.path());
+                }
+            }
+        }
+    }
+
     fn disable() -> OperatorRequest {
         OperatorRequest {
             kind: operator_kind::DISABLE,
@@ -498,7 +511,7 @@ mod tests {
         publisher.send(&SafetyStatus::default()).expect("send");
         assert!(observers[0].latest().expect("receive").is_some());
         drop((services, observers, publisher, node));
-        let _ = std::fs::remove_dir_all(root);
+        remove_test_deployment("obs", root);
     }
 
     #[test]
@@ -545,7 +558,7 @@ mod tests {
         });
         assert_eq!(served, vec![disable()]);
         drop((hogs, server, node));
-        let _ = std::fs::remove_dir_all(root);
+        remove_test_deployment("stop", root);
     }
 
     /// Creates `exo/command` as exo's contract says, but with `max_publishers` publishers.
@@ -596,7 +609,7 @@ mod tests {
             );
         }
         drop((foreign, node));
-        let _ = std::fs::remove_dir_all(root);
+        remove_test_deployment("contract", root);
     }
 
     #[test]
@@ -609,7 +622,7 @@ mod tests {
         sender.send(&ipc_types::Command::zeroed()).expect("send");
         assert!(receiver.latest().expect("receive").is_some());
         drop((sender, receiver, created, node));
-        let _ = std::fs::remove_dir_all(root);
+        remove_test_deployment("contract_ok", root);
     }
 
     #[test]
@@ -647,7 +660,7 @@ mod tests {
             );
         }
         drop((foreign, node));
-        let _ = std::fs::remove_dir_all(root);
+        remove_test_deployment("contract_rr", root);
     }
 
     #[test]
