@@ -11,6 +11,7 @@ use anyhow::{Context, Result, anyhow};
 use iceoryx2_bb_posix::process::{Process, ProcessId};
 use iceoryx2_bb_posix::signal::Signal;
 use service_common::exit;
+pub use service_common::identity::STACK_MARKER_ENV;
 
 /// The services of a simulated stack, in start order.
 pub const SIM_SERVICES: [&str; 5] = ["sim_plant", "supervisor", "io", "estimator", "controller"];
@@ -29,6 +30,16 @@ pub const SIM_SERVICES_RECORDED: [&str; 6] = [
     "estimator",
     "controller",
 ];
+
+/// A marker no other stack has: exoctl's pid and the time, and a per-process counter.
+fn new_marker() -> String {
+    static COUNT: std::sync::atomic::AtomicU32 = std::sync::atomic::AtomicU32::new(0);
+    let n = COUNT.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let nanos = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos());
+    format!("{:x}-{nanos:x}-{n}", std::process::id())
+}
 
 /// How long after an exit a service is started again (systemd `RestartSec=`).
 pub const RESTART_DELAY: Duration = Duration::from_millis(200);
@@ -111,6 +122,10 @@ pub struct Stack {
     auto_restart: bool,
     /// Extra environment of every service process (test benches: e.g. a faked wall clock).
     env: Vec<(String, String)>,
+    /// This stack's marker ([`STACK_MARKER_ENV`]), in the environment of every service it
+    /// starts: the services attest each other's publishers by it (and by executable), so a
+    /// binary started by hand beside the stack is a foreign publisher.
+    marker: String,
 }
 
 impl Stack {
@@ -158,6 +173,10 @@ impl Stack {
                 .collect(),
             auto_restart: true,
             env: env.to_vec(),
+            marker: env
+                .iter()
+                .find(|(k, _)| k == STACK_MARKER_ENV)
+                .map_or_else(new_marker, |(_, v)| v.clone()),
         };
         for i in 0..stack.services.len() {
             let pid = stack.spawn(i)?;
@@ -184,7 +203,8 @@ impl Stack {
             .arg(&self.config)
             .stdin(Stdio::null())
             .stdout(Stdio::null())
-            .envs(self.env.iter().map(|(k, v)| (k.as_str(), v.as_str())));
+            .envs(self.env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
+            .env(STACK_MARKER_ENV, &self.marker);
         match &self.logs {
             ServiceLogs::Inherit => {
                 command.stderr(Stdio::inherit());
@@ -208,6 +228,11 @@ impl Stack {
         managed.child = Some(child);
         managed.exited_at = None;
         Ok(pid)
+    }
+
+    /// This stack's marker (the value of [`STACK_MARKER_ENV`] of its services).
+    pub fn marker(&self) -> &str {
+        &self.marker
     }
 
     fn index(&self, name: &str) -> Result<usize> {

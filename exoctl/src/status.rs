@@ -42,6 +42,7 @@ pub fn run(loaded: &LoadedConfig, as_json: bool) -> Result<i32> {
         .map(|n| n.pid);
     report["recorder"] = crate::recorder_cmds::status_json(&link, &latest, recorder_pid);
     add_config_hashes(&mut report, loaded, &infos);
+    report["publishers"] = publishers_json(link.node());
     if as_json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -143,6 +144,69 @@ pub fn status_json(loaded: &LoadedConfig, link: &Observers, latest: &Latest) -> 
     })
 }
 
+/// Every publisher of every control topic: pid, executable, and whether it is the stack's own
+/// process of the topic's role (`service_common::identity`, judged against exoctl's binary
+/// directory and the marker of the process publishing `exo/safety`, if that one is the
+/// supervisor binary; the supervisor's own verdict is its `foreign_publisher` fault).
+pub fn publishers_json(node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>) -> Value {
+    use ipc_types::topics::{
+        AmpOutputsTopic, CommandTopic, EstimateTopic, HwSensorsTopic, RawTopic, SafetyOutputsTopic,
+        SafetyStatusTopic, Topic,
+    };
+    use service_common::identity::{self, ProcFs, ProcessTable, StackIdentity};
+    use service_common::publisher_pids;
+    let topics: [(&str, Result<Vec<u32>>); 7] = [
+        (
+            SafetyStatusTopic::NAME,
+            publisher_pids::<SafetyStatusTopic>(node),
+        ),
+        (
+            SafetyOutputsTopic::NAME,
+            publisher_pids::<SafetyOutputsTopic>(node),
+        ),
+        (CommandTopic::NAME, publisher_pids::<CommandTopic>(node)),
+        (RawTopic::NAME, publisher_pids::<RawTopic>(node)),
+        (EstimateTopic::NAME, publisher_pids::<EstimateTopic>(node)),
+        (HwSensorsTopic::NAME, publisher_pids::<HwSensorsTopic>(node)),
+        (
+            AmpOutputsTopic::NAME,
+            publisher_pids::<AmpOutputsTopic>(node),
+        ),
+    ];
+    let mut stack = StackIdentity::own();
+    // The stack's marker is the supervisor's (exoctl status itself is started by hand).
+    if let (Some(stack), Some(Ok(pids))) = (stack.as_mut(), topics.first().map(|(_, p)| p)) {
+        for pid in pids {
+            let mut judge = stack.clone();
+            judge.marker = ProcFs
+                .env_var(*pid, identity::STACK_MARKER_ENV)
+                .ok()
+                .flatten();
+            if identity::attest(&ProcFs, Some(&judge), "supervisor", *pid).is_ok() {
+                stack.marker = judge.marker;
+            }
+        }
+    }
+    let mut out = Vec::new();
+    for (topic, pids) in &topics {
+        let (Some(role), Ok(pids)) = (identity::publisher_role(topic), pids) else {
+            continue;
+        };
+        for &pid in pids {
+            let verdict = identity::attest(&ProcFs, stack.as_ref(), role, pid);
+            out.push(json!({
+                "topic": topic,
+                "role": role,
+                "pid": pid,
+                "exe": ProcFs.exe(pid).map(|e| e.display().to_string()),
+                "foreign": verdict.is_err(),
+                "why": verdict.err().map(|f| f.reason),
+            }));
+        }
+    }
+    Value::Array(out)
+}
+
 fn print_text(report: &Value) {
     let text = |v: &Value| match v {
         Value::Null => "-".to_string(),
@@ -188,6 +252,21 @@ fn print_text(report: &Value) {
                 };
                 println!("  {:<11} config: {hash}{differs}", "");
             }
+        }
+    }
+    if let Value::Array(publishers) = &report["publishers"] {
+        for p in publishers
+            .iter()
+            .filter(|p| p["foreign"] == Value::Bool(true))
+        {
+            println!(
+                "FOREIGN PUBLISHER on {}: pid {} executable {} ({}; its samples are dropped, \
+                 enable and reset refused)",
+                text(&p["topic"]),
+                text(&p["pid"]),
+                text(&p["exe"]),
+                text(&p["why"])
+            );
         }
     }
     let joints: Vec<String> = match &report["joints"] {

@@ -173,6 +173,10 @@ wire_enum! {
         /// Row 18 (the patient's limit): a joint faster than its therapy speed times the
         /// supervisor's factor.
         TherapyOverspeed = 30 => "therapy_overspeed",
+        /// Row 29: a control topic had a publisher that is not the stack's own process of the
+        /// topic's role (its executable, unit or stack marker differ). 31 and 32 are taken by
+        /// another change.
+        ForeignPublisher = 33 => "foreign_publisher",
     }
 }
 
@@ -216,6 +220,9 @@ impl FaultCode {
             }
             Self::PatientRange => "a joint left the patient's range of motion",
             Self::TherapyOverspeed => "a joint exceeded the patient's therapy speed limit",
+            Self::ForeignPublisher => {
+                "a process that is not the stack's own published on a control topic"
+            }
         }
     }
 }
@@ -262,5 +269,8 @@ wire_enum! {
         /// A service of the stack runs with another configuration or robot file than the
         /// supervisor (its `ServiceInfo::config_hash` differs).
         ConfigurationMismatch = 13 => "configuration_mismatch",
+        /// A control topic has a publisher that is not the stack's own process of its role
+        /// (fault catalogue row 29).
+        ForeignPublisher = 14 => "foreign_publisher",
     }
 }

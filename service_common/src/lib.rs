@@ -5,6 +5,7 @@
 //! Everything here is "thin shell": it moves bytes and time into the pure step functions of the
 //! services and back out. No control or safety decision is made here.
 
+pub mod identity;
 pub mod logging;
 pub mod notify;
 pub mod ports;
@@ -26,8 +27,8 @@ use iceoryx2::prelude::{FileName, NodeName, NodeState, Path as IoxPath, Semantic
 use iceoryx2_bb_posix::clock::{ClockType, Time};
 
 pub use ports::{
-    Client, Observer, ObserverRefused, Receiver, Sender, Server, client_count, stop_request,
-    subscriber_count,
+    Client, Observer, ObserverRefused, Receiver, Sender, Server, client_count, publisher_pids,
+    stop_request, subscriber_count,
 };
 pub use presence::Presence;
 /// The services log through this (`service_common::tracing::warn!(...)`).

@@ -5,6 +5,7 @@
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
+use iceoryx2::identifiers::UniquePublisherId;
 use iceoryx2::node::Node;
 use iceoryx2::port::client::Client as IoxClient;
 use iceoryx2::port::listener::{Listener, ListenerWaitError};
@@ -12,16 +13,18 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::server::Server as IoxServer;
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
-use iceoryx2::prelude::{BackpressureStrategy, ipc};
+use iceoryx2::prelude::{BackpressureStrategy, CallbackProgression, ipc};
 use iceoryx2::service::port_factory::PortFactory;
 use iceoryx2::service::port_factory::client::ClientCreateError;
+use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use iceoryx2::service::port_factory::server::ServerCreateError;
 use ipc_types::requests::{RequestService, open_request_service};
 use ipc_types::topics::{
     MAX_OBSERVERS, MAX_SUBSCRIBERS, SERVICE_SUBSCRIBER_RESERVE, Topic, open_topic,
 };
 
-use crate::cleanup_dead_nodes;
+use crate::identity::{self, ForeignProcess, ProcFs, StackIdentity};
+use crate::{cleanup_dead_nodes, termination_requested};
 
 /// A port was refused because the service already has its one allowed publisher or server:
 /// another process publishes on a control topic (safety catalogue row 26), or a previous
@@ -62,6 +65,7 @@ impl<T: Topic> Sender<T> {
     pub fn open(node: &Node<ipc::Service>) -> Result<Self> {
         let services = open_topic::<T>(node)?;
         let started = Instant::now();
+        let mut last_warning: Option<Instant> = None;
         let publisher = loop {
             match services
                 .data
@@ -72,7 +76,19 @@ impl<T: Topic> Sender<T> {
                 Ok(p) => break p,
                 Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {
                     if started.elapsed() > PORT_RETRY {
-                        return Err(PortRefused { service: T::NAME }.into());
+                        // A foreign holder (not a copy of this very binary of this stack) is
+                        // waited out rather than refused: exiting would only restart this
+                        // service until the restart policy gives up, and the real service
+                        // must get the slot the moment the foreign one is gone.
+                        match foreign_holder(&services.data) {
+                            Some(holder) => {
+                                if termination_requested() {
+                                    return Err(PortRefused { service: T::NAME }.into());
+                                }
+                                warn_foreign_holder(T::NAME, &holder, &mut last_warning);
+                            }
+                            None => return Err(PortRefused { service: T::NAME }.into()),
+                        }
                     }
                     cleanup_dead_nodes(node.config());
                     std::thread::sleep(Duration::from_millis(50));
@@ -108,11 +124,92 @@ impl<T: Topic> Sender<T> {
     }
 }
 
-/// Subscriber of topic `T` with a listener on its event service.
+/// Subscriber of topic `T` with a listener on its event service. On a control topic
+/// ([`identity::publisher_role`]) it passes on only samples of publishers attested as the
+/// stack's own process of the topic's role ([`PublisherGate`]).
 #[derive(Debug)]
 pub struct Receiver<T: Topic> {
     subscriber: Subscriber<ipc::Service, T::Payload, ()>,
     listener: Listener<ipc::Service>,
+    data: PubSubFactory<ipc::Service, T::Payload, ()>,
+    /// In a cell so that draining stays `&self` like every other port (one thread uses it).
+    gate: Option<std::cell::RefCell<PublisherGate>>,
+}
+
+/// The verdict on every publisher a receiver has seen, by port id: /proc is read once per
+/// new publisher, never per sample.
+#[derive(Debug)]
+pub struct PublisherGate {
+    role: &'static str,
+    stack: Option<StackIdentity>,
+    attested: Vec<UniquePublisherId>,
+    foreign: Vec<(UniquePublisherId, ForeignProcess)>,
+}
+
+impl PublisherGate {
+    fn new(role: &'static str) -> Self {
+        Self {
+            role,
+            stack: StackIdentity::own(),
+            attested: Vec::new(),
+            foreign: Vec::new(),
+        }
+    }
+
+    /// True if samples of `id` are inputs; an unknown id makes the gate list the publishers
+    /// again first (a publisher that is already gone stays unknown: its samples are dropped).
+    fn admits<P: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
+        &mut self,
+        id: UniquePublisherId,
+        data: &PubSubFactory<ipc::Service, P, ()>,
+    ) -> bool {
+        if self.attested.contains(&id) {
+            return true;
+        }
+        if self.foreign.iter().any(|(f, _)| *f == id) {
+            return false;
+        }
+        self.refresh(data);
+        self.attested.contains(&id)
+    }
+
+    /// Lists the service's publishers: new ones are judged, departed ones forgotten.
+    fn refresh<P: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
+        &mut self,
+        data: &PubSubFactory<ipc::Service, P, ()>,
+    ) {
+        let mut listed = Vec::new();
+        data.dynamic_config().list_publishers(|details| {
+            let pid = details
+                .node_id
+                .pid::<ipc::Service>()
+                .ok()
+                .and_then(|p| u32::try_from(p.value()).ok());
+            listed.push((details.publisher_id, pid));
+            CallbackProgression::Continue
+        });
+        self.attested
+            .retain(|a| listed.iter().any(|(id, _)| id == a));
+        self.foreign
+            .retain(|(f, _)| listed.iter().any(|(id, _)| id == f));
+        for (id, pid) in listed {
+            if self.attested.contains(&id) || self.foreign.iter().any(|(f, _)| *f == id) {
+                continue;
+            }
+            let verdict = match pid {
+                Some(pid) => identity::attest(&ProcFs, self.stack.as_ref(), self.role, pid),
+                None => Err(ForeignProcess {
+                    pid: 0,
+                    exe: None,
+                    reason: "iceoryx2 records no pid for it".into(),
+                }),
+            };
+            match verdict {
+                Ok(()) => self.attested.push(id),
+                Err(foreign) => self.foreign.push((id, foreign)),
+            }
+        }
+    }
 }
 
 impl<T: Topic> Receiver<T> {
@@ -149,12 +246,49 @@ impl<T: Topic> Receiver<T> {
         Ok(Self {
             subscriber,
             listener,
+            gate: identity::publisher_role(T::NAME)
+                .map(|role| std::cell::RefCell::new(PublisherGate::new(role))),
+            data: services.data,
         })
     }
 
-    /// Calls `f` with every sample received since the last call, oldest first.
-    pub fn drain(&self, f: impl FnMut(&T::Payload)) -> Result<usize> {
-        drain_subscriber::<T>(&self.subscriber, f)
+    /// Calls `f` with every sample received since the last call, oldest first; on a control
+    /// topic only samples of attested publishers (those of a foreign one are dropped as if
+    /// they had never arrived: the staleness rules treat them as missing).
+    pub fn drain(&self, mut f: impl FnMut(&T::Payload)) -> Result<usize> {
+        let mut n = 0;
+        while let Some(sample) = self
+            .subscriber
+            .receive()
+            .map_err(|e| anyhow!("receive on {}: {e:?}", T::NAME))?
+        {
+            if let Some(gate) = &self.gate
+                && !gate
+                    .borrow_mut()
+                    .admits(sample.header().publisher_id(), &self.data)
+            {
+                continue;
+            }
+            f(sample.payload());
+            n += 1;
+        }
+        Ok(n)
+    }
+
+    /// A foreign publisher of this topic, as the last look at its publishers found it: after
+    /// [`Self::recheck_publishers`], one that is there now (whether or not it sends).
+    pub fn foreign_publisher(&self) -> Option<ForeignProcess> {
+        self.gate
+            .as_ref()
+            .and_then(|g| g.borrow().foreign.first().map(|(_, f)| f.clone()))
+    }
+
+    /// Lists the topic's publishers again (shared memory only; /proc only for new ones), so
+    /// that a foreign publisher that sends nothing is seen and one that left is forgotten.
+    pub fn recheck_publishers(&self) {
+        if let Some(gate) = &self.gate {
+            gate.borrow_mut().refresh(&self.data);
+        }
     }
 
     /// Drains the subscriber and returns the newest sample, if any arrived.
@@ -388,6 +522,21 @@ pub fn subscriber_count<T: Topic>(node: &Node<ipc::Service>) -> Result<usize> {
         .number_of_subscribers())
 }
 
+/// The pids of topic `T`'s publishers, as iceoryx2 recorded them for their nodes.
+pub fn publisher_pids<T: Topic>(node: &Node<ipc::Service>) -> Result<Vec<u32>> {
+    let data = open_topic::<T>(node)?.data;
+    let mut pids = Vec::new();
+    data.dynamic_config().list_publishers(|details| {
+        if let Ok(pid) = details.node_id.pid::<ipc::Service>()
+            && let Ok(pid) = u32::try_from(pid.value())
+        {
+            pids.push(pid);
+        }
+        CallbackProgression::Continue
+    });
+    Ok(pids)
+}
+
 /// Clients request service `S` has now (of every process).
 pub fn client_count<S: RequestService>(node: &Node<ipc::Service>) -> Result<usize> {
     Ok(open_request_service::<S>(node)?
@@ -407,6 +556,55 @@ pub fn stop_request<S: RequestService>(
     let started = Instant::now();
     let client = Client::<S>::open_within(node, timeout)?;
     client.call(request, timeout.saturating_sub(started.elapsed()))
+}
+
+/// The publisher holding `data`'s slot if this process belongs to a managed stack (started by
+/// exoctl with its marker, or in an exo systemd unit) and the holder is not this stack's own
+/// process of this binary. A second instance of the stack's own service, and any process
+/// started by hand, is refused as before: only the managed service waits.
+fn foreign_holder<P: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
+    data: &PubSubFactory<ipc::Service, P, ()>,
+) -> Option<ForeignProcess> {
+    let stack = StackIdentity::own()?;
+    if stack.marker.is_none() && !stack.under_systemd {
+        return None;
+    }
+    let own_binary = std::env::current_exe().ok()?;
+    let own_binary = own_binary.file_name()?.to_str()?.to_owned();
+    let mut pids = Vec::new();
+    data.dynamic_config().list_publishers(|details| {
+        if let Ok(pid) = details.node_id.pid::<ipc::Service>()
+            && let Ok(pid) = u32::try_from(pid.value())
+        {
+            pids.push(pid);
+        }
+        CallbackProgression::Continue
+    });
+    identity::first_foreign(&ProcFs, Some(&stack), &own_binary, pids)
+}
+
+/// Logs (at most every 5 s) that a foreign process holds the publisher slot this service
+/// waits for; the systemd status line says the same.
+/// Under systemd the wait also keeps the unit's watchdog and start timeout from killing the
+/// service while it waits (it would be restarted into the same wait, until the start limit).
+fn warn_foreign_holder(topic: &str, holder: &ForeignProcess, last: &mut Option<Instant>) {
+    if let Ok(notify) = crate::notify::SystemdNotifier::from_env()
+        && notify.is_enabled()
+    {
+        let _ = notify.notify("WATCHDOG=1\nEXTEND_TIMEOUT_USEC=5000000");
+    }
+    if last.is_some_and(|t| t.elapsed() < Duration::from_secs(5)) {
+        return;
+    }
+    *last = Some(Instant::now());
+    let text = format!(
+        "waiting: the publisher slot of {topic} is held by a foreign process, {holder}; \
+         this service starts once it is gone"
+    );
+    tracing::warn!("{text}");
+    if let Ok(notify) = crate::notify::SystemdNotifier::from_env() {
+        let _ = notify.status(&text);
+    }
 }
 
 /// Calls `f` with every sample `subscriber` received since the last call, oldest first (the
@@ -618,11 +816,68 @@ mod tests {
         let (node, root) = test_node("contract_ok");
         let created = precreate_command_topic(&node, 1);
         let sender = Sender::<CommandTopic>::open(&node).expect("the contracted service");
-        let receiver = Receiver::<CommandTopic>::open(&node, CONTROL_BUFFER).expect("receiver");
+        // An observer: a service's receiver would drop this test's samples (not a controller).
+        let receiver = Observer::<CommandTopic>::open(&node, RECORDER_BUFFER).expect("observer");
         sender.send(&ipc_types::Command::zeroed()).expect("send");
         assert!(receiver.latest().expect("receive").is_some());
         drop((sender, receiver, created, node));
         remove_test_deployment("contract_ok", root);
+    }
+
+    #[test]
+    fn a_control_topics_receiver_drops_a_foreign_publishers_samples_and_names_it() {
+        use ipc_types::topics::CommandTopic;
+        let (node, root) = test_node("foreign");
+        // This test process is not the stack's controller binary: a foreign publisher.
+        let foreign = Sender::<CommandTopic>::open(&node).expect("publisher");
+        let receiver = Receiver::<CommandTopic>::open(&node, CONTROL_BUFFER).expect("receiver");
+        let observer = Observer::<CommandTopic>::open(&node, RECORDER_BUFFER).expect("observer");
+        assert!(
+            receiver.foreign_publisher().is_none(),
+            "judged before it sent"
+        );
+        foreign.send(&ipc_types::Command::zeroed()).expect("send");
+        assert_eq!(
+            receiver.latest().expect("receive"),
+            None,
+            "a foreign sample passed"
+        );
+        assert!(
+            observer.latest().expect("receive").is_some(),
+            "nothing was sent"
+        );
+        let named = receiver
+            .foreign_publisher()
+            .expect("the foreign publisher named");
+        assert_eq!(named.pid, std::process::id());
+        assert_eq!(named.exe, std::env::current_exe().ok());
+        // Gone: forgotten at the next look.
+        drop(foreign);
+        receiver.recheck_publishers();
+        assert!(receiver.foreign_publisher().is_none());
+        drop((receiver, observer, node));
+        remove_test_deployment("foreign", root);
+    }
+
+    #[test]
+    fn a_receiver_off_the_control_path_takes_every_publisher() {
+        use ipc_types::topics::Topic;
+        let (node, root) = test_node("offpath");
+        assert_eq!(
+            crate::identity::publisher_role(ipc_types::service_info::ServiceInfoTopic::NAME),
+            None
+        );
+        let sender =
+            Sender::<ipc_types::service_info::ServiceInfoTopic>::open(&node).expect("publisher");
+        let receiver =
+            Receiver::<ipc_types::service_info::ServiceInfoTopic>::open(&node, RECORDER_BUFFER)
+                .expect("receiver");
+        sender
+            .send(&ipc_types::service_info::ServiceInfo::zeroed())
+            .expect("send");
+        assert!(receiver.latest().expect("receive").is_some());
+        drop((sender, receiver, node));
+        remove_test_deployment("offpath", root);
     }
 
     #[test]

@@ -64,6 +64,9 @@ fn a_controller_with_a_wider_soft_range_than_the_supervisors_refuses_enable() {
         Command::new(bin)
             .arg("--config")
             .arg(&wide)
+            // With the stack's marker, as if copied from a service's environment: the
+            // identity check passes it (tests/tests/identity.rs), the configuration check not.
+            .env(exoctl::stack::STACK_MARKER_ENV, s.stack.marker())
             .stdout(Stdio::null())
             .stderr(log)
             .spawn()

@@ -262,6 +262,9 @@ fn fault_text(code: FaultCode) -> &'static str {
         FaultCode::TherapyOverspeed => {
             "joint speed over the patient's therapy speed times the supervisor's factor"
         }
+        FaultCode::ForeignPublisher => {
+            "a process that is not the stack's own published on a control topic"
+        }
     }
 }
 
@@ -391,6 +394,8 @@ pub struct Supervisor {
     /// A service of the stack that runs with another configuration or robot file than this
     /// supervisor, as the shell last found it (refuses enable).
     configuration_mismatch: Option<ServiceId>,
+    /// The pid of a foreign publisher on a control topic, as the shell last found it.
+    foreign_publisher: Option<u32>,
 }
 
 /// The state and latched fault a supervisor starts with, from what its previous instance left.
@@ -519,6 +524,7 @@ impl Supervisor {
             watchdog_latch_grace: 0,
             persist_failed: false,
             configuration_mismatch: None,
+            foreign_publisher: None,
         }
     }
 
@@ -549,6 +555,20 @@ impl Supervisor {
         self.configuration_mismatch = service;
     }
 
+    /// The shell's verdict on who publishes on the control topics: `Some(pid)` while a
+    /// process that is not the stack's own process of the topic's role publishes on one (its
+    /// samples are dropped in the shell, never inputs). The next step latches
+    /// [`FaultCode::ForeignPublisher`] in any state (the stack is not what it was started as;
+    /// the value is the pid), and reset is refused while it is present.
+    pub fn set_foreign_publisher(&mut self, pid: Option<u32>) {
+        self.foreign_publisher = pid;
+    }
+
+    /// The pid given by the last [`Self::set_foreign_publisher`].
+    pub fn foreign_publisher(&self) -> Option<u32> {
+        self.foreign_publisher
+    }
+
     /// The service named by the last [`Self::set_configuration_mismatch`].
     pub fn configuration_mismatch(&self) -> Option<ServiceId> {
         self.configuration_mismatch
@@ -575,6 +595,7 @@ impl Supervisor {
     ///   restart latch set, or the state could not be persisted),
     ///   RecorderNotReady (recording policy on and the recorder not fresh),
     ///   ConfigurationMismatch (a service runs with another configuration or robot file),
+    ///   ForeignPublisher (a foreign process publishes on a control topic; reset too),
     ///   DeadmanNotHeld.
     /// - disable: Enabled -> Stopping (category 1 stop); accepted without change in Stopping;
     ///   refused with NotEnabled otherwise.
@@ -633,6 +654,9 @@ impl Supervisor {
             SafetyState::Enabled => return Err(RejectReason::InvalidRequest),
             SafetyState::Ready => {}
         }
+        if self.foreign_publisher.is_some() {
+            return Err(RejectReason::ForeignPublisher);
+        }
         if self.configuration_mismatch.is_some() {
             return Err(RejectReason::ConfigurationMismatch);
         }
@@ -678,6 +702,9 @@ impl Supervisor {
     fn request_reset(&mut self) -> Result<(), RejectReason> {
         if self.state != SafetyState::Fault {
             return Err(RejectReason::NotInFault);
+        }
+        if self.foreign_publisher.is_some() {
+            return Err(RejectReason::ForeignPublisher);
         }
         if !self.last_fails.is_empty() || self.monitor.relay_welded() {
             return Err(RejectReason::FaultPersists);
@@ -968,6 +995,21 @@ impl Supervisor {
             ""
         };
         self.request_text = "";
+        // A foreign publisher on a control topic latches in any state, before everything
+        // else: whatever follows from its samples (they are dropped) is a consequence.
+        if let Some(pid) = self.foreign_publisher
+            && self.state != SafetyState::Fault
+        {
+            self.fault = Latched {
+                code: FaultCode::ForeignPublisher,
+                joint: NO_JOINT,
+                value: f64::from(pid),
+                t_ns: now_ns,
+            };
+            self.state = SafetyState::Fault;
+            self.stop = None;
+            text = fault_text(FaultCode::ForeignPublisher);
+        }
         if self.state != SafetyState::Fault {
             let latched = LATCH_PRIORITY
                 .iter()

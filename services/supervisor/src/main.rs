@@ -15,6 +15,7 @@ use ipc_types::recorder::RecorderStatusTopic;
 use ipc_types::requests::{OperatorService, SupervisorStopService, operator_kind};
 use ipc_types::service_info::{ServiceInfo, ServiceInfoTopic};
 use ipc_types::tamper::TamperSupervisorService;
+use ipc_types::topics::Topic;
 use ipc_types::topics::{
     CONTROL_BUFFER, ClockTopic, CommandTopic, EstimateTopic, RECORDER_BUFFER, RawTopic,
     SafetyOutputsTopic, SafetyStatusTopic,
@@ -22,6 +23,7 @@ use ipc_types::topics::{
 use ipc_types::{
     Command, Estimate, RawSensors, RecorderStatus, SafetyOutputs, SafetyStatus, ServiceId,
 };
+use service_common::identity::ForeignProcess;
 use service_common::tamper::{self, Tamper};
 use service_common::{Receiver, Sender, Server, log, monotonic_ns, termination_requested};
 use supervisor::{PersistedState, RestoredState, Supervisor, SupervisorInputs};
@@ -185,6 +187,17 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         if let Some(r) = recorder_rx.latest()? {
             recorder = Some(r);
         }
+        // Who publishes the inputs: samples of a foreign publisher were dropped by the
+        // receivers; here the core learns that one is there (it latches the fault).
+        judge_publishers(
+            &mut core,
+            [
+                (ClockTopic::NAME, clock_rx.foreign_publisher()),
+                (RawTopic::NAME, raw_rx.foreign_publisher()),
+                (EstimateTopic::NAME, estimate_rx.foreign_publisher()),
+                (CommandTopic::NAME, command_rx.foreign_publisher()),
+            ],
+        );
         let inputs = SupervisorInputs {
             raw: raw.as_ref(),
             estimate: estimate.as_ref(),
@@ -236,9 +249,36 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         cycles += 1;
         if cycles.is_multiple_of(SERVICE_INFO_DRAIN_CYCLES) {
             configs.drain(&mut core, false);
+            // A foreign publisher that sends nothing is seen, and one that left forgotten.
+            clock_rx.recheck_publishers();
+            raw_rx.recheck_publishers();
+            estimate_rx.recheck_publishers();
+            command_rx.recheck_publishers();
         }
     }
     Ok(())
+}
+
+/// Passes the first foreign publisher of the supervisor's inputs to the core, and logs its
+/// topic, pid and executable when it appears and when it is gone.
+fn judge_publishers(core: &mut Supervisor, topics: [(&str, Option<ForeignProcess>); 4]) {
+    let foreign = topics
+        .into_iter()
+        .find_map(|(topic, f)| f.map(|f| (topic, f)));
+    let pid = foreign.as_ref().map(|(_, f)| f.pid);
+    if pid != core.foreign_publisher() {
+        match foreign {
+            Some((topic, f)) => log(
+                NAME,
+                format!(
+                    "foreign_publisher on {topic}: {f}; its samples are dropped, enable and \
+                     reset are refused while it is there"
+                ),
+            ),
+            None => log(NAME, "the foreign publisher is gone"),
+        }
+    }
+    core.set_foreign_publisher(pid);
 }
 
 /// The configuration check's shell: the newest `ServiceInfo` of every service, compared with

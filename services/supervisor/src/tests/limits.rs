@@ -214,3 +214,52 @@ fn a_service_with_another_configuration_refuses_enable_until_it_agrees() {
     assert_eq!(r.accepted, 1, "{r:?}");
     assert_eq!(rig.cycle().outputs.relay_close, 1);
 }
+
+#[test]
+fn a_foreign_publisher_opens_the_relay_at_once_and_blocks_reset_until_it_is_gone() {
+    let mut rig = Rig::new();
+    rig.start();
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.cycle();
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(r.accepted, 1, "{r:?}");
+    assert_eq!(rig.cycle().outputs.relay_close, 1);
+
+    rig.sup.set_foreign_publisher(Some(4242));
+    let out = rig.cycle();
+    assert_eq!(
+        out.outputs.relay_close, 0,
+        "relay closed with a foreign publisher"
+    );
+    assert_eq!(out.status.fault, FaultCode::ForeignPublisher.as_u32());
+    assert_eq!(out.status.fault_value, 4242.0, "the fault names the pid");
+    let r = rig.request(operator_kind::RESET);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::ForeignPublisher.as_u32())
+    );
+    rig.cycles(3);
+    assert_eq!(rig.state(), SafetyState::Fault);
+
+    rig.sup.set_foreign_publisher(None);
+    rig.cycle();
+    let r = rig.request(operator_kind::RESET);
+    assert_eq!(r.accepted, 1, "{r:?}");
+    rig.cycle();
+    assert_eq!(rig.state(), SafetyState::Ready);
+}
+
+#[test]
+fn a_foreign_publisher_latches_with_the_relay_open_too() {
+    let mut rig = Rig::new();
+    rig.start();
+    assert_eq!(rig.state(), SafetyState::Ready);
+    rig.sup.set_foreign_publisher(Some(7));
+    rig.cycle();
+    assert_eq!(rig.state(), SafetyState::Fault);
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.cycle();
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(r.accepted, 0);
+    assert_eq!(rig.cycle().outputs.relay_close, 0);
+}
