@@ -29,9 +29,13 @@ pub trait ProcessTable {
     /// The cgroup v2 path (`0::<path>` of `/proc/<pid>/cgroup`), None if unreadable.
     fn cgroup(&self, pid: u32) -> Option<String>;
     /// The value of environment variable `name` at the process's start: `Ok(None)` if unset,
-    /// `Err(())` if the environment cannot be read.
-    fn env_var(&self, pid: u32, name: &str) -> Result<Option<String>, ()>;
+    /// an error if the environment cannot be read.
+    fn env_var(&self, pid: u32, name: &str) -> Result<Option<String>, EnvUnreadable>;
 }
+
+/// A process's environment could not be read (gone, or not ours to read).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct EnvUnreadable;
 
 /// The real process table.
 #[derive(Debug, Clone, Copy, Default)]
@@ -49,8 +53,8 @@ impl ProcessTable for ProcFs {
             .map(str::to_owned)
     }
 
-    fn env_var(&self, pid: u32, name: &str) -> Result<Option<String>, ()> {
-        let bytes = std::fs::read(format!("/proc/{pid}/environ")).map_err(|_| ())?;
+    fn env_var(&self, pid: u32, name: &str) -> Result<Option<String>, EnvUnreadable> {
+        let bytes = std::fs::read(format!("/proc/{pid}/environ")).map_err(|_| EnvUnreadable)?;
         Ok(find_env(&bytes, name))
     }
 }
@@ -161,7 +165,7 @@ pub fn attest(
         }
     }
     match table.env_var(pid, STACK_MARKER_ENV) {
-        Err(()) => Err(foreign("its environment cannot be read".into())),
+        Err(EnvUnreadable) => Err(foreign("its environment cannot be read".into())),
         Ok(marker) if marker != stack.marker => Err(foreign(format!(
             "not started with this stack ({STACK_MARKER_ENV} differs)"
         ))),
@@ -222,8 +226,8 @@ mod tests {
         fn cgroup(&self, pid: u32) -> Option<String> {
             self.cgroup.get(&pid).cloned()
         }
-        fn env_var(&self, pid: u32, _name: &str) -> Result<Option<String>, ()> {
-            self.env.get(&pid).cloned().ok_or(())
+        fn env_var(&self, pid: u32, _name: &str) -> Result<Option<String>, EnvUnreadable> {
+            self.env.get(&pid).cloned().ok_or(EnvUnreadable)
         }
     }
 
