@@ -134,12 +134,33 @@ pub struct SupervisorConfig {
     /// After this long in a category 1 stop, the speed must be falling [2], ms. Default 50, as
     /// the catalogue states.
     pub stop_check_ms: u64,
-    /// "Falling" means every joint is slower than this fraction of its speed when the stop began
-    /// (or below `stop_speed`) [2]. Default 0.9.
+    /// "Falling" means every joint is slower than this fraction of its peak speed since the stop
+    /// began (or below `stop_speed`) [2]: the peak, so that a joint still accelerating for a few
+    /// milliseconds after the stop is commanded is not a stop that fails. Default 0.9.
     pub stop_falling_ratio: f64,
-    /// Longest category 1 stop, ms: after it the relay opens whatever the speed [2]. Default
-    /// 150, leaving 50 ms of the 200 ms budget for detection and the relay.
+    /// Longest controlled stop, ms: after it the posture is held (or lowered) whatever the
+    /// speed, and the standstill monitor judges it [2]. Default 150, within the 200 ms budget
+    /// to standstill.
     pub max_stop_ms: u64,
+    /// Standstill monitoring of a held posture (state Holding, stop category 2) [2]: a joint
+    /// further than this from where the stop brought it to rest is a fault
+    /// (`standstill_lost`), rad (m). Default 0.035 (2 deg): a position-controlled hold of
+    /// ARMin III settles within a few tenths of a degree, a relaxed patient's arm does not push
+    /// it further, and 2 deg is the most a paused arm may move.
+    pub standstill_max_drift_rad: f64,
+    /// A held joint faster than this (smoothed encoder speed) is a fault (`standstill_lost`),
+    /// rad/s (m/s) [2]. Default 0.2 (about 11 deg/s): four times the stop speed, so the end of
+    /// the deceleration and sensor noise never trip it, while an arm that starts to fall trips
+    /// it within tens of milliseconds.
+    pub standstill_max_speed: f64,
+    /// Longest hold, s: after it the arm is lowered to the rest posture and the relay opens,
+    /// as if the operator had asked for it (a therapist who walked away) [2]. Default 120.
+    pub max_hold_s: f64,
+    /// Longest lowering to the rest posture, s: not there (within the robot file's
+    /// rest tolerance, at rest) by then is a fault (`lowering_failed`, category 0) [2]. Default
+    /// 30: lowering ARMin III through its whole range at the controller's speeds takes under
+    /// 10 s.
+    pub max_lowering_s: f64,
     /// Cycles between edges of the watchdog pulse line. `None`: 5 ms worth of cycles (a 100 Hz
     /// square wave, ARMin III's 100 Hz service pulses, Nef, Guidali, Riener 2009, section 2.7), in the middle of
     /// the hardware watchdog's window of 2..10 ms between edges. The resulting interval must be
@@ -287,6 +308,10 @@ impl Default for SupervisorConfig {
             stop_check_ms: 50,
             stop_falling_ratio: 0.9,
             max_stop_ms: 150,
+            standstill_max_drift_rad: 0.035,
+            standstill_max_speed: 0.2,
+            max_hold_s: 120.0,
+            max_lowering_s: 30.0,
             watchdog_toggle_cycles: None,
             encoder_stuck_ms: 10,
             encoder_stuck_pot_sigmas: 6.0,
@@ -479,6 +504,20 @@ impl SupervisorConfig {
                 format!("at least supervisor.stop_check_ms ({})", self.stop_check_ms),
             ));
         }
+        check_range(
+            "supervisor.standstill_max_drift_rad",
+            self.standstill_max_drift_rad,
+            0.005,
+            0.1,
+        )?;
+        check_range(
+            "supervisor.standstill_max_speed",
+            self.standstill_max_speed,
+            self.stop_speed,
+            1.0,
+        )?;
+        check_range("supervisor.max_hold_s", self.max_hold_s, 1.0, 3600.0)?;
+        check_range("supervisor.max_lowering_s", self.max_lowering_s, 1.0, 120.0)?;
         let toggle = self.watchdog_toggle_cycles(period_ns);
         let edge_ns = toggle.saturating_mul(period_ns);
         if !(WATCHDOG_EDGE_MIN_NS..=WATCHDOG_EDGE_MAX_NS).contains(&edge_ns) || toggle == 0 {

@@ -137,9 +137,9 @@ enum Expect {
     /// Motor power gone within the budget, one of these faults latched (empty: any, e.g. the
     /// supervisor itself is gone).
     Cat0(&'static [FaultCode]),
-    /// A controlled stop: state Stopping within the budget, then power off (the budget covers
-    /// the whole stop).
-    Cat1,
+    /// A pause (category 2): state Stopping, then Holding within the budget (it covers the
+    /// whole stop), motor power on and no fault to the end of the observation.
+    Pause,
     /// A controlled stop begun within the budget (soft limit), power off later.
     SoftStop,
     /// The controller shows this command flag within the budget; the robot stays enabled.
@@ -343,7 +343,7 @@ fn catalogue() -> Vec<RowSpec> {
             Some(200.0),
             inject(FaultSpec::DeadmanRelease),
             V::AtInjection,
-            Expect::Cat1,
+            Expect::Pause,
         ),
         row(
             "3a",
@@ -1574,7 +1574,7 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
                 None => result.reaction = "motor power stayed on".into(),
             }
         }
-        Expect::Cat1 | Expect::SoftStop => {
+        Expect::Pause | Expect::SoftStop => {
             let stopping = obs
                 .status
                 .iter()
@@ -1582,28 +1582,47 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
                     s.header.t_ns >= t_visible && s.safety_state() != Some(SafetyState::Enabled)
                 })
                 .map(|s| (s.header.t_ns, s.safety_state()));
+            let held = obs
+                .status
+                .iter()
+                .find(|s| s.header.t_ns >= t_visible && s.safety_state() == Some(SafetyState::Holding))
+                .map(|s| s.header.t_ns);
             result.detected = stopping.is_some();
             result.detection = latched
                 .map(|f| f.name().to_string())
                 .or_else(|| stopping.and_then(|(_, st)| st.map(|s| format!("state {s}"))));
-            result.excursion_deg = excursion(off.unwrap_or(u64::MAX));
             let controlled = stopping.is_some_and(|(_, st)| st == Some(SafetyState::Stopping));
             let (t_reaction, done) = match spec.expect {
-                // Row 2's budget covers the whole stop: power off within it.
-                Expect::Cat1 => (off, off.is_some() && controlled),
-                _ => (stopping.map(|(t, _)| t), controlled || latched.is_some()),
+                // Row 2's budget covers the whole stop: held within it, and the hold kept with
+                // power on (a paused arm must not be dropped). Its excursion covers the hold.
+                Expect::Pause => {
+                    result.excursion_deg = excursion(u64::MAX);
+                    (
+                        held,
+                        held.is_some() && controlled && off.is_none() && latched.is_none(),
+                    )
+                }
+                _ => {
+                    result.excursion_deg = excursion(off.unwrap_or(u64::MAX));
+                    (stopping.map(|(t, _)| t), controlled || latched.is_some())
+                }
             };
-            result.reaction = match (controlled, off) {
-                (true, Some(t)) => format!(
-                    "controlled stop (category 1), motor power off {:.1} ms after the fault",
+            result.reaction = match (controlled, held, off) {
+                (true, _, Some(t)) => format!(
+                    "controlled stop, motor power off {:.1} ms after the fault{}",
+                    ms(t),
+                    latched.map_or(String::new(), |f| format!(", fault {f}"))
+                ),
+                (true, Some(t), None) => format!(
+                    "controlled stop, posture held with power on (category 2) {:.1} ms after the fault",
                     ms(t)
                 ),
-                (true, None) => "controlled stop (category 1) begun".into(),
-                (false, Some(_)) => format!(
+                (true, None, None) => "controlled stop begun".into(),
+                (false, _, Some(_)) => format!(
                     "motor power off without a controlled stop{}",
                     latched.map_or(String::new(), |f| format!(", fault {f}"))
                 ),
-                (false, None) => "no stop".into(),
+                (false, _, None) => "no stop".into(),
             };
             result.reaction_ms = t_reaction.map(ms);
             result.pass = done && t_reaction.is_some_and(|t| within(ms(t)));

@@ -559,16 +559,36 @@ impl Demo<'_> {
     }
 
     fn shut_down(&mut self) {
-        eprintln!("demo: disabling");
+        eprintln!("demo: disabling: the arm is lowered to its rest posture, then the relay opens");
         if self.link.disable().is_ok() {
-            let _ = self.wait_for("disabled", Duration::from_secs(5), |l| {
-                !l.status.is_some_and(|s| {
-                    matches!(
-                        s.safety_state(),
-                        Some(SafetyState::Enabled | SafetyState::Stopping)
-                    )
-                })
-            });
+            // The dead-man stays held until the lowering is done: letting go of it earlier
+            // would pause the lowering (the arm held where it is).
+            let sup = &self.loaded.config.supervisor;
+            let budget_s = sup.max_stop_ms as f64 * 1e-3 + sup.max_lowering_s;
+            let waited = self.wait_for(
+                "the arm lowered to its rest posture",
+                Duration::from_secs_f64(budget_s + 10.0),
+                |l| {
+                    !l.status.is_some_and(|s| {
+                        matches!(
+                            s.safety_state(),
+                            Some(
+                                SafetyState::Enabled
+                                    | SafetyState::Stopping
+                                    | SafetyState::Holding
+                                    | SafetyState::Lowering
+                            )
+                        )
+                    })
+                },
+            );
+            match (waited, self.latest.status.and_then(|s| s.safety_state())) {
+                (Ok(()), Some(SafetyState::Ready)) => {
+                    eprintln!("demo: lowered to the rest posture, relay open");
+                }
+                (Ok(()), state) => eprintln!("demo: the session ended in {state:?}"),
+                (Err(e), _) => eprintln!("demo: {e}"),
+            }
         }
         let _ = self.link.deadman(false);
         let _ = self.poll();

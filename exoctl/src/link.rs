@@ -228,6 +228,10 @@ impl Requests {
     pub fn reset(&self) -> Result<OperatorResponse> {
         self.operator(operator_kind::RESET)
     }
+    /// End the session: controlled stop, the arm lowered to its rest posture, relay open.
+    pub fn rest(&self) -> Result<OperatorResponse> {
+        self.operator(operator_kind::REST)
+    }
 
     /// A request to the simulated plant; a stop (dead-man release, e-stop press) goes over
     /// its stop service.
@@ -374,6 +378,10 @@ impl Link {
     }
     pub fn disable(&self) -> Result<OperatorResponse> {
         self.requests.disable()
+    }
+    /// End the session: controlled stop, the arm lowered to its rest posture, relay open.
+    pub fn rest(&self) -> Result<OperatorResponse> {
+        self.requests.rest()
     }
     pub fn reset(&self) -> Result<OperatorResponse> {
         self.requests.reset()

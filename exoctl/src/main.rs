@@ -118,8 +118,10 @@ enum Cmd {
     },
     /// Close the relay (needs Ready and the dead-man held).
     Enable,
-    /// Controlled stop, then open the relay.
+    /// Controlled stop, the arm lowered to its rest posture, then the relay opens.
     Disable,
+    /// End the session: as disable (stop, lower to the rest posture, relay open).
+    Rest,
     /// Clear a latched fault whose cause is gone.
     Reset,
     /// The simulated dead-man button.
@@ -293,6 +295,7 @@ fn run(cli: &Cli, config: &Path, loaded: &LoadedConfig) -> Result<i32> {
         Cmd::Status { json } => status::run(loaded, *json),
         Cmd::Enable => operator(loaded, |l| l.enable(), "enable"),
         Cmd::Disable => operator(loaded, |l| l.disable(), "disable"),
+        Cmd::Rest => operator(loaded, |l| l.rest(), "rest"),
         Cmd::Reset => operator(loaded, |l| l.reset(), "reset"),
         Cmd::Deadman { action } => sim_input(
             loaded,

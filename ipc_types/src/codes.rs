@@ -65,10 +65,17 @@ wire_enum! {
         Ready = 1 => "ready",
         /// Relay closed, dead-man held.
         Enabled = 2 => "enabled",
-        /// Category 1 stop: the controller decelerates and holds, then the relay opens.
+        /// Controlled stop: the controller decelerates to rest (relay closed), then Holding or
+        /// Lowering.
         Stopping = 3 => "stopping",
         /// A fault is latched; relay open until the cause is gone and the operator resets.
         Fault = 4 => "fault",
+        /// Pause (stop category 2): the posture where the arm came to rest is held with power
+        /// on under standstill monitoring; an enable with the dead-man held resumes.
+        Holding = 5 => "holding",
+        /// Ending a session: the controller lowers the arm under control to the robot's rest
+        /// posture (relay closed); the relay opens once it is there (-> Ready).
+        Lowering = 6 => "lowering",
     }
 }
 
@@ -173,6 +180,10 @@ wire_enum! {
         /// Row 18 (the patient's limit): a joint faster than its therapy speed times the
         /// supervisor's factor.
         TherapyOverspeed = 30 => "therapy_overspeed",
+        /// Row 2: a held posture drifted from where it came to rest, or moved too fast.
+        StandstillLost = 31 => "standstill_lost",
+        /// Row 2: lowering to the rest posture did not complete in time (blocked).
+        LoweringFailed = 32 => "lowering_failed",
     }
 }
 
@@ -216,6 +227,8 @@ impl FaultCode {
             }
             Self::PatientRange => "a joint left the patient's range of motion",
             Self::TherapyOverspeed => "a joint exceeded the patient's therapy speed limit",
+            Self::StandstillLost => "a held posture drifted or moved while it should stand still",
+            Self::LoweringFailed => "the arm was not lowered to its rest posture in time",
         }
     }
 }
@@ -262,5 +275,19 @@ wire_enum! {
         /// A service of the stack runs with another configuration or robot file than the
         /// supervisor (its `ServiceInfo::config_hash` differs).
         ConfigurationMismatch = 13 => "configuration_mismatch",
+        /// Passive (zero torque) with motor power on needs the arm at rest in the robot's
+        /// supported rest posture: anywhere else it would fall.
+        NotAtRest = 14 => "not_at_rest",
     }
 }
+
+// `SafetyStatus::failing_checks` carries one bit per fault code (bit = code - 1) in a u32, and
+// the supervisor's `FailSet` keeps one entry per bit: a code above 32 would be silently lost
+// from both, so it fails to compile here instead (widen the field first).
+const _: () = {
+    let mut i = 0;
+    while i < FaultCode::ALL.len() {
+        assert!(FaultCode::ALL[i] as u32 <= 32, "a fault code above 32");
+        i += 1;
+    }
+};

@@ -120,7 +120,7 @@ pub mod io_flag_bits {
     pub const COMMAND_MISSED: u32 = 1 << 0;
     /// The command for the previous cycle was rejected (not finite, over a limit, wrong cycle).
     pub const COMMAND_REJECTED: u32 = 1 << 1;
-    /// Output was gated off because the safety status was not Enabled/Stopping or not fresh.
+    /// Output was gated off because the safety status did not allow motion or was not fresh.
     pub const GATED_BY_STATUS: u32 = 1 << 2;
     /// The hardware sample was invalid (wrong joint count, sequence not advancing) and dropped.
     pub const HW_SAMPLE_INVALID: u32 = 1 << 3;
@@ -242,7 +242,7 @@ pub struct SafetyStatus {
     pub inputs: u32,
     /// Bit per [`ServiceId`]: the service's stream is alive and fresh.
     pub services_alive: u32,
-    /// Checks failing in this cycle (bit = [`FaultCode`] value - 1, for codes below 33).
+    /// Checks failing in this cycle (bit = [`FaultCode`] value - 1, every code is at most 32, checked at compile time).
     pub failing_checks: u32,
     /// [`alarm_bits`]: conditions that do not stop the robot but must be shown to the operator.
     pub alarms: u32,
@@ -505,11 +505,17 @@ impl SafetyStatus {
     pub fn safety_state(&self) -> Option<SafetyState> {
         SafetyState::try_from(self.state).ok()
     }
-    /// True if this status allows io to drive the amplifiers (Enabled or Stopping).
+    /// True if this status allows io to drive the amplifiers (Enabled, Stopping, Holding,
+    /// Lowering: every state with the relay closed; a held or lowering arm needs its current).
     pub fn allows_motion(&self) -> bool {
         matches!(
             self.safety_state(),
-            Some(SafetyState::Enabled | SafetyState::Stopping)
+            Some(
+                SafetyState::Enabled
+                    | SafetyState::Stopping
+                    | SafetyState::Holding
+                    | SafetyState::Lowering
+            )
         ) && self.relay_closed == 1
     }
 }

@@ -15,10 +15,13 @@ use crate::{JointArray, MAX_JOINTS};
 pub mod operator_kind {
     /// Close the relay (needs Ready and the dead-man held).
     pub const ENABLE: u32 = 1;
-    /// Controlled stop, then relay open (back to Ready).
+    /// Controlled stop, then the arm lowered to its rest posture, then relay open (Ready).
     pub const DISABLE: u32 = 2;
     /// Clear a latched fault whose cause is gone.
     pub const RESET: u32 = 3;
+    /// End the session: as DISABLE (controlled stop, lowering to the rest posture, relay
+    /// open), asked for as such by the operator; also from a hold.
+    pub const REST: u32 = 4;
 }
 
 /// An operator request to the supervisor.
@@ -35,7 +38,8 @@ impl OperatorRequest {
     /// A request that only ever takes motion away (disable): the only kind the supervisor's
     /// stop service accepts.
     pub fn is_stop(&self) -> bool {
-        self.kind == operator_kind::DISABLE
+        // Rest ends a session like disable: it must not be lockable out either.
+        matches!(self.kind, operator_kind::DISABLE | operator_kind::REST)
     }
 }
 
@@ -283,6 +287,7 @@ mod tests {
     fn only_requests_that_take_motion_away_are_stops() {
         let op = |kind| OperatorRequest { kind, _reserved: 0 };
         assert!(op(operator_kind::DISABLE).is_stop());
+        assert!(op(operator_kind::REST).is_stop());
         assert!(!op(operator_kind::ENABLE).is_stop());
         assert!(!op(operator_kind::RESET).is_stop());
         assert!(!op(99).is_stop());

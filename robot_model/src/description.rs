@@ -109,6 +109,10 @@ struct RawLimits {
     max_speed_m_s: Option<f64>,
     therapy_speed_deg_s: Option<f64>,
     therapy_speed_m_s: Option<f64>,
+    rest_deg: Option<f64>,
+    rest_m: Option<f64>,
+    rest_tolerance_deg: Option<f64>,
+    rest_tolerance_m: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -855,6 +859,39 @@ impl Validator<'_> {
                 ),
             ));
         }
+        // The rest posture is where a session ends with the relay open: it must be a posture
+        // the robot can reach under control (inside the range of motion).
+        let (rest_key, rest) = self.by_kind(
+            &lp,
+            kind,
+            ("rest_deg", l.rest_deg),
+            ("rest_m", l.rest_m),
+            scalar_si,
+        )?;
+        if !(rest.is_finite() && rest >= rom[0] && rest <= rom[1]) {
+            return Err(self.invalid(
+                &rest_key,
+                l.rest_deg.or(l.rest_m),
+                format!(
+                    "a number inside the range of motion {:?}",
+                    l.rom_deg.or(l.rom_m)
+                ),
+            ));
+        }
+        let (tol_key, rest_tolerance) = self.by_kind(
+            &lp,
+            kind,
+            ("rest_tolerance_deg", l.rest_tolerance_deg),
+            ("rest_tolerance_m", l.rest_tolerance_m),
+            scalar_si,
+        )?;
+        let rest_tolerance = self.positive(&tol_key, rest_tolerance).map_err(|_| {
+            self.invalid(
+                &tol_key,
+                l.rest_tolerance_deg.or(l.rest_tolerance_m),
+                "a finite number > 0",
+            )
+        })?;
         let limits = JointLimits {
             rom_min: rom[0],
             rom_max: rom[1],
@@ -862,6 +899,8 @@ impl Validator<'_> {
             stop_max: stops[1],
             max_speed,
             therapy_speed,
+            rest,
+            rest_tolerance,
         };
 
         let ap = format!("{p}.actuator");

@@ -158,6 +158,12 @@ pub struct JointLimits {
     pub max_speed: f64,
     /// Speed needed for therapy, rad/s or m/s (never above `max_speed`).
     pub therapy_speed: f64,
+    /// Position of the supported rest posture, rad or m (inside the range of motion): where a
+    /// session ends, lowered under control before the relay opens, so that the unpowered arm
+    /// does not fall.
+    pub rest: f64,
+    /// How far from `rest` the joint still counts as in the rest posture, rad or m.
+    pub rest_tolerance: f64,
 }
 
 /// Motor, gear train and amplifier limit of a joint.

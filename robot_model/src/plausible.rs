@@ -185,6 +185,31 @@ pub const PLAUSIBLE_RANGES: &[PlausibleRange] = &[
         2.0,
         "therapy moves slower than the robot's maximum",
     ),
+    PlausibleRange::each(
+        "rest_deg",
+        -360.0,
+        360.0,
+        "a rest posture inside the range of motion (checked against it on load)",
+    ),
+    PlausibleRange::each(
+        "rest_m",
+        -2.0,
+        2.0,
+        "a rest position inside the travel of a linear axis (checked against it on load)",
+    ),
+    PlausibleRange::each(
+        "rest_tolerance_deg",
+        0.5,
+        15.0,
+        "close enough to the rest posture that the arm is still supported there, wider than \
+         the sensors' noise and the hold's settling",
+    ),
+    PlausibleRange::each(
+        "rest_tolerance_m",
+        0.001,
+        0.05,
+        "close enough to the rest position that the arm is still supported there",
+    ),
     // --- actuator -----------------------------------------------------------------------------
     PlausibleRange::each(
         "gear_stages",

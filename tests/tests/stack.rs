@@ -704,10 +704,8 @@ fn start_moving(s: &mut TestStack, target: &[f64]) {
         l.truth
             .is_some_and(|t| t.qd.iter().any(|v| v.abs() > 5.0 * DEG))
     });
-    // Stop near the middle of the 3 s move, where it cruises: a stop requested while the arm
-    // still accelerates behind its reference can find its speed still rising 50 ms later, and
-    // the supervisor's stop check latches stop_too_slow for it (a known limit of that check,
-    // not what this test is about: whether the stop request gets through at all).
+    // Stop near the middle of the 3 s move, where it cruises and moves fastest: the stop with
+    // the most to decelerate.
     let cruising = accepted_at + 1_300_000_000;
     s.wait_until("the arm cruising", |l| {
         l.truth.is_some_and(|t| t.header.t_ns >= cruising)
@@ -771,7 +769,7 @@ fn stalled_status_processes_never_lock_out_disable_the_dead_man_or_the_estop() {
     back[0] = 70.0 * DEG;
     back[3] = 40.0 * DEG;
 
-    // Disable while moving: a controlled stop, then the relay opens.
+    // Disable while moving: a controlled stop, the arm lowered to rest, then the relay opens.
     start_moving(&mut s, &target);
     let (code, text) = exoctl_cmd(&s, &["disable"]);
     assert_eq!(code, Some(0), "{text}");
@@ -781,23 +779,31 @@ fn stalled_status_processes_never_lock_out_disable_the_dead_man_or_the_estop() {
         l.truth.is_some_and(|t| !t.powered())
     });
 
-    // The dead-man released while moving: power off within row 2's budget of plant time.
+    // The dead-man released while moving: the arm held at standstill, power on, within row 2's
+    // budget of plant time.
     s.enable();
     start_moving(&mut s, &back);
     s.start_recording();
     let (code, text) = exoctl_cmd(&s, &["deadman", "release"]);
     assert_eq!(code, Some(0), "{text}");
     let released_ns = plant_time_of(&text);
-    s.wait_until("power off after the dead-man release", |l| {
-        l.truth.is_some_and(|t| !t.powered())
-    });
-    let off_ns = first_unpowered_ns(&s);
+    s.wait_state(SafetyState::Holding);
+    let held_ns = s
+        .recorded
+        .status
+        .iter()
+        .find(|st| st.safety_state() == Some(SafetyState::Holding))
+        .map(|st| st.header.t_ns)
+        .expect("a recorded Holding status");
     assert!(
-        off_ns.saturating_sub(released_ns) <= 200_000_000,
-        "power off {} ms of plant time after the release",
-        off_ns.saturating_sub(released_ns) as f64 * 1e-6
+        held_ns.saturating_sub(released_ns) <= 200_000_000,
+        "held {} ms of plant time after the release",
+        held_ns.saturating_sub(released_ns) as f64 * 1e-6
     );
-    s.wait_state(SafetyState::Ready);
+    assert!(
+        s.recorded.truth.iter().all(|t| t.powered()),
+        "a pause keeps power on"
+    );
 
     // The e-stop pressed while moving: power off at once, fault latched.
     s.enable();

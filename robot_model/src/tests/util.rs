@@ -79,7 +79,7 @@ impl TestJoint {
         let (kind, limits, pot, friction, lead) = if self.prismatic {
             (
                 "prismatic",
-                "rom_m = [-0.3, 0.3]\nend_stops_m = [-0.35, 0.35]\nmax_speed_m_s = 1.0\ntherapy_speed_m_s = 0.5",
+                "rom_m = [-0.3, 0.3]\nend_stops_m = [-0.35, 0.35]\nmax_speed_m_s = 1.0\ntherapy_speed_m_s = 0.5\nrest_m = 0.0\nrest_tolerance_m = 0.01",
                 "range_m = [-0.4, 0.4]\nnoise_std_m = 0.0001",
                 "static_n = 1.0\nviscous_n_s_per_m = 2.0",
                 "lead_m_per_rev = 0.01\n",
@@ -87,7 +87,7 @@ impl TestJoint {
         } else {
             (
                 "revolute",
-                "rom_deg = [-170.0, 170.0]\nend_stops_deg = [-175.0, 175.0]\nmax_speed_deg_s = 180.0\ntherapy_speed_deg_s = 90.0",
+                "rom_deg = [-170.0, 170.0]\nend_stops_deg = [-175.0, 175.0]\nmax_speed_deg_s = 180.0\ntherapy_speed_deg_s = 90.0\nrest_deg = 0.0\nrest_tolerance_deg = 3.0",
                 "range_deg = [-180.0, 180.0]\nnoise_std_deg = 0.1",
                 "static_nm = 1.0\nviscous_nm_s_per_rad = 0.5",
                 "",

@@ -133,8 +133,14 @@ pub struct Controller {
     last_ref: Option<RefState>,
     /// The last step found motion allowed (status fresh and allowing, estimate valid).
     motion_allowed: bool,
-    /// The last step's status was Stopping.
+    /// The last step's status was Stopping or Holding (a pause: decelerate, then hold).
     status_stopping: bool,
+    /// The last step's status was Lowering (the end of a session).
+    status_lowering: bool,
+    /// The lowering trajectory to the rest posture is planned (state Lowering).
+    lowering: bool,
+    /// The state of the last step's status, if it allowed motion.
+    last_state: Option<SafetyState>,
     /// Bounds the reference is clamped to: the soft ROM, widened to include the start of a move
     /// that began outside it (so that the reference never jumps to the soft limit).
     ref_min: JointArray,
@@ -219,6 +225,9 @@ impl Controller {
             last_ref: None,
             motion_allowed: false,
             status_stopping: false,
+            status_lowering: false,
+            lowering: false,
+            last_state: None,
             ref_min: p.soft_min,
             ref_max: p.soft_max,
             yielding: false,
@@ -241,6 +250,7 @@ impl Controller {
         self.reference = None;
         self.last_ref = None;
         self.cat1_stop = false;
+        self.lowering = false;
         self.yielding = false;
     }
 
@@ -295,6 +305,12 @@ impl Controller {
                     return self.answer(RejectReason::InvalidRequest);
                 };
                 match mode {
+                    // Zero torque with power on drops a raised arm: only where it is supported.
+                    ControlMode::Passive
+                        if self.motion_allowed && !self.at_rest_posture(latest) =>
+                    {
+                        self.answer(RejectReason::NotAtRest)
+                    }
                     ControlMode::Passive => {
                         self.go_passive();
                         self.answer(RejectReason::None)
@@ -313,7 +329,7 @@ impl Controller {
 
     /// Why motion-starting requests are refused now, if they are.
     fn motion_refusal(&self, latest: Option<&Estimate>) -> Option<RejectReason> {
-        if !self.motion_allowed || self.status_stopping {
+        if !self.motion_allowed || self.status_stopping || self.status_lowering {
             return Some(RejectReason::NotEnabled);
         }
         if self.yielding {
@@ -502,6 +518,23 @@ impl Controller {
         (est.header.t_ns, s)
     }
 
+    /// The arm at rest in the robot's supported rest posture: every joint within its rest
+    /// tolerance and slower than the tolerance per second (a still arm, not one passing by).
+    fn at_rest_posture(&self, latest: Option<&Estimate>) -> bool {
+        let Some(est) = latest.filter(|e| self.estimate_valid(e)) else {
+            return false;
+        };
+        self.robot
+            .joints
+            .iter()
+            .take(self.dof)
+            .enumerate()
+            .all(|(j, joint)| {
+                let l = &joint.limits;
+                (est.q[j] - l.rest).abs() <= l.rest_tolerance && est.qd[j].abs() <= l.rest_tolerance
+            })
+    }
+
     fn outside_soft_rom(&self, q: &JointArray) -> Option<usize> {
         (0..self.dof).find(|&j| !(q[j] >= self.p.soft_min[j] && q[j] <= self.p.soft_max[j]))
     }
@@ -555,8 +588,13 @@ impl Controller {
                 && s.header.t_ns.saturating_sub(t) <= self.status_max_age_ns
         });
         let allowed = status.is_some_and(SafetyStatus::allows_motion);
-        self.status_stopping =
-            allowed && status.and_then(SafetyStatus::safety_state) == Some(SafetyState::Stopping);
+        let state = status
+            .and_then(SafetyStatus::safety_state)
+            .filter(|_| allowed);
+        let previous_state = self.last_state;
+        self.last_state = state;
+        self.status_stopping = matches!(state, Some(SafetyState::Stopping | SafetyState::Holding));
+        self.status_lowering = state == Some(SafetyState::Lowering);
         self.motion_allowed = allowed && in_sequence && self.estimate_valid(est);
         let soft_limit = status.is_some_and(|s| s.alarms & alarm_bits::SOFT_LIMIT != 0);
 
@@ -565,22 +603,39 @@ impl Controller {
             self.go_passive();
             return self.finish(cmd);
         }
-        if self.status_stopping {
-            if !self.cat1_stop && self.mode != ControlMode::Passive {
+        if self.status_lowering {
+            if !self.lowering {
+                self.begin_lowering(est);
+            }
+            self.yielding = false;
+        } else if self.status_stopping {
+            // From passive too: a pause holds the posture wherever the arm is. A lowering that
+            // the supervisor paused (dead-man released) stops where it is, too.
+            if !self.cat1_stop || self.lowering {
+                self.lowering = false;
                 self.begin_cat1_stop(est);
             }
             // The stop takes precedence over yielding; it starts from the measured state.
             self.yielding = false;
+        } else if self.cat1_stop && previous_state == Some(SafetyState::Holding) {
+            // Resumed from a hold (Holding -> Enabled, relay closed throughout: every path
+            // through Ready passes Lowering first): keep holding the posture; the operator
+            // chooses what comes next.
+            self.cat1_stop = false;
         } else if self.cat1_stop {
-            // Enabled right after a stop: the supervisor always passes through Ready (relay
-            // open) in between, so this controller missed that status and the arm may have moved
-            // unpowered since the stop ended. Never resume the old reference: go passive, the
-            // operator chooses a mode again.
-            self.go_passive();
-            return self.finish(cmd);
+            // Enabled right after a stop without a hold seen in between: this controller missed
+            // statuses (a hold resumed, or Ready with the relay open) and the arm may have moved
+            // since. Never resume the old reference, and never go passive with power on (a
+            // raised arm would fall): hold where the arm is now, decelerating from its measured
+            // speed; the operator chooses what comes next.
+            self.reference = None;
+            self.mode = ControlMode::Passive;
+            self.begin_cat1_stop(est);
+            self.cat1_stop = false;
+            self.lowering = false;
         }
 
-        if !self.status_stopping {
+        if !self.status_stopping && !self.status_lowering {
             if soft_limit {
                 self.yielding = true;
             } else if self.yielding {
@@ -708,6 +763,50 @@ impl Controller {
         )));
         self.mode = ControlMode::Hold;
         self.cat1_stop = true;
+    }
+
+    /// Starts the lowering to the robot's rest posture (the supervisor says Lowering): a
+    /// minimum-jerk move from the present reference (or the measured state) whose peak speed
+    /// stays within `trajectory_speed_fraction` of every joint's therapy speed; the reference
+    /// bounds widen to include the rest posture (which may lie below the soft range, next to an
+    /// end stop, where the unpowered arm is supported).
+    fn begin_lowering(&mut self, est: &Estimate) {
+        let t = est.header.t_ns;
+        let start = match (self.mode, self.reference, self.last_ref) {
+            (ControlMode::Hold | ControlMode::Trajectory, Some(r), _) if !self.yielding => {
+                r.eval(t)
+            }
+            _ => {
+                let mut s = RefState::default();
+                s.q[..self.dof].copy_from_slice(&est.q[..self.dof]);
+                s.qd[..self.dof].copy_from_slice(&est.qd[..self.dof]);
+                s
+            }
+        };
+        let mut target = [0.0; MAX_JOINTS];
+        for j in 0..self.dof {
+            target[j] = self.robot.joints[j].limits.rest;
+            self.ref_min[j] = self.p.soft_min[j].min(start.q[j]).min(target[j]);
+            self.ref_max[j] = self.p.soft_max[j].max(start.q[j]).max(target[j]);
+        }
+        // Lowering is never refused for its length: the maximum duration bounds operator
+        // moves, not the end of a session.
+        let saved = self.max_duration_s;
+        self.max_duration_s = f64::MAX;
+        let traj = self.auto_duration_move(t, &start, &target);
+        self.max_duration_s = saved;
+        match traj {
+            Some(traj) => {
+                self.reference = Some(Reference::Move(traj));
+                self.mode = ControlMode::Trajectory;
+            }
+            // Cannot plan (a non-finite state): hold where the arm is; the supervisor's
+            // lowering deadline makes that a fault.
+            None => self.begin_cat1_stop(est),
+        }
+        self.lowering = true;
+        self.cat1_stop = true;
+        self.yielding = false;
     }
 
     /// Clamps the reference into the soft ROM (at rest where clamped); true if any joint was.

@@ -49,7 +49,7 @@ fn status(state: SafetyState, t_ns: u64) -> SafetyStatus {
     s.state = state.as_u32();
     s.relay_closed = u32::from(matches!(
         state,
-        SafetyState::Enabled | SafetyState::Stopping
+        SafetyState::Enabled | SafetyState::Stopping | SafetyState::Holding | SafetyState::Lowering
     ));
     s
 }
@@ -448,11 +448,148 @@ fn requests_are_checked() {
     assert_eq!(resp.duration_s, 2.0);
     assert_eq!(resp.mode, ControlMode::Trajectory.as_u32());
     assert_eq!(resp.joint, NO_JOINT);
-    // Passive is always accepted, also mid-move.
+    // Passive with power on and the arm raised would drop it: refused, mid-move too.
+    let resp = ctl.handle_request(&set_mode(ControlMode::Passive), Some(&est));
+    assert_eq!(resp.reason, RejectReason::NotAtRest.as_u32());
+    assert_eq!(ctl.mode(), ControlMode::Trajectory);
+}
+
+fn rest_posture(robot: &Robot) -> JointArray {
+    let mut q = [0.0; MAX_JOINTS];
+    for (j, joint) in robot.joints.iter().enumerate() {
+        q[j] = joint.limits.rest;
+    }
+    q
+}
+
+#[test]
+fn passive_with_power_on_is_accepted_only_at_rest_in_the_rest_posture() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    // Raised (100 deg elevation, 70 deg elbow): refused with a reason.
+    let (mut ctl, est) = enabled_controller(&robot, &config, &deg(&[100.0, 0.0, 0.0, 70.0]));
+    let resp = ctl.handle_request(&set_mode(ControlMode::Passive), Some(&est));
+    assert_eq!(
+        (resp.accepted, resp.reason),
+        (0, RejectReason::NotAtRest.as_u32())
+    );
+    // In the rest posture but moving: refused.
+    let rest = rest_posture(&robot);
+    let (mut ctl, _) = enabled_controller(&robot, &config, &rest);
+    let moving = estimate(0, &rest, &[0.5; MAX_JOINTS], dof);
+    let resp = ctl.handle_request(&set_mode(ControlMode::Passive), Some(&moving));
+    assert_eq!(resp.reason, RejectReason::NotAtRest.as_u32());
+    // At rest in the rest posture: accepted.
+    let (mut ctl, est) = enabled_controller(&robot, &config, &rest);
+    assert!(accepted(
+        &ctl.handle_request(&set_mode(ControlMode::Passive), Some(&est))
+    ));
+    // With the relay open passive is always accepted (nothing is driven anyway).
+    let mut ctl = Controller::new(&robot, &config, PERIOD_NS, 77);
     assert!(accepted(
         &ctl.handle_request(&set_mode(ControlMode::Passive), None)
     ));
-    assert_eq!(ctl.mode(), ControlMode::Passive);
+}
+
+#[test]
+fn lowering_moves_to_the_rest_posture_within_the_therapy_speed_and_a_hold_resumes() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    let raised = deg(&[100.0, 0.0, 0.0, 70.0]);
+    let (mut ctl, est) = enabled_controller(&robot, &config, &raised);
+    assert!(accepted(
+        &ctl.handle_request(&set_mode(ControlMode::Hold), Some(&est))
+    ));
+    // A pause: Stopping, then Holding; the hold keeps the posture, and Enabled resumes it.
+    for (i, state) in [
+        (1, SafetyState::Stopping),
+        (2, SafetyState::Holding),
+        (3, SafetyState::Enabled),
+    ] {
+        let cmd = ctl.step(
+            &estimate(i, &raised, &[0.0; MAX_JOINTS], dof),
+            Some(&status(state, at(i - 1))),
+        );
+        assert_eq!(cmd.mode, ControlMode::Hold.as_u32(), "{state}");
+        for j in 0..dof {
+            assert!((cmd.q_ref[j] - raised[j]).abs() < 1e-6, "{state} joint {j}");
+        }
+        assert!(
+            !zero_current(&cmd),
+            "{state}: the held arm keeps its current"
+        );
+    }
+    // Lowering: the reference runs to the rest posture, never faster than therapy speed.
+    let rest = rest_posture(&robot);
+    let mut peak = [0.0f64; MAX_JOINTS];
+    let mut last = None;
+    for i in 4..40_000u64 {
+        let cmd = ctl.step(
+            &estimate(i, &raised, &[0.0; MAX_JOINTS], dof),
+            Some(&status(SafetyState::Lowering, at(i - 1))),
+        );
+        assert_eq!(cmd.mode, ControlMode::Trajectory.as_u32());
+        for j in 0..dof {
+            peak[j] = peak[j].max(cmd.qd_ref[j].abs());
+        }
+        last = Some(cmd);
+    }
+    let last = last.unwrap();
+    for j in 0..dof {
+        assert!(
+            (last.q_ref[j] - rest[j]).abs() < 1e-6,
+            "joint {j} not at rest"
+        );
+        assert!(peak[j] <= robot.joints[j].limits.therapy_speed * (1.0 + 1e-9));
+    }
+    assert!(peak[0] > 0.0);
+}
+
+#[test]
+fn a_lowering_paused_by_the_supervisor_stops_and_holds_instead_of_running_on() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    let raised = deg(&[100.0, 0.0, 0.0, 70.0]);
+    let (mut ctl, _) = enabled_controller(&robot, &config, &raised);
+    let mut i = 1;
+    let mut q_ref = [0.0; MAX_JOINTS];
+    // Two seconds of lowering, the estimate following the reference.
+    let mut est = estimate(i, &raised, &[0.0; MAX_JOINTS], dof);
+    while i < 2000 {
+        let cmd = ctl.step(&est, Some(&status(SafetyState::Lowering, at(i - 1))));
+        q_ref = cmd.q_ref;
+        i += 1;
+        est = estimate(i, &cmd.q_ref, &cmd.qd_ref, dof);
+    }
+    assert!(raised[0] - q_ref[0] > 0.1, "the lowering moved");
+    // The dead-man let go: Stopping, then Holding. The reference decelerates and stays.
+    let mut held = None;
+    while i < 4000 {
+        let state = if i < 2150 {
+            SafetyState::Stopping
+        } else {
+            SafetyState::Holding
+        };
+        let cmd = ctl.step(&est, Some(&status(state, at(i - 1))));
+        assert_eq!(cmd.mode, ControlMode::Hold.as_u32(), "cycle {i}");
+        assert!(!zero_current(&cmd), "cycle {i}: the paused arm keeps its current");
+        if i >= 2500 {
+            let h = *held.get_or_insert(cmd.q_ref);
+            for j in 0..dof {
+                assert!((cmd.q_ref[j] - h[j]).abs() < 1e-9, "cycle {i} joint {j} moves");
+            }
+        }
+        i += 1;
+        est = estimate(i, &cmd.q_ref, &cmd.qd_ref, dof);
+    }
+    let h = held.expect("held");
+    assert!(
+        (h[0] - q_ref[0]).abs() < 5.0 * std::f64::consts::PI / 180.0,
+        "the stop ends within a few degrees of where the lowering was paused"
+    );
 }
 
 #[test]
@@ -1138,7 +1275,7 @@ fn a_status_from_far_ahead_of_the_estimate_does_not_allow_motion() {
 }
 
 #[test]
-fn enabled_straight_after_a_stop_goes_passive_instead_of_resuming() {
+fn enabled_straight_after_a_stop_holds_the_measured_posture_instead_of_resuming() {
     let robot = armin_with_patient();
     let config = ControllerConfig::default();
     let dof = robot.dof();
@@ -1149,11 +1286,29 @@ fn enabled_straight_after_a_stop_goes_passive_instead_of_resuming() {
     let est = estimate(1, &home(), &[0.0; MAX_JOINTS], dof);
     let cmd = ctl.step(&est, Some(&status(SafetyState::Stopping, at(0))));
     assert_ne!(cmd.flags & command_flag_bits::STOPPING, 0);
-    // The Ready status in between (relay open) was missed; the next one says Enabled.
-    let est = estimate(2, &deg(&[55.0, 30.0, 0.0, 45.0]), &[0.0; MAX_JOINTS], dof);
+    // The statuses in between were missed (the arm moved meanwhile); the next one says
+    // Enabled with the relay closed. Zero torque would drop the raised arm, the old reference
+    // would pull it back: the controller holds where the arm is now.
+    let moved = deg(&[95.0, 30.0, 0.0, 70.0]);
+    let est = estimate(2, &moved, &[0.0; MAX_JOINTS], dof);
     let cmd = ctl.step(&est, Some(&status(SafetyState::Enabled, at(1))));
-    assert!(zero_current(&cmd));
-    assert_eq!(ctl.mode(), ControlMode::Passive);
+    assert_eq!(ctl.mode(), ControlMode::Hold);
+    assert!(!zero_current(&cmd), "a raised arm must not be left without torque");
+    assert_eq!(cmd.flags & command_flag_bits::STOPPING, 0);
+    // The same current as a controller told to hold that posture.
+    let (mut fresh, est0) = enabled_controller(&robot, &config, &moved);
+    assert!(accepted(
+        &fresh.handle_request(&set_mode(ControlMode::Hold), Some(&est0))
+    ));
+    let reference = fresh.step(&est, Some(&status(SafetyState::Enabled, at(1))));
+    for j in 0..dof {
+        assert!(
+            (cmd.current_a[j] - reference.current_a[j]).abs() < 1e-6,
+            "joint {j}: {} A against {} A holding the measured posture",
+            cmd.current_a[j],
+            reference.current_a[j]
+        );
+    }
 }
 
 mod safety;

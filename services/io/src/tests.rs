@@ -38,7 +38,7 @@ fn status(state: SafetyState, t_ns: u64) -> SafetyStatus {
     s.state = state.as_u32();
     s.relay_closed = u32::from(matches!(
         state,
-        SafetyState::Enabled | SafetyState::Stopping
+        SafetyState::Enabled | SafetyState::Stopping | SafetyState::Holding | SafetyState::Lowering
     ));
     s
 }
@@ -205,12 +205,15 @@ fn all_conditions_met_writes_the_command() {
 }
 
 #[test]
-fn stopping_allows_motion_fault_ready_off_block_it() {
+fn stopping_holding_lowering_allow_motion_fault_ready_off_block_it() {
+    // A held or lowering arm needs its current: gating it off would drop the arm.
     let robot = robot();
     let c = command(&robot, T0, 0.5);
     for (state, allowed) in [
         (SafetyState::Enabled, true),
         (SafetyState::Stopping, true),
+        (SafetyState::Holding, true),
+        (SafetyState::Lowering, true),
         (SafetyState::Fault, false),
         (SafetyState::Ready, false),
         (SafetyState::Off, false),

@@ -595,6 +595,9 @@ pub(crate) struct RawMonitor {
     misses_in_window: usize,
     /// Smoothed encoder speed per joint (over the speed window).
     window_speed: [f64; MAX_JOINTS],
+    /// Absolute joint position of the last new raw sample: encoder plus the coarse reference's
+    /// offset once that is done, the potentiometer before.
+    position: [f64; MAX_JOINTS],
     /// Inputs of the last valid sample.
     inputs: u32,
     /// Result of the checks on the last new raw sample (kept until the next one).
@@ -651,6 +654,7 @@ impl RawMonitor {
             miss_head: 0,
             misses_in_window: 0,
             window_speed: [0.0; MAX_JOINTS],
+            position: [0.0; MAX_JOINTS],
             inputs: 0,
             fails: FailSet::new(),
             soft_overspeed_count: [0; MAX_JOINTS],
@@ -1001,6 +1005,13 @@ impl RawMonitor {
             None => self.over_force_count = 0,
         }
 
+        for j in 0..n {
+            self.position[j] = match self.offset {
+                Some(offset) => enc[j] + offset[j],
+                None => pot[j],
+            };
+        }
+
         // External torque [28], from the absolute position once the coarse reference is done.
         // Judged only with motor power on for the settle time, and not next to an end stop.
         if powered {
@@ -1141,6 +1152,11 @@ impl RawMonitor {
     /// Smoothed encoder speed per joint.
     pub(crate) fn window_speed(&self) -> &[f64; MAX_JOINTS] {
         &self.window_speed
+    }
+
+    /// Absolute joint position per joint after the last new raw sample, rad (m).
+    pub(crate) fn position(&self) -> &[f64; MAX_JOINTS] {
+        &self.position
     }
 
     /// Digital inputs of the last valid raw sample.

@@ -9,15 +9,20 @@
 //! - **Ready**: all of that, no fault, relay open. An enable request with the dead-man held and
 //!   no check failing closes the relay.
 //! - **Enabled**: relay closed while the dead-man is held.
-//! - **Stopping**: category 1 stop after a dead-man release, a disable request or a soft
-//!   overspeed: the relay stays closed while the controller decelerates; it opens when every
-//!   joint is below the stop speed or after the longest stop time; a speed not falling within
-//!   50 ms is a category 0 fault ([`FaultCode::StopTooSlow`]). A pause (dead-man, disable)
-//!   ends in Ready with nothing latched: releasing the dead-man is how a therapist pauses. A
-//!   stop caused by a soft limit (soft overspeed, fault catalogue row 18) ends in Fault with
-//!   [`FaultCode::Overspeed`] latched (joint and speed of the violation), so that the operator
-//!   sees why the robot stopped and must reset; during that stop the status carries
-//!   `alarm_bits::SOFT_LIMIT`.
+//! - **Stopping**: controlled stop after a dead-man release, a disable or rest request or a
+//!   soft overspeed: the relay stays closed while the controller decelerates; when every joint
+//!   is below the stop speed (or after the longest stop time) the stop ends in Holding (a pause)
+//!   or Lowering (the end of a session); a speed not falling within 50 ms is a category 0 fault
+//!   ([`FaultCode::StopTooSlow`]).
+//! - **Holding**: stop category 2: the posture is held with power on; a joint drifting more than
+//!   `standstill_max_drift_rad` from where it came to rest, or faster than
+//!   `standstill_max_speed`, is [`FaultCode::StandstillLost`]. An enable with the dead-man held
+//!   resumes Enabled (relay closed throughout); disable or rest, or a hold longer than
+//!   `max_hold_s`, lowers the arm.
+//! - **Lowering**: the controller moves the arm to the robot file's rest posture; the relay
+//!   opens (Ready) once every joint is within its rest tolerance and at rest; not there within
+//!   `max_lowering_s` is [`FaultCode::LoweringFailed`]. Opening the relay with the arm raised
+//!   would drop it: no pause and no session end does that.
 //! - **Fault**: latched, relay open. Leaving it needs every check passing, an operator reset
 //!   (-> Ready, or Off while a service is not yet alive), and then a new enable request with the
 //!   dead-man held.
@@ -72,8 +77,8 @@
 //! # Invariants (property-tested)
 //!
 //! Relay closed implies that no check failed in that cycle, no fault is latched, and either
-//! Enabled with the dead-man held or Stopping for at most the longest stop time (the dead-man
-//! may be released during a stop: that is how a pause begins). After a fault the relay closes
+//! Enabled with the dead-man held, or Stopping, Holding or Lowering (the dead-man may be
+//! released then: that is how a pause begins). After a fault the relay closes
 //! only after an accepted reset and then an accepted enable with the dead-man held. No output
 //! carries NaN or infinity.
 
@@ -193,6 +198,8 @@ const LATCH_PRIORITY: &[FaultCode] = &[
     FaultCode::CurrentNotTracking,
     FaultCode::DeadlineMisses,
     FaultCode::StopTooSlow,
+    FaultCode::StandstillLost,
+    FaultCode::LoweringFailed,
 ];
 
 /// Checks that latch only while the relay is closed (see the module documentation).
@@ -210,6 +217,8 @@ fn latches_when_relay_open(code: FaultCode) -> bool {
             | FaultCode::OverForce
             | FaultCode::Collision
             | FaultCode::StopTooSlow
+            | FaultCode::StandstillLost
+            | FaultCode::LoweringFailed
             | FaultCode::ServiceRestarted
     )
 }
@@ -219,7 +228,12 @@ fn fault_text(code: FaultCode) -> &'static str {
     match code {
         FaultCode::None => "no fault",
         FaultCode::EstopPressed => "e-stop pressed",
-        FaultCode::StopTooSlow => "speed not falling during the category 1 stop",
+        FaultCode::StopTooSlow => "speed not falling during the controlled stop",
+        FaultCode::StandstillLost => {
+            "a held joint drifted from where it came to rest or moved faster than the \
+             standstill speed"
+        }
+        FaultCode::LoweringFailed => "the arm did not reach its rest posture in time",
         FaultCode::WatchdogTripped => "hardware watchdog tripped while the relay was closed",
         FaultCode::ControllerStale => "command stream stale or frozen",
         FaultCode::IoStale => "raw sensor stream stale or frozen",
@@ -276,6 +290,10 @@ struct Limits {
     stop_check_ns: u64,
     stop_falling_ratio: f64,
     max_stop_ns: u64,
+    standstill_max_drift: f64,
+    standstill_max_speed: f64,
+    max_hold_ns: u64,
+    max_lowering_ns: u64,
     watchdog_toggle_cycles: u64,
     /// A gap in the supervisor's own cycles longer than this (one watchdog pulse period) while
     /// the relay is closed is a fault.
@@ -303,15 +321,34 @@ const NO_FAULT: Latched = Latched {
     t_ns: 0,
 };
 
-/// A category 1 stop in progress.
+/// What follows a controlled stop once the joints are at rest.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum AfterStop {
+    /// A pause (dead-man release, soft overspeed): hold the posture with power on.
+    Hold,
+    /// The end of a session (disable, rest): lower the arm to the rest posture, then Ready.
+    Lower,
+}
+
+/// A controlled stop in progress.
 #[derive(Debug, Clone, Copy)]
 struct Stop {
     start_ns: u64,
-    /// |smoothed speed| per joint when the stop began.
-    initial_speed: [f64; MAX_JOINTS],
-    /// The soft limit that caused the stop (soft overspeed): latched as a fault once stopped.
-    /// None: an operator's pause (dead-man release or disable), back to Ready.
-    cause: Option<Latched>,
+    /// Highest |smoothed speed| per joint since the stop began. Judged against the peak, not
+    /// the speed at the stop's start: a joint still accelerating behind its reference when the
+    /// stop is commanded goes on speeding up for a few milliseconds (the smoothed speed and the
+    /// ramp's first cycles lag), which is not a stop that fails to slow down.
+    peak_speed: [f64; MAX_JOINTS],
+    then: AfterStop,
+    /// A soft limit (soft overspeed) caused it: the SOFT_LIMIT alarm shows during the stop.
+    soft: bool,
+}
+
+/// A held posture (state Holding): where and when the arm came to rest.
+#[derive(Debug, Clone, Copy)]
+struct Hold {
+    start_ns: u64,
+    q: [f64; MAX_JOINTS],
 }
 
 /// A value for the status: the status never carries NaN or infinity (a non-finite value that
@@ -352,6 +389,11 @@ pub struct Supervisor {
     state: SafetyState,
     fault: Latched,
     stop: Option<Stop>,
+    hold: Option<Hold>,
+    /// When the lowering to the rest posture began (state Lowering).
+    lowering_since: Option<u64>,
+    /// The dead-man was held in the last step (its release edge pauses a lowering).
+    deadman_was_held: bool,
     raw_stream: StreamTracker,
     estimate_stream: StreamTracker,
     command_stream: StreamTracker,
@@ -411,7 +453,10 @@ fn restore(restored: &RestoredState) -> (SafetyState, Latched) {
         RestoredState::Unreadable => restarted(RESTORED_UNREADABLE),
         RestoredState::Persisted(p) => match p.state {
             SafetyState::Off | SafetyState::Ready => (SafetyState::Off, NO_FAULT),
-            SafetyState::Enabled | SafetyState::Stopping => restarted(f64::from(p.state.as_u32())),
+            SafetyState::Enabled
+            | SafetyState::Stopping
+            | SafetyState::Holding
+            | SafetyState::Lowering => restarted(f64::from(p.state.as_u32())),
             SafetyState::Fault if p.fault == FaultCode::None => restarted(RESTORED_UNREADABLE),
             SafetyState::Fault => (
                 SafetyState::Fault,
@@ -465,6 +510,10 @@ impl Supervisor {
             stop_check_ns: config.stop_check_ms * ms,
             stop_falling_ratio: config.stop_falling_ratio,
             max_stop_ns: config.max_stop_ms * ms,
+            standstill_max_drift: config.standstill_max_drift_rad,
+            standstill_max_speed: config.standstill_max_speed,
+            max_hold_ns: (config.max_hold_s * 1e9) as u64,
+            max_lowering_ns: (config.max_lowering_s * 1e9) as u64,
             watchdog_toggle_cycles: config.watchdog_toggle_cycles(period_ns).max(1),
             max_own_gap_ns: config
                 .watchdog_toggle_cycles(period_ns)
@@ -490,6 +539,9 @@ impl Supervisor {
             state,
             fault,
             stop: None,
+            hold: None,
+            lowering_since: None,
+            deadman_was_held: false,
             raw_stream: StreamTracker::new(),
             estimate_stream: StreamTracker::new(),
             command_stream: StreamTracker::new(),
@@ -566,18 +618,20 @@ impl Supervisor {
 
     /// Operator requests, handled between cycles at time now_ns (the last cycle's time).
     ///
-    /// - enable: accepted only in Ready, with the dead-man held, the e-stop released, the
+    /// - enable: accepted only in Ready or Holding (a pause resumes, relay still closed), with the dead-man held, the e-stop released, the
     ///   hardware watchdog not tripped and no check failing in the last cycle; the relay closes
     ///   in the next step's output (if that step's checks pass and the dead-man is still held).
     ///   Refused with FaultLatched (Fault), ServicesNotReady / NotReferenced (Off), Busy
-    ///   (Stopping), InvalidRequest (already Enabled), EstopPressed, FaultPersists (a check
-    ///   failing, or a joint over its soft speed limit), ServicesNotReady (watchdog tripped or its
-    ///   restart latch set, or the state could not be persisted),
+    ///   (Stopping, Lowering), InvalidRequest (already Enabled), EstopPressed, FaultPersists (a
+    ///   check failing, or a joint over its soft speed limit), ServicesNotReady (watchdog tripped
+    ///   or its restart latch set, or the state could not be persisted),
     ///   RecorderNotReady (recording policy on and the recorder not fresh),
     ///   ConfigurationMismatch (a service runs with another configuration or robot file),
     ///   DeadmanNotHeld.
-    /// - disable: Enabled -> Stopping (category 1 stop); accepted without change in Stopping;
-    ///   refused with NotEnabled otherwise.
+    /// - disable and rest: the end of a session. Enabled -> Stopping (controlled stop), which
+    ///   then lowers the arm (Lowering) instead of holding it; Holding -> Lowering; accepted
+    ///   without further change in Stopping (it now ends in Lowering) and Lowering; refused
+    ///   with NotEnabled otherwise. The relay opens once the arm is in the rest posture.
     /// - reset: only in Fault (NotInFault otherwise); refused with FaultPersists while any check
     ///   fails or the relay was ever seen welded; then -> Ready if every service is alive,
     ///   else Off. The relay stays open: only a new enable closes it. An accepted reset also
@@ -604,14 +658,15 @@ impl Supervisor {
     fn handle(&mut self, req: &OperatorRequest, now_ns: u64) -> OperatorResponse {
         let result = match req.kind {
             operator_kind::ENABLE => self.request_enable(),
-            operator_kind::DISABLE => self.request_disable(now_ns),
+            operator_kind::DISABLE | operator_kind::REST => self.request_disable(now_ns),
             operator_kind::RESET => self.request_reset(),
             _ => Err(RejectReason::InvalidRequest),
         };
         if result.is_ok() && self.state != self.state_after_step {
             self.request_text = match req.kind {
                 operator_kind::ENABLE => "operator enable request accepted",
-                operator_kind::DISABLE => "operator disable request",
+                operator_kind::DISABLE => "operator disable request: stop, then lower to rest",
+                operator_kind::REST => "operator rest request: stop, then lower to rest",
                 _ => "operator reset request accepted",
             };
         }
@@ -629,9 +684,9 @@ impl Supervisor {
             SafetyState::Fault => return Err(RejectReason::FaultLatched),
             SafetyState::Off if self.streams_fresh => return Err(RejectReason::NotReferenced),
             SafetyState::Off => return Err(RejectReason::ServicesNotReady),
-            SafetyState::Stopping => return Err(RejectReason::Busy),
+            SafetyState::Stopping | SafetyState::Lowering => return Err(RejectReason::Busy),
             SafetyState::Enabled => return Err(RejectReason::InvalidRequest),
-            SafetyState::Ready => {}
+            SafetyState::Ready | SafetyState::Holding => {}
         }
         if self.configuration_mismatch.is_some() {
             return Err(RejectReason::ConfigurationMismatch);
@@ -660,17 +715,29 @@ impl Supervisor {
         if inputs & input_bits::DEADMAN_HELD == 0 {
             return Err(RejectReason::DeadmanNotHeld);
         }
+        // From Holding the relay stays closed and the controller keeps the held posture.
         self.state = SafetyState::Enabled;
+        self.hold = None;
         Ok(())
     }
 
     fn request_disable(&mut self, now_ns: u64) -> Result<(), RejectReason> {
         match self.state {
             SafetyState::Enabled => {
-                self.begin_stop(now_ns, None);
+                self.begin_stop(now_ns, AfterStop::Lower, false);
                 Ok(())
             }
-            SafetyState::Stopping => Ok(()),
+            SafetyState::Stopping => {
+                if let Some(stop) = &mut self.stop {
+                    stop.then = AfterStop::Lower;
+                }
+                Ok(())
+            }
+            SafetyState::Holding => {
+                self.begin_lowering(now_ns);
+                Ok(())
+            }
+            SafetyState::Lowering => Ok(()),
             _ => Err(RejectReason::NotEnabled),
         }
     }
@@ -694,15 +761,15 @@ impl Supervisor {
         Ok(())
     }
 
-    /// Enters the category 1 stop (or, if the relay never closed, goes straight to Ready);
-    /// `cause`: the soft limit to latch once stopped.
-    fn begin_stop(&mut self, now_ns: u64, cause: Option<Latched>) {
+    /// Enters the controlled stop (or, if the relay never closed, goes straight to Ready);
+    /// `then`: hold or lower once at rest; `soft`: a soft limit caused it.
+    fn begin_stop(&mut self, now_ns: u64, then: AfterStop, soft: bool) {
         if !self.relay_closed {
             self.state = SafetyState::Ready;
             return;
         }
-        let mut initial_speed = [0.0; MAX_JOINTS];
-        for (v, w) in initial_speed
+        let mut peak_speed = [0.0; MAX_JOINTS];
+        for (v, w) in peak_speed
             .iter_mut()
             .zip(self.monitor.window_speed().iter())
         {
@@ -710,10 +777,43 @@ impl Supervisor {
         }
         self.stop = Some(Stop {
             start_ns: now_ns,
-            initial_speed,
-            cause,
+            peak_speed,
+            then,
+            soft,
         });
         self.state = SafetyState::Stopping;
+    }
+
+    /// Holds the posture where the stop brought the arm to rest (category 2: power on).
+    fn begin_hold(&mut self, now_ns: u64) {
+        self.hold = Some(Hold {
+            start_ns: now_ns,
+            q: *self.monitor.position(),
+        });
+        self.stop = None;
+        self.state = SafetyState::Holding;
+    }
+
+    /// Lowers the arm to the rest posture (the controller plans it), relay closed.
+    fn begin_lowering(&mut self, now_ns: u64) {
+        self.hold = None;
+        self.stop = None;
+        self.lowering_since = Some(now_ns);
+        self.state = SafetyState::Lowering;
+    }
+
+    /// Every joint within its rest tolerance of the rest posture and below the stop speed.
+    fn at_rest_posture(&self) -> bool {
+        let (q, v) = (self.monitor.position(), self.monitor.window_speed());
+        self.robot
+            .joints
+            .iter()
+            .take(self.params.len())
+            .enumerate()
+            .all(|(j, joint)| {
+                (q[j] - joint.limits.rest).abs() <= joint.limits.rest_tolerance
+                    && v[j].abs() < self.limits.stop_speed
+            })
     }
 
     /// One complete check cycle at plant/monotonic time now_ns.
@@ -877,7 +977,13 @@ impl Supervisor {
             }
         }
         self.raw_was_fresh = raw_fresh;
-        let relay_phase = matches!(self.state, SafetyState::Enabled | SafetyState::Stopping);
+        let relay_phase = matches!(
+            self.state,
+            SafetyState::Enabled
+                | SafetyState::Stopping
+                | SafetyState::Holding
+                | SafetyState::Lowering
+        );
         if relay_phase {
             if let Some(service) = restarted {
                 fails.set(
@@ -897,21 +1003,26 @@ impl Supervisor {
             && self.estimate_referenced
             && self.monitor.referenced();
 
-        // Category 1 stop in progress: speed must be falling after stop_check.
+        // Controlled stop in progress: speed must be falling after stop_check.
         let mut stop_complete = None;
-        if let (SafetyState::Stopping, Some(stop)) = (self.state, self.stop) {
+        if let (SafetyState::Stopping, Some(stop)) = (self.state, self.stop.as_mut()) {
             let elapsed = now_ns.saturating_sub(stop.start_ns);
             let speeds = self.monitor.window_speed();
+            for (peak, speed) in stop.peak_speed.iter_mut().zip(speeds.iter()) {
+                *peak = peak.max(speed.abs());
+            }
             if elapsed >= self.limits.stop_check_ns {
                 let joints = speeds
                     .iter()
-                    .zip(stop.initial_speed.iter())
+                    .zip(stop.peak_speed.iter())
                     .take(self.params.len());
-                for (j, (&speed, &initial)) in joints.enumerate() {
+                // Falling: below the ratio of its peak since the stop began. A joint that never
+                // slows (constant or rising speed) is at its peak and fails.
+                for (j, (&speed, &peak)) in joints.enumerate() {
                     let allowed = self
                         .limits
                         .stop_speed
-                        .max(self.limits.stop_falling_ratio * initial);
+                        .max(self.limits.stop_falling_ratio * peak);
                     if speed.abs() > allowed {
                         fails.set(FaultCode::StopTooSlow, j as u32, speed);
                         break;
@@ -923,9 +1034,36 @@ impl Supervisor {
                 .take(self.params.len())
                 .all(|v| v.abs() < self.limits.stop_speed)
             {
-                stop_complete = Some("category 1 stop complete: every joint below the stop speed");
+                stop_complete = Some("controlled stop complete: every joint below the stop speed");
             } else if elapsed >= self.limits.max_stop_ns {
-                stop_complete = Some("category 1 stop: longest stop time reached, relay opened");
+                stop_complete =
+                    Some("controlled stop: longest stop time reached, standstill monitored");
+            }
+        }
+        // Standstill monitoring of a held posture (category 2) [2]: drifting from where the
+        // arm came to rest, or moving, means the hold is lost (category 0).
+        if let (SafetyState::Holding, Some(hold)) = (self.state, self.hold) {
+            let (q, v) = (self.monitor.position(), self.monitor.window_speed());
+            for j in 0..self.params.len() {
+                let drift = q[j] - hold.q[j];
+                if drift.abs() > self.limits.standstill_max_drift {
+                    fails.set(FaultCode::StandstillLost, j as u32, drift);
+                    break;
+                }
+                if v[j].abs() > self.limits.standstill_max_speed {
+                    fails.set(FaultCode::StandstillLost, j as u32, v[j]);
+                    break;
+                }
+            }
+        }
+        // Lowering must reach the rest posture in time; blocked or too slow is category 0.
+        let lowered = self.state == SafetyState::Lowering && self.at_rest_posture();
+        if let (SafetyState::Lowering, Some(since), false) =
+            (self.state, self.lowering_since, lowered)
+        {
+            let elapsed = now_ns.saturating_sub(since);
+            if elapsed > self.limits.max_lowering_ns {
+                fails.set(FaultCode::LoweringFailed, NO_JOINT, elapsed as f64 * 1e-9);
             }
         }
 
@@ -986,39 +1124,24 @@ impl Supervisor {
                 };
                 self.state = SafetyState::Fault;
                 self.stop = None;
+                self.hold = None;
+                self.lowering_since = None;
                 text = fault_text(code);
             }
         }
-        // Soft overspeed [18] with the relay closed: a category 1 stop that latches the fault
-        // once the joints are stopped (the operator must see why the robot stopped; a dead-man
-        // pause latches nothing).
-        if let (Some(Failure { joint, value }), true) = (soft.overspeed, relay_phase) {
-            let cause = Latched {
-                code: FaultCode::Overspeed,
-                joint,
-                value: finite_value(value),
-                t_ns: now_ns,
+        // Soft overspeed [18] while enabled: a pause (controlled stop, then the posture held
+        // with power on, category 2); the SOFT_LIMIT alarm shows during the stop and the
+        // transition says why. Opening the relay would drop a raised arm.
+        if soft.overspeed.is_some() && self.state == SafetyState::Enabled && relay_phase {
+            self.begin_stop(now_ns, AfterStop::Hold, true);
+            text = if self.state == SafetyState::Stopping {
+                "soft overspeed: controlled stop, then the posture is held"
+            } else {
+                "soft overspeed before the relay closed"
             };
-            match self.state {
-                SafetyState::Enabled => {
-                    self.begin_stop(now_ns, Some(cause));
-                    text = if self.state == SafetyState::Stopping {
-                        "soft overspeed: category 1 stop, the fault latches once stopped"
-                    } else {
-                        "soft overspeed before the relay closed"
-                    };
-                }
-                SafetyState::Stopping => {
-                    if let Some(stop) = &mut self.stop
-                        && stop.cause.is_none()
-                    {
-                        stop.cause = Some(cause);
-                    }
-                }
-                _ => {}
-            }
         }
         let deadman = self.monitor.inputs() & input_bits::DEADMAN_HELD != 0;
+        let released = self.deadman_was_held && !deadman;
         match self.state {
             SafetyState::Off if self.all_alive => {
                 self.state = SafetyState::Ready;
@@ -1029,36 +1152,63 @@ impl Supervisor {
                 text = "a service is not alive, fresh or referenced";
             }
             SafetyState::Enabled if !deadman => {
-                self.begin_stop(now_ns, None);
+                self.begin_stop(now_ns, AfterStop::Hold, false);
                 text = if self.state == SafetyState::Stopping {
-                    "dead-man released: category 1 stop"
+                    "dead-man released: controlled stop, then the posture is held"
                 } else {
                     "dead-man released before the relay closed"
                 };
             }
             SafetyState::Stopping => {
-                if let Some(why) = stop_complete {
-                    match self.stop.and_then(|s| s.cause) {
-                        Some(cause) => {
-                            self.fault = Latched {
-                                t_ns: now_ns,
-                                ..cause
-                            };
-                            self.state = SafetyState::Fault;
-                            text = "category 1 stop after a soft limit complete: fault latched";
-                        }
-                        None => {
-                            self.state = SafetyState::Ready;
-                            text = why;
-                        }
-                    }
-                    self.stop = None;
+                // The dead-man let go during a stop that would lower the arm: the therapist
+                // wants no motion, so the stop ends in a hold (rest or disable lowers it then).
+                if released
+                    && let Some(stop) = &mut self.stop
+                    && stop.then == AfterStop::Lower
+                {
+                    stop.then = AfterStop::Hold;
+                    text = "dead-man released during the stop: the posture will be held";
                 }
+                if let (Some(why), Some(stop)) = (stop_complete, self.stop) {
+                    match stop.then {
+                        AfterStop::Hold => self.begin_hold(now_ns),
+                        AfterStop::Lower => self.begin_lowering(now_ns),
+                    }
+                    text = why;
+                }
+            }
+            SafetyState::Holding => {
+                if let Some(hold) = self.hold
+                    && now_ns.saturating_sub(hold.start_ns) >= self.limits.max_hold_ns
+                {
+                    self.begin_lowering(now_ns);
+                    text = "held longer than the longest hold: lowering to the rest posture";
+                }
+            }
+            SafetyState::Lowering if lowered => {
+                self.lowering_since = None;
+                self.state = SafetyState::Ready;
+                text = "lowered to the rest posture: relay opened";
+            }
+            // The dead-man let go while lowering (its edge, not its level: a lowering asked for
+            // from a hold or by the hold timeout starts with it released): motion stops, the
+            // posture is held (category 2); rest or disable lowers again.
+            SafetyState::Lowering if released => {
+                self.lowering_since = None;
+                self.begin_stop(now_ns, AfterStop::Hold, false);
+                text = "dead-man released while lowering: controlled stop, then the posture is held";
             }
             _ => {}
         }
+        self.deadman_was_held = deadman;
 
-        self.relay_closed = matches!(self.state, SafetyState::Enabled | SafetyState::Stopping);
+        self.relay_closed = matches!(
+            self.state,
+            SafetyState::Enabled
+                | SafetyState::Stopping
+                | SafetyState::Holding
+                | SafetyState::Lowering
+        );
         self.last_fails = fails;
         let header = Header {
             seq: self.seq,
@@ -1088,7 +1238,7 @@ impl Supervisor {
         if !self.recorder_ok {
             status.alarms |= alarm_bits::RECORDER;
         }
-        if self.soft_active || self.soft_overspeed || self.stop.is_some_and(|s| s.cause.is_some()) {
+        if self.soft_active || self.soft_overspeed || self.stop.is_some_and(|s| s.soft) {
             status.alarms |= alarm_bits::SOFT_LIMIT;
         }
         status.fault_value = self.fault.value;

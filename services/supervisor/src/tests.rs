@@ -517,7 +517,10 @@ fn check_output_invariants(out: &SupervisorOutputs) {
         let deadman = out.status.inputs & input_bits::DEADMAN_HELD != 0;
         assert!(
             (state == Some(SafetyState::Enabled) && deadman)
-                || state == Some(SafetyState::Stopping),
+                || matches!(
+                    state,
+                    Some(SafetyState::Stopping | SafetyState::Holding | SafetyState::Lowering)
+                ),
             "relay closed in {state:?}, dead-man {deadman}"
         );
         assert_eq!(out.status.fault, 0);
@@ -663,7 +666,7 @@ fn deadman_released_before_the_relay_closed_returns_to_ready() {
 }
 
 #[test]
-fn deadman_release_is_a_category_1_stop_then_relay_open_and_no_reenable() {
+fn deadman_release_is_a_controlled_stop_then_a_hold_with_power_on_until_enable() {
     let mut rig = Rig::new();
     rig.enable();
     // Move joint 0 at therapy speed, then release the dead-man and decelerate linearly in 80 ms.
@@ -694,8 +697,8 @@ fn deadman_release_is_a_category_1_stop_then_relay_open_and_no_reenable() {
                     input_bits::DEADMAN_HELD
                 );
             }
-            Some(SafetyState::Ready) => {
-                assert_eq!(out.outputs.relay_close, 0);
+            Some(SafetyState::Holding) => {
+                assert_eq!(out.outputs.relay_close, 1, "a pause holds with power on");
                 break;
             }
             other => panic!("unexpected state {other:?}: {:?}", out.transition),
@@ -708,10 +711,137 @@ fn deadman_release_is_a_category_1_stop_then_relay_open_and_no_reenable() {
         "stopped only after the speed fell: {stopping_cycles}"
     );
     assert!((stopping_cycles as u64) < config().max_stop_ms);
-    // Pressing the dead-man again does not re-enable anything.
+    // Pressing the dead-man again resumes nothing by itself: still held, power on.
     rig.buttons |= input_bits::DEADMAN_HELD;
     rig.expect_no_change(100, |_| {});
+    assert!(rig.relay_closed());
+    // Enable with the dead-man held resumes, the relay never having opened.
+    assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
+    let out = rig.cycle();
+    assert_eq!(out.status.state, SafetyState::Enabled.as_u32());
+    assert_eq!(out.outputs.relay_close, 1);
+}
+
+/// Moves the rig's arm to the rest posture at therapy speed, one cycle at a time, until the
+/// supervisor leaves Lowering; returns the cycles taken.
+fn lower_to_rest(rig: &mut Rig) -> usize {
+    let dt = PERIOD as f64 * 1e-9;
+    for k in 0..20_000 {
+        for (j, joint) in robot().joints.iter().enumerate() {
+            let step = joint.limits.therapy_speed * 0.5 * dt;
+            let d = joint.limits.rest - rig.q[j];
+            rig.q[j] += d.clamp(-step, step);
+        }
+        let out = rig.cycle();
+        assert_eq!(
+            out.outputs.relay_close,
+            u32::from(rig.state() != SafetyState::Ready)
+        );
+        if rig.state() != SafetyState::Lowering {
+            return k;
+        }
+    }
+    panic!("never left Lowering");
+}
+
+#[test]
+fn a_held_posture_that_drifts_or_moves_is_a_category_0_fault() {
+    let c = config();
+    // Drifting slowly (below the standstill speed) beyond the drift limit.
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    rig.cycles(2);
+    assert_eq!(rig.state(), SafetyState::Holding);
+    let dt = PERIOD as f64 * 1e-9;
+    let v = 0.5 * c.standstill_max_speed;
+    let start = rig.q[0];
+    let mut k = 0;
+    loop {
+        rig.q[0] -= v * dt;
+        let out = rig.cycle();
+        k += 1;
+        if out.status.state == SafetyState::Fault.as_u32() {
+            assert_eq!(out.status.fault, FaultCode::StandstillLost.as_u32());
+            assert_eq!(out.outputs.relay_close, 0);
+            break;
+        }
+        assert_eq!(out.status.state, SafetyState::Holding.as_u32(), "cycle {k}");
+        assert!(k < 2_000);
+    }
+    let drift = (start - rig.q[0]).abs();
+    assert!(
+        drift > c.standstill_max_drift_rad && drift < c.standstill_max_drift_rad + 0.01,
+        "tripped at {drift} rad"
+    );
+    // Falling (faster than the standstill speed): trips within tens of ms.
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    rig.cycles(2);
+    let mut k = 0;
+    loop {
+        rig.q[0] -= 3.0 * c.standstill_max_speed * dt;
+        k += 1;
+        if rig.cycle().status.state == SafetyState::Fault.as_u32() {
+            break;
+        }
+        assert!(k < 60, "a falling arm was not caught");
+    }
+    assert_eq!(rig.sup.fault(), FaultCode::StandstillLost);
+}
+
+#[test]
+fn a_resting_held_arm_with_sensor_noise_never_trips_the_standstill_monitor() {
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    rig.cycles(2);
+    assert_eq!(rig.state(), SafetyState::Holding);
+    let dt = PERIOD as f64 * 1e-9;
+    // A relaxed patient in the hold: a few tenths of a degree of sway at 1 Hz.
+    for k in 0..10_000 {
+        rig.q[0] = rig.q0[0] + 0.005 * (k as f64 * dt * std::f64::consts::TAU).sin();
+        let out = rig.cycle();
+        assert_eq!(out.status.state, SafetyState::Holding.as_u32(), "cycle {k}");
+    }
+}
+
+#[test]
+fn a_hold_longer_than_the_longest_hold_lowers_the_arm_then_opens_the_relay() {
+    let mut c = rig_config();
+    c.max_hold_s = 2.0;
+    let mut rig = Rig::with_config(&c);
+    rig.enable();
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    rig.cycles(2);
+    assert_eq!(rig.state(), SafetyState::Holding);
+    let mut k = 0;
+    while rig.state() == SafetyState::Holding {
+        rig.cycle();
+        k += 1;
+        assert!(rig.relay_closed());
+    }
+    assert_eq!(k, 2_000);
+    assert_eq!(rig.state(), SafetyState::Lowering);
+    assert!(rig.relay_closed(), "lowering needs power");
+    lower_to_rest(&mut rig);
+    assert_eq!(rig.state(), SafetyState::Ready);
     assert!(!rig.relay_closed());
+}
+
+#[test]
+fn lowering_that_does_not_reach_the_rest_posture_in_time_is_a_category_0_fault() {
+    let mut c = rig_config();
+    c.max_lowering_s = 1.0;
+    let mut rig = Rig::with_config(&c);
+    rig.enable();
+    assert_eq!(rig.request(operator_kind::REST).accepted, 1);
+    rig.cycle();
+    assert_eq!(rig.state(), SafetyState::Lowering);
+    // Blocked: the arm stays where it is.
+    let k = rig.expect_fault(FaultCode::LoweringFailed, 1_100, |_| {});
+    assert_eq!(k, 1_001);
 }
 
 #[test]
@@ -744,7 +874,102 @@ fn speed_not_falling_during_the_stop_is_a_category_0_fault() {
 }
 
 #[test]
-fn a_slow_stop_ends_with_the_relay_open_at_the_longest_stop_time() {
+fn a_joint_still_accelerating_when_the_stop_begins_is_judged_against_its_peak() {
+    let mut rig = Rig::new();
+    rig.enable();
+    let dt = PERIOD as f64 * 1e-9;
+    // Early in a move: speeding up, and for 20 ms after the stop is commanded (the arm lags
+    // its reference), then decelerating as a controlled stop does.
+    let accel = 2.0;
+    let mut v = 0.0;
+    for _ in 0..40 {
+        v += accel * dt;
+        rig.q[0] += v * dt;
+        rig.cycle();
+    }
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    let mut k = 0;
+    while rig.state() != SafetyState::Holding {
+        if k < 20 {
+            v += accel * dt;
+        } else {
+            v = (v - 1.0 * dt).max(0.0);
+        }
+        rig.q[0] += v * dt;
+        let out = rig.cycle();
+        assert_ne!(
+            out.status.state,
+            SafetyState::Fault.as_u32(),
+            "cycle {k}: {:?}",
+            out.transition
+        );
+        k += 1;
+        assert!(k < 200, "the stop never ended");
+    }
+    assert!(rig.relay_closed());
+}
+
+#[test]
+fn a_deadman_release_while_lowering_stops_and_holds_and_rest_lowers_again() {
+    let mut rig = Rig::new();
+    rig.enable();
+    assert_eq!(rig.request(operator_kind::REST).accepted, 1);
+    rig.cycle();
+    assert_eq!(rig.state(), SafetyState::Lowering);
+    // Part of the way down, the therapist lets go of the dead-man.
+    let dt = PERIOD as f64 * 1e-9;
+    let rest = robot().joints[0].limits.rest;
+    let v = -0.5 * robot().joints[0].limits.therapy_speed * (rig.q[0] - rest).signum();
+    for _ in 0..200 {
+        rig.q[0] += v * dt;
+        rig.cycle();
+        assert_eq!(rig.state(), SafetyState::Lowering);
+    }
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    let out = rig.cycle();
+    assert_eq!(out.status.state, SafetyState::Stopping.as_u32());
+    assert!(rig.relay_closed(), "a pause keeps power on");
+    // The arm comes to rest: held with power on, however long the dead-man stays released.
+    rig.cycles(100);
+    assert_eq!(rig.state(), SafetyState::Holding);
+    rig.expect_no_change(1_000, |_| {});
+    assert!(rig.relay_closed());
+    // Rest lowers again without the dead-man (the end of the session).
+    assert_eq!(rig.request(operator_kind::REST).accepted, 1);
+    rig.cycle();
+    assert_eq!(rig.state(), SafetyState::Lowering);
+    lower_to_rest(&mut rig);
+    assert_eq!(rig.state(), SafetyState::Ready);
+    assert!(!rig.relay_closed());
+}
+
+#[test]
+fn a_fault_while_holding_or_lowering_opens_the_relay_at_once() {
+    for rest in [false, true] {
+        let mut rig = Rig::new();
+        rig.enable();
+        if rest {
+            assert_eq!(rig.request(operator_kind::REST).accepted, 1);
+        } else {
+            rig.buttons &= !input_bits::DEADMAN_HELD;
+        }
+        rig.cycles(2);
+        let held = if rest {
+            SafetyState::Lowering
+        } else {
+            SafetyState::Holding
+        };
+        assert_eq!(rig.state(), held);
+        rig.buttons |= input_bits::ESTOP_PRESSED;
+        let out = rig.cycle();
+        assert_eq!(out.status.state, SafetyState::Fault.as_u32(), "{held}");
+        assert_eq!(out.status.fault, FaultCode::EstopPressed.as_u32());
+        assert_eq!(out.outputs.relay_close, 0, "{held}: category 0");
+    }
+}
+
+#[test]
+fn a_slow_stop_is_held_at_the_longest_stop_time_and_judged_for_standstill() {
     let mut rig = Rig::new();
     rig.enable();
     let v0 = robot().joints[1].limits.therapy_speed;
@@ -762,8 +987,8 @@ fn a_slow_stop_ends_with_the_relay_open_at_the_longest_stop_time() {
         rig.q[1] += v * dt;
         let out = rig.cycle();
         cycles += 1;
-        if out.status.state == SafetyState::Ready.as_u32() {
-            assert_eq!(out.outputs.relay_close, 0);
+        if out.status.state == SafetyState::Holding.as_u32() {
+            assert_eq!(out.outputs.relay_close, 1);
             assert!(out.transition.unwrap().text.contains("longest"));
             break;
         }
@@ -775,6 +1000,9 @@ fn a_slow_stop_ends_with_the_relay_open_at_the_longest_stop_time() {
         );
     }
     assert_eq!(cycles, config().max_stop_ms + 1);
+    // Still moving faster than the standstill speed: the hold is lost, category 0.
+    let k = rig.expect_fault(FaultCode::StandstillLost, 50, |_| {});
+    assert!(k <= 20, "{k}");
 }
 
 #[test]
@@ -792,10 +1020,13 @@ fn disable_request_stops_and_is_refused_when_not_enabled() {
     assert_eq!(rig.request(operator_kind::DISABLE).accepted, 1);
     let r = rig.request(operator_kind::ENABLE);
     assert_eq!((r.accepted, r.reason), (0, RejectReason::Busy.as_u32()));
-    // At rest the stop is complete at once.
+    // At rest the stop is complete at once; then the arm is lowered with power on, and only in
+    // the rest posture does the relay open.
     let out = rig.cycle();
-    assert_eq!(out.status.state, SafetyState::Ready.as_u32());
-    assert_eq!(out.outputs.relay_close, 0);
+    assert_eq!(out.status.state, SafetyState::Lowering.as_u32());
+    assert_eq!(out.outputs.relay_close, 1);
+    assert!(lower_to_rest(&mut rig) > 100);
+    assert_eq!(rig.state(), SafetyState::Ready);
     // The dead-man is still held, yet nothing re-enables by itself.
     rig.expect_no_change(50, |_| {});
 }
@@ -1008,8 +1239,9 @@ fn welded_relay_latches_in_ready_and_can_never_be_reset() {
     // A relay that takes a few cycles to drop out is not welded.
     let mut rig = Rig::new();
     rig.enable();
-    rig.buttons &= !input_bits::DEADMAN_HELD;
-    rig.cycles(2);
+    assert_eq!(rig.request(operator_kind::DISABLE).accepted, 1);
+    rig.cycle();
+    lower_to_rest(&mut rig);
     assert_eq!(rig.state(), SafetyState::Ready);
     rig.relay_feedback_forced = Some(true);
     rig.cycles(10);
@@ -1657,7 +1889,14 @@ fn persisted(state: SafetyState) -> RestoredState {
 
 #[test]
 fn a_supervisor_that_ended_with_the_relay_closed_restarts_in_fault() {
-    for state in [SafetyState::Enabled, SafetyState::Stopping] {
+    // Every state with the relay closed: a hold or a lowering too (the watchdog opened the
+    // relay when that supervisor ended; nothing says where the arm is now).
+    for state in [
+        SafetyState::Enabled,
+        SafetyState::Stopping,
+        SafetyState::Holding,
+        SafetyState::Lowering,
+    ] {
         let mut rig = Rig::restored(persisted(state));
         assert_eq!(rig.sup.state(), SafetyState::Fault);
         let first = rig.cycle();
@@ -1794,6 +2033,7 @@ fn the_stop_service_disables_and_refuses_enable_and_reset_without_effect() {
     let r = over_stop(&mut rig, operator_kind::DISABLE);
     assert_eq!((r.accepted, r.state), (1, SafetyState::Stopping.as_u32()));
     let out = rig.cycle();
-    assert_eq!(out.status.state, SafetyState::Ready.as_u32());
-    assert_eq!(out.outputs.relay_close, 0);
+    assert_eq!(out.status.state, SafetyState::Lowering.as_u32());
+    lower_to_rest(&mut rig);
+    assert_eq!(rig.state(), SafetyState::Ready);
 }

@@ -44,7 +44,8 @@ fn yielding_starts_with_the_first_alarm_in_every_mode() {
     let dof = robot.dof();
     let q = home();
     let target = deg(&[90.0, 30.0, 0.0, 45.0]);
-    for mode in ["passive", "hold", "impedance", "transparent", "trajectory"] {
+    // (Passive with power on is only accepted in the rest posture, where nothing yields.)
+    for mode in ["hold", "impedance", "transparent", "trajectory"] {
         let (mut ctl, est) = enabled_controller(&robot, &config, &q);
         let req = match mode {
             "passive" => set_mode(ControlMode::Passive),
@@ -195,14 +196,18 @@ fn while_yielding_only_passive_transparent_and_stop_are_accepted() {
         Some(&soft_limit(2)),
     );
     assert!(yielding(&cmd));
-    assert!(accepted(
-        &ctl.handle_request(&set_mode(ControlMode::Passive), Some(&est))
-    ));
+    // Passive is refused with the arm raised (it would fall), also while yielding.
+    assert_eq!(
+        ctl.handle_request(&set_mode(ControlMode::Passive), Some(&est))
+            .reason,
+        RejectReason::NotAtRest.as_u32()
+    );
     let cmd = ctl.step(
         &estimate(3, &q, &[0.0; MAX_JOINTS], dof),
         Some(&soft_limit(3)),
     );
-    assert!(zero_current(&cmd) && yielding(&cmd));
+    // The arm keeps yielding (not dropped to zero torque).
+    assert!(yielding(&cmd));
 }
 
 #[test]

@@ -207,7 +207,7 @@ fn over_force_with_the_relay_open_does_not_latch_but_refuses_enable() {
 // Row 18: soft overspeed
 
 #[test]
-fn soft_overspeed_is_a_category_1_stop_that_latches_the_fault_once_stopped() {
+fn soft_overspeed_is_a_controlled_stop_then_a_hold_with_power_on() {
     let robot = robot();
     let c = config();
     for j in 0..robot.dof() {
@@ -244,7 +244,8 @@ fn soft_overspeed_is_a_category_1_stop_that_latches_the_fault_once_stopped() {
         }
         // Within the 5 ms budget: the potentiometer confirms, as for the hard limit.
         assert_eq!(k as u64, c.overspeed_cycles, "joint {j}");
-        // The controller decelerates the joint to rest in 80 ms: then the fault latches.
+        // The controller decelerates the joint to rest in 80 ms: then the posture is held with
+        // power on (opening the relay would drop a raised arm).
         let mut speed = v;
         let mut stopping = 0;
         let out = loop {
@@ -259,22 +260,15 @@ fn soft_overspeed_is_a_category_1_stop_that_latches_the_fault_once_stopped() {
             stopping += 1;
         };
         assert!(stopping >= 60, "joint {j}: stopped after {stopping} cycles");
-        assert_eq!(out.status.state, SafetyState::Fault.as_u32(), "joint {j}");
-        assert_eq!(out.status.fault, FaultCode::Overspeed.as_u32());
-        assert_eq!(out.status.fault_joint, j as u32);
-        assert!(out.status.fault_value.abs() > c.soft_overspeed_factor * joint_speed(j));
-        assert_eq!(out.outputs.relay_close, 0);
-        let tr = out.transition.unwrap();
-        assert_eq!(
-            (tr.to, tr.fault),
-            (SafetyState::Fault, FaultCode::Overspeed)
-        );
-        // Only a reset and a new enable bring the power back.
+        assert_eq!(out.status.state, SafetyState::Holding.as_u32(), "joint {j}");
+        assert_eq!(out.status.fault, 0);
+        assert_eq!(out.outputs.relay_close, 1);
+        // Held; only an enable (dead-man held) resumes.
         rig.expect_no_change(20, |_| {});
-        assert_eq!(rig.request(operator_kind::RESET).accepted, 1);
+        assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
         rig.cycle();
-        assert_eq!(rig.state(), SafetyState::Ready);
-        assert!(!rig.relay_closed());
+        assert_eq!(rig.state(), SafetyState::Enabled);
+        assert!(rig.relay_closed());
     }
 }
 
@@ -310,7 +304,7 @@ fn speed_rising_on_to_the_hard_limit_during_the_soft_stop_is_category_0() {
 }
 
 #[test]
-fn soft_overspeed_during_a_deadman_pause_still_latches_and_refuses_enable_while_open() {
+fn soft_overspeed_during_a_deadman_pause_ends_in_the_hold_and_refuses_enable_while_open() {
     let c = config();
     let mut rig = Rig::with_joint_at(0, robot().joints[0].limits.rom_min + 0.05);
     rig.enable();
@@ -336,8 +330,8 @@ fn soft_overspeed_during_a_deadman_pause_still_latches_and_refuses_enable_while_
             break;
         }
     }
-    assert_eq!(rig.state(), SafetyState::Fault);
-    assert_eq!(rig.sup.fault(), FaultCode::Overspeed);
+    assert_eq!(rig.state(), SafetyState::Holding);
+    assert!(rig.relay_closed());
     // With the relay open the arm may be moved by hand: no latch, but no enable either.
     let mut rig = Rig::with_joint_at(0, robot().joints[0].limits.rom_min + 0.05);
     rig.start();

@@ -194,6 +194,9 @@ fn check(out: &SupervisorOutputs, h: &mut History, t: u64) -> Result<(), TestCas
                     t - since
                 );
             }
+            // A pause holds and a session's end lowers with power on; the standstill monitor
+            // and the lowering deadline bound them (unit tests).
+            Some(SafetyState::Holding | SafetyState::Lowering) => {}
             other => prop_assert!(false, "relay closed in {:?}", other),
         }
         // (b) Only an enable closes the relay, and after a fault only reset + enable.

@@ -1,0 +1,236 @@
+//! Stops that never drop the patient, on the real binaries in lockstep: with the arm raised
+//! (100 deg elevation, 70 deg elbow, internal rotation where gravity loads it most) a dead-man
+//! release and a refused `mode passive` leave every joint within 2 deg for 10 s of plant time
+//! with power on; `disable` and `exoctl rest` lower the arm to the robot file's rest posture,
+//! no joint faster than its therapy speed, and only then does the relay open.
+
+use std::time::Duration;
+
+use exoctl::stack::default_bin_dir;
+use integration_tests::{TestStack, run_bounded};
+use ipc_types::{ControlMode, GroundTruth, MAX_JOINTS, RejectReason, SafetyState};
+use robot_model::Patient;
+
+const DEG: f64 = std::f64::consts::PI / 180.0;
+
+/// Plant time the paused or refused arm is watched for, s.
+const WATCH_S: f64 = 10.0;
+/// The most a paused arm may move, deg.
+const MAX_PAUSE_DEVIATION_DEG: f64 = 2.0;
+
+/// 100 deg elevation, 30 deg plane of elevation, 70 deg elbow, and the internal rotation inside
+/// the controller's soft range where gravity (robot plus this deployment's patient) loads that
+/// joint most.
+fn raised_posture(s: &TestStack) -> Vec<f64> {
+    let loaded = &s.deployment.loaded;
+    let c = &loaded.config;
+    let robot = loaded.robot.with_patient(&Patient {
+        height_m: c.patient.height_m,
+        mass_kg: c.patient.mass_kg,
+    });
+    let margin = c.controller.soft_rom_margin_rad;
+    let limits = &robot.joints[2].limits;
+    let (lo, hi) = (limits.rom_min + margin, limits.rom_max - margin);
+    let mut q = [0.0; MAX_JOINTS];
+    q[0] = 100.0 * DEG;
+    q[1] = 30.0 * DEG;
+    q[3] = 70.0 * DEG;
+    let mut worst = (0.0, 0.0);
+    for k in 0..=200 {
+        q[2] = lo + (hi - lo) * f64::from(k) / 200.0;
+        let g = robot.gravity_torque(&q)[2].abs();
+        if g > worst.1 {
+            worst = (q[2], g);
+        }
+    }
+    q[2] = worst.0;
+    q[..robot.dof()].to_vec()
+}
+
+/// Enables, moves to the raised posture and lets the arm settle there.
+fn raise(s: &mut TestStack) -> Vec<f64> {
+    s.wait_state(SafetyState::Ready);
+    s.enable();
+    let target = raised_posture(s);
+    let r = s
+        .link
+        .move_to(&target, 3.0, ControlMode::Trajectory)
+        .expect("move answered");
+    assert_eq!(r.accepted, 1, "move refused: reason {}", r.reason);
+    s.wait_plant(3.5);
+    let truth = s.latest.truth.expect("truth");
+    for (j, t) in target.iter().enumerate() {
+        assert!(
+            (truth.q[j] - t).abs() < 0.5 * DEG,
+            "joint {j} did not arrive: {:.2} deg",
+            truth.q[j] / DEG
+        );
+    }
+    target
+}
+
+/// Largest true deviation of any joint from `from` over the recorded samples, deg.
+fn max_deviation_deg(truth: &[GroundTruth], from: &[f64]) -> f64 {
+    truth
+        .iter()
+        .flat_map(|t| from.iter().enumerate().map(move |(j, q)| (t.q[j] - q).abs()))
+        .fold(0.0, f64::max)
+        / DEG
+}
+
+/// Watches the raised arm for [`WATCH_S`] of plant time: power on throughout, every joint
+/// within [`MAX_PAUSE_DEVIATION_DEG`] of where it was.
+fn assert_held(s: &mut TestStack, what: &str) {
+    s.start_recording();
+    let from = s.latest.truth.expect("truth").q;
+    let dof = s.deployment.loaded.robot.dof();
+    s.wait_plant(WATCH_S);
+    let truth = &s.recorded.truth;
+    assert!(
+        truth.len() as f64 > 0.9 * WATCH_S * 1e9 / s.period_ns() as f64,
+        "{what}: only {} samples recorded",
+        truth.len()
+    );
+    assert!(
+        truth.iter().all(GroundTruth::powered),
+        "{what}: power went off while the arm was raised"
+    );
+    let deviation = max_deviation_deg(truth, &from[..dof]);
+    assert!(
+        deviation <= MAX_PAUSE_DEVIATION_DEG,
+        "{what}: a joint moved {deviation:.2} deg in {WATCH_S} s"
+    );
+}
+
+/// Records until the relay is open, then asserts the end of the session: the arm lowered to the
+/// rest posture no faster than any joint's therapy speed, and power off only there, the
+/// elevation having come down at least `min_descent_deg` under power.
+fn assert_lowered_then_relay_open(s: &mut TestStack, what: &str, min_descent_deg: f64) {
+    s.wait_until("the relay open", |l| {
+        l.truth.is_some_and(|t| !t.powered())
+            && l.status
+                .is_some_and(|st| st.safety_state() == Some(SafetyState::Ready))
+    });
+    let robot = &s.deployment.loaded.robot;
+    let truth = &s.recorded.truth;
+    let off = truth
+        .iter()
+        .position(|t| !t.powered())
+        .expect("an unpowered sample");
+    for (j, joint) in robot.joints.iter().enumerate() {
+        let peak = truth[..off]
+            .iter()
+            .map(|t| t.qd[j].abs())
+            .fold(0.0, f64::max);
+        assert!(
+            peak <= joint.limits.therapy_speed,
+            "{what}: joint {j} at {:.1} deg/s, over its therapy speed {:.1} deg/s",
+            peak / DEG,
+            joint.limits.therapy_speed / DEG
+        );
+        let at_off = truth[off].q[j];
+        assert!(
+            (at_off - joint.limits.rest).abs() <= joint.limits.rest_tolerance,
+            "{what}: the relay opened with joint {j} at {:.1} deg, not at its rest posture {:.1} deg",
+            at_off / DEG,
+            joint.limits.rest / DEG
+        );
+    }
+    // It moved there under power: the elevation came down before the relay opened.
+    let elevation_start = truth[0].q[0];
+    assert!(
+        elevation_start - truth[off].q[0] >= min_descent_deg * DEG,
+        "{what}: the arm was not lowered before the relay opened"
+    );
+}
+
+fn exoctl(s: &TestStack, args: &[&str]) -> String {
+    let mut cmd = std::process::Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
+    cmd.arg("--config").arg(&s.deployment.config_path).args(args);
+    let (code, stdout, stderr) = run_bounded(cmd, Duration::from_secs(30));
+    assert_eq!(code, Some(0), "exoctl {args:?}: {stdout}{stderr}");
+    format!("{stdout}{stderr}")
+}
+
+#[test]
+fn a_deadman_release_holds_the_raised_arm_and_rest_lowers_it_before_the_relay_opens() {
+    let mut s = TestStack::start("pause_deadman", true, &[]);
+    raise(&mut s);
+    s.link.deadman(false).expect("dead-man release");
+    s.wait_state(SafetyState::Holding);
+    assert_held(&mut s, "after the dead-man release");
+    assert_eq!(s.state(), Some(SafetyState::Holding));
+
+    // The end of the session, from the hold: lowered under control, then the relay opens.
+    s.start_recording();
+    let text = exoctl(&s, &["rest"]);
+    assert!(text.contains("rest: accepted"), "{text}");
+    assert_lowered_then_relay_open(&mut s, "exoctl rest", 40.0);
+}
+
+#[test]
+fn mode_passive_with_the_arm_raised_is_refused_and_disable_lowers_it_before_the_relay_opens() {
+    let mut s = TestStack::start("pause_passive", true, &[]);
+    raise(&mut s);
+    let r = s.link.set_mode(ControlMode::Passive).expect("mode answered");
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::NotAtRest.as_u32()),
+        "passive with power on and the arm raised"
+    );
+    assert_held(&mut s, "after the refused passive request");
+    assert_eq!(s.state(), Some(SafetyState::Enabled));
+
+    // Disable from the raised arm (dead-man still held): lowered, then the relay opens.
+    s.start_recording();
+    let text = exoctl(&s, &["disable"]);
+    assert!(text.contains("disable: accepted"), "{text}");
+    assert_lowered_then_relay_open(&mut s, "disable", 40.0);
+
+    // In the rest posture, passive with power on is what it always was.
+    s.enable();
+    let r = s.link.set_mode(ControlMode::Passive).expect("mode answered");
+    assert_eq!(r.accepted, 1, "passive at rest refused: reason {}", r.reason);
+}
+
+#[test]
+fn a_stop_while_the_arm_still_accelerates_early_in_a_move_is_not_a_fault() {
+    let mut s = TestStack::start("pause_early", true, &[]);
+    s.wait_state(SafetyState::Ready);
+    s.enable();
+    let target = raised_posture(&s);
+    let r = s
+        .link
+        .move_to(&target, 3.0, ControlMode::Trajectory)
+        .expect("move answered");
+    assert_eq!(r.accepted, 1, "move refused: reason {}", r.reason);
+    // Early in the minimum-jerk move: moving, and still speeding up for a long while.
+    s.wait_until("the arm moving", |l| {
+        l.truth.is_some_and(|t| t.qd.iter().any(|v| v.abs() > 5.0 * DEG))
+    });
+    s.start_recording();
+    s.link.deadman(false).expect("dead-man release");
+    s.wait_until("the hold (or a fault)", |l| {
+        l.status.is_some_and(|st| {
+            matches!(
+                st.safety_state(),
+                Some(SafetyState::Holding | SafetyState::Fault)
+            )
+        })
+    });
+    assert_eq!(
+        s.state(),
+        Some(SafetyState::Holding),
+        "fault {:?}",
+        s.latest
+            .status
+            .and_then(|st| ipc_types::FaultCode::try_from(st.fault).ok())
+    );
+    assert!(s.recorded.truth.iter().all(GroundTruth::powered));
+    // The session ends from there as from any hold.
+    s.start_recording();
+    let r = s.link.rest().expect("rest answered");
+    assert_eq!(r.accepted, 1);
+    assert_lowered_then_relay_open(&mut s, "rest after an early stop", 0.0);
+}
+
