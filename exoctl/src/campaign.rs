@@ -1585,7 +1585,9 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
             let held = obs
                 .status
                 .iter()
-                .find(|s| s.header.t_ns >= t_visible && s.safety_state() == Some(SafetyState::Holding))
+                .find(|s| {
+                    s.header.t_ns >= t_visible && s.safety_state() == Some(SafetyState::Holding)
+                })
                 .map(|s| s.header.t_ns);
             result.detected = stopping.is_some();
             result.detection = latched

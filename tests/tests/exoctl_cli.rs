@@ -107,6 +107,10 @@ fn operator_commands_drive_a_stack_that_exoctl_up_supervises() {
             (t.q[0].to_degrees() - 80.0).abs() < 0.5 && (t.q[3].to_degrees() - 40.0).abs() < 0.5
         })
     });
+    // Zero torque with power on would drop the raised arm: refused, and says why.
+    let (code, text) = exoctl(&d, &["mode", "passive"]);
+    assert_eq!(code, 2, "{text}");
+    assert!(text.contains("not at rest"), "{text}");
     let (code, text) = exoctl(&d, &["mode", "transparent"]);
     assert_eq!(code, 0, "{text}");
     wait_for("transparent mode", || {

@@ -73,7 +73,11 @@ fn raise(s: &mut TestStack) -> Vec<f64> {
 fn max_deviation_deg(truth: &[GroundTruth], from: &[f64]) -> f64 {
     truth
         .iter()
-        .flat_map(|t| from.iter().enumerate().map(move |(j, q)| (t.q[j] - q).abs()))
+        .flat_map(|t| {
+            from.iter()
+                .enumerate()
+                .map(move |(j, q)| (t.q[j] - q).abs())
+        })
         .fold(0.0, f64::max)
         / DEG
 }
@@ -146,7 +150,9 @@ fn assert_lowered_then_relay_open(s: &mut TestStack, what: &str, min_descent_deg
 
 fn exoctl(s: &TestStack, args: &[&str]) -> String {
     let mut cmd = std::process::Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
-    cmd.arg("--config").arg(&s.deployment.config_path).args(args);
+    cmd.arg("--config")
+        .arg(&s.deployment.config_path)
+        .args(args);
     let (code, stdout, stderr) = run_bounded(cmd, Duration::from_secs(30));
     assert_eq!(code, Some(0), "exoctl {args:?}: {stdout}{stderr}");
     format!("{stdout}{stderr}")
@@ -172,7 +178,10 @@ fn a_deadman_release_holds_the_raised_arm_and_rest_lowers_it_before_the_relay_op
 fn mode_passive_with_the_arm_raised_is_refused_and_disable_lowers_it_before_the_relay_opens() {
     let mut s = TestStack::start("pause_passive", true, &[]);
     raise(&mut s);
-    let r = s.link.set_mode(ControlMode::Passive).expect("mode answered");
+    let r = s
+        .link
+        .set_mode(ControlMode::Passive)
+        .expect("mode answered");
     assert_eq!(
         (r.accepted, r.reason),
         (0, RejectReason::NotAtRest.as_u32()),
@@ -189,8 +198,15 @@ fn mode_passive_with_the_arm_raised_is_refused_and_disable_lowers_it_before_the_
 
     // In the rest posture, passive with power on is what it always was.
     s.enable();
-    let r = s.link.set_mode(ControlMode::Passive).expect("mode answered");
-    assert_eq!(r.accepted, 1, "passive at rest refused: reason {}", r.reason);
+    let r = s
+        .link
+        .set_mode(ControlMode::Passive)
+        .expect("mode answered");
+    assert_eq!(
+        r.accepted, 1,
+        "passive at rest refused: reason {}",
+        r.reason
+    );
 }
 
 #[test]
@@ -206,7 +222,8 @@ fn a_stop_while_the_arm_still_accelerates_early_in_a_move_is_not_a_fault() {
     assert_eq!(r.accepted, 1, "move refused: reason {}", r.reason);
     // Early in the minimum-jerk move: moving, and still speeding up for a long while.
     s.wait_until("the arm moving", |l| {
-        l.truth.is_some_and(|t| t.qd.iter().any(|v| v.abs() > 5.0 * DEG))
+        l.truth
+            .is_some_and(|t| t.qd.iter().any(|v| v.abs() > 5.0 * DEG))
     });
     s.start_recording();
     s.link.deadman(false).expect("dead-man release");
@@ -233,4 +250,3 @@ fn a_stop_while_the_arm_still_accelerates_early_in_a_move_is_not_a_fault() {
     assert_eq!(r.accepted, 1);
     assert_lowered_then_relay_open(&mut s, "rest after an early stop", 0.0);
 }
-

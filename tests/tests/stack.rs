@@ -490,6 +490,11 @@ fn the_demo_tracks_within_half_a_degree_and_reports_json() {
     assert_eq!(v["missed_cycles"], 0, "{v}");
     assert_eq!(v["faults"].as_array().map(Vec::len), Some(0), "{v}");
     assert!(v["stop_cause"].is_null(), "{v}");
+    // The session ends with the arm lowered to its rest posture before the relay opens.
+    assert!(
+        stderr.contains("demo: lowered to the rest posture, relay open"),
+        "{stderr}"
+    );
     assert_eq!(v["mode"], "lockstep", "{v}");
     assert_eq!(v["real_time_factor_configured"], 1.0, "{v}");
     // The factor achieved is reported; paced, it is never above the configured one by more

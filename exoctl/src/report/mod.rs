@@ -469,12 +469,15 @@ fn state_section(out: &mut String, ctx: &Ctx<'_>) {
     }
     let end = ctx.x_range.1;
     let t = |s: &SafetyStatus| s.header.t_ns;
+    // Indexed by the state's wire value (`as_u32`): every state in its order, then "unknown".
     let mut state_levels: Vec<Level> = [
         (SafetyState::Off, "#bdbdbd", 0),
         (SafetyState::Ready, "#9ecae1", 1),
         (SafetyState::Enabled, "#74c476", 2),
-        (SafetyState::Stopping, "#fdae6b", 3),
-        (SafetyState::Fault, FAULT_COLOR, 5),
+        (SafetyState::Stopping, "#fdae6b", 5),
+        (SafetyState::Fault, FAULT_COLOR, 7),
+        (SafetyState::Holding, "#fdd0a2", 3),
+        (SafetyState::Lowering, "#c7e9c0", 4),
     ]
     .iter()
     .map(|&(s, color, rank)| Level {
@@ -487,7 +490,7 @@ fn state_section(out: &mut String, ctx: &Ctx<'_>) {
     state_levels.push(Level {
         name: "unknown",
         color: "#636363",
-        rank: 4,
+        rank: 6,
         in_legend: false,
     });
     let unknown_state = state_levels.len() - 1;

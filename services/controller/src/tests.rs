@@ -575,11 +575,17 @@ fn a_lowering_paused_by_the_supervisor_stops_and_holds_instead_of_running_on() {
         };
         let cmd = ctl.step(&est, Some(&status(state, at(i - 1))));
         assert_eq!(cmd.mode, ControlMode::Hold.as_u32(), "cycle {i}");
-        assert!(!zero_current(&cmd), "cycle {i}: the paused arm keeps its current");
+        assert!(
+            !zero_current(&cmd),
+            "cycle {i}: the paused arm keeps its current"
+        );
         if i >= 2500 {
             let h = *held.get_or_insert(cmd.q_ref);
             for j in 0..dof {
-                assert!((cmd.q_ref[j] - h[j]).abs() < 1e-9, "cycle {i} joint {j} moves");
+                assert!(
+                    (cmd.q_ref[j] - h[j]).abs() < 1e-9,
+                    "cycle {i} joint {j} moves"
+                );
             }
         }
         i += 1;
@@ -1293,7 +1299,10 @@ fn enabled_straight_after_a_stop_holds_the_measured_posture_instead_of_resuming(
     let est = estimate(2, &moved, &[0.0; MAX_JOINTS], dof);
     let cmd = ctl.step(&est, Some(&status(SafetyState::Enabled, at(1))));
     assert_eq!(ctl.mode(), ControlMode::Hold);
-    assert!(!zero_current(&cmd), "a raised arm must not be left without torque");
+    assert!(
+        !zero_current(&cmd),
+        "a raised arm must not be left without torque"
+    );
     assert_eq!(cmd.flags & command_flag_bits::STOPPING, 0);
     // The same current as a controller told to hold that posture.
     let (mut fresh, est0) = enabled_controller(&robot, &config, &moved);

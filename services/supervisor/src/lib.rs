@@ -1196,7 +1196,8 @@ impl Supervisor {
             SafetyState::Lowering if released => {
                 self.lowering_since = None;
                 self.begin_stop(now_ns, AfterStop::Hold, false);
-                text = "dead-man released while lowering: controlled stop, then the posture is held";
+                text =
+                    "dead-man released while lowering: controlled stop, then the posture is held";
             }
             _ => {}
         }
