@@ -21,14 +21,34 @@ pub struct ControllerConfig {
     /// Velocity gain of hold and trajectory tracking per joint, Nm s/rad. `None`:
     /// 2 `pd_damping_ratio` J w.
     pub kd_nm_s_per_rad: Option<Vec<f64>>,
-    /// Closed-loop bandwidth the derived PD gains aim for, Hz. `None`: 8 Hz, or the cycle rate
-    /// / 50 if that is lower. 8 Hz: with the model feedforward doing the work of the move, the
-    /// PD only corrects model error; 8 Hz keeps >45 deg of phase margin with ~5 ms of loop
-    /// delay at 1 kHz (1 cycle of transport, half a cycle of hold, ~3 ms of velocity filter),
-    /// and a 1 Nm model error costs well under 0.1 deg on ARMin III.
+    /// Closed-loop bandwidth the derived PD gains aim for, Hz. `None`: 5 Hz, or the cycle rate
+    /// / 50 if that is lower. 5 Hz: with the model feedforward doing the work of the move, the
+    /// PD only corrects model error (a reach tracks within ~0.1 deg rms on ARMin III), and the
+    /// static accuracy comes from `kp_static_nm_per_rad`. The bound is the velocity feedback:
+    /// the estimator's two-stage velocity filter (`estimator.velocity_cutoff_hz`, 40 Hz) lags
+    /// 2 atan(f / 40 Hz), and with ~1.5 cycles of loop delay (one cycle of transport, half a
+    /// cycle of hold) 5 Hz keeps ~44 deg of phase margin and 13 dB of gain margin (crossover
+    /// near 11 Hz). 8 Hz with this filter would keep only ~29 deg; 8 Hz with the former
+    /// single 50 Hz stage had the margin but 1.6 x the velocity gain on a noisier velocity,
+    /// and encoder quantisation came out as 0.3-0.4 A rms of cycle-to-cycle current (a
+    /// vibration the patient feels).
     pub pd_bandwidth_hz: Option<f64>,
     /// Damping ratio of the derived PD gains. 1.0: critically damped, no overshoot at a hold.
     pub pd_damping_ratio: f64,
+    /// Stiffness of hold and trajectory tracking against loads that change slower than
+    /// `kp_static_corner_hz`, per joint, Nm/rad (at least kp: a smaller value adds nothing).
+    /// The part above kp acts on the position error low-passed at that corner, so it restores
+    /// the static accuracy the lower PD bandwidth gave up without raising the loop's crossover
+    /// or the velocity gain. `None`: J w^2 with w = 2 pi 8 Hz, the stiffness an 8 Hz PD had
+    /// (ARMin III elevation ~48 Nm/deg): a patient 40 kg heavier than modelled sags ~0.15 deg
+    /// once the low-pass has settled instead of ~0.4 deg. Not an integrator: the extra torque
+    /// never exceeds (this - kp) x the error, so nothing winds up against an end stop or a
+    /// patient who resists.
+    pub kp_static_nm_per_rad: Option<Vec<f64>>,
+    /// Corner of the low-pass that the static stiffness acts through, Hz. 0.5 Hz: settles in
+    /// ~0.3 s (time constant 0.32 s), within a move (>= 0.5 s) and the settling of a hold,
+    /// and costs about 1 deg of phase margin at the ~11 Hz crossover of the 5 Hz PD.
+    pub kp_static_corner_hz: f64,
     /// Impedance mode stiffness per joint, Nm/rad. `None`: 60 Nm/rad (about 1 Nm/deg: a
     /// patient's 10 Nm effort deviates ~10 deg from the guide, a passive arm is still led).
     pub impedance_stiffness_nm_per_rad: Option<Vec<f64>>,
@@ -101,6 +121,8 @@ impl Default for ControllerConfig {
             kd_nm_s_per_rad: None,
             pd_bandwidth_hz: None,
             pd_damping_ratio: 1.0,
+            kp_static_nm_per_rad: None,
+            kp_static_corner_hz: 0.5,
             impedance_stiffness_nm_per_rad: None,
             impedance_damping_nm_s_per_rad: None,
             transparent_damping_nm_s_per_rad: None,
@@ -161,7 +183,7 @@ impl ControllerConfig {
     /// Bandwidth of the derived PD gains at cycle period `period_ns`, Hz.
     pub fn resolved_pd_bandwidth_hz(&self, period_ns: u64) -> f64 {
         self.pd_bandwidth_hz
-            .unwrap_or_else(|| 8.0f64.min(max_bandwidth_hz(period_ns)))
+            .unwrap_or_else(|| 5.0f64.min(max_bandwidth_hz(period_ns)))
     }
 
     fn bandwidth_rad_s(&self, period_ns: u64) -> f64 {
@@ -175,6 +197,26 @@ impl ControllerConfig {
         resolve(&self.kp_nm_per_rad, robot, |j| {
             (inertia[j] * w * w).clamp(1.0, KP_MAX)
         })
+    }
+
+    /// Static stiffness of hold and trajectory tracking (Nm/rad), see `kp_static_nm_per_rad`.
+    pub fn resolved_kp_static(&self, robot: &Robot, period_ns: u64) -> Vec<f64> {
+        let inertia = Self::joint_inertia(robot);
+        let w = 2.0 * core::f64::consts::PI * 8.0f64.min(max_bandwidth_hz(period_ns));
+        resolve(&self.kp_static_nm_per_rad, robot, |j| {
+            (inertia[j] * w * w).clamp(1.0, KP_MAX)
+        })
+    }
+
+    /// Stiffness the controller adds through the low-pass (kp_static - kp, never negative),
+    /// Nm/rad.
+    pub fn resolved_kp_slow(&self, robot: &Robot, period_ns: u64) -> Vec<f64> {
+        let kp = self.resolved_kp(robot, period_ns);
+        self.resolved_kp_static(robot, period_ns)
+            .iter()
+            .zip(&kp)
+            .map(|(s, k)| (s - k).max(0.0))
+            .collect()
     }
 
     /// PD velocity gains (Nm s/rad).
@@ -289,6 +331,16 @@ impl ControllerConfig {
             self.pd_damping_ratio,
             0.3,
             3.0,
+        )?;
+        if let Some(v) = &self.kp_static_nm_per_rad {
+            check_joint_list("controller.kp_static_nm_per_rad", v, n, 0.0, KP_MAX)?;
+        }
+        // Well below the PD's crossover, so that it costs little phase margin.
+        check_range(
+            "controller.kp_static_corner_hz",
+            self.kp_static_corner_hz,
+            0.05,
+            2.0,
         )?;
         if let Some(v) = &self.impedance_stiffness_nm_per_rad {
             check_joint_list(
@@ -454,7 +506,7 @@ mod tests {
         let inertia = ControllerConfig::joint_inertia(&robot);
         let kp = config.resolved_kp(&robot, 1_000_000);
         let kd = config.resolved_kd(&robot, 1_000_000);
-        let w = 2.0 * core::f64::consts::PI * 8.0;
+        let w = 2.0 * core::f64::consts::PI * 5.0;
         for j in 0..robot.dof() {
             // The reflected rotor inertia alone (rotor x ratio^2) is part of it.
             let a = &robot.joints[j].actuator;
@@ -462,6 +514,23 @@ mod tests {
             assert!((kp[j] - inertia[j] * w * w).abs() < 1e-9 * kp[j]);
             assert!((kd[j] - 2.0 * inertia[j] * w).abs() < 1e-9 * kd[j]);
         }
+        // Against slow loads the hold is as stiff as an 8 Hz PD: kp plus the low-passed part.
+        let kp_slow = config.resolved_kp_slow(&robot, 1_000_000);
+        let w_static = 2.0 * core::f64::consts::PI * 8.0;
+        for j in 0..robot.dof() {
+            let static_kp = kp[j] + kp_slow[j];
+            assert!((static_kp - inertia[j] * w_static * w_static).abs() < 1e-9 * static_kp);
+        }
+        // A static stiffness below kp adds nothing (never a negative stiffness).
+        let soft = ControllerConfig {
+            kp_static_nm_per_rad: Some(vec![1.0; robot.dof()]),
+            ..Default::default()
+        };
+        assert!(
+            soft.resolved_kp_slow(&robot, 1_000_000)
+                .iter()
+                .all(|k| *k == 0.0)
+        );
         // The yield damping lets a push of 0.4 x the maximum torque move at the therapy speed.
         let yield_d = config.resolved_yield_damping(&robot);
         for (j, joint) in robot.joints.iter().enumerate() {
@@ -519,6 +588,20 @@ mod tests {
                 "controller.pd_damping_ratio",
                 ControllerConfig {
                     pd_damping_ratio: 0.0,
+                    ..Default::default()
+                },
+            ),
+            (
+                "controller.kp_static_nm_per_rad[1]",
+                ControllerConfig {
+                    kp_static_nm_per_rad: Some(vec![100.0, -1.0, 100.0, 100.0]),
+                    ..Default::default()
+                },
+            ),
+            (
+                "controller.kp_static_corner_hz",
+                ControllerConfig {
+                    kp_static_corner_hz: 20.0,
                     ..Default::default()
                 },
             ),

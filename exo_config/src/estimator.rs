@@ -28,9 +28,15 @@ pub struct EstimatorConfig {
     /// file's noise figure being optimistic). A larger spread means a noisy or moving pot,
     /// which would spoil the reference, so the window starts again.
     pub reference_max_pot_spread_rad: Option<Vec<f64>>,
-    /// Cut-off of the first-order low-pass on the encoder's finite-difference velocity, Hz.
-    /// 50 Hz: at 1 kHz it cuts encoder quantisation noise by ~3x while adding only ~3 ms of lag,
-    /// which the controller's damping tolerates.
+    /// Corner of each of the two first-order stages of the low-pass on the encoder's
+    /// finite-difference velocity, Hz (the pair is critically damped: -3 dB at 0.64 x this,
+    /// phase lag 2 atan(f / this), about 8 ms of delay at low frequency). 40 Hz: encoder
+    /// quantisation (one count is 0.063 rad/s of finite difference at 1 kHz on the 1:100 axes)
+    /// then moves the commanded current by a few hundredths of an ampere rms from cycle to
+    /// cycle instead of 0.3-0.4 A with a single 50 Hz stage, while the controller's derived PD
+    /// gains (`controller.pd_bandwidth_hz`, 5 Hz) keep ~44 deg of phase margin. A lower corner
+    /// is quieter but costs margin. The supervisor computes its own speeds from raw data, so
+    /// its overspeed and stop checks do not wait for this filter.
     pub velocity_cutoff_hz: f64,
     /// A gap between samples (by header time) longer than this resets the velocity filter
     /// instead of differentiating across it, ms. 20 ms: a few skipped samples are handled with
@@ -56,7 +62,7 @@ impl Default for EstimatorConfig {
             reference_window_ms: 100.0,
             reference_max_encoder_spread_rad: 0.002,
             reference_max_pot_spread_rad: None,
-            velocity_cutoff_hz: 50.0,
+            velocity_cutoff_hz: 40.0,
             velocity_reset_gap_ms: 20.0,
             residual_threshold_rad: None,
             residual_speed_factor_s: None,

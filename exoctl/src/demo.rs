@@ -9,7 +9,9 @@ use anyhow::{Result, anyhow, bail};
 use exo_config::{LoadedConfig, SimMode};
 use exoctl::link::{Latest, Link, Observed};
 use exoctl::stack::{ServiceLogs, Stack};
-use ipc_types::{ControlMode, FaultCode, MAX_JOINTS, NO_JOINT, SafetyState, command_flag_bits};
+use ipc_types::{
+    Command, ControlMode, FaultCode, MAX_JOINTS, NO_JOINT, SafetyState, command_flag_bits,
+};
 use serde_json::json;
 
 use crate::{Pacing, pacing_text, run_dir, start_sim_stack};
@@ -37,6 +39,11 @@ struct Tracking {
     sum_sq: [f64; MAX_JOINTS],
     max_abs: [f64; MAX_JOINTS],
     sum_sq_true: [f64; MAX_JOINTS],
+    /// Cycle-to-cycle change of the commanded current (see `report::summary`): the previous
+    /// command, pairs counted, and the sum of squares per joint.
+    last_command: Option<Command>,
+    chatter_n: u64,
+    chatter_sum_sq: [f64; MAX_JOINTS],
 }
 
 #[derive(Debug, Default)]
@@ -77,6 +84,20 @@ impl Stats {
                     .observe_commands_missed(r.header.t_ns, r.commands_missed);
             }
             Observed::Command(c) => {
+                let tr = &mut self.tracking;
+                let driving = |c: &Command| c.mode != ControlMode::Passive.as_u32();
+                if let Some(p) = tr.last_command
+                    && p.header.instance == c.header.instance
+                    && p.header.seq.wrapping_add(1) == c.header.seq
+                    && driving(&p)
+                    && driving(c)
+                {
+                    tr.chatter_n += 1;
+                    for j in 0..dof {
+                        tr.chatter_sum_sq[j] += (c.current_a[j] - p.current_a[j]).powi(2);
+                    }
+                }
+                tr.last_command = Some(*c);
                 if c.flags & command_flag_bits::TRAJECTORY_ACTIVE == 0 {
                     return;
                 }
@@ -662,6 +683,9 @@ pub fn run(
     let rms_deg = rms(&tr.sum_sq);
     let rms_true_deg = rms(&tr.sum_sq_true);
     let max_deg: Vec<f64> = (0..dof).map(|j| tr.max_abs[j].to_degrees()).collect();
+    let chatter_a: Vec<f64> = (0..dof)
+        .map(|j| (tr.chatter_sum_sq[j] / tr.chatter_n as f64).sqrt())
+        .collect();
     let cycles = demo
         .stats
         .last_cycle
@@ -693,6 +717,7 @@ pub fn run(
         "rms_tracking_error_deg": rms_deg,
         "rms_tracking_error_true_deg": rms_true_deg,
         "max_tracking_error_deg": max_deg,
+        "current_chatter_a_rms": chatter_a,
         "faults": demo.stats.faults,
         "stop_cause": cause.as_ref().map(|c| json!({
             "kind": c.kind,
@@ -731,8 +756,8 @@ pub fn run(
             .collect();
         for j in 0..dof {
             println!(
-                "  {:<22} rms {:.3} deg  max {:.3} deg",
-                joints[j], rms_deg[j], max_deg[j]
+                "  {:<22} rms {:.3} deg  max {:.3} deg  current chatter {:.3} A rms",
+                joints[j], rms_deg[j], max_deg[j], chatter_a[j]
             );
         }
         println!("faults: {}", demo.stats.faults.len());

@@ -153,6 +153,10 @@ enum Cmd {
         /// Folder for the page (default: the recording's folder).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Print one JSON object instead of the page's path: `page` and, per joint, `name`,
+        /// `unit`, `tracking_error_rms` (in that unit) and `current_chatter_a_rms`.
+        #[arg(long)]
+        json: bool,
     },
     /// Recompute a recording's hash chain and sequence continuity: prints OK with counts
     /// (exit 0), the first segment that does not match (exit 4), or INCOMPLETE for a file a
@@ -238,8 +242,8 @@ fn main() {
     let cli = Cli::parse();
     // A report reads only the recording (which carries its own configuration): it needs no
     // configuration file.
-    if let Cmd::Report { file, out } = &cli.command {
-        std::process::exit(report(file, out.as_deref()));
+    if let Cmd::Report { file, out, json } = &cli.command {
+        std::process::exit(report(file, out.as_deref(), *json));
     }
     // So do the recorder's offline commands.
     match &cli.command {
@@ -324,7 +328,7 @@ fn run(cli: &Cli, config: &Path, loaded: &LoadedConfig) -> Result<i32> {
                 loaded,
             )
         }
-        Cmd::Report { file, out } => Ok(report(file, out.as_deref())),
+        Cmd::Report { file, out, json } => Ok(report(file, out.as_deref(), *json)),
         Cmd::Verify { file, json } => Ok(recorder_cmds::verify_cmd(file, *json)),
         Cmd::Recover { file, output } => Ok(recorder_cmds::recover_cmd(file, output.as_deref())),
         Cmd::Replay { file, json } => Ok(recorder_cmds::replay_cmd(file, *json)),
@@ -349,10 +353,15 @@ fn run(cli: &Cli, config: &Path, loaded: &LoadedConfig) -> Result<i32> {
     }
 }
 
-/// `exoctl report`: writes the page and prints its path; exit code 1 if that failed.
-fn report(file: &Path, out: Option<&Path>) -> i32 {
-    match exoctl::report::convert::write_report(file, out) {
-        Ok(path) => {
+/// `exoctl report`: writes the page and prints its path (or, with `json`, the page's path and
+/// per-joint figures as one JSON object); exit code 1 if that failed.
+fn report(file: &Path, out: Option<&Path>, json: bool) -> i32 {
+    match exoctl::report::convert::write_report_with_figures(file, out) {
+        Ok((_, figures)) if json => {
+            println!("{figures}");
+            0
+        }
+        Ok((path, _)) => {
             println!("{}", path.display());
             0
         }

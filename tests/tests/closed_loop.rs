@@ -230,6 +230,159 @@ fn the_reach_exercise_tracks_within_half_a_degree_rms() {
     assert_eq!(l.status.map(|s| s.fault), Some(FaultCode::None.as_u32()));
 }
 
+/// Rms of the cycle-to-cycle change of the commanded current per joint, over consecutive
+/// commands that both drive the motors (not passive): the vibration a patient feels.
+#[derive(Default)]
+struct Chatter {
+    last: Option<Command>,
+    n: u64,
+    sum_sq: [f64; MAX_JOINTS],
+}
+
+impl Chatter {
+    fn observe(&mut self, c: &Command) {
+        let driving = |c: &Command| c.mode != ControlMode::Passive.as_u32();
+        if let Some(prev) = self.last
+            && driving(&prev)
+            && driving(c)
+        {
+            self.n += 1;
+            for j in 0..MAX_JOINTS {
+                let d = c.current_a[j] - prev.current_a[j];
+                self.sum_sq[j] += d * d;
+            }
+        }
+        self.last = Some(*c);
+    }
+
+    fn rms(&self, j: usize) -> f64 {
+        (self.sum_sq[j] / self.n.max(1) as f64).sqrt()
+    }
+
+    /// Every joint's chatter beyond `limit_a` (or too few pairs `min_cycles`), as messages.
+    fn excess(&self, what: &str, dof: usize, limit_a: f64, min_cycles: u64) -> Vec<String> {
+        let mut out = Vec::new();
+        if self.n < min_cycles {
+            out.push(format!("{what}: only {} cycles", self.n));
+        }
+        for j in 0..dof {
+            let rms = self.rms(j);
+            eprintln!("{what}: joint {j} current chatter {rms:.4} A rms");
+            if rms > limit_a {
+                out.push(format!("{what}: joint {j} chatter {rms:.4} A rms"));
+            }
+        }
+        out
+    }
+}
+
+impl Loop {
+    fn set_mode(&mut self, mode: ControlMode) {
+        let req = ControllerRequest {
+            kind: controller_kind::SET_MODE,
+            mode: mode.as_u32(),
+            ..Default::default()
+        };
+        let r = self
+            .controller
+            .handle_request(&req, self.last_estimate.as_ref());
+        assert_eq!(r.accepted, 1, "mode {mode:?} refused: reason {}", r.reason);
+    }
+
+    /// Runs `seconds`, feeding every command to `chatter`.
+    fn run_observed(&mut self, seconds: f64, chatter: &mut Chatter) {
+        for _ in 0..(seconds * 1000.0) as usize {
+            self.cycle();
+            chatter.observe(&self.last_command.expect("command"));
+        }
+    }
+}
+
+/// Encoder quantisation must not become torque noise: the commanded current changes from one
+/// cycle to the next by at most 0.05 A rms per joint (about 0.26 Nm at the joint on ARMin III)
+/// while holding and during the reach, and the reach still tracks within half a degree rms.
+#[test]
+fn the_drive_is_quiet_while_holding_and_reaching() {
+    let mut l = Loop::new(13);
+    l.enable();
+    let mut reach = Chatter::default();
+    let mut errors = Errors::default();
+    let mut hold = Chatter::default();
+    for (i, target) in [
+        [60.0, 0.0, 0.0, 20.0],
+        [110.0, 60.0, 0.0, 90.0],
+        [60.0, 0.0, 0.0, 20.0],
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        let duration = l.move_to(target);
+        for _ in 0..((duration + 0.5) * 1000.0) as usize {
+            l.cycle();
+            let (c, truth) = (l.last_command.expect("command"), l.plant.truth());
+            reach.observe(&c);
+            if c.flags & command_flag_bits::TRAJECTORY_ACTIVE != 0 {
+                errors.n += 1;
+                for j in 0..4 {
+                    let e = c.q_ref[j] - truth.q[j];
+                    errors.sum_sq[j] += e * e;
+                }
+            }
+        }
+        if i == 1 {
+            // Hold at the raised posture (the start lies on the elevation end stop, outside the
+            // soft range, where hold is refused); its deceleration and settling count too.
+            l.set_mode(ControlMode::Hold);
+            l.run_observed(2.0, &mut hold);
+        }
+    }
+    let mut failures = hold.excess("hold", 4, 0.05, 1900);
+    failures.extend(reach.excess("reach", 4, 0.05, 3000));
+    for j in 0..4 {
+        let rms = (errors.sum_sq[j] / errors.n.max(1) as f64).sqrt() / DEG;
+        eprintln!("reach: joint {j} tracking {rms:.4} deg rms");
+        if rms > 0.5 {
+            failures.push(format!("reach: joint {j} tracking {rms:.4} deg rms"));
+        }
+    }
+
+    // Impedance (guiding a move) and transparent mode (the patient moving the arm) feed the
+    // same velocity back: quiet there too.
+    let mut impedance = Chatter::default();
+    let mut req = ControllerRequest {
+        kind: controller_kind::MOVE_TO,
+        mode: ControlMode::Impedance.as_u32(),
+        n_joints: 4,
+        ..Default::default()
+    };
+    for (j, d) in [100.0, 40.0, 10.0, 60.0].iter().enumerate() {
+        req.target[j] = d * DEG;
+    }
+    let r = l.controller.handle_request(&req, l.last_estimate.as_ref());
+    assert_eq!(r.accepted, 1, "impedance move refused: reason {}", r.reason);
+    l.run_observed(r.duration_s + 0.5, &mut impedance);
+    failures.extend(impedance.excess("impedance", 4, 0.05, 2000));
+    let mut transparent = Chatter::default();
+    l.set_mode(ControlMode::Transparent);
+    let push = |l: &mut Loop, nm: f64| {
+        let r = l.plant.apply_request(&SimRequest {
+            kind: sim_kind::PATIENT_TORQUE,
+            joint: 1,
+            magnitude: nm,
+            ..Default::default()
+        });
+        assert_eq!(r.accepted, 1);
+    };
+    // The patient turns the plane of elevation by a few degrees and lets go.
+    push(&mut l, 0.6);
+    l.run_observed(0.5, &mut transparent);
+    push(&mut l, 0.0);
+    l.run_observed(1.0, &mut transparent);
+    failures.extend(transparent.excess("transparent", 4, 0.05, 1400));
+    assert!(failures.is_empty(), "{failures:#?}");
+    assert_eq!(l.state(), Some(SafetyState::Enabled));
+}
+
 #[test]
 fn the_same_inputs_give_the_same_cycle_for_cycle_outputs() {
     let run = || {

@@ -515,6 +515,29 @@ fn the_demo_tracks_within_half_a_degree_and_reports_json() {
     // The demo records by default (checked in recorder.rs).
     let recording = v["recording"].as_str().unwrap_or_default();
     assert!(recording.ends_with(".mcap"), "{v}");
+    // A quiet drive: the session report of that recording shows, per joint, the commanded
+    // current changing by at most 0.05 A rms from one cycle to the next (encoder quantisation
+    // must not become a vibration the patient feels) while the tracking error stays within
+    // half a degree rms.
+    let mut report = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
+    report.args(["report", "--json", recording]);
+    let (code, out, err) = run_bounded(report, Duration::from_secs(120));
+    assert_eq!(code, Some(0), "report failed: {out}\n{err}");
+    let figures: serde_json::Value = serde_json::from_str(out.trim())
+        .unwrap_or_else(|e| panic!("report JSON ({e}): {out}\n{err}"));
+    let joints = figures["joints"].as_array().expect("joints");
+    assert_eq!(joints.len(), 4, "{figures}");
+    for joint in joints {
+        let chatter = joint["current_chatter_a_rms"].as_f64().expect("chatter");
+        let tracking = joint["tracking_error_rms"].as_f64().expect("tracking");
+        eprintln!(
+            "{}: current chatter {chatter:.4} A rms, tracking {tracking:.4} deg rms",
+            joint["name"]
+        );
+        assert_eq!(joint["unit"], "°", "{figures}");
+        assert!(chatter <= 0.05, "{figures}");
+        assert!(tracking <= 0.5, "{figures}");
+    }
     // The demo's folder (logs and recordings) is this test's to remove.
     if let Some(demo_dir) = std::path::Path::new(recording)
         .parent()

@@ -51,11 +51,37 @@ pub fn report_path(recording: &Path, out_dir: Option<&Path>) -> PathBuf {
 /// Reads the recording at `file`, renders its page and writes it to [`report_path`]. Returns
 /// the page's path.
 pub fn write_report(file: &Path, out_dir: Option<&Path>) -> Result<PathBuf, ReportWriteError> {
+    write_report_with_figures(file, out_dir).map(|(path, _)| path)
+}
+
+/// As [`write_report`], and returns the page's per-joint figures as one JSON object (what
+/// `exoctl report --json` prints): `{"page": path, "joints": [{"name", "tracking_error_rms",
+/// "current_chatter_a_rms", "unit"}]}`, the tracking error in degrees (mm for a prismatic
+/// joint), `null` where the recording has nothing to compute it from.
+pub fn write_report_with_figures(
+    file: &Path,
+    out_dir: Option<&Path>,
+) -> Result<(PathBuf, serde_json::Value), ReportWriteError> {
     let recording = read_recording(file).map_err(ReportWriteError::Read)?;
     let title = file
         .file_name()
         .map_or_else(String::new, |n| n.to_string_lossy().into_owned());
     let (data, meta) = session_from_recording(recording, &title);
+    let summary = super::summary::summarize(&data);
+    let joints: Vec<serde_json::Value> = summary
+        .joints
+        .iter()
+        .enumerate()
+        .map(|(j, js)| {
+            let (k, unit, _) = meta.unit(j);
+            serde_json::json!({
+                "name": meta.joints.get(j).map(|l| l.name.clone()),
+                "unit": unit,
+                "tracking_error_rms": js.tracking_rms.map(|e| e * k),
+                "current_chatter_a_rms": js.current_chatter_a_rms,
+            })
+        })
+        .collect();
     let page = render_html(&data, &meta);
     let path = report_path(file, out_dir);
     if let Some(dir) = out_dir {
@@ -68,7 +94,11 @@ pub fn write_report(file: &Path, out_dir: Option<&Path>) -> Result<PathBuf, Repo
         path: path.clone(),
         error,
     })?;
-    Ok(path)
+    let figures = serde_json::json!({
+        "page": path.display().to_string(),
+        "joints": joints,
+    });
+    Ok((path, figures))
 }
 
 /// Sorts a recording's messages into the report's streams and describes the session.

@@ -363,13 +363,13 @@ fn summary_tables(out: &mut String, ctx: &Ctx<'_>) {
         return;
     }
     out.push_str(
-        "<table id=\"joints\">\n<tr><th class=\"l\">joint</th><th>lowest</th><th>highest</th><th>range of motion reached</th><th>peak speed</th><th>at</th><th>peak measured current</th></tr>\n",
+        "<table id=\"joints\">\n<tr><th class=\"l\">joint</th><th>lowest</th><th>highest</th><th>range of motion reached</th><th>peak speed</th><th>at</th><th>peak measured current</th><th>tracking error (rms)</th><th>current chatter (rms)</th></tr>\n",
     );
     for (j, js) in s.joints.iter().enumerate() {
         let (k, unit, speed_unit) = ctx.meta.unit(j);
         let _ = writeln!(
             out,
-            "<tr id=\"joint-{j}\"><td class=\"l\">{}</td><td>{}</td><td>{}</td><td class=\"rom\">{}</td><td class=\"speed\">{}</td><td>{}</td><td>{}</td></tr>",
+            "<tr id=\"joint-{j}\"><td class=\"l\">{}</td><td>{}</td><td>{}</td><td class=\"rom\">{}</td><td class=\"speed\">{}</td><td>{}</td><td>{}</td><td class=\"tracking\">{}</td><td class=\"chatter\">{}</td></tr>",
             escape(&ctx.meta.joint_name(j)),
             opt(js.position_range, |r| format!("{:.1} {unit}", r.0 * k)),
             opt(js.position_range, |r| format!("{:.1} {unit}", r.1 * k)),
@@ -377,9 +377,11 @@ fn summary_tables(out: &mut String, ctx: &Ctx<'_>) {
             opt(js.peak_speed, |p| format!("{:.1} {speed_unit}", p.0 * k)),
             opt(js.peak_speed, |p| format!("{:.3} s", ctx.clock.s(p.1))),
             opt(js.peak_current_a, |i| format!("{i:.2} A")),
+            opt(js.tracking_rms, |e| format!("{:.3} {unit}", e * k)),
+            opt(js.current_chatter_a_rms, |i| format!("{i:.3} A")),
         );
     }
-    out.push_str("</table>\n<p class=\"caption\">Positions and speeds are the estimator's (referenced samples only) over the whole recording; currents are io's measurement.</p>\n");
+    out.push_str("</table>\n<p class=\"caption\">Positions and speeds are the estimator's (referenced samples only) over the whole recording; currents are io's measurement. Tracking error: the controller's reference minus the estimated position while a trajectory is active. Current chatter: the change of the commanded current from one cycle to the next while the motors are driven, a vibration the patient feels.</p>\n");
 }
 
 fn fault_table(out: &mut String, ctx: &Ctx<'_>) {

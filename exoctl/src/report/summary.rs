@@ -1,8 +1,11 @@
-//! The numbers of the session report: duration, range of motion and peak speed per joint, the
-//! latched faults, what each stream lost, and the loop latency, all computed from the recorded
-//! samples (SI units here; the page converts for people).
+//! The numbers of the session report: duration, range of motion, peak speed, tracking error and
+//! current chatter per joint, the latched faults, what each stream lost, and the loop latency,
+//! all computed from the recorded samples (SI units here; the page converts for people).
 
-use ipc_types::{FaultCode, Header, MAX_JOINTS, NO_JOINT, SafetyStatus, truth_bits};
+use ipc_types::{
+    Command, ControlMode, Estimate, FaultCode, Header, MAX_JOINTS, NO_JOINT, SafetyStatus,
+    command_flag_bits, truth_bits,
+};
 
 use super::{SessionData, Timed};
 
@@ -45,6 +48,14 @@ pub struct JointSummary {
     pub peak_speed: Option<(f64, u64)>,
     /// Highest |measured motor current|, A, from io's raw samples.
     pub peak_current_a: Option<f64>,
+    /// Rms of reference minus estimated position while a trajectory was active, rad (m), over
+    /// commands whose estimate of the same cycle is in the file; `None` without any.
+    pub tracking_rms: Option<f64>,
+    /// Rms of the change of the commanded current from one cycle to the next, A, over pairs
+    /// of consecutive commands (same controller instance, consecutive sequence numbers) that
+    /// both drive the motors (not passive): the vibration the patient feels and the motors heat
+    /// from. `None` without any pair.
+    pub current_chatter_a_rms: Option<f64>,
 }
 
 impl JointSummary {
@@ -330,6 +341,58 @@ pub fn period_ns(data: &SessionData) -> Option<u64> {
     Some(steps[steps.len() / 2])
 }
 
+/// Fills in [`JointSummary::tracking_rms`] and [`JointSummary::current_chatter_a_rms`] from
+/// the command stream (and, for tracking, the estimate of the same cycle time; both streams
+/// are in cycle order, so they are matched with a merge).
+pub fn tracking_and_chatter(
+    commands: &[Timed<Command>],
+    estimates: &[Timed<Estimate>],
+    joints: &mut [JointSummary],
+) {
+    let n = joints.len().min(MAX_JOINTS);
+    let mut tracking = ([0.0f64; MAX_JOINTS], 0u64);
+    let mut chatter = ([0.0f64; MAX_JOINTS], 0u64);
+    let driving = |c: &Command| c.mode != ControlMode::Passive.as_u32();
+    let mut est = estimates.iter().peekable();
+    let mut previous: Option<&Command> = None;
+    for c in commands.iter().map(|c| &c.sample) {
+        if let Some(p) = previous
+            && p.header.instance == c.header.instance
+            && p.header.seq.wrapping_add(1) == c.header.seq
+            && driving(p)
+            && driving(c)
+        {
+            chatter.1 += 1;
+            for j in 0..n {
+                chatter.0[j] += (c.current_a[j] - p.current_a[j]).powi(2);
+            }
+        }
+        previous = Some(c);
+        if c.flags & command_flag_bits::TRAJECTORY_ACTIVE == 0 {
+            continue;
+        }
+        let t = c.header.t_ns;
+        while est.peek().is_some_and(|e| e.sample.header.t_ns < t) {
+            est.next();
+        }
+        if let Some(e) = est.peek().filter(|e| e.sample.header.t_ns == t) {
+            tracking.1 += 1;
+            for j in 0..n {
+                tracking.0[j] += (c.q_ref[j] - e.sample.q[j]).powi(2);
+            }
+        }
+    }
+    let rms = |(sum, count): &([f64; MAX_JOINTS], u64), j: usize| {
+        (*count > 0)
+            .then(|| (sum[j] / *count as f64).sqrt())
+            .filter(|v| v.is_finite())
+    };
+    for (j, js) in joints.iter_mut().enumerate().take(n) {
+        js.tracking_rms = rms(&tracking, j);
+        js.current_chatter_a_rms = rms(&chatter, j);
+    }
+}
+
 /// Computes the whole summary.
 pub fn summarize(data: &SessionData) -> Summary {
     let n = joint_count(data);
@@ -366,6 +429,8 @@ pub fn summarize(data: &SessionData) -> Summary {
             }
         }
     }
+
+    tracking_and_chatter(&data.command, &data.estimate, &mut joints);
 
     let mut streams = vec![
         tally("/exo/hw/sensors", headers(&data.hw_sensors, |s| &s.header)),

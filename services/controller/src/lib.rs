@@ -38,6 +38,15 @@
 //!   each joint. A non-finite intermediate value gives zero current and passive.
 //! - A trajectory ends holding the target: the mode stays trajectory (or impedance), only the
 //!   TRAJECTORY_ACTIVE flag goes off.
+//!
+//! Gains of hold and trajectory tracking: a PD at `pd_bandwidth_hz` (5 Hz), chosen with the
+//! estimator's velocity filter (two 40 Hz stages) so that encoder quantisation does not become
+//! cycle-to-cycle current, plus a static stiffness (`kp_static_nm_per_rad`, that of an 8 Hz
+//! PD) acting on the position error low-passed at `kp_static_corner_hz` (0.5 Hz): against slow
+//! loads (a patient heavier than modelled, friction) the hold is as stiff as the 8 Hz PD was,
+//! while the crossover (~11 Hz, ~44 deg phase margin) and the velocity gain stay the 5 Hz
+//! PD's. The low-passed error starts from zero with every reference taken from the measured
+//! state and in every mode without it (passive, transparent, yielding, impedance).
 
 // Per-joint loops index several parallel arrays (gains, limits, model terms) by joint; the
 // index reads better than nested zips.
@@ -80,6 +89,11 @@ impl Reference {
 #[derive(Debug, Clone, Copy)]
 struct JointParams {
     kp: JointArray,
+    /// Stiffness added against slow loads in hold and trajectory tracking (kp_static - kp),
+    /// Nm/rad, acting on the position error low-passed at `slow_corner_rad_s`.
+    kp_slow: JointArray,
+    /// Corner of that low-pass, rad/s.
+    slow_corner_rad_s: f64,
     kd: JointArray,
     impedance_k: JointArray,
     impedance_d: JointArray,
@@ -141,6 +155,11 @@ pub struct Controller {
     ref_max: JointArray,
     /// Yielding to an interaction force (the supervisor's SOFT_LIMIT alarm).
     yielding: bool,
+    /// Hold and trajectory tracking: the position error low-passed at the static-stiffness
+    /// corner (what `kp_slow` acts on), rad. Zero whenever a reference starts from the measured
+    /// state or the mode has no such term, so that it never carries an old load into a new
+    /// reference.
+    slow_error: JointArray,
     /// Header of the last estimate acted on, the command returned for it, and stale samples
     /// (time going back) dropped in a row.
     last_input: Option<Header>,
@@ -182,6 +201,8 @@ impl Controller {
         }
         let p = JointParams {
             kp: to_array(&config.resolved_kp(robot, period_ns)),
+            kp_slow: to_array(&config.resolved_kp_slow(robot, period_ns)),
+            slow_corner_rad_s: 2.0 * core::f64::consts::PI * config.kp_static_corner_hz,
             kd: to_array(&config.resolved_kd(robot, period_ns)),
             impedance_k: to_array(&config.resolved_impedance_stiffness(robot)),
             impedance_d: to_array(&config.resolved_impedance_damping(robot)),
@@ -222,6 +243,7 @@ impl Controller {
             ref_min: p.soft_min,
             ref_max: p.soft_max,
             yielding: false,
+            slow_error: [0.0; MAX_JOINTS],
             last_input: None,
             last_command: None,
             stale_in_row: 0,
@@ -242,6 +264,7 @@ impl Controller {
         self.last_ref = None;
         self.cat1_stop = false;
         self.yielding = false;
+        self.slow_error = [0.0; MAX_JOINTS];
     }
 
     /// The response to a request: accepted when `reason` is `None`, with the mode after it.
@@ -482,7 +505,7 @@ impl Controller {
     /// where the gains stay the same (so that it continues without a jump), else the measured
     /// state (so that switching to other gains does not turn an old tracking error into a
     /// torque step).
-    fn start_state(&self, new_mode: ControlMode, est: &Estimate) -> (u64, RefState) {
+    fn start_state(&mut self, new_mode: ControlMode, est: &Estimate) -> (u64, RefState) {
         let same_gains = match self.mode {
             ControlMode::Hold | ControlMode::Trajectory => {
                 matches!(new_mode, ControlMode::Hold | ControlMode::Trajectory)
@@ -496,6 +519,7 @@ impl Controller {
         {
             return pair;
         }
+        self.slow_error = [0.0; MAX_JOINTS];
         let mut s = RefState::default();
         s.q[..self.dof].copy_from_slice(&est.q[..self.dof]);
         s.qd[..self.dof].copy_from_slice(&est.qd[..self.dof]);
@@ -543,6 +567,11 @@ impl Controller {
     /// [`Self::step`] for an estimate that moves the stream forward.
     fn step_accepted(&mut self, est: &Estimate, safety: Option<&SafetyStatus>) -> Command {
         let t = est.header.t_ns;
+        // Interval since the last estimate, for the static-stiffness low-pass; only used while
+        // in sequence (at most `max_estimate_gap_cycles` periods).
+        let dt_s = self
+            .last_t_ns
+            .map_or(0.0, |last| t.saturating_sub(last) as f64 * 1e-9);
         let in_sequence = match self.last_t_ns {
             None => true,
             Some(last) => t >= last && t - last <= self.max_gap_ns,
@@ -593,14 +622,17 @@ impl Controller {
         let tau = match self.mode {
             ControlMode::Passive => {
                 self.last_ref = None;
+                self.slow_error = [0.0; MAX_JOINTS];
                 return self.finish(cmd);
             }
             _ if self.yielding => {
                 self.last_ref = None;
+                self.slow_error = [0.0; MAX_JOINTS];
                 self.transparent_torque(est, &mut cmd)
             }
             ControlMode::Transparent => {
                 self.last_ref = None;
+                self.slow_error = [0.0; MAX_JOINTS];
                 self.transparent_torque(est, &mut cmd)
             }
             ControlMode::Hold | ControlMode::Trajectory | ControlMode::Impedance => {
@@ -627,6 +659,13 @@ impl Controller {
                     (self.p.kp, self.p.kd)
                 };
                 let mut tau = self.tracking_torque(est, &r, &kp, &kd);
+                if self.mode == ControlMode::Impedance {
+                    // Impedance is compliant by design: its stiffness is the configured one at
+                    // every frequency.
+                    self.slow_error = [0.0; MAX_JOINTS];
+                } else {
+                    self.add_static_stiffness(est, &r, dt_s, &mut tau);
+                }
                 if self.mode == ControlMode::Impedance {
                     // The soft impedance spring alone would let a patient push far beyond the
                     // soft limit: the wall holds there, as in transparent mode.
@@ -660,6 +699,7 @@ impl Controller {
     /// transparent stays transparent. The old reference is gone.
     fn end_yield(&mut self, est: &Estimate) {
         self.yielding = false;
+        self.slow_error = [0.0; MAX_JOINTS];
         let new_mode = match self.mode {
             ControlMode::Passive | ControlMode::Transparent => return,
             ControlMode::Impedance => ControlMode::Impedance,
@@ -689,6 +729,7 @@ impl Controller {
         let start = match (self.mode, self.reference) {
             (ControlMode::Hold | ControlMode::Trajectory, Some(r)) if !self.yielding => r.eval(t),
             _ => {
+                self.slow_error = [0.0; MAX_JOINTS];
                 let mut s = RefState::default();
                 s.q[..self.dof].copy_from_slice(&est.q[..self.dof]);
                 s.qd[..self.dof].copy_from_slice(&est.qd[..self.dof]);
@@ -754,6 +795,27 @@ impl Controller {
                 + self.friction_fraction * friction[j];
         }
         tau
+    }
+
+    /// The stiffness against slow loads (hold and trajectory tracking): `kp_slow` times the
+    /// position error low-passed at the static-stiffness corner. Together with kp the hold is
+    /// as stiff as `kp_static` for loads that change slower than the corner (gravity of a
+    /// patient heavier than modelled, friction), while the loop's crossover, and with it the
+    /// velocity gain that turns encoder quantisation into current, stays that of kp. Bounded:
+    /// never more than (kp_static - kp) x the largest recent error, no integrator to wind up.
+    fn add_static_stiffness(
+        &mut self,
+        est: &Estimate,
+        r: &RefState,
+        dt_s: f64,
+        tau: &mut JointArray,
+    ) {
+        let alpha = 1.0 - (-self.p.slow_corner_rad_s * dt_s).exp();
+        for j in 0..self.dof {
+            let error = r.q[j] - est.q[j];
+            self.slow_error[j] += alpha * (error - self.slow_error[j]);
+            tau[j] += self.p.kp_slow[j] * self.slow_error[j];
+        }
     }
 
     /// Gravity and friction compensation with a little damping (the yield damping while

@@ -698,6 +698,8 @@ struct Plant {
     pending_current: JointArray,
     /// Estimator-like velocity: filtered difference of the quantised position.
     q_meas_prev: JointArray,
+    /// First and second stage of the velocity filter.
+    qd_stage1: JointArray,
     qd_filtered: JointArray,
 }
 
@@ -710,6 +712,7 @@ impl Plant {
             qd: [0.0; MAX_JOINTS],
             pending_current: [0.0; MAX_JOINTS],
             q_meas_prev: q_meas,
+            qd_stage1: [0.0; MAX_JOINTS],
             qd_filtered: [0.0; MAX_JOINTS],
         }
     }
@@ -727,11 +730,12 @@ impl Plant {
     fn estimate(&mut self, i: u64) -> Estimate {
         let dof = self.robot.dof();
         let q_meas = Self::quantise(&self.robot, &self.q);
-        // 50 Hz first-order low-pass, as the estimator's default.
-        let alpha = 1.0 - (-2.0 * core::f64::consts::PI * 50.0 * 1e-3f64).exp();
+        // Two 40 Hz first-order stages, as the estimator's default.
+        let alpha = 1.0 - (-2.0 * core::f64::consts::PI * 40.0 * 1e-3f64).exp();
         for j in 0..dof {
             let raw = (q_meas[j] - self.q_meas_prev[j]) / 1e-3;
-            self.qd_filtered[j] += alpha * (raw - self.qd_filtered[j]);
+            self.qd_stage1[j] += alpha * (raw - self.qd_stage1[j]);
+            self.qd_filtered[j] += alpha * (self.qd_stage1[j] - self.qd_filtered[j]);
         }
         self.q_meas_prev = q_meas;
         estimate(i, &q_meas, &self.qd_filtered, dof)

@@ -20,6 +20,10 @@
 //!   the threshold (latching is the supervisor's job).
 //! - The residual compares the potentiometer with the encoder position passed through a model
 //!   of the potentiometer's first-order lag, so that it stays small at therapy speeds.
+//! - `qd` is the encoder's finite difference over the actual sample interval through two
+//!   critically damped first-order stages at `velocity_cutoff_hz` (40 Hz: -3 dB at ~26 Hz,
+//!   about 8 ms of delay at low frequency), so that a count change is spread over several
+//!   cycles instead of stepping the controller's damping torque; see `velocity.rs`.
 //! - A raw sample that does not move the stream forward is dropped, not acted on (fault
 //!   catalogue row 11): from the same io instance, a sequence number that does not increase
 //!   (replayed, reordered) or a time that goes back (stale). [`Estimator::step`] then returns
