@@ -1112,7 +1112,12 @@ impl Bench {
             l.status
                 .is_some_and(|s| s.safety_state() == Some(SafetyState::Enabled))
                 && l.truth.is_some_and(|t| t.powered())
-        })
+        })?;
+        // The controller takes the state from the status of the previous cycle: a move sent the
+        // instant exoctl sees Enabled can reach it first and be refused as not enabled (seen
+        // on a loaded machine). A few plant cycles later every service has read it.
+        let t = self.plant_time();
+        self.wait_plant_until(t + 5 * self.loaded.config.cycle.period_ns())
     }
 
     /// Enabled, moving along a trajectory (or transparent); returns the plant time at which
@@ -2058,10 +2063,6 @@ fn visible_time(
             .take(8)
             .map(|r| format!("{:.0}", (r.header.t_ns - at_ns) as f64 * 1e-6))
             .collect();
-        let first = obs.raw.iter().position(|r| r.header.t_ns >= at_ns && r.io_flags != 0).unwrap_or(0);
-        let flags: Vec<String> = obs.raw[first..].iter().take(12).map(|r| format!("{}:{:#x}", (r.header.t_ns - at_ns) / 1_000_000, r.io_flags)).collect();
-        let statuses: Vec<String> = obs.status.iter().filter(|s| s.header.t_ns + 5_000_000 >= at_ns + 40_000_000).take(12).map(|s| format!("{}:{}:{:#x}", (s.header.t_ns.saturating_sub(at_ns)) / 1_000_000, s.state, s.failing_checks)).collect();
-        let misses = format!("{misses:?} flags {flags:?} status {statuses:?}");
         let fault = obs.status.iter().find(|s| s.fault != 0).map(|s| {
             FaultCode::try_from(s.fault).map_or("?".to_string(), |f| f.name().to_string())
         });

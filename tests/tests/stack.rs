@@ -472,10 +472,16 @@ fn the_demo_tracks_within_half_a_degree_and_reports_json() {
     // Not a TestStack, but a stack all the same: one at a time.
     let _serial = integration_tests::serial();
     // The README's command: simulated time paced to the wall clock (the repository's default).
+    // A lockstep timeout as long as the false-trips test's: on the loaded CI machine a
+    // process descheduled for over 100 ms would otherwise be taken for gone for a cycle, and
+    // this test asks for zero missed cycles (the README's demo only reports them).
     let deployment = integration_tests::Deployment::new(
         "demo",
         true,
-        &[("sim.real_time_factor", toml::Value::Float(1.0))],
+        &[
+            ("sim.real_time_factor", toml::Value::Float(1.0)),
+            ("sim.lockstep_timeout_ms", toml::Value::Integer(1000)),
+        ],
     );
     let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
     cmd.arg("--config")
