@@ -21,10 +21,12 @@
 
 pub mod cdr;
 pub mod chain;
+pub mod key;
 mod messages;
 pub mod read;
 pub mod recover;
 pub mod session;
+pub mod sessions;
 pub mod verify;
 pub mod write;
 

@@ -2,6 +2,11 @@
 //! a new, indexed MCAP file — schemas, channels, attachments, the session record, every message
 //! and every segment record unchanged (so the chain still verifies) — and the messages written
 //! after the last seal get a segment of their own, marked `recovered`, that continues the chain.
+//!
+//! Recovery has no key. The segment it adds is sealed with SHA-256 under a tag of its own
+//! (never mistaken for one the recorder sealed, keyed or not), and `verify` calls such a file
+//! incomplete: the recorder never sealed its end, and a file cut after any sealed segment and
+//! recovered would look the same.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -11,7 +16,7 @@ use std::path::{Path, PathBuf};
 use mcap::records::{Metadata, Record};
 use mcap::{Attachment, Compression, WriteOptions};
 
-use crate::chain::{self, ChannelDescription, Hash, SegmentHasher, keys};
+use crate::chain::{self, ChannelDescription, Hash, Seal, SegmentHasher, keys};
 use crate::read::{RecordingReadError, records};
 use crate::write::PART_SUFFIX;
 use crate::{PROFILE, SEGMENT_METADATA_PREFIX, SESSION_METADATA, from_hex};
@@ -77,6 +82,28 @@ pub fn copy_with(
     output: &Path,
     edit: &mut dyn FnMut(u32, &mut Vec<u8>),
 ) -> Result<RecoverReport, RecordingRecoverError> {
+    copy_records(input, output, edit, None)
+}
+
+/// A forgery for tests: what someone who can write the recordings but has no key can do.
+/// Copies `input` up to and including its segment `keep_segments`, then closes the copy with
+/// a final segment that claims to be the recorder's (not marked recovered), sealed with
+/// SHA-256 as a recorder without a key would, and the MCAP summary. `verify` with the key
+/// must refuse it.
+pub fn forge_cut_and_reseal(
+    input: &Path,
+    output: &Path,
+    keep_segments: u64,
+) -> Result<RecoverReport, RecordingRecoverError> {
+    copy_records(input, output, &mut |_, _| {}, Some(keep_segments))
+}
+
+fn copy_records(
+    input: &Path,
+    output: &Path,
+    edit: &mut dyn FnMut(u32, &mut Vec<u8>),
+    cut_after_segment: Option<u64>,
+) -> Result<RecoverReport, RecordingRecoverError> {
     let read_err = RecordingRecoverError::Read;
     let buf = std::fs::read(input).map_err(|error| {
         read_err(RecordingReadError::Io {
@@ -123,6 +150,7 @@ pub fn copy_with(
     let mut last_fields: BTreeMap<String, String> = BTreeMap::new();
     let mut final_seen = false;
     let mut session_seen = false;
+    let mut format = chain::FORMAT;
     for record in iter {
         let Ok(record) = record else { break };
         match record {
@@ -174,7 +202,12 @@ pub fn copy_with(
                             }
                         })
                         .collect();
-                    genesis_or_chain = Some(chain::genesis(&m.metadata, &descriptions));
+                    format = m
+                        .metadata
+                        .get("recording_format")
+                        .map_or(Some(chain::LEGACY_FORMAT), |v| v.parse().ok())
+                        .unwrap_or(chain::FORMAT);
+                    genesis_or_chain = Some(chain::genesis(format, &m.metadata, &descriptions));
                 } else if m.name.starts_with(SEGMENT_METADATA_PREFIX) {
                     report.segments += 1;
                     hasher = SegmentHasher::new();
@@ -190,7 +223,12 @@ pub fn copy_with(
                     final_seen = m.metadata.get(keys::FINAL).is_some_and(|v| v == "1");
                     last_fields = m.metadata.clone();
                 }
+                let is_segment = m.name.starts_with(SEGMENT_METADATA_PREFIX);
                 out.write_metadata(&m).map_err(|e| werr(e.to_string()))?;
+                if is_segment && Some(report.segments) == cut_after_segment {
+                    final_seen = false;
+                    break;
+                }
             }
             Record::Message { header, data } => {
                 let mut data = data.into_owned();
@@ -216,7 +254,24 @@ pub fn copy_with(
         return Err(read_err(RecordingReadError::NoSession(input.to_path_buf())));
     }
     report.unsealed = hasher.messages;
-    if !final_seen || hasher.messages > 0 {
+    if cut_after_segment.is_some() {
+        let mut extra = last_fields;
+        extra.retain(|k, _| {
+            k.starts_with(keys::RECEIVED_PREFIX)
+                || k.starts_with(keys::GAPS_PREFIX)
+                || k.starts_with(keys::DROPPED_PREFIX)
+        });
+        extra.insert(keys::FINAL.into(), "1".into());
+        let prev = genesis_or_chain.unwrap_or([0; 32]);
+        let (digest, range) = SegmentHasher::new().take();
+        let index = report.segments + 1;
+        let (record, _) = chain::segment_record(Seal::Unkeyed, index, range, &digest, &prev, extra);
+        out.write_metadata(&Metadata {
+            name: format!("{SEGMENT_METADATA_PREFIX}{index:06}"),
+            metadata: record,
+        })
+        .map_err(|e| werr(e.to_string()))?;
+    } else if !final_seen || hasher.messages > 0 {
         // The recorder's last counts are the best there are; the recovered segment says that
         // its messages were never sealed by the recorder.
         let mut extra: BTreeMap<String, String> = last_fields
@@ -232,7 +287,12 @@ pub fn copy_with(
         let prev = genesis_or_chain.unwrap_or([0; 32]);
         let (digest, range) = hasher.take();
         let index = report.segments + 1;
-        let (record, _) = chain::segment_record(index, range, &digest, &prev, extra);
+        let seal = if format == chain::LEGACY_FORMAT {
+            Seal::LegacyV1
+        } else {
+            Seal::Recovered
+        };
+        let (record, _) = chain::segment_record(seal, index, range, &digest, &prev, extra);
         out.write_metadata(&Metadata {
             name: format!("{SEGMENT_METADATA_PREFIX}{index:06}"),
             metadata: record,

@@ -43,6 +43,12 @@ pub struct SessionMetadata {
     /// Chain head of the previous file of this session ("" for the first file): the files of
     /// one session form one chain.
     pub previous_chain_head: String,
+    /// Layout version (`recording_format`; [`crate::chain::FORMAT`] when written now, 1 for a
+    /// file written before keyed recordings, which has no such key).
+    pub format: u64,
+    /// Id of the key the recorder sealed the file's segments with ([`crate::key`]); "" for a
+    /// file sealed without a key (its integrity cannot be authenticated).
+    pub key_id: String,
     /// The configuration file's text (from the `exo.toml` attachment).
     pub config_text: String,
     /// The robot file's text (from the `robot.toml` attachment).
@@ -104,6 +110,8 @@ impl SessionMetadata {
             recorder_instance,
             file_index: 1,
             previous_chain_head: String::new(),
+            format: crate::chain::FORMAT,
+            key_id: String::new(),
             config_text: loaded.text.clone(),
             robot_text: robot_text.to_string(),
         }
@@ -131,6 +139,8 @@ impl SessionMetadata {
         put("recorder_instance", self.recorder_instance.to_string());
         put("file_index", self.file_index.to_string());
         put("previous_chain_head", self.previous_chain_head.clone());
+        put("recording_format", self.format.to_string());
+        put("key_id", self.key_id.clone());
         m
     }
 
@@ -164,6 +174,12 @@ impl SessionMetadata {
             recorder_instance: number(m, "recorder_instance")?,
             file_index: number(m, "file_index")?,
             previous_chain_head: text("previous_chain_head")?,
+            // Absent in files written before keyed recordings: format 1, no key.
+            format: match m.get("recording_format") {
+                None => crate::chain::LEGACY_FORMAT,
+                Some(_) => number(m, "recording_format")?,
+            },
+            key_id: m.get("key_id").cloned().unwrap_or_default(),
             config_text: String::new(),
             robot_text: String::new(),
         })
@@ -212,6 +228,7 @@ fn civil_from_days(z: i64) -> (i64, u32, u32) {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)] // a panic is how a test fails
 mod tests {
     use super::*;
 
@@ -236,8 +253,16 @@ mod tests {
             start_unix_ns: 5,
             recorder_instance: 9,
             file_index: 2,
+            format: 2,
+            key_id: "0123456789abcdef".into(),
             ..Default::default()
         };
-        assert_eq!(SessionMetadata::from_map(&s.to_map()), Ok(s));
+        assert_eq!(SessionMetadata::from_map(&s.to_map()), Ok(s.clone()));
+        // A file written before keyed recordings has neither key: format 1, unkeyed.
+        let mut old = s.to_map();
+        old.remove("recording_format");
+        old.remove("key_id");
+        let read = SessionMetadata::from_map(&old).unwrap();
+        assert_eq!((read.format, read.key_id.as_str()), (1, ""));
     }
 }

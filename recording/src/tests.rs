@@ -4,7 +4,10 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use crate::verify::{VerifyOutcome, verify};
+use crate::chain::keys;
+use crate::key::RecordingKey;
+use crate::sessions::{SessionProblem, verify_folder};
+use crate::verify::{Sealing, VerifyOutcome, VerifyReport, verify};
 use crate::write::RecordingWriter;
 use crate::{Sample, SessionMetadata, Stream, read_recording};
 
@@ -35,6 +38,8 @@ fn session() -> SessionMetadata {
         recorder_instance: 42,
         file_index: 1,
         previous_chain_head: String::new(),
+        format: crate::chain::FORMAT,
+        key_id: String::new(),
         config_text,
         robot_text,
     }
@@ -79,10 +84,29 @@ fn python_dump(mode: &str, file: &Path) -> serde_json::Value {
     value
 }
 
-/// One sample of every stream, then `extra` copies of raw samples in `segments` segments.
+fn key(byte: u8) -> RecordingKey {
+    RecordingKey::from_bytes(vec![byte; 32], "test key").unwrap()
+}
+
+/// One sample of every stream, then `per_segment` raw samples in each of `segments` segments,
+/// sealed without a key.
 fn write_file(dir: &Path, name: &str, segments: u64, per_segment: u64) -> PathBuf {
+    write_session_file(dir, name, segments, per_segment, None, &session(), false).0
+}
+
+/// [`write_file`] sealed with `key`, as file `session.file_index` of a session; `continues`:
+/// the session goes on in a next file. Returns the path and the chain head.
+fn write_session_file(
+    dir: &Path,
+    name: &str,
+    segments: u64,
+    per_segment: u64,
+    key: Option<&RecordingKey>,
+    session: &SessionMetadata,
+    continues: bool,
+) -> (PathBuf, String) {
     let path = dir.join(name);
-    let mut w = RecordingWriter::create(&path, &session()).unwrap();
+    let mut w = RecordingWriter::create(&path, session, key).unwrap();
     let mut t = 0;
     for s in Stream::ALL {
         t += 1;
@@ -99,9 +123,20 @@ fn write_file(dir: &Path, name: &str, segments: u64, per_segment: u64) -> PathBu
         }
         w.seal(BTreeMap::new()).unwrap();
     }
-    let (done, _) = w.finish(BTreeMap::new()).unwrap();
+    let mut last = BTreeMap::new();
+    if continues {
+        last.insert(keys::NEXT_FILE.to_string(), "1".to_string());
+    }
+    let (done, head) = w.finish(last).unwrap();
     assert_eq!(done, path);
-    path
+    (path, crate::hex(&head))
+}
+
+fn ok_report(outcome: VerifyOutcome) -> VerifyReport {
+    match outcome {
+        VerifyOutcome::Ok(r) => r,
+        other => panic!("{other:?}"),
+    }
 }
 
 #[test]
@@ -163,7 +198,7 @@ fn a_written_file_reads_back_and_verifies() {
         assert_eq!(m.sequence as usize, i + 1);
     }
     assert_eq!(rec.messages[3].sample, Sample::example(Stream::Raw));
-    match verify(&path).unwrap() {
+    match verify(&path, None).unwrap() {
         VerifyOutcome::Ok(r) => {
             assert_eq!((r.segments, r.messages), (4, 42));
             let raw = r.streams.iter().find(|s| s.topic == "/exo/raw").unwrap();
@@ -189,7 +224,7 @@ fn a_changed_payload_byte_fails_verification_at_its_segment() {
                 }
             })
             .unwrap();
-            match verify(&forged).unwrap() {
+            match verify(&forged, None).unwrap() {
                 VerifyOutcome::Mismatch { mismatch, .. } => {
                     assert_eq!(mismatch.segment, segment, "message {sequence}: {mismatch}");
                     assert!(mismatch.what.contains("digest"), "{mismatch}");
@@ -201,7 +236,7 @@ fn a_changed_payload_byte_fails_verification_at_its_segment() {
     // The unchanged copy verifies.
     let copy = dir.join("copy.mcap");
     crate::recover::copy_with(&path, &copy, &mut |_, _| {}).unwrap();
-    assert!(matches!(verify(&copy).unwrap(), VerifyOutcome::Ok(_)));
+    assert!(matches!(verify(&copy, None).unwrap(), VerifyOutcome::Ok(_)));
     // A flipped byte on disk inside a chunk is caught too (CRC or decompression), at the
     // segment the chunk belongs to.
     let mut bytes = std::fs::read(&path).unwrap();
@@ -210,7 +245,7 @@ fn a_changed_payload_byte_fails_verification_at_its_segment() {
     let flipped = dir.join("flipped.mcap");
     std::fs::write(&flipped, &bytes).unwrap();
     assert!(
-        matches!(verify(&flipped).unwrap(), VerifyOutcome::Mismatch { .. }),
+        matches!(verify(&flipped, None).unwrap(), VerifyOutcome::Mismatch { .. }),
         "a flipped byte went unnoticed"
     );
     let _ = std::fs::remove_dir_all(dir);
@@ -220,7 +255,7 @@ fn a_changed_payload_byte_fails_verification_at_its_segment() {
 fn a_cut_off_file_reads_to_its_last_seal_and_recovers_whole() {
     let dir = temp_dir("cut");
     let path = dir.join("b.mcap");
-    let mut w = RecordingWriter::create(&path, &session()).unwrap();
+    let mut w = RecordingWriter::create(&path, &session(), None).unwrap();
     let part = w.part_path().to_path_buf();
     let mut t = 0;
     let mut sealed_len = 0;
@@ -258,7 +293,7 @@ fn a_cut_off_file_reads_to_its_last_seal_and_recovers_whole() {
     let rec = read_recording(&cut).unwrap();
     assert!(!rec.complete);
     assert_eq!((rec.messages.len(), rec.segments), (60, 3));
-    match verify(&cut).unwrap() {
+    match verify(&cut, None).unwrap() {
         VerifyOutcome::Incomplete { report, unsealed } => {
             assert_eq!((report.segments, report.messages, unsealed), (3, 60, 0))
         }
@@ -269,8 +304,13 @@ fn a_cut_off_file_reads_to_its_last_seal_and_recovers_whole() {
     assert_eq!(recovered, path);
     let r = crate::recover::recover(&cut, &recovered).unwrap();
     assert_eq!((r.messages, r.segments, r.unsealed), (60, 3, 0));
-    match verify(&recovered).unwrap() {
-        VerifyOutcome::Ok(report) => assert_eq!((report.segments, report.messages), (4, 60)),
+    // Everything the recorder sealed matches, but it never sealed this end: incomplete.
+    match verify(&recovered, None).unwrap() {
+        VerifyOutcome::Incomplete { report, unsealed } => {
+            assert_eq!((report.segments, report.messages, unsealed), (4, 60, 0));
+            assert_eq!((report.recovered_segments, report.recovered_messages), (1, 0));
+            assert!(!report.complete);
+        }
         other => panic!("{other:?}"),
     }
     let whole = read_recording(&recovered).unwrap();
@@ -285,7 +325,7 @@ fn a_cut_off_file_reads_to_its_last_seal_and_recovers_whole() {
 fn recovery_seals_messages_written_after_the_last_seal() {
     let dir = temp_dir("tail");
     let path = dir.join("c.mcap");
-    let mut w = RecordingWriter::create(&path, &session()).unwrap();
+    let mut w = RecordingWriter::create(&path, &session(), None).unwrap();
     let part = w.part_path().to_path_buf();
     let mut raw = ipc_types::RawSensors::zeroed();
     w.write(&Sample::Raw(raw), 1).unwrap();
@@ -308,7 +348,7 @@ fn recovery_seals_messages_written_after_the_last_seal() {
     drop(w);
     let cut = dir.join("cut.mcap.part");
     std::fs::write(&cut, &bytes).unwrap();
-    let unsealed = match verify(&cut).unwrap() {
+    let unsealed = match verify(&cut, None).unwrap() {
         VerifyOutcome::Incomplete { report, unsealed } => {
             assert_eq!(report.segments, 1);
             assert!(unsealed > 0 && unsealed < n, "{unsealed}");
@@ -322,12 +362,192 @@ fn recovery_seals_messages_written_after_the_last_seal() {
         (r.messages, r.segments, r.unsealed),
         (1 + unsealed, 1, unsealed)
     );
-    match verify(&out).unwrap() {
-        VerifyOutcome::Ok(report) => {
+    match verify(&out, None).unwrap() {
+        VerifyOutcome::Incomplete { report, .. } => {
             assert_eq!((report.segments, report.recovered_segments), (2, 1));
             assert_eq!(report.messages, 1 + unsealed);
+            assert_eq!(report.recovered_messages, unsealed);
         }
         other => panic!("{other:?}"),
     }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_keyed_file_is_authenticated_only_with_its_key() {
+    let dir = temp_dir("keyed");
+    let k = key(7);
+    let (path, _) = write_session_file(&dir, "k.mcap", 3, 10, Some(&k), &session(), false);
+    let with_key = ok_report(verify(&path, Some(&k)).unwrap());
+    assert_eq!(
+        with_key.sealing,
+        Sealing::Authenticated {
+            key_id: k.id().to_string()
+        }
+    );
+    assert!(with_key.authenticated() && with_key.complete);
+    assert_eq!(with_key.session.unwrap().key_id, k.id());
+    // Without the key: everything else checks, but the integrity is not authenticated.
+    let without = ok_report(verify(&path, None).unwrap());
+    assert_eq!(
+        without.sealing,
+        Sealing::KeyNotGiven {
+            key_id: k.id().to_string()
+        }
+    );
+    assert!(!without.authenticated());
+    // Another key: refused, and the file says which key sealed it.
+    match verify(&path, Some(&key(8))).unwrap() {
+        VerifyOutcome::Mismatch { mismatch, .. } => {
+            assert_eq!(mismatch.segment, 0);
+            assert!(mismatch.what.contains(k.id()), "{mismatch}");
+        }
+        other => panic!("{other:?}"),
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn an_unkeyed_file_is_never_authenticated() {
+    let dir = temp_dir("unkeyed");
+    let path = write_file(&dir, "u.mcap", 2, 5);
+    for k in [None, Some(key(1))] {
+        let r = ok_report(verify(&path, k.as_ref()).unwrap());
+        assert_eq!(r.sealing, Sealing::Unkeyed);
+        assert!(!r.authenticated());
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_keyed_file_cut_after_any_segment_and_resealed_without_the_key_fails() {
+    let dir = temp_dir("reseal");
+    let k = key(3);
+    let (path, _) = write_session_file(&dir, "r.mcap", 5, 4, Some(&k), &session(), false);
+    // 5 segments and the final one: cut after each of the first five.
+    for keep in 1..=5u64 {
+        let forged = dir.join(format!("cut-{keep}.mcap"));
+        crate::recover::forge_cut_and_reseal(&path, &forged, keep).unwrap();
+        match verify(&forged, Some(&k)).unwrap() {
+            VerifyOutcome::Mismatch { mismatch, report } => {
+                assert_eq!(mismatch.segment, keep + 1, "{mismatch}");
+                assert!(mismatch.what.contains("key"), "{mismatch}");
+                assert_eq!(report.segments, keep);
+            }
+            other => panic!("cut after {keep}: {other:?}"),
+        }
+        // Without the key the forgery cannot be told apart, and so it is not authenticated.
+        let r = ok_report(verify(&forged, None).unwrap());
+        assert!(!r.authenticated());
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_changed_payload_byte_of_a_keyed_file_fails_with_and_without_the_key() {
+    let dir = temp_dir("keyedbyte");
+    let k = key(5);
+    let (path, _) = write_session_file(&dir, "b.mcap", 3, 10, Some(&k), &session(), false);
+    let forged = dir.join("forged.mcap");
+    crate::recover::copy_with(&path, &forged, &mut |seq, data| {
+        if seq == 27 {
+            data[20] ^= 0x10;
+        }
+    })
+    .unwrap();
+    for given in [Some(&k), None] {
+        match verify(&forged, given).unwrap() {
+            VerifyOutcome::Mismatch { mismatch, .. } => {
+                assert_eq!(mismatch.segment, 2, "{mismatch}");
+                assert!(mismatch.what.contains("digest"), "{mismatch}");
+            }
+            other => panic!("{other:?}"),
+        }
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_killed_keyed_recording_recovers_into_an_incomplete_file_whose_sealed_part_authenticates() {
+    let dir = temp_dir("keyedrecover");
+    let k = key(9);
+    let path = dir.join("x.mcap");
+    let mut w = RecordingWriter::create(&path, &session(), Some(&k)).unwrap();
+    let part = w.part_path().to_path_buf();
+    for i in 0..10u64 {
+        let mut raw = ipc_types::RawSensors::zeroed();
+        raw.header.seq = i;
+        w.write(&Sample::Raw(raw), i + 1).unwrap();
+        if i % 3 == 2 {
+            w.seal(BTreeMap::new()).unwrap();
+        }
+    }
+    drop(w);
+    let out = dir.join("x.recovered.mcap");
+    crate::recover::recover(&part, &out).unwrap();
+    match verify(&out, Some(&k)).unwrap() {
+        VerifyOutcome::Incomplete { report, .. } => {
+            assert_eq!(report.segments, 4);
+            assert_eq!(report.recovered_segments, 1);
+            assert!(report.authenticated(), "{:?}", report.sealing);
+        }
+        other => panic!("{other:?}"),
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+#[test]
+fn a_folder_is_checked_across_the_files_of_each_session() {
+    let dir = temp_dir("folder");
+    let k = key(4);
+    let mut s = session();
+    let mut names = Vec::new();
+    for index in 1..=3u64 {
+        s.file_index = index;
+        let name = format!("s-{index}.mcap");
+        let (_, head) = write_session_file(&dir, &name, 2, 3, Some(&k), &s, index < 3);
+        s.previous_chain_head = head;
+        names.push(name);
+    }
+    // A second, one-file session beside it.
+    let mut other = session();
+    other.recorder_instance = 43;
+    write_session_file(&dir, "t-1.mcap", 1, 3, Some(&k), &other, false);
+    let all = verify_folder(&dir, Some(&k)).unwrap();
+    assert_eq!(all.files.len(), 4);
+    assert_eq!(all.sessions.len(), 2);
+    for session in &all.sessions {
+        assert!(session.problems.is_empty(), "{session:?}");
+    }
+    assert_eq!(all.sessions[0].files.len(), 3);
+
+    // The middle file removed: reported missing.
+    let middle = dir.join(&names[1]);
+    let kept = std::fs::read(&middle).unwrap();
+    std::fs::remove_file(&middle).unwrap();
+    let r = verify_folder(&dir, Some(&k)).unwrap();
+    let problems = &r.sessions[0].problems;
+    assert_eq!(problems, &[SessionProblem::MissingFile { index: 2 }]);
+    std::fs::write(&middle, kept).unwrap();
+
+    // The last file removed: the file before it says the session goes on.
+    std::fs::remove_file(dir.join(&names[2])).unwrap();
+    let r = verify_folder(&dir, Some(&k)).unwrap();
+    assert_eq!(
+        r.sessions[0].problems,
+        [SessionProblem::MissingTail { last: 2 }]
+    );
+
+    // A file of another session's chain put in the middle's place: the links break.
+    std::fs::remove_file(&middle).unwrap();
+    let mut stranger = session();
+    stranger.file_index = 2;
+    stranger.previous_chain_head = "00".repeat(32);
+    write_session_file(&dir, &names[1], 1, 1, Some(&k), &stranger, false);
+    let r = verify_folder(&dir, Some(&k)).unwrap();
+    assert_eq!(
+        r.sessions[0].problems,
+        [SessionProblem::BrokenLink { index: 2 }]
+    );
     let _ = std::fs::remove_dir_all(dir);
 }

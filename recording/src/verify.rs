@@ -1,13 +1,22 @@
-//! Verifying a recording: recomputes the hash chain segment by segment, checks that the MCAP
-//! sequence runs without gaps, that the attachments match the hashes in the session record, and
-//! counts per stream the samples and the gaps in their own sequence numbers.
+//! Verifying a recording: recomputes the hash chain segment by segment (with the recording key
+//! for a keyed file, when it is given), checks that the MCAP sequence runs without gaps, that
+//! the attachments match the hashes in the session record, and counts per stream the samples
+//! and the gaps in their own sequence numbers.
+//!
+//! Only a complete file whose every segment the recorder sealed with the key given is
+//! authenticated ([`Sealing::Authenticated`]). A file without a key, or checked without one,
+//! matches at best "not authenticated": anyone who can write it could have recomputed its
+//! chain. A file that does not end with a final segment the recorder sealed — a killed
+//! recorder's `.part`, or a file whose tail `exoctl recover` sealed — is incomplete, never OK:
+//! a cut after any sealed segment looks just like it.
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
 use mcap::records::Record;
 
-use crate::chain::{self, ChannelDescription, Hash, SegmentHasher, keys};
+use crate::chain::{self, ChannelDescription, Hash, Seal, SegmentHasher, keys};
+use crate::key::RecordingKey;
 use crate::read::{RecordingReadError, StreamCounts, counts_from_fields, records};
 use crate::{
     CONFIG_ATTACHMENT, ROBOT_ATTACHMENT, SEGMENT_METADATA_PREFIX, SESSION_METADATA,
@@ -26,6 +35,32 @@ pub struct StreamCheck {
     pub instances: u64,
 }
 
+/// Who sealed a file's segments, and whether that was checked.
+#[derive(Debug, Clone, PartialEq, Eq, Default)]
+pub enum Sealing {
+    /// Sealed with the key `key_id`, and every recorder-sealed segment's HMAC was checked with
+    /// the key given.
+    Authenticated { key_id: String },
+    /// Sealed with the key `key_id`, but no key was given: the links and digests were checked,
+    /// the HMACs could not be.
+    KeyNotGiven { key_id: String },
+    /// Sealed without a key (the recorder had none): SHA-256 only.
+    #[default]
+    Unkeyed,
+    /// A format-1 file, written before keyed recordings: SHA-256 only.
+    Legacy,
+}
+
+impl Sealing {
+    /// The id of the key the file names, if any.
+    pub fn key_id(&self) -> Option<&str> {
+        match self {
+            Self::Authenticated { key_id } | Self::KeyNotGiven { key_id } => Some(key_id),
+            Self::Unkeyed | Self::Legacy => None,
+        }
+    }
+}
+
 /// What a verification found (complete for an OK file; up to the failure otherwise).
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct VerifyReport {
@@ -33,11 +68,17 @@ pub struct VerifyReport {
     pub segments: u64,
     /// Of those, segments that `exoctl recover` added (messages never sealed by the recorder).
     pub recovered_segments: u64,
+    /// Messages in those.
+    pub recovered_messages: u64,
+    /// Who sealed the file, and whether the key was checked.
+    pub sealing: Sealing,
+    /// The file's final segment says the session goes on in the next file (rotation).
+    pub continues_in_next_file: bool,
     /// Messages covered by matching segments.
     pub messages: u64,
     /// Chain value of the last matching segment (hex).
     pub chain_head: String,
-    /// The file ends with a final segment and the MCAP footer.
+    /// The file ends with a final segment that the recorder sealed, and the MCAP footer.
     pub complete: bool,
     pub streams: Vec<StreamCheck>,
     /// The recorder's own counts from the last matching segment.
@@ -71,13 +112,22 @@ impl std::fmt::Display for Mismatch {
     }
 }
 
+impl VerifyReport {
+    /// Every segment was checked with the key the file was sealed with.
+    pub fn authenticated(&self) -> bool {
+        matches!(self.sealing, Sealing::Authenticated { .. })
+    }
+}
+
 /// The verdict.
 #[derive(Debug, Clone, PartialEq)]
 pub enum VerifyOutcome {
-    /// Every segment matches, the sequence is continuous, and the file is complete.
+    /// Every segment matches, the sequence is continuous, and the file is complete: the
+    /// recorder sealed its end. Authenticated only if `report.authenticated()`.
     Ok(VerifyReport),
-    /// Everything present matches, but the file ends early (a killed recorder's file):
-    /// `unsealed` messages after the last segment are not covered by the chain.
+    /// Everything present matches, but the recorder did not seal the file's end: a killed
+    /// recorder's file (`unsealed` messages after the last segment are not covered by the
+    /// chain), or one whose tail `exoctl recover` sealed (`report.recovered_segments` > 0).
     Incomplete { report: VerifyReport, unsealed: u64 },
     /// The first segment that does not match, and what matched before it.
     Mismatch {
@@ -94,8 +144,11 @@ struct StreamState {
     last: HashMap<u64, u64>,
 }
 
-/// Verifies the file at `path`.
-pub fn verify(path: &Path) -> Result<VerifyOutcome, RecordingReadError> {
+/// Verifies the file at `path`, with the recording key if one is given.
+pub fn verify(
+    path: &Path,
+    key: Option<&RecordingKey>,
+) -> Result<VerifyOutcome, RecordingReadError> {
     let buf = std::fs::read(path).map_err(|error| RecordingReadError::Io {
         path: path.to_path_buf(),
         error,
@@ -115,6 +168,9 @@ pub fn verify(path: &Path) -> Result<VerifyOutcome, RecordingReadError> {
     let mut next_sequence: u32 = 1;
     let mut streams: BTreeMap<String, StreamState> = BTreeMap::new();
     let mut final_seen = false;
+    let mut recovered_seen = false;
+    let mut format = chain::FORMAT;
+    let mut file_key_id = String::new();
     let mut footer = false;
     let mut read_error: Option<String> = None;
 
@@ -183,6 +239,37 @@ pub fn verify(path: &Path) -> Result<VerifyOutcome, RecordingReadError> {
                     Ok(s) => s,
                     Err(e) => return Ok(mismatch(report, 0, &hasher, e.to_string())),
                 };
+                if session.format > chain::FORMAT {
+                    let what = format!(
+                        "recording format {} is newer than this verifier knows ({})",
+                        session.format,
+                        chain::FORMAT
+                    );
+                    return Ok(mismatch(report, 0, &hasher, what));
+                }
+                format = session.format;
+                file_key_id = session.key_id.clone();
+                report.sealing = if format == chain::LEGACY_FORMAT {
+                    Sealing::Legacy
+                } else if file_key_id.is_empty() {
+                    Sealing::Unkeyed
+                } else {
+                    match key {
+                        Some(k) if k.id() == file_key_id => Sealing::Authenticated {
+                            key_id: file_key_id.clone(),
+                        },
+                        Some(k) => {
+                            let what = format!(
+                                "sealed with key {file_key_id}, the key given is {}",
+                                k.id()
+                            );
+                            return Ok(mismatch(report, 0, &hasher, what));
+                        }
+                        None => Sealing::KeyNotGiven {
+                            key_id: file_key_id.clone(),
+                        },
+                    }
+                };
                 for (name, expected) in [
                     (CONFIG_ATTACHMENT, &session.config_sha256),
                     (ROBOT_ATTACHMENT, &session.robot_sha256),
@@ -214,7 +301,7 @@ pub fn verify(path: &Path) -> Result<VerifyOutcome, RecordingReadError> {
                         }
                     })
                     .collect();
-                let genesis = chain::genesis(&m.metadata, &descriptions);
+                let genesis = chain::genesis(format, &m.metadata, &descriptions);
                 chain = Some(genesis);
                 report.chain_head = hex(&genesis);
                 report.session = Some(session);
@@ -270,6 +357,15 @@ pub fn verify(path: &Path) -> Result<VerifyOutcome, RecordingReadError> {
                 let fields = m.metadata;
                 let (digest, range) = hasher.clone().take();
                 let field = |k: &str| fields.get(k).map(String::as_str).unwrap_or("");
+                if recovered_seen {
+                    return Ok(mismatch(
+                        report,
+                        segment,
+                        &hasher,
+                        "a segment after the one `exoctl recover` added".into(),
+                    ));
+                }
+                let recovered = field(keys::RECOVERED) == "1";
                 let checks = [
                     (keys::INDEX, segment.to_string(), "segment index"),
                     (
@@ -304,14 +400,32 @@ pub fn verify(path: &Path) -> Result<VerifyOutcome, RecordingReadError> {
                         ));
                     }
                 }
-                let value = chain::chain_value(&prev, &digest, &fields);
-                if from_hex(field(keys::CHAIN)).as_deref() != Some(&value[..]) {
-                    return Ok(mismatch(
-                        report,
-                        segment,
-                        &hasher,
-                        "chain value (the segment record was changed)".into(),
-                    ));
+                let seal = if format == chain::LEGACY_FORMAT {
+                    Some(Seal::LegacyV1)
+                } else if recovered {
+                    Some(Seal::Recovered)
+                } else if file_key_id.is_empty() {
+                    Some(Seal::Unkeyed)
+                } else {
+                    // Keyed: checkable only with the key (its id was matched above).
+                    key.map(Seal::Keyed)
+                };
+                let recorded: Option<Hash> = from_hex(field(keys::CHAIN))
+                    .and_then(|b| <Hash>::try_from(b.as_slice()).ok());
+                let value = match (seal, recorded) {
+                    (Some(seal), _) => chain::chain_value(seal, &prev, &digest, &fields),
+                    (None, Some(v)) => v,
+                    (None, None) => [0; 32],
+                };
+                if recorded != Some(value) {
+                    let what = match seal {
+                        Some(Seal::Keyed(_)) => {
+                            "chain value: not sealed with the key given (the segment record \
+                             was changed, or written by someone without the key)"
+                        }
+                        _ => "chain value (the segment record was changed)",
+                    };
+                    return Ok(mismatch(report, segment, &hasher, what.into()));
                 }
                 chain = Some(value);
                 hasher = SegmentHasher::new();
@@ -319,10 +433,13 @@ pub fn verify(path: &Path) -> Result<VerifyOutcome, RecordingReadError> {
                 report.messages += range.messages;
                 report.chain_head = hex(&value);
                 report.recorder_counts = counts_from_fields(&fields);
-                if field(keys::RECOVERED) == "1" {
+                if recovered {
                     report.recovered_segments += 1;
+                    report.recovered_messages += range.messages;
+                    recovered_seen = true;
                 }
                 final_seen = field(keys::FINAL) == "1";
+                report.continues_in_next_file = final_seen && field(keys::NEXT_FILE) == "1";
             }
             Record::Footer(_) => footer = true,
             _ => {}
@@ -365,6 +482,14 @@ pub fn verify(path: &Path) -> Result<VerifyOutcome, RecordingReadError> {
             &hasher,
             format!("{unsealed} messages after the final segment"),
         ));
+    }
+    if report.recovered_segments > 0 {
+        // The recorder never sealed this end: someone who cut the file after any sealed
+        // segment and ran `exoctl recover` would leave the same.
+        return Ok(VerifyOutcome::Incomplete {
+            report,
+            unsealed: 0,
+        });
     }
     report.complete = true;
     Ok(VerifyOutcome::Ok(report))

@@ -15,7 +15,8 @@ use mcap::records::{MessageHeader, Metadata};
 use mcap::write::NoSeek;
 use mcap::{Attachment, Compression, WriteOptions};
 
-use crate::chain::{self, ChannelDescription, Hash, SegmentHasher, keys};
+use crate::chain::{self, ChannelDescription, Hash, Seal, SegmentHasher, keys};
+use crate::key::RecordingKey;
 use crate::{
     CONFIG_ATTACHMENT, PROFILE, ROBOT_ATTACHMENT, SEGMENT_METADATA_PREFIX, SESSION_METADATA,
     Sample, SessionMetadata, Stream,
@@ -70,6 +71,9 @@ pub struct RecordingWriter {
     hasher: SegmentHasher,
     chain: Hash,
     segments: u64,
+    /// The key every segment is sealed with (`None`: sealed with SHA-256 only, and the session
+    /// record says so).
+    key: Option<RecordingKey>,
     scratch: Vec<u8>,
 }
 
@@ -85,10 +89,14 @@ impl std::fmt::Debug for RecordingWriter {
 
 impl RecordingWriter {
     /// Creates `<final_path>.part` and writes the schemas, channels, the two attachments and the
-    /// session record. `final_path` is where [`Self::finish`] renames it to.
+    /// session record. `final_path` is where [`Self::finish`] renames it to. Every segment is
+    /// sealed with `key` (HMAC-SHA256); the session record names the key's id and this
+    /// format, whatever `session` says. Without a key the segments are sealed with SHA-256
+    /// and the session record's empty `key_id` says that the file cannot be authenticated.
     pub fn create(
         final_path: &Path,
         session: &SessionMetadata,
+        key: Option<&RecordingKey>,
     ) -> Result<RecordingWriter, RecordingWriteError> {
         let mut part = final_path.as_os_str().to_owned();
         part.push(PART_SUFFIX);
@@ -155,14 +163,19 @@ impl RecordingWriter {
             })
             .map_err(mcap_err)?;
         }
-        let session_map = session.to_map();
+        let mut session_map = session.to_map();
+        session_map.insert("recording_format".into(), chain::FORMAT.to_string());
+        session_map.insert(
+            "key_id".into(),
+            key.map_or_else(String::new, |k| k.id().to_string()),
+        );
         mcap.write_metadata(&Metadata {
             name: SESSION_METADATA.to_string(),
             metadata: session_map.clone(),
         })
         .map_err(mcap_err)?;
         mcap.flush().map_err(mcap_err)?;
-        let genesis = chain::genesis(&session_map, &descriptions);
+        let genesis = chain::genesis(chain::FORMAT, &session_map, &descriptions);
         Ok(RecordingWriter {
             mcap,
             file: sync_handle,
@@ -173,6 +186,7 @@ impl RecordingWriter {
             hasher: SegmentHasher::new(),
             chain: genesis,
             segments: 0,
+            key: key.cloned(),
             scratch: Vec::with_capacity(1024),
         })
     }
@@ -240,8 +254,9 @@ impl RecordingWriter {
             extra.insert(keys::FINAL.into(), "1".into());
         }
         let (digest, range) = self.hasher.take();
+        let seal = self.key.as_ref().map_or(Seal::Unkeyed, Seal::Keyed);
         let (record, chain) =
-            chain::segment_record(self.segments, range, &digest, &self.chain, extra);
+            chain::segment_record(seal, self.segments, range, &digest, &self.chain, extra);
         self.mcap
             .write_metadata(&Metadata {
                 name: format!("{SEGMENT_METADATA_PREFIX}{:06}", self.segments),
@@ -270,7 +285,8 @@ impl RecordingWriter {
     }
 
     /// Seals the last segment (marked final), writes the MCAP summary, syncs, and renames the
-    /// file to its final name. Returns that name and the chain head.
+    /// file to its final name. Returns that name and the chain head. A file after which the
+    /// session goes on (rotation) carries [`keys::NEXT_FILE`] = "1" in `extra`.
     pub fn finish(
         mut self,
         extra: BTreeMap<String, String>,

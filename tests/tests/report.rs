@@ -82,7 +82,7 @@ impl RecordedLoop {
             ),
             status: None,
             estimate: None,
-            writer: RecordingWriter::create(file, &session).expect("creating the recording"),
+            writer: RecordingWriter::create(file, &session, None).expect("creating the recording"),
             started: Instant::now(),
             estimates: Vec::new(),
             event_seq: [0; 8],

@@ -523,7 +523,7 @@ fn write_recording(path: &std::path::Path, data: &SessionData) {
     );
     all.push((fault_t + 500_000, Sample::Event(event)));
     all.sort_by_key(|(t, _)| *t);
-    let mut writer = RecordingWriter::create(path, &session).expect("create");
+    let mut writer = RecordingWriter::create(path, &session, None).expect("create");
     for (t, sample) in &all {
         writer.write(sample, *t).expect("write");
     }
