@@ -67,6 +67,18 @@ for robot in "$repo"/robots/*.toml; do
     install_file 0644 "$robot" "/etc/exo/robots/$(basename "$robot")"
 done
 
+# The recording key: created once, never replaced (recordings sealed with it are verified with
+# it: `exoctl verify DIR --key /etc/exo/recording-key`). Root's alone: the recorder gets it as
+# a systemd credential, the exo user who owns the recordings cannot read it.
+key=/etc/exo/recording-key
+if [ -e "$(dest $key)" ]; then
+    say "kept the existing recording key $key"
+else
+    (umask 077 && head -c 32 /dev/urandom > "$(dest $key)")
+    chmod 0400 "$(dest $key)"
+    say "$key (0400): a new random recording key (keep a copy where the recordings' auditor can use it)"
+fi
+
 for unit in "$repo"/deploy/systemd/*; do
     install_file 0644 "$unit" "/etc/systemd/system/$(basename "$unit")"
 done

@@ -45,6 +45,8 @@ for u in $services; do
     [ "$(prop $u.service ActiveState)" = active ] && ok "$u active" || fail "$u $(prop $u.service ActiveState)"
     echo "     $(prop $u.service StatusText)"
 done
+journalctl -u exo-recorder.service | grep -q 'sealing segments with recording key .* from /run/credentials/' \
+    && ok "recorder seals with the key from its credential" || fail "recorder: no recording key from the credential"
 st=$(setpriv --reuid=exo --regid=exo --clear-groups /opt/exo/bin/exoctl status 2>&1)
 echo "$st" | sed 's/^/     /'
 [ "$(echo "$st" | grep -c 'real-time: SCHED_FIFO')" -ge 5 ] && ok "exoctl status shows real-time settings" || fail "exoctl status"

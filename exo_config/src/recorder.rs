@@ -26,6 +26,12 @@ pub struct RecorderConfig {
     /// stack's ~11 000 samples per second at 1 kHz, so that a disk stall of that long loses
     /// nothing (the queue preallocates about 600 bytes per slot).
     pub queue_capacity: u64,
+    /// The recording key (HMAC-SHA256, at least 32 bytes) when not given as the systemd
+    /// credential `recording-key` (`$CREDENTIALS_DIRECTORY/recording-key`, which is used first).
+    /// A relative path is relative to the configuration file's folder; it must lie outside
+    /// `directory`. Default "" (none): without a key the recorder seals with SHA-256 only and
+    /// marks the files unkeyed — and refuses to start if `supervisor.require_recorder` is set.
+    pub key_file: PathBuf,
 }
 
 impl Default for RecorderConfig {
@@ -36,6 +42,7 @@ impl Default for RecorderConfig {
             max_file_bytes: 1 << 30,
             max_file_s: 3600,
             queue_capacity: 65_536,
+            key_file: PathBuf::new(),
         }
     }
 }
@@ -73,14 +80,23 @@ impl RecorderConfig {
 
     /// The recordings folder, with a relative path taken from `config_file`'s folder.
     pub fn directory_for(&self, config_file: &Path) -> PathBuf {
-        if self.directory.is_absolute() {
-            self.directory.clone()
-        } else {
-            config_file
-                .parent()
-                .unwrap_or_else(|| Path::new("."))
-                .join(&self.directory)
-        }
+        relative_to(&self.directory, config_file)
+    }
+
+    /// `key_file`, with a relative path taken from `config_file`'s folder; `None` if unset.
+    pub fn key_file_for(&self, config_file: &Path) -> Option<PathBuf> {
+        (!self.key_file.as_os_str().is_empty()).then(|| relative_to(&self.key_file, config_file))
+    }
+}
+
+fn relative_to(path: &Path, config_file: &Path) -> PathBuf {
+    if path.is_absolute() {
+        path.to_path_buf()
+    } else {
+        config_file
+            .parent()
+            .unwrap_or_else(|| Path::new("."))
+            .join(path)
     }
 }
 
@@ -116,6 +132,12 @@ mod tests {
         assert_eq!(
             c.directory_for(Path::new("/x/exo.toml")),
             PathBuf::from("/var/lib/exo/recordings")
+        );
+        assert_eq!(c.key_file_for(Path::new("/x/exo.toml")), None);
+        let c: RecorderConfig = toml::from_str("key_file = \"keys/rec.key\"").unwrap();
+        assert_eq!(
+            c.key_file_for(Path::new("/etc/exo/exo.toml")),
+            Some(PathBuf::from("/etc/exo/keys/rec.key"))
         );
     }
 }

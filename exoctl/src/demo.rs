@@ -645,6 +645,7 @@ pub fn run(
     // The recorder finished its file on SIGTERM (renamed from .part); the newest is the last.
     let recording_files = crate::recorder_cmds::finished_recordings(&recordings);
     let recording = recording_files.last().cloned();
+    let recording_key = demo.stack.recording_key();
 
     let dof = loaded.robot.dof();
     let tr = &demo.stats.tracking;
@@ -706,6 +707,7 @@ pub fn run(
         "processes": processes.iter().map(|(n, p)| json!({"name": n, "pid": p})).collect::<Vec<_>>(),
         "recording": recording.as_ref().map(|p| p.to_string_lossy().into_owned()),
         "recording_files": recording_files.iter().map(|p| p.to_string_lossy().into_owned()).collect::<Vec<_>>(),
+        "recording_key": recording_key.as_ref().map(|p| p.to_string_lossy().into_owned()),
         "logs": logs.to_string_lossy(),
     });
     if let Some(c) = &cause {
@@ -740,6 +742,14 @@ pub fn run(
         match &recording {
             Some(r) => println!("recording: {}", r.display()),
             None => println!("recording: none"),
+        }
+        if let Some(k) = &recording_key {
+            println!(
+                "recording key: {} (`exoctl verify {} --key {}`)",
+                k.display(),
+                recordings.display(),
+                k.display()
+            );
         }
     }
     Ok(if ok { 0 } else { 1 })

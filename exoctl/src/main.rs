@@ -154,17 +154,26 @@ enum Cmd {
         #[arg(long)]
         out: Option<PathBuf>,
     },
-    /// Recompute a recording's hash chain and sequence continuity: prints OK with counts
-    /// (exit 0), the first segment that does not match (exit 4), or INCOMPLETE for a file a
-    /// killed recorder left (exit 5; run `recover`). Exit 1: not readable.
+    /// Recompute a recording's keyed chain and sequence continuity, or (a folder) every file's
+    /// and then each session's across its files: no file missing, each continuing the chain of
+    /// the one before, no missing tail. Says who sealed each file (the key id). Exit 0: OK and
+    /// authenticated with --key; 3: OK but integrity not authenticated (no key given, or the
+    /// file was sealed without one); 5: INCOMPLETE (the recorder did not seal the end: a killed
+    /// recorder's file, or one `recover` closed); 4: FAILED (a segment does not match, the
+    /// wrong key, a session's file missing or not continuing the chain); 1: not readable.
     Verify {
-        /// The recording (`.mcap`, or a `.mcap.part` left behind).
+        /// The recording (`.mcap`, or a `.mcap.part` left behind), or a folder of them.
         file: PathBuf,
+        /// The recording key the files were sealed with (e.g. `/etc/exo/recording-key`, or the
+        /// file `exoctl up` printed).
+        #[arg(long)]
+        key: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
     /// Turn a truncated recording (a killed recorder's `.mcap.part`) into a valid, indexed
-    /// file with all its metadata; the unsealed tail gets a segment marked `recovered`.
+    /// file with all its metadata; the unsealed tail gets a segment marked `recovered` (SHA-256,
+    /// no key: `verify` reports the file INCOMPLETE, its sealed segments still authenticated).
     Recover {
         file: PathBuf,
         /// Output file (default: `x.mcap.part` -> `x.mcap`, else `x.recovered.mcap`).
@@ -243,7 +252,9 @@ fn main() {
     }
     // So do the recorder's offline commands.
     match &cli.command {
-        Cmd::Verify { file, json } => std::process::exit(recorder_cmds::verify_cmd(file, *json)),
+        Cmd::Verify { file, key, json } => {
+            std::process::exit(recorder_cmds::verify_cmd(file, key.as_deref(), *json))
+        }
         Cmd::Recover { file, output } => {
             std::process::exit(recorder_cmds::recover_cmd(file, output.as_deref()))
         }
@@ -325,7 +336,9 @@ fn run(cli: &Cli, config: &Path, loaded: &LoadedConfig) -> Result<i32> {
             )
         }
         Cmd::Report { file, out } => Ok(report(file, out.as_deref())),
-        Cmd::Verify { file, json } => Ok(recorder_cmds::verify_cmd(file, *json)),
+        Cmd::Verify { file, key, json } => {
+            Ok(recorder_cmds::verify_cmd(file, key.as_deref(), *json))
+        }
         Cmd::Recover { file, output } => Ok(recorder_cmds::recover_cmd(file, output.as_deref())),
         Cmd::Replay { file, json } => Ok(recorder_cmds::replay_cmd(file, *json)),
         Cmd::Inject {
@@ -564,6 +577,17 @@ fn up(
     )?;
     for (name, pid) in stack.processes() {
         eprintln!("exoctl: started {name} (pid {pid})");
+    }
+    if let Some(key) = stack.recording_key() {
+        let id = recording::key::RecordingKey::load(&key)
+            .map_or_else(|e| e.to_string(), |k| k.id().to_string());
+        eprintln!(
+            "exoctl: recordings of this stack are sealed with key {id} ({}; kept after the \
+             stack ends: `exoctl verify {} --key {}`)",
+            key.display(),
+            effective.config.recorder.directory_for(&dir.join("exo.toml")).display(),
+            key.display()
+        );
     }
     eprintln!(
         "exoctl: stack up (ipc prefix {:?}), {}; Ctrl-C ends it",

@@ -10,19 +10,38 @@ use exoctl::replay::replay;
 use ipc_types::recorder::{RecorderStatus, RecorderStatusTopic, recorder_flag_bits};
 use ipc_types::topics::CONTROL_BUFFER;
 use recording::Stream;
+use recording::key::RecordingKey;
 use recording::recover::{default_output, recover};
-use recording::verify::{VerifyOutcome, VerifyReport, verify};
+use recording::sessions::{FolderReport, verify_folder};
+use recording::verify::{Sealing, VerifyOutcome, VerifyReport, verify};
 use serde_json::{Value, json};
 use service_common::Observer;
 
-/// Exit codes of `verify` and `replay` beyond 0 (OK) and 1 (the file cannot be read).
+/// Exit codes of `verify` and `replay` beyond 0 (OK; for `verify`: authenticated).
 pub mod code {
-    /// `verify`: a segment does not match (the file was changed); `replay`: a divergence.
+    /// `verify`: every segment matches and the file is complete, but its integrity is not
+    /// authenticated — no key was given, or the file was sealed without one (anyone who can
+    /// write it could have recomputed its chain).
+    pub const NOT_AUTHENTICATED: i32 = 3;
+    /// `verify`: FAILED — a segment does not match (the file was changed), the key given is not
+    /// the one it was sealed with, or (a folder) a file of a session is missing or does not
+    /// continue its predecessor's chain; `replay`: a divergence.
     pub const MISMATCH: i32 = 4;
-    /// `verify`: what is there matches, but the file was not finished (a killed recorder's
-    /// file: run `exoctl recover`).
+    /// `verify`: what is there matches, but the recorder did not seal the file's end (a killed
+    /// recorder's file, or one whose tail `exoctl recover` sealed).
     pub const INCOMPLETE: i32 = 5;
     pub const UNREADABLE: i32 = 1;
+
+    /// How bad a code is, for the verdict over many files (the worst wins).
+    pub fn severity(code: i32) -> u8 {
+        match code {
+            0 => 0,
+            NOT_AUTHENTICATED => 1,
+            INCOMPLETE => 2,
+            UNREADABLE => 3,
+            _ => 4,
+        }
+    }
 }
 
 /// The finished recordings (`*.mcap`) in `dir`, oldest first (names sort by start time).
@@ -70,84 +89,277 @@ fn print_counts(report: &VerifyReport) {
     }
 }
 
-/// `exoctl verify FILE`: 0 OK, 4 a segment does not match, 5 incomplete, 1 unreadable.
-pub fn verify_cmd(file: &Path, as_json: bool) -> i32 {
-    let outcome = match verify(file) {
+/// `exoctl verify PATH [--key KEYFILE]`: a file, or a folder session by session. Exit codes in
+/// [`code`]: 0 OK and authenticated, 3 OK but not authenticated, 5 incomplete, 4 failed, 1
+/// unreadable.
+pub fn verify_cmd(path: &Path, key_file: Option<&Path>, as_json: bool) -> i32 {
+    let key = match key_file.map(RecordingKey::load).transpose() {
+        Ok(k) => k,
+        Err(e) => {
+            eprintln!("verify: {e}");
+            return code::UNREADABLE;
+        }
+    };
+    if path.is_dir() {
+        return verify_folder_cmd(path, key.as_ref(), as_json);
+    }
+    let outcome = match verify(path, key.as_ref()) {
         Ok(o) => o,
         Err(e) => {
             eprintln!("verify: {e}");
             return code::UNREADABLE;
         }
     };
-    let (verdict, report, detail, exit) = match &outcome {
-        VerifyOutcome::Ok(r) => ("ok", r, Value::Null, 0),
-        VerifyOutcome::Incomplete { report, unsealed } => (
-            "incomplete",
-            report,
-            json!({ "unsealed_messages": unsealed }),
-            code::INCOMPLETE,
-        ),
-        VerifyOutcome::Mismatch { report, mismatch } => (
-            "mismatch",
-            report,
-            json!({
-                "segment": mismatch.segment,
-                "first_sequence": mismatch.first_sequence,
-                "last_sequence": mismatch.last_sequence,
-                "what": mismatch.what,
-                "text": mismatch.to_string(),
-            }),
-            code::MISMATCH,
-        ),
-    };
+    let (v, exit) = file_json(path, &outcome);
     if as_json {
-        let v = json!({
-            "verdict": verdict,
-            "file": file.to_string_lossy(),
-            "segments": report.segments,
-            "recovered_segments": report.recovered_segments,
-            "messages": report.messages,
-            "chain_head": report.chain_head,
-            "streams": counts_json(report),
-            "detail": detail,
-        });
         println!("{v}");
-        return exit;
+    } else {
+        print_file(path, &outcome, key.as_ref());
     }
-    match &outcome {
+    exit
+}
+
+/// The verdict word and exit code of one file.
+fn verdict(outcome: &VerifyOutcome) -> (&'static str, i32) {
+    match outcome {
+        VerifyOutcome::Ok(r) if r.authenticated() => ("ok", 0),
+        VerifyOutcome::Ok(_) => ("not_authenticated", code::NOT_AUTHENTICATED),
+        VerifyOutcome::Incomplete { .. } => ("incomplete", code::INCOMPLETE),
+        VerifyOutcome::Mismatch { .. } => ("mismatch", code::MISMATCH),
+    }
+}
+
+fn report_of(outcome: &VerifyOutcome) -> &VerifyReport {
+    match outcome {
+        VerifyOutcome::Ok(r) => r,
+        VerifyOutcome::Incomplete { report, .. } | VerifyOutcome::Mismatch { report, .. } => report,
+    }
+}
+
+fn sealing_name(s: &Sealing) -> &'static str {
+    match s {
+        Sealing::Authenticated { .. } => "authenticated",
+        Sealing::KeyNotGiven { .. } => "key_not_given",
+        Sealing::Unkeyed => "unkeyed",
+        Sealing::Legacy => "legacy_unkeyed",
+    }
+}
+
+/// Who sealed the file, in words.
+fn sealing_text(s: &Sealing) -> String {
+    match s {
+        Sealing::Authenticated { key_id } => {
+            format!("sealed by the recorder with key {key_id}, checked with the key given")
+        }
+        Sealing::KeyNotGiven { key_id } => format!(
+            "integrity not authenticated: sealed with key {key_id}, but no key was given \
+             (--key KEYFILE)"
+        ),
+        Sealing::Unkeyed => "integrity not authenticated: the recorder had no key (an unkeyed \
+                             file; anyone who can write it could have recomputed its chain)"
+            .to_string(),
+        Sealing::Legacy => "integrity not authenticated: a format-1 file, written before \
+                            recordings were keyed"
+            .to_string(),
+    }
+}
+
+fn file_json(path: &Path, outcome: &VerifyOutcome) -> (Value, i32) {
+    let (word, exit) = verdict(outcome);
+    let report = report_of(outcome);
+    let detail = match outcome {
+        VerifyOutcome::Ok(_) => Value::Null,
+        VerifyOutcome::Incomplete { unsealed, .. } => json!({ "unsealed_messages": unsealed }),
+        VerifyOutcome::Mismatch { mismatch, .. } => json!({
+            "segment": mismatch.segment,
+            "first_sequence": mismatch.first_sequence,
+            "last_sequence": mismatch.last_sequence,
+            "what": mismatch.what,
+            "text": mismatch.to_string(),
+        }),
+    };
+    let v = json!({
+        "verdict": word,
+        "file": path.to_string_lossy(),
+        "authenticated": report.authenticated(),
+        "sealing": sealing_name(&report.sealing),
+        "key_id": report.sealing.key_id(),
+        "segments": report.segments,
+        "recovered_segments": report.recovered_segments,
+        "recovered_messages": report.recovered_messages,
+        "messages": report.messages,
+        "chain_head": report.chain_head,
+        "session": report.session.as_ref().map(|s| json!({
+            "recorder_instance": s.recorder_instance,
+            "start_time_utc": s.start_time_utc,
+            "file_index": s.file_index,
+            "continues_in_next_file": report.continues_in_next_file,
+        })),
+        "streams": counts_json(report),
+        "detail": detail,
+    });
+    (v, exit)
+}
+
+fn print_file(path: &Path, outcome: &VerifyOutcome, key: Option<&RecordingKey>) {
+    match outcome {
         VerifyOutcome::Ok(r) => {
+            let head = if r.authenticated() {
+                "OK"
+            } else {
+                "OK, INTEGRITY NOT AUTHENTICATED"
+            };
             println!(
-                "OK: {} segments, {} messages, chain head {}",
+                "{head}: {} segments, {} messages, chain head {}",
                 r.segments, r.messages, r.chain_head
             );
-            if r.recovered_segments > 0 {
-                println!(
-                    "  note: {} segment(s) were added by `exoctl recover` (messages the recorder \
-                     wrote after its last seal; the recorder never sealed them)",
-                    r.recovered_segments
-                );
+            println!("  {}", sealing_text(&r.sealing));
+            if key.is_some() && !r.authenticated() {
+                println!("  (a key was given, but this file is not sealed with one)");
             }
             print_counts(r);
         }
         VerifyOutcome::Incomplete { report, unsealed } => {
-            println!(
-                "INCOMPLETE: {} segments ({} messages) match; the file was not finished \
-                 ({unsealed} messages after the last seal). Run `exoctl recover {}`.",
-                report.segments,
-                report.messages,
-                file.display()
-            );
+            if report.recovered_segments > 0 {
+                println!(
+                    "INCOMPLETE: {} segments ({} messages) match; the recorder did not seal the \
+                     end: the last segment ({} messages) was added by `exoctl recover`, and a \
+                     file cut after any sealed segment would look the same.",
+                    report.segments, report.messages, report.recovered_messages
+                );
+            } else {
+                println!(
+                    "INCOMPLETE: {} segments ({} messages) match; the file was not finished \
+                     ({unsealed} messages after the last seal). `exoctl recover {}` makes it \
+                     readable by indexed readers; its end stays unsealed by the recorder.",
+                    report.segments,
+                    report.messages,
+                    path.display()
+                );
+            }
+            println!("  {}", sealing_text(&report.sealing));
             print_counts(report);
         }
         VerifyOutcome::Mismatch { report, mismatch } => {
-            println!("MISMATCH: {mismatch}");
+            println!("FAILED: {mismatch}");
             println!(
                 "  {} segments ({} messages) before it match",
                 report.segments, report.messages
             );
         }
     }
-    exit
+}
+
+/// `exoctl verify DIR`: every file, then every session across its files.
+fn verify_folder_cmd(dir: &Path, key: Option<&RecordingKey>, as_json: bool) -> i32 {
+    let folder: FolderReport = match verify_folder(dir, key) {
+        Ok(f) => f,
+        Err(e) => {
+            eprintln!("verify: {e}");
+            return code::UNREADABLE;
+        }
+    };
+    let mut worst = 0;
+    let mut note = |c: i32| {
+        if code::severity(c) > code::severity(worst) {
+            worst = c;
+        }
+    };
+    let mut files_json = Vec::new();
+    for f in &folder.files {
+        match &f.outcome {
+            Ok(o) => {
+                let (v, c) = file_json(&f.path, o);
+                note(c);
+                if !as_json {
+                    let (word, _) = verdict(o);
+                    let r = report_of(o);
+                    let extra = match o {
+                        VerifyOutcome::Mismatch { mismatch, .. } => format!(": {mismatch}"),
+                        _ => format!(
+                            " ({}; {} segments, {} messages)",
+                            sealing_name(&r.sealing),
+                            r.segments,
+                            r.messages
+                        ),
+                    };
+                    println!("{}: {}{extra}", f.path.display(), word.to_uppercase());
+                }
+                files_json.push(v);
+            }
+            Err(e) => {
+                note(code::UNREADABLE);
+                if !as_json {
+                    println!("{}: UNREADABLE: {e}", f.path.display());
+                }
+                files_json.push(json!({
+                    "verdict": "unreadable",
+                    "file": f.path.to_string_lossy(),
+                    "error": e.to_string(),
+                }));
+            }
+        }
+    }
+    for (part, finished) in &folder.superseded {
+        if !as_json {
+            println!(
+                "{}: left out (recovered into {})",
+                part.display(),
+                finished.display()
+            );
+        }
+    }
+    let mut sessions_json = Vec::new();
+    for s in &folder.sessions {
+        if !s.problems.is_empty() {
+            note(code::MISMATCH);
+        }
+        if !as_json {
+            let state = if s.problems.is_empty() {
+                "no file missing, every file continues the chain of the one before".to_string()
+            } else {
+                let texts: Vec<String> = s.problems.iter().map(ToString::to_string).collect();
+                format!("FAILED: {}", texts.join("; "))
+            };
+            println!(
+                "session of recorder {} started {}: {} file(s): {state}",
+                s.recorder_instance,
+                s.start_time_utc,
+                s.files.len()
+            );
+        }
+        sessions_json.push(json!({
+            "recorder_instance": s.recorder_instance,
+            "start_time_utc": s.start_time_utc,
+            "files": s.files.iter().map(|(i, p)| json!({"file_index": i, "file": p.to_string_lossy()})).collect::<Vec<_>>(),
+            "problems": s.problems.iter().map(ToString::to_string).collect::<Vec<_>>(),
+        }));
+    }
+    let word = match worst {
+        0 => "ok",
+        code::NOT_AUTHENTICATED => "not_authenticated",
+        code::INCOMPLETE => "incomplete",
+        code::UNREADABLE => "unreadable",
+        _ => "mismatch",
+    };
+    if folder.files.is_empty() {
+        eprintln!("verify: no recordings (*.mcap, *.mcap.part) in {}", dir.display());
+        return code::UNREADABLE;
+    }
+    if as_json {
+        println!(
+            "{}",
+            json!({
+                "verdict": word,
+                "folder": dir.to_string_lossy(),
+                "files": files_json,
+                "sessions": sessions_json,
+            })
+        );
+    } else {
+        println!("verdict: {}", word.to_uppercase().replace('_', " "));
+    }
+    worst
 }
 
 /// `exoctl recover FILE [--output OUT]`.

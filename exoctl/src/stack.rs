@@ -1,8 +1,16 @@
 //! A simulated stack as child processes of exoctl (development and tests): started, restarted
 //! when one exits (as systemd's `Restart=always` would, but not after a configuration error),
 //! signalled, and stopped. Nothing in the safety chain depends on this process being alive.
+//!
+//! A stack with a recorder gets a recording key of its own: 32 random bytes from
+//! `/dev/urandom`, written to `<ipc.root_path>/exoctl-stack-<pid>/recording-key` (the
+//! deployment's runtime directory, never the recordings folder) and handed to the recorder as
+//! systemd would hand it a credential (`CREDENTIALS_DIRECTORY`). The key is kept after the
+//! stack stops, so that its recordings can be verified with it (`exoctl verify --key`).
 
 use std::fs::File;
+use std::io::{Read, Write};
+use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -111,6 +119,8 @@ pub struct Stack {
     auto_restart: bool,
     /// Extra environment of every service process (test benches: e.g. a faked wall clock).
     env: Vec<(String, String)>,
+    /// The folder holding this stack's recording key (the recorder's `CREDENTIALS_DIRECTORY`).
+    credentials: Option<PathBuf>,
 }
 
 impl Stack {
@@ -158,7 +168,11 @@ impl Stack {
                 .collect(),
             auto_restart: true,
             env: env.to_vec(),
+            credentials: None,
         };
+        if services.contains(&RECORDER) {
+            stack.credentials = Some(create_recording_key(config)?);
+        }
         for i in 0..stack.services.len() {
             let pid = stack.spawn(i)?;
             if stack.services[i].name == RECORDER && i + 1 < stack.services.len() {
@@ -185,6 +199,11 @@ impl Stack {
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .envs(self.env.iter().map(|(k, v)| (k.as_str(), v.as_str())));
+        if name == RECORDER
+            && let Some(dir) = &self.credentials
+        {
+            command.env("CREDENTIALS_DIRECTORY", dir);
+        }
         match &self.logs {
             ServiceLogs::Inherit => {
                 command.stderr(Stdio::inherit());
@@ -215,6 +234,13 @@ impl Stack {
             .iter()
             .position(|m| m.name == name)
             .ok_or_else(|| anyhow!("no service {name} in this stack"))
+    }
+
+    /// The recording key this stack's recorder seals with (none without a recorder).
+    pub fn recording_key(&self) -> Option<PathBuf> {
+        self.credentials
+            .as_ref()
+            .map(|d| d.join(RECORDING_KEY_CREDENTIAL))
     }
 
     /// Turns automatic restarts on or off (off while shutting down).
@@ -385,6 +411,41 @@ impl Drop for Stack {
     fn drop(&mut self) {
         self.stop(Duration::from_secs(3));
     }
+}
+
+/// The credential name the recorder reads its key from (as in its systemd unit).
+pub const RECORDING_KEY_CREDENTIAL: &str = "recording-key";
+
+/// Creates a fresh random recording key for one stack of the deployment configured in
+/// `config`, in its runtime directory (`ipc.root_path`), readable only by this user. Returns
+/// the folder holding it.
+fn create_recording_key(config: &Path) -> Result<PathBuf> {
+    let loaded = exo_config::StackConfig::load(config)
+        .map_err(|e| anyhow!("the configuration is invalid: {e}"))?;
+    let dir = loaded
+        .config
+        .ipc
+        .root_path
+        .join(format!("exoctl-stack-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::DirBuilder::new()
+        .recursive(true)
+        .mode(0o700)
+        .create(&dir)
+        .with_context(|| format!("creating {}", dir.display()))?;
+    let mut key = [0u8; recording::key::GENERATED_KEY_BYTES];
+    File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut key))
+        .context("reading a recording key from /dev/urandom")?;
+    let path = dir.join(RECORDING_KEY_CREDENTIAL);
+    File::options()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(&path)
+        .and_then(|mut f| f.write_all(&key))
+        .with_context(|| format!("writing the recording key {}", path.display()))?;
+    Ok(dir)
 }
 
 /// How long [`Stack::start`] waits for the recorder to be ready before it starts the rest.

@@ -298,6 +298,20 @@ pub fn run_service(
     exit_with(name, result)
 }
 
+/// A failure of a service's `run` that a restart cannot cure: something the configuration or
+/// the unit provides is unusable (exit [`exit::CONFIG_INVALID`], which systemd does not
+/// restart). The text names the file or key, the value and what is allowed.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct SetupRefused(pub String);
+
+impl std::fmt::Display for SetupRefused {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.0)
+    }
+}
+
+impl std::error::Error for SetupRefused {}
+
 /// Converts the result of a service's `run` into its exit code, printing the error chain.
 pub fn exit_with(service: &str, result: Result<()>) -> ! {
     let notifier =
@@ -313,6 +327,8 @@ pub fn exit_with(service: &str, result: Result<()>) -> ! {
             logging::error_line(service, &format!("{e:#}"));
             let code = if e.downcast_ref::<ports::PortRefused>().is_some() {
                 exit::IPC_FAILURE
+            } else if e.downcast_ref::<SetupRefused>().is_some() {
+                exit::CONFIG_INVALID
             } else {
                 exit::RUNTIME_FAILURE
             };

@@ -1,7 +1,9 @@
 //! The recorder against the real binaries: the demo's recording read by the standard Python
 //! readers (CRC-checked, every message of every channel decoded), verified, replayed and
-//! forged; a SIGKILLed recorder that disturbs nothing and leaves a recoverable file; a minute
-//! in real time with both CPUs loaded and no sequence gap; a broken `[recorder]` refused.
+//! forged; a SIGKILLed recorder that disturbs nothing and leaves a recoverable file; rotated
+//! files keyed with the stack's key and verified as one session (without the key, cut and
+//! re-sealed, a file removed); a minute in real time with both CPUs loaded and no sequence
+//! gap; a broken `[recorder]` refused, and a recorder without a key where one is required.
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -109,8 +111,13 @@ fn the_demo_records_every_sample_and_its_recording_verifies_and_replays() {
     assert_eq!(session["patient_height_m"], "1.7");
     assert_eq!(session["config_sha256"].as_str().map(str::len), Some(64));
 
-    // Chain, continuity, and no sequence gap on any topic over the session.
-    let (code, out, err) = exoctl(&["verify", "--json", &file.to_string_lossy()]);
+    // Chain, continuity, and no sequence gap on any topic over the session; sealed with the
+    // demo stack's key.
+    let key = v["recording_key"]
+        .as_str()
+        .expect("the demo names its recording key")
+        .to_string();
+    let (code, out, err) = exoctl(&["verify", "--json", &file.to_string_lossy(), "--key", &key]);
     let report: Value = serde_json::from_str(out.trim()).unwrap_or_else(|_| panic!("{out}{err}"));
     assert_eq!(
         (code, report["verdict"].as_str()),
@@ -248,16 +255,28 @@ fn a_killed_recorder_disturbs_nothing_and_leaves_a_file_that_recovers_whole() {
         killed_at.saturating_sub(last_log) as f64 * 1e-6,
         streamed_n
     );
+    let key_path = s.stack.recording_key().expect("the stack's recording key");
+    let key = recording::key::RecordingKey::load(&key_path).expect("the key");
     assert!(matches!(
-        verify(part).expect("verify"),
+        verify(part, Some(&key)).expect("verify"),
         VerifyOutcome::Incomplete { .. }
     ));
-    // `exoctl recover` makes it whole, without losing the metadata.
+    // `exoctl recover` makes it whole, without losing the metadata. The recorder never sealed
+    // its end, so it stays incomplete; what the recorder sealed is still authenticated.
     let (code, out, err) = exoctl(&["recover", &part.to_string_lossy()]);
     assert_eq!(code, Some(0), "{out}{err}");
     let whole = recording::recover::default_output(part);
-    let (code, out, _) = exoctl(&["verify", &whole.to_string_lossy()]);
-    assert_eq!(code, Some(0), "{out}");
+    let key_arg = key_path.to_string_lossy().into_owned();
+    let (code, out, _) = exoctl(&["verify", &whole.to_string_lossy(), "--key", &key_arg]);
+    assert_eq!(code, Some(5), "{out}");
+    assert!(out.contains("exoctl recover"), "{out}");
+    match verify(&whole, Some(&key)).expect("verify") {
+        VerifyOutcome::Incomplete { report, .. } => {
+            assert!(report.authenticated(), "{:?}", report.sealing);
+            assert!(report.segments > 1, "{report:?}");
+        }
+        other => panic!("{other:?}"),
+    }
     let recovered = recording::read_recording(&whole).expect("recovered");
     assert!(recovered.complete);
     assert_eq!(recovered.messages.len() as u64, streamed_n);
@@ -276,10 +295,10 @@ fn a_killed_recorder_disturbs_nothing_and_leaves_a_file_that_recovers_whole() {
         second.metadata.recorder_instance,
         partial.metadata.recorder_instance
     );
-    assert!(matches!(
-        verify(&finished[0]).expect("verify"),
-        VerifyOutcome::Ok(_)
-    ));
+    match verify(&finished[0], Some(&key)).expect("verify") {
+        VerifyOutcome::Ok(r) => assert!(r.authenticated(), "{:?}", r.sealing),
+        other => panic!("{other:?}"),
+    }
 }
 
 #[test]
@@ -309,7 +328,7 @@ fn a_new_file_starts_at_the_configured_age_and_the_files_chain_without_a_seam() 
             "{}",
             f.display()
         );
-        previous_head = match verify(f).expect("verify") {
+        previous_head = match verify(f, None).expect("verify") {
             VerifyOutcome::Ok(r) => r.chain_head,
             other => panic!("{}: {other:?}", f.display()),
         };
@@ -323,6 +342,103 @@ fn a_new_file_starts_at_the_configured_age_and_the_files_chain_without_a_seam() 
     for w in raw_seqs.windows(2) {
         assert_eq!(w[1], w[0] + 1, "raw samples {} -> {}", w[0], w[1]);
     }
+}
+
+#[test]
+fn a_keyed_session_verifies_across_its_files_and_a_cut_or_a_missing_file_is_reported() {
+    let mut s = TestStack::start(
+        "reckeyed",
+        true,
+        &[("recorder.max_file_s", toml::Value::Integer(1))],
+    );
+    let recordings = s.deployment.dir.join("recordings");
+    let key = s
+        .stack
+        .recording_key()
+        .expect("a stack with a recorder has a key");
+    let key_arg = key.to_string_lossy().into_owned();
+    // The key lies in the stack's runtime directory, not beside the recordings.
+    assert!(key.starts_with(&s.deployment.root_path), "{}", key.display());
+    s.wait_state(SafetyState::Ready);
+    let started = Instant::now();
+    while started.elapsed() < Duration::from_millis(4500) {
+        s.wait_plant(0.2);
+    }
+    s.stack.stop(Duration::from_secs(10));
+    let files = files_in(&recordings, ".mcap");
+    assert!(files.len() >= 3, "{files:?}");
+    let dir = recordings.to_string_lossy().into_owned();
+
+    // With the key: every file authenticated, the session whole.
+    let (code, out, err) = exoctl(&["verify", &dir, "--key", &key_arg, "--json"]);
+    let v: Value = serde_json::from_str(out.trim()).unwrap_or_else(|_| panic!("{out}{err}"));
+    assert_eq!((code, v["verdict"].as_str()), (Some(0), Some("ok")), "{v}");
+    assert_eq!(v["sessions"].as_array().map(Vec::len), Some(1), "{v}");
+    let id = recording::key::RecordingKey::load(&key)
+        .expect("key")
+        .id()
+        .to_string();
+    for f in v["files"].as_array().expect("files") {
+        assert_eq!(f["key_id"].as_str(), Some(id.as_str()), "{f}");
+        assert_eq!(f["authenticated"], true, "{f}");
+    }
+    // Without it: never plain OK.
+    let first = files[0].to_string_lossy().into_owned();
+    let (code, out, _) = exoctl(&["verify", &first]);
+    assert_eq!(code, Some(3), "{out}");
+    assert!(out.contains("integrity not authenticated"), "{out}");
+    assert!(out.contains(&id), "the file does not say who sealed it: {out}");
+    let (code, out, _) = exoctl(&["verify", &dir]);
+    assert_eq!(code, Some(3), "{out}");
+
+    // A file cut after a segment and re-sealed without the key fails with the key.
+    let forged_dir = s.deployment.dir.join("forged");
+    std::fs::create_dir_all(&forged_dir).expect("folder");
+    let forged = forged_dir.join("cut.mcap");
+    recording::recover::forge_cut_and_reseal(&files[0], &forged, 1).expect("forging");
+    let forged_arg = forged.to_string_lossy().into_owned();
+    let (code, out, _) = exoctl(&["verify", &forged_arg, "--key", &key_arg]);
+    assert_eq!(code, Some(4), "a cut and re-sealed file passed: {out}");
+    assert!(out.contains("FAILED"), "{out}");
+    // A changed payload byte still fails.
+    let changed = forged_dir.join("changed.mcap");
+    recording::recover::copy_with(&files[1], &changed, &mut |seq, data| {
+        if seq == 100 {
+            data[12] ^= 1;
+        }
+    })
+    .expect("forging");
+    let (code, out, _) = exoctl(&["verify", &changed.to_string_lossy(), "--key", &key_arg]);
+    assert_eq!(code, Some(4), "{out}");
+
+    // A file of the session removed: reported, and the folder fails.
+    std::fs::remove_file(&files[1]).expect("removing a file");
+    let (code, out, _) = exoctl(&["verify", &dir, "--key", &key_arg]);
+    assert_eq!(code, Some(4), "{out}");
+    assert!(out.contains("file 2 of the session is missing"), "{out}");
+    // The last file removed: the one before it says the session went on.
+    let last = files.last().expect("files");
+    std::fs::remove_file(last).expect("removing the last file");
+    let (code, out, _) = exoctl(&["verify", &dir, "--key", &key_arg]);
+    assert_eq!(code, Some(4), "{out}");
+    assert!(out.contains("missing tail"), "{out}");
+}
+
+#[test]
+fn a_recorder_without_a_key_refuses_to_start_where_recording_is_required() {
+    let deployment = integration_tests::Deployment::new(
+        "recnokey",
+        true,
+        &[("supervisor.require_recorder", toml::Value::Boolean(true))],
+    );
+    let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("recorder"));
+    cmd.arg("--config")
+        .arg(&deployment.config_path)
+        .env_remove("CREDENTIALS_DIRECTORY");
+    let (code, _, stderr) = run_bounded(cmd, Duration::from_secs(30));
+    assert_eq!(code, Some(service_common::exit::CONFIG_INVALID), "{stderr}");
+    assert!(stderr.contains("require_recorder"), "{stderr}");
+    assert!(stderr.contains("recording-key"), "{stderr}");
 }
 
 /// A process that keeps one CPU busy until killed.
@@ -358,7 +474,7 @@ fn a_minute_in_real_time_with_both_cpus_loaded_has_no_sequence_gap() {
     }
     let files = files_in(&recordings, ".mcap");
     assert_eq!(files.len(), 1, "{files:?}");
-    let report = match verify(&files[0]).expect("verify") {
+    let report = match verify(&files[0], None).expect("verify") {
         VerifyOutcome::Ok(r) => r,
         other => panic!("{other:?}"),
     };

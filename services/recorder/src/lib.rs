@@ -181,9 +181,70 @@ pub fn file_name(start_unix_ns: u64, instance: u64, index: u64) -> String {
     )
 }
 
+/// Name of the systemd credential holding the recording key (`LoadCredential=` in the
+/// recorder's unit; `exoctl up` provides its own the same way).
+pub const KEY_CREDENTIAL: &str = "recording-key";
+
+/// Where the recording key comes from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum KeySource {
+    /// `$CREDENTIALS_DIRECTORY/recording-key` (systemd, or `exoctl up`).
+    Credential(std::path::PathBuf),
+    /// `recorder.key_file` of the configuration.
+    ConfiguredFile(std::path::PathBuf),
+    /// No key: segments sealed with SHA-256 only, the files marked unkeyed.
+    None,
+}
+
+/// The key source: the credential if the service has one (`credential` is the path it would
+/// have and whether that file exists), else the configured key file, else none.
+pub fn key_source(
+    credential: Option<(std::path::PathBuf, bool)>,
+    key_file: Option<std::path::PathBuf>,
+) -> KeySource {
+    match (credential, key_file) {
+        (Some((path, true)), _) => KeySource::Credential(path),
+        (_, Some(path)) => KeySource::ConfiguredFile(path),
+        _ => KeySource::None,
+    }
+}
+
+/// Why the recorder refuses to run without a key, if it does: when the recording policy
+/// requires a recorder (a clinical session), a record that nobody can authenticate is not the
+/// record the policy asks for. Refusing to start keeps enable refused (the supervisor sees no
+/// recorder) until the key is provided; it never stops a moving robot.
+pub fn refuse_without_key(require_recorder: bool) -> Option<String> {
+    require_recorder.then(|| {
+        format!(
+            "no recording key: `supervisor.require_recorder` is true, so the recorder needs a \
+             key — the systemd credential `{KEY_CREDENTIAL}` (LoadCredential= in the unit) or \
+             `recorder.key_file`, at least {} bytes, outside the recordings folder",
+            recording::key::MIN_KEY_BYTES
+        )
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_credential_comes_first_then_the_configured_file() {
+        use std::path::PathBuf;
+        let cred = PathBuf::from("/run/credentials/exo-recorder.service/recording-key");
+        let file = PathBuf::from("/etc/exo/recording.key");
+        assert_eq!(
+            key_source(Some((cred.clone(), true)), Some(file.clone())),
+            KeySource::Credential(cred.clone())
+        );
+        assert_eq!(
+            key_source(Some((cred, false)), Some(file.clone())),
+            KeySource::ConfiguredFile(file)
+        );
+        assert_eq!(key_source(None, None), KeySource::None);
+        assert!(refuse_without_key(true).is_some_and(|t| t.contains("require_recorder")));
+        assert_eq!(refuse_without_key(false), None);
+    }
 
     fn h(instance: u64, seq: u64) -> Header {
         Header {

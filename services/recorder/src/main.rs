@@ -1,5 +1,10 @@
 //! recorder process: subscribes to every topic of the stack and writes every sample to MCAP.
 //!
+//! Segments are sealed with the recording key (HMAC-SHA256) read at start from the systemd
+//! credential `recording-key` or `recorder.key_file`, never from the recordings folder;
+//! without a key the files are marked unkeyed, and with `supervisor.require_recorder` the
+//! recorder refuses to start instead (exit 78).
+//!
 //! Two threads with a bounded crossbeam queue between them. The receive thread owns every
 //! iceoryx2 port: it wakes on each raw sample (or every 10 ms), drains every subscriber
 //! (buffer `RECORDER_BUFFER`), counts, and hands the samples to the queue without ever
@@ -25,11 +30,16 @@ use ipc_types::topics::{
     AmpOutputsTopic, ClockTopic, CommandTopic, EstimateTopic, GroundTruthTopic, HwSensorsTopic,
     RECORDER_BUFFER, RawTopic, SafetyOutputsTopic, SafetyStatusTopic, Topic,
 };
-use recorder::{Counters, RotationLimits, WriterState, file_name, heartbeat, rotation_due};
+use recorder::{
+    Counters, KEY_CREDENTIAL, KeySource, RotationLimits, WriterState, file_name, heartbeat,
+    key_source, refuse_without_key, rotation_due,
+};
+use recording::chain::keys;
+use recording::key::RecordingKey;
 use recording::read::counts_to_fields;
 use recording::write::RecordingWriter;
 use recording::{Sample, SessionMetadata, Stream, StreamCounts};
-use service_common::{Receiver, Sender, log, monotonic_ns, termination_requested};
+use service_common::{Receiver, SetupRefused, Sender, log, monotonic_ns, termination_requested};
 
 const NAME: &str = "recorder";
 /// The receive thread drains every subscriber this often. Each holds `RECORDER_BUFFER` (512)
@@ -100,6 +110,7 @@ fn run(loaded: &LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
         .with_context(|| format!("creating the recordings folder {}", dir.display()))?;
     let robot_text = std::fs::read_to_string(&loaded.robot_path)
         .with_context(|| format!("reading {}", loaded.robot_path.display()))?;
+    let key = load_key(loaded, &dir)?;
     let instance = service_common::instance_id();
     let session = SessionMetadata::new(
         loaded,
@@ -132,7 +143,7 @@ fn run(loaded: &LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
         let dir = dir.clone();
         std::thread::Builder::new()
             .name("recorder-writer".into())
-            .spawn(move || write_loop(queue_rx, session, &dir, &cfg, &shared))
+            .spawn(move || write_loop(queue_rx, session, key, &dir, &cfg, &shared))
             .context("starting the writer thread")?
     };
     let mut presence = service_common::Presence::announce(NAME, node);
@@ -208,6 +219,53 @@ fn run(loaded: &LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
     Ok(())
 }
 
+/// The recording key from the credential or `recorder.key_file`, checked to lie outside the
+/// recordings folder `dir`; `None` (files marked unkeyed) only where the policy allows it.
+fn load_key(loaded: &LoadedConfig, dir: &Path) -> Result<Option<RecordingKey>> {
+    let credential = std::env::var_os("CREDENTIALS_DIRECTORY").map(|d| {
+        let path = PathBuf::from(d).join(KEY_CREDENTIAL);
+        let present = path.is_file();
+        (path, present)
+    });
+    let configured = loaded.config.recorder.key_file_for(&loaded.path);
+    let path = match key_source(credential, configured) {
+        KeySource::Credential(p) | KeySource::ConfiguredFile(p) => p,
+        KeySource::None => {
+            if let Some(why) = refuse_without_key(loaded.config.supervisor.require_recorder) {
+                return Err(SetupRefused(format!("{}: {why}", loaded.path.display())).into());
+            }
+            log(
+                NAME,
+                "no recording key: sealing with SHA-256 only; the files are marked unkeyed and \
+                 verify reports their integrity as not authenticated",
+            );
+            return Ok(None);
+        }
+    };
+    // A key beside the recordings protects nothing: whoever can rewrite them can read it.
+    if let (Ok(k), Ok(d)) = (path.canonicalize(), dir.canonicalize())
+        && k.starts_with(&d)
+    {
+        return Err(SetupRefused(format!(
+            "recording key {}: lies inside the recordings folder {}; allowed: a file outside it \
+             (a systemd credential, or recorder.key_file elsewhere)",
+            path.display(),
+            d.display()
+        ))
+        .into());
+    }
+    let key = RecordingKey::load(&path).map_err(|e| SetupRefused(e.to_string()))?;
+    log(
+        NAME,
+        format!(
+            "sealing segments with recording key {} from {}",
+            key.id(),
+            path.display()
+        ),
+    );
+    Ok(Some(key))
+}
+
 /// The receive thread's counts with the writer's losses added to each stream's dropped count.
 fn with_write_drops(counters: &Counters, shared: &Shared) -> Counters {
     let mut all = counters.clone();
@@ -226,6 +284,7 @@ struct OpenFile {
 fn write_loop(
     queue: QueueRx<Item>,
     session: SessionMetadata,
+    key: Option<RecordingKey>,
     dir: &Path,
     cfg: &RecorderConfig,
     shared: &Shared,
@@ -258,7 +317,7 @@ fn write_loop(
                 session.recorder_instance,
                 session.file_index,
             );
-            match RecordingWriter::create(&dir.join(&name), &session) {
+            match RecordingWriter::create(&dir.join(&name), &session, key.as_ref()) {
                 Ok(w) => {
                     log(NAME, format!("writing {}", w.part_path().display()));
                     shared.recording.store(true, Ordering::Relaxed);
@@ -271,8 +330,13 @@ fn write_loop(
                 Err(e) => {
                     fail("cannot create a recording", &e);
                     retry_at = Instant::now() + RETRY;
-                    // The next attempt must not collide with a half-created file.
-                    session.file_index += 1;
+                    // The next attempt must not collide with a half-created file; without one
+                    // the index is kept, so that the session's files number without a gap.
+                    let mut part = dir.join(&name).into_os_string();
+                    part.push(recording::write::PART_SUFFIX);
+                    if Path::new(&part).exists() {
+                        session.file_index += 1;
+                    }
                 }
             }
         }
@@ -301,7 +365,10 @@ fn write_loop(
                 Err(e) => {
                     lost();
                     fail("writing failed; starting a new file", &e);
-                    file = None;
+                    // The next file continues the chain from this one's last seal.
+                    if let Some(open) = file.take() {
+                        session.previous_chain_head = recording::hex(&open.writer.chain_head());
+                    }
                     retry_at = Instant::now() + RETRY;
                     session.file_index += 1;
                 }
@@ -320,6 +387,7 @@ fn write_loop(
         let Some(open) = file.as_mut() else { continue };
         if let Err(e) = open.writer.seal(counts()) {
             fail("sealing a segment failed; starting a new file", &e);
+            session.previous_chain_head = recording::hex(&open.writer.chain_head());
             file = None;
             retry_at = Instant::now() + RETRY;
             session.file_index += 1;
@@ -330,8 +398,13 @@ fn write_loop(
         let age_ns = open.opened.elapsed().as_nanos() as u64;
         let due = rotation_due(&limits, bytes, age_ns) || open.writer.sequence_nearly_exhausted();
         if due && let Some(open) = file.take() {
-            let head = finish(open.writer, counts(), shared);
-            session.previous_chain_head = head.unwrap_or_default();
+            // The session goes on in the next file: the final segment says so (a folder
+            // verified without that file reports it missing).
+            let mut last = counts();
+            last.insert(keys::NEXT_FILE.into(), "1".into());
+            let sealed = recording::hex(&open.writer.chain_head());
+            let head = finish(open.writer, last, shared);
+            session.previous_chain_head = head.unwrap_or(sealed);
             session.file_index += 1;
             retry_at = Instant::now();
         }
