@@ -585,7 +585,11 @@ fn up(
             "exoctl: recordings of this stack are sealed with key {id} ({}; kept after the \
              stack ends: `exoctl verify {} --key {}`)",
             key.display(),
-            effective.config.recorder.directory_for(&dir.join("exo.toml")).display(),
+            effective
+                .config
+                .recorder
+                .directory_for(&dir.join("exo.toml"))
+                .display(),
             key.display()
         );
     }

@@ -343,7 +343,10 @@ fn verify_folder_cmd(dir: &Path, key: Option<&RecordingKey>, as_json: bool) -> i
         _ => "mismatch",
     };
     if folder.files.is_empty() {
-        eprintln!("verify: no recordings (*.mcap, *.mcap.part) in {}", dir.display());
+        eprintln!(
+            "verify: no recordings (*.mcap, *.mcap.part) in {}",
+            dir.display()
+        );
         return code::UNREADABLE;
     }
     if as_json {

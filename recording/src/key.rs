@@ -233,6 +233,9 @@ mod tests {
         assert_ne!(a.id(), b.id());
         assert!(!format!("{a:?}").contains("1, 1"), "{a:?}");
         let missing = RecordingKey::load(Path::new("/nonexistent/key")).unwrap_err();
-        assert!(missing.to_string().contains("/nonexistent/key"), "{missing}");
+        assert!(
+            missing.to_string().contains("/nonexistent/key"),
+            "{missing}"
+        );
     }
 }

@@ -61,7 +61,10 @@ impl std::fmt::Display for SessionProblem {
                  (previous_chain_head differs)"
             ),
             Self::Duplicate { index } => {
-                write!(f, "more than one file claims to be file {index} of the session")
+                write!(
+                    f,
+                    "more than one file claims to be file {index} of the session"
+                )
             }
         }
     }

@@ -245,7 +245,10 @@ fn a_changed_payload_byte_fails_verification_at_its_segment() {
     let flipped = dir.join("flipped.mcap");
     std::fs::write(&flipped, &bytes).unwrap();
     assert!(
-        matches!(verify(&flipped, None).unwrap(), VerifyOutcome::Mismatch { .. }),
+        matches!(
+            verify(&flipped, None).unwrap(),
+            VerifyOutcome::Mismatch { .. }
+        ),
         "a flipped byte went unnoticed"
     );
     let _ = std::fs::remove_dir_all(dir);
@@ -308,7 +311,10 @@ fn a_cut_off_file_reads_to_its_last_seal_and_recovers_whole() {
     match verify(&recovered, None).unwrap() {
         VerifyOutcome::Incomplete { report, unsealed } => {
             assert_eq!((report.segments, report.messages, unsealed), (4, 60, 0));
-            assert_eq!((report.recovered_segments, report.recovered_messages), (1, 0));
+            assert_eq!(
+                (report.recovered_segments, report.recovered_messages),
+                (1, 0)
+            );
             assert!(!report.complete);
         }
         other => panic!("{other:?}"),
@@ -549,5 +555,93 @@ fn a_folder_is_checked_across_the_files_of_each_session() {
         r.sessions[0].problems,
         [SessionProblem::BrokenLink { index: 2 }]
     );
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// A file as written before keyed recordings (format 1): no `recording_format` or `key_id` in
+/// the session record, `-v1` tags.
+fn write_format_1_file(path: &Path) {
+    use crate::chain::{ChannelDescription, Seal, SegmentHasher};
+    let file = std::fs::File::create(path).unwrap();
+    let mut w = mcap::WriteOptions::new()
+        .profile(crate::PROFILE)
+        .create(std::io::BufWriter::new(file))
+        .unwrap();
+    let stream = Stream::Raw;
+    let text = stream.schema_text();
+    let schema = w
+        .add_schema(stream.schema_name(), "ros2msg", text.as_bytes())
+        .unwrap();
+    let channel = w
+        .add_channel(schema, stream.topic(), "cdr", &BTreeMap::new())
+        .unwrap();
+    let s = session();
+    for (name, text) in [
+        (crate::CONFIG_ATTACHMENT, &s.config_text),
+        (crate::ROBOT_ATTACHMENT, &s.robot_text),
+    ] {
+        w.attach(&mcap::Attachment {
+            log_time: 0,
+            create_time: 0,
+            name: name.into(),
+            media_type: "application/toml".into(),
+            data: text.as_bytes().into(),
+        })
+        .unwrap();
+    }
+    let mut map = s.to_map();
+    map.remove("recording_format");
+    map.remove("key_id");
+    w.write_metadata(&mcap::records::Metadata {
+        name: crate::SESSION_METADATA.into(),
+        metadata: map.clone(),
+    })
+    .unwrap();
+    let descriptions = [ChannelDescription {
+        id: channel,
+        topic: stream.topic(),
+        message_encoding: "cdr",
+        schema_name: stream.schema_name(),
+        schema_data: text.as_bytes(),
+    }];
+    let genesis = crate::chain::genesis(1, &map, &descriptions);
+    let mut hasher = SegmentHasher::new();
+    let mut body = Vec::new();
+    for i in 1..=3u32 {
+        Sample::example(stream).encode(&mut body);
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: i,
+            log_time: u64::from(i),
+            publish_time: Sample::example(stream).header().t_ns,
+        };
+        w.write_to_known_channel(&header, &body).unwrap();
+        hasher.add(channel, i, header.log_time, header.publish_time, &body);
+    }
+    let (digest, range) = hasher.take();
+    let mut extra = BTreeMap::new();
+    extra.insert(keys::FINAL.to_string(), "1".to_string());
+    let (record, _) =
+        crate::chain::segment_record(Seal::LegacyV1, 1, range, &digest, &genesis, extra);
+    w.write_metadata(&mcap::records::Metadata {
+        name: format!("{}{:06}", crate::SEGMENT_METADATA_PREFIX, 1),
+        metadata: record,
+    })
+    .unwrap();
+    w.finish().unwrap();
+}
+
+#[test]
+fn a_file_from_before_keyed_recordings_is_recognised_and_never_authenticated() {
+    let dir = temp_dir("format1");
+    let path = dir.join("old.mcap");
+    write_format_1_file(&path);
+    for k in [None, Some(key(2))] {
+        let r = ok_report(verify(&path, k.as_ref()).unwrap());
+        assert_eq!(r.sealing, Sealing::Legacy);
+        assert!(!r.authenticated());
+        assert_eq!((r.segments, r.messages), (1, 3));
+        assert_eq!(r.session.unwrap().format, 1);
+    }
     let _ = std::fs::remove_dir_all(dir);
 }

@@ -410,8 +410,8 @@ pub fn verify(
                     // Keyed: checkable only with the key (its id was matched above).
                     key.map(Seal::Keyed)
                 };
-                let recorded: Option<Hash> = from_hex(field(keys::CHAIN))
-                    .and_then(|b| <Hash>::try_from(b.as_slice()).ok());
+                let recorded: Option<Hash> =
+                    from_hex(field(keys::CHAIN)).and_then(|b| <Hash>::try_from(b.as_slice()).ok());
                 let value = match (seal, recorded) {
                     (Some(seal), _) => chain::chain_value(seal, &prev, &digest, &fields),
                     (None, Some(v)) => v,

@@ -358,7 +358,11 @@ fn a_keyed_session_verifies_across_its_files_and_a_cut_or_a_missing_file_is_repo
         .expect("a stack with a recorder has a key");
     let key_arg = key.to_string_lossy().into_owned();
     // The key lies in the stack's runtime directory, not beside the recordings.
-    assert!(key.starts_with(&s.deployment.root_path), "{}", key.display());
+    assert!(
+        key.starts_with(&s.deployment.root_path),
+        "{}",
+        key.display()
+    );
     s.wait_state(SafetyState::Ready);
     let started = Instant::now();
     while started.elapsed() < Duration::from_millis(4500) {
@@ -387,7 +391,10 @@ fn a_keyed_session_verifies_across_its_files_and_a_cut_or_a_missing_file_is_repo
     let (code, out, _) = exoctl(&["verify", &first]);
     assert_eq!(code, Some(3), "{out}");
     assert!(out.contains("integrity not authenticated"), "{out}");
-    assert!(out.contains(&id), "the file does not say who sealed it: {out}");
+    assert!(
+        out.contains(&id),
+        "the file does not say who sealed it: {out}"
+    );
     let (code, out, _) = exoctl(&["verify", &dir]);
     assert_eq!(code, Some(3), "{out}");
 

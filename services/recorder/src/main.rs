@@ -39,7 +39,7 @@ use recording::key::RecordingKey;
 use recording::read::counts_to_fields;
 use recording::write::RecordingWriter;
 use recording::{Sample, SessionMetadata, Stream, StreamCounts};
-use service_common::{Receiver, SetupRefused, Sender, log, monotonic_ns, termination_requested};
+use service_common::{Receiver, Sender, SetupRefused, log, monotonic_ns, termination_requested};
 
 const NAME: &str = "recorder";
 /// The receive thread drains every subscriber this often. Each holds `RECORDER_BUFFER` (512)
