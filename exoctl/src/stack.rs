@@ -3,7 +3,7 @@
 //! signalled, and stopped. Nothing in the safety chain depends on this process being alive.
 //!
 //! A stack with a recorder gets a recording key of its own: 32 random bytes from
-//! `/dev/urandom`, written to `<ipc.root_path>/exoctl-stack-<pid>/recording-key` (the
+//! `/dev/urandom`, written to `<ipc.root_path>/exoctl-stack-<pid>-<n>/recording-key` (the
 //! deployment's runtime directory, never the recordings folder) and handed to the recorder as
 //! systemd would hand it a credential (`CREDENTIALS_DIRECTORY`). The key is kept after the
 //! stack stops, so that its recordings can be verified with it (`exoctl verify --key`).
@@ -422,17 +422,20 @@ pub const RECORDING_KEY_CREDENTIAL: &str = "recording-key";
 fn create_recording_key(config: &Path) -> Result<PathBuf> {
     let loaded = exo_config::StackConfig::load(config)
         .map_err(|e| anyhow!("the configuration is invalid: {e}"))?;
-    let dir = loaded
-        .config
-        .ipc
-        .root_path
-        .join(format!("exoctl-stack-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::DirBuilder::new()
-        .recursive(true)
-        .mode(0o700)
-        .create(&dir)
-        .with_context(|| format!("creating {}", dir.display()))?;
+    let root = &loaded.config.ipc.root_path;
+    std::fs::create_dir_all(root).with_context(|| format!("creating {}", root.display()))?;
+    // A folder of its own per stack (one exoctl may run several, e.g. the campaign), never
+    // one a stack before it used: its recordings are verified with the key it holds.
+    let dir = (0u32..)
+        .map(|n| root.join(format!("exoctl-stack-{}-{n}", std::process::id())))
+        .find_map(
+            |dir| match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
+                Ok(()) => Some(Ok(dir)),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => None,
+                Err(e) => Some(Err(e).with_context(|| format!("creating {}", dir.display()))),
+            },
+        )
+        .unwrap_or_else(|| Err(anyhow!("no free key folder in {}", root.display())))?;
     let mut key = [0u8; recording::key::GENERATED_KEY_BYTES];
     File::open("/dev/urandom")
         .and_then(|mut f| f.read_exact(&mut key))
