@@ -1,6 +1,7 @@
 //! The MCAP layout of exo recordings: one channel per topic (`/exo/<stream>`) with a `ros2msg`
-//! schema and `cdr` messages, session metadata, a SHA-256 hash chain across the file's
-//! segments, and the writer, reader, verifier and recovery that use them.
+//! schema and `cdr` messages, session metadata, a hash chain across the file's segments keyed
+//! with the recording key (HMAC-SHA256), and the writer, reader, verifier and recovery that
+//! use them.
 //!
 //! # File layout
 //!
@@ -13,8 +14,10 @@
 //! 2. messages in zstd chunks; at every flush (at least once per second) a metadata record
 //!    `exo.segment.NNNNNN` seals the messages written since the previous one: their MCAP
 //!    sequence range, the SHA-256 of their channel, sequence, times and payloads, the
-//!    recorder's per-stream counts, the previous chain value and the new one ([`chain`]);
-//! 3. on a clean finish, a last segment (`final` = 1) and the MCAP summary.
+//!    recorder's per-stream counts, the previous chain value and the new one ([`chain`],
+//!    keyed with [`key`]);
+//! 3. on a clean finish, a last segment (`final` = 1; `next_file` = 1 where the session goes
+//!    on in a new file) and the MCAP summary.
 //!
 //! A SIGKILLed recorder leaves a file that ends on a record boundary at its last flush:
 //! streaming readers read it, and [`recover::recover`] makes it an indexed file again.
