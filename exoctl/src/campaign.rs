@@ -615,11 +615,16 @@ fn catalogue() -> Vec<RowSpec> {
             Some(20.0),
             plant(PlantFault::EncoderDrift, 0, 60_000.0, 0.0),
             V::AtInjection,
+            // A drift of 60 000 counts/s reads as 4.3 rad/s, over the hard speed limit; while
+            // the arm moves the same way the potentiometer's motion confirms it, and which of
+            // these checks latches first within the same few cycles depends on where in the
+            // move the drift starts.
             Expect::Cat0(&[
                 F::EncoderPotMismatch,
                 F::EstimatorVerdict,
                 F::EncoderJump,
                 F::Collision,
+                F::Overspeed,
             ]),
         ),
         row(
