@@ -131,6 +131,31 @@ pub struct RowResult {
     pub note: String,
 }
 
+impl RowResult {
+    /// A row's result before anything was measured: not detected, not passed, no descent.
+    fn unmeasured(spec: &RowSpec, amplifier_safe: bool, note: String) -> Self {
+        Self {
+            row: spec.id.into(),
+            fault: spec.what.into(),
+            detected: false,
+            detection: None,
+            reaction: String::new(),
+            reaction_ms: None,
+            budget_ms: spec.budget_ms,
+            excursion_deg: 0.0,
+            descent_deg: None,
+            descent_peak_deg_s: None,
+            descent_joint_deg: Vec::new(),
+            descent_joint_peak_deg_s: Vec::new(),
+            end_stop_impact_deg_s: None,
+            descent_at_rest: false,
+            amplifier_safe,
+            pass: false,
+            note,
+        }
+    }
+}
+
 /// What the row expects.
 #[derive(Debug, Clone, Copy)]
 enum Expect {
@@ -1205,23 +1230,8 @@ pub fn run(
         let result = match run_row(config, bin_dir, &spec, work) {
             Ok(r) => r,
             Err(e) => RowResult {
-                row: spec.id.into(),
-                fault: spec.what.into(),
-                detected: false,
-                detection: None,
                 reaction: "the row could not be run".into(),
-                reaction_ms: None,
-                budget_ms: spec.budget_ms,
-                excursion_deg: 0.0,
-                descent_deg: None,
-                descent_peak_deg_s: None,
-                descent_joint_deg: Vec::new(),
-                descent_joint_peak_deg_s: Vec::new(),
-                end_stop_impact_deg_s: None,
-                descent_at_rest: false,
-                amplifier_safe: true,
-                pass: false,
-                note: format!("{e:#}"),
+                ..RowResult::unmeasured(&spec, true, format!("{e:#}"))
             },
         };
         progress(&result);
@@ -1532,25 +1542,7 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
         .and_then(|s| FaultCode::try_from(s.fault).ok());
     let ms = |t: u64| t.saturating_sub(t_visible) as f64 * 1e-6;
 
-    let mut result = RowResult {
-        row: spec.id.into(),
-        fault: spec.what.into(),
-        detected: false,
-        detection: None,
-        reaction: String::new(),
-        reaction_ms: None,
-        budget_ms: spec.budget_ms,
-        excursion_deg: 0.0,
-        descent_deg: None,
-        descent_peak_deg_s: None,
-        descent_joint_deg: Vec::new(),
-        descent_joint_peak_deg_s: Vec::new(),
-        end_stop_impact_deg_s: None,
-        descent_at_rest: false,
-        amplifier_safe,
-        pass: false,
-        note,
-    };
+    let mut result = RowResult::unmeasured(spec, amplifier_safe, note);
     if let Some(t_off) = off {
         let d = descent(&obs.truth, t_off, &stops);
         result.descent_deg = Some(d.joint_deg.iter().copied().fold(0.0, f64::max));
