@@ -131,15 +131,40 @@ pub struct RowResult {
     pub note: String,
 }
 
+impl RowResult {
+    /// A row's result before anything was measured: not detected, not passed, no descent.
+    fn unmeasured(spec: &RowSpec, amplifier_safe: bool, note: String) -> Self {
+        Self {
+            row: spec.id.into(),
+            fault: spec.what.into(),
+            detected: false,
+            detection: None,
+            reaction: String::new(),
+            reaction_ms: None,
+            budget_ms: spec.budget_ms,
+            excursion_deg: 0.0,
+            descent_deg: None,
+            descent_peak_deg_s: None,
+            descent_joint_deg: Vec::new(),
+            descent_joint_peak_deg_s: Vec::new(),
+            end_stop_impact_deg_s: None,
+            descent_at_rest: false,
+            amplifier_safe,
+            pass: false,
+            note,
+        }
+    }
+}
+
 /// What the row expects.
 #[derive(Debug, Clone, Copy)]
 enum Expect {
     /// Motor power gone within the budget, one of these faults latched (empty: any, e.g. the
     /// supervisor itself is gone).
     Cat0(&'static [FaultCode]),
-    /// A controlled stop: state Stopping within the budget, then power off (the budget covers
-    /// the whole stop).
-    Cat1,
+    /// A pause (category 2): state Stopping, then Holding within the budget (it covers the
+    /// whole stop), motor power on and no fault to the end of the observation.
+    Pause,
     /// A controlled stop begun within the budget (soft limit), power off later.
     SoftStop,
     /// The controller shows this command flag within the budget; the robot stays enabled.
@@ -343,7 +368,7 @@ fn catalogue() -> Vec<RowSpec> {
             Some(200.0),
             inject(FaultSpec::DeadmanRelease),
             V::AtInjection,
-            Expect::Cat1,
+            Expect::Pause,
         ),
         row(
             "3a",
@@ -615,11 +640,16 @@ fn catalogue() -> Vec<RowSpec> {
             Some(20.0),
             plant(PlantFault::EncoderDrift, 0, 60_000.0, 0.0),
             V::AtInjection,
+            // A drift of 60 000 counts/s reads as 4.3 rad/s, over the hard speed limit; while
+            // the arm moves the same way the potentiometer's motion confirms it, and which of
+            // these checks latches first within the same few cycles depends on where in the
+            // move the drift starts.
             Expect::Cat0(&[
                 F::EncoderPotMismatch,
                 F::EstimatorVerdict,
                 F::EncoderJump,
                 F::Collision,
+                F::Overspeed,
             ]),
         ),
         row(
@@ -1095,11 +1125,7 @@ impl Bench {
             let failing: Vec<&str> = self.latest.status.map_or(Vec::new(), |s| {
                 FaultCode::ALL
                     .iter()
-                    .filter(|f| {
-                        f.as_u32()
-                            .checked_sub(1)
-                            .is_some_and(|b| b < 32 && s.failing_checks & (1 << b) != 0)
-                    })
+                    .filter(|f| s.failing_checks & f.check_bit() != 0)
                     .map(|f| f.name())
                     .collect()
             });
@@ -1112,7 +1138,12 @@ impl Bench {
             l.status
                 .is_some_and(|s| s.safety_state() == Some(SafetyState::Enabled))
                 && l.truth.is_some_and(|t| t.powered())
-        })
+        })?;
+        // The controller takes the state from the status of the previous cycle: a move sent the
+        // instant exoctl sees Enabled can reach it first and be refused as not enabled (seen
+        // on a loaded machine). A few plant cycles later every service has read it.
+        let t = self.plant_time();
+        self.wait_plant_until(t + 5 * self.loaded.config.cycle.period_ns())
     }
 
     /// Enabled, moving along a trajectory (or transparent); returns the plant time at which
@@ -1195,23 +1226,8 @@ pub fn run(
         let result = match run_row(config, bin_dir, &spec, work) {
             Ok(r) => r,
             Err(e) => RowResult {
-                row: spec.id.into(),
-                fault: spec.what.into(),
-                detected: false,
-                detection: None,
                 reaction: "the row could not be run".into(),
-                reaction_ms: None,
-                budget_ms: spec.budget_ms,
-                excursion_deg: 0.0,
-                descent_deg: None,
-                descent_peak_deg_s: None,
-                descent_joint_deg: Vec::new(),
-                descent_joint_peak_deg_s: Vec::new(),
-                end_stop_impact_deg_s: None,
-                descent_at_rest: false,
-                amplifier_safe: true,
-                pass: false,
-                note: format!("{e:#}"),
+                ..RowResult::unmeasured(&spec, true, format!("{e:#}"))
             },
         };
         progress(&result);
@@ -1522,25 +1538,7 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
         .and_then(|s| FaultCode::try_from(s.fault).ok());
     let ms = |t: u64| t.saturating_sub(t_visible) as f64 * 1e-6;
 
-    let mut result = RowResult {
-        row: spec.id.into(),
-        fault: spec.what.into(),
-        detected: false,
-        detection: None,
-        reaction: String::new(),
-        reaction_ms: None,
-        budget_ms: spec.budget_ms,
-        excursion_deg: 0.0,
-        descent_deg: None,
-        descent_peak_deg_s: None,
-        descent_joint_deg: Vec::new(),
-        descent_joint_peak_deg_s: Vec::new(),
-        end_stop_impact_deg_s: None,
-        descent_at_rest: false,
-        amplifier_safe,
-        pass: false,
-        note,
-    };
+    let mut result = RowResult::unmeasured(spec, amplifier_safe, note);
     if let Some(t_off) = off {
         let d = descent(&obs.truth, t_off, &stops);
         result.descent_deg = Some(d.joint_deg.iter().copied().fold(0.0, f64::max));
@@ -1577,7 +1575,7 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
                 None => result.reaction = "motor power stayed on".into(),
             }
         }
-        Expect::Cat1 | Expect::SoftStop => {
+        Expect::Pause | Expect::SoftStop => {
             let stopping = obs
                 .status
                 .iter()
@@ -1585,28 +1583,49 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
                     s.header.t_ns >= t_visible && s.safety_state() != Some(SafetyState::Enabled)
                 })
                 .map(|s| (s.header.t_ns, s.safety_state()));
+            let held = obs
+                .status
+                .iter()
+                .find(|s| {
+                    s.header.t_ns >= t_visible && s.safety_state() == Some(SafetyState::Holding)
+                })
+                .map(|s| s.header.t_ns);
             result.detected = stopping.is_some();
             result.detection = latched
                 .map(|f| f.name().to_string())
                 .or_else(|| stopping.and_then(|(_, st)| st.map(|s| format!("state {s}"))));
-            result.excursion_deg = excursion(off.unwrap_or(u64::MAX));
             let controlled = stopping.is_some_and(|(_, st)| st == Some(SafetyState::Stopping));
             let (t_reaction, done) = match spec.expect {
-                // Row 2's budget covers the whole stop: power off within it.
-                Expect::Cat1 => (off, off.is_some() && controlled),
-                _ => (stopping.map(|(t, _)| t), controlled || latched.is_some()),
+                // Row 2's budget covers the whole stop: held within it, and the hold kept with
+                // power on (a paused arm must not be dropped). Its excursion covers the hold.
+                Expect::Pause => {
+                    result.excursion_deg = excursion(u64::MAX);
+                    (
+                        held,
+                        held.is_some() && controlled && off.is_none() && latched.is_none(),
+                    )
+                }
+                _ => {
+                    result.excursion_deg = excursion(off.unwrap_or(u64::MAX));
+                    (stopping.map(|(t, _)| t), controlled || latched.is_some())
+                }
             };
-            result.reaction = match (controlled, off) {
-                (true, Some(t)) => format!(
-                    "controlled stop (category 1), motor power off {:.1} ms after the fault",
+            result.reaction = match (controlled, held, off) {
+                (true, _, Some(t)) => format!(
+                    "controlled stop, motor power off {:.1} ms after the fault{}",
+                    ms(t),
+                    latched.map_or(String::new(), |f| format!(", fault {f}"))
+                ),
+                (true, Some(t), None) => format!(
+                    "controlled stop, posture held with power on (category 2) {:.1} ms after the fault",
                     ms(t)
                 ),
-                (true, None) => "controlled stop (category 1) begun".into(),
-                (false, Some(_)) => format!(
+                (true, None, None) => "controlled stop begun".into(),
+                (false, _, Some(_)) => format!(
                     "motor power off without a controlled stop{}",
                     latched.map_or(String::new(), |f| format!(", fault {f}"))
                 ),
-                (false, None) => "no stop".into(),
+                (false, _, None) => "no stop".into(),
             };
             result.reaction_ms = t_reaction.map(ms);
             result.pass = done && t_reaction.is_some_and(|t| within(ms(t)));
@@ -1906,11 +1925,7 @@ fn final_off(truth: &[GroundTruth], from: u64) -> Option<u64> {
 
 /// True if `code` was latched or failing in any observed status.
 fn obs_has_fault(obs: &Observation, code: FaultCode) -> bool {
-    let bit = code
-        .as_u32()
-        .checked_sub(1)
-        .filter(|b| *b < 32)
-        .map_or(0, |b| 1u32 << b);
+    let bit = code.check_bit();
     obs.status
         .iter()
         .any(|s| s.fault == code.as_u32() || s.failing_checks & bit != 0)
@@ -2037,10 +2052,6 @@ fn visible_time(
             .take(8)
             .map(|r| format!("{:.0}", (r.header.t_ns - at_ns) as f64 * 1e-6))
             .collect();
-        let first = obs.raw.iter().position(|r| r.header.t_ns >= at_ns && r.io_flags != 0).unwrap_or(0);
-        let flags: Vec<String> = obs.raw[first..].iter().take(12).map(|r| format!("{}:{:#x}", (r.header.t_ns - at_ns) / 1_000_000, r.io_flags)).collect();
-        let statuses: Vec<String> = obs.status.iter().filter(|s| s.header.t_ns + 5_000_000 >= at_ns + 40_000_000).take(12).map(|s| format!("{}:{}:{:#x}", (s.header.t_ns.saturating_sub(at_ns)) / 1_000_000, s.state, s.failing_checks)).collect();
-        let misses = format!("{misses:?} flags {flags:?} status {statuses:?}");
         let fault = obs.status.iter().find(|s| s.fault != 0).map(|s| {
             FaultCode::try_from(s.fault).map_or("?".to_string(), |f| f.name().to_string())
         });

@@ -9,7 +9,9 @@ use anyhow::{Result, anyhow, bail};
 use exo_config::{LoadedConfig, SimMode};
 use exoctl::link::{Latest, Link, Observed};
 use exoctl::stack::{ServiceLogs, Stack};
-use ipc_types::{ControlMode, FaultCode, MAX_JOINTS, NO_JOINT, SafetyState, command_flag_bits};
+use ipc_types::{
+    Command, ControlMode, FaultCode, MAX_JOINTS, NO_JOINT, SafetyState, command_flag_bits,
+};
 use serde_json::json;
 
 use crate::{Pacing, pacing_text, run_dir, start_sim_stack};
@@ -37,6 +39,11 @@ struct Tracking {
     sum_sq: [f64; MAX_JOINTS],
     max_abs: [f64; MAX_JOINTS],
     sum_sq_true: [f64; MAX_JOINTS],
+    /// Cycle-to-cycle change of the commanded current (see `report::summary`): the previous
+    /// command, pairs counted, and the sum of squares per joint.
+    last_command: Option<Command>,
+    chatter_n: u64,
+    chatter_sum_sq: [f64; MAX_JOINTS],
 }
 
 #[derive(Debug, Default)]
@@ -77,6 +84,20 @@ impl Stats {
                     .observe_commands_missed(r.header.t_ns, r.commands_missed);
             }
             Observed::Command(c) => {
+                let tr = &mut self.tracking;
+                let driving = |c: &Command| c.mode != ControlMode::Passive.as_u32();
+                if let Some(p) = tr.last_command
+                    && p.header.instance == c.header.instance
+                    && p.header.seq.wrapping_add(1) == c.header.seq
+                    && driving(&p)
+                    && driving(c)
+                {
+                    tr.chatter_n += 1;
+                    for j in 0..dof {
+                        tr.chatter_sum_sq[j] += (c.current_a[j] - p.current_a[j]).powi(2);
+                    }
+                }
+                tr.last_command = Some(*c);
                 if c.flags & command_flag_bits::TRAJECTORY_ACTIVE == 0 {
                     return;
                 }
@@ -559,16 +580,36 @@ impl Demo<'_> {
     }
 
     fn shut_down(&mut self) {
-        eprintln!("demo: disabling");
+        eprintln!("demo: disabling: the arm is lowered to its rest posture, then the relay opens");
         if self.link.disable().is_ok() {
-            let _ = self.wait_for("disabled", Duration::from_secs(5), |l| {
-                !l.status.is_some_and(|s| {
-                    matches!(
-                        s.safety_state(),
-                        Some(SafetyState::Enabled | SafetyState::Stopping)
-                    )
-                })
-            });
+            // The dead-man stays held until the lowering is done: letting go of it earlier
+            // would pause the lowering (the arm held where it is).
+            let sup = &self.loaded.config.supervisor;
+            let budget_s = sup.max_stop_ms as f64 * 1e-3 + sup.max_lowering_s;
+            let waited = self.wait_for(
+                "the arm lowered to its rest posture",
+                Duration::from_secs_f64(budget_s + 10.0),
+                |l| {
+                    !l.status.is_some_and(|s| {
+                        matches!(
+                            s.safety_state(),
+                            Some(
+                                SafetyState::Enabled
+                                    | SafetyState::Stopping
+                                    | SafetyState::Holding
+                                    | SafetyState::Lowering
+                            )
+                        )
+                    })
+                },
+            );
+            match (waited, self.latest.status.and_then(|s| s.safety_state())) {
+                (Ok(()), Some(SafetyState::Ready)) => {
+                    eprintln!("demo: lowered to the rest posture, relay open");
+                }
+                (Ok(()), state) => eprintln!("demo: the session ended in {state:?}"),
+                (Err(e), _) => eprintln!("demo: {e}"),
+            }
         }
         let _ = self.link.deadman(false);
         let _ = self.poll();
@@ -645,6 +686,7 @@ pub fn run(
     // The recorder finished its file on SIGTERM (renamed from .part); the newest is the last.
     let recording_files = crate::recorder_cmds::finished_recordings(&recordings);
     let recording = recording_files.last().cloned();
+    let recording_key = demo.stack.recording_key();
 
     let dof = loaded.robot.dof();
     let tr = &demo.stats.tracking;
@@ -662,6 +704,9 @@ pub fn run(
     let rms_deg = rms(&tr.sum_sq);
     let rms_true_deg = rms(&tr.sum_sq_true);
     let max_deg: Vec<f64> = (0..dof).map(|j| tr.max_abs[j].to_degrees()).collect();
+    let chatter_a: Vec<f64> = (0..dof)
+        .map(|j| (tr.chatter_sum_sq[j] / tr.chatter_n as f64).sqrt())
+        .collect();
     let cycles = demo
         .stats
         .last_cycle
@@ -693,6 +738,7 @@ pub fn run(
         "rms_tracking_error_deg": rms_deg,
         "rms_tracking_error_true_deg": rms_true_deg,
         "max_tracking_error_deg": max_deg,
+        "current_chatter_a_rms": chatter_a,
         "faults": demo.stats.faults,
         "stop_cause": cause.as_ref().map(|c| json!({
             "kind": c.kind,
@@ -706,6 +752,7 @@ pub fn run(
         "processes": processes.iter().map(|(n, p)| json!({"name": n, "pid": p})).collect::<Vec<_>>(),
         "recording": recording.as_ref().map(|p| p.to_string_lossy().into_owned()),
         "recording_files": recording_files.iter().map(|p| p.to_string_lossy().into_owned()).collect::<Vec<_>>(),
+        "recording_key": recording_key.as_ref().map(|p| p.to_string_lossy().into_owned()),
         "logs": logs.to_string_lossy(),
     });
     if let Some(c) = &cause {
@@ -731,8 +778,8 @@ pub fn run(
             .collect();
         for j in 0..dof {
             println!(
-                "  {:<22} rms {:.3} deg  max {:.3} deg",
-                joints[j], rms_deg[j], max_deg[j]
+                "  {:<22} rms {:.3} deg  max {:.3} deg  current chatter {:.3} A rms",
+                joints[j], rms_deg[j], max_deg[j], chatter_a[j]
             );
         }
         println!("faults: {}", demo.stats.faults.len());
@@ -740,6 +787,14 @@ pub fn run(
         match &recording {
             Some(r) => println!("recording: {}", r.display()),
             None => println!("recording: none"),
+        }
+        if let Some(k) = &recording_key {
+            println!(
+                "recording key: {} (`exoctl verify {} --key {}`)",
+                k.display(),
+                recordings.display(),
+                k.display()
+            );
         }
     }
     Ok(if ok { 0 } else { 1 })

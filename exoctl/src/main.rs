@@ -118,8 +118,10 @@ enum Cmd {
     },
     /// Close the relay (needs Ready and the dead-man held).
     Enable,
-    /// Controlled stop, then open the relay.
+    /// Controlled stop, the arm lowered to its rest posture, then the relay opens.
     Disable,
+    /// End the session: as disable (stop, lower to the rest posture, relay open).
+    Rest,
     /// Clear a latched fault whose cause is gone.
     Reset,
     /// The simulated dead-man button.
@@ -153,18 +155,31 @@ enum Cmd {
         /// Folder for the page (default: the recording's folder).
         #[arg(long)]
         out: Option<PathBuf>,
+        /// Print one JSON object instead of the page's path: `page` and, per joint, `name`,
+        /// `unit`, `tracking_error_rms` (in that unit) and `current_chatter_a_rms`.
+        #[arg(long)]
+        json: bool,
     },
-    /// Recompute a recording's hash chain and sequence continuity: prints OK with counts
-    /// (exit 0), the first segment that does not match (exit 4), or INCOMPLETE for a file a
-    /// killed recorder left (exit 5; run `recover`). Exit 1: not readable.
+    /// Recompute a recording's keyed chain and sequence continuity, or (a folder) every file's
+    /// and then each session's across its files: no file missing, each continuing the chain of
+    /// the one before, no missing tail. Says who sealed each file (the key id). Exit 0: OK and
+    /// authenticated with --key; 3: OK but integrity not authenticated (no key given, or the
+    /// file was sealed without one); 5: INCOMPLETE (the recorder did not seal the end: a killed
+    /// recorder's file, or one `recover` closed); 4: FAILED (a segment does not match, the
+    /// wrong key, a session's file missing or not continuing the chain); 1: not readable.
     Verify {
-        /// The recording (`.mcap`, or a `.mcap.part` left behind).
+        /// The recording (`.mcap`, or a `.mcap.part` left behind), or a folder of them.
         file: PathBuf,
+        /// The recording key the files were sealed with (e.g. `/etc/exo/recording-key`, or the
+        /// file `exoctl up` printed).
+        #[arg(long)]
+        key: Option<PathBuf>,
         #[arg(long)]
         json: bool,
     },
     /// Turn a truncated recording (a killed recorder's `.mcap.part`) into a valid, indexed
-    /// file with all its metadata; the unsealed tail gets a segment marked `recovered`.
+    /// file with all its metadata; the unsealed tail gets a segment marked `recovered` (SHA-256,
+    /// no key: `verify` reports the file INCOMPLETE, its sealed segments still authenticated).
     Recover {
         file: PathBuf,
         /// Output file (default: `x.mcap.part` -> `x.mcap`, else `x.recovered.mcap`).
@@ -238,12 +253,14 @@ fn main() {
     let cli = Cli::parse();
     // A report reads only the recording (which carries its own configuration): it needs no
     // configuration file.
-    if let Cmd::Report { file, out } = &cli.command {
-        std::process::exit(report(file, out.as_deref()));
+    if let Cmd::Report { file, out, json } = &cli.command {
+        std::process::exit(report(file, out.as_deref(), *json));
     }
     // So do the recorder's offline commands.
     match &cli.command {
-        Cmd::Verify { file, json } => std::process::exit(recorder_cmds::verify_cmd(file, *json)),
+        Cmd::Verify { file, key, json } => {
+            std::process::exit(recorder_cmds::verify_cmd(file, key.as_deref(), *json))
+        }
         Cmd::Recover { file, output } => {
             std::process::exit(recorder_cmds::recover_cmd(file, output.as_deref()))
         }
@@ -299,6 +316,7 @@ fn run(cli: &Cli, config: &Path, loaded: &LoadedConfig) -> Result<i32> {
         Cmd::Status { json } => status::run(loaded, *json),
         Cmd::Enable => operator(loaded, |l| l.enable(), "enable"),
         Cmd::Disable => operator(loaded, |l| l.disable(), "disable"),
+        Cmd::Rest => operator(loaded, |l| l.rest(), "rest"),
         Cmd::Reset => operator(loaded, |l| l.reset(), "reset"),
         Cmd::Deadman { action } => sim_input(
             loaded,
@@ -330,8 +348,10 @@ fn run(cli: &Cli, config: &Path, loaded: &LoadedConfig) -> Result<i32> {
                 loaded,
             )
         }
-        Cmd::Report { file, out } => Ok(report(file, out.as_deref())),
-        Cmd::Verify { file, json } => Ok(recorder_cmds::verify_cmd(file, *json)),
+        Cmd::Report { file, out, json } => Ok(report(file, out.as_deref(), *json)),
+        Cmd::Verify { file, key, json } => {
+            Ok(recorder_cmds::verify_cmd(file, key.as_deref(), *json))
+        }
         Cmd::Recover { file, output } => Ok(recorder_cmds::recover_cmd(file, output.as_deref())),
         Cmd::Replay { file, json } => Ok(recorder_cmds::replay_cmd(file, *json)),
         Cmd::Inject {
@@ -355,10 +375,15 @@ fn run(cli: &Cli, config: &Path, loaded: &LoadedConfig) -> Result<i32> {
     }
 }
 
-/// `exoctl report`: writes the page and prints its path; exit code 1 if that failed.
-fn report(file: &Path, out: Option<&Path>) -> i32 {
-    match exoctl::report::convert::write_report(file, out) {
-        Ok(path) => {
+/// `exoctl report`: writes the page and prints its path (or, with `json`, the page's path and
+/// per-joint figures as one JSON object); exit code 1 if that failed.
+fn report(file: &Path, out: Option<&Path>, json: bool) -> i32 {
+    match exoctl::report::convert::write_report_with_figures(file, out) {
+        Ok((_, figures)) if json => {
+            println!("{figures}");
+            0
+        }
+        Ok((path, _)) => {
             println!("{}", path.display());
             0
         }
@@ -570,6 +595,21 @@ fn up(
     )?;
     for (name, pid) in stack.processes() {
         eprintln!("exoctl: started {name} (pid {pid})");
+    }
+    if let Some(key) = stack.recording_key() {
+        let id = recording::key::RecordingKey::load(&key)
+            .map_or_else(|e| e.to_string(), |k| k.id().to_string());
+        eprintln!(
+            "exoctl: recordings of this stack are sealed with key {id} ({}; kept after the \
+             stack ends: `exoctl verify {} --key {}`)",
+            key.display(),
+            effective
+                .config
+                .recorder
+                .directory_for(&dir.join("exo.toml"))
+                .display(),
+            key.display()
+        );
     }
     eprintln!(
         "exoctl: stack up (ipc prefix {:?}), {}; Ctrl-C ends it",

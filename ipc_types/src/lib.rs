@@ -123,7 +123,7 @@ pub mod io_flag_bits {
     pub const COMMAND_MISSED: u32 = 1 << 0;
     /// The command for the previous cycle was rejected (not finite, over a limit, wrong cycle).
     pub const COMMAND_REJECTED: u32 = 1 << 1;
-    /// Output was gated off because the safety status was not Enabled/Stopping or not fresh.
+    /// Output was gated off because the safety status did not allow motion or was not fresh.
     pub const GATED_BY_STATUS: u32 = 1 << 2;
     /// The hardware sample was invalid (wrong joint count, sequence not advancing) and dropped.
     pub const HW_SAMPLE_INVALID: u32 = 1 << 3;
@@ -245,10 +245,14 @@ pub struct SafetyStatus {
     pub inputs: u32,
     /// Bit per [`ServiceId`]: the service's stream is alive and fresh.
     pub services_alive: u32,
-    /// Checks failing in this cycle (bit = [`FaultCode`] value - 1, for codes below 33).
-    pub failing_checks: u32,
     /// [`alarm_bits`]: conditions that do not stop the robot but must be shown to the operator.
     pub alarms: u32,
+    /// The pid of a process that is not the stack's own and publishes on a control topic, as
+    /// the supervisor last found it (0: none). Enable and reset are refused while it is set.
+    pub foreign_pid: u32,
+    /// Checks failing in this cycle (bit = [`FaultCode`] value - 1, every code is at most 64,
+    /// checked at compile time).
+    pub failing_checks: u64,
     /// The measured value that tripped the latched fault (unit depends on the fault).
     pub fault_value: f64,
     /// Cycle time at which the fault was latched.
@@ -341,7 +345,7 @@ const _: () =
     assert!(core::mem::size_of::<RawSensors>() == 32 + 24 + 16 + 64 * 2 + 32 + 64 * 3 + 96);
 const _: () = assert!(core::mem::size_of::<Estimate>() == 32 + 16 + 64 * 3 + 48);
 const _: () = assert!(core::mem::size_of::<Command>() == 32 + 16 + 64 * 4);
-const _: () = assert!(core::mem::size_of::<SafetyStatus>() == 32 + 32 + 16 + 8 * SERVICE_COUNT);
+const _: () = assert!(core::mem::size_of::<SafetyStatus>() == 32 + 32 + 24 + 8 * SERVICE_COUNT);
 const _: () = assert!(core::mem::size_of::<ClockTick>() == 40);
 const _: () = assert!(core::mem::size_of::<GroundTruth>() == 32 + 24 + 32 + 16 + 64 * 5);
 
@@ -461,8 +465,9 @@ impl_zeroed!(SafetyStatus {
     relay_closed: 0,
     inputs: 0,
     services_alive: 0,
-    failing_checks: 0,
     alarms: 0,
+    foreign_pid: 0,
+    failing_checks: 0,
     fault_value: 0.0,
     fault_t_ns: 0,
     last_seq: [0; SERVICE_COUNT],
@@ -508,11 +513,17 @@ impl SafetyStatus {
     pub fn safety_state(&self) -> Option<SafetyState> {
         SafetyState::try_from(self.state).ok()
     }
-    /// True if this status allows io to drive the amplifiers (Enabled or Stopping).
+    /// True if this status allows io to drive the amplifiers (Enabled, Stopping, Holding,
+    /// Lowering: every state with the relay closed; a held or lowering arm needs its current).
     pub fn allows_motion(&self) -> bool {
         matches!(
             self.safety_state(),
-            Some(SafetyState::Enabled | SafetyState::Stopping)
+            Some(
+                SafetyState::Enabled
+                    | SafetyState::Stopping
+                    | SafetyState::Holding
+                    | SafetyState::Lowering
+            )
         ) && self.relay_closed == 1
     }
 }

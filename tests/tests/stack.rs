@@ -472,10 +472,16 @@ fn the_demo_tracks_within_half_a_degree_and_reports_json() {
     // Not a TestStack, but a stack all the same: one at a time.
     let _serial = integration_tests::serial();
     // The README's command: simulated time paced to the wall clock (the repository's default).
+    // A lockstep timeout as long as the false-trips test's: on the loaded CI machine a
+    // process descheduled for over 100 ms would otherwise be taken for gone for a cycle, and
+    // this test asks for zero missed cycles (the README's demo only reports them).
     let deployment = integration_tests::Deployment::new(
         "demo",
         true,
-        &[("sim.real_time_factor", toml::Value::Float(1.0))],
+        &[
+            ("sim.real_time_factor", toml::Value::Float(1.0)),
+            ("sim.lockstep_timeout_ms", toml::Value::Integer(1000)),
+        ],
     );
     let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
     cmd.arg("--config")
@@ -490,6 +496,11 @@ fn the_demo_tracks_within_half_a_degree_and_reports_json() {
     assert_eq!(v["missed_cycles"], 0, "{v}");
     assert_eq!(v["faults"].as_array().map(Vec::len), Some(0), "{v}");
     assert!(v["stop_cause"].is_null(), "{v}");
+    // The session ends with the arm lowered to its rest posture before the relay opens.
+    assert!(
+        stderr.contains("demo: lowered to the rest posture, relay open"),
+        "{stderr}"
+    );
     assert_eq!(v["mode"], "lockstep", "{v}");
     assert_eq!(v["real_time_factor_configured"], 1.0, "{v}");
     // The factor achieved is reported; paced, it is never above the configured one by more
@@ -515,6 +526,29 @@ fn the_demo_tracks_within_half_a_degree_and_reports_json() {
     // The demo records by default (checked in recorder.rs).
     let recording = v["recording"].as_str().unwrap_or_default();
     assert!(recording.ends_with(".mcap"), "{v}");
+    // A quiet drive: the session report of that recording shows, per joint, the commanded
+    // current changing by at most 0.05 A rms from one cycle to the next (encoder quantisation
+    // must not become a vibration the patient feels) while the tracking error stays within
+    // half a degree rms.
+    let mut report = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
+    report.args(["report", "--json", recording]);
+    let (code, out, err) = run_bounded(report, Duration::from_secs(120));
+    assert_eq!(code, Some(0), "report failed: {out}\n{err}");
+    let figures: serde_json::Value = serde_json::from_str(out.trim())
+        .unwrap_or_else(|e| panic!("report JSON ({e}): {out}\n{err}"));
+    let joints = figures["joints"].as_array().expect("joints");
+    assert_eq!(joints.len(), 4, "{figures}");
+    for joint in joints {
+        let chatter = joint["current_chatter_a_rms"].as_f64().expect("chatter");
+        let tracking = joint["tracking_error_rms"].as_f64().expect("tracking");
+        eprintln!(
+            "{}: current chatter {chatter:.4} A rms, tracking {tracking:.4} deg rms",
+            joint["name"]
+        );
+        assert_eq!(joint["unit"], "°", "{figures}");
+        assert!(chatter <= 0.05, "{figures}");
+        assert!(tracking <= 0.5, "{figures}");
+    }
     // The demo's folder (logs and recordings) is this test's to remove.
     if let Some(demo_dir) = std::path::Path::new(recording)
         .parent()
@@ -704,10 +738,8 @@ fn start_moving(s: &mut TestStack, target: &[f64]) {
         l.truth
             .is_some_and(|t| t.qd.iter().any(|v| v.abs() > 5.0 * DEG))
     });
-    // Stop near the middle of the 3 s move, where it cruises: a stop requested while the arm
-    // still accelerates behind its reference can find its speed still rising 50 ms later, and
-    // the supervisor's stop check latches stop_too_slow for it (a known limit of that check,
-    // not what this test is about: whether the stop request gets through at all).
+    // Stop near the middle of the 3 s move, where it cruises and moves fastest: the stop with
+    // the most to decelerate.
     let cruising = accepted_at + 1_300_000_000;
     s.wait_until("the arm cruising", |l| {
         l.truth.is_some_and(|t| t.header.t_ns >= cruising)
@@ -771,7 +803,7 @@ fn stalled_status_processes_never_lock_out_disable_the_dead_man_or_the_estop() {
     back[0] = 70.0 * DEG;
     back[3] = 40.0 * DEG;
 
-    // Disable while moving: a controlled stop, then the relay opens.
+    // Disable while moving: a controlled stop, the arm lowered to rest, then the relay opens.
     start_moving(&mut s, &target);
     let (code, text) = exoctl_cmd(&s, &["disable"]);
     assert_eq!(code, Some(0), "{text}");
@@ -781,23 +813,31 @@ fn stalled_status_processes_never_lock_out_disable_the_dead_man_or_the_estop() {
         l.truth.is_some_and(|t| !t.powered())
     });
 
-    // The dead-man released while moving: power off within row 2's budget of plant time.
+    // The dead-man released while moving: the arm held at standstill, power on, within row 2's
+    // budget of plant time.
     s.enable();
     start_moving(&mut s, &back);
     s.start_recording();
     let (code, text) = exoctl_cmd(&s, &["deadman", "release"]);
     assert_eq!(code, Some(0), "{text}");
     let released_ns = plant_time_of(&text);
-    s.wait_until("power off after the dead-man release", |l| {
-        l.truth.is_some_and(|t| !t.powered())
-    });
-    let off_ns = first_unpowered_ns(&s);
+    s.wait_state(SafetyState::Holding);
+    let held_ns = s
+        .recorded
+        .status
+        .iter()
+        .find(|st| st.safety_state() == Some(SafetyState::Holding))
+        .map(|st| st.header.t_ns)
+        .expect("a recorded Holding status");
     assert!(
-        off_ns.saturating_sub(released_ns) <= 200_000_000,
-        "power off {} ms of plant time after the release",
-        off_ns.saturating_sub(released_ns) as f64 * 1e-6
+        held_ns.saturating_sub(released_ns) <= 200_000_000,
+        "held {} ms of plant time after the release",
+        held_ns.saturating_sub(released_ns) as f64 * 1e-6
     );
-    s.wait_state(SafetyState::Ready);
+    assert!(
+        s.recorded.truth.iter().all(|t| t.powered()),
+        "a pause keeps power on"
+    );
 
     // The e-stop pressed while moving: power off at once, fault latched.
     s.enable();

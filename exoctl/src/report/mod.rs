@@ -363,13 +363,13 @@ fn summary_tables(out: &mut String, ctx: &Ctx<'_>) {
         return;
     }
     out.push_str(
-        "<table id=\"joints\">\n<tr><th class=\"l\">joint</th><th>lowest</th><th>highest</th><th>range of motion reached</th><th>peak speed</th><th>at</th><th>peak measured current</th></tr>\n",
+        "<table id=\"joints\">\n<tr><th class=\"l\">joint</th><th>lowest</th><th>highest</th><th>range of motion reached</th><th>peak speed</th><th>at</th><th>peak measured current</th><th>tracking error (rms)</th><th>current chatter (rms)</th></tr>\n",
     );
     for (j, js) in s.joints.iter().enumerate() {
         let (k, unit, speed_unit) = ctx.meta.unit(j);
         let _ = writeln!(
             out,
-            "<tr id=\"joint-{j}\"><td class=\"l\">{}</td><td>{}</td><td>{}</td><td class=\"rom\">{}</td><td class=\"speed\">{}</td><td>{}</td><td>{}</td></tr>",
+            "<tr id=\"joint-{j}\"><td class=\"l\">{}</td><td>{}</td><td>{}</td><td class=\"rom\">{}</td><td class=\"speed\">{}</td><td>{}</td><td>{}</td><td class=\"tracking\">{}</td><td class=\"chatter\">{}</td></tr>",
             escape(&ctx.meta.joint_name(j)),
             opt(js.position_range, |r| format!("{:.1} {unit}", r.0 * k)),
             opt(js.position_range, |r| format!("{:.1} {unit}", r.1 * k)),
@@ -377,9 +377,11 @@ fn summary_tables(out: &mut String, ctx: &Ctx<'_>) {
             opt(js.peak_speed, |p| format!("{:.1} {speed_unit}", p.0 * k)),
             opt(js.peak_speed, |p| format!("{:.3} s", ctx.clock.s(p.1))),
             opt(js.peak_current_a, |i| format!("{i:.2} A")),
+            opt(js.tracking_rms, |e| format!("{:.3} {unit}", e * k)),
+            opt(js.current_chatter_a_rms, |i| format!("{i:.3} A")),
         );
     }
-    out.push_str("</table>\n<p class=\"caption\">Positions and speeds are the estimator's (referenced samples only) over the whole recording; currents are io's measurement.</p>\n");
+    out.push_str("</table>\n<p class=\"caption\">Positions and speeds are the estimator's (referenced samples only) over the whole recording; currents are io's measurement. Tracking error: the controller's reference minus the estimated position while a trajectory is active. Current chatter: the change of the commanded current from one cycle to the next while the motors are driven, a vibration the patient feels.</p>\n");
 }
 
 fn fault_table(out: &mut String, ctx: &Ctx<'_>) {
@@ -469,12 +471,15 @@ fn state_section(out: &mut String, ctx: &Ctx<'_>) {
     }
     let end = ctx.x_range.1;
     let t = |s: &SafetyStatus| s.header.t_ns;
+    // Indexed by the state's wire value (`as_u32`): every state in its order, then "unknown".
     let mut state_levels: Vec<Level> = [
         (SafetyState::Off, "#bdbdbd", 0),
         (SafetyState::Ready, "#9ecae1", 1),
         (SafetyState::Enabled, "#74c476", 2),
-        (SafetyState::Stopping, "#fdae6b", 3),
-        (SafetyState::Fault, FAULT_COLOR, 5),
+        (SafetyState::Stopping, "#fdae6b", 5),
+        (SafetyState::Fault, FAULT_COLOR, 7),
+        (SafetyState::Holding, "#fdd0a2", 3),
+        (SafetyState::Lowering, "#c7e9c0", 4),
     ]
     .iter()
     .map(|&(s, color, rank)| Level {
@@ -487,7 +492,7 @@ fn state_section(out: &mut String, ctx: &Ctx<'_>) {
     state_levels.push(Level {
         name: "unknown",
         color: "#636363",
-        rank: 4,
+        rank: 6,
         in_legend: false,
     });
     let unknown_state = state_levels.len() - 1;

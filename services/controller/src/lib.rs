@@ -38,6 +38,15 @@
 //!   each joint. A non-finite intermediate value gives zero current and passive.
 //! - A trajectory ends holding the target: the mode stays trajectory (or impedance), only the
 //!   TRAJECTORY_ACTIVE flag goes off.
+//!
+//! Gains of hold and trajectory tracking: a PD at `pd_bandwidth_hz` (5 Hz), chosen with the
+//! estimator's velocity filter (two 40 Hz stages) so that encoder quantisation does not become
+//! cycle-to-cycle current, plus a static stiffness (`kp_static_nm_per_rad`, that of an 8 Hz
+//! PD) acting on the position error low-passed at `kp_static_corner_hz` (0.5 Hz): against slow
+//! loads (a patient heavier than modelled, friction) the hold is as stiff as the 8 Hz PD was,
+//! while the crossover (~11 Hz, ~44 deg phase margin) and the velocity gain stay the 5 Hz
+//! PD's. The low-passed error starts from zero with every reference taken from the measured
+//! state and in every mode without it (passive, transparent, yielding, impedance).
 
 // Per-joint loops index several parallel arrays (gains, limits, model terms) by joint; the
 // index reads better than nested zips.
@@ -80,6 +89,11 @@ impl Reference {
 #[derive(Debug, Clone, Copy)]
 struct JointParams {
     kp: JointArray,
+    /// Stiffness added against slow loads in hold and trajectory tracking (kp_static - kp),
+    /// Nm/rad, acting on the position error low-passed at `slow_corner_rad_s`.
+    kp_slow: JointArray,
+    /// Corner of that low-pass, rad/s.
+    slow_corner_rad_s: f64,
     kd: JointArray,
     impedance_k: JointArray,
     impedance_d: JointArray,
@@ -133,14 +147,25 @@ pub struct Controller {
     last_ref: Option<RefState>,
     /// The last step found motion allowed (status fresh and allowing, estimate valid).
     motion_allowed: bool,
-    /// The last step's status was Stopping.
+    /// The last step's status was Stopping or Holding (a pause: decelerate, then hold).
     status_stopping: bool,
+    /// The last step's status was Lowering (the end of a session).
+    status_lowering: bool,
+    /// The lowering trajectory to the rest posture is planned (state Lowering).
+    lowering: bool,
+    /// The state of the last step's status, if it allowed motion.
+    last_state: Option<SafetyState>,
     /// Bounds the reference is clamped to: the soft ROM, widened to include the start of a move
     /// that began outside it (so that the reference never jumps to the soft limit).
     ref_min: JointArray,
     ref_max: JointArray,
     /// Yielding to an interaction force (the supervisor's SOFT_LIMIT alarm).
     yielding: bool,
+    /// Hold and trajectory tracking: the position error low-passed at the static-stiffness
+    /// corner (what `kp_slow` acts on), rad. Zero whenever a reference starts from the measured
+    /// state or the mode has no such term, so that it never carries an old load into a new
+    /// reference.
+    slow_error: JointArray,
     /// Header of the last estimate acted on, the command returned for it, and stale samples
     /// (time going back) dropped in a row.
     last_input: Option<Header>,
@@ -182,6 +207,8 @@ impl Controller {
         }
         let p = JointParams {
             kp: to_array(&config.resolved_kp(robot, period_ns)),
+            kp_slow: to_array(&config.resolved_kp_slow(robot, period_ns)),
+            slow_corner_rad_s: 2.0 * core::f64::consts::PI * config.kp_static_corner_hz,
             kd: to_array(&config.resolved_kd(robot, period_ns)),
             impedance_k: to_array(&config.resolved_impedance_stiffness(robot)),
             impedance_d: to_array(&config.resolved_impedance_damping(robot)),
@@ -219,9 +246,13 @@ impl Controller {
             last_ref: None,
             motion_allowed: false,
             status_stopping: false,
+            status_lowering: false,
+            lowering: false,
+            last_state: None,
             ref_min: p.soft_min,
             ref_max: p.soft_max,
             yielding: false,
+            slow_error: [0.0; MAX_JOINTS],
             last_input: None,
             last_command: None,
             stale_in_row: 0,
@@ -241,7 +272,9 @@ impl Controller {
         self.reference = None;
         self.last_ref = None;
         self.cat1_stop = false;
+        self.lowering = false;
         self.yielding = false;
+        self.slow_error = [0.0; MAX_JOINTS];
     }
 
     /// The response to a request: accepted when `reason` is `None`, with the mode after it.
@@ -295,6 +328,12 @@ impl Controller {
                     return self.answer(RejectReason::InvalidRequest);
                 };
                 match mode {
+                    // Zero torque with power on drops a raised arm: only where it is supported.
+                    ControlMode::Passive
+                        if self.motion_allowed && !self.at_rest_posture(latest) =>
+                    {
+                        self.answer(RejectReason::NotAtRest)
+                    }
                     ControlMode::Passive => {
                         self.go_passive();
                         self.answer(RejectReason::None)
@@ -313,7 +352,7 @@ impl Controller {
 
     /// Why motion-starting requests are refused now, if they are.
     fn motion_refusal(&self, latest: Option<&Estimate>) -> Option<RejectReason> {
-        if !self.motion_allowed || self.status_stopping {
+        if !self.motion_allowed || self.status_stopping || self.status_lowering {
             return Some(RejectReason::NotEnabled);
         }
         if self.yielding {
@@ -482,7 +521,7 @@ impl Controller {
     /// where the gains stay the same (so that it continues without a jump), else the measured
     /// state (so that switching to other gains does not turn an old tracking error into a
     /// torque step).
-    fn start_state(&self, new_mode: ControlMode, est: &Estimate) -> (u64, RefState) {
+    fn start_state(&mut self, new_mode: ControlMode, est: &Estimate) -> (u64, RefState) {
         let same_gains = match self.mode {
             ControlMode::Hold | ControlMode::Trajectory => {
                 matches!(new_mode, ControlMode::Hold | ControlMode::Trajectory)
@@ -496,10 +535,28 @@ impl Controller {
         {
             return pair;
         }
+        self.slow_error = [0.0; MAX_JOINTS];
         let mut s = RefState::default();
         s.q[..self.dof].copy_from_slice(&est.q[..self.dof]);
         s.qd[..self.dof].copy_from_slice(&est.qd[..self.dof]);
         (est.header.t_ns, s)
+    }
+
+    /// The arm at rest in the robot's supported rest posture: every joint within its rest
+    /// tolerance and slower than the tolerance per second (a still arm, not one passing by).
+    fn at_rest_posture(&self, latest: Option<&Estimate>) -> bool {
+        let Some(est) = latest.filter(|e| self.estimate_valid(e)) else {
+            return false;
+        };
+        self.robot
+            .joints
+            .iter()
+            .take(self.dof)
+            .enumerate()
+            .all(|(j, joint)| {
+                let l = &joint.limits;
+                (est.q[j] - l.rest).abs() <= l.rest_tolerance && est.qd[j].abs() <= l.rest_tolerance
+            })
     }
 
     fn outside_soft_rom(&self, q: &JointArray) -> Option<usize> {
@@ -543,6 +600,11 @@ impl Controller {
     /// [`Self::step`] for an estimate that moves the stream forward.
     fn step_accepted(&mut self, est: &Estimate, safety: Option<&SafetyStatus>) -> Command {
         let t = est.header.t_ns;
+        // Interval since the last estimate, for the static-stiffness low-pass; only used while
+        // in sequence (at most `max_estimate_gap_cycles` periods).
+        let dt_s = self
+            .last_t_ns
+            .map_or(0.0, |last| t.saturating_sub(last) as f64 * 1e-9);
         let in_sequence = match self.last_t_ns {
             None => true,
             Some(last) => t >= last && t - last <= self.max_gap_ns,
@@ -555,8 +617,13 @@ impl Controller {
                 && s.header.t_ns.saturating_sub(t) <= self.status_max_age_ns
         });
         let allowed = status.is_some_and(SafetyStatus::allows_motion);
-        self.status_stopping =
-            allowed && status.and_then(SafetyStatus::safety_state) == Some(SafetyState::Stopping);
+        let state = status
+            .and_then(SafetyStatus::safety_state)
+            .filter(|_| allowed);
+        let previous_state = self.last_state;
+        self.last_state = state;
+        self.status_stopping = matches!(state, Some(SafetyState::Stopping | SafetyState::Holding));
+        self.status_lowering = state == Some(SafetyState::Lowering);
         self.motion_allowed = allowed && in_sequence && self.estimate_valid(est);
         let soft_limit = status.is_some_and(|s| s.alarms & alarm_bits::SOFT_LIMIT != 0);
 
@@ -565,22 +632,39 @@ impl Controller {
             self.go_passive();
             return self.finish(cmd);
         }
-        if self.status_stopping {
-            if !self.cat1_stop && self.mode != ControlMode::Passive {
+        if self.status_lowering {
+            if !self.lowering {
+                self.begin_lowering(est);
+            }
+            self.yielding = false;
+        } else if self.status_stopping {
+            // From passive too: a pause holds the posture wherever the arm is. A lowering that
+            // the supervisor paused (dead-man released) stops where it is, too.
+            if !self.cat1_stop || self.lowering {
+                self.lowering = false;
                 self.begin_cat1_stop(est);
             }
             // The stop takes precedence over yielding; it starts from the measured state.
             self.yielding = false;
+        } else if self.cat1_stop && previous_state == Some(SafetyState::Holding) {
+            // Resumed from a hold (Holding -> Enabled, relay closed throughout: every path
+            // through Ready passes Lowering first): keep holding the posture; the operator
+            // chooses what comes next.
+            self.cat1_stop = false;
         } else if self.cat1_stop {
-            // Enabled right after a stop: the supervisor always passes through Ready (relay
-            // open) in between, so this controller missed that status and the arm may have moved
-            // unpowered since the stop ended. Never resume the old reference: go passive, the
-            // operator chooses a mode again.
-            self.go_passive();
-            return self.finish(cmd);
+            // Enabled right after a stop without a hold seen in between: this controller missed
+            // statuses (a hold resumed, or Ready with the relay open) and the arm may have moved
+            // since. Never resume the old reference, and never go passive with power on (a
+            // raised arm would fall): hold where the arm is now, decelerating from its measured
+            // speed; the operator chooses what comes next.
+            self.reference = None;
+            self.mode = ControlMode::Passive;
+            self.begin_cat1_stop(est);
+            self.cat1_stop = false;
+            self.lowering = false;
         }
 
-        if !self.status_stopping {
+        if !self.status_stopping && !self.status_lowering {
             if soft_limit {
                 self.yielding = true;
             } else if self.yielding {
@@ -593,14 +677,17 @@ impl Controller {
         let tau = match self.mode {
             ControlMode::Passive => {
                 self.last_ref = None;
+                self.slow_error = [0.0; MAX_JOINTS];
                 return self.finish(cmd);
             }
             _ if self.yielding => {
                 self.last_ref = None;
+                self.slow_error = [0.0; MAX_JOINTS];
                 self.transparent_torque(est, &mut cmd)
             }
             ControlMode::Transparent => {
                 self.last_ref = None;
+                self.slow_error = [0.0; MAX_JOINTS];
                 self.transparent_torque(est, &mut cmd)
             }
             ControlMode::Hold | ControlMode::Trajectory | ControlMode::Impedance => {
@@ -627,6 +714,13 @@ impl Controller {
                     (self.p.kp, self.p.kd)
                 };
                 let mut tau = self.tracking_torque(est, &r, &kp, &kd);
+                if self.mode == ControlMode::Impedance {
+                    // Impedance is compliant by design: its stiffness is the configured one at
+                    // every frequency.
+                    self.slow_error = [0.0; MAX_JOINTS];
+                } else {
+                    self.add_static_stiffness(est, &r, dt_s, &mut tau);
+                }
                 if self.mode == ControlMode::Impedance {
                     // The soft impedance spring alone would let a patient push far beyond the
                     // soft limit: the wall holds there, as in transparent mode.
@@ -660,6 +754,7 @@ impl Controller {
     /// transparent stays transparent. The old reference is gone.
     fn end_yield(&mut self, est: &Estimate) {
         self.yielding = false;
+        self.slow_error = [0.0; MAX_JOINTS];
         let new_mode = match self.mode {
             ControlMode::Passive | ControlMode::Transparent => return,
             ControlMode::Impedance => ControlMode::Impedance,
@@ -689,6 +784,7 @@ impl Controller {
         let start = match (self.mode, self.reference) {
             (ControlMode::Hold | ControlMode::Trajectory, Some(r)) if !self.yielding => r.eval(t),
             _ => {
+                self.slow_error = [0.0; MAX_JOINTS];
                 let mut s = RefState::default();
                 s.q[..self.dof].copy_from_slice(&est.q[..self.dof]);
                 s.qd[..self.dof].copy_from_slice(&est.qd[..self.dof]);
@@ -708,6 +804,50 @@ impl Controller {
         )));
         self.mode = ControlMode::Hold;
         self.cat1_stop = true;
+    }
+
+    /// Starts the lowering to the robot's rest posture (the supervisor says Lowering): a
+    /// minimum-jerk move from the present reference (or the measured state) whose peak speed
+    /// stays within `trajectory_speed_fraction` of every joint's therapy speed; the reference
+    /// bounds widen to include the rest posture (which may lie below the soft range, next to an
+    /// end stop, where the unpowered arm is supported).
+    fn begin_lowering(&mut self, est: &Estimate) {
+        let t = est.header.t_ns;
+        let start = match (self.mode, self.reference, self.last_ref) {
+            (ControlMode::Hold | ControlMode::Trajectory, Some(r), _) if !self.yielding => {
+                r.eval(t)
+            }
+            _ => {
+                let mut s = RefState::default();
+                s.q[..self.dof].copy_from_slice(&est.q[..self.dof]);
+                s.qd[..self.dof].copy_from_slice(&est.qd[..self.dof]);
+                s
+            }
+        };
+        let mut target = [0.0; MAX_JOINTS];
+        for j in 0..self.dof {
+            target[j] = self.robot.joints[j].limits.rest;
+            self.ref_min[j] = self.p.soft_min[j].min(start.q[j]).min(target[j]);
+            self.ref_max[j] = self.p.soft_max[j].max(start.q[j]).max(target[j]);
+        }
+        // Lowering is never refused for its length: the maximum duration bounds operator
+        // moves, not the end of a session.
+        let saved = self.max_duration_s;
+        self.max_duration_s = f64::MAX;
+        let traj = self.auto_duration_move(t, &start, &target);
+        self.max_duration_s = saved;
+        match traj {
+            Some(traj) => {
+                self.reference = Some(Reference::Move(traj));
+                self.mode = ControlMode::Trajectory;
+            }
+            // Cannot plan (a non-finite state): hold where the arm is; the supervisor's
+            // lowering deadline makes that a fault.
+            None => self.begin_cat1_stop(est),
+        }
+        self.lowering = true;
+        self.cat1_stop = true;
+        self.yielding = false;
     }
 
     /// Clamps the reference into the soft ROM (at rest where clamped); true if any joint was.
@@ -754,6 +894,27 @@ impl Controller {
                 + self.friction_fraction * friction[j];
         }
         tau
+    }
+
+    /// The stiffness against slow loads (hold and trajectory tracking): `kp_slow` times the
+    /// position error low-passed at the static-stiffness corner. Together with kp the hold is
+    /// as stiff as `kp_static` for loads that change slower than the corner (gravity of a
+    /// patient heavier than modelled, friction), while the loop's crossover, and with it the
+    /// velocity gain that turns encoder quantisation into current, stays that of kp. Bounded:
+    /// never more than (kp_static - kp) x the largest recent error, no integrator to wind up.
+    fn add_static_stiffness(
+        &mut self,
+        est: &Estimate,
+        r: &RefState,
+        dt_s: f64,
+        tau: &mut JointArray,
+    ) {
+        let alpha = 1.0 - (-self.p.slow_corner_rad_s * dt_s).exp();
+        for j in 0..self.dof {
+            let error = r.q[j] - est.q[j];
+            self.slow_error[j] += alpha * (error - self.slow_error[j]);
+            tau[j] += self.p.kp_slow[j] * self.slow_error[j];
+        }
     }
 
     /// Gravity and friction compensation with a little damping (the yield damping while

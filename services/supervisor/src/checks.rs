@@ -50,8 +50,8 @@ pub(crate) struct Failure {
 /// The checks failing in one cycle, by [`FaultCode`], with the first failure of each.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub(crate) struct FailSet {
-    bits: u32,
-    info: [Failure; 32],
+    bits: u64,
+    info: [Failure; 64],
 }
 
 impl FailSet {
@@ -61,17 +61,12 @@ impl FailSet {
             info: [Failure {
                 joint: NO_JOINT,
                 value: 0.0,
-            }; 32],
+            }; 64],
         }
     }
 
-    fn bit(code: FaultCode) -> u32 {
-        let v = code.as_u32();
-        if (1..=32).contains(&v) {
-            1 << (v - 1)
-        } else {
-            0
-        }
+    fn bit(code: FaultCode) -> u64 {
+        code.check_bit()
     }
 
     /// Records a failing check (the first failure of a code is kept).
@@ -79,7 +74,7 @@ impl FailSet {
         let b = Self::bit(code);
         if b != 0 && self.bits & b == 0 {
             self.bits |= b;
-            self.info[(code.as_u32() - 1) as usize] = Failure { joint, value };
+            self.info[b.trailing_zeros() as usize] = Failure { joint, value };
         }
     }
 
@@ -89,7 +84,7 @@ impl FailSet {
 
     pub(crate) fn get(&self, code: FaultCode) -> Option<Failure> {
         self.has(code)
-            .then(|| self.info[(code.as_u32() - 1) as usize])
+            .then(|| self.info[Self::bit(code).trailing_zeros() as usize])
     }
 
     pub(crate) fn merge(&mut self, other: &FailSet) {
@@ -101,7 +96,7 @@ impl FailSet {
     }
 
     /// Bit per failing check: bit = [`FaultCode`] value - 1 (as in `SafetyStatus`).
-    pub(crate) fn bits(&self) -> u32 {
+    pub(crate) fn bits(&self) -> u64 {
         self.bits
     }
 
@@ -595,6 +590,9 @@ pub(crate) struct RawMonitor {
     misses_in_window: usize,
     /// Smoothed encoder speed per joint (over the speed window).
     window_speed: [f64; MAX_JOINTS],
+    /// Absolute joint position of the last new raw sample: encoder plus the coarse reference's
+    /// offset once that is done, the potentiometer before.
+    position: [f64; MAX_JOINTS],
     /// Inputs of the last valid sample.
     inputs: u32,
     /// Result of the checks on the last new raw sample (kept until the next one).
@@ -651,6 +649,7 @@ impl RawMonitor {
             miss_head: 0,
             misses_in_window: 0,
             window_speed: [0.0; MAX_JOINTS],
+            position: [0.0; MAX_JOINTS],
             inputs: 0,
             fails: FailSet::new(),
             soft_overspeed_count: [0; MAX_JOINTS],
@@ -1001,6 +1000,13 @@ impl RawMonitor {
             None => self.over_force_count = 0,
         }
 
+        for j in 0..n {
+            self.position[j] = match self.offset {
+                Some(offset) => enc[j] + offset[j],
+                None => pot[j],
+            };
+        }
+
         // External torque [28], from the absolute position once the coarse reference is done.
         // Judged only with motor power on for the settle time, and not next to an end stop.
         if powered {
@@ -1141,6 +1147,11 @@ impl RawMonitor {
     /// Smoothed encoder speed per joint.
     pub(crate) fn window_speed(&self) -> &[f64; MAX_JOINTS] {
         &self.window_speed
+    }
+
+    /// Absolute joint position per joint after the last new raw sample, rad (m).
+    pub(crate) fn position(&self) -> &[f64; MAX_JOINTS] {
+        &self.position
     }
 
     /// Digital inputs of the last valid raw sample.

@@ -34,7 +34,7 @@ fn therapy_speed(j: usize) -> f64 {
 }
 
 fn failing(out: &SupervisorOutputs, code: FaultCode) -> bool {
-    out.status.failing_checks & (1 << (code.as_u32() - 1)) != 0
+    out.status.failing_checks & code.check_bit() != 0
 }
 
 #[test]
