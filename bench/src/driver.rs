@@ -46,9 +46,9 @@ impl Driver {
             operator: Client::open(&node)?,
             controller: Client::open(&node)?,
             sim: Client::open(&node)?,
-            status_rx: Receiver::open(&node, RECORDER_BUFFER)?,
+            status_rx: Receiver::open_instrument(&node, RECORDER_BUFFER)?,
             truth_rx: if with_truth {
-                Some(Receiver::open(&node, RECORDER_BUFFER)?)
+                Some(Receiver::open_instrument(&node, RECORDER_BUFFER)?)
             } else {
                 None
             },

@@ -63,8 +63,10 @@ pub fn run(
                 .spawn_scoped(scope, || -> Result<(LatencyRecord, String)> {
                     let run = || -> Result<(LatencyRecord, String)> {
                         let node = create_node("exobench_observer", &iox)?;
-                        let rx =
-                            IceoryxRx(Receiver::<AmpOutputsTopic>::open(&node, RECORDER_BUFFER)?);
+                        let rx = IceoryxRx(Receiver::<AmpOutputsTopic>::open_instrument(
+                            &node,
+                            RECORDER_BUFFER,
+                        )?);
                         let policy = procfs::current_thread_policy();
                         subscribed.store(true, Ordering::Release);
                         let record =

@@ -71,7 +71,7 @@ fn recorded_run(
     )?;
     let mut driver = Driver::open(&dep.loaded, false)?;
     let node = create_node("exobench_rec", &iceoryx_config(&dep.loaded.config.ipc)?)?;
-    let heartbeat = Receiver::<RecorderStatusTopic>::open(&node, RECORDER_BUFFER)?;
+    let heartbeat = Receiver::<RecorderStatusTopic>::open_instrument(&node, RECORDER_BUFFER)?;
     let mut latest: Option<RecorderStatus> = None;
     let started = Instant::now();
     loop {

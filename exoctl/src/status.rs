@@ -187,16 +187,49 @@ pub fn publishers_json(node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Servi
             }
         }
     }
+    use ipc_types::requests::{
+        ControllerService, OperatorService, RequestService, SupervisorStopService,
+    };
+    use service_common::server_pids;
+    let servers: [(&str, Result<Vec<u32>>); 3] = [
+        (OperatorService::NAME, server_pids::<OperatorService>(node)),
+        (
+            SupervisorStopService::NAME,
+            server_pids::<SupervisorStopService>(node),
+        ),
+        (
+            ControllerService::NAME,
+            server_pids::<ControllerService>(node),
+        ),
+    ];
     let mut out = Vec::new();
-    for (topic, pids) in &topics {
-        let (Some(role), Ok(pids)) = (identity::publisher_role(topic), pids) else {
+    for (service, pids) in &servers {
+        let (Some(role), Ok(pids)) = (identity::server_role(service), pids) else {
             continue;
         };
         for &pid in pids {
             let verdict = identity::attest(&ProcFs, stack.as_ref(), role, pid);
             out.push(json!({
-                "topic": topic,
+                "kind": "server",
+                "topic": service,
                 "role": role,
+                "pid": pid,
+                "exe": ProcFs.exe(pid).map(|e| e.display().to_string()),
+                "foreign": verdict.is_err(),
+                "why": verdict.err().map(|f| f.reason),
+            }));
+        }
+    }
+    for (topic, pids) in &topics {
+        let (roles, Ok(pids)) = (identity::publisher_roles(topic), pids) else {
+            continue;
+        };
+        for &pid in pids {
+            let verdict = identity::attest_roles(&ProcFs, stack.as_ref(), roles, pid);
+            out.push(json!({
+                "kind": "publisher",
+                "topic": topic,
+                "role": roles.join(","),
                 "pid": pid,
                 "exe": ProcFs.exe(pid).map(|e| e.display().to_string()),
                 "foreign": verdict.is_err(),
@@ -260,8 +293,9 @@ fn print_text(report: &Value) {
             .filter(|p| p["foreign"] == Value::Bool(true))
         {
             println!(
-                "FOREIGN PUBLISHER on {}: pid {} executable {} ({}; its samples are dropped, \
+                "FOREIGN {} on {}: pid {} executable {} ({}; its samples are dropped, \
                  enable and reset refused)",
+                text(&p["kind"]).to_uppercase(),
                 text(&p["topic"]),
                 text(&p["pid"]),
                 text(&p["exe"]),

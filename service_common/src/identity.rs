@@ -173,17 +173,64 @@ pub fn attest(
     }
 }
 
-/// The binary whose process is the one publisher of the control topic `topic`; None for
-/// topics outside the control path (several publishers, or nothing that moves the robot).
-pub fn publisher_role(topic: &str) -> Option<&'static str> {
-    Some(match topic {
-        "exo/hw/sensors" | "exo/sim/clock" | "exo/sim/truth" => "sim_plant",
-        "exo/hw/amp" | "exo/raw" => "io",
-        "exo/hw/safety_out" | "exo/safety" => "supervisor",
-        "exo/estimate" => "estimator",
-        "exo/command" => "controller",
+/// The binaries whose processes may publish on `topic`: one role for every topic of the
+/// control path, each role that writes the audit trail for `exo/events`, the recorder for its
+/// heartbeat (which gates enable under the recording policy). Empty for topics anyone may
+/// publish on (nothing there moves the robot or is evidence).
+pub fn publisher_roles(topic: &str) -> &'static [&'static str] {
+    match topic {
+        "exo/hw/sensors" | "exo/sim/clock" | "exo/sim/truth" => &["sim_plant"],
+        "exo/hw/amp" | "exo/raw" => &["io"],
+        "exo/hw/safety_out" | "exo/safety" | "exo/supervisor/cycle" => &["supervisor"],
+        "exo/estimate" => &["estimator"],
+        "exo/command" => &["controller"],
+        "exo/recorder/status" => &["recorder"],
+        "exo/events" => &["supervisor", "controller", "sim_plant"],
+        _ => &[],
+    }
+}
+
+/// The binary whose process is the one server of the request service `service` (the operator
+/// and stop requests of the supervisor, the controller's, the plant's); None for others.
+pub fn server_role(service: &str) -> Option<&'static str> {
+    Some(match service {
+        "exo/supervisor/request" | "exo/supervisor/stop" => "supervisor",
+        "exo/controller/request" => "controller",
+        "exo/sim/request" | "exo/sim/stop" => "sim_plant",
         _ => return None,
     })
+}
+
+/// Whether `pid` is the stack's own process of one of `roles` (see [`attest`]); the reason
+/// judged for the first role if not.
+pub fn attest_roles(
+    table: &impl ProcessTable,
+    stack: Option<&StackIdentity>,
+    roles: &[&str],
+    pid: u32,
+) -> Result<(), ForeignProcess> {
+    let mut first: Option<ForeignProcess> = None;
+    for role in roles {
+        match attest(table, stack, role, pid) {
+            Ok(()) => return Ok(()),
+            Err(e) => {
+                first.get_or_insert(e);
+            }
+        }
+    }
+    let mut foreign = first.unwrap_or_else(|| ForeignProcess {
+        pid,
+        exe: table.exe(pid),
+        reason: String::new(),
+    });
+    if roles.len() != 1 {
+        foreign.reason = format!(
+            "not the stack's own process of any of {} ({})",
+            roles.join(", "),
+            foreign.reason
+        );
+    }
+    Err(foreign)
 }
 
 /// The first foreign process among `pids` (the publishers of a topic), judged for `role`.
@@ -331,6 +378,23 @@ mod tests {
     }
 
     #[test]
+    fn a_topic_of_several_roles_attests_each_and_nothing_else() {
+        let mut t = stack_of_exoctl();
+        t.add(12, "/opt/exo/bin/supervisor", USER, Some("m1"));
+        t.add(13, "/opt/exo/bin/estimator", USER, Some("m1"));
+        let stack = StackIdentity::of(&t, 10);
+        let roles = publisher_roles("exo/events");
+        assert_eq!(attest_roles(&t, stack.as_ref(), roles, 11), Ok(()));
+        assert_eq!(attest_roles(&t, stack.as_ref(), roles, 12), Ok(()));
+        let foreign = attest_roles(&t, stack.as_ref(), roles, 13).expect_err("estimator");
+        assert!(
+            foreign.reason.contains("supervisor, controller, sim_plant"),
+            "{foreign}"
+        );
+        assert!(attest_roles(&t, stack.as_ref(), &[], 11).is_err());
+    }
+
+    #[test]
     fn environment_blocks_are_parsed_exactly() {
         let block = b"EXO_STACK_MARKERX=no\0EXO_STACK_MARKER=abc\0PATH=/bin\0";
         assert_eq!(find_env(block, STACK_MARKER_ENV), Some("abc".into()));
@@ -339,10 +403,11 @@ mod tests {
 
     #[test]
     fn control_topics_name_their_publishing_role() {
-        assert_eq!(publisher_role("exo/command"), Some("controller"));
-        assert_eq!(publisher_role("exo/raw"), Some("io"));
-        assert_eq!(publisher_role("exo/hw/safety_out"), Some("supervisor"));
-        assert_eq!(publisher_role("exo/service_info"), None);
+        assert_eq!(publisher_roles("exo/command"), ["controller"]);
+        assert_eq!(publisher_roles("exo/raw"), ["io"]);
+        assert_eq!(publisher_roles("exo/hw/safety_out"), ["supervisor"]);
+        assert_eq!(publisher_roles("exo/recorder/status"), ["recorder"]);
+        assert!(publisher_roles("exo/service_info").is_empty());
         assert_eq!(unit_of("sim_plant"), "exo-sim-plant.service");
     }
 

@@ -28,7 +28,7 @@ use iceoryx2_bb_posix::clock::{ClockType, Time};
 
 pub use ports::{
     Client, Observer, ObserverRefused, Receiver, Sender, Server, client_count, publisher_pids,
-    stop_request, subscriber_count,
+    server_pids, stop_request, subscriber_count,
 };
 pub use presence::Presence;
 /// The services log through this (`service_common::tracing::warn!(...)`).

@@ -18,7 +18,7 @@ use iceoryx2::service::port_factory::PortFactory;
 use iceoryx2::service::port_factory::client::ClientCreateError;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use iceoryx2::service::port_factory::server::ServerCreateError;
-use ipc_types::requests::{RequestService, open_request_service};
+use ipc_types::requests::{RequestPortFactory, RequestService, open_request_service};
 use ipc_types::topics::{
     MAX_OBSERVERS, MAX_SUBSCRIBERS, SERVICE_SUBSCRIBER_RESERVE, Topic, open_topic,
 };
@@ -80,7 +80,7 @@ impl<T: Topic> Sender<T> {
                         // waited out rather than refused: exiting would only restart this
                         // service until the restart policy gives up, and the real service
                         // must get the slot the moment the foreign one is gone.
-                        match foreign_holder(&services.data) {
+                        match foreign_holder(publisher_pids_of(&services.data)) {
                             Some(holder) => {
                                 if termination_requested() {
                                     return Err(PortRefused { service: T::NAME }.into());
@@ -124,9 +124,9 @@ impl<T: Topic> Sender<T> {
     }
 }
 
-/// Subscriber of topic `T` with a listener on its event service. On a control topic
-/// ([`identity::publisher_role`]) it passes on only samples of publishers attested as the
-/// stack's own process of the topic's role ([`PublisherGate`]).
+/// Subscriber of topic `T` with a listener on its event service. On a topic with publishing
+/// roles ([`identity::publisher_roles`]) it passes on only samples of publishers attested as
+/// the stack's own process of one of them ([`PublisherGate`]).
 #[derive(Debug)]
 pub struct Receiver<T: Topic> {
     subscriber: Subscriber<ipc::Service, T::Payload, ()>,
@@ -140,16 +140,16 @@ pub struct Receiver<T: Topic> {
 /// new publisher, never per sample.
 #[derive(Debug)]
 pub struct PublisherGate {
-    role: &'static str,
+    roles: &'static [&'static str],
     stack: Option<StackIdentity>,
     attested: Vec<UniquePublisherId>,
     foreign: Vec<(UniquePublisherId, ForeignProcess)>,
 }
 
 impl PublisherGate {
-    fn new(role: &'static str) -> Self {
+    fn new(roles: &'static [&'static str]) -> Self {
         Self {
-            role,
+            roles,
             stack: StackIdentity::own(),
             attested: Vec::new(),
             foreign: Vec::new(),
@@ -197,7 +197,7 @@ impl PublisherGate {
                 continue;
             }
             let verdict = match pid {
-                Some(pid) => identity::attest(&ProcFs, self.stack.as_ref(), self.role, pid),
+                Some(pid) => identity::attest_roles(&ProcFs, self.stack.as_ref(), self.roles, pid),
                 None => Err(ForeignProcess {
                     pid: 0,
                     exe: None,
@@ -217,6 +217,17 @@ impl<T: Topic> Receiver<T> {
     /// (`ipc_types::topics::CONTROL_BUFFER` on the control path, `RECORDER_BUFFER` for
     /// observers that must not lose samples).
     pub fn open(node: &Node<ipc::Service>, buffer: usize) -> Result<Self> {
+        Self::open_gated(node, buffer, true)
+    }
+
+    /// As [`Self::open`] but without the publisher gate: for instruments that measure the
+    /// stack from outside (the benchmark's timing taps) and never feed anything back into it.
+    /// A service never opens its inputs this way.
+    pub fn open_instrument(node: &Node<ipc::Service>, buffer: usize) -> Result<Self> {
+        Self::open_gated(node, buffer, false)
+    }
+
+    fn open_gated(node: &Node<ipc::Service>, buffer: usize, gated: bool) -> Result<Self> {
         let services = open_topic::<T>(node)?;
         let started = Instant::now();
         // Subscriber slots are shared with observers (exoctl, tests): slots of dead ones are
@@ -246,8 +257,9 @@ impl<T: Topic> Receiver<T> {
         Ok(Self {
             subscriber,
             listener,
-            gate: identity::publisher_role(T::NAME)
-                .map(|role| std::cell::RefCell::new(PublisherGate::new(role))),
+            gate: (gated && !identity::publisher_roles(T::NAME).is_empty()).then(|| {
+                std::cell::RefCell::new(PublisherGate::new(identity::publisher_roles(T::NAME)))
+            }),
             data: services.data,
         })
     }
@@ -413,12 +425,22 @@ impl<S: RequestService> Server<S> {
     pub fn open(node: &Node<ipc::Service>) -> Result<Self> {
         let factory = open_request_service::<S>(node)?;
         let started = Instant::now();
+        let mut last_warning: Option<Instant> = None;
         let server = loop {
             match factory.server_builder().create() {
                 Ok(s) => break s,
                 Err(ServerCreateError::ExceedsMaxSupportedServers) => {
                     if started.elapsed() > PORT_RETRY {
-                        return Err(PortRefused { service: S::NAME }.into());
+                        // As for a publisher slot: a foreign holder is waited out.
+                        match foreign_holder(server_pids_of::<S>(&factory)) {
+                            Some(holder) => {
+                                if termination_requested() {
+                                    return Err(PortRefused { service: S::NAME }.into());
+                                }
+                                warn_foreign_holder(S::NAME, &holder, &mut last_warning);
+                            }
+                            None => return Err(PortRefused { service: S::NAME }.into()),
+                        }
                     }
                     cleanup_dead_nodes(node.config());
                     std::thread::sleep(Duration::from_millis(50));
@@ -524,17 +546,38 @@ pub fn subscriber_count<T: Topic>(node: &Node<ipc::Service>) -> Result<usize> {
 
 /// The pids of topic `T`'s publishers, as iceoryx2 recorded them for their nodes.
 pub fn publisher_pids<T: Topic>(node: &Node<ipc::Service>) -> Result<Vec<u32>> {
-    let data = open_topic::<T>(node)?.data;
+    Ok(publisher_pids_of(&open_topic::<T>(node)?.data))
+}
+
+/// The pids of request service `S`'s servers, as iceoryx2 recorded them for their nodes.
+pub fn server_pids<S: RequestService>(node: &Node<ipc::Service>) -> Result<Vec<u32>> {
+    Ok(server_pids_of::<S>(&open_request_service::<S>(node)?))
+}
+
+/// The pid iceoryx2 recorded for a node, if it has one that fits a kernel pid.
+fn node_pid(node_id: &iceoryx2::identifiers::UniqueNodeId) -> Option<u32> {
+    let pid = node_id.pid::<ipc::Service>().ok()?;
+    u32::try_from(pid.value()).ok()
+}
+
+fn publisher_pids_of<P: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
+    data: &PubSubFactory<ipc::Service, P, ()>,
+) -> Vec<u32> {
     let mut pids = Vec::new();
     data.dynamic_config().list_publishers(|details| {
-        if let Ok(pid) = details.node_id.pid::<ipc::Service>()
-            && let Ok(pid) = u32::try_from(pid.value())
-        {
-            pids.push(pid);
-        }
+        pids.extend(node_pid(&details.node_id));
         CallbackProgression::Continue
     });
-    Ok(pids)
+    pids
+}
+
+fn server_pids_of<S: RequestService>(factory: &RequestPortFactory<S>) -> Vec<u32> {
+    let mut pids = Vec::new();
+    factory.dynamic_config().list_servers(|details| {
+        pids.extend(node_pid(&details.node_id));
+        CallbackProgression::Continue
+    });
+    pids
 }
 
 /// Clients request service `S` has now (of every process).
@@ -558,29 +601,19 @@ pub fn stop_request<S: RequestService>(
     client.call(request, timeout.saturating_sub(started.elapsed()))
 }
 
-/// The publisher holding `data`'s slot if this process belongs to a managed stack (started by
-/// exoctl with its marker, or in an exo systemd unit) and the holder is not this stack's own
-/// process of this binary. A second instance of the stack's own service, and any process
-/// started by hand, is refused as before: only the managed service waits.
-fn foreign_holder<P: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
-    data: &PubSubFactory<ipc::Service, P, ()>,
-) -> Option<ForeignProcess> {
+/// The holder among `holders` (the pids of a port slot's holders) if this process belongs to
+/// a managed stack (started by exoctl with its marker, or in an exo systemd unit) and the
+/// holder is not this stack's own process of this binary. A second instance of the stack's
+/// own service, and any process started by hand, is refused as before: only the managed
+/// service waits.
+fn foreign_holder(holders: Vec<u32>) -> Option<ForeignProcess> {
     let stack = StackIdentity::own()?;
     if stack.marker.is_none() && !stack.under_systemd {
         return None;
     }
     let own_binary = std::env::current_exe().ok()?;
     let own_binary = own_binary.file_name()?.to_str()?.to_owned();
-    let mut pids = Vec::new();
-    data.dynamic_config().list_publishers(|details| {
-        if let Ok(pid) = details.node_id.pid::<ipc::Service>()
-            && let Ok(pid) = u32::try_from(pid.value())
-        {
-            pids.push(pid);
-        }
-        CallbackProgression::Continue
-    });
-    identity::first_foreign(&ProcFs, Some(&stack), &own_binary, pids)
+    identity::first_foreign(&ProcFs, Some(&stack), &own_binary, holders)
 }
 
 /// Logs (at most every 5 s) that a foreign process holds the publisher slot this service
@@ -598,7 +631,7 @@ fn warn_foreign_holder(topic: &str, holder: &ForeignProcess, last: &mut Option<I
     }
     *last = Some(Instant::now());
     let text = format!(
-        "waiting: the publisher slot of {topic} is held by a foreign process, {holder}; \
+        "waiting: the one slot of {topic} is held by a foreign process, {holder}; \
          this service starts once it is gone"
     );
     tracing::warn!("{text}");
@@ -864,8 +897,8 @@ mod tests {
         use ipc_types::topics::Topic;
         let (node, root) = test_node("offpath");
         assert_eq!(
-            crate::identity::publisher_role(ipc_types::service_info::ServiceInfoTopic::NAME),
-            None
+            crate::identity::publisher_roles(ipc_types::service_info::ServiceInfoTopic::NAME),
+            [] as [&str; 0]
         );
         let sender =
             Sender::<ipc_types::service_info::ServiceInfoTopic>::open(&node).expect("publisher");
