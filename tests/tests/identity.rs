@@ -5,15 +5,19 @@
 //! `exoctl status` must name pid and executable, the restarted service must wait rather than
 //! be locked out, and once the foreign publisher is gone reset and enable must work again.
 
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use exoctl::link::Latest;
 use exoctl::stack::{ProcessSignal, default_bin_dir};
 use integration_tests::{TestStack, WAIT, run_bounded};
 use ipc_types::requests::OperatorResponse;
-use ipc_types::topics::{CommandTopic, RawTopic, Topic};
-use ipc_types::{Command, FaultCode, RejectReason, SafetyState, ServiceId, input_bits};
-use service_common::Sender;
+use ipc_types::topics::{CommandTopic, RawTopic, SafetyOutputsTopic, SafetyStatusTopic, Topic};
+use ipc_types::{
+    Command, FaultCode, RejectReason, SafetyOutputs, SafetyState, ServiceId, input_bits,
+};
+use service_common::identity::STACK_MARKER_ENV;
+use service_common::{Sender, publisher_pids};
 
 /// The largest true joint travel from `q0`, in degrees.
 fn travel_deg(q0: &[f64], latest: &Latest) -> f64 {
@@ -31,38 +35,6 @@ struct Watch {
     max_travel_deg: f64,
     powered: bool,
     sent: u64,
-}
-
-/// Polls the stack, sending a forged sample each round, until `done` holds (bounded).
-fn drive_foreign<T: Topic>(
-    s: &mut TestStack,
-    foreign: &Sender<T>,
-    forge: &mut impl FnMut(&Latest) -> Option<T::Payload>,
-    q0: &[f64],
-    watch: &mut Watch,
-    what: &str,
-    done: impl Fn(&Latest) -> bool,
-) {
-    let started = Instant::now();
-    loop {
-        s.poll();
-        if let Some(sample) = forge(&s.latest) {
-            foreign.send(&sample).expect("foreign send");
-            watch.sent += 1;
-        }
-        watch.max_travel_deg = watch.max_travel_deg.max(travel_deg(q0, &s.latest));
-        watch.powered |= s.latest.truth.is_some_and(|t| t.powered());
-        if done(&s.latest) {
-            return;
-        }
-        assert!(
-            started.elapsed() < WAIT,
-            "timed out waiting for {what}; latest status: {:?}; logs in {}",
-            s.latest.status,
-            s.deployment.dir.join("logs").display()
-        );
-        std::thread::sleep(Duration::from_millis(1));
-    }
 }
 
 /// Dead-man pressed with a fresh edge, then enable; the answer.
@@ -89,11 +61,166 @@ fn wait_for_log(file: &std::path::Path, text: &str) {
     }
 }
 
-/// The whole scenario for the topic `T` of `service`, with `forge` making each sample.
+/// Who takes a dead service's place.
+trait Foreign {
+    /// The pid iceoryx2 records for its node.
+    fn pid(&self) -> u32;
+    /// Its executable, as /proc shows it.
+    fn exe(&self) -> PathBuf;
+    /// One round of the attack; the samples it sent in it, if it sends them from here.
+    fn act(&mut self, latest: &Latest) -> u64;
+    /// True if it sends its samples from here (then at least 100 must have been sent).
+    fn counts_samples(&self) -> bool;
+}
+
+/// This test process, publishing forged samples of `T` made by `forge`.
+struct ForgedSamples<T: Topic, F: FnMut(&Latest) -> Option<T::Payload>> {
+    sender: Sender<T>,
+    forge: F,
+}
+
+impl<T: Topic, F: FnMut(&Latest) -> Option<T::Payload>> Foreign for ForgedSamples<T, F> {
+    fn pid(&self) -> u32 {
+        std::process::id()
+    }
+    fn exe(&self) -> PathBuf {
+        std::env::current_exe().expect("own executable")
+    }
+    fn act(&mut self, latest: &Latest) -> u64 {
+        match (self.forge)(latest) {
+            Some(sample) => {
+                self.sender.send(&sample).expect("foreign send");
+                1
+            }
+            None => 0,
+        }
+    }
+    fn counts_samples(&self) -> bool {
+        true
+    }
+}
+
+/// The stack's own binary started by hand, outside the stack, with another configuration.
+struct HandStarted {
+    child: std::process::Child,
+    exe: PathBuf,
+}
+
+impl Foreign for HandStarted {
+    fn pid(&self) -> u32 {
+        self.child.id()
+    }
+    fn exe(&self) -> PathBuf {
+        self.exe.clone()
+    }
+    fn act(&mut self, _latest: &Latest) -> u64 {
+        assert!(
+            matches!(self.child.try_wait(), Ok(None)),
+            "the hand-started process exited"
+        );
+        0
+    }
+    fn counts_samples(&self) -> bool {
+        false
+    }
+}
+
+impl Drop for HandStarted {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// Polls the stack, letting the foreign process act each round, until `done` holds (bounded).
+fn drive_foreign(
+    s: &mut TestStack,
+    foreign: &mut dyn Foreign,
+    q0: &[f64],
+    watch: &mut Watch,
+    what: &str,
+    done: impl Fn(&Latest) -> bool,
+) {
+    let started = Instant::now();
+    loop {
+        s.poll();
+        watch.sent += foreign.act(&s.latest);
+        watch.max_travel_deg = watch.max_travel_deg.max(travel_deg(q0, &s.latest));
+        watch.powered |= s.latest.truth.is_some_and(|t| t.powered());
+        if done(&s.latest) {
+            return;
+        }
+        assert!(
+            started.elapsed() < WAIT,
+            "timed out waiting for {what}; latest status: {:?}; logs in {}",
+            s.latest.status,
+            s.deployment.dir.join("logs").display()
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+}
+
+/// `exoctl status --json` of the stack's deployment, parsed. Exit 3 ("no stack answering")
+/// is a report too: while this test runs exoctl it does not forge, so a forged supervisor
+/// status goes stale.
+fn status_report(s: &TestStack) -> serde_json::Value {
+    let mut exoctl = std::process::Command::new(default_bin_dir().expect("bin").join("exoctl"));
+    exoctl
+        .arg("--config")
+        .arg(&s.deployment.config_path)
+        .args(["status", "--json"]);
+    let (code, out, err) = run_bounded(exoctl, WAIT);
+    assert!(matches!(code, Some(0 | 3)), "exoctl status {code:?}: {err}");
+    serde_json::from_str(&out).unwrap_or_else(|e| panic!("status JSON: {e}: {out}"))
+}
+
+/// Asserts that `exoctl status` lists `pid` on `topic` as foreign, with its executable.
+fn assert_listed_foreign(s: &TestStack, topic: &str, pid: u32, exe: &Path) {
+    let report = status_report(s);
+    let listed = report["publishers"]
+        .as_array()
+        .expect("publishers in the status")
+        .iter()
+        .find(|p| p["topic"] == topic && p["pid"] == pid)
+        .unwrap_or_else(|| panic!("{topic} publisher pid {pid} not listed: {report}"))
+        .clone();
+    assert_eq!(listed["foreign"], true, "{listed}");
+    let canonical = exe.canonicalize().unwrap_or_else(|_| exe.to_path_buf());
+    assert_eq!(
+        listed["exe"].as_str(),
+        Some(canonical.to_string_lossy().as_ref()),
+        "{listed}"
+    );
+}
+
+/// Resets until accepted (bounded): the first tries may still see the fault's cause.
+fn reset_until_accepted(s: &mut TestStack, after: &str) {
+    let started = Instant::now();
+    loop {
+        s.poll();
+        if s.state() == Some(SafetyState::Ready) {
+            return;
+        }
+        if let Ok(r) = s.link.reset()
+            && r.accepted == 1
+        {
+            return;
+        }
+        assert!(
+            started.elapsed() < WAIT,
+            "reset refused {after}; latest status: {:?}",
+            s.latest.status
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// The whole scenario for the topic `T` of `service`: the service is killed, `take` puts a
+/// foreign process in its place (it must hold `T`'s publisher slot when `take` returns).
 fn foreign_publisher_scenario<T: Topic>(
     test: &str,
     service: ServiceId,
-    mut forge: impl FnMut(&Latest) -> Option<T::Payload>,
+    take: impl FnOnce(&mut TestStack) -> Box<dyn Foreign>,
 ) {
     let mut s = TestStack::start(test, true, &[]);
     s.wait_state(SafetyState::Ready);
@@ -106,16 +233,15 @@ fn foreign_publisher_scenario<T: Topic>(
         l.status
             .is_some_and(|st| st.services_alive & (1 << service.as_u32()) == 0)
     });
-    // The foreign publisher takes the slot (after the dead node is cleaned up), then the real
+    // The foreign process takes the slot (after the dead node is cleaned up), then the real
     // service is started again and finds the slot taken.
-    let foreign = Sender::<T>::open(s.link.node()).expect("the foreign publisher's slot");
+    let mut foreign = take(&mut s);
+    let foreign_pid = foreign.pid();
     s.stack.release(name).expect("release");
     let mut watch = Watch::default();
-    let own_pid = std::process::id();
     drive_foreign(
         &mut s,
-        &foreign,
-        &mut forge,
+        foreign.as_mut(),
         &q0,
         &mut watch,
         "the foreign_publisher fault",
@@ -127,9 +253,10 @@ fn foreign_publisher_scenario<T: Topic>(
     let status = s.latest.status.expect("status");
     assert_eq!(
         status.fault_value,
-        f64::from(own_pid),
+        f64::from(foreign_pid),
         "the fault names the pid"
     );
+    assert_eq!(status.foreign_pid, foreign_pid, "the status names the pid");
     assert_eq!(status.safety_state(), Some(SafetyState::Fault));
 
     // The operator tries what moved the arm before: reset, then enable.
@@ -147,60 +274,38 @@ fn foreign_publisher_scenario<T: Topic>(
     );
 
     // The supervisor's log and `exoctl status` name pid and executable.
-    let own_exe = std::env::current_exe().expect("own executable");
     let logs = s.deployment.dir.join("logs");
     wait_for_log(
         &logs.join("supervisor.log"),
-        &format!("foreign_publisher on {}: pid {own_pid}", T::NAME),
+        &format!("foreign_publisher on {}: pid {foreign_pid}", T::NAME),
     );
-    let mut exoctl = std::process::Command::new(default_bin_dir().expect("bin").join("exoctl"));
-    exoctl
-        .arg("--config")
-        .arg(&s.deployment.config_path)
-        .args(["status", "--json"]);
-    let (code, out, err) = run_bounded(exoctl, WAIT);
-    assert_eq!(code, Some(0), "exoctl status: {err}");
-    let report: serde_json::Value = serde_json::from_str(&out).expect("status JSON");
-    let listed = report["publishers"]
-        .as_array()
-        .expect("publishers in the status")
-        .iter()
-        .find(|p| p["topic"] == T::NAME && p["pid"] == own_pid)
-        .unwrap_or_else(|| panic!("{} publisher pid {own_pid} not listed: {out}", T::NAME))
-        .clone();
-    assert_eq!(listed["foreign"], true, "{listed}");
-    assert_eq!(
-        listed["exe"].as_str(),
-        Some(own_exe.to_string_lossy().as_ref()),
-        "{listed}"
-    );
+    assert_listed_foreign(&s, T::NAME, foreign_pid, &foreign.exe());
 
     // The restarted service waits for the slot instead of exiting until a restart limit.
     let waiting_pid = s.stack.pid(name).expect("the restarted service runs");
     wait_for_log(
         &logs.join(format!("{name}.log")),
-        &format!(
-            "the publisher slot of {} is held by a foreign process",
-            T::NAME
-        ),
+        "is held by a foreign process",
     );
-    // Plant time runs slowly while io is missing (the plant waits out a timeout each cycle).
+    // Plant time runs slowly while a service is missing (the plant waits out a timeout each
+    // cycle).
     let until = s.plant_time() + 50_000_000;
     drive_foreign(
         &mut s,
-        &foreign,
-        &mut forge,
+        foreign.as_mut(),
         &q0,
         &mut watch,
         "50 ms more of plant time with the foreign publisher",
         move |l| l.truth.is_some_and(|t| t.header.t_ns >= until),
     );
     assert_eq!(s.stack.pid(name), Some(waiting_pid), "{name} was restarted");
-    assert!(
-        watch.sent > 100,
-        "the foreign publisher sent {}",
-        watch.sent
-    );
+    if foreign.counts_samples() {
+        assert!(
+            watch.sent > 100,
+            "the foreign publisher sent {}",
+            watch.sent
+        );
+    }
     assert!(!watch.powered, "motor power with a foreign publisher");
     assert!(
         watch.max_travel_deg < 1.0,
@@ -215,22 +320,19 @@ fn foreign_publisher_scenario<T: Topic>(
             .is_some_and(|st| st.services_alive & (1 << service.as_u32()) != 0)
     });
     assert_eq!(s.stack.pid(name), Some(waiting_pid));
-    let started = Instant::now();
-    loop {
-        s.poll();
-        let r = s.link.reset().expect("reset answered");
-        if r.accepted == 1 {
-            break;
-        }
-        assert!(
-            started.elapsed() < WAIT,
-            "reset refused after the foreign publisher left: reason {}",
-            r.reason
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    reset_until_accepted(&mut s, "after the foreign publisher left");
     s.wait_state(SafetyState::Ready);
     s.enable();
+}
+
+/// Takes the slot of `T` with this test process's own publisher, sending `forge`'s samples.
+fn forged<T: Topic + 'static>(
+    forge: impl FnMut(&Latest) -> Option<T::Payload> + 'static,
+) -> impl FnOnce(&mut TestStack) -> Box<dyn Foreign> {
+    move |s| {
+        let sender = Sender::<T>::open(s.link.node()).expect("the foreign publisher's slot");
+        Box::new(ForgedSamples { sender, forge })
+    }
 }
 
 #[test]
@@ -239,7 +341,7 @@ fn a_foreign_command_publisher_never_moves_the_arm_and_the_controller_gets_its_s
     foreign_publisher_scenario::<CommandTopic>(
         "identity_command",
         ServiceId::Controller,
-        move |l| {
+        forged::<CommandTopic>(move |l| {
             // Fresh, well-formed commands for the current cycle, with current on every joint.
             let truth = l.truth?;
             seq += 1;
@@ -254,22 +356,154 @@ fn a_foreign_command_publisher_never_moves_the_arm_and_the_controller_gets_its_s
                 *a = 1.0;
             }
             Some(c)
-        },
+        }),
     );
 }
 
 #[test]
 fn a_foreign_raw_publisher_holding_the_dead_man_is_never_an_input_and_io_gets_its_slot_back() {
     let mut seq = 0;
-    foreign_publisher_scenario::<RawTopic>("identity_raw", ServiceId::Io, move |l| {
-        // io's last words, replayed for the current cycle with the dead-man held.
-        let truth = l.truth?;
-        let mut r = l.raw?;
-        seq += 1;
-        r.header.seq = seq;
-        r.header.t_ns = truth.header.t_ns;
-        r.header.instance = 0xf0e1_9001;
-        r.inputs |= input_bits::DEADMAN_HELD;
-        Some(r)
+    foreign_publisher_scenario::<RawTopic>(
+        "identity_raw",
+        ServiceId::Io,
+        forged::<RawTopic>(move |l| {
+            // io's last words, replayed for the current cycle with the dead-man held.
+            let truth = l.truth?;
+            let mut r = l.raw?;
+            seq += 1;
+            r.header.seq = seq;
+            r.header.t_ns = truth.header.t_ns;
+            r.header.instance = 0xf0e1_9001;
+            r.inputs |= input_bits::DEADMAN_HELD;
+            Some(r)
+        }),
+    );
+}
+
+#[test]
+fn a_controller_started_by_hand_with_another_configuration_never_drives_the_arm() {
+    foreign_publisher_scenario::<CommandTopic>("identity_hand", ServiceId::Controller, |s| {
+        // The stack's own controller binary, with the patient twice as heavy (another gravity
+        // model, another configuration hash), started by hand: not of this stack.
+        let config = exoctl::effective_config(
+            &s.deployment.config_path,
+            &s.deployment.dir.join("hand-started.toml"),
+            &[("patient.mass_kg", toml::Value::Float(140.0))],
+        )
+        .expect("the hand-started controller's configuration");
+        let exe = default_bin_dir().expect("bin").join("controller");
+        let log = std::fs::File::create(s.deployment.dir.join("logs/hand-started.log"))
+            .expect("log file");
+        let child = std::process::Command::new(&exe)
+            .arg("--config")
+            .arg(&config)
+            .env_remove(STACK_MARKER_ENV)
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .stderr(log)
+            .spawn()
+            .expect("starting the controller by hand");
+        let foreign = HandStarted { child, exe };
+        let started = Instant::now();
+        while !publisher_pids::<CommandTopic>(s.link.node())
+            .is_ok_and(|pids| pids.contains(&foreign.pid()))
+        {
+            assert!(
+                started.elapsed() < WAIT,
+                "the hand-started controller never took the command slot"
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        Box::new(foreign)
     });
+}
+
+#[test]
+fn a_foreign_supervisor_closing_the_relay_never_powers_the_motors_and_the_supervisor_comes_back() {
+    let mut s = TestStack::start("identity_supervisor", true, &[]);
+    s.wait_state(SafetyState::Ready);
+    let q0: Vec<f64> = s.latest.truth.expect("ground truth").q.to_vec();
+    let name = ServiceId::Supervisor.name();
+    s.stack.hold_down(name).expect("hold down");
+    s.stack.signal(name, ProcessSignal::Kill).expect("SIGKILL");
+    // This process takes both of the supervisor's outputs: a status that says Enabled and
+    // relay outputs that close the relay and pulse the watchdog.
+    let status_tx = Sender::<SafetyStatusTopic>::open(s.link.node()).expect("exo/safety slot");
+    let outputs_tx =
+        Sender::<SafetyOutputsTopic>::open(s.link.node()).expect("exo/hw/safety_out slot");
+    s.stack.release(name).expect("release");
+    let mut forged_status = s.latest.status.expect("the supervisor's last status");
+    forged_status.header.instance = 0xf0e1_9003;
+    forged_status.state = SafetyState::Enabled.as_u32();
+    forged_status.relay_closed = 1;
+    forged_status.fault = 0;
+    forged_status.failing_checks = 0;
+    let mut outputs = SafetyOutputs::zeroed();
+    outputs.relay_close = 1;
+    let mut watch = Watch::default();
+    let mut seq = forged_status.header.seq;
+    let mut forge = |l: &Latest| -> u64 {
+        let Some(truth) = l.truth else { return 0 };
+        seq += 1;
+        forged_status.header.seq = seq;
+        forged_status.header.t_ns = truth.header.t_ns;
+        outputs.header = forged_status.header;
+        outputs.watchdog_level ^= 1;
+        status_tx.send(&forged_status).expect("forged status");
+        outputs_tx.send(&outputs).expect("forged outputs");
+        1
+    };
+    let logs = s.deployment.dir.join("logs");
+    let until = s.plant_time() + 100_000_000;
+    let started = Instant::now();
+    let mut waiting_seen = false;
+    loop {
+        s.poll();
+        watch.sent += forge(&s.latest);
+        watch.max_travel_deg = watch.max_travel_deg.max(travel_deg(&q0, &s.latest));
+        watch.powered |= s.latest.truth.is_some_and(|t| t.powered());
+        waiting_seen = waiting_seen
+            || std::fs::read_to_string(logs.join("supervisor.log"))
+                .is_ok_and(|t| t.contains("is held by a foreign process"));
+        if waiting_seen && s.plant_time() >= until {
+            break;
+        }
+        assert!(
+            started.elapsed() < WAIT,
+            "timed out: supervisor waiting {waiting_seen}, plant time {}",
+            s.plant_time()
+        );
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    assert!(
+        watch.sent > 100,
+        "the foreign supervisor sent {}",
+        watch.sent
+    );
+    assert!(!watch.powered, "motor power from a foreign supervisor");
+    assert!(
+        watch.max_travel_deg < 1.0,
+        "the arm moved {:.3} deg",
+        watch.max_travel_deg
+    );
+    // No enable reaches a supervisor while the foreign one holds its outputs.
+    s.link.deadman(true).expect("dead-man press");
+    assert!(
+        s.link.enable().map_or(true, |r| r.accepted == 0),
+        "enable accepted with a foreign supervisor"
+    );
+    let own_exe = std::env::current_exe().expect("own executable");
+    assert_listed_foreign(&s, SafetyStatusTopic::NAME, std::process::id(), &own_exe);
+    assert_listed_foreign(&s, SafetyOutputsTopic::NAME, std::process::id(), &own_exe);
+    let waiting_pid = s.stack.pid(name).expect("the restarted supervisor runs");
+
+    // Gone: the real supervisor starts, the operator resets (if it restored a fault), enables.
+    drop((status_tx, outputs_tx));
+    s.wait_until("the real supervisor's status", |l| {
+        l.status.is_some_and(|st| st.header.instance != 0xf0e1_9003)
+    });
+    assert_eq!(s.stack.pid(name), Some(waiting_pid));
+    reset_until_accepted(&mut s, "after the foreign supervisor left");
+    s.wait_state(SafetyState::Ready);
+    s.enable();
 }
