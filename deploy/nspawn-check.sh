@@ -3,7 +3,8 @@
 # the stack starts in order with its hardening (shared memory works), that a killed service is
 # restarted alone, that a stopped (hung) one is caught by the systemd watchdog, that a bad
 # configuration exits 78 and is not restarted, and that `exoctl status` shows the real-time
-# settings. The container is the host's own /usr with a volatile root (systemd-nspawn
+# settings, and that a controller started by hand in a stopped one's place is foreign: the unit
+# waits for its slot and takes it back once the intruder is gone. The container is the host's own /usr with a volatile root (systemd-nspawn
 # --volatile=yes), with the tree of `install.sh --root` bound in; nothing on the machine changes.
 #
 #   sudo deploy/nspawn-check.sh [--bin-dir DIR]      (needs systemd-nspawn: systemd-container)
@@ -50,6 +51,29 @@ journalctl -u exo-recorder.service | grep -q 'sealing segments with recording ke
 st=$(setpriv --reuid=exo --regid=exo --clear-groups /opt/exo/bin/exoctl status 2>&1)
 echo "$st" | sed 's/^/     /'
 [ "$(echo "$st" | grep -c 'real-time: SCHED_FIFO')" -ge 5 ] && ok "exoctl status shows real-time settings" || fail "exoctl status"
+as_exo() { setpriv --reuid=exo --regid=exo --clear-groups "$@"; }
+status_json() { as_exo /opt/exo/bin/exoctl status --json 2>/dev/null; }
+# Every publisher of the control path attested in its unit (ProtectProc, PrivateUsers and all).
+within 'status_json | grep -q "\"state\": \"ready\""' && ! status_json | grep -q '"foreign": true' \
+    && ok "stack ready, every publisher attested as its unit's" || fail "not ready: $(status_json | grep -E '"(state|name|why)"' | tr -d '\n')"
+# A controller started by hand (the real binary, user exo, outside its unit) in the slot of a
+# stopped one: the unit waits for the slot instead of failing, the supervisor latches
+# foreign_publisher, and the unit's controller takes over once the hand-started one is gone.
+systemctl stop exo-controller.service
+# setpriv execs the controller: $! is its pid (a shell function would put a subshell between).
+setpriv --reuid=exo --regid=exo --clear-groups /opt/exo/bin/controller --config /etc/exo/exo.toml \
+    > /results/hand-started.log 2>&1 &
+hand=$!
+within 'status_json | grep -q "\"pid\": $hand,"' && ok "hand-started controller holds the command slot" || fail "hand-started controller: $(tail -3 /results/hand-started.log)"
+systemctl start --no-block exo-controller.service
+within 'prop exo-controller.service StatusText | grep -q "held by a foreign process"' \
+    && ok "controller unit waits: $(prop exo-controller.service StatusText | cut -c1-160)" || fail "controller unit: $(prop exo-controller.service ActiveState) $(prop exo-controller.service StatusText)"
+within 'status_json | grep -q "\"name\": \"foreign_publisher\""' && ok "supervisor latched foreign_publisher" || fail "no foreign_publisher fault"
+kill "$hand"; wait "$hand" 2>/dev/null
+within '[ "$(prop exo-controller.service ActiveState)" = active ] && ! status_json | grep -q "\"foreign\": true"' \
+    && [ "$(prop exo-controller.service NRestarts)" = 0 ] \
+    && ok "controller unit took its slot once the hand-started one was gone, without a restart" \
+    || fail "controller unit after the hand-started one: $(prop exo-controller.service ActiveState) restarts $(prop exo-controller.service NRestarts)"
 io=$(prop exo-io.service MainPID); c=$(prop exo-controller.service MainPID)
 kill -9 "$c"
 within '[ "$(prop exo-controller.service NRestarts)" -ge 1 ] && [ "$(prop exo-controller.service ActiveState)" = active ]' \

@@ -174,9 +174,13 @@ pub fn publishers_json(node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Servi
         ),
     ];
     let mut stack = StackIdentity::own();
-    // The stack's marker is the supervisor's (exoctl status itself is started by hand).
+    // The stack's marker is the supervisor's (exoctl status itself is started by hand); a
+    // supervisor in its systemd unit means the stack runs under systemd (its units attest).
     if let (Some(stack), Some(Ok(pids))) = (stack.as_mut(), topics.first().map(|(_, p)| p)) {
         for pid in pids {
+            if identity::runs_in_unit_of(&ProcFs, *pid, "supervisor") {
+                stack.under_systemd = true;
+            }
             let mut judge = stack.clone();
             judge.marker = ProcFs
                 .env_var(*pid, identity::STACK_MARKER_ENV)

@@ -2,15 +2,23 @@
 //! judged by what the kernel says about that pid (its executable, its systemd unit, the stack
 //! marker in its environment) rather than by anything the publisher sends.
 //!
-//! A publisher is the stack's own process of a role if all of these hold:
+//! Under systemd (the judging process runs in a unit `exo-*.service`), a publisher is the
+//! stack's own process of a role if it runs in the role's unit (`exo-<role>.service`, `_`
+//! written `-`), read from `/proc/<pid>/cgroup`: only root (systemd) can put a process into a
+//! unit's cgroup. Its `/proc/<pid>/exe`, if readable, must be the role's binary in the judging
+//! process's own binary directory; it usually is not readable, because every unit runs in its
+//! own user namespace (`PrivateUsers=yes`) and the kernel lets a process read another's
+//! executable and environment only with CAP_SYS_PTRACE over that process's namespace.
+//!
+//! Started by `exoctl up` or the test harness, a publisher is the stack's own process of a
+//! role if all of these hold:
 //! - `/proc/<pid>/exe` is the role's binary in the directory of the judging process's own
 //!   executable (the stack's binary directory: `target/release`, `/opt/exo/bin`);
-//! - if the judging process runs in a systemd unit `exo-*.service`, the publisher runs in the
-//!   role's unit (`exo-<role>.service`, `_` written `-`), read from `/proc/<pid>/cgroup`;
 //! - the publisher's [`STACK_MARKER_ENV`] (set by `exoctl up` and the test harness for every
 //!   child, a random value per stack) equals the judging process's own, both unset included.
 //!
-//! Anything unreadable counts as foreign: an unattested publisher is never an input.
+//! Anything required that is unreadable counts as foreign: an unattested publisher is never
+//! an input.
 //! Limits (deploy/README.md, threat model): a process of the same user can still forge the
 //! pid in iceoryx2's shared memory, write into a segment directly, read the marker from
 //! `/proc/<pid>/environ` and copy it, or ptrace a real service; only separate users per
@@ -48,15 +56,35 @@ impl ProcessTable for ProcFs {
 
     fn cgroup(&self, pid: u32) -> Option<String> {
         let text = std::fs::read_to_string(format!("/proc/{pid}/cgroup")).ok()?;
-        text.lines()
-            .find_map(|l| l.strip_prefix("0::"))
-            .map(str::to_owned)
+        Some(systemd_cgroup(&text)?.to_owned())
     }
 
     fn env_var(&self, pid: u32, name: &str) -> Result<Option<String>, EnvUnreadable> {
         let bytes = std::fs::read(format!("/proc/{pid}/environ")).map_err(|_| EnvUnreadable)?;
         Ok(find_env(&bytes, name))
     }
+}
+
+/// The cgroup path that names a process's systemd unit, from `/proc/<pid>/cgroup`: the path of
+/// any hierarchy that ends in one of exo's units (on a hybrid or legacy cgroup setup systemd
+/// keeps units in its `name=systemd` hierarchy and the unified `0::` line may be just `/`);
+/// else the unified path; else the `name=systemd` path.
+fn systemd_cgroup(text: &str) -> Option<&str> {
+    let paths = || text.lines().filter_map(|l| l.splitn(3, ':').nth(2));
+    paths()
+        .find(|p| exo_unit(p).is_some())
+        .or_else(|| text.lines().find_map(|l| l.strip_prefix("0::")))
+        .or_else(|| text.lines().find_map(|l| l.strip_prefix("1:name=systemd:")))
+        .or_else(|| {
+            text.lines()
+                .find(|l| l.contains(":name=systemd:"))
+                .and_then(|l| l.splitn(3, ':').nth(2))
+        })
+}
+
+/// True if `pid` runs in the systemd unit of `role` (e.g. `exo-supervisor.service`).
+pub fn runs_in_unit_of(table: &impl ProcessTable, pid: u32, role: &str) -> bool {
+    table.cgroup(pid).as_deref().and_then(exo_unit) == Some(unit_of(role).as_str())
 }
 
 /// The value of `name` in a NUL-separated environment block.
@@ -147,14 +175,15 @@ pub fn attest(
         ));
     };
     let expected = stack.bin_dir.join(role);
-    match exe.as_deref() {
-        None => return Err(foreign("its executable cannot be read".into())),
-        Some(e) if e != expected => {
-            return Err(foreign(format!("not {}", expected.display())));
-        }
-        Some(_) => {}
+    if let Some(e) = exe.as_deref()
+        && e != expected
+    {
+        return Err(foreign(format!("not {}", expected.display())));
     }
     if stack.under_systemd {
+        // The unit is the identity: systemd alone puts processes into it. The executable
+        // (checked above if readable) and the environment are usually hidden across the
+        // units' private user namespaces.
         let unit = unit_of(role);
         let cgroup = table.cgroup(pid);
         if cgroup.as_deref().and_then(exo_unit) != Some(unit.as_str()) {
@@ -163,6 +192,10 @@ pub fn attest(
                 cgroup.as_deref().unwrap_or("unreadable")
             )));
         }
+        return Ok(());
+    }
+    if exe.is_none() {
+        return Err(foreign("its executable cannot be read".into()));
     }
     match table.env_var(pid, STACK_MARKER_ENV) {
         Err(EnvUnreadable) => Err(foreign("its environment cannot be read".into())),
@@ -347,6 +380,47 @@ mod tests {
         assert_eq!(attest(&t, stack.as_ref(), "sim_plant", 2), Ok(()));
         assert!(attest(&t, stack.as_ref(), "sim_plant", 3).is_err());
         assert!(attest(&t, stack.as_ref(), "sim_plant", 4).is_err());
+    }
+
+    #[test]
+    fn under_systemd_the_unit_attests_a_publisher_whose_executable_is_hidden() {
+        let mut t = Table::default();
+        t.add(
+            1,
+            "/opt/exo/bin/supervisor",
+            "/system.slice/exo-supervisor.service",
+            None,
+        );
+        // Another unit's process: cgroup readable, executable and environment not.
+        t.cgroup.insert(2, "/system.slice/exo-io.service".into());
+        t.cgroup.insert(3, USER.into());
+        let stack = StackIdentity::of(&t, 1);
+        assert_eq!(attest(&t, stack.as_ref(), "io", 2), Ok(()));
+        assert!(attest(&t, stack.as_ref(), "controller", 2).is_err());
+        let hand = attest(&t, stack.as_ref(), "io", 3).expect_err("outside the unit");
+        assert!(hand.reason.contains("not in exo-io.service"), "{hand}");
+        // A readable executable still has to be the role's binary.
+        t.add(4, "/tmp/io", "/system.slice/exo-io.service", None);
+        assert!(attest(&t, stack.as_ref(), "io", 4).is_err());
+        assert!(runs_in_unit_of(&t, 2, "io"));
+        assert!(!runs_in_unit_of(&t, 3, "io"));
+    }
+
+    #[test]
+    fn the_unit_is_read_from_a_hybrid_or_a_unified_cgroup_file() {
+        let hybrid = "9:name=systemd:/system.slice/exo-io.service\n4:memory:/x\n0::/\n";
+        assert_eq!(systemd_cgroup(hybrid), Some("/system.slice/exo-io.service"));
+        let unified = "0::/system.slice/exo-sim-plant.service\n";
+        assert_eq!(
+            systemd_cgroup(unified),
+            Some("/system.slice/exo-sim-plant.service")
+        );
+        let user = "9:name=systemd:/user.slice/session-2.scope\n0::/\n";
+        assert_eq!(systemd_cgroup(user), Some("/"));
+        assert_eq!(
+            systemd_cgroup("1:name=systemd:/user.slice\n"),
+            Some("/user.slice")
+        );
     }
 
     #[test]

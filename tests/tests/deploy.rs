@@ -731,6 +731,11 @@ fn under_systemd_the_units_start_restart_alone_catch_a_hang_and_refuse_a_bad_con
     for check in [
         "ok   exo-supervisor active",
         "ok   exoctl status shows real-time settings",
+        "ok   stack ready, every publisher attested as its unit's",
+        "ok   hand-started controller holds the command slot",
+        "ok   controller unit waits: ",
+        "ok   supervisor latched foreign_publisher",
+        "ok   controller unit took its slot once the hand-started one was gone, without a restart",
         "ok   killed controller restarted",
         "ok   io untouched by the controller's restart",
         "ok   stopped estimator caught by the watchdog and restarted",
