@@ -56,6 +56,19 @@ status_json() { as_exo /opt/exo/bin/exoctl status --json 2>/dev/null; }
 # Every publisher of the control path attested in its unit (ProtectProc, PrivateUsers and all).
 within 'status_json | grep -q "\"state\": \"ready\""' && ! status_json | grep -q '"foreign": true' \
     && ok "stack ready, every publisher attested as its unit's" || fail "not ready: $(status_json | grep -E '"(state|name|why)"' | tr -d '\n')"
+# Another local user: no segment or file of the stack is open to it, and exoctl as that user
+# reaches nothing (iceoryx2 0.10 creates its files 0600 for the user exo). The one exception is
+# iceoryx2's by design: its node counter (`*.global_mgmt`, 0666, shared by every user of a
+# machine; see SECURITY.md).
+open_files=$(find /dev/shm /run/exo -xdev \( -type f -o -type s \) -name '*exo_*' ! -name '*.global_mgmt' \( ! -user exo -o -perm /077 \) 2>/dev/null | head -5)
+[ -z "$open_files" ] && [ -n "$(find /dev/shm /run/exo -xdev -name '*exo_*' -user exo 2>/dev/null | head -1)" ] \
+    && ok "every shared-memory segment and iceoryx2 file is the user exo's alone" || fail "open to others: $open_files"
+useradd --system --no-create-home other-user 2>/dev/null
+other_status=$(setpriv --reuid=other-user --regid=other-user --clear-groups /opt/exo/bin/exoctl status --json 2>&1); other_rc=$?
+other_enable=$(setpriv --reuid=other-user --regid=other-user --clear-groups /opt/exo/bin/exoctl enable 2>&1); enable_rc=$?
+[ "$other_rc" != 0 ] && [ "$enable_rc" != 0 ] && status_json | grep -q '"state": "ready"' \
+    && ok "another local user reaches no port: status $other_rc, enable $enable_rc" \
+    || fail "another local user: status $other_rc ($(echo "$other_status" | tail -1)), enable $enable_rc ($(echo "$other_enable" | tail -1))"
 # A controller started by hand (the real binary, user exo, outside its unit) in the slot of a
 # stopped one: the unit waits for the slot instead of failing, the supervisor latches
 # foreign_publisher, and the unit's controller takes over once the hand-started one is gone.

@@ -732,6 +732,8 @@ fn under_systemd_the_units_start_restart_alone_catch_a_hang_and_refuse_a_bad_con
         "ok   exo-supervisor active",
         "ok   exoctl status shows real-time settings",
         "ok   stack ready, every publisher attested as its unit's",
+        "ok   every shared-memory segment and iceoryx2 file is the user exo's alone",
+        "ok   another local user reaches no port",
         "ok   hand-started controller holds the command slot",
         "ok   controller unit waits: ",
         "ok   supervisor latched foreign_publisher",
