@@ -63,12 +63,30 @@ within 'status_json | grep -q "\"state\": \"ready\""' && ! status_json | grep -q
 open_files=$(find /dev/shm /run/exo -xdev \( -type f -o -type s \) -name '*exo_*' ! -name '*.global_mgmt' \( ! -user exo -o -perm /077 \) 2>/dev/null | head -5)
 [ -z "$open_files" ] && [ -n "$(find /dev/shm /run/exo -xdev -name '*exo_*' -user exo 2>/dev/null | head -1)" ] \
     && ok "every shared-memory segment and iceoryx2 file is the user exo's alone" || fail "open to others: $open_files"
-useradd --system --no-create-home other-user 2>/dev/null
-other_status=$(setpriv --reuid=other-user --regid=other-user --clear-groups /opt/exo/bin/exoctl status --json 2>&1); other_rc=$?
-other_enable=$(setpriv --reuid=other-user --regid=other-user --clear-groups /opt/exo/bin/exoctl enable 2>&1); enable_rc=$?
-[ "$other_rc" != 0 ] && [ "$enable_rc" != 0 ] && status_json | grep -q '"state": "ready"' \
+useradd --system --user-group --no-create-home other-user 2>/dev/null
+as_other() { setpriv --reuid=other-user --regid=other-user --clear-groups "$@"; }
+other_status=$(as_other /opt/exo/bin/exoctl status --json 2>&1); other_rc=$?
+other_enable=$(as_other /opt/exo/bin/exoctl enable 2>&1); enable_rc=$?
+# Only a refusal by the kernel counts: the commands ran as that user and failed on access.
+[ "$(as_other id -un)" = other-user ] && [ "$other_rc" != 0 ] && [ "$enable_rc" != 0 ] \
+    && echo "$other_status$other_enable" | grep -qi "permission\|denied\|EACCES\|access" \
+    && status_json | grep -q '"state": "ready"' \
     && ok "another local user reaches no port: status $other_rc, enable $enable_rc" \
     || fail "another local user: status $other_rc ($(echo "$other_status" | tail -1)), enable $enable_rc ($(echo "$other_enable" | tail -1))"
+# A process of the user exo outside the units: the units' user namespaces hide a service's
+# executable and environment from it (and ptrace with them).
+io_pid=$(prop exo-io.service MainPID)
+! as_exo cat /proc/$io_pid/environ > /dev/null 2>&1 && ! as_exo readlink /proc/$io_pid/exe > /dev/null 2>&1 \
+    && ok "a process of exo outside the units cannot read a service's environment or executable" \
+    || fail "a service's environment or executable is readable by exo outside its unit"
+# The recording key: root's file; the recorder's credential is readable by the user exo (a
+# limit SECURITY.md records), by no other user; nor are the recordings.
+! as_exo cat /etc/exo/recording-key > /dev/null 2>&1 && as_exo cat /run/credentials/exo-recorder.service/recording-key > /dev/null 2>&1 \
+    && ! as_other cat /run/credentials/exo-recorder.service/recording-key > /dev/null 2>&1 \
+    && ! as_other ls /var/lib/exo/recordings > /dev/null 2>&1 \
+    && ok "recording key: not exo's file, exo reads the recorder's credential, another user reads neither it nor the recordings" \
+    || fail "recording key or recordings: access differs from SECURITY.md"
+echo "DIAG other: $(echo "$other_status" | tail -1 | cut -c1-200) / $(echo "$other_enable" | tail -1 | cut -c1-200)"
 # A controller started by hand (the real binary, user exo, outside its unit) in the slot of a
 # stopped one: the unit waits for the slot instead of failing, the supervisor latches
 # foreign_publisher, and the unit's controller takes over once the hand-started one is gone.

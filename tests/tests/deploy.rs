@@ -734,6 +734,8 @@ fn under_systemd_the_units_start_restart_alone_catch_a_hang_and_refuse_a_bad_con
         "ok   stack ready, every publisher attested as its unit's",
         "ok   every shared-memory segment and iceoryx2 file is the user exo's alone",
         "ok   another local user reaches no port",
+        "ok   a process of exo outside the units cannot read a service's environment or executable",
+        "ok   recording key: not exo's file, exo reads the recorder's credential, another user reads neither it nor the recordings",
         "ok   hand-started controller holds the command slot",
         "ok   controller unit waits: ",
         "ok   supervisor latched foreign_publisher",
