@@ -86,7 +86,7 @@ io_pid=$(prop exo-io.service MainPID)
     && ! as_other ls /var/lib/exo/recordings > /dev/null 2>&1 \
     && ok "recording key: not exo's file, exo reads the recorder's credential, another user reads neither it nor the recordings" \
     || fail "recording key or recordings: access differs from SECURITY.md"
-echo "DIAG other: $(echo "$other_status" | tail -1 | cut -c1-200) / $(echo "$other_enable" | tail -1 | cut -c1-200)"
+echo "     another user: $(echo "$other_status" | tail -1 | cut -c1-200) / $(echo "$other_enable" | tail -1 | cut -c1-200)"
 # A controller started by hand (the real binary, user exo, outside its unit) in the slot of a
 # stopped one: the unit waits for the slot instead of failing, the supervisor latches
 # foreign_publisher, and the unit's controller takes over once the hand-started one is gone.
