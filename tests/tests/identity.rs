@@ -1,6 +1,7 @@
 //! Only the stack drives the robot: the real binaries in lockstep, one service killed with
 //! SIGKILL and its topic taken by a foreign publisher (this test process, publishing forged
-//! samples over iceoryx2) before the real service restarts. The robot must not move, the
+//! samples over iceoryx2, or a service binary started by hand) before the real service
+//! restarts. The robot must not move, the
 //! supervisor must latch `foreign_publisher` naming the pid and refuse enable and reset,
 //! `exoctl status` must name pid and executable, the restarted service must wait rather than
 //! be locked out, and once the foreign publisher is gone reset and enable must work again.
@@ -11,13 +12,15 @@ use std::time::{Duration, Instant};
 use exoctl::link::Latest;
 use exoctl::stack::{ProcessSignal, default_bin_dir};
 use integration_tests::{TestStack, WAIT, run_bounded};
+use ipc_types::recorder::{RecorderStatus, RecorderStatusTopic, recorder_flag_bits};
 use ipc_types::requests::OperatorResponse;
+use ipc_types::topics::RECORDER_BUFFER;
 use ipc_types::topics::{CommandTopic, RawTopic, SafetyOutputsTopic, SafetyStatusTopic, Topic};
 use ipc_types::{
-    Command, FaultCode, RejectReason, SafetyOutputs, SafetyState, ServiceId, input_bits,
+    Command, FaultCode, RejectReason, SafetyOutputs, SafetyState, ServiceId, alarm_bits, input_bits,
 };
 use service_common::identity::STACK_MARKER_ENV;
-use service_common::{Sender, publisher_pids};
+use service_common::{Observer, Sender, publisher_pids};
 
 /// The largest true joint travel from `q0`, in degrees.
 fn travel_deg(q0: &[f64], latest: &Latest) -> f64 {
@@ -505,5 +508,73 @@ fn a_foreign_supervisor_closing_the_relay_never_powers_the_motors_and_the_superv
     assert_eq!(s.stack.pid(name), Some(waiting_pid));
     reset_until_accepted(&mut s, "after the foreign supervisor left");
     s.wait_state(SafetyState::Ready);
+    s.enable();
+}
+
+#[test]
+fn a_forged_recorder_heartbeat_never_satisfies_the_recording_policy() {
+    let mut s = TestStack::start(
+        "identity_recorder",
+        true,
+        &[("supervisor.require_recorder", toml::Value::Boolean(true))],
+    );
+    s.wait_state(SafetyState::Ready);
+    let observer = Observer::<RecorderStatusTopic>::open(s.link.node(), RECORDER_BUFFER)
+        .expect("heartbeat observer");
+    // The real recorder's own heartbeat, replayed for the current cycle once it is dead.
+    let started = Instant::now();
+    let mut forged: RecorderStatus = loop {
+        if let Some(h) = observer.latest().expect("observe")
+            && h.flags & recorder_flag_bits::RECORDING != 0
+        {
+            break h;
+        }
+        assert!(started.elapsed() < WAIT, "no heartbeat of a recording recorder");
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    forged.header.instance = 0xf0e1_9004;
+    let name = ServiceId::Recorder.name();
+    s.stack.hold_down(name).expect("hold down");
+    s.stack.signal(name, ProcessSignal::Kill).expect("SIGKILL");
+    let heartbeat = Sender::<RecorderStatusTopic>::open(s.link.node()).expect("heartbeat slot");
+    let started = Instant::now();
+    let mut seen = 0u64;
+    let mut refused = 0;
+    while refused < 3 {
+        s.poll();
+        if let Some(truth) = s.latest.truth {
+            forged.header.seq += 1;
+            forged.header.t_ns = truth.header.t_ns;
+            heartbeat.send(&forged).expect("forged heartbeat");
+        }
+        seen += u64::from(observer.latest().expect("observe").is_some());
+        // The supervisor takes none of them: the recorder stays missing for it.
+        if s.latest
+            .status
+            .is_some_and(|st| st.alarms & alarm_bits::RECORDER != 0)
+        {
+            let enable = request_enable(&mut s);
+            assert_eq!(
+                (enable.accepted, RejectReason::try_from(enable.reason)),
+                (0, Ok(RejectReason::RecorderNotReady)),
+                "enable with a forged recorder heartbeat"
+            );
+            refused += 1;
+        }
+        assert!(
+            started.elapsed() < WAIT,
+            "the supervisor never showed the recorder missing: {:?}",
+            s.latest.status
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    assert!(seen > 0, "the forged heartbeat was never published");
+    // Gone, and the real recorder back: enable works.
+    drop(heartbeat);
+    s.stack.release(name).expect("release");
+    s.wait_until("the recorder alarm cleared", |l| {
+        l.status
+            .is_some_and(|st| st.alarms & alarm_bits::RECORDER == 0)
+    });
     s.enable();
 }
