@@ -95,9 +95,6 @@ wire_enum! {
     }
 }
 
-/// Number of [`ServiceId`]s.
-pub const SERVICE_COUNT: usize = 6;
-
 wire_enum! {
     /// The processes of the stack.
     ServiceId {
@@ -109,6 +106,10 @@ wire_enum! {
         Recorder = 5 => "recorder",
     }
 }
+
+/// Number of [`ServiceId`]s: the length of the per-service arrays in samples
+/// (`SafetyStatus::last_seq`), so a service added to [`ServiceId`] changes the wire layout.
+pub const SERVICE_COUNT: usize = ServiceId::ALL.len();
 
 wire_enum! {
     /// Faults the supervisor latches. Doc comments name the row of the fault catalogue
@@ -201,46 +202,61 @@ impl FaultCode {
         }
     }
 
-    /// One sentence for the operator: what was detected.
+    /// What was detected, for the operator (`exoctl status`, the report, the demo) and the
+    /// supervisor's transition log: the one text of each fault.
     pub const fn description(self) -> &'static str {
         match self {
             Self::None => "no fault",
             Self::EstopPressed => "the e-stop was pressed",
             Self::StopTooSlow => "the joints did not slow down during a controlled stop",
-            Self::WatchdogTripped => "the hardware watchdog removed motor power",
+            Self::WatchdogTripped => "hardware watchdog tripped while the relay was closed",
             Self::ControllerStale => "the controller's commands stopped or froze",
             Self::IoStale => "io's sensor data stopped or froze",
             Self::EstimatorStale => "the estimator's state estimate stopped or froze",
-            Self::InvalidSample => "a sample held a value that is not finite or out of range",
+            Self::InvalidSample => "non-finite or out-of-range value in a raw sample or estimate",
             Self::DeadlineMisses => "commands repeatedly missed io's output deadline",
-            Self::SequenceFault => "samples were stale, replayed or out of order",
+            Self::SequenceFault => "replayed, reordered or future samples in a row",
             Self::EncoderJump => "an encoder count jumped further than the joint can move",
             Self::EncoderPotMismatch => "encoder and potentiometer disagree",
             Self::PotRail => "a potentiometer reads at a supply rail (open or shorted)",
-            Self::SensorStuck => "a sensor is stuck",
-            Self::OverForce => "the force at a cuff exceeded its hard limit",
+            Self::SensorStuck => {
+                "encoder count standing still while the potentiometer moves, or an F/T sensor \
+                 repeating its reading exactly"
+            }
+            Self::OverForce => "force or torque at a cuff over the hard limit",
             Self::Overspeed => "a joint exceeded its hard speed limit",
             Self::RangeOfMotion => "a joint left its hard range of motion",
-            Self::CommandInvalid => "a command was not finite or over a limit",
+            Self::CommandInvalid => "command non-finite, over a current limit or malformed",
             Self::Overcurrent => "a motor current exceeded its limit",
             Self::CurrentNotTracking => "a motor current did not follow its setpoint",
             Self::CurrentWhileDisabled => {
                 "a motor carried current while its amplifier was disabled"
             }
             Self::AmplifierFault => "an amplifier reported a fault",
-            Self::RelayWelded => "the power relay stayed closed when commanded open",
-            Self::EstimatorVerdict => "the estimator judged a joint's sensors inconsistent",
-            Self::ServiceRestarted => "a service restarted while the robot was enabled",
-            Self::Collision => "an unexpected external torque exceeded its hard limit",
+            Self::RelayWelded => "relay feedback closed while commanded open (welded contacts)",
+            Self::EstimatorVerdict => {
+                "estimator reports a joint inconsistent or lost its reference"
+            }
+            Self::ServiceRestarted => "a service restarted while the relay was closed",
+            Self::Collision => {
+                "estimated external joint torque over the hard limit (collision or spasm)"
+            }
             Self::ClockStale => "the time base stalled, went back, or the supervisor missed cycles",
-            Self::RelayNotClosing => "the power relay did not close when commanded",
+            Self::RelayNotClosing => "relay feedback open while commanded closed",
             Self::SupervisorRestarted => {
                 "the supervisor restarted after it ended with motor power on, or could not read \
                  its last state"
             }
-            Self::PatientRange => "a joint left the patient's range of motion",
-            Self::TherapyOverspeed => "a joint exceeded the patient's therapy speed limit",
-            Self::StandstillLost => "a held posture drifted or moved while it should stand still",
+            Self::PatientRange => {
+                "joint beyond the patient's soft range of motion plus the supervisor's margin"
+            }
+            Self::TherapyOverspeed => {
+                "joint speed over the patient's therapy speed times the supervisor's factor"
+            }
+            Self::StandstillLost => {
+                "a held joint drifted from where it came to rest or moved faster than the \
+                 standstill speed"
+            }
             Self::LoweringFailed => "the arm was not lowered to its rest posture in time",
             Self::ForeignPublisher => {
                 "a process that is not the stack's own published on a control topic"

@@ -223,65 +223,6 @@ fn latches_when_relay_open(code: FaultCode) -> bool {
     )
 }
 
-/// What a fault means, for the transition log.
-fn fault_text(code: FaultCode) -> &'static str {
-    match code {
-        FaultCode::None => "no fault",
-        FaultCode::EstopPressed => "e-stop pressed",
-        FaultCode::StopTooSlow => "speed not falling during the controlled stop",
-        FaultCode::StandstillLost => {
-            "a held joint drifted from where it came to rest or moved faster than the \
-             standstill speed"
-        }
-        FaultCode::LoweringFailed => "the arm did not reach its rest posture in time",
-        FaultCode::WatchdogTripped => "hardware watchdog tripped while the relay was closed",
-        FaultCode::ControllerStale => "command stream stale or frozen",
-        FaultCode::IoStale => "raw sensor stream stale or frozen",
-        FaultCode::EstimatorStale => "estimate stream stale or frozen",
-        FaultCode::InvalidSample => "non-finite or out-of-range value in a raw sample or estimate",
-        FaultCode::DeadlineMisses => "repeated command deadline misses",
-        FaultCode::SequenceFault => "replayed, reordered or future samples in a row",
-        FaultCode::EncoderJump => "encoder step larger than the joint's speed allows",
-        FaultCode::EncoderPotMismatch => "encoder and potentiometer disagree",
-        FaultCode::PotRail => "potentiometer reading at a supply rail (open or shorted)",
-        FaultCode::SensorStuck => {
-            "encoder count standing still while the potentiometer moves, or an F/T sensor \
-             repeating its reading exactly"
-        }
-        FaultCode::OverForce => "force or torque at a cuff over the hard limit",
-        FaultCode::Overspeed => "joint speed over the hard limit",
-        FaultCode::RangeOfMotion => "joint beyond the hard range-of-motion limit",
-        FaultCode::CommandInvalid => "command non-finite, over a current limit or malformed",
-        FaultCode::Overcurrent => "measured current over the limit",
-        FaultCode::CurrentNotTracking => "measured current does not follow the setpoint",
-        FaultCode::CurrentWhileDisabled => "current flowing while the amplifier is disabled",
-        FaultCode::AmplifierFault => "amplifier fault input",
-        FaultCode::RelayWelded => "relay feedback closed while commanded open (welded contacts)",
-        FaultCode::EstimatorVerdict => {
-            "estimator reports a joint inconsistent or lost its reference"
-        }
-        FaultCode::ServiceRestarted => "a service restarted while the relay was closed",
-        FaultCode::Collision => {
-            "estimated external joint torque over the hard limit (collision or spasm)"
-        }
-        FaultCode::ClockStale => "the supervisor's time base did not advance",
-        FaultCode::RelayNotClosing => "relay feedback open while commanded closed",
-        FaultCode::SupervisorRestarted => {
-            "supervisor started after its previous instance ended with the relay closed, or \
-             with its persisted state unreadable"
-        }
-        FaultCode::PatientRange => {
-            "joint beyond the patient's soft range of motion plus the supervisor's margin"
-        }
-        FaultCode::TherapyOverspeed => {
-            "joint speed over the patient's therapy speed times the supervisor's factor"
-        }
-        FaultCode::ForeignPublisher => {
-            "a process that is not the stack's own published on a control topic"
-        }
-    }
-}
-
 /// Limits from the configuration, in the units the step uses.
 #[derive(Debug, Clone)]
 struct Limits {
@@ -1146,7 +1087,7 @@ impl Supervisor {
             };
             self.state = SafetyState::Fault;
             self.stop = None;
-            text = fault_text(FaultCode::ForeignPublisher);
+            text = FaultCode::ForeignPublisher.description();
         }
         if self.state != SafetyState::Fault {
             let latched = LATCH_PRIORITY
@@ -1168,7 +1109,7 @@ impl Supervisor {
                 self.stop = None;
                 self.hold = None;
                 self.lowering_since = None;
-                text = fault_text(code);
+                text = code.description();
             }
         }
         // Soft overspeed [18] while enabled: a pause (controlled stop, then the posture held
