@@ -131,6 +131,38 @@ pub fn genesis(
     h.finalize().into()
 }
 
+/// Schemas of a file being read back, by id: name and data.
+pub type ReadSchemas = BTreeMap<u16, (String, Vec<u8>)>;
+/// Channels of a file being read back, by id: topic, message encoding and schema id.
+pub type ReadChannels = BTreeMap<u16, (String, String, u16)>;
+
+/// The genesis of a file being read back (verify and recover derive it the same way): the
+/// channels seen before its session record, each with its schema; a schema id the file did
+/// not define counts as an empty schema (no name, no data).
+pub fn genesis_of_read_file(
+    format: u64,
+    session: &BTreeMap<String, String>,
+    channels: &ReadChannels,
+    schemas: &ReadSchemas,
+) -> Hash {
+    let descriptions: Vec<ChannelDescription<'_>> = channels
+        .iter()
+        .map(|(id, (topic, encoding, schema_id))| {
+            let (schema_name, schema_data) = schemas
+                .get(schema_id)
+                .map_or(("", &[][..]), |(n, d)| (n.as_str(), d.as_slice()));
+            ChannelDescription {
+                id: *id,
+                topic,
+                message_encoding: encoding,
+                schema_name,
+                schema_data,
+            }
+        })
+        .collect();
+    genesis(format, session, &descriptions)
+}
+
 /// The digest of one segment's messages, fed message by message.
 #[derive(Debug, Clone, Default)]
 pub struct SegmentHasher {

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 use mcap::records::{Metadata, Record};
 use mcap::{Attachment, Compression, WriteOptions};
 
-use crate::chain::{self, ChannelDescription, Hash, Seal, SegmentHasher, keys};
+use crate::chain::{self, Hash, Seal, SegmentHasher, keys};
 use crate::read::{RecordingReadError, records};
 use crate::write::PART_SUFFIX;
 use crate::{PROFILE, SEGMENT_METADATA_PREFIX, SESSION_METADATA, from_hex};
@@ -136,8 +136,8 @@ fn copy_records(
         .create(BufWriter::new(file))
         .map_err(|e| werr(e.to_string()))?;
 
-    let mut schemas: BTreeMap<u16, (String, Vec<u8>)> = BTreeMap::new();
-    let mut channels: BTreeMap<u16, (String, String, u16)> = BTreeMap::new();
+    let mut schemas = chain::ReadSchemas::new();
+    let mut channels = chain::ReadChannels::new();
     let mut genesis_or_chain: Option<Hash> = None;
     let mut hasher = SegmentHasher::new();
     let mut report = RecoverReport {
@@ -187,27 +187,17 @@ fn copy_records(
             Record::Metadata(m) => {
                 if m.name == SESSION_METADATA && !session_seen {
                     session_seen = true;
-                    let descriptions: Vec<ChannelDescription<'_>> = channels
-                        .iter()
-                        .map(|(id, (topic, encoding, schema_id))| {
-                            let (schema_name, schema_data) = schemas
-                                .get(schema_id)
-                                .map_or(("", &[][..]), |(n, d)| (n.as_str(), d.as_slice()));
-                            ChannelDescription {
-                                id: *id,
-                                topic,
-                                message_encoding: encoding,
-                                schema_name,
-                                schema_data,
-                            }
-                        })
-                        .collect();
                     format = m
                         .metadata
                         .get("recording_format")
                         .map_or(Some(chain::LEGACY_FORMAT), |v| v.parse().ok())
                         .unwrap_or(chain::FORMAT);
-                    genesis_or_chain = Some(chain::genesis(format, &m.metadata, &descriptions));
+                    genesis_or_chain = Some(chain::genesis_of_read_file(
+                        format,
+                        &m.metadata,
+                        &channels,
+                        &schemas,
+                    ));
                 } else if m.name.starts_with(SEGMENT_METADATA_PREFIX) {
                     report.segments += 1;
                     hasher = SegmentHasher::new();

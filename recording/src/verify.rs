@@ -15,7 +15,7 @@ use std::path::Path;
 
 use mcap::records::Record;
 
-use crate::chain::{self, ChannelDescription, Hash, Seal, SegmentHasher, keys};
+use crate::chain::{self, Hash, Seal, SegmentHasher, keys};
 use crate::key::RecordingKey;
 use crate::read::{RecordingReadError, StreamCounts, counts_from_fields, records};
 use crate::{
@@ -160,8 +160,8 @@ pub fn verify(
     })?;
 
     let mut report = VerifyReport::default();
-    let mut schemas: HashMap<u16, (String, Vec<u8>)> = HashMap::new();
-    let mut channels: BTreeMap<u16, (String, String, u16)> = BTreeMap::new();
+    let mut schemas = chain::ReadSchemas::new();
+    let mut channels = chain::ReadChannels::new();
     let mut attachments: HashMap<String, Vec<u8>> = HashMap::new();
     let mut chain: Option<Hash> = None;
     let mut hasher = SegmentHasher::new();
@@ -286,22 +286,7 @@ pub fn verify(
                         ));
                     }
                 }
-                let descriptions: Vec<ChannelDescription<'_>> = channels
-                    .iter()
-                    .map(|(id, (topic, encoding, schema_id))| {
-                        let (schema_name, schema_data) = schemas
-                            .get(schema_id)
-                            .map_or(("", &[][..]), |(n, d)| (n.as_str(), d.as_slice()));
-                        ChannelDescription {
-                            id: *id,
-                            topic,
-                            message_encoding: encoding,
-                            schema_name,
-                            schema_data,
-                        }
-                    })
-                    .collect();
-                let genesis = chain::genesis(format, &m.metadata, &descriptions);
+                let genesis = chain::genesis_of_read_file(format, &m.metadata, &channels, &schemas);
                 chain = Some(genesis);
                 report.chain_head = hex(&genesis);
                 report.session = Some(session);
