@@ -90,6 +90,7 @@ mod dynamics;
 mod kinematics;
 mod patient;
 mod plausible;
+mod rng;
 #[cfg(test)]
 mod tests;
 
@@ -101,6 +102,7 @@ pub use patient::{Patient, PatientFit, SegmentData};
 pub use plausible::{
     DERIVED_RANGES, PLAUSIBLE_RANGES, PlausibleRange, RangeApplies, plausible_range,
 };
+pub use rng::SplitMix64;
 
 /// Joints in the largest robot supported (equals `ipc_types::MAX_JOINTS`).
 pub const MAX_JOINTS: usize = 8;

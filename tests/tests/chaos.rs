@@ -10,24 +10,18 @@ use std::time::{Duration, Instant};
 use exoctl::stack::ProcessSignal;
 use integration_tests::{TestStack, WAIT};
 use ipc_types::{ControlMode, GroundTruth, SafetyState, io_flag_bits, truth_bits};
+use robot_model::SplitMix64;
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 const DEFAULT_SEED: u64 = 0x0e40_c4a0_5eed;
 const DEFAULT_FAULTS: usize = 200;
 
 /// splitmix64: a small, seedable generator (the test must not depend on a crate's stream).
-struct Rng(u64);
+struct Rng(SplitMix64);
 
 impl Rng {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9e37_79b9_7f4a_7c15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xbf58_476d_1ce4_e5b9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94d0_49bb_1331_11eb);
-        z ^ (z >> 31)
-    }
     fn below(&mut self, n: u64) -> u64 {
-        self.next() % n
+        self.0.next_u64() % n
     }
 }
 
@@ -176,7 +170,7 @@ fn random_kills_and_freezes_always_cut_power_in_time_and_never_re_enable() {
     let seed = env_or("EXO_CHAOS_SEED", DEFAULT_SEED);
     let faults = env_or("EXO_CHAOS_FAULTS", DEFAULT_FAULTS);
     eprintln!("chaos: seed {seed:#x} (EXO_CHAOS_SEED), {faults} faults (EXO_CHAOS_FAULTS)");
-    let mut rng = Rng(seed);
+    let mut rng = Rng(SplitMix64::new(seed));
     // Short lockstep timeouts: a frozen io or supervisor costs the plant two of them per cycle,
     // and the watchdog needs 30 cycles; spurious timeouts on a loaded machine only add trips.
     let mut s = TestStack::start(

@@ -38,7 +38,7 @@ fn robots() -> Vec<Robot> {
 
 #[test]
 fn mass_matrix_is_symmetric_positive_definite_and_identity_outside_dof() {
-    let mut rng = Rng(1);
+    let mut rng = Rng::new(1);
     for r in robots() {
         let n = r.dof();
         for _ in 0..25 {
@@ -64,7 +64,7 @@ fn mass_matrix_is_symmetric_positive_definite_and_identity_outside_dof() {
 
 #[test]
 fn inverse_dynamics_undoes_forward_dynamics() {
-    let mut rng = Rng(2);
+    let mut rng = Rng::new(2);
     for r in robots() {
         for _ in 0..25 {
             let q = rng.config(&r);
@@ -87,7 +87,7 @@ fn inverse_dynamics_undoes_forward_dynamics() {
 
 #[test]
 fn inverse_dynamics_is_m_qdd_plus_c_plus_g() {
-    let mut rng = Rng(3);
+    let mut rng = Rng::new(3);
     for r in robots() {
         let q = rng.config(&r);
         let qd = rng.vector(&r, 2.0);
@@ -105,7 +105,7 @@ fn inverse_dynamics_is_m_qdd_plus_c_plus_g() {
 
 #[test]
 fn gravity_torque_is_the_negative_gradient_of_potential_energy() {
-    let mut rng = Rng(4);
+    let mut rng = Rng::new(4);
     let h = 1e-6;
     for r in robots() {
         for _ in 0..10 {
@@ -131,7 +131,7 @@ fn gravity_torque_is_the_negative_gradient_of_potential_energy() {
 fn coriolis_matrix_is_consistent_with_the_mass_matrix_derivative() {
     // Kinetic energy T = qd' M qd / 2; with no gravity and no torque, dT/dt = 0, which means
     // qd' (C qd) = qd' M'(q)[qd] qd / 2.
-    let mut rng = Rng(5);
+    let mut rng = Rng::new(5);
     let h = 1e-6;
     for r in robots() {
         for _ in 0..10 {
@@ -231,7 +231,7 @@ impl Planar {
 }
 
 fn check_planar(r: &Robot, p: &Planar) {
-    let mut rng = Rng(6);
+    let mut rng = Rng::new(6);
     for _ in 0..20 {
         let q = rng.config(r);
         let qd = rng.vector(r, 3.0);

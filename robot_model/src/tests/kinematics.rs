@@ -45,7 +45,7 @@ fn plane_of_elevation_turns_about_the_vertical_towards_the_front() {
     let hand = r.end_point(&q);
     assert!(close(hand, DVec3::new(0.564, 0.0, 0.0), 1e-12), "{hand}");
     // The plane-of-elevation axis is vertical: it never changes the height of a point.
-    let mut rng = Rng(7);
+    let mut rng = Rng::new(7);
     for _ in 0..20 {
         let mut q = rng.config(&r);
         let before = r.end_point(&q);
@@ -98,7 +98,7 @@ fn humerus_head_travels_on_the_circle_of_eq_12() {
 #[test]
 fn link_frames_are_rigid_and_identity_beyond_dof() {
     let r = armin3_lower_arm();
-    let mut rng = Rng(3);
+    let mut rng = Rng::new(3);
     for _ in 0..20 {
         let q = rng.config(&r);
         let frames = r.link_frames(&q);
@@ -194,7 +194,7 @@ fn standard_and_modified_dh_give_the_same_planar_arm() {
         ],
         &["j1", "j2"],
     );
-    let mut rng = Rng(11);
+    let mut rng = Rng::new(11);
     for _ in 0..10 {
         let q = rng.config(&std_robot);
         let (a, b) = (q[0], q[0] + q[1]);

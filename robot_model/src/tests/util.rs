@@ -2,7 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
-use crate::{JointVector, MAX_JOINTS, Robot};
+use crate::{JointVector, MAX_JOINTS, Robot, SplitMix64};
 
 pub fn robots_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../robots")
@@ -168,21 +168,17 @@ pub fn build(convention: &str, gravity: [f64; 3], joints: &[TestJoint], chain: &
 }
 
 /// Deterministic pseudo-random numbers for test configurations (splitmix64).
-pub struct Rng(pub u64);
+pub struct Rng(SplitMix64);
 
 impl Rng {
-    pub fn next_f64(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^= z >> 31;
-        (z >> 11) as f64 / (1u64 << 53) as f64
+    /// A generator whose sequence is determined by `seed`.
+    pub fn new(seed: u64) -> Self {
+        Self(SplitMix64::new(seed))
     }
 
     /// Uniform in [lo, hi).
     pub fn range(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * self.next_f64()
+        lo + (hi - lo) * self.0.uniform()
     }
 
     /// A joint vector inside each joint's range of motion.

@@ -12,7 +12,7 @@ use ipc_types::{
     Command, ControlMode, Estimate, Header, JointArray, MAX_JOINTS, NO_JOINT, RejectReason,
     SafetyState, SafetyStatus, command_flag_bits,
 };
-use robot_model::{Patient, Robot};
+use robot_model::{Patient, Robot, SplitMix64};
 
 use super::Controller;
 
@@ -658,19 +658,15 @@ fn automatic_duration_keeps_every_joint_within_the_speed_fraction() {
 
 // --- output limits -------------------------------------------------------------------------------
 
-/// splitmix64: deterministic random inputs.
-struct Rng(u64);
+/// Deterministic random inputs (splitmix64).
+struct Rng(SplitMix64);
 
 impl Rng {
     fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
     fn uniform(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+        self.0.uniform()
     }
     fn range(&mut self, lo: f64, hi: f64) -> f64 {
         lo + (hi - lo) * self.uniform()
@@ -706,7 +702,7 @@ fn outputs_stay_finite_and_within_the_limits_for_random_inputs() {
     config.max_torque_nm = Some(max_torque.clone());
     let dof = robot.dof();
     let mut ctl = Controller::new(&robot, &config, PERIOD_NS, 1);
-    let mut rng = Rng(2024);
+    let mut rng = Rng(SplitMix64::new(2024));
     let mut latest: Option<Estimate> = None;
     let mut moving_cycles = 0;
     let mut i = 0u64;

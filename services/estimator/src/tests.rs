@@ -8,7 +8,7 @@ use std::path::Path;
 
 use exo_config::EstimatorConfig;
 use ipc_types::{Estimate, Header, JointArray, MAX_JOINTS, RawSensors};
-use robot_model::Robot;
+use robot_model::{Robot, SplitMix64};
 
 use super::Estimator;
 
@@ -20,26 +20,6 @@ fn armin() -> Robot {
     Robot::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../robots/armin3.toml")).unwrap()
 }
 
-/// splitmix64 + Box-Muller: deterministic Gaussian noise for the simulated potentiometers.
-struct Noise(u64);
-
-impl Noise {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn uniform(&mut self) -> f64 {
-        ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn gaussian(&mut self) -> f64 {
-        let (u1, u2) = (self.uniform(), self.uniform());
-        (-2.0 * u1.ln()).sqrt() * (2.0 * core::f64::consts::PI * u2).cos()
-    }
-}
-
 /// The sensors of a simulated robot: what io would publish for a true joint trajectory.
 struct Sensors {
     robot: Robot,
@@ -49,7 +29,8 @@ struct Sensors {
     pot_lagged: JointArray,
     last_t_ns: Option<u64>,
     seq: u64,
-    noise: Noise,
+    /// Deterministic Gaussian noise for the simulated potentiometers.
+    noise: SplitMix64,
     /// Added to the potentiometer angle of each joint (fault injection).
     pot_offset: JointArray,
 }
@@ -62,7 +43,7 @@ impl Sensors {
             pot_lagged: q_power_up,
             last_t_ns: None,
             seq: 0,
-            noise: Noise(42),
+            noise: SplitMix64::new(42),
             pot_offset: [0.0; MAX_JOINTS],
         }
     }
@@ -457,16 +438,16 @@ fn non_finite_inputs_never_produce_non_finite_outputs() {
     let pose = still_pose();
     let (mut est, mut sensors, i0) = referenced_estimator(&robot, &config, &pose);
     let bad = [f64::NAN, f64::INFINITY, f64::NEG_INFINITY, 1e308, -1e308];
-    let mut noise = Noise(7);
+    let mut noise = SplitMix64::new(7);
     for k in 0..2000u64 {
         let mut raw = sensors.sample(at(i0 + k), &pose);
         let mut corrupted = 0u32;
         for j in 0..robot.dof() {
-            if noise.uniform() < 0.2 {
+            if noise.uniform_open() < 0.2 {
                 raw.q_encoder_rel[j] = bad[(noise.next_u64() % 5) as usize];
                 corrupted |= 1 << j;
             }
-            if noise.uniform() < 0.2 {
+            if noise.uniform_open() < 0.2 {
                 raw.q_pot[j] = bad[(noise.next_u64() % 5) as usize];
                 corrupted |= 1 << j;
             }

@@ -2,14 +2,7 @@
 //! Box-Muller for standard normal samples. Written here so that the sequence is fixed by this
 //! code alone (no dependency whose algorithm could change between versions).
 
-/// One step of splitmix64 (used to expand a 64-bit seed into the generator's state).
-fn splitmix64(state: &mut u64) -> u64 {
-    *state = state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-    let mut z = *state;
-    z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-    z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-    z ^ (z >> 31)
-}
+use robot_model::SplitMix64;
 
 /// xoshiro256** generator with a cached second Box-Muller sample.
 #[derive(Debug, Clone)]
@@ -21,13 +14,9 @@ pub(crate) struct NoiseRng {
 impl NoiseRng {
     /// A generator whose whole sequence is determined by `seed`.
     pub(crate) fn new(seed: u64) -> Self {
-        let mut sm = seed;
-        let s = [
-            splitmix64(&mut sm),
-            splitmix64(&mut sm),
-            splitmix64(&mut sm),
-            splitmix64(&mut sm),
-        ];
+        // splitmix64 expands the 64-bit seed into the generator's state.
+        let mut sm = SplitMix64::new(seed);
+        let s = [sm.next_u64(), sm.next_u64(), sm.next_u64(), sm.next_u64()];
         Self {
             s,
             spare_normal: None,

@@ -7,6 +7,7 @@ use std::sync::OnceLock;
 use super::*;
 use ipc_types::requests::OperatorRequest;
 use ipc_types::{ControlMode, MAX_FT_SENSORS, alarm_bits, io_flag_bits, joint_mask};
+use robot_model::SplitMix64;
 
 const PERIOD: u64 = 1_000_000;
 /// Plant time of the first cycle: not zero (cores must not assume t_0 == 0).
@@ -53,26 +54,6 @@ fn rig_config() -> SupervisorConfig {
     }
 }
 
-/// splitmix64 with Box-Muller: deterministic noise for the synthetic sensors.
-struct Noise(u64);
-
-impl Noise {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    fn uniform(&mut self) -> f64 {
-        ((self.next_u64() >> 11) as f64 + 0.5) / (1u64 << 53) as f64
-    }
-    fn gauss(&mut self) -> f64 {
-        let (u1, u2) = (self.uniform(), self.uniform());
-        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
-    }
-}
-
 /// The three samples of one cycle, for tests to tamper with before the step.
 struct Samples {
     raw: RawSensors,
@@ -91,7 +72,8 @@ struct Rig {
     q_prev: [f64; MAX_JOINTS],
     q0: [f64; MAX_JOINTS],
     pot_lagged: [f64; MAX_JOINTS],
-    noise: Noise,
+    /// Deterministic noise for the synthetic sensors.
+    noise: SplitMix64,
     /// E-stop and dead-man bits (the relay feedback is added by the rig).
     buttons: u32,
     /// Relay feedback forced to this value (a welded or dead relay).
@@ -189,7 +171,7 @@ impl Rig {
             q_prev: q,
             q0: q,
             pot_lagged: q,
-            noise: Noise(42),
+            noise: SplitMix64::new(42),
             buttons: 0,
             relay_feedback_forced: None,
             command_current: [0.0; MAX_JOINTS],
@@ -252,7 +234,7 @@ impl Rig {
             let a = (-(PERIOD as f64 * 1e-9) / tau).exp();
             self.pot_lagged[j] = a * self.pot_lagged[j] + (1.0 - a) * self.q[j];
             let reading = self.pot_lagged[j]
-                + joint.pot.noise_std_rad * self.noise.gauss()
+                + joint.pot.noise_std_rad * self.noise.gaussian()
                 + self.pot_offset[j];
             let code = joint
                 .position_to_pot_code(reading)
@@ -266,7 +248,7 @@ impl Rig {
                 0.0
             };
             raw.current_measured_a[j] =
-                flowing + 0.01 * self.noise.gauss() + self.current_offset[j];
+                flowing + 0.01 * self.noise.gaussian() + self.current_offset[j];
             raw.current_out_a[j] = self.io_current[j];
         }
         raw.amp_enabled_out = if self.io_enabled {
@@ -288,7 +270,7 @@ impl Rig {
                 } else {
                     (0.005, sensor.nm_per_count)
                 };
-                let reading = self.ft[s][k] + std * self.noise.gauss();
+                let reading = self.ft[s][k] + std * self.noise.gaussian();
                 raw.ft[s][k] = (reading / per_count).round() * per_count;
             }
         }
