@@ -8,13 +8,13 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, bail};
 use exoctl::stack::{SIM_SERVICES, ServiceLogs, Stack};
 
-use crate::deployment::Deployment;
+use crate::deployment;
 use crate::driver::Driver;
 
 /// Plant seconds per wall second over `seconds` of wall clock once the arm moves, with
 /// `sim.real_time_factor = factor` (0: as fast as possible).
 pub fn rtf(source: &Path, bin_dir: &Path, seconds: f64, factor: f64) -> Result<f64> {
-    let dep = Deployment::new(
+    let dep = deployment::new(
         source,
         "lockstep",
         true,

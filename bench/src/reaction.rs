@@ -9,7 +9,7 @@ use anyhow::Result;
 use exoctl::stack::{ProcessSignal, SIM_SERVICES, ServiceLogs, Stack};
 use service_common::monotonic_ns;
 
-use crate::deployment::Deployment;
+use crate::deployment;
 use crate::driver::Driver;
 
 /// How long the stack may take to be enabled and moving again after a kill.
@@ -49,7 +49,7 @@ fn operate_until(
 /// `repeats` kills of `service` on one real-time stack (each after the operator has
 /// re-enabled and the arm is moving again).
 pub fn series(source: &Path, bin_dir: &Path, service: &str, repeats: usize) -> Result<Series> {
-    let dep = Deployment::new(source, "react", false, &[])?;
+    let dep = deployment::new(source, "react", false, &[])?;
     let mut stack = Stack::start(
         bin_dir,
         &dep.config_path,

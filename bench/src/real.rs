@@ -11,7 +11,7 @@ use exoctl::stack::{SIM_SERVICES, ServiceLogs, Stack};
 use ipc_types::topics::{AmpOutputsTopic, RECORDER_BUFFER};
 use service_common::{Receiver, create_node, iceoryx_config, monotonic_ns};
 
-use crate::deployment::Deployment;
+use crate::deployment::{self, Deployment};
 use crate::driver::Driver;
 use crate::observer::{LatencyRecord, Window, observe};
 use crate::ports::IceoryxRx;
@@ -43,7 +43,7 @@ pub fn run(
     window: Window,
     services: &[&str],
 ) -> Result<VariantRun> {
-    let dep = Deployment::new(
+    let dep = deployment::new(
         source,
         "iox",
         false,

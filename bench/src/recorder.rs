@@ -12,7 +12,7 @@ use ipc_types::topics::RECORDER_BUFFER;
 use serde_json::{Value, json};
 use service_common::{Receiver, create_node, iceoryx_config};
 
-use crate::deployment::Deployment;
+use crate::deployment;
 use crate::driver::Driver;
 use crate::procfs;
 use crate::variant::round;
@@ -49,7 +49,7 @@ fn recorded_run(
     seconds: f64,
     recordings: &Path,
 ) -> Result<Value> {
-    let dep = Deployment::new(
+    let dep = deployment::new(
         source,
         "rec",
         false,

@@ -15,7 +15,7 @@ use exoctl::stack::{ProcessSignal, send_signal};
 use ipc_types::{AmpOutputs, SafetyStatus};
 use service_common::{monotonic_ns, realtime, termination_requested};
 
-use crate::deployment::Deployment;
+use crate::deployment;
 use crate::observer::{LatencyRecord, Window, observe};
 use crate::ports::{Net, Role, TopicId};
 use crate::procfs;
@@ -65,7 +65,7 @@ impl Drop for Children {
 
 /// Runs the socket variant at `rate_hz` for one window; `exe` is this binary.
 pub fn run(source: &Path, exe: &Path, rate_hz: u64, window: Window) -> Result<VariantRun> {
-    let dep = Deployment::new(
+    let dep = deployment::new(
         source,
         "uds",
         false,

@@ -113,7 +113,7 @@ pub fn run(s: &Settings) -> Value {
     let ticks_at_start = procfs::cpu_ticks();
     let mut errors: Vec<String> = Vec::new();
     let cyclictest = floor::cyclictest();
-    let plant_priority = crate::deployment::Deployment::new(&s.config, "probe", false, &[])
+    let plant_priority = crate::deployment::new(&s.config, "probe", false, &[])
         .map(|d| d.loaded.config.realtime.sim_plant_priority)
         .unwrap_or(90);
 

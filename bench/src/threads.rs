@@ -14,7 +14,7 @@ use exo_config::StackConfig;
 use ipc_types::{AmpOutputs, SafetyState, SafetyStatus};
 
 use crate::chan::{Chan, ChanNet, ChanRx};
-use crate::deployment::Deployment;
+use crate::deployment;
 use crate::observer::{LatencyRecord, Window, observe};
 use crate::ports::{Net, Role, RxPort, TopicId};
 use crate::procfs;
@@ -63,7 +63,7 @@ fn spawn_stage<'scope, 'env>(
 
 /// Runs the threaded variant at `rate_hz` for one window.
 pub fn run(source: &Path, rate_hz: u64, window: Window) -> Result<VariantRun> {
-    let dep = Deployment::new(
+    let dep = deployment::new(
         source,
         "threads",
         false,

@@ -15,17 +15,15 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow, bail};
 use exo_config::{LoadedConfig, StackConfig};
 use ipc_types::{
-    Command, ControlMode, FaultCode, GroundTruth, MAX_JOINTS, PlantFault, RawSensors, SafetyState,
-    SafetyStatus, ServiceId, command_flag_bits, io_flag_bits, tamper::tamper_kind,
-    tamper::tamper_stream, truth_bits,
+    ControlMode, FaultCode, GroundTruth, MAX_JOINTS, PlantFault, SafetyState, ServiceId,
+    command_flag_bits, io_flag_bits, tamper::tamper_kind, tamper::tamper_stream, truth_bits,
 };
 use serde::Serialize;
 
 use crate::faults::{FaultSpec, Injection, inject};
-use crate::link::{Latest, Link, Observed};
-use crate::stack::{
-    ProcessSignal, RECORDER, SIM_SERVICES, SIM_SERVICES_RECORDED, ServiceLogs, Stack,
-};
+use crate::link::Link;
+use crate::session::{Deployment, Folder, Recorded, Session};
+use crate::stack::{ProcessSignal, RECORDER, SIM_SERVICES, SIM_SERVICES_RECORDED};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 /// Wall-clock bound of any single wait (a stack that does not come up, a plant that stalls).
@@ -944,46 +942,22 @@ pub fn row_ids() -> Vec<&'static str> {
     catalogue().iter().map(|r| r.id).collect()
 }
 
-/// Samples of one row's observation.
-#[derive(Debug, Default)]
-struct Observation {
-    truth: Vec<GroundTruth>,
-    status: Vec<SafetyStatus>,
-    command: Vec<Command>,
-    raw: Vec<RawSensors>,
-}
-
-/// A stack of the real binaries for one row.
+/// A stack of the real binaries for one row: a [`Session`] in the row's deployment.
 struct Bench {
-    stack: Stack,
-    link: Link,
-    latest: Latest,
-    observing: bool,
-    seen: Observation,
-    loaded: LoadedConfig,
-    config_path: PathBuf,
+    session: Session,
     bin_dir: PathBuf,
-    dir: PathBuf,
-    /// Last field: removes the shared-memory files after the stack and the link are gone.
-    _shm: ShmCleanup,
 }
 
-/// The row's iceoryx2 root and leftover segments of killed processes, removed on drop.
-struct ShmCleanup {
-    root_path: PathBuf,
-    name: String,
+impl std::ops::Deref for Bench {
+    type Target = Session;
+    fn deref(&self) -> &Session {
+        &self.session
+    }
 }
 
-impl Drop for ShmCleanup {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.root_path);
-        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-            for e in entries.flatten() {
-                if e.file_name().to_string_lossy().contains(&self.name) {
-                    let _ = std::fs::remove_file(e.path());
-                }
-            }
-        }
+impl std::ops::DerefMut for Bench {
+    fn deref_mut(&mut self) -> &mut Session {
+        &mut self.session
     }
 }
 
@@ -999,22 +973,12 @@ impl Bench {
     ) -> Result<Bench> {
         let name = format!("campaign{}_{}", std::process::id(), id);
         let dir = work.join(&name);
-        let root_path = PathBuf::from(format!("/dev/shm/exo-{name}/"));
-        let overrides = [
-            ("ipc.prefix", toml::Value::String(format!("{name}_"))),
-            (
-                "ipc.root_path",
-                toml::Value::String(root_path.to_string_lossy().into_owned()),
-            ),
-            ("sim.mode", toml::Value::String("lockstep".into())),
-            // As fast as the processes allow: reaction times are plant time either way.
-            ("sim.real_time_factor", toml::Value::Float(0.0)),
+        let mut overrides = vec![
             ("sim.fault_injection", toml::Value::Boolean(true)),
             // A gone io or supervisor costs the lockstep plant two of these per cycle; short,
             // so the rows of dead processes take seconds, not minutes.
             ("sim.lockstep_timeout_ms", toml::Value::Integer(20)),
         ];
-        let mut overrides = overrides.to_vec();
         overrides.extend(extra.iter().cloned());
         if recorded {
             overrides.push(("supervisor.require_recorder", toml::Value::Boolean(true)));
@@ -1023,127 +987,38 @@ impl Bench {
                 toml::Value::String(dir.join("recordings").to_string_lossy().into_owned()),
             ));
         }
-        let config_path = crate::effective_config(source, &dir.join("exo.toml"), &overrides)?;
-        let loaded = StackConfig::load(&config_path)?;
+        // The folder stays: a failing row's logs are named in its note, a passing row's
+        // folder is removed by `run_row`.
+        let deployment =
+            Deployment::create(source, "exo", name, dir, true, &overrides, Folder::Keep)?;
         let mut env = Vec::new();
         if faked_clock {
             if !Path::new(FAKETIME_LIB).is_file() {
                 bail!("{FAKETIME_LIB} is missing: install the Debian package faketime");
             }
-            std::fs::write(dir.join("faketime"), "+0\n")?;
-            env = faketime_env(&dir);
+            std::fs::write(deployment.dir.join("faketime"), "+0\n")?;
+            env = faketime_env(&deployment.dir);
         }
         let services: &[&str] = if recorded {
             &SIM_SERVICES_RECORDED
         } else {
             &SIM_SERVICES
         };
-        let stack = Stack::start_with_env(
-            bin_dir,
-            &config_path,
-            services,
-            ServiceLogs::Directory(dir.join("logs")),
-            &env,
-        )?;
-        let link = Link::open(&loaded.config.ipc)?;
+        let session = Session::start(deployment, bin_dir, services, &env, WAIT + DESCENT_MAX_WALL)?;
         Ok(Bench {
-            stack,
-            link,
-            latest: Latest::default(),
-            observing: false,
-            seen: Observation::default(),
-            loaded,
-            config_path,
+            session,
             bin_dir: bin_dir.to_path_buf(),
-            dir,
-            _shm: ShmCleanup { root_path, name },
         })
     }
 
-    fn poll(&mut self) -> Result<()> {
-        let observing = self.observing;
-        let seen = &mut self.seen;
-        self.link.poll(&mut self.latest, |s| {
-            if observing {
-                match s {
-                    Observed::Truth(t) => seen.truth.push(*t),
-                    Observed::Status(st) => seen.status.push(*st),
-                    Observed::Command(c) => seen.command.push(*c),
-                    Observed::Raw(r) => seen.raw.push(*r),
-                    Observed::Estimate(_) => {}
-                }
-            }
-        })?;
-        let _ = self.stack.supervise();
-        Ok(())
-    }
-
-    fn wait_until(&mut self, what: &str, done: impl Fn(&Latest) -> bool) -> Result<()> {
-        let started = Instant::now();
-        loop {
-            self.poll()?;
-            if done(&self.latest) {
-                return Ok(());
-            }
-            if started.elapsed() > WAIT + DESCENT_MAX_WALL {
-                bail!(
-                    "timed out waiting for {what}; logs in {}",
-                    self.dir.join("logs").display()
-                );
-            }
-            std::thread::sleep(Duration::from_millis(1));
-        }
-    }
-
-    fn plant_time(&self) -> u64 {
-        self.latest.truth.map_or(0, |t| t.header.t_ns)
-    }
-
-    fn wait_plant_until(&mut self, t_ns: u64) -> Result<()> {
-        self.wait_until("plant time", |l| {
-            l.truth.is_some_and(|t| t.header.t_ns >= t_ns)
-        })
-    }
-
-    fn state(&self) -> Option<SafetyState> {
-        self.latest.status.and_then(|s| s.safety_state())
-    }
-
+    /// Enabled and powered, and then a few plant cycles more: the controller takes the state
+    /// from the status of the previous cycle, so a move sent the instant exoctl sees Enabled
+    /// can reach it first and be refused as not enabled (seen on a loaded machine). A few
+    /// plant cycles later every service has read it.
     fn enable(&mut self) -> Result<()> {
-        self.link.deadman(false)?;
-        self.wait_until("dead-man released", |l| {
-            l.status
-                .is_some_and(|s| s.inputs & ipc_types::input_bits::DEADMAN_HELD == 0)
-        })?;
-        self.link.deadman(true)?;
-        self.wait_until("dead-man held", |l| {
-            l.status
-                .is_some_and(|s| s.inputs & ipc_types::input_bits::DEADMAN_HELD != 0)
-        })?;
-        let r = self.link.enable()?;
-        if r.accepted != 1 {
-            let failing: Vec<&str> = self.latest.status.map_or(Vec::new(), |s| {
-                FaultCode::ALL
-                    .iter()
-                    .filter(|f| s.failing_checks & f.check_bit() != 0)
-                    .map(|f| f.name())
-                    .collect()
-            });
-            bail!(
-                "enable refused: {} (checks failing: {failing:?})",
-                ipc_types::RejectReason::try_from(r.reason).map_or("?", |r| r.name())
-            );
-        }
-        self.wait_until("enabled and powered", |l| {
-            l.status
-                .is_some_and(|s| s.safety_state() == Some(SafetyState::Enabled))
-                && l.truth.is_some_and(|t| t.powered())
-        })?;
-        // The controller takes the state from the status of the previous cycle: a move sent the
-        // instant exoctl sees Enabled can reach it first and be refused as not enabled (seen
-        // on a loaded machine). A few plant cycles later every service has read it.
-        let t = self.plant_time();
-        self.wait_plant_until(t + 5 * self.loaded.config.cycle.period_ns())
+        self.session.enable()?;
+        let settled = self.plant_time() + 5 * self.period_ns();
+        self.wait_plant_until(settled)
     }
 
     /// Enabled, moving along a trajectory (or transparent); returns the plant time at which
@@ -1154,7 +1029,7 @@ impl Bench {
                 .is_some_and(|s| s.safety_state() == Some(SafetyState::Ready))
         })?;
         self.enable()?;
-        let dof = self.loaded.robot.dof();
+        let dof = self.deployment.loaded.robot.dof();
         if mode == ControlMode::Transparent {
             let r = self.link.set_mode(ControlMode::Transparent)?;
             if r.accepted != 1 {
@@ -1179,8 +1054,8 @@ impl Bench {
         }
         let start = self.plant_time();
         self.wait_plant_until(start + 100_000_000)?;
-        self.observing = true;
-        self.seen = Observation::default();
+        self.recording = true;
+        self.recorded = Recorded::default();
         Ok(start + (FAULT_AFTER_S * 1e9) as u64)
     }
 
@@ -1251,7 +1126,7 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
     )?;
     let mut at_ns = b.prepare(spec.mode)?;
     let mut quiet_from: Option<u64> = None;
-    let period = b.loaded.config.cycle.period_ns();
+    let period = b.deployment.loaded.config.cycle.period_ns();
     let mut note = String::new();
     let mut extra_pass = true;
     let mut kill_instant: Option<u64> = None;
@@ -1294,11 +1169,12 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
         Trigger::PushAtSoftLimit { joint, torque_nm } => {
             let j = joint as usize;
             let hi = b
+                .deployment
                 .loaded
                 .config
                 .controller
-                .resolved_soft_rom_max(&b.loaded.robot);
-            let dof = b.loaded.robot.dof();
+                .resolved_soft_rom_max(&b.deployment.loaded.robot);
+            let dof = b.deployment.loaded.robot.dof();
             let q = b.latest.estimate.ok_or_else(|| anyhow!("no estimate"))?.q;
             let mut target: Vec<f64> = q[..dof].to_vec();
             // A posture inside the soft range (the unpowered arm rests on its elevation stop).
@@ -1335,12 +1211,13 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
         } => {
             let j = joint as usize;
             let hi = b
+                .deployment
                 .loaded
                 .config
                 .controller
-                .patient_soft_rom(&b.loaded.robot)
+                .patient_soft_rom(&b.deployment.loaded.robot)
                 .max;
-            let dof = b.loaded.robot.dof();
+            let dof = b.deployment.loaded.robot.dof();
             let q = b.latest.estimate.ok_or_else(|| anyhow!("no estimate"))?.q;
             let mut target: Vec<f64> = q[..dof].to_vec();
             for (k, deg) in [60.0, 0.0].iter().enumerate().take(dof) {
@@ -1391,13 +1268,13 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
             // be detected within its budget; the stack must not stop because of the jumps.
             b.wait_plant_until(at_ns)?;
             quiet_from = Some(b.plant_time());
-            let faked = b.dir.join("faketime");
+            let faked = b.deployment.dir.join("faketime");
             std::fs::write(&faked, "-86400\n")?;
-            let back = faked_wall_offset_s(&b.dir)?;
+            let back = faked_wall_offset_s(&b.deployment.dir)?;
             let t = b.plant_time();
             b.wait_plant_until(t + 300_000_000)?;
             std::fs::write(&faked, "+86400\n")?;
-            let forward = faked_wall_offset_s(&b.dir)?;
+            let forward = faked_wall_offset_s(&b.deployment.dir)?;
             at_ns = b.plant_time() + (CLOCK_JUMP_CHECK_S * 0.5 * 1e9) as u64;
             note = format!(
                 "CLOCK_REALTIME of the services jumped by {back:+.0} s and then {forward:+.0} s (as `date` saw it under the same preload)"
@@ -1417,7 +1294,7 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
         }
         Trigger::Rogue(service) => {
             b.wait_plant_until(at_ns)?;
-            let (code, stderr) = run_rogue(&b.bin_dir.join(service), &b.config_path)?;
+            let (code, stderr) = run_rogue(&b.bin_dir.join(service), &b.deployment.config_path)?;
             if code != Some(service_common::exit::IPC_FAILURE) || !stderr.contains("refused") {
                 extra_pass = false;
             }
@@ -1447,6 +1324,7 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
     // lockstep plant advances only after a timeout per cycle.
     const OFF_LONG_ENOUGH_NS: u64 = 40_000_000;
     let stops: Vec<(f64, f64)> = b
+        .deployment
         .loaded
         .robot
         .joints
@@ -1458,12 +1336,12 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
     loop {
         b.poll()?;
         let now = b.plant_time();
-        let off_since = final_off(&b.seen.truth, at_ns);
+        let off_since = final_off(&b.recorded.truth, at_ns);
         // With power off, observe the descent until the arm is at rest (bounded).
         let descended = off_since.is_none_or(|o| {
             now >= o + DESCENT_MAX_NS
                 || off_wall.is_some_and(|w: Instant| w.elapsed() > DESCENT_MAX_WALL)
-                || descent(&b.seen.truth, o, &stops).at_rest
+                || descent(&b.recorded.truth, o, &stops).at_rest
         });
         if off_since.is_some() && off_wall.is_none() {
             off_wall = Some(Instant::now());
@@ -1475,7 +1353,7 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
             bail!(
                 "timed out waiting for the observation window (plant time {} ns of {until}); logs in {}",
                 now,
-                b.dir.join("logs").display()
+                b.deployment.dir.join("logs").display()
             );
         }
         std::thread::sleep(Duration::from_millis(1));
@@ -1487,9 +1365,10 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
         b.stack.release(service)?;
     }
 
-    let obs = &b.seen;
-    let dof = b.loaded.robot.dof();
+    let obs = &b.recorded;
+    let dof = b.deployment.loaded.robot.dof();
     let limits: Vec<f64> = b
+        .deployment
         .loaded
         .robot
         .joints
@@ -1503,7 +1382,14 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
         })
     });
 
-    let t_visible = visible_time(spec.visible, obs, at_ns, kill_instant, period, &b.loaded)?;
+    let t_visible = visible_time(
+        spec.visible,
+        obs,
+        at_ns,
+        kill_instant,
+        period,
+        &b.deployment.loaded,
+    )?;
     // Row 12: nothing may stop between the clock jumps and the fault.
     if let Some(from) = quiet_from {
         let stopped = obs.truth.iter().any(|t| {
@@ -1769,11 +1655,11 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
             })?;
             let t = b.plant_time();
             b.wait_plant_until(t + 500_000_000)?;
-            let opened = b.seen.truth.iter().find(|t| {
+            let opened = b.recorded.truth.iter().find(|t| {
                 off.is_some_and(|o| t.header.t_ns >= o) && t.flags & truth_bits::RELAY_CLOSED == 0
             });
             let relay_closed_again = opened.is_none_or(|o| {
-                b.seen.truth.iter().any(|t| {
+                b.recorded.truth.iter().any(|t| {
                     t.header.t_ns > o.header.t_ns && t.flags & truth_bits::RELAY_CLOSED != 0
                 })
             });
@@ -1835,7 +1721,7 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
                     "refused (no restart)"
                 }
             );
-            let welded_seen = obs_has_fault(&b.seen, FaultCode::RelayWelded);
+            let welded_seen = obs_has_fault(&b.recorded, FaultCode::RelayWelded);
             result.detection = Some(format!(
                 "{}{}",
                 result.detection.as_deref().unwrap_or("-"),
@@ -1853,12 +1739,12 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
         );
     }
     if result.pass {
-        let _ = std::fs::remove_dir_all(&b.dir);
+        let _ = std::fs::remove_dir_all(&b.deployment.dir);
     } else {
         result.note = format!(
             "{}logs in {}",
             sep(&result.note),
-            b.dir.join("logs").display()
+            b.deployment.dir.join("logs").display()
         );
     }
     Ok(result)
@@ -1874,7 +1760,7 @@ fn sep(note: &str) -> String {
 
 /// The robot stayed enabled from `from` on: the relay closed in every observed cycle and no
 /// fault latched (rows whose correct reaction is not to stop).
-fn stayed_enabled(obs: &Observation, from: u64) -> bool {
+fn stayed_enabled(obs: &Recorded, from: u64) -> bool {
     obs.truth
         .iter()
         .filter(|t| t.header.t_ns >= from)
@@ -1924,7 +1810,7 @@ fn final_off(truth: &[GroundTruth], from: u64) -> Option<u64> {
 }
 
 /// True if `code` was latched or failing in any observed status.
-fn obs_has_fault(obs: &Observation, code: FaultCode) -> bool {
+fn obs_has_fault(obs: &Recorded, code: FaultCode) -> bool {
     let bit = code.check_bit();
     obs.status
         .iter()
@@ -1933,7 +1819,7 @@ fn obs_has_fault(obs: &Observation, code: FaultCode) -> bool {
 
 fn visible_time(
     visible: Visible,
-    obs: &Observation,
+    obs: &Recorded,
     at_ns: u64,
     kill_instant: Option<u64>,
     period: u64,

@@ -7,6 +7,7 @@ pub mod faults;
 pub mod link;
 pub mod replay;
 pub mod report;
+pub mod session;
 pub mod stack;
 
 use std::path::{Path, PathBuf};

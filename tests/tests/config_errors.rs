@@ -164,7 +164,7 @@ fn every_service_refuses_a_bad_configuration_with_the_configuration_exit_code() 
 
 #[test]
 fn check_config_accepts_a_valid_configuration_and_opens_no_shared_memory() {
-    let deployment = integration_tests::Deployment::new("checkconfig", false, &[]);
+    let deployment = integration_tests::deployment("checkconfig", false, &[]);
     for service in SIM_SERVICES_RECORDED {
         let (code, stderr) = start(service, &deployment.config_path, &["--check-config"]);
         assert_eq!(code, Some(exit::OK), "{service}: {stderr}");

@@ -8,7 +8,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use exoctl::stack::{ProcessSignal, default_bin_dir};
-use integration_tests::{Deployment, TestStack, run_bounded};
+use integration_tests::{Deployment, TestStack, deployment, run_bounded};
 use ipc_types::contract::{PubSubContract, RequestResponseContract};
 use ipc_types::requests::{
     ControllerRequest, ControllerResponse, ControllerService, RequestService,
@@ -50,7 +50,7 @@ fn assert_refused(binary: &str, deployment: &Deployment, args: &[&str], expected
 #[test]
 fn a_command_topic_created_with_four_publisher_slots_makes_every_process_that_opens_it_refuse() {
     let _serial = integration_tests::serial();
-    let deployment = Deployment::new("contract_cmd", true, &[]);
+    let deployment = deployment("contract_cmd", true, &[]);
     let iox = iceoryx_config(&deployment.loaded.config.ipc).expect("iceoryx2 config");
     let node = create_node("foreign", &iox).expect("node");
     // What a foreign process could do before the stack starts: exo's contract, but four
@@ -85,7 +85,7 @@ fn a_command_topic_created_with_four_publisher_slots_makes_every_process_that_op
 #[test]
 fn a_controller_request_service_created_with_two_server_slots_makes_its_openers_refuse() {
     let _serial = integration_tests::serial();
-    let deployment = Deployment::new("contract_rr", true, &[]);
+    let deployment = deployment("contract_rr", true, &[]);
     let iox = iceoryx_config(&deployment.loaded.config.ipc).expect("iceoryx2 config");
     let node = create_node("foreign", &iox).expect("node");
     let c = RequestResponseContract::of::<ControllerService>();

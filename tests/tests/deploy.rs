@@ -19,7 +19,7 @@ use exo_config::StackConfig;
 use exoctl::stack::{
     ProcessSignal, SIM_SERVICES, SIM_SERVICES_RECORDED, default_bin_dir, send_signal,
 };
-use integration_tests::{Deployment, TestStack, repo_root};
+use integration_tests::{Deployment, TestStack, deployment, repo_root};
 use ipc_types::service_info::{ServiceInfo, ServiceInfoTopic};
 use ipc_types::topics::RECORDER_BUFFER;
 use serde_json::Value;
@@ -546,7 +546,7 @@ fn service_info_of(deployment: &Deployment, pid: u32) -> ServiceInfo {
 
 #[test]
 fn a_service_is_ready_once_its_ports_are_open_and_feeds_the_watchdog_from_its_loop() {
-    let deployment = Deployment::new("notify", true, &[]);
+    let deployment = deployment("notify", true, &[]);
     std::fs::create_dir_all(&deployment.dir).expect("dir");
     let socket_path = deployment.dir.join("notify.sock");
     let socket = UnixDatagram::bind(&socket_path).expect("notify socket");
@@ -664,7 +664,7 @@ fn status_shows_the_real_time_settings_a_service_has_as_the_kernel_reports_them(
     // One idle real-time service (its FIFO priority costs nothing while it waits): whether it
     // may use SCHED_FIFO and lock memory depends on this machine; what status reports must
     // match what the kernel says, either way.
-    let deployment = Deployment::new("statuskernel", false, &[]);
+    let deployment = deployment("statuskernel", false, &[]);
     let child = Command::new(default_bin_dir().expect("bin dir").join("estimator"))
         .arg("--config")
         .arg(&deployment.config_path)

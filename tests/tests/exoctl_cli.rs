@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use exoctl::link::{Latest, Link};
 use exoctl::stack::{ProcessSignal, default_bin_dir, send_signal};
-use integration_tests::Deployment;
+use integration_tests::{Deployment, deployment};
 use ipc_types::{ControlMode, SafetyState};
 use service_common::live_nodes;
 
@@ -56,7 +56,7 @@ fn state(link: &Link, latest: &mut Latest) -> Option<SafetyState> {
 
 #[test]
 fn operator_commands_drive_a_stack_that_exoctl_up_supervises() {
-    let d = Deployment::new("cli", true, &[]);
+    let d = deployment("cli", true, &[]);
     let up = Command::new(default_bin_dir().expect("bin dir").join("exoctl"))
         .arg("--config")
         .arg(&d.config_path)
@@ -222,7 +222,7 @@ fn the_demo_and_the_campaign_explain_themselves() {
 
 #[test]
 fn exo_config_names_the_configuration_file() {
-    let d = Deployment::new("exoconfig", true, &[]);
+    let d = deployment("exoconfig", true, &[]);
     // No stack runs under this deployment's prefix: status answers 3 (no stack), which means it
     // read the file EXO_CONFIG named.
     let (code, text) = exoctl_bare(

@@ -79,7 +79,7 @@ fn assert_every_channel_decodes(file: &Path) -> Value {
 #[test]
 fn the_demo_records_every_sample_and_its_recording_verifies_and_replays() {
     let _serial = integration_tests::serial();
-    let deployment = integration_tests::Deployment::new("recdemo", true, &[]);
+    let deployment = integration_tests::deployment("recdemo", true, &[]);
     let config = deployment.config_path.to_string_lossy().into_owned();
     let (code, stdout, stderr) = exoctl(&["--config", &config, "demo", "--json", "--lockstep"]);
     let v: Value = serde_json::from_str(stdout.trim())
@@ -433,7 +433,7 @@ fn a_keyed_session_verifies_across_its_files_and_a_cut_or_a_missing_file_is_repo
 
 #[test]
 fn a_recorder_without_a_key_refuses_to_start_where_recording_is_required() {
-    let deployment = integration_tests::Deployment::new(
+    let deployment = integration_tests::deployment(
         "recnokey",
         true,
         &[("supervisor.require_recorder", toml::Value::Boolean(true))],

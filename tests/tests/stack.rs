@@ -475,7 +475,7 @@ fn the_demo_tracks_within_half_a_degree_and_reports_json() {
     // A lockstep timeout as long as the false-trips test's: on the loaded CI machine a
     // process descheduled for over 100 ms would otherwise be taken for gone for a cycle, and
     // this test asks for zero missed cycles (the README's demo only reports them).
-    let deployment = integration_tests::Deployment::new(
+    let deployment = integration_tests::deployment(
         "demo",
         true,
         &[
