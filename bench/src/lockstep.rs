@@ -6,7 +6,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
-use exoctl::stack::{SIM_SERVICES, ServiceLogs, Stack};
+use exoctl::stack::SIM_SERVICES;
 
 use crate::deployment;
 use crate::driver::Driver;
@@ -20,12 +20,7 @@ pub fn rtf(source: &Path, bin_dir: &Path, seconds: f64, factor: f64) -> Result<f
         true,
         &[("sim.real_time_factor", toml::Value::Float(factor))],
     )?;
-    let mut stack = Stack::start(
-        bin_dir,
-        &dep.config_path,
-        &SIM_SERVICES,
-        ServiceLogs::Directory(dep.logs()),
-    )?;
+    let mut stack = dep.start_stack(bin_dir, &SIM_SERVICES, &[])?;
     let mut driver = Driver::open(&dep.loaded, false)?;
     let started = Instant::now();
     while !driver.in_motion() {

@@ -6,7 +6,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::Result;
-use exoctl::stack::{ProcessSignal, SIM_SERVICES, ServiceLogs, Stack};
+use exoctl::stack::{ProcessSignal, SIM_SERVICES, Stack};
 use service_common::monotonic_ns;
 
 use crate::deployment;
@@ -50,12 +50,7 @@ fn operate_until(
 /// re-enabled and the arm is moving again).
 pub fn series(source: &Path, bin_dir: &Path, service: &str, repeats: usize) -> Result<Series> {
     let dep = deployment::new(source, "react", false, &[])?;
-    let mut stack = Stack::start(
-        bin_dir,
-        &dep.config_path,
-        &SIM_SERVICES,
-        ServiceLogs::Directory(dep.logs()),
-    )?;
+    let mut stack = dep.start_stack(bin_dir, &SIM_SERVICES, &[])?;
     let mut driver = Driver::open(&dep.loaded, true)?;
     let mut out = Series {
         service: service.to_string(),

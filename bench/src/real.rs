@@ -7,7 +7,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow, bail};
-use exoctl::stack::{SIM_SERVICES, ServiceLogs, Stack};
+use exoctl::stack::{SIM_SERVICES, Stack};
 use ipc_types::topics::{AmpOutputsTopic, RECORDER_BUFFER};
 use service_common::{Receiver, create_node, iceoryx_config, monotonic_ns};
 
@@ -110,12 +110,7 @@ fn measure(
     done: &AtomicBool,
     limit: Duration,
 ) -> Result<VariantRun> {
-    let mut stack = Stack::start(
-        bin_dir,
-        &dep.config_path,
-        services,
-        ServiceLogs::Directory(dep.logs()),
-    )?;
+    let mut stack = dep.start_stack(bin_dir, services, &[])?;
     let mut driver = Driver::open(&dep.loaded, false)?;
     let began = Instant::now();
     let mut first: Option<(CpuSnapshot, u64, u32)> = None;

@@ -5,7 +5,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
-use exoctl::stack::{SIM_SERVICES, ServiceLogs, Stack};
+use exoctl::stack::SIM_SERVICES;
 use ipc_types::RecorderStatus;
 use ipc_types::recorder::RecorderStatusTopic;
 use ipc_types::topics::RECORDER_BUFFER;
@@ -63,12 +63,7 @@ fn recorded_run(
     )?;
     let mut services = vec![RECORDER];
     services.extend(SIM_SERVICES);
-    let mut stack = Stack::start(
-        bin_dir,
-        &dep.config_path,
-        &services,
-        ServiceLogs::Directory(dep.logs()),
-    )?;
+    let mut stack = dep.start_stack(bin_dir, &services, &[])?;
     let mut driver = Driver::open(&dep.loaded, false)?;
     let node = create_node("exobench_rec", &iceoryx_config(&dep.loaded.config.ipc)?)?;
     let heartbeat = Receiver::<RecorderStatusTopic>::open_instrument(&node, RECORDER_BUFFER)?;

@@ -93,6 +93,23 @@ impl Deployment {
         self.dir.join("logs")
     }
 
+    /// Starts `services` (binaries in `bin_dir`, with `env`) on this deployment's
+    /// configuration, logging into [`Self::logs`].
+    pub fn start_stack(
+        &self,
+        bin_dir: &Path,
+        services: &[&str],
+        env: &[(String, String)],
+    ) -> Result<Stack> {
+        Stack::start_with_env(
+            bin_dir,
+            &self.config_path,
+            services,
+            ServiceLogs::Directory(self.logs()),
+            env,
+        )
+    }
+
     /// The iceoryx2 prefix: iceoryx2 0.10 names every file it makes in /dev/shm with it at the
     /// start (`<prefix><hash>_….data`, `<prefix><n>.event`, `<prefix><hash>_node….global_mgmt`).
     pub fn prefix(&self) -> String {
@@ -171,13 +188,7 @@ impl Session {
         env: &[(String, String)],
         wait_limit: Duration,
     ) -> Result<Session> {
-        let stack = Stack::start_with_env(
-            bin_dir,
-            &deployment.config_path,
-            services,
-            ServiceLogs::Directory(deployment.logs()),
-            env,
-        )?;
+        let stack = deployment.start_stack(bin_dir, services, env)?;
         let link = Link::open(&deployment.loaded.config.ipc)?;
         Ok(Session {
             stack,
