@@ -184,11 +184,11 @@ enum Trigger {
         count: u32,
     },
     Signal {
-        service: &'static str,
+        service: ServiceId,
         signal: ProcessSignal,
     },
     /// A second instance of the binary, which must be refused.
-    Rogue(&'static str),
+    Rogue(ServiceId),
     /// The virtual patient pushes with this torque (Nm) on the joint.
     PatientPush { joint: u32, torque_nm: f64 },
     /// The arm is brought a few degrees inside the joint's upper soft limit, the controller
@@ -208,7 +208,7 @@ enum Trigger {
     /// A persistent fault, then reset attempts while it persists (row 25).
     ResetWhilePersisting,
     /// A service killed, restarted, and the relay watched (row 27).
-    RestartedService(&'static str),
+    RestartedService(ServiceId),
     /// Welded relay, then a fault that needs the relay open (row 23).
     WeldedRelay,
     /// CLOCK_REALTIME of every service jumps back a day and then forward (libfaketime), then an
@@ -373,7 +373,7 @@ fn catalogue() -> Vec<RowSpec> {
             "supervisor SIGKILL",
             Some(30.0),
             Trigger::Signal {
-                service: "supervisor",
+                service: ServiceId::Supervisor,
                 signal: Kill,
             },
             V::SupervisorOutputMissing,
@@ -384,7 +384,7 @@ fn catalogue() -> Vec<RowSpec> {
             "supervisor SIGSTOP",
             Some(30.0),
             Trigger::Signal {
-                service: "supervisor",
+                service: ServiceId::Supervisor,
                 signal: Stop,
             },
             V::SupervisorOutputMissing,
@@ -419,7 +419,7 @@ fn catalogue() -> Vec<RowSpec> {
             "controller SIGKILL",
             Some(10.0),
             Trigger::Signal {
-                service: "controller",
+                service: ServiceId::Controller,
                 signal: Kill,
             },
             V::CommandMissed,
@@ -430,7 +430,7 @@ fn catalogue() -> Vec<RowSpec> {
             "controller SIGSTOP (hung)",
             Some(10.0),
             Trigger::Signal {
-                service: "controller",
+                service: ServiceId::Controller,
                 signal: Stop,
             },
             V::CommandMissed,
@@ -465,7 +465,7 @@ fn catalogue() -> Vec<RowSpec> {
             "io SIGKILL",
             Some(10.0),
             Trigger::Signal {
-                service: "io",
+                service: ServiceId::Io,
                 signal: Kill,
             },
             V::IoOutputMissing,
@@ -476,7 +476,7 @@ fn catalogue() -> Vec<RowSpec> {
             "io SIGSTOP (hung)",
             Some(10.0),
             Trigger::Signal {
-                service: "io",
+                service: ServiceId::Io,
                 signal: Stop,
             },
             V::IoOutputMissing,
@@ -495,7 +495,7 @@ fn catalogue() -> Vec<RowSpec> {
             "estimator SIGKILL",
             Some(10.0),
             Trigger::Signal {
-                service: "estimator",
+                service: ServiceId::Estimator,
                 signal: Kill,
             },
             V::CommandMissed,
@@ -506,7 +506,7 @@ fn catalogue() -> Vec<RowSpec> {
             "estimator SIGSTOP (hung)",
             Some(10.0),
             Trigger::Signal {
-                service: "estimator",
+                service: ServiceId::Estimator,
                 signal: Stop,
             },
             V::CommandMissed,
@@ -834,7 +834,7 @@ fn catalogue() -> Vec<RowSpec> {
             "26a",
             "second controller publishing commands",
             None,
-            Trigger::Rogue("controller"),
+            Trigger::Rogue(ServiceId::Controller),
             V::AtInjection,
             Expect::NoStop,
         ),
@@ -842,7 +842,7 @@ fn catalogue() -> Vec<RowSpec> {
             "26b",
             "second supervisor publishing safety status",
             None,
-            Trigger::Rogue("supervisor"),
+            Trigger::Rogue(ServiceId::Supervisor),
             V::AtInjection,
             Expect::NoStop,
         ),
@@ -850,7 +850,7 @@ fn catalogue() -> Vec<RowSpec> {
             "27",
             "a restarted service",
             Some(10.0),
-            Trigger::RestartedService("estimator"),
+            Trigger::RestartedService(ServiceId::Estimator),
             V::CommandMissed,
             Expect::Cat0(&[
                 F::EstimatorStale,
@@ -1294,7 +1294,8 @@ fn run_row(config: &Path, bin_dir: &Path, spec: &RowSpec, work: &Path) -> Result
         }
         Trigger::Rogue(service) => {
             b.wait_plant_until(at_ns)?;
-            let (code, stderr) = run_rogue(&b.bin_dir.join(service), &b.deployment.config_path)?;
+            let (code, stderr) =
+                run_rogue(&b.bin_dir.join(service.name()), &b.deployment.config_path)?;
             if code != Some(service_common::exit::IPC_FAILURE) || !stderr.contains("refused") {
                 extra_pass = false;
             }

@@ -120,7 +120,8 @@ pub enum ServiceLogs {
     Directory(PathBuf),
 }
 
-/// The running simulated stack.
+/// The running simulated stack. Its methods name a service by its [`ipc_types::ServiceId`]
+/// (or by the same binary name as text).
 #[derive(Debug)]
 pub struct Stack {
     bin_dir: PathBuf,
@@ -274,14 +275,16 @@ impl Stack {
     }
 
     /// Keeps `name` down (no restart) until [`Self::release`].
-    pub fn hold_down(&mut self, name: &str) -> Result<()> {
+    pub fn hold_down(&mut self, name: impl AsRef<str>) -> Result<()> {
+        let name = name.as_ref();
         let i = self.index(name)?;
         self.services[i].held_down = true;
         Ok(())
     }
 
     /// Lets a held-down service be restarted again.
-    pub fn release(&mut self, name: &str) -> Result<()> {
+    pub fn release(&mut self, name: impl AsRef<str>) -> Result<()> {
+        let name = name.as_ref();
         let i = self.index(name)?;
         self.services[i].held_down = false;
         Ok(())
@@ -339,7 +342,8 @@ impl Stack {
     }
 
     /// The pid of a running service.
-    pub fn pid(&self, name: &str) -> Option<u32> {
+    pub fn pid(&self, name: impl AsRef<str>) -> Option<u32> {
+        let name = name.as_ref();
         self.services
             .iter()
             .find(|m| m.name == name)
@@ -355,7 +359,8 @@ impl Stack {
     }
 
     /// How often `name` was restarted.
-    pub fn restarts(&self, name: &str) -> u32 {
+    pub fn restarts(&self, name: impl AsRef<str>) -> u32 {
+        let name = name.as_ref();
         self.services
             .iter()
             .find(|m| m.name == name)
@@ -363,7 +368,8 @@ impl Stack {
     }
 
     /// Sends `signal` to a running service.
-    pub fn signal(&self, name: &str, signal: ProcessSignal) -> Result<()> {
+    pub fn signal(&self, name: impl AsRef<str>, signal: ProcessSignal) -> Result<()> {
+        let name = name.as_ref();
         let pid = self
             .pid(name)
             .ok_or_else(|| anyhow!("{name} is not running"))?;
@@ -424,7 +430,8 @@ impl Stack {
     }
 
     /// The exit status of a service's last run, once it has exited.
-    pub fn last_exit(&self, name: &str) -> Option<ExitStatus> {
+    pub fn last_exit(&self, name: impl AsRef<str>) -> Option<ExitStatus> {
+        let name = name.as_ref();
         self.services
             .iter()
             .find(|m| m.name == name)

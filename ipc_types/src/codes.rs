@@ -111,6 +111,13 @@ wire_enum! {
 /// (`SafetyStatus::last_seq`), so a service added to [`ServiceId`] changes the wire layout.
 pub const SERVICE_COUNT: usize = ServiceId::ALL.len();
 
+/// A service's binary name ([`ServiceId::name`]), for APIs that name processes by it.
+impl AsRef<str> for ServiceId {
+    fn as_ref(&self) -> &str {
+        self.name()
+    }
+}
+
 wire_enum! {
     /// Faults the supervisor latches. Doc comments name the row of the fault catalogue
     /// (SAFETY.md).

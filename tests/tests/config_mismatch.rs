@@ -48,10 +48,10 @@ fn a_controller_with_a_wider_soft_range_than_the_supervisors_refuses_enable() {
     )
     .expect("writing the wider configuration");
     s.stack
-        .hold_down("controller")
+        .hold_down(ServiceId::Controller)
         .expect("hold the controller");
     s.stack
-        .signal("controller", ProcessSignal::Kill)
+        .signal(ServiceId::Controller, ProcessSignal::Kill)
         .expect("kill the controller");
     s.wait_until("the controller's stream gone", |l| {
         l.status
@@ -108,7 +108,7 @@ fn a_controller_with_a_wider_soft_range_than_the_supervisors_refuses_enable() {
             .is_some_and(|st| st.safety_state() == Some(SafetyState::Off))
     });
     s.stack
-        .release("controller")
+        .release(ServiceId::Controller)
         .expect("release the controller");
     s.wait_state(SafetyState::Ready);
     let r = request_enable(&mut s);

@@ -14,7 +14,7 @@ use ipc_types::requests::{
     ControllerRequest, ControllerResponse, ControllerService, RequestService,
 };
 use ipc_types::topics::{CommandTopic, Topic};
-use ipc_types::{Command as CommandSample, SafetyState};
+use ipc_types::{Command as CommandSample, SafetyState, ServiceId};
 use service_common::{create_node, exit, iceoryx_config};
 
 /// Bound for one process that is expected to refuse at once.
@@ -126,10 +126,10 @@ fn a_stack_on_its_own_services_starts_and_a_restarted_service_passes_the_check()
     s.wait_until("a command", |l| l.command.is_some());
     let first_instance = s.latest.command.map(|c| c.header.instance);
     s.stack
-        .signal("controller", ProcessSignal::Kill)
+        .signal(ServiceId::Controller, ProcessSignal::Kill)
         .expect("SIGKILL the controller");
     let started = Instant::now();
-    while s.stack.restarts("controller") == 0 {
+    while s.stack.restarts(ServiceId::Controller) == 0 {
         s.poll();
         assert!(
             started.elapsed() < integration_tests::WAIT,
@@ -142,7 +142,7 @@ fn a_stack_on_its_own_services_starts_and_a_restarted_service_passes_the_check()
             .is_some_and(|c| Some(c.header.instance) != first_instance)
     });
     assert_eq!(
-        s.stack.restarts("controller"),
+        s.stack.restarts(ServiceId::Controller),
         1,
         "the restarted controller was refused and restarted again"
     );

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use exoctl::stack::{ProcessSignal, default_bin_dir};
 use integration_tests::{TestStack, run_bounded};
-use ipc_types::SafetyState;
+use ipc_types::{SafetyState, ServiceId};
 use recording::verify::{VerifyOutcome, verify};
 use serde_json::Value;
 
@@ -198,11 +198,11 @@ fn a_killed_recorder_disturbs_nothing_and_leaves_a_file_that_recovers_whole() {
     let raw = s.latest.raw.expect("raw");
     let killed_at = service_common::monotonic_ns();
     s.stack
-        .signal("recorder", ProcessSignal::Kill)
+        .signal(ServiceId::Recorder, ProcessSignal::Kill)
         .expect("SIGKILL");
     // The stack restarts it (like systemd would); meanwhile the loop runs on.
     let started = Instant::now();
-    while s.stack.restarts("recorder") == 0 {
+    while s.stack.restarts(ServiceId::Recorder) == 0 {
         assert!(
             started.elapsed() < Duration::from_secs(30),
             "recorder not restarted"

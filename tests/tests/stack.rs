@@ -464,7 +464,7 @@ fn a_second_command_publisher_is_refused() {
     // The stack is undisturbed.
     s.wait_plant(0.2);
     assert_eq!(s.state(), Some(SafetyState::Ready));
-    assert_eq!(s.stack.restarts("controller"), 0);
+    assert_eq!(s.stack.restarts(ServiceId::Controller), 0);
 }
 
 #[test]
@@ -569,7 +569,7 @@ fn a_restarted_plant_is_referenced_again_and_needs_the_operator() {
     // The robot's electronics power-cycle (the simulated plant dies and comes back): its
     // clock and encoder counters start again.
     s.stack
-        .signal("sim_plant", ProcessSignal::Kill)
+        .signal(ServiceId::SimPlant, ProcessSignal::Kill)
         .expect("kill");
     let old_plant_t = s.plant_time();
     s.wait_until("the new plant's clock", |l| {
@@ -610,14 +610,19 @@ fn a_sigterm_followed_by_sigcont_still_ends_the_service_cleanly() {
     // the SIGCONT that follows.
     let mut s = TestStack::start("sigterm_sigcont", true, &[]);
     s.wait_state(SafetyState::Ready);
-    s.stack.hold_down("controller").expect("controller");
-    let pid = s.stack.pid("controller").expect("controller running");
+    s.stack
+        .hold_down(ServiceId::Controller)
+        .expect("controller");
+    let pid = s
+        .stack
+        .pid(ServiceId::Controller)
+        .expect("controller running");
     exoctl::stack::send_signal(pid, ProcessSignal::Stop).expect("SIGSTOP");
     std::thread::sleep(Duration::from_millis(50));
     exoctl::stack::send_signal(pid, ProcessSignal::Terminate).expect("SIGTERM");
     exoctl::stack::send_signal(pid, ProcessSignal::Continue).expect("SIGCONT");
     let started = Instant::now();
-    while s.stack.last_exit("controller").is_none() {
+    while s.stack.last_exit(ServiceId::Controller).is_none() {
         assert!(
             started.elapsed() < Duration::from_secs(10),
             "the controller ignored SIGTERM followed by SIGCONT"
@@ -625,7 +630,10 @@ fn a_sigterm_followed_by_sigcont_still_ends_the_service_cleanly() {
         s.poll();
         std::thread::sleep(Duration::from_millis(10));
     }
-    let status = s.stack.last_exit("controller").expect("exit status");
+    let status = s
+        .stack
+        .last_exit(ServiceId::Controller)
+        .expect("exit status");
     assert_eq!(status.code(), Some(0), "not a clean exit: {status:?}");
 }
 
