@@ -6,26 +6,21 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
-use exoctl::stack::{SIM_SERVICES, ServiceLogs, Stack};
+use exoctl::stack::SIM_SERVICES;
 
-use crate::deployment::Deployment;
+use crate::deployment;
 use crate::driver::Driver;
 
 /// Plant seconds per wall second over `seconds` of wall clock once the arm moves, with
 /// `sim.real_time_factor = factor` (0: as fast as possible).
 pub fn rtf(source: &Path, bin_dir: &Path, seconds: f64, factor: f64) -> Result<f64> {
-    let dep = Deployment::new(
+    let dep = deployment::new(
         source,
         "lockstep",
         true,
         &[("sim.real_time_factor", toml::Value::Float(factor))],
     )?;
-    let mut stack = Stack::start(
-        bin_dir,
-        &dep.config_path,
-        &SIM_SERVICES,
-        ServiceLogs::Directory(dep.logs()),
-    )?;
+    let mut stack = dep.start_stack(bin_dir, &SIM_SERVICES, &[])?;
     let mut driver = Driver::open(&dep.loaded, false)?;
     let started = Instant::now();
     while !driver.in_motion() {

@@ -7,11 +7,11 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow, bail};
-use exoctl::stack::{SIM_SERVICES, ServiceLogs, Stack};
+use exoctl::stack::{SIM_SERVICES, Stack};
 use ipc_types::topics::{AmpOutputsTopic, RECORDER_BUFFER};
 use service_common::{Receiver, create_node, iceoryx_config, monotonic_ns};
 
-use crate::deployment::Deployment;
+use crate::deployment::{self, Deployment};
 use crate::driver::Driver;
 use crate::observer::{LatencyRecord, Window, observe};
 use crate::ports::IceoryxRx;
@@ -43,7 +43,7 @@ pub fn run(
     window: Window,
     services: &[&str],
 ) -> Result<VariantRun> {
-    let dep = Deployment::new(
+    let dep = deployment::new(
         source,
         "iox",
         false,
@@ -110,12 +110,7 @@ fn measure(
     done: &AtomicBool,
     limit: Duration,
 ) -> Result<VariantRun> {
-    let mut stack = Stack::start(
-        bin_dir,
-        &dep.config_path,
-        services,
-        ServiceLogs::Directory(dep.logs()),
-    )?;
+    let mut stack = dep.start_stack(bin_dir, services, &[])?;
     let mut driver = Driver::open(&dep.loaded, false)?;
     let began = Instant::now();
     let mut first: Option<(CpuSnapshot, u64, u32)> = None;

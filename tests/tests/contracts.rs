@@ -8,13 +8,13 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use exoctl::stack::{ProcessSignal, default_bin_dir};
-use integration_tests::{Deployment, TestStack, run_bounded};
+use integration_tests::{Deployment, TestStack, deployment, run_bounded};
 use ipc_types::contract::{PubSubContract, RequestResponseContract};
 use ipc_types::requests::{
     ControllerRequest, ControllerResponse, ControllerService, RequestService,
 };
 use ipc_types::topics::{CommandTopic, Topic};
-use ipc_types::{Command as CommandSample, SafetyState};
+use ipc_types::{Command as CommandSample, SafetyState, ServiceId};
 use service_common::{create_node, exit, iceoryx_config};
 
 /// Bound for one process that is expected to refuse at once.
@@ -50,7 +50,7 @@ fn assert_refused(binary: &str, deployment: &Deployment, args: &[&str], expected
 #[test]
 fn a_command_topic_created_with_four_publisher_slots_makes_every_process_that_opens_it_refuse() {
     let _serial = integration_tests::serial();
-    let deployment = Deployment::new("contract_cmd", true, &[]);
+    let deployment = deployment("contract_cmd", true, &[]);
     let iox = iceoryx_config(&deployment.loaded.config.ipc).expect("iceoryx2 config");
     let node = create_node("foreign", &iox).expect("node");
     // What a foreign process could do before the stack starts: exo's contract, but four
@@ -85,7 +85,7 @@ fn a_command_topic_created_with_four_publisher_slots_makes_every_process_that_op
 #[test]
 fn a_controller_request_service_created_with_two_server_slots_makes_its_openers_refuse() {
     let _serial = integration_tests::serial();
-    let deployment = Deployment::new("contract_rr", true, &[]);
+    let deployment = deployment("contract_rr", true, &[]);
     let iox = iceoryx_config(&deployment.loaded.config.ipc).expect("iceoryx2 config");
     let node = create_node("foreign", &iox).expect("node");
     let c = RequestResponseContract::of::<ControllerService>();
@@ -126,10 +126,10 @@ fn a_stack_on_its_own_services_starts_and_a_restarted_service_passes_the_check()
     s.wait_until("a command", |l| l.command.is_some());
     let first_instance = s.latest.command.map(|c| c.header.instance);
     s.stack
-        .signal("controller", ProcessSignal::Kill)
+        .signal(ServiceId::Controller, ProcessSignal::Kill)
         .expect("SIGKILL the controller");
     let started = Instant::now();
-    while s.stack.restarts("controller") == 0 {
+    while s.stack.restarts(ServiceId::Controller) == 0 {
         s.poll();
         assert!(
             started.elapsed() < integration_tests::WAIT,
@@ -142,7 +142,7 @@ fn a_stack_on_its_own_services_starts_and_a_restarted_service_passes_the_check()
             .is_some_and(|c| Some(c.header.instance) != first_instance)
     });
     assert_eq!(
-        s.stack.restarts("controller"),
+        s.stack.restarts(ServiceId::Controller),
         1,
         "the restarted controller was refused and restarted again"
     );

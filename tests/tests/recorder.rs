@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use exoctl::stack::{ProcessSignal, default_bin_dir};
 use integration_tests::{TestStack, run_bounded};
-use ipc_types::SafetyState;
+use ipc_types::{SafetyState, ServiceId};
 use recording::verify::{VerifyOutcome, verify};
 use serde_json::Value;
 
@@ -79,7 +79,7 @@ fn assert_every_channel_decodes(file: &Path) -> Value {
 #[test]
 fn the_demo_records_every_sample_and_its_recording_verifies_and_replays() {
     let _serial = integration_tests::serial();
-    let deployment = integration_tests::Deployment::new("recdemo", true, &[]);
+    let deployment = integration_tests::deployment("recdemo", true, &[]);
     let config = deployment.config_path.to_string_lossy().into_owned();
     let (code, stdout, stderr) = exoctl(&["--config", &config, "demo", "--json", "--lockstep"]);
     let v: Value = serde_json::from_str(stdout.trim())
@@ -198,11 +198,11 @@ fn a_killed_recorder_disturbs_nothing_and_leaves_a_file_that_recovers_whole() {
     let raw = s.latest.raw.expect("raw");
     let killed_at = service_common::monotonic_ns();
     s.stack
-        .signal("recorder", ProcessSignal::Kill)
+        .signal(ServiceId::Recorder, ProcessSignal::Kill)
         .expect("SIGKILL");
     // The stack restarts it (like systemd would); meanwhile the loop runs on.
     let started = Instant::now();
-    while s.stack.restarts("recorder") == 0 {
+    while s.stack.restarts(ServiceId::Recorder) == 0 {
         assert!(
             started.elapsed() < Duration::from_secs(30),
             "recorder not restarted"
@@ -433,7 +433,7 @@ fn a_keyed_session_verifies_across_its_files_and_a_cut_or_a_missing_file_is_repo
 
 #[test]
 fn a_recorder_without_a_key_refuses_to_start_where_recording_is_required() {
-    let deployment = integration_tests::Deployment::new(
+    let deployment = integration_tests::deployment(
         "recnokey",
         true,
         &[("supervisor.require_recorder", toml::Value::Boolean(true))],
