@@ -529,7 +529,10 @@ fn a_forged_recorder_heartbeat_never_satisfies_the_recording_policy() {
         {
             break h;
         }
-        assert!(started.elapsed() < WAIT, "no heartbeat of a recording recorder");
+        assert!(
+            started.elapsed() < WAIT,
+            "no heartbeat of a recording recorder"
+        );
         std::thread::sleep(Duration::from_millis(10));
     };
     forged.header.instance = 0xf0e1_9004;
