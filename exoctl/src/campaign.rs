@@ -1047,10 +1047,36 @@ impl Bench {
                     target[j] = deg * DEG;
                 }
             }
+            let asked_at = self.plant_time();
+            self.recording = true;
+            self.recorded = Recorded::default();
             let r = self.link.move_to(&target, 2.0, ControlMode::Trajectory)?;
             if r.accepted != 1 {
                 bail!("move refused: reason {} joint {}", r.reason, r.joint);
             }
+            // The fault is placed in the trajectory's own time: its first moving cycle, from
+            // the controller's commands. The plant time read after the answer depends on how
+            // fast this process was scheduled, and the arm's state at the fault (which decides
+            // the marginal rows, e.g. 28c) would move with it.
+            let started = Instant::now();
+            let first_moving = loop {
+                self.poll()?;
+                if let Some(c) = self
+                    .recorded
+                    .command
+                    .iter()
+                    .find(|c| c.header.t_ns >= asked_at && c.qd_ref.iter().any(|v| *v != 0.0))
+                {
+                    break c.header.t_ns;
+                }
+                if started.elapsed() > self.wait_limit {
+                    bail!("the accepted move never started in the controller's commands");
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            };
+            self.wait_plant_until(first_moving + 100_000_000)?;
+            self.recorded = Recorded::default();
+            return Ok(first_moving + (FAULT_AFTER_S * 1e9) as u64);
         }
         let start = self.plant_time();
         self.wait_plant_until(start + 100_000_000)?;
