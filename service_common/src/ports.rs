@@ -124,6 +124,9 @@ impl<T: Topic> Sender<T> {
     }
 }
 
+/// The shortest wait [`Receiver::wait`] asks iceoryx2 for (see there).
+const MIN_WAIT: Duration = Duration::from_micros(1);
+
 /// Subscriber of topic `T` with a listener on its event service. On a topic with publishing
 /// roles ([`identity::publisher_roles`]) it passes on only samples of publishers attested as
 /// the stack's own process of one of them ([`PublisherGate`]).
@@ -314,6 +317,11 @@ impl<T: Topic> Receiver<T> {
     /// drain afterwards. A signal (SIGCONT after SIGSTOP, SIGTERM) ends the wait early with
     /// false; callers look at [`crate::termination_requested`] and at their inputs anyway.
     pub fn wait(&self, timeout: Duration) -> Result<bool> {
+        // iceoryx2 0.10's socket event sets the timeout as SO_RCVTIMEO in whole microseconds,
+        // and a zero SO_RCVTIMEO means "block until data": a wait of less than 1 us (an output
+        // deadline a few hundred ns away) would sleep until the next notification, however
+        // late — seconds, if the publisher stopped. Never ask for less than 1 us.
+        let timeout = timeout.max(MIN_WAIT);
         match self.listener.timed_wait(|_| {}, timeout) {
             Ok(n) => Ok(n > 0),
             Err(ListenerWaitError::InterruptSignal) => Ok(false),
@@ -890,6 +898,30 @@ mod tests {
         assert!(receiver.foreign_publisher().is_none());
         drop((receiver, observer, node));
         remove_test_deployment("foreign", root);
+    }
+
+    #[test]
+    fn a_wait_shorter_than_a_microsecond_ends_without_a_notification() {
+        use ipc_types::topics::CommandTopic;
+        // Nobody publishes: a wait that turned into "until the next notification" never ends,
+        // so the waits run on a thread and this one gives them 10 s.
+        let (done_tx, done_rx) = std::sync::mpsc::channel();
+        let waiter = std::thread::spawn(move || {
+            let (node, root) = test_node("short_wait");
+            let receiver = Receiver::<CommandTopic>::open(&node, CONTROL_BUFFER).expect("receiver");
+            let woke: Vec<bool> = [0, 1, 300, 999]
+                .into_iter()
+                .map(|nanos| receiver.wait(Duration::from_nanos(nanos)).expect("wait"))
+                .collect();
+            drop((receiver, node));
+            remove_test_deployment("short_wait", root);
+            let _ = done_tx.send(woke);
+        });
+        let woke = done_rx
+            .recv_timeout(Duration::from_secs(10))
+            .expect("a sub-microsecond wait blocked (it would until the next notification)");
+        assert_eq!(woke, [false; 4], "a notification out of nowhere");
+        waiter.join().expect("waiter");
     }
 
     #[test]
