@@ -13,7 +13,7 @@ use ipc_types::{
 };
 use robot_model::Robot;
 
-use crate::collision::{CollisionObserver, SETTLE_TIME_CONSTANTS};
+use crate::collision::{CollisionObserver, ObserverRun, SETTLE_TIME_CONSTANTS};
 
 /// A measured current above this multiple of the joint's limit cannot be real (the amplifier
 /// cannot deliver it): the raw sample is invalid rather than an overcurrent.
@@ -428,7 +428,7 @@ pub(crate) fn estimator_verdict(est: &Estimate, n: usize) -> Option<Failure> {
 }
 
 /// Time a condition has lasted, for checks that must persist before they fail.
-#[derive(Debug, Clone, Copy, Default)]
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
 struct Persist {
     since_ns: Option<u64>,
 }
@@ -527,7 +527,7 @@ impl RawLimits {
 }
 
 /// A run of samples in which a joint's encoder count did not change [16].
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct Still {
     /// Time of the first sample with this count.
     since_ns: u64,
@@ -555,70 +555,668 @@ pub(crate) struct SoftSignals {
     pub overspeed: Option<Failure>,
 }
 
-/// The supervisor's own coarse monitoring of io's raw data: baselines, windows and timers.
+/// The supervisor's own coarse monitoring of io's raw data: the state its checks keep between
+/// samples of one raw stream (reset as a whole when the stream restarts), what survives a
+/// restart, and the results of the last new raw sample.
 #[derive(Debug, Clone)]
 pub(crate) struct RawMonitor {
     n: usize,
-    /// Time and counts of the previous valid sample of the current raw stream.
-    previous: Option<(u64, [i64; MAX_JOINTS])>,
-    /// Last `RING` samples: time, encoder position (relative), potentiometer position.
-    ring_t: [u64; RING],
-    ring_enc: [[f64; MAX_JOINTS]; RING],
-    ring_pot: [[f64; MAX_JOINTS]; RING],
-    ring_head: usize,
-    ring_len: usize,
-    /// Bound on the potentiometer's lag error, per joint.
-    lag_envelope: [f64; MAX_JOINTS],
-    /// Coarse reference: samples and sum of (pot - encoder) so far, and the offset once done.
-    reference_count: u64,
-    reference_sum: [f64; MAX_JOINTS],
-    offset: Option<[f64; MAX_JOINTS]>,
-    overspeed_count: [u64; MAX_JOINTS],
-    /// Consecutive confirmed samples over the patient's speed limit per joint [18].
-    therapy_overspeed_count: [u64; MAX_JOINTS],
-    enc_pot: [Persist; MAX_JOINTS],
-    overcurrent: [Persist; MAX_JOINTS],
-    disabled: [Persist; MAX_JOINTS],
-    tracking: [Persist; MAX_JOINTS],
-    /// Relay disagreement: since when, and for which command.
-    relay_since: Option<(u64, bool)>,
-    /// A welded relay stays a fault for the life of this process [23].
-    relay_welded: bool,
-    misses_in_row: u64,
-    miss_ring: Vec<bool>,
-    miss_head: usize,
-    misses_in_window: usize,
-    /// Smoothed encoder speed per joint (over the speed window).
-    window_speed: [f64; MAX_JOINTS],
-    /// Absolute joint position of the last new raw sample: encoder plus the coarse reference's
-    /// offset once that is done, the potentiometer before.
+    /// The external torque observer's parameters from the model (its run is per stream).
+    observer: CollisionObserver,
+    /// Baselines, windows, timers and the coarse reference of the current raw stream.
+    stream: StreamState,
+    /// Not per stream: the relay is judged against its command whether or not io restarted,
+    /// and a welded relay stays a fault for the life of this process [23].
+    relay: RelayCheck,
+    /// Not per stream: the deadline-miss window spans restarts of io, so that an io that keeps
+    /// restarting cannot clear its record of misses [10].
+    misses: MissWindow,
+    /// Results of the last new raw sample, kept until the next one. Not reset by a restart:
+    /// the supervisor reads them every cycle, also in one that restarts the stream (a clock
+    /// that went back) without a new sample to judge.
+    fails: FailSet,
+    /// Absolute joint position: encoder plus the coarse reference's offset once that is done,
+    /// the potentiometer before.
     position: [f64; MAX_JOINTS],
     /// Inputs of the last valid sample.
     inputs: u32,
-    /// Result of the checks on the last new raw sample (kept until the next one).
-    fails: FailSet,
-    /// Soft overspeed: consecutive confirmed samples per joint [18].
-    soft_overspeed_count: [u64; MAX_JOINTS],
-    /// Stuck encoder [16]: the current run of an unchanged count, and its persistence.
+}
+
+/// What the checks keep between samples of one raw stream. A restarted stream starts from the
+/// default: nothing of the previous stream's baselines, windows, timers or reference stays.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct StreamState {
+    /// Time and counts of the previous valid sample.
+    previous: Option<(u64, [i64; MAX_JOINTS])>,
+    ring: SpeedRing,
+    encoder_pot: EncoderPot,
+    speed: SpeedLimits,
+    stuck: StuckEncoder,
+    currents: CurrentChecks,
+    force: ForceChecks,
+    collision: CollisionCheck,
+    /// Soft-limit measures of the last new raw sample.
+    soft: SoftSignals,
+}
+
+/// A new valid raw sample, with what it is judged against.
+struct Sample<'a> {
+    raw: &'a RawSensors,
+    t: u64,
+    n: usize,
+    params: &'a [JointParams],
+    limits: &'a RawLimits,
+    /// Relative encoder position and potentiometer position per joint.
+    enc: [f64; MAX_JOINTS],
+    pot: [f64; MAX_JOINTS],
+    /// Relay feedback closed and commanded: motor power on.
+    powered: bool,
+}
+
+/// How a sample moved since the previous one of its stream (with time between them).
+struct Motion {
+    t_prev: u64,
+    dt: f64,
+    /// Count change and encoder speed per joint.
+    step: [i64; MAX_JOINTS],
+    speed: [f64; MAX_JOINTS],
+    /// Potentiometer motion since the oldest sample of the speed window (0 without one).
+    pot_moved: [f64; MAX_JOINTS],
+    /// Mean of the last `STUCK_AVERAGE` potentiometer samples, this one included [16].
+    pot_mean: [f64; MAX_JOINTS],
+}
+
+/// The last `RING` samples of the stream and the encoder speed over the speed window.
+#[derive(Debug, Clone, PartialEq)]
+struct SpeedRing {
+    /// Time, encoder position (relative) and potentiometer position per sample.
+    t: [u64; RING],
+    enc: [[f64; MAX_JOINTS]; RING],
+    pot: [[f64; MAX_JOINTS]; RING],
+    head: usize,
+    len: usize,
+    /// Smoothed encoder speed per joint (over the speed window).
+    window_speed: [f64; MAX_JOINTS],
+}
+
+impl Default for SpeedRing {
+    fn default() -> Self {
+        Self {
+            t: [0; RING],
+            enc: [[0.0; MAX_JOINTS]; RING],
+            pot: [[0.0; MAX_JOINTS]; RING],
+            head: 0,
+            len: 0,
+            window_speed: [0.0; MAX_JOINTS],
+        }
+    }
+}
+
+impl SpeedRing {
+    /// The oldest sample still inside a window of `window` samples.
+    fn oldest(&self, window: usize) -> Option<usize> {
+        (self.len >= 1).then(|| {
+            let back = self.len.min(window);
+            (self.head + RING - back) % RING
+        })
+    }
+
+    /// Mean of the last `STUCK_AVERAGE` potentiometer samples, `pot` (this one) included.
+    fn pot_mean(&self, pot: &[f64; MAX_JOINTS], n: usize) -> [f64; MAX_JOINTS] {
+        let mut mean = *pot;
+        let back = self.len.min(STUCK_AVERAGE - 1);
+        for k in 1..=back {
+            let idx = (self.head + RING - k) % RING;
+            for (m, p) in mean.iter_mut().zip(self.pot[idx].iter()).take(n) {
+                *m += p;
+            }
+        }
+        for m in mean.iter_mut().take(n) {
+            *m /= (back + 1) as f64;
+        }
+        mean
+    }
+
+    /// Window speed (stop detection), from the oldest ring sample to this one.
+    fn update_window_speed(&mut self, oldest: Option<usize>, sample: &Sample) {
+        let t = sample.t;
+        let span = match oldest {
+            Some(o) if t > self.t[o] => Some((o, (t - self.t[o]) as f64 * 1e-9)),
+            _ => None,
+        };
+        for (j, w) in self.window_speed.iter_mut().enumerate().take(sample.n) {
+            *w = span.map_or(0.0, |(o, dt)| (sample.enc[j] - self.enc[o][j]) / dt);
+        }
+    }
+
+    fn push(&mut self, sample: &Sample) {
+        self.t[self.head] = sample.t;
+        self.enc[self.head] = sample.enc;
+        self.pot[self.head] = sample.pot;
+        self.head = (self.head + 1) % RING;
+        self.len = (self.len + 1).min(RING);
+    }
+}
+
+/// Encoder against potentiometer with the own coarse reference [14]: the bound on the
+/// potentiometer's lag error, the reference and the mismatch timers.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct EncoderPot {
+    /// Bound on the potentiometer's lag error, per joint.
+    lag_envelope: [f64; MAX_JOINTS],
+    /// Samples and sum of (pot - encoder) so far, and the offset once done.
+    reference_count: u64,
+    reference_sum: [f64; MAX_JOINTS],
+    offset: Option<[f64; MAX_JOINTS]>,
+    mismatch: [Persist; MAX_JOINTS],
+}
+
+impl EncoderPot {
+    /// Absolute joint position from the encoder, once the coarse reference is done.
+    fn absolute(&self, sample: &Sample) -> Option<[f64; MAX_JOINTS]> {
+        self.offset.map(|offset| {
+            let mut q = [0.0; MAX_JOINTS];
+            for j in 0..sample.n {
+                q[j] = sample.enc[j] + offset[j];
+            }
+            q
+        })
+    }
+
+    /// Hard range of motion from the encoder with the coarse reference [19], so that a
+    /// potentiometer that fails (at a rail, or drifting inside its range) cannot hide it.
+    fn check_range(&self, sample: &Sample, f: &mut FailSet) {
+        if let Some(offset) = self.offset {
+            for (j, p) in sample.params.iter().enumerate() {
+                let q = sample.enc[j] + offset[j];
+                if q < p.hard_min || q > p.hard_max {
+                    f.set(FaultCode::RangeOfMotion, j as u32, q);
+                } else if q < p.patient_min || q > p.patient_max {
+                    f.set(FaultCode::PatientRange, j as u32, q);
+                }
+            }
+        }
+    }
+
+    /// Bound on the potentiometer's lag error e (e' = qd - e / tau): the same first-order
+    /// filter driven by |qd| bounds |e| from above.
+    fn update_lag(&mut self, motion: &Motion, params: &[JointParams]) {
+        for (j, p) in params.iter().enumerate() {
+            if p.pot_lag_s > 0.0 {
+                let a = (-motion.dt / p.pot_lag_s).exp();
+                self.lag_envelope[j] =
+                    a * self.lag_envelope[j] + (1.0 - a) * p.pot_lag_s * motion.speed[j].abs();
+            }
+        }
+    }
+
+    /// Builds the reference from the first samples, then compares.
+    fn check(&mut self, sample: &Sample, f: &mut FailSet) {
+        let (n, limits) = (sample.n, sample.limits);
+        let (enc, pot) = (&sample.enc, &sample.pot);
+        match self.offset {
+            None => {
+                for j in 0..n {
+                    self.reference_sum[j] += pot[j] - enc[j];
+                }
+                self.reference_count += 1;
+                if self.reference_count >= limits.reference_samples {
+                    let mut offset = [0.0; MAX_JOINTS];
+                    let count = self.reference_count as f64;
+                    for (o, sum) in offset.iter_mut().zip(self.reference_sum.iter()).take(n) {
+                        *o = sum / count;
+                    }
+                    self.offset = Some(offset);
+                }
+            }
+            Some(offset) => {
+                for (j, p) in sample.params.iter().enumerate() {
+                    let residual = enc[j] + offset[j] - pot[j];
+                    let limit = p.enc_pot_tolerance + limits.lag_factor * self.lag_envelope[j];
+                    if self.mismatch[j].update(residual.abs() > limit, sample.t, limits.enc_pot_ns)
+                    {
+                        f.set(FaultCode::EncoderPotMismatch, j as u32, residual);
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Overspeed against the robot's [18], the patient's [18] and the soft [18] speed limits, each
+/// confirmed by the potentiometer: consecutive confirmed samples per joint.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct SpeedLimits {
+    overspeed: [u64; MAX_JOINTS],
+    therapy: [u64; MAX_JOINTS],
+    soft: [u64; MAX_JOINTS],
+}
+
+/// Counts a run of consecutive samples with `over` set; returns its length.
+fn count_run(count: &mut u64, over: bool) -> u64 {
+    *count = if over { *count + 1 } else { 0 };
+    *count
+}
+
+impl SpeedLimits {
+    fn check(&mut self, motion: &Motion, sample: &Sample, f: &mut FailSet, soft: &mut SoftSignals) {
+        let cycles = sample.limits.overspeed_cycles;
+        for (j, p) in sample.params.iter().enumerate() {
+            let v = motion.speed[j];
+            let confirmed = motion.pot_moved[j] * v.signum() > p.pot_confirm;
+            if count_run(&mut self.overspeed[j], v.abs() > p.overspeed && confirmed) >= cycles {
+                f.set(FaultCode::Overspeed, j as u32, v);
+            }
+            let therapy = v.abs() > p.therapy_overspeed && confirmed;
+            if count_run(&mut self.therapy[j], therapy) >= cycles {
+                f.set(FaultCode::TherapyOverspeed, j as u32, v);
+            }
+            let over_soft = v.abs() > p.soft_overspeed && confirmed;
+            if count_run(&mut self.soft[j], over_soft) >= cycles && soft.overspeed.is_none() {
+                soft.overspeed = Some(Failure {
+                    joint: j as u32,
+                    value: v,
+                });
+            }
+        }
+    }
+}
+
+/// A stuck encoder [16]: the current run of an unchanged count per joint, and its persistence.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct StuckEncoder {
     still: [Option<Still>; MAX_JOINTS],
-    enc_stuck: [Persist; MAX_JOINTS],
+    persist: [Persist; MAX_JOINTS],
     /// |encoder speed| of the previous step per joint.
     step_speed: [f64; MAX_JOINTS],
+}
+
+impl StuckEncoder {
+    /// The count stands still while the potentiometer moves on [16]. The reference is the pot
+    /// mean when the count stopped; a joint that really stopped lets its lagging pot catch up
+    /// by at most its lag error (bounded by `lag_envelope`), plus the delay of the mean.
+    /// `window_speed`: the speed before this sample. Returns the joints whose count stopped
+    /// while moving but whose potentiometer moved on in the same direction beyond the lag
+    /// allowance (the arm still moves: evidence of a stuck encoder, with the motion so far).
+    fn check(
+        &mut self,
+        motion: &Motion,
+        sample: &Sample,
+        lag_envelope: &[f64; MAX_JOINTS],
+        window_speed: &[f64; MAX_JOINTS],
+        f: &mut FailSet,
+    ) -> [Option<f64>; MAX_JOINTS] {
+        let (t, limits) = (sample.t, sample.limits);
+        let mut still_moving = [None; MAX_JOINTS];
+        for (j, p) in sample.params.iter().enumerate() {
+            if motion.step[j] == 0 {
+                let still = *self.still[j].get_or_insert(Still {
+                    since_ns: motion.t_prev,
+                    pot_ref: motion.pot_mean[j],
+                    allowance: limits.lag_factor
+                        * (lag_envelope[j]
+                            + 0.5 * (STUCK_AVERAGE - 1) as f64 * motion.dt * self.step_speed[j]),
+                    moving: window_speed[j].abs() > limits.rest_speed,
+                    direction: window_speed[j].signum(),
+                });
+                let moved = motion.pot_mean[j] - still.pot_ref;
+                // Judged for a bounded time: a joint that really stopped has a settled
+                // potentiometer long before, and a still count after that is a resting joint
+                // (a potentiometer moving then is the encoder/pot check's case).
+                let still_for = t.saturating_sub(still.since_ns);
+                let judged = still.moving && still_for < STUCK_JUDGED_FACTOR * limits.stuck_ns;
+                if judged && moved * still.direction > still.allowance {
+                    still_moving[j] = Some(moved);
+                }
+                let stuck = judged
+                    && still_for >= limits.stuck_ns
+                    && moved.abs() > p.stuck_pot_motion + still.allowance;
+                if self.persist[j].update(stuck, t, limits.stuck_persist_ns) {
+                    f.set(FaultCode::SensorStuck, j as u32, moved);
+                }
+            } else {
+                self.still[j] = None;
+                self.persist[j] = Persist::default();
+            }
+            self.step_speed[j] = motion.speed[j].abs();
+        }
+        still_moving
+    }
+
+    /// True while a joint's count that stopped while moving has not had its time to be judged.
+    fn undecided(&self, sample: &Sample) -> bool {
+        let limits = sample.limits;
+        (0..sample.n).any(|j| {
+            self.still[j].is_some_and(|s| {
+                s.moving
+                    && sample.t.saturating_sub(s.since_ns)
+                        < limits.stuck_ns + limits.stuck_persist_ns
+            })
+        })
+    }
+}
+
+/// Currents [21]: over the limit, flowing while disabled, not tracking the command.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct CurrentChecks {
+    overcurrent: [Persist; MAX_JOINTS],
+    disabled: [Persist; MAX_JOINTS],
+    tracking: [Persist; MAX_JOINTS],
+}
+
+impl CurrentChecks {
+    fn check(&mut self, sample: &Sample, f: &mut FailSet) {
+        let (raw, t, limits) = (sample.raw, sample.t, sample.limits);
+        for (j, p) in sample.params.iter().enumerate() {
+            let measured = raw.current_measured_a[j];
+            let enabled = raw.amp_enabled_out & (1 << j) != 0;
+            let over = measured.abs() > limits.overcurrent_factor * p.current_limit;
+            if self.overcurrent[j].update(over, t, limits.overcurrent_ns) {
+                f.set(FaultCode::Overcurrent, j as u32, measured);
+            }
+            let leak = !enabled && measured.abs() > limits.disabled_fraction * p.current_limit;
+            if self.disabled[j].update(leak, t, limits.disabled_ns) {
+                f.set(FaultCode::CurrentWhileDisabled, j as u32, measured);
+            }
+            let error = measured - raw.current_out_a[j];
+            let off_track = enabled
+                && sample.powered
+                && error.abs() > limits.tracking_fraction * p.current_limit;
+            if self.tracking[j].update(off_track, t, limits.tracking_ns) {
+                f.set(FaultCode::CurrentNotTracking, j as u32, error);
+            }
+        }
+    }
+}
+
+/// Cuff forces: hard limits [17] and a sensor without variance [16].
+#[derive(Debug, Clone, Default, PartialEq)]
+struct ForceChecks {
     /// F/T of the previous valid sample, and how long each sensor has repeated it [16].
-    ft_prev: Option<[[f64; 6]; MAX_FT_SENSORS]>,
-    ft_same: [Persist; MAX_FT_SENSORS],
+    previous: Option<[[f64; 6]; MAX_FT_SENSORS]>,
+    same: [Persist; MAX_FT_SENSORS],
     /// Consecutive samples over a hard F/T limit [17].
-    over_force_count: u64,
-    /// External torque estimate [28], consecutive samples over the hard limit per joint, and
-    /// since when motor power is on.
-    observer: CollisionObserver,
+    over_count: u64,
+}
+
+impl ForceChecks {
+    fn check(&mut self, sample: &Sample, f: &mut FailSet, soft: &mut SoftSignals) {
+        let (raw, t, limits) = (sample.raw, sample.t, sample.limits);
+        let n_ft = raw.n_ft as usize;
+        let mut over_force: Option<f64> = None;
+        for (s, w) in raw.ft.iter().enumerate().take(n_ft.min(MAX_FT_SENSORS)) {
+            let force = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
+            let torque = (w[3] * w[3] + w[4] * w[4] + w[5] * w[5]).sqrt();
+            if force > limits.ft_hard_force {
+                over_force = over_force.or(Some(force));
+            } else if torque > limits.ft_hard_torque {
+                over_force = over_force.or(Some(torque));
+            }
+            soft.ft_ratio = soft
+                .ft_ratio
+                .max(force / limits.ft_soft_force)
+                .max(torque / limits.ft_soft_torque);
+            if limits.ft_stuck_ns > 0 {
+                let same = self.previous.is_some_and(|prev| prev[s] == *w);
+                if self.same[s].update(same, t, limits.ft_stuck_ns) {
+                    f.set(FaultCode::SensorStuck, NO_JOINT, s as f64);
+                }
+            }
+        }
+        self.previous = Some(raw.ft);
+        if count_run(&mut self.over_count, over_force.is_some()) >= limits.over_force_cycles
+            && let Some(value) = over_force
+        {
+            f.set(FaultCode::OverForce, NO_JOINT, value);
+        }
+    }
+}
+
+/// External torque [28]: the observer's run, the estimate low-passed for the soft limit,
+/// consecutive samples over the hard limit per joint, and since when motor power is on.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct CollisionCheck {
+    run: ObserverRun,
     /// The estimate low-passed for the soft limit, and the time of its last update.
     residual_soft: [f64; MAX_JOINTS],
     residual_soft_t: Option<u64>,
-    collision_count: [u64; MAX_JOINTS],
+    count: [u64; MAX_JOINTS],
     powered_since: Option<u64>,
-    /// Soft-limit measures of the last new raw sample.
-    soft: SoftSignals,
+}
+
+impl CollisionCheck {
+    /// From the absolute position `q` once the coarse reference is done (`None` before).
+    /// Judged only with motor power on for the settle time, and not next to an end stop.
+    /// `undecided`: the stuck-encoder check has not decided yet (see below). Returns the first
+    /// joint over the hard limit for long enough, and the largest soft-limit ratio.
+    fn check(
+        &mut self,
+        observer: &CollisionObserver,
+        model: &Robot,
+        sample: &Sample,
+        q: Option<&[f64; MAX_JOINTS]>,
+        undecided: bool,
+    ) -> (Option<Failure>, f64) {
+        let (t, n, limits) = (sample.t, sample.n, sample.limits);
+        if sample.powered {
+            self.powered_since.get_or_insert(t);
+        } else {
+            self.powered_since = None;
+        }
+        let mut collision = None;
+        let mut soft_ratio = 0.0_f64;
+        match q {
+            Some(q) => {
+                let residual = observer.update(
+                    &mut self.run,
+                    model,
+                    t,
+                    q,
+                    &sample.enc,
+                    &sample.raw.current_measured_a,
+                );
+                let alpha = match self.residual_soft_t {
+                    Some(last) if t > last && limits.collision_soft_filter_s > 0.0 => {
+                        1.0 - (-((t - last) as f64 * 1e-9) / limits.collision_soft_filter_s).exp()
+                    }
+                    Some(_) if limits.collision_soft_filter_s > 0.0 => 0.0,
+                    _ => 1.0,
+                };
+                self.residual_soft_t = Some(t);
+                for (soft, r) in self.residual_soft.iter_mut().zip(residual.iter()).take(n) {
+                    *soft += alpha * (r - *soft);
+                }
+                let armed = self
+                    .powered_since
+                    .is_some_and(|since| t.saturating_sub(since) >= limits.collision_settle_ns)
+                    && self.run.settled(t, limits.collision_settle_ns);
+                // An encoder whose count stopped dead while moving makes the observer see the
+                // abrupt stop (and the controller pushing against a joint that seems not to
+                // move) as an external torque. Until the stuck-encoder check has had its time
+                // to decide, the hard collision limit waits; if it trips while a joint's
+                // potentiometer shows the arm moving on, the fault names that encoder instead
+                // (the relay opens in the same cycle either way). A real collision that stops a
+                // joint dead is still caught within the 20 ms budget.
+                for (j, p) in sample.params.iter().enumerate() {
+                    let near_stop = q[j] < p.stop_min + limits.collision_stop_margin
+                        || q[j] > p.stop_max - limits.collision_stop_margin;
+                    if !armed || near_stop {
+                        self.count[j] = 0;
+                        continue;
+                    }
+                    let r = residual[j];
+                    soft_ratio = soft_ratio.max(self.residual_soft[j].abs() / p.collision_soft);
+                    if undecided {
+                        continue;
+                    }
+                    if count_run(&mut self.count[j], r.abs() > p.collision_hard)
+                        >= limits.collision_cycles
+                        && collision.is_none()
+                    {
+                        collision = Some(Failure {
+                            joint: j as u32,
+                            value: r,
+                        });
+                    }
+                }
+            }
+            None => {
+                self.run = ObserverRun::default();
+                self.residual_soft_t = None;
+            }
+        }
+        (collision, soft_ratio)
+    }
+}
+
+/// Relay feedback against its command [22, 23]: since when they disagree, and for which
+/// command.
+#[derive(Debug, Clone, Default, PartialEq)]
+struct RelayCheck {
+    since: Option<(u64, bool)>,
+    /// A welded relay stays a fault for the life of this process [23].
+    welded: bool,
+}
+
+impl RelayCheck {
+    fn check(
+        &mut self,
+        feedback: bool,
+        relay_commanded: bool,
+        t: u64,
+        limits: &RawLimits,
+        f: &mut FailSet,
+    ) {
+        if feedback != relay_commanded {
+            let since = match self.since {
+                Some((s, cmd)) if cmd == relay_commanded => s,
+                _ => t,
+            };
+            self.since = Some((since, relay_commanded));
+            let lasted = t.saturating_sub(since);
+            if lasted >= limits.relay_ns {
+                if relay_commanded {
+                    f.set(FaultCode::RelayNotClosing, NO_JOINT, lasted as f64 * 1e-6);
+                } else {
+                    self.welded = true;
+                }
+            }
+        } else {
+            self.since = None;
+        }
+        if self.welded {
+            f.set(FaultCode::RelayWelded, NO_JOINT, 1.0);
+        }
+    }
+}
+
+/// Deadline misses reported by io for its previous cycle [10]: misses in a row, and over the
+/// window.
+#[derive(Debug, Clone, PartialEq)]
+struct MissWindow {
+    in_row: u64,
+    ring: Vec<bool>,
+    head: usize,
+    in_window: usize,
+}
+
+impl MissWindow {
+    fn new(window: usize) -> Self {
+        Self {
+            in_row: 0,
+            ring: vec![false; window],
+            head: 0,
+            in_window: 0,
+        }
+    }
+
+    fn check(&mut self, raw: &RawSensors, limits: &RawLimits, f: &mut FailSet) {
+        let missed =
+            raw.io_flags & (io_flag_bits::COMMAND_MISSED | io_flag_bits::COMMAND_REJECTED) != 0;
+        self.in_row = if missed { self.in_row + 1 } else { 0 };
+        if !self.ring.is_empty() {
+            if self.ring[self.head] {
+                self.in_window -= 1;
+            }
+            self.ring[self.head] = missed;
+            if missed {
+                self.in_window += 1;
+            }
+            self.head = (self.head + 1) % self.ring.len();
+        }
+        if self.in_row >= limits.miss_consecutive {
+            f.set(FaultCode::DeadlineMisses, NO_JOINT, self.in_row as f64);
+        } else if self.in_window > limits.miss_max {
+            f.set(FaultCode::DeadlineMisses, NO_JOINT, self.in_window as f64);
+        }
+    }
+}
+
+/// Digital inputs [1], [3-5]: the emergency stop, the watchdog (with the relay commanded
+/// closed) and the amplifiers' fault outputs.
+fn check_inputs(raw: &RawSensors, n: usize, relay_commanded: bool, f: &mut FailSet) {
+    if raw.inputs & input_bits::ESTOP_PRESSED != 0 {
+        f.set(FaultCode::EstopPressed, NO_JOINT, 1.0);
+    }
+    if raw.inputs & input_bits::WATCHDOG_TRIPPED != 0 && relay_commanded {
+        f.set(FaultCode::WatchdogTripped, NO_JOINT, 1.0);
+    }
+    let amp_fault = raw.amp_fault & joint_mask(n);
+    if amp_fault != 0 {
+        f.set(
+            FaultCode::AmplifierFault,
+            amp_fault.trailing_zeros(),
+            f64::from(amp_fault),
+        );
+    }
+}
+
+/// Positions from the counts and codes: relative encoder and potentiometer position per joint,
+/// with the potentiometer's rail [15] and range [19] checks.
+fn positions(
+    raw: &RawSensors,
+    robot: &Robot,
+    params: &[JointParams],
+    f: &mut FailSet,
+) -> ([f64; MAX_JOINTS], [f64; MAX_JOINTS]) {
+    let mut enc = [0.0; MAX_JOINTS];
+    let mut pot = [0.0; MAX_JOINTS];
+    for (j, p) in params.iter().enumerate() {
+        enc[j] = raw.encoder_counts[j] as f64 * p.rad_per_count;
+        let code = f64::from(raw.pot_adc[j]);
+        pot[j] = robot.joints[j].pot_code_to_position(code);
+        // Potentiometer at a supply rail [15].
+        if code <= p.rail_low || code >= p.rail_high {
+            f.set(FaultCode::PotRail, j as u32, code);
+        } else if pot[j] < p.hard_min || pot[j] > p.hard_max {
+            // Hard range of motion from the potentiometer [19] (not from a railed one).
+            f.set(FaultCode::RangeOfMotion, j as u32, pot[j]);
+        } else if pot[j] < p.patient_min || pot[j] > p.patient_max {
+            // The patient's range from the potentiometer [19]: a controller that drives the
+            // arm out of it (faulty, or started with another file) is stopped here.
+            f.set(FaultCode::PatientRange, j as u32, pot[j]);
+        }
+    }
+    (enc, pot)
+}
+
+/// Encoder steps since the previous sample [13]; `dt`: time between them, s.
+fn check_jumps(
+    sample: &Sample,
+    counts_prev: &[i64; MAX_JOINTS],
+    dt: f64,
+    f: &mut FailSet,
+) -> [i64; MAX_JOINTS] {
+    let mut steps = [0; MAX_JOINTS];
+    for (j, p) in sample.params.iter().enumerate() {
+        let step = sample.raw.encoder_counts[j].saturating_sub(counts_prev[j]);
+        let allowed = sample.limits.jump_factor * p.speed * dt / p.rad_per_count + 2.0;
+        if step.unsigned_abs() as f64 > allowed {
+            f.set(FaultCode::EncoderJump, j as u32, step as f64);
+        }
+        steps[j] = step;
+    }
+    steps
 }
 
 impl RawMonitor {
@@ -626,83 +1224,27 @@ impl RawMonitor {
     pub(crate) fn new(n: usize, limits: &RawLimits, model: &Robot) -> Self {
         RawMonitor {
             n,
-            previous: None,
-            ring_t: [0; RING],
-            ring_enc: [[0.0; MAX_JOINTS]; RING],
-            ring_pot: [[0.0; MAX_JOINTS]; RING],
-            ring_head: 0,
-            ring_len: 0,
-            lag_envelope: [0.0; MAX_JOINTS],
-            reference_count: 0,
-            reference_sum: [0.0; MAX_JOINTS],
-            offset: None,
-            overspeed_count: [0; MAX_JOINTS],
-            therapy_overspeed_count: [0; MAX_JOINTS],
-            enc_pot: [Persist::default(); MAX_JOINTS],
-            overcurrent: [Persist::default(); MAX_JOINTS],
-            disabled: [Persist::default(); MAX_JOINTS],
-            tracking: [Persist::default(); MAX_JOINTS],
-            relay_since: None,
-            relay_welded: false,
-            misses_in_row: 0,
-            miss_ring: vec![false; limits.miss_window],
-            miss_head: 0,
-            misses_in_window: 0,
-            window_speed: [0.0; MAX_JOINTS],
+            observer: CollisionObserver::new(model, limits.collision_time_constant_s),
+            stream: StreamState::default(),
+            relay: RelayCheck::default(),
+            misses: MissWindow::new(limits.miss_window),
+            fails: FailSet::new(),
             position: [0.0; MAX_JOINTS],
             inputs: 0,
-            fails: FailSet::new(),
-            soft_overspeed_count: [0; MAX_JOINTS],
-            still: [None; MAX_JOINTS],
-            enc_stuck: [Persist::default(); MAX_JOINTS],
-            step_speed: [0.0; MAX_JOINTS],
-            ft_prev: None,
-            ft_same: [Persist::default(); MAX_FT_SENSORS],
-            over_force_count: 0,
-            observer: CollisionObserver::new(model, limits.collision_time_constant_s),
-            residual_soft: [0.0; MAX_JOINTS],
-            residual_soft_t: None,
-            collision_count: [0; MAX_JOINTS],
-            powered_since: None,
-            soft: SoftSignals::default(),
         }
     }
 
     /// The raw stream (re)started: the previous samples say nothing about the new ones (the
     /// encoder counters may have been reset), so baselines, windows and the coarse reference
-    /// start again. Latched facts (a welded relay) and the deadline-miss window stay.
+    /// start again. The relay check (a welded relay is latched) and the deadline-miss window
+    /// stay, as do the last sample's results until the next sample.
     pub(crate) fn restart_stream(&mut self) {
-        self.previous = None;
-        self.ring_len = 0;
-        self.lag_envelope = [0.0; MAX_JOINTS];
-        self.reference_count = 0;
-        self.reference_sum = [0.0; MAX_JOINTS];
-        self.offset = None;
-        self.overspeed_count = [0; MAX_JOINTS];
-        self.therapy_overspeed_count = [0; MAX_JOINTS];
-        self.enc_pot = [Persist::default(); MAX_JOINTS];
-        self.overcurrent = [Persist::default(); MAX_JOINTS];
-        self.disabled = [Persist::default(); MAX_JOINTS];
-        self.tracking = [Persist::default(); MAX_JOINTS];
-        self.window_speed = [0.0; MAX_JOINTS];
-        self.soft_overspeed_count = [0; MAX_JOINTS];
-        self.still = [None; MAX_JOINTS];
-        self.enc_stuck = [Persist::default(); MAX_JOINTS];
-        self.step_speed = [0.0; MAX_JOINTS];
-        self.ft_prev = None;
-        self.ft_same = [Persist::default(); MAX_FT_SENSORS];
-        self.over_force_count = 0;
-        self.observer.reset();
-        self.residual_soft = [0.0; MAX_JOINTS];
-        self.residual_soft_t = None;
-        self.collision_count = [0; MAX_JOINTS];
-        self.powered_since = None;
-        self.soft = SoftSignals::default();
+        self.stream = StreamState::default();
     }
 
     /// The sample was invalid: its checks cannot run; it must not become a baseline.
     pub(crate) fn invalid_sample(&mut self, failure: Failure) {
-        self.soft = SoftSignals::default();
+        self.stream.soft = SoftSignals::default();
         self.fails = FailSet::new();
         self.fails
             .set(FaultCode::InvalidSample, failure.joint, failure.value);
@@ -725,365 +1267,72 @@ impl RawMonitor {
         let n = self.n;
         self.inputs = raw.inputs;
 
-        // Digital inputs [1], [3-5], [22], [23].
-        if raw.inputs & input_bits::ESTOP_PRESSED != 0 {
-            f.set(FaultCode::EstopPressed, NO_JOINT, 1.0);
-        }
-        if raw.inputs & input_bits::WATCHDOG_TRIPPED != 0 && relay_commanded {
-            f.set(FaultCode::WatchdogTripped, NO_JOINT, 1.0);
-        }
-        let amp_fault = raw.amp_fault & joint_mask(n);
-        if amp_fault != 0 {
-            f.set(
-                FaultCode::AmplifierFault,
-                amp_fault.trailing_zeros(),
-                f64::from(amp_fault),
-            );
-        }
+        check_inputs(raw, n, relay_commanded, &mut f);
         let feedback = raw.inputs & input_bits::RELAY_FEEDBACK_CLOSED != 0;
-        if feedback != relay_commanded {
-            let since = match self.relay_since {
-                Some((s, cmd)) if cmd == relay_commanded => s,
-                _ => t,
-            };
-            self.relay_since = Some((since, relay_commanded));
-            let lasted = t.saturating_sub(since);
-            if lasted >= limits.relay_ns {
-                if relay_commanded {
-                    f.set(FaultCode::RelayNotClosing, NO_JOINT, lasted as f64 * 1e-6);
-                } else {
-                    self.relay_welded = true;
-                }
-            }
-        } else {
-            self.relay_since = None;
-        }
-        if self.relay_welded {
-            f.set(FaultCode::RelayWelded, NO_JOINT, 1.0);
-        }
+        self.relay
+            .check(feedback, relay_commanded, t, limits, &mut f);
 
-        // Positions from the counts and codes.
-        let mut enc = [0.0; MAX_JOINTS];
-        let mut pot = [0.0; MAX_JOINTS];
-        for (j, p) in params.iter().enumerate() {
-            enc[j] = raw.encoder_counts[j] as f64 * p.rad_per_count;
-            let code = f64::from(raw.pot_adc[j]);
-            pot[j] = robot.joints[j].pot_code_to_position(code);
-            // Potentiometer at a supply rail [15].
-            if code <= p.rail_low || code >= p.rail_high {
-                f.set(FaultCode::PotRail, j as u32, code);
-            } else if pot[j] < p.hard_min || pot[j] > p.hard_max {
-                // Hard range of motion from the potentiometer [19] (not from a railed one).
-                f.set(FaultCode::RangeOfMotion, j as u32, pot[j]);
-            } else if pot[j] < p.patient_min || pot[j] > p.patient_max {
-                // The patient's range from the potentiometer [19]: a controller that drives
-                // the arm out of it (faulty, or started with another file) is stopped here.
-                f.set(FaultCode::PatientRange, j as u32, pot[j]);
-            }
-        }
+        let (enc, pot) = positions(raw, robot, params, &mut f);
+        let sample = Sample {
+            raw,
+            t,
+            n,
+            params,
+            limits,
+            enc,
+            pot,
+            powered: feedback && relay_commanded,
+        };
+        let s = &mut self.stream;
+        // The speed window: the oldest sample still inside it.
+        let oldest = s.ring.oldest(limits.window);
+        s.encoder_pot.check_range(&sample, &mut f);
 
-        // Speed window: the oldest sample still inside it.
-        let oldest = (self.ring_len >= 1).then(|| {
-            let back = self.ring_len.min(limits.window);
-            (self.ring_head + RING - back) % RING
-        });
-
-        // Hard range of motion from the encoder with the coarse reference [19], so that a
-        // potentiometer that fails (at a rail, or drifting inside its range) cannot hide it.
-        if let Some(offset) = self.offset {
-            for (j, p) in params.iter().enumerate() {
-                let q = enc[j] + offset[j];
-                if q < p.hard_min || q > p.hard_max {
-                    f.set(FaultCode::RangeOfMotion, j as u32, q);
-                } else if q < p.patient_min || q > p.patient_max {
-                    f.set(FaultCode::PatientRange, j as u32, q);
-                }
-            }
-        }
-
-        // Mean of the last STUCK_AVERAGE potentiometer samples (this one included) [16].
-        let mut pot_mean = pot;
-        let back = self.ring_len.min(STUCK_AVERAGE - 1);
-        for k in 1..=back {
-            let idx = (self.ring_head + RING - k) % RING;
-            for (m, p) in pot_mean.iter_mut().zip(self.ring_pot[idx].iter()).take(n) {
-                *m += p;
-            }
-        }
-        for m in pot_mean.iter_mut().take(n) {
-            *m /= (back + 1) as f64;
-        }
-
-        // Encoder steps [13], overspeed [18] and a stuck encoder [16]. `still_moving`: joints
-        // whose count stopped while moving but whose potentiometer moved on in the same
-        // direction beyond the lag allowance (the arm still moves: evidence of a stuck encoder,
-        // with the motion so far).
+        // Steps [13], overspeed [18] and a stuck encoder [16] against the previous sample.
         let mut soft = SoftSignals::default();
-        let mut still_moving: [Option<f64>; MAX_JOINTS] = [None; MAX_JOINTS];
-        if let Some((t_prev, counts_prev)) = self.previous {
+        let mut still_moving = [None; MAX_JOINTS];
+        if let Some((t_prev, counts_prev)) = s.previous {
             let dt_ns = t.saturating_sub(t_prev);
             let dt = dt_ns as f64 * 1e-9;
-            for (j, p) in params.iter().enumerate() {
-                let step = raw.encoder_counts[j].saturating_sub(counts_prev[j]);
-                let step_abs = step.unsigned_abs() as f64;
-                let allowed = limits.jump_factor * p.speed * dt / p.rad_per_count + 2.0;
-                if step_abs > allowed {
-                    f.set(FaultCode::EncoderJump, j as u32, step as f64);
-                }
-                if dt_ns == 0 {
-                    continue;
-                }
-                let v = step as f64 * p.rad_per_count / dt;
-                let pot_moved = oldest.map_or(0.0, |o| pot[j] - self.ring_pot[o][j]);
-                if v.abs() > p.overspeed && pot_moved * v.signum() > p.pot_confirm {
-                    self.overspeed_count[j] += 1;
-                } else {
-                    self.overspeed_count[j] = 0;
-                }
-                if self.overspeed_count[j] >= limits.overspeed_cycles {
-                    f.set(FaultCode::Overspeed, j as u32, v);
-                }
-                // The patient's speed limit, confirmed the same way [18].
-                if v.abs() > p.therapy_overspeed && pot_moved * v.signum() > p.pot_confirm {
-                    self.therapy_overspeed_count[j] += 1;
-                } else {
-                    self.therapy_overspeed_count[j] = 0;
-                }
-                if self.therapy_overspeed_count[j] >= limits.overspeed_cycles {
-                    f.set(FaultCode::TherapyOverspeed, j as u32, v);
-                }
-                if v.abs() > p.soft_overspeed && pot_moved * v.signum() > p.pot_confirm {
-                    self.soft_overspeed_count[j] += 1;
-                } else {
-                    self.soft_overspeed_count[j] = 0;
-                }
-                if self.soft_overspeed_count[j] >= limits.overspeed_cycles
-                    && soft.overspeed.is_none()
-                {
-                    soft.overspeed = Some(Failure {
-                        joint: j as u32,
-                        value: v,
-                    });
-                }
-                // The count stands still while the potentiometer moves on [16]. The reference
-                // is the pot mean when the count stopped; a joint that really stopped lets its
-                // lagging pot catch up by at most its lag error (bounded by the envelope), plus
-                // the delay of the mean.
-                if step == 0 {
-                    let still = *self.still[j].get_or_insert(Still {
-                        since_ns: t_prev,
-                        pot_ref: pot_mean[j],
-                        allowance: limits.lag_factor
-                            * (self.lag_envelope[j]
-                                + 0.5 * (STUCK_AVERAGE - 1) as f64 * dt * self.step_speed[j]),
-                        moving: self.window_speed[j].abs() > limits.rest_speed,
-                        direction: self.window_speed[j].signum(),
-                    });
-                    let moved = pot_mean[j] - still.pot_ref;
-                    // Judged for a bounded time: a joint that really stopped has a settled
-                    // potentiometer long before, and a still count after that is a resting
-                    // joint (a potentiometer moving then is the encoder/pot check's case).
-                    let still_for = t.saturating_sub(still.since_ns);
-                    let judged = still.moving && still_for < STUCK_JUDGED_FACTOR * limits.stuck_ns;
-                    if judged && moved * still.direction > still.allowance {
-                        still_moving[j] = Some(moved);
-                    }
-                    let stuck = judged
-                        && still_for >= limits.stuck_ns
-                        && moved.abs() > p.stuck_pot_motion + still.allowance;
-                    if self.enc_stuck[j].update(stuck, t, limits.stuck_persist_ns) {
-                        f.set(FaultCode::SensorStuck, j as u32, moved);
-                    }
-                } else {
-                    self.still[j] = None;
-                    self.enc_stuck[j] = Persist::default();
-                }
-                self.step_speed[j] = v.abs();
-                // Bound on the potentiometer's lag error e (e' = qd - e / tau): the same
-                // first-order filter driven by |qd| bounds |e| from above.
-                if p.pot_lag_s > 0.0 {
-                    let a = (-dt / p.pot_lag_s).exp();
-                    self.lag_envelope[j] =
-                        a * self.lag_envelope[j] + (1.0 - a) * p.pot_lag_s * v.abs();
-                }
-            }
-        }
-
-        // Window speed (stop detection), from the oldest ring sample to this one.
-        let span = match oldest {
-            Some(o) if t > self.ring_t[o] => Some((o, (t - self.ring_t[o]) as f64 * 1e-9)),
-            _ => None,
-        };
-        for (j, w) in self.window_speed.iter_mut().enumerate().take(n) {
-            *w = span.map_or(0.0, |(o, dt)| (enc[j] - self.ring_enc[o][j]) / dt);
-        }
-
-        // Encoder against potentiometer with the own coarse reference [14].
-        match self.offset {
-            None => {
-                for j in 0..n {
-                    self.reference_sum[j] += pot[j] - enc[j];
-                }
-                self.reference_count += 1;
-                if self.reference_count >= limits.reference_samples {
-                    let mut offset = [0.0; MAX_JOINTS];
-                    let count = self.reference_count as f64;
-                    for (o, sum) in offset.iter_mut().zip(self.reference_sum.iter()).take(n) {
-                        *o = sum / count;
-                    }
-                    self.offset = Some(offset);
-                }
-            }
-            Some(offset) => {
-                for (j, p) in params.iter().enumerate() {
-                    let residual = enc[j] + offset[j] - pot[j];
-                    let limit = p.enc_pot_tolerance + limits.lag_factor * self.lag_envelope[j];
-                    if self.enc_pot[j].update(residual.abs() > limit, t, limits.enc_pot_ns) {
-                        f.set(FaultCode::EncoderPotMismatch, j as u32, residual);
-                    }
-                }
-            }
-        }
-
-        // Currents [21].
-        let powered = feedback && relay_commanded;
-        for (j, p) in params.iter().enumerate() {
-            let measured = raw.current_measured_a[j];
-            let enabled = raw.amp_enabled_out & (1 << j) != 0;
-            let over = measured.abs() > limits.overcurrent_factor * p.current_limit;
-            if self.overcurrent[j].update(over, t, limits.overcurrent_ns) {
-                f.set(FaultCode::Overcurrent, j as u32, measured);
-            }
-            let leak = !enabled && measured.abs() > limits.disabled_fraction * p.current_limit;
-            if self.disabled[j].update(leak, t, limits.disabled_ns) {
-                f.set(FaultCode::CurrentWhileDisabled, j as u32, measured);
-            }
-            let error = measured - raw.current_out_a[j];
-            let off_track =
-                enabled && powered && error.abs() > limits.tracking_fraction * p.current_limit;
-            if self.tracking[j].update(off_track, t, limits.tracking_ns) {
-                f.set(FaultCode::CurrentNotTracking, j as u32, error);
-            }
-        }
-
-        // Cuff forces: hard limits [17] and a sensor without variance [16].
-        let n_ft = raw.n_ft as usize;
-        let mut over_force: Option<f64> = None;
-        let mut collision: Option<Failure> = None;
-        for (s, w) in raw.ft.iter().enumerate().take(n_ft.min(MAX_FT_SENSORS)) {
-            let force = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
-            let torque = (w[3] * w[3] + w[4] * w[4] + w[5] * w[5]).sqrt();
-            if force > limits.ft_hard_force {
-                over_force = over_force.or(Some(force));
-            } else if torque > limits.ft_hard_torque {
-                over_force = over_force.or(Some(torque));
-            }
-            soft.ft_ratio = soft
-                .ft_ratio
-                .max(force / limits.ft_soft_force)
-                .max(torque / limits.ft_soft_torque);
-            if limits.ft_stuck_ns > 0 {
-                let same = self.ft_prev.is_some_and(|prev| prev[s] == *w);
-                if self.ft_same[s].update(same, t, limits.ft_stuck_ns) {
-                    f.set(FaultCode::SensorStuck, NO_JOINT, s as f64);
-                }
-            }
-        }
-        self.ft_prev = Some(raw.ft);
-        match over_force {
-            Some(value) => {
-                self.over_force_count += 1;
-                if self.over_force_count >= limits.over_force_cycles {
-                    f.set(FaultCode::OverForce, NO_JOINT, value);
-                }
-            }
-            None => self.over_force_count = 0,
-        }
-
-        for j in 0..n {
-            self.position[j] = match self.offset {
-                Some(offset) => enc[j] + offset[j],
-                None => pot[j],
-            };
-        }
-
-        // External torque [28], from the absolute position once the coarse reference is done.
-        // Judged only with motor power on for the settle time, and not next to an end stop.
-        if powered {
-            self.powered_since.get_or_insert(t);
-        } else {
-            self.powered_since = None;
-        }
-        match self.offset {
-            Some(offset) => {
-                let mut q = [0.0; MAX_JOINTS];
-                for j in 0..n {
-                    q[j] = enc[j] + offset[j];
-                }
-                let residual = *self
-                    .observer
-                    .update(model, t, &q, &enc, &raw.current_measured_a);
-                let alpha = match self.residual_soft_t {
-                    Some(last) if t > last && limits.collision_soft_filter_s > 0.0 => {
-                        1.0 - (-((t - last) as f64 * 1e-9) / limits.collision_soft_filter_s).exp()
-                    }
-                    Some(_) if limits.collision_soft_filter_s > 0.0 => 0.0,
-                    _ => 1.0,
+            let step = check_jumps(&sample, &counts_prev, dt, &mut f);
+            if dt_ns != 0 {
+                let mut motion = Motion {
+                    t_prev,
+                    dt,
+                    step,
+                    speed: [0.0; MAX_JOINTS],
+                    pot_moved: [0.0; MAX_JOINTS],
+                    pot_mean: s.ring.pot_mean(&pot, n),
                 };
-                self.residual_soft_t = Some(t);
-                for (soft, r) in self.residual_soft.iter_mut().zip(residual.iter()).take(n) {
-                    *soft += alpha * (r - *soft);
-                }
-                let armed = self
-                    .powered_since
-                    .is_some_and(|since| t.saturating_sub(since) >= limits.collision_settle_ns)
-                    && self.observer.settled(t, limits.collision_settle_ns);
-                // An encoder whose count stopped dead while moving makes the observer see the
-                // abrupt stop (and the controller pushing against a joint that seems not to
-                // move) as an external torque. Until the stuck-encoder check has had its time
-                // to decide, the hard collision limit waits; if it trips while a joint's
-                // potentiometer shows the arm moving on, the fault names that encoder instead
-                // (the relay opens in the same cycle either way). A real collision that stops a
-                // joint dead is still caught within the 20 ms budget.
-                let undecided = (0..n).any(|j| {
-                    self.still[j].is_some_and(|s| {
-                        s.moving
-                            && t.saturating_sub(s.since_ns)
-                                < limits.stuck_ns + limits.stuck_persist_ns
-                    })
-                });
                 for (j, p) in params.iter().enumerate() {
-                    let near_stop = q[j] < p.stop_min + limits.collision_stop_margin
-                        || q[j] > p.stop_max - limits.collision_stop_margin;
-                    if !armed || near_stop {
-                        self.collision_count[j] = 0;
-                        continue;
-                    }
-                    let r = residual[j];
-                    soft.collision_ratio = soft
-                        .collision_ratio
-                        .max(self.residual_soft[j].abs() / p.collision_soft);
-                    if undecided {
-                        continue;
-                    }
-                    if r.abs() > p.collision_hard {
-                        self.collision_count[j] += 1;
-                    } else {
-                        self.collision_count[j] = 0;
-                    }
-                    if self.collision_count[j] >= limits.collision_cycles && collision.is_none() {
-                        collision = Some(Failure {
-                            joint: j as u32,
-                            value: r,
-                        });
-                    }
+                    motion.speed[j] = step[j] as f64 * p.rad_per_count / dt;
+                    motion.pot_moved[j] = oldest.map_or(0.0, |o| pot[j] - s.ring.pot[o][j]);
                 }
-            }
-            None => {
-                self.observer.reset();
-                self.residual_soft_t = None;
+                s.speed.check(&motion, &sample, &mut f, &mut soft);
+                still_moving = s.stuck.check(
+                    &motion,
+                    &sample,
+                    &s.encoder_pot.lag_envelope,
+                    &s.ring.window_speed,
+                    &mut f,
+                );
+                s.encoder_pot.update_lag(&motion, params);
             }
         }
+        s.ring.update_window_speed(oldest, &sample);
+        s.encoder_pot.check(&sample, &mut f);
+        s.currents.check(&sample, &mut f);
+        s.force.check(&sample, &mut f, &mut soft);
+
+        let q = s.encoder_pot.absolute(&sample);
+        for j in 0..n {
+            self.position[j] = q.map_or(pot[j], |q| q[j]);
+        }
+        let undecided = s.stuck.undecided(&sample);
+        let (collision, collision_ratio) =
+            s.collision
+                .check(&self.observer, model, &sample, q.as_ref(), undecided);
+        soft.collision_ratio = collision_ratio;
         if let Some(c) = collision {
             match still_moving.iter().take(n).position(|m| m.is_some()) {
                 Some(j) => f.set(
@@ -1094,43 +1343,13 @@ impl RawMonitor {
                 None => f.set(FaultCode::Collision, c.joint, c.value),
             }
         }
-        self.soft = soft;
+        s.soft = soft;
 
-        // Deadline misses reported by io for its previous cycle [10].
-        let missed =
-            raw.io_flags & (io_flag_bits::COMMAND_MISSED | io_flag_bits::COMMAND_REJECTED) != 0;
-        self.misses_in_row = if missed { self.misses_in_row + 1 } else { 0 };
-        if !self.miss_ring.is_empty() {
-            if self.miss_ring[self.miss_head] {
-                self.misses_in_window -= 1;
-            }
-            self.miss_ring[self.miss_head] = missed;
-            if missed {
-                self.misses_in_window += 1;
-            }
-            self.miss_head = (self.miss_head + 1) % self.miss_ring.len();
-        }
-        if self.misses_in_row >= limits.miss_consecutive {
-            f.set(
-                FaultCode::DeadlineMisses,
-                NO_JOINT,
-                self.misses_in_row as f64,
-            );
-        } else if self.misses_in_window > limits.miss_max {
-            f.set(
-                FaultCode::DeadlineMisses,
-                NO_JOINT,
-                self.misses_in_window as f64,
-            );
-        }
+        self.misses.check(raw, limits, &mut f);
 
         // This sample becomes the baseline of the next.
-        self.previous = Some((t, raw.encoder_counts));
-        self.ring_t[self.ring_head] = t;
-        self.ring_enc[self.ring_head] = enc;
-        self.ring_pot[self.ring_head] = pot;
-        self.ring_head = (self.ring_head + 1) % RING;
-        self.ring_len = (self.ring_len + 1).min(RING);
+        s.previous = Some((t, raw.encoder_counts));
+        s.ring.push(&sample);
         self.fails = f;
     }
 
@@ -1141,12 +1360,12 @@ impl RawMonitor {
 
     /// True once the coarse encoder reference is complete.
     pub(crate) fn referenced(&self) -> bool {
-        self.offset.is_some()
+        self.stream.encoder_pot.offset.is_some()
     }
 
     /// Smoothed encoder speed per joint.
     pub(crate) fn window_speed(&self) -> &[f64; MAX_JOINTS] {
-        &self.window_speed
+        &self.stream.ring.window_speed
     }
 
     /// Absolute joint position per joint after the last new raw sample, rad (m).
@@ -1161,17 +1380,51 @@ impl RawMonitor {
 
     /// True if the relay was ever seen welded.
     pub(crate) fn relay_welded(&self) -> bool {
-        self.relay_welded
+        self.relay.welded
     }
 
     /// Soft-limit measures of the last new raw sample.
     pub(crate) fn soft(&self) -> &SoftSignals {
-        &self.soft
+        &self.stream.soft
     }
 
     /// The external torque estimate per joint after the last new raw sample, Nm (N).
     #[cfg(test)]
     pub(crate) fn external_torque(&self) -> &[f64; MAX_JOINTS] {
-        self.observer.residual()
+        self.stream.collision.run.residual()
+    }
+}
+
+#[cfg(test)]
+impl RawMonitor {
+    /// The parts of the per-stream state that differ from a fresh stream's (empty right after
+    /// a restart). The destructuring names every part, so a new one must be listed here.
+    pub(crate) fn stream_parts_in_use(&self) -> Vec<&'static str> {
+        let fresh = StreamState::default();
+        let StreamState {
+            previous,
+            ring,
+            encoder_pot,
+            speed,
+            stuck,
+            currents,
+            force,
+            collision,
+            soft,
+        } = &self.stream;
+        [
+            ("previous", *previous != fresh.previous),
+            ("ring", *ring != fresh.ring),
+            ("encoder_pot", *encoder_pot != fresh.encoder_pot),
+            ("speed", *speed != fresh.speed),
+            ("stuck", *stuck != fresh.stuck),
+            ("currents", *currents != fresh.currents),
+            ("force", *force != fresh.force),
+            ("collision", *collision != fresh.collision),
+            ("soft", *soft != fresh.soft),
+        ]
+        .into_iter()
+        .filter_map(|(name, in_use)| in_use.then_some(name))
+        .collect()
     }
 }

@@ -52,7 +52,7 @@ pub(crate) const SETTLE_TIME_CONSTANTS: f64 = 5.0;
 const RESET_GAP_NS: u64 = 20_000_000;
 
 /// Observer state between samples.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 struct State {
     t_ns: u64,
     /// Relative encoder position of the last sample (for the velocity difference).
@@ -69,15 +69,36 @@ struct State {
     started_ns: u64,
 }
 
-/// The momentum observer of one supervisor.
+/// One run of the observer on one raw stream: its state and last residual. The default is a
+/// forgotten run (the next sample starts a new one).
+#[derive(Debug, Clone, Default, PartialEq)]
+pub(crate) struct ObserverRun {
+    state: Option<State>,
+    residual: JointVector,
+}
+
+impl ObserverRun {
+    /// The estimated external torque per joint, Nm (N), after the last update.
+    #[cfg(test)]
+    pub(crate) fn residual(&self) -> &JointVector {
+        &self.residual
+    }
+
+    /// True once the current run has lasted `settle_ns` at time `t_ns`.
+    pub(crate) fn settled(&self, t_ns: u64, settle_ns: u64) -> bool {
+        self.state
+            .is_some_and(|s| t_ns.saturating_sub(s.started_ns) >= settle_ns)
+    }
+}
+
+/// The momentum observer of one supervisor: its parameters from the model (its state between
+/// samples is an [`ObserverRun`], owned by the raw stream it runs on).
 #[derive(Debug, Clone)]
 pub(crate) struct CollisionObserver {
     n: usize,
     /// Observer gain K, 1/s.
     gain: f64,
     torque_per_amp: JointVector,
-    state: Option<State>,
-    residual: JointVector,
 }
 
 impl CollisionObserver {
@@ -92,27 +113,7 @@ impl CollisionObserver {
             n,
             gain: 1.0 / time_constant_s.max(1e-4),
             torque_per_amp,
-            state: None,
-            residual: [0.0; MAX_JOINTS],
         }
-    }
-
-    /// Forgets everything: the next sample starts a new run.
-    pub(crate) fn reset(&mut self) {
-        self.state = None;
-        self.residual = [0.0; MAX_JOINTS];
-    }
-
-    /// The estimated external torque per joint, Nm (N), after the last update.
-    #[cfg(test)]
-    pub(crate) fn residual(&self) -> &JointVector {
-        &self.residual
-    }
-
-    /// True once the current run has lasted `settle_ns` at time `t_ns`.
-    pub(crate) fn settled(&self, t_ns: u64, settle_ns: u64) -> bool {
-        self.state
-            .is_some_and(|s| t_ns.saturating_sub(s.started_ns) >= settle_ns)
     }
 
     /// The driving term u (see the module documentation) at position `q`, velocity `v` with
@@ -139,24 +140,25 @@ impl CollisionObserver {
 
     /// One sample at `t_ns`: absolute joint position `q` (rad, m), relative encoder position
     /// `enc` (the velocity is differentiated from it) and measured motor current `current` (A),
-    /// all finite. Returns the residual.
+    /// all finite, for the observer run `run`. Returns the residual.
     pub(crate) fn update(
-        &mut self,
+        &self,
+        run: &mut ObserverRun,
         model: &Robot,
         t_ns: u64,
         q: &JointVector,
         enc: &JointVector,
         current: &[f64],
-    ) -> &JointVector {
+    ) -> JointVector {
         let n = self.n;
-        let restart = match &self.state {
+        let restart = match &run.state {
             None => true,
             Some(s) => t_ns <= s.t_ns || t_ns - s.t_ns > RESET_GAP_NS,
         };
         if restart {
             let zero = [0.0; MAX_JOINTS];
             let u = self.drive(model, q, &zero, &zero, current);
-            self.state = Some(State {
+            run.state = Some(State {
                 t_ns,
                 enc: *enc,
                 v: zero,
@@ -166,11 +168,11 @@ impl CollisionObserver {
                 p0: zero,
                 started_ns: t_ns,
             });
-            self.residual = zero;
-            return &self.residual;
+            run.residual = zero;
+            return run.residual;
         }
-        let Some(mut s) = self.state else {
-            return &self.residual;
+        let Some(mut s) = run.state else {
+            return run.residual;
         };
         let dt = (t_ns - s.t_ns) as f64 * 1e-9;
         let alpha = 1.0 - (-2.0 * core::f64::consts::PI * VELOCITY_CUTOFF_HZ * dt).exp();
@@ -191,18 +193,18 @@ impl CollisionObserver {
         let mut residual = [0.0; MAX_JOINTS];
         for j in 0..n {
             s.u[j] += alpha * (u[j] - s.u[j]);
-            s.integral[j] += (s.u[j] + self.residual[j]) * dt;
+            s.integral[j] += (s.u[j] + run.residual[j]) * dt;
             residual[j] = self.gain * (p[j] - s.p0[j] - s.integral[j]);
         }
         if residual.iter().take(n).all(|r| r.is_finite()) {
             s.t_ns = t_ns;
             s.enc = *enc;
             s.m = m;
-            self.state = Some(s);
-            self.residual = residual;
+            run.state = Some(s);
+            run.residual = residual;
         } else {
-            self.reset();
+            *run = ObserverRun::default();
         }
-        &self.residual
+        run.residual
     }
 }

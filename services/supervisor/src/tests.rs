@@ -1074,6 +1074,77 @@ fn requests_that_do_not_apply_are_refused() {
 }
 
 #[test]
+fn a_raw_stream_restart_leaves_no_state_of_the_old_stream_in_any_check() {
+    let robot = robot();
+    let dt = PERIOD as f64 * 1e-9;
+    let mut rig = Rig::with_joint_at(0, robot.joints[0].limits.rom_min + 0.05);
+    rig.enable();
+    // Joint 0 at its top speed, the F/T readings repeating, then one sample that starts every
+    // timer and counter: overspeed, currents, encoder against potentiometer, over-force.
+    let v = joint_speed(0);
+    rig.ft_frozen = Some(rig.samples.raw.ft);
+    for _ in 0..50 {
+        rig.q[0] += v * dt;
+        rig.cycle();
+    }
+    rig.q[0] += 1.3 * config().overspeed_factor * v * dt;
+    rig.pot_offset[4] = 0.2;
+    let limit = |j: usize| robot.joints[j].actuator.current_limit_a;
+    rig.cycle_with(|s| {
+        s.raw.current_measured_a[2] = 1.5 * limit(2);
+        s.raw.amp_enabled_out &= !(1 << 3);
+        s.raw.current_measured_a[3] = 0.5 * limit(3);
+        s.raw.ft[1][0] = 200.0;
+    });
+    assert_eq!(
+        rig.sup.monitor.stream_parts_in_use(),
+        [
+            "previous",
+            "ring",
+            "encoder_pot",
+            "speed",
+            "stuck",
+            "currents",
+            "force",
+            "collision",
+            "soft"
+        ]
+    );
+    rig.sup.monitor.restart_stream();
+    assert_eq!(
+        rig.sup.monitor.stream_parts_in_use(),
+        Vec::<&str>::new(),
+        "state of the old stream survived its restart"
+    );
+    assert!(!rig.sup.monitor.referenced());
+}
+
+#[test]
+fn a_restarted_io_with_reset_counters_is_judged_against_its_own_samples_only() {
+    let mut rig = Rig::new();
+    rig.start();
+    let rpc = robot().joints[2].rad_per_count();
+    // The new io's counters start elsewhere: 5000 counts are an encoder jump within one stream
+    // (see `status_is_filled_from_every_stream`), not across a restart.
+    rig.samples.raw.header.instance = 30;
+    rig.seqs[0] = 0;
+    rig.count_offset[2] = 5000;
+    for _ in 0..2 * config().reference_samples {
+        rig.cycle();
+        assert!(
+            !rig.sup.monitor.fails().has(FaultCode::EncoderJump),
+            "the old stream's counts were the baseline of the new one"
+        );
+        assert_ne!(rig.state(), SafetyState::Fault);
+    }
+    // The coarse reference was taken again from the new stream: the position is the true one,
+    // not 5000 counts off.
+    assert!(rig.sup.monitor.referenced());
+    let error = rig.sup.monitor.position()[2] - rig.q[2];
+    assert!(error.abs() < 100.0 * rpc, "position off by {error} rad");
+}
+
+#[test]
 fn a_restart_while_ready_never_enables_and_while_enabled_is_a_fault() {
     let mut rig = Rig::new();
     rig.start();
