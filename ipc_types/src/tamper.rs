@@ -106,6 +106,7 @@ pub struct TamperResponse {
 }
 
 const _: () = assert!(core::mem::size_of::<TamperRequest>() == 32);
+const _: () = assert!(core::mem::size_of::<TamperResponse>() == 8);
 
 crate::requests::request_service_marker!(
     /// exoctl -> io: message faults on raw samples and amplifier outputs.
