@@ -1,6 +1,6 @@
 //! Exact service contracts against the real binaries: a service that another process created
-//! before the stack with other limits than exo's (room for four command publishers, two
-//! controller servers) makes every process that opens it refuse to start with exit code 69 and
+//! before the stack with other limits than exo's (room for four command, raw or relay-output
+//! publishers, two controller servers) makes every process that opens it refuse to start with exit code 69 and
 //! a line naming the service, the key and both values; a stack on services it created itself
 //! starts, and a restarted service passes the check against the services that survived it.
 
@@ -13,7 +13,7 @@ use ipc_types::contract::{PubSubContract, RequestResponseContract};
 use ipc_types::requests::{
     ControllerRequest, ControllerResponse, ControllerService, RequestService,
 };
-use ipc_types::topics::{CommandTopic, Topic};
+use ipc_types::topics::{CommandTopic, RawTopic, SafetyOutputsTopic, Topic};
 use ipc_types::{Command as CommandSample, SafetyState, ServiceId};
 use service_common::{create_node, exit, iceoryx_config};
 
@@ -45,6 +45,61 @@ fn assert_refused(binary: &str, deployment: &Deployment, args: &[&str], expected
         .unwrap_or_else(|| panic!("{binary}: no line naming {expected:?}; stderr: {stderr}"));
     assert!(line.contains("refused"), "{binary}: {line}");
     eprintln!("{binary} {args:?} refused as it should: {line}");
+}
+
+/// Creates topic `T` as a foreign process could before the stack starts: exo's contract, but
+/// room for four publishers (iceoryx2 would open it for anyone asking for one).
+fn precreate_with_four_publishers<T: Topic>(
+    node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<
+    iceoryx2::prelude::ipc::Service,
+    T::Payload,
+    (),
+> {
+    let c = PubSubContract::of::<T>();
+    let name = iceoryx2::prelude::ServiceName::new(T::NAME).expect("name");
+    node.service_builder(&name)
+        .publish_subscribe::<T::Payload>()
+        .max_publishers(4)
+        .max_subscribers(c.max_subscribers)
+        .max_nodes(c.max_nodes)
+        .subscriber_max_buffer_size(c.subscriber_max_buffer_size)
+        .history_size(c.history_size)
+        .enable_safe_overflow(c.safe_overflow)
+        .subscriber_max_borrowed_samples(c.subscriber_max_borrowed_samples)
+        .create()
+        .unwrap_or_else(|e| panic!("pre-creating {}: {e:?}", T::NAME))
+}
+
+/// io's raw data and the supervisor's relay outputs, pre-created with room for four
+/// publishers: their publishers and every subscriber refuse, naming the service.
+#[test]
+fn io_and_supervisor_outputs_created_with_four_publisher_slots_make_their_openers_refuse() {
+    let _serial = integration_tests::serial();
+    let deployment = deployment("contract_outputs", true, &[]);
+    let iox = iceoryx_config(&deployment.loaded.config.ipc).expect("iceoryx2 config");
+    let node = create_node("foreign", &iox).expect("node");
+    {
+        let _raw = precreate_with_four_publishers::<RawTopic>(&node);
+        let expected = [
+            "exo/raw (publish-subscribe)",
+            "max_publishers is 4, exo's contract says 1",
+        ];
+        for binary in ["io", "estimator", "supervisor", "recorder"] {
+            assert_refused(binary, &deployment, &[], &expected);
+        }
+    }
+    {
+        let _outputs = precreate_with_four_publishers::<SafetyOutputsTopic>(&node);
+        let expected = [
+            "exo/hw/safety_out (publish-subscribe)",
+            "max_publishers is 4, exo's contract says 1",
+        ];
+        for binary in ["supervisor", "sim_plant", "recorder"] {
+            assert_refused(binary, &deployment, &[], &expected);
+        }
+    }
+    drop(node);
 }
 
 #[test]
