@@ -1,8 +1,9 @@
 //! Exact service contracts against the real binaries: a service that another process created
 //! before the stack with other limits than exo's (room for four command, raw or relay-output
 //! publishers, two controller servers) makes every process that opens it refuse to start with
-//! exit code 69 and a line naming the service, the key and both values; a stack on services it created itself
-//! starts, and a restarted service passes the check against the services that survived it.
+//! exit code 69 and a line naming the service, the key and both values; a stack on services it
+//! created itself starts, and a restarted service passes the check against the services that
+//! survived it.
 
 use std::process::Command;
 use std::time::{Duration, Instant};
