@@ -144,31 +144,70 @@ pub fn status_json(loaded: &LoadedConfig, link: &Observers, latest: &Latest) -> 
     })
 }
 
-/// Every publisher of every control topic: pid, executable, and whether it is the stack's own
-/// process of the topic's role (`service_common::identity`, judged against exoctl's binary
-/// directory and the marker of the process publishing `exo/safety`, if that one is the
-/// supervisor binary; the supervisor's own verdict is its `foreign_publisher` fault).
+/// Every server of the state-changing request services and every publisher of every control
+/// topic: pid, executable, and whether it is the stack's own process of the port's role
+/// (`service_common::identity`, judged against exoctl's binary directory and the marker of the
+/// process publishing `exo/safety`, if that one is the supervisor binary; the supervisor's own
+/// verdict is its `foreign_publisher` fault).
 pub fn publishers_json(node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>) -> Value {
+    use ipc_types::requests::{
+        ControllerService, OperatorService, RequestService, SupervisorStopService,
+    };
     use ipc_types::topics::{
         AmpOutputsTopic, CommandTopic, EstimateTopic, HwSensorsTopic, RawTopic, SafetyOutputsTopic,
         SafetyStatusTopic, Topic,
     };
     use service_common::identity::{self, ProcFs, ProcessTable, StackIdentity};
-    use service_common::publisher_pids;
-    let topics: [(&str, Result<Vec<u32>>); 7] = [
+    use service_common::{publisher_pids, server_pids};
+    // (kind, service, its pids): the request servers, then the control topics' publishers.
+    let ports: [(&str, &str, Result<Vec<u32>>); 10] = [
         (
+            "server",
+            OperatorService::NAME,
+            server_pids::<OperatorService>(node),
+        ),
+        (
+            "server",
+            SupervisorStopService::NAME,
+            server_pids::<SupervisorStopService>(node),
+        ),
+        (
+            "server",
+            ControllerService::NAME,
+            server_pids::<ControllerService>(node),
+        ),
+        (
+            "publisher",
             SafetyStatusTopic::NAME,
             publisher_pids::<SafetyStatusTopic>(node),
         ),
         (
+            "publisher",
             SafetyOutputsTopic::NAME,
             publisher_pids::<SafetyOutputsTopic>(node),
         ),
-        (CommandTopic::NAME, publisher_pids::<CommandTopic>(node)),
-        (RawTopic::NAME, publisher_pids::<RawTopic>(node)),
-        (EstimateTopic::NAME, publisher_pids::<EstimateTopic>(node)),
-        (HwSensorsTopic::NAME, publisher_pids::<HwSensorsTopic>(node)),
         (
+            "publisher",
+            CommandTopic::NAME,
+            publisher_pids::<CommandTopic>(node),
+        ),
+        (
+            "publisher",
+            RawTopic::NAME,
+            publisher_pids::<RawTopic>(node),
+        ),
+        (
+            "publisher",
+            EstimateTopic::NAME,
+            publisher_pids::<EstimateTopic>(node),
+        ),
+        (
+            "publisher",
+            HwSensorsTopic::NAME,
+            publisher_pids::<HwSensorsTopic>(node),
+        ),
+        (
+            "publisher",
             AmpOutputsTopic::NAME,
             publisher_pids::<AmpOutputsTopic>(node),
         ),
@@ -176,7 +215,11 @@ pub fn publishers_json(node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Servi
     let mut stack = StackIdentity::own();
     // The stack's marker is the supervisor's (exoctl status itself is started by hand); a
     // supervisor in its systemd unit means the stack runs under systemd (its units attest).
-    if let (Some(stack), Some(Ok(pids))) = (stack.as_mut(), topics.first().map(|(_, p)| p)) {
+    let supervisor_pids = ports
+        .iter()
+        .find(|(_, service, _)| *service == SafetyStatusTopic::NAME)
+        .map(|(_, _, pids)| pids);
+    if let (Some(stack), Some(Ok(pids))) = (stack.as_mut(), supervisor_pids) {
         for pid in pids {
             if identity::runs_in_unit_of(&ProcFs, *pid, "supervisor") {
                 stack.under_systemd = true;
@@ -191,48 +234,21 @@ pub fn publishers_json(node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Servi
             }
         }
     }
-    use ipc_types::requests::{
-        ControllerService, OperatorService, RequestService, SupervisorStopService,
-    };
-    use service_common::server_pids;
-    let servers: [(&str, Result<Vec<u32>>); 3] = [
-        (OperatorService::NAME, server_pids::<OperatorService>(node)),
-        (
-            SupervisorStopService::NAME,
-            server_pids::<SupervisorStopService>(node),
-        ),
-        (
-            ControllerService::NAME,
-            server_pids::<ControllerService>(node),
-        ),
-    ];
     let mut out = Vec::new();
-    for (service, pids) in &servers {
-        let (Some(role), Ok(pids)) = (identity::server_role(service), pids) else {
-            continue;
+    for (kind, service, pids) in &ports {
+        let roles = match *kind {
+            "server" => identity::server_roles(service),
+            _ => identity::publisher_roles(service),
         };
-        for &pid in pids {
-            let verdict = identity::attest(&ProcFs, stack.as_ref(), role, pid);
-            out.push(json!({
-                "kind": "server",
-                "topic": service,
-                "role": role,
-                "pid": pid,
-                "exe": ProcFs.exe(pid).map(|e| e.display().to_string()),
-                "foreign": verdict.is_err(),
-                "why": verdict.err().map(|f| f.reason),
-            }));
+        let Ok(pids) = pids else { continue };
+        if roles.is_empty() {
+            continue;
         }
-    }
-    for (topic, pids) in &topics {
-        let (roles, Ok(pids)) = (identity::publisher_roles(topic), pids) else {
-            continue;
-        };
         for &pid in pids {
             let verdict = identity::attest_roles(&ProcFs, stack.as_ref(), roles, pid);
             out.push(json!({
-                "kind": "publisher",
-                "topic": topic,
+                "kind": kind,
+                "topic": service,
                 "role": roles.join(","),
                 "pid": pid,
                 "exe": ProcFs.exe(pid).map(|e| e.display().to_string()),

@@ -74,7 +74,6 @@ fn systemd_cgroup(text: &str) -> Option<&str> {
     paths()
         .find(|p| exo_unit(p).is_some())
         .or_else(|| text.lines().find_map(|l| l.strip_prefix("0::")))
-        .or_else(|| text.lines().find_map(|l| l.strip_prefix("1:name=systemd:")))
         .or_else(|| {
             text.lines()
                 .find(|l| l.contains(":name=systemd:"))
@@ -224,14 +223,15 @@ pub fn publisher_roles(topic: &str) -> &'static [&'static str] {
 }
 
 /// The binary whose process is the one server of the request service `service` (the operator
-/// and stop requests of the supervisor, the controller's, the plant's); None for others.
-pub fn server_role(service: &str) -> Option<&'static str> {
-    Some(match service {
-        "exo/supervisor/request" | "exo/supervisor/stop" => "supervisor",
-        "exo/controller/request" => "controller",
-        "exo/sim/request" | "exo/sim/stop" => "sim_plant",
-        _ => return None,
-    })
+/// and stop requests of the supervisor, the controller's, the plant's), as
+/// [`publisher_roles`] gives them for topics; empty for others.
+pub fn server_roles(service: &str) -> &'static [&'static str] {
+    match service {
+        "exo/supervisor/request" | "exo/supervisor/stop" => &["supervisor"],
+        "exo/controller/request" => &["controller"],
+        "exo/sim/request" | "exo/sim/stop" => &["sim_plant"],
+        _ => &[],
+    }
 }
 
 /// Whether `pid` is the stack's own process of one of `roles` (see [`attest`]); the reason

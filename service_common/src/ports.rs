@@ -64,8 +64,7 @@ impl<T: Topic> Sender<T> {
     /// process already publishes on it.
     pub fn open(node: &Node<ipc::Service>) -> Result<Self> {
         let services = open_topic::<T>(node)?;
-        let started = Instant::now();
-        let mut last_warning: Option<Instant> = None;
+        let mut slot = SlotWait::new(T::NAME);
         let publisher = loop {
             match services
                 .data
@@ -75,23 +74,7 @@ impl<T: Topic> Sender<T> {
             {
                 Ok(p) => break p,
                 Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {
-                    if started.elapsed() > PORT_RETRY {
-                        // A foreign holder (not a copy of this very binary of this stack) is
-                        // waited out rather than refused: exiting would only restart this
-                        // service until the restart policy gives up, and the real service
-                        // must get the slot the moment the foreign one is gone.
-                        match foreign_holder(publisher_pids_of(&services.data)) {
-                            Some(holder) => {
-                                if termination_requested() {
-                                    return Err(PortRefused { service: T::NAME }.into());
-                                }
-                                warn_foreign_holder(T::NAME, &holder, &mut last_warning);
-                            }
-                            None => return Err(PortRefused { service: T::NAME }.into()),
-                        }
-                    }
-                    cleanup_dead_nodes(node.config());
-                    std::thread::sleep(Duration::from_millis(50));
+                    slot.taken(node, || publisher_pids_of(&services.data))?;
                 }
                 Err(e) => return Err(anyhow!("creating publisher of {}: {e:?}", T::NAME)),
             }
@@ -260,9 +243,9 @@ impl<T: Topic> Receiver<T> {
         Ok(Self {
             subscriber,
             listener,
-            gate: (gated && !identity::publisher_roles(T::NAME).is_empty()).then(|| {
-                std::cell::RefCell::new(PublisherGate::new(identity::publisher_roles(T::NAME)))
-            }),
+            gate: Some(identity::publisher_roles(T::NAME))
+                .filter(|roles| gated && !roles.is_empty())
+                .map(|roles| std::cell::RefCell::new(PublisherGate::new(roles))),
             data: services.data,
         })
     }
@@ -432,26 +415,12 @@ pub struct Server<S: RequestService> {
 impl<S: RequestService> Server<S> {
     pub fn open(node: &Node<ipc::Service>) -> Result<Self> {
         let factory = open_request_service::<S>(node)?;
-        let started = Instant::now();
-        let mut last_warning: Option<Instant> = None;
+        let mut slot = SlotWait::new(S::NAME);
         let server = loop {
             match factory.server_builder().create() {
                 Ok(s) => break s,
                 Err(ServerCreateError::ExceedsMaxSupportedServers) => {
-                    if started.elapsed() > PORT_RETRY {
-                        // As for a publisher slot: a foreign holder is waited out.
-                        match foreign_holder(server_pids_of::<S>(&factory)) {
-                            Some(holder) => {
-                                if termination_requested() {
-                                    return Err(PortRefused { service: S::NAME }.into());
-                                }
-                                warn_foreign_holder(S::NAME, &holder, &mut last_warning);
-                            }
-                            None => return Err(PortRefused { service: S::NAME }.into()),
-                        }
-                    }
-                    cleanup_dead_nodes(node.config());
-                    std::thread::sleep(Duration::from_millis(50));
+                    slot.taken(node, || server_pids_of::<S>(&factory))?;
                 }
                 Err(e) => return Err(anyhow!("creating server of {}: {e:?}", S::NAME)),
             }
@@ -609,19 +578,72 @@ pub fn stop_request<S: RequestService>(
     client.call(request, timeout.saturating_sub(started.elapsed()))
 }
 
-/// The holder among `holders` (the pids of a port slot's holders) if this process belongs to
-/// a managed stack (started by exoctl with its marker, or in an exo systemd unit) and the
-/// holder is not this stack's own process of this binary. A second instance of the stack's
-/// own service, and any process started by hand, is refused as before: only the managed
-/// service waits.
-fn foreign_holder(holders: Vec<u32>) -> Option<ForeignProcess> {
+/// How a service waits for the one publisher or server slot of a service: the slots of dead
+/// processes are reclaimed and the creation retried for [`PORT_RETRY`]. After that a foreign
+/// holder (not a copy of this very binary of this stack) is waited out rather than refused:
+/// exiting would only restart this service until the restart policy gives up, and the real
+/// service must get the slot the moment the foreign one is gone. A second instance of the
+/// stack's own service, and any process started by hand, is refused: only a managed service
+/// waits.
+struct SlotWait {
+    service: &'static str,
+    started: Instant,
+    last_warning: Option<Instant>,
+    /// This process's stack identity and binary name if it belongs to a managed stack, read
+    /// from /proc the first time a holder is judged (it does not change while it runs).
+    managed: Option<Option<(StackIdentity, String)>>,
+}
+
+impl SlotWait {
+    fn new(service: &'static str) -> Self {
+        Self {
+            service,
+            started: Instant::now(),
+            last_warning: None,
+            managed: None,
+        }
+    }
+
+    /// The slot is taken (its holders' pids from `holders`): Ok to try again, after a pause
+    /// and reclaiming dead processes' slots, or the refusal.
+    fn taken(
+        &mut self,
+        node: &Node<ipc::Service>,
+        holders: impl FnOnce() -> Vec<u32>,
+    ) -> Result<()> {
+        if self.started.elapsed() > PORT_RETRY {
+            let managed = self.managed.get_or_insert_with(managed_identity);
+            let holder = managed.as_ref().and_then(|(stack, binary)| {
+                identity::first_foreign(&ProcFs, Some(stack), binary, holders())
+            });
+            match holder {
+                Some(holder) if !termination_requested() => {
+                    warn_foreign_holder(self.service, &holder, &mut self.last_warning);
+                }
+                _ => {
+                    return Err(PortRefused {
+                        service: self.service,
+                    }
+                    .into());
+                }
+            }
+        }
+        cleanup_dead_nodes(node.config());
+        std::thread::sleep(Duration::from_millis(50));
+        Ok(())
+    }
+}
+
+/// This process's stack identity and binary name if it belongs to a managed stack (started
+/// by exoctl with its marker, or in an exo systemd unit).
+fn managed_identity() -> Option<(StackIdentity, String)> {
     let stack = StackIdentity::own()?;
     if stack.marker.is_none() && !stack.under_systemd {
         return None;
     }
     let own_binary = std::env::current_exe().ok()?;
     let own_binary = own_binary.file_name()?.to_str()?.to_owned();
-    identity::first_foreign(&ProcFs, Some(&stack), &own_binary, holders)
+    Some((stack, own_binary))
 }
 
 /// Logs (at most every 5 s) that a foreign process holds the publisher slot this service

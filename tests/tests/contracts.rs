@@ -15,7 +15,7 @@ use ipc_types::requests::{
     ControllerRequest, ControllerResponse, ControllerService, RequestService,
 };
 use ipc_types::topics::{CommandTopic, RawTopic, SafetyOutputsTopic, Topic};
-use ipc_types::{Command as CommandSample, SafetyState, ServiceId};
+use ipc_types::{SafetyState, ServiceId};
 use service_common::{create_node, exit, iceoryx_config};
 
 /// Bound for one process that is expected to refuse at once.
@@ -109,22 +109,7 @@ fn a_command_topic_created_with_four_publisher_slots_makes_every_process_that_op
     let deployment = deployment("contract_cmd", true, &[]);
     let iox = iceoryx_config(&deployment.loaded.config.ipc).expect("iceoryx2 config");
     let node = create_node("foreign", &iox).expect("node");
-    // What a foreign process could do before the stack starts: exo's contract, but four
-    // publishers instead of one (iceoryx2 would open it for anyone asking for one).
-    let c = PubSubContract::of::<CommandTopic>();
-    let name = iceoryx2::prelude::ServiceName::new(CommandTopic::NAME).expect("name");
-    let foreign = node
-        .service_builder(&name)
-        .publish_subscribe::<CommandSample>()
-        .max_publishers(4)
-        .max_subscribers(c.max_subscribers)
-        .max_nodes(c.max_nodes)
-        .subscriber_max_buffer_size(c.subscriber_max_buffer_size)
-        .history_size(c.history_size)
-        .enable_safe_overflow(c.safe_overflow)
-        .subscriber_max_borrowed_samples(c.subscriber_max_borrowed_samples)
-        .create()
-        .expect("pre-creating exo/command");
+    let foreign = precreate_with_four_publishers::<CommandTopic>(&node);
 
     let expected = [
         "exo/command (publish-subscribe)",

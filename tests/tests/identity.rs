@@ -76,13 +76,11 @@ trait Foreign {
     fn counts_samples(&self) -> bool;
 }
 
-/// This test process, publishing forged samples of `T` made by `forge`.
-struct ForgedSamples<T: Topic, F: FnMut(&Latest) -> Option<T::Payload>> {
-    sender: Sender<T>,
-    forge: F,
-}
+/// This test process, forging samples each round with its own publishers: the closure sends
+/// them and returns how many rounds it sent in (0 or 1).
+struct Forging<F: FnMut(&Latest) -> u64>(F);
 
-impl<T: Topic, F: FnMut(&Latest) -> Option<T::Payload>> Foreign for ForgedSamples<T, F> {
+impl<F: FnMut(&Latest) -> u64> Foreign for Forging<F> {
     fn pid(&self) -> u32 {
         std::process::id()
     }
@@ -90,13 +88,7 @@ impl<T: Topic, F: FnMut(&Latest) -> Option<T::Payload>> Foreign for ForgedSample
         std::env::current_exe().expect("own executable")
     }
     fn act(&mut self, latest: &Latest) -> u64 {
-        match (self.forge)(latest) {
-            Some(sample) => {
-                self.sender.send(&sample).expect("foreign send");
-                1
-            }
-            None => 0,
-        }
+        (self.0)(latest)
     }
     fn counts_samples(&self) -> bool {
         true
@@ -330,11 +322,17 @@ fn foreign_publisher_scenario<T: Topic>(
 
 /// Takes the slot of `T` with this test process's own publisher, sending `forge`'s samples.
 fn forged<T: Topic + 'static>(
-    forge: impl FnMut(&Latest) -> Option<T::Payload> + 'static,
+    mut forge: impl FnMut(&Latest) -> Option<T::Payload> + 'static,
 ) -> impl FnOnce(&mut TestStack) -> Box<dyn Foreign> {
     move |s| {
         let sender = Sender::<T>::open(s.link.node()).expect("the foreign publisher's slot");
-        Box::new(ForgedSamples { sender, forge })
+        Box::new(Forging(move |l: &Latest| match forge(l) {
+            Some(sample) => {
+                sender.send(&sample).expect("foreign send");
+                1
+            }
+            None => 0,
+        }))
     }
 }
 
@@ -445,7 +443,7 @@ fn a_foreign_supervisor_closing_the_relay_never_powers_the_motors_and_the_superv
     outputs.relay_close = 1;
     let mut watch = Watch::default();
     let mut seq = forged_status.header.seq;
-    let mut forge = |l: &Latest| -> u64 {
+    let mut foreign = Forging(move |l: &Latest| -> u64 {
         let Some(truth) = l.truth else { return 0 };
         seq += 1;
         forged_status.header.seq = seq;
@@ -455,29 +453,21 @@ fn a_foreign_supervisor_closing_the_relay_never_powers_the_motors_and_the_superv
         status_tx.send(&forged_status).expect("forged status");
         outputs_tx.send(&outputs).expect("forged outputs");
         1
-    };
-    let logs = s.deployment.dir.join("logs");
+    });
+    let supervisor_log = s.deployment.dir.join("logs/supervisor.log");
     let until = s.plant_time() + 100_000_000;
-    let started = Instant::now();
-    let mut waiting_seen = false;
-    loop {
-        s.poll();
-        watch.sent += forge(&s.latest);
-        watch.max_travel_deg = watch.max_travel_deg.max(travel_deg(&q0, &s.latest));
-        watch.powered |= s.latest.truth.is_some_and(|t| t.powered());
-        waiting_seen = waiting_seen
-            || std::fs::read_to_string(logs.join("supervisor.log"))
-                .is_ok_and(|t| t.contains("is held by a foreign process"));
-        if waiting_seen && s.plant_time() >= until {
-            break;
-        }
-        assert!(
-            started.elapsed() < WAIT,
-            "timed out: supervisor waiting {waiting_seen}, plant time {}",
-            s.plant_time()
-        );
-        std::thread::sleep(Duration::from_millis(1));
-    }
+    drive_foreign(
+        &mut s,
+        &mut foreign,
+        &q0,
+        &mut watch,
+        "the supervisor waiting for its slot and 100 ms more of plant time",
+        |l| {
+            l.truth.is_some_and(|t| t.header.t_ns >= until)
+                && std::fs::read_to_string(&supervisor_log)
+                    .is_ok_and(|t| t.contains("is held by a foreign process"))
+        },
+    );
     assert!(
         watch.sent > 100,
         "the foreign supervisor sent {}",
@@ -501,7 +491,7 @@ fn a_foreign_supervisor_closing_the_relay_never_powers_the_motors_and_the_superv
     let waiting_pid = s.stack.pid(name).expect("the restarted supervisor runs");
 
     // Gone: the real supervisor starts, the operator resets (if it restored a fault), enables.
-    drop((status_tx, outputs_tx));
+    drop(foreign);
     s.wait_until("the real supervisor's status", |l| {
         l.status.is_some_and(|st| st.header.instance != 0xf0e1_9003)
     });
