@@ -11,6 +11,7 @@ pub mod notify;
 pub mod ports;
 pub mod presence;
 pub mod realtime;
+pub mod shell;
 pub mod tamper;
 pub mod wakeup_probe;
 
@@ -211,6 +212,20 @@ pub fn monotonic_ns() -> u64 {
         // CLOCK_MONOTONIC is mandatory on Linux; if it ever failed, a zero time makes every
         // freshness check fail, which is the safe direction.
         Err(_) => 0,
+    }
+}
+
+/// CLOCK_MONOTONIC as a cycle's [`cycle::Clock`].
+#[derive(Debug, Default, Clone, Copy)]
+pub struct MonotonicClock;
+
+impl cycle::Clock for MonotonicClock {
+    fn now_ns(&self) -> u64 {
+        monotonic_ns()
+    }
+
+    fn sleep_until_ns(&self, t_ns: u64) {
+        sleep_until_ns(t_ns)
     }
 }
 

@@ -321,6 +321,22 @@ impl<T: Topic> Receiver<T> {
     }
 }
 
+impl<T: Topic> cycle::TxPort<T::Payload> for Sender<T> {
+    fn send(&self, value: &T::Payload) -> Result<()> {
+        Sender::send(self, value)
+    }
+}
+
+impl<T: Topic> cycle::RxPort<T::Payload> for Receiver<T> {
+    fn wait(&self, timeout: Duration) -> Result<bool> {
+        Receiver::wait(self, timeout)
+    }
+
+    fn drain(&self, f: &mut dyn FnMut(&T::Payload)) -> Result<usize> {
+        Receiver::drain(self, f)
+    }
+}
+
 /// An observer's subscriber of topic `T` (exoctl, tests): no listener, and never one of the
 /// [`SERVICE_SUBSCRIBER_RESERVE`] slots the services need, so that observers — stalled ones
 /// included — can never lock a service out of its inputs. Polled with [`Observer::drain`].

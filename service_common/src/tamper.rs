@@ -4,18 +4,20 @@
 //! binaries. The service's core never sees it; it is opened only where the deployment sets
 //! `sim.fault_injection`.
 
+use std::cell::RefCell;
+
 use anyhow::Result;
+use cycle::TxPort;
 use iceoryx2::node::Node;
 use iceoryx2::prelude::ipc;
 use ipc_types::requests::RequestService;
 use ipc_types::tamper::{TamperRequest, TamperResponse, tamper_kind, tamper_stream};
-use ipc_types::topics::Topic;
 use ipc_types::{
     AmpOutputs, Command, Estimate, Header, MAX_JOINTS, RawSensors, RejectReason, SafetyOutputs,
     SafetyStatus,
 };
 
-use crate::{Sender, Server};
+use crate::Server;
 
 /// A sample the tamper can change: its header and one value per joint.
 pub trait Tamperable: Copy {
@@ -117,6 +119,20 @@ pub enum TamperOutput<P> {
     Two(P, P),
     /// Publish nothing.
     Nothing,
+}
+
+impl<P> TamperOutput<P> {
+    /// Sends what is to be published, in order, with `send`.
+    pub fn send_each(self, mut send: impl FnMut(&P) -> Result<()>) -> Result<()> {
+        match self {
+            TamperOutput::One(s) => send(&s),
+            TamperOutput::Two(a, b) => {
+                send(&a)?;
+                send(&b)
+            }
+            TamperOutput::Nothing => Ok(()),
+        }
+    }
 }
 
 /// The active message fault of one stream and the samples it needs to remember.
@@ -264,14 +280,16 @@ pub fn check_request(
 }
 
 /// The tamper port of one service: a request server (only with `sim.fault_injection`) and the
-/// faults of its one or two output streams.
+/// faults of its one or two output streams. Shared by reference between the process's shell
+/// (which serves the requests) and the tampered output ports of its cycle ([`Tamper::primary`],
+/// [`Tamper::secondary`]): the streams sit in cells, each borrowed only for one sample.
 #[derive(Debug)]
 pub struct Tamper<S: RequestService<Request = TamperRequest, Response = TamperResponse>, A, B> {
     server: Option<Server<S>>,
     n_joints: usize,
     streams: u32,
-    pub primary: StreamTamper<A>,
-    pub secondary: StreamTamper<B>,
+    primary: RefCell<StreamTamper<A>>,
+    secondary: RefCell<StreamTamper<B>>,
 }
 
 impl<S, A, B> Tamper<S, A, B>
@@ -296,27 +314,25 @@ where
             server,
             n_joints,
             streams,
-            primary: StreamTamper::default(),
-            secondary: StreamTamper::default(),
+            primary: RefCell::default(),
+            secondary: RefCell::default(),
         })
     }
 
     /// Serves pending requests (cheap when there are none). Returns the accepted ones for the
     /// log.
-    pub fn serve(&mut self) -> Result<Option<TamperRequest>> {
+    pub fn serve(&self) -> Result<Option<TamperRequest>> {
         let Some(server) = &self.server else {
             return Ok(None);
         };
         let mut accepted = None;
         let (n_joints, streams) = (self.n_joints, self.streams);
-        let primary = &mut self.primary;
-        let secondary = &mut self.secondary;
         server.serve(|req| match check_request(req, streams, n_joints) {
             Ok(()) => {
                 if req.stream == tamper_stream::SECONDARY {
-                    secondary.set(*req);
+                    self.secondary.borrow_mut().set(*req);
                 } else {
-                    primary.set(*req);
+                    self.primary.borrow_mut().set(*req);
                 }
                 accepted = Some(*req);
                 TamperResponse {
@@ -334,26 +350,54 @@ where
 
     /// True if either stream's HANG is due at `t_ns`.
     pub fn hangs_at(&self, t_ns: u64) -> bool {
-        self.primary.hangs_at(t_ns) || self.secondary.hangs_at(t_ns)
+        self.primary.borrow().hangs_at(t_ns) || self.secondary.borrow().hangs_at(t_ns)
+    }
+
+    /// True while the secondary stream's PULSE_FAST is active at `t_ns`.
+    pub fn secondary_pulses_fast_at(&self, t_ns: u64) -> bool {
+        self.secondary.borrow().pulses_fast_at(t_ns)
+    }
+
+    /// What the secondary stream's faults make of `sample` (for an output that is not a port:
+    /// io's amplifier writes).
+    pub fn apply_secondary(&self, sample: B) -> TamperOutput<B> {
+        self.secondary.borrow_mut().apply(sample)
+    }
+
+    /// `port` with the primary stream's faults applied to every sample sent.
+    pub fn primary<'a>(&'a self, port: &'a dyn TxPort<A>) -> TamperedTx<'a, A> {
+        TamperedTx {
+            port,
+            stream: &self.primary,
+        }
+    }
+
+    /// `port` with the secondary stream's faults applied to every sample sent.
+    pub fn secondary<'a>(&'a self, port: &'a dyn TxPort<B>) -> TamperedTx<'a, B> {
+        TamperedTx {
+            port,
+            stream: &self.secondary,
+        }
     }
 }
 
-/// Publishes what the tamper makes of `sample` on `sender`.
-pub fn send_tampered<T: Topic>(
-    sender: &Sender<T>,
-    tamper: &mut StreamTamper<T::Payload>,
-    sample: T::Payload,
-) -> Result<()>
-where
-    T::Payload: Tamperable,
-{
-    match tamper.apply(sample) {
-        TamperOutput::One(s) => sender.send(&s),
-        TamperOutput::Two(a, b) => {
-            sender.send(&a)?;
-            sender.send(&b)
-        }
-        TamperOutput::Nothing => Ok(()),
+/// An output port with one stream's injected faults: what the tamper makes of each sample
+/// (changed, dropped, repeated, reordered) is what `port` sends.
+pub struct TamperedTx<'a, P> {
+    port: &'a dyn TxPort<P>,
+    stream: &'a RefCell<StreamTamper<P>>,
+}
+
+impl<P> std::fmt::Debug for TamperedTx<'_, P> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("TamperedTx").finish_non_exhaustive()
+    }
+}
+
+impl<P: Tamperable> TxPort<P> for TamperedTx<'_, P> {
+    fn send(&self, sample: &P) -> Result<()> {
+        let tampered = self.stream.borrow_mut().apply(*sample);
+        tampered.send_each(|s| self.port.send(s))
     }
 }
 

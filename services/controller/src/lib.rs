@@ -52,6 +52,7 @@
 // index reads better than nested zips.
 #![allow(clippy::needless_range_loop)]
 
+pub mod cycle;
 mod trajectory;
 
 use exo_config::ControllerConfig;

@@ -1321,3 +1321,99 @@ fn enabled_straight_after_a_stop_holds_the_measured_posture_instead_of_resuming(
 }
 
 mod safety;
+
+// --- the loop (`cycle::run`) over in-memory ports ----------------------------------------------
+
+mod controller_loop {
+    use super::*;
+    use crate::cycle::{ControllerPorts, ControllerShell, run};
+    use ::cycle::Shell;
+    use ::cycle::memory::{RecordingTx, ScriptedRx, SimClock, StopAt};
+
+    /// Asks for hold mode once an enabled status has been seen, and keeps what it saw.
+    struct Operator {
+        stop: StopAt,
+        asked: bool,
+        answers: Vec<(u64, ControllerResponse)>,
+        modes: Vec<ControlMode>,
+    }
+
+    impl Shell for Operator {
+        fn stop(&self) -> bool {
+            self.stop.stop()
+        }
+    }
+
+    impl ControllerShell for Operator {
+        fn serve_requests(
+            &mut self,
+            core: &mut Controller,
+            last_estimate: Option<&Estimate>,
+            status: Option<&SafetyStatus>,
+        ) -> anyhow::Result<()> {
+            let enabled = status.is_some_and(|s| s.safety_state() == Some(SafetyState::Enabled));
+            if enabled && !self.asked {
+                self.asked = true;
+                let resp = core.handle_request(&set_mode(ControlMode::Hold), last_estimate);
+                self.answers
+                    .push((last_estimate.map_or(0, |e| e.header.t_ns), resp));
+            }
+            Ok(())
+        }
+
+        fn mode_changed(&mut self, mode: ControlMode) {
+            self.modes.push(mode);
+        }
+    }
+
+    #[test]
+    fn one_command_per_estimate_then_requests_judged_against_that_estimate() {
+        let robot = armin_with_patient();
+        let clock = SimClock::starting_at(at(0) - PERIOD_NS);
+        let estimates = ScriptedRx::new(&clock);
+        let statuses = ScriptedRx::new(&clock);
+        let commands = RecordingTx::new(&clock);
+        for i in 0..4 {
+            // The estimate of cycle i 100 us after its sample; the status of cycle i - 1 before.
+            estimates.arrive_at(
+                at(i) + 100_000,
+                estimate(i, &home(), &[0.0; MAX_JOINTS], robot.dof()),
+            );
+            statuses.arrive_at(at(i), enabled(i));
+        }
+        // Cycle 4's two estimates arrive together (a descheduled controller): only the newer is
+        // stepped.
+        for i in 4..6 {
+            estimates.arrive_at(
+                at(5) + 100_000,
+                estimate(i, &home(), &[0.0; MAX_JOINTS], robot.dof()),
+            );
+        }
+        let mut core = Controller::new(&robot, &ControllerConfig::default(), PERIOD_NS, 77);
+        let mut operator = Operator {
+            stop: StopAt::new(&clock, at(6)),
+            asked: false,
+            answers: Vec::new(),
+            modes: Vec::new(),
+        };
+        let ports = ControllerPorts {
+            estimate: &estimates,
+            status: &statuses,
+            command: &commands,
+        };
+        run(&mut core, ports, &mut operator).unwrap();
+        let sent = commands.sent();
+        let stamps: Vec<u64> = sent.iter().map(|(_, c)| c.header.t_ns).collect();
+        assert_eq!(stamps, [at(0), at(1), at(2), at(3), at(5)]);
+        assert!(
+            sent.iter().all(|(when, c)| *when == c.header.t_ns + 100_000),
+            "each command goes out the moment its estimate arrives"
+        );
+        assert_eq!(operator.answers.len(), 1);
+        let (judged_at, resp) = operator.answers[0];
+        assert!(accepted(&resp), "{resp:?}");
+        assert_eq!(judged_at, at(0), "judged against the estimate just stepped");
+        assert_eq!(operator.modes, [ControlMode::Hold]);
+        assert_eq!(sent[1].1.mode, ControlMode::Hold.as_u32());
+    }
+}

@@ -35,6 +35,7 @@
 // Per-joint loops index several parallel arrays by joint; the index reads better than zips.
 #![allow(clippy::needless_range_loop)]
 
+pub mod cycle;
 mod referencing;
 mod velocity;
 

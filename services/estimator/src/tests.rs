@@ -634,3 +634,36 @@ fn replayed_reordered_and_stale_samples_are_dropped_not_acted_on() {
     assert_eq!(e.header.source_seq, 0);
     assert_eq!(e.header.seq, before.header.seq + 1);
 }
+
+/// The loop (`cycle::run`) over in-memory ports: every raw sample is filtered and published in
+/// order, also when several arrive at once.
+#[test]
+fn the_loop_publishes_an_estimate_for_every_raw_sample_in_order() {
+    use crate::cycle::{EstimatorPorts, run};
+    use cycle::memory::{RecordingTx, ScriptedRx, SimClock, StopAt};
+
+    let robot = armin();
+    let clock = SimClock::starting_at(T0_NS - PERIOD_NS);
+    let raw = ScriptedRx::new(&clock);
+    let estimates = RecordingTx::new(&clock);
+    let mut sensors = Sensors::new(&robot, [0.1; MAX_JOINTS]);
+    for i in 0..6u64 {
+        let t = T0_NS + i * PERIOD_NS;
+        // Samples 3 and 4 are queued while the estimator is descheduled.
+        let arrival = if i == 3 { t + PERIOD_NS } else { t };
+        raw.arrive_at(arrival, sensors.sample(t, &[0.1; MAX_JOINTS]));
+    }
+    let mut core = Estimator::new(&robot, &EstimatorConfig::default(), PERIOD_NS, 9);
+    let mut stop = StopAt::new(&clock, T0_NS + 10 * PERIOD_NS);
+    let ports = EstimatorPorts {
+        raw: &raw,
+        estimate: &estimates,
+    };
+    run(&mut core, ports, &mut stop).unwrap();
+    let sent = estimates.sent();
+    let stamps: Vec<u64> = sent.iter().map(|(_, e)| e.header.t_ns).collect();
+    let expected: Vec<u64> = (0..6).map(|i| T0_NS + i * PERIOD_NS).collect();
+    assert_eq!(stamps, expected);
+    assert_eq!(sent[3].0, sent[4].0, "the queued pair goes out together");
+    assert!(stop.ticks > 0);
+}

@@ -8,6 +8,9 @@
 //! is rejected as a whole, never clamped: an out-of-range command is a sign of a broken
 //! controller, and a clamped one would still move the patient.
 
+pub mod cycle;
+pub mod hardware;
+
 use exo_config::IoConfig;
 use ipc_types::{
     AmpOutputs, Command, Header, HwSensors, MAX_FT_SENSORS, MAX_JOINTS, RawSensors, SafetyStatus,

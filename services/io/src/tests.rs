@@ -459,3 +459,159 @@ proptest! {
         }
     }
 }
+
+/// io's loop (`cycle::run`) over in-memory ports on simulated time: the output deadline, the
+/// status of the previous cycle, and what is written when the command is late.
+mod io_loop {
+    use super::*;
+    use crate::cycle::{IoPorts, output_deadline, run};
+    use crate::hardware::{HardwareBackend, SimBackend};
+    use ::cycle::memory::{RecordingTx, ScriptedRx, SimClock, StopAt};
+    use std::rc::Rc;
+
+    const US: u64 = 1_000;
+
+    struct Rig {
+        robot: Robot,
+        clock: Rc<SimClock>,
+        hw: ScriptedRx<HwSensors>,
+        amp: RecordingTx<AmpOutputs>,
+        raw: RecordingTx<RawSensors>,
+        command: ScriptedRx<Command>,
+        status: ScriptedRx<SafetyStatus>,
+    }
+
+    impl Rig {
+        fn new() -> Rig {
+            let clock = SimClock::starting_at(T0 - PERIOD);
+            Rig {
+                robot: robot(),
+                hw: ScriptedRx::new(&clock),
+                amp: RecordingTx::new(&clock),
+                raw: RecordingTx::new(&clock),
+                command: ScriptedRx::new(&clock),
+                status: ScriptedRx::new(&clock),
+                clock,
+            }
+        }
+
+        /// The plant's sample of cycle `n` (at T0 + n periods), arriving on time.
+        fn sample(&self, n: u64) {
+            let t = T0 + n * PERIOD;
+            self.hw.arrive_at(t, hw(&self.robot, n + 1, t));
+        }
+
+        /// Runs io until `until_ns` and returns the amplifier writes.
+        fn run(&self, until_ns: u64) -> (IoCore, Vec<(u64, AmpOutputs)>) {
+            let mut core = core(&self.robot);
+            let mut backend = SimBackend::new(&self.hw, &self.amp, PERIOD);
+            let ports = IoPorts {
+                raw: &self.raw,
+                command: &self.command,
+                status: &self.status,
+            };
+            let mut shell = StopAt::new(&self.clock, until_ns);
+            run(
+                &mut core,
+                &mut backend,
+                ports,
+                output_deadline(PERIOD),
+                &*self.clock,
+                &mut shell,
+            )
+            .unwrap();
+            (core, self.amp.sent())
+        }
+    }
+
+    #[test]
+    fn a_command_in_time_is_written_the_moment_it_arrives() {
+        let rig = Rig::new();
+        rig.status
+            .arrive_at(T0 - PERIOD, status(SafetyState::Enabled, T0 - PERIOD));
+        rig.sample(0);
+        rig.command
+            .arrive_at(T0 + 300 * US, command(&rig.robot, T0, 0.4));
+        let (core, writes) = rig.run(T0 + PERIOD / 2);
+        assert_eq!(rig.raw.sent().len(), 1);
+        assert_eq!(rig.raw.sent()[0].0, T0, "raw is published when the sample is read");
+        assert_eq!(writes.len(), 1);
+        let (at, out) = writes[0];
+        assert_eq!(at, T0 + 300 * US, "written when the command came, not at the deadline");
+        assert_eq!(out.header.t_ns, T0);
+        assert_eq!(out.enable, joint_mask(rig.robot.dof()));
+        assert_eq!(out.current_a[0], 0.4);
+        assert_eq!(core.commands_missed(), 0);
+    }
+
+    #[test]
+    fn a_late_command_misses_its_cycle_at_the_output_deadline_and_never_counts_later() {
+        let rig = Rig::new();
+        rig.status
+            .arrive_at(T0 - PERIOD, status(SafetyState::Enabled, T0 - PERIOD));
+        rig.status.arrive_at(T0 + 100 * US, status(SafetyState::Enabled, T0));
+        rig.sample(0);
+        rig.sample(1);
+        // Cycle 0's command comes after 0.9 period; cycle 1's never comes.
+        rig.command
+            .arrive_at(T0 + 950 * US, command(&rig.robot, T0, 0.4));
+        let (core, writes) = rig.run(T0 + PERIOD + PERIOD / 2);
+        assert_eq!(writes.len(), 2, "{writes:?}");
+        assert_eq!(writes[0].0, T0 + 900 * US, "zero written at the output deadline");
+        assert_zero(&writes[0].1);
+        assert_eq!(writes[1].0, T0 + PERIOD + 900 * US);
+        assert_zero(&writes[1].1);
+        assert_eq!(core.commands_missed(), 2);
+    }
+
+    #[test]
+    fn a_status_of_the_current_cycle_gates_only_from_the_next_one() {
+        let rig = Rig::new();
+        // No status older than cycle 0; the one stamped with cycle 0 arrives before its
+        // command. Gating with it in cycle 0 would depend on scheduling (lockstep would not
+        // be deterministic): cycle 0 stays gated, cycle 1 moves.
+        rig.status.arrive_at(T0 + 100 * US, status(SafetyState::Enabled, T0));
+        rig.sample(0);
+        rig.sample(1);
+        rig.command
+            .arrive_at(T0 + 200 * US, command(&rig.robot, T0, 0.4));
+        rig.command
+            .arrive_at(T0 + PERIOD + 200 * US, command(&rig.robot, T0 + PERIOD, 0.4));
+        let (_, writes) = rig.run(T0 + PERIOD + PERIOD / 2);
+        assert_eq!(writes.len(), 2, "{writes:?}");
+        assert_zero(&writes[0].1);
+        assert_eq!(writes[1].1.enable, joint_mask(rig.robot.dof()));
+    }
+
+    #[test]
+    fn without_hardware_samples_io_writes_nothing_and_keeps_ticking() {
+        let rig = Rig::new();
+        let mut core = core(&rig.robot);
+        let mut backend = SimBackend::new(&rig.hw, &rig.amp, PERIOD);
+        let ports = IoPorts {
+            raw: &rig.raw,
+            command: &rig.command,
+            status: &rig.status,
+        };
+        let mut shell = StopAt::new(&rig.clock, T0 + 1_000 * PERIOD);
+        run(
+            &mut core,
+            &mut backend,
+            ports,
+            output_deadline(PERIOD),
+            &*rig.clock,
+            &mut shell,
+        )
+        .unwrap();
+        assert!(rig.amp.sent().is_empty());
+        assert!(
+            shell.ticks >= 10,
+            "one tick per idle wait of 100 ms: {}",
+            shell.ticks
+        );
+        backend.disable().unwrap();
+        let off = rig.amp.sent();
+        assert_eq!(off.len(), 1);
+        assert_zero(&off[0].1);
+    }
+}
