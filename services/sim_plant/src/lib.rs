@@ -89,6 +89,7 @@
 // Per-joint arrays are indexed in parallel (state, constants, outputs): index loops read best.
 #![allow(clippy::needless_range_loop)]
 
+pub mod cycle;
 mod faults;
 mod ft;
 pub mod pacing;
@@ -359,6 +360,11 @@ impl Plant {
     pub fn t_ns(&self) -> u64 {
         self.t0_ns
             .saturating_add(self.cycle.saturating_mul(self.period_ns))
+    }
+
+    /// The cycle period, ns.
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
     }
 
     /// Cycles completed since start (the current cycle's number).

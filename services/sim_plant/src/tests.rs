@@ -1813,3 +1813,113 @@ fn the_hold_acts_only_without_power() {
         "powered without current the brake is released and the arm moves"
     );
 }
+
+/// The plant's loop (`cycle::run`) over in-memory ports on simulated time.
+mod plant_loop {
+    use super::*;
+    use crate::cycle::{Pace, PlantPorts, PlantShell, run};
+    use ::cycle::memory::{RecordingTx, ScriptedRx, SimClock, StopAt};
+    use ::cycle::{Clock, Shell};
+    use ipc_types::{ClockTick, GroundTruth, HwSensors};
+    use std::rc::Rc;
+    use std::time::Duration;
+
+    struct NoOperator(StopAt);
+
+    impl Shell for NoOperator {
+        fn stop(&self) -> bool {
+            self.0.stop()
+        }
+    }
+
+    impl PlantShell for NoOperator {
+        fn serve_requests(&mut self, _plant: &mut Plant) -> anyhow::Result<()> {
+            Ok(())
+        }
+    }
+
+    struct Rig {
+        clock: Rc<SimClock>,
+        sensors: RecordingTx<HwSensors>,
+        ticks: RecordingTx<ClockTick>,
+        truth: RecordingTx<GroundTruth>,
+        amp: ScriptedRx<AmpOutputs>,
+        safety: ScriptedRx<SafetyOutputs>,
+    }
+
+    impl Rig {
+        fn new(start_ns: u64) -> Rig {
+            let clock = SimClock::starting_at(start_ns);
+            Rig {
+                sensors: RecordingTx::new(&clock),
+                ticks: RecordingTx::new(&clock),
+                truth: RecordingTx::new(&clock),
+                amp: ScriptedRx::new(&clock),
+                safety: ScriptedRx::new(&clock),
+                clock,
+            }
+        }
+
+        fn outputs_for(&self, cycle_t: u64, at_ns: u64) {
+            let mut amp = no_current();
+            amp.header.t_ns = cycle_t;
+            self.amp.arrive_at(at_ns, amp);
+            let mut safety = Pulser::new().next();
+            safety.header.t_ns = cycle_t;
+            self.safety.arrive_at(at_ns, safety);
+        }
+
+        fn run(&self, plant: &mut Plant, pace: Pace, until_ns: u64) {
+            let ports = PlantPorts {
+                sensors: &self.sensors,
+                clock: &self.ticks,
+                truth: &self.truth,
+                amp: &self.amp,
+                safety: &self.safety,
+            };
+            let mut shell = NoOperator(StopAt::new(&self.clock, until_ns));
+            run(plant, ports, pace, &*self.clock, &mut shell).unwrap();
+        }
+
+        fn sent_at(&self) -> Vec<u64> {
+            self.sensors.sent().iter().map(|(at, _)| *at).collect()
+        }
+    }
+
+    #[test]
+    fn in_real_time_the_plant_samples_on_its_instants_and_steps_at_the_next() {
+        let rig = Rig::new(T0 - PERIOD);
+        let mut plant = new_plant(&quiet());
+        rig.outputs_for(T0, T0 + 500_000);
+        rig.run(&mut plant, Pace::RealTime, T0 + 2 * PERIOD + 1);
+        assert_eq!(rig.sent_at(), [T0, T0 + PERIOD, T0 + 2 * PERIOD]);
+        let ticks: Vec<u64> = rig.ticks.sent().iter().map(|(_, t)| t.header.t_ns).collect();
+        assert_eq!(ticks, [T0, T0 + PERIOD, T0 + 2 * PERIOD]);
+        let truth = rig.truth.sent();
+        assert_eq!(truth[0].0, T0 - PERIOD, "ground truth from the start");
+        assert_eq!(truth[1].0, T0 + PERIOD, "then after each step");
+        assert_eq!(truth[0].1.flags & truth_bits::LOCKSTEP, 0);
+    }
+
+    #[test]
+    fn in_lockstep_the_plant_advances_when_both_outputs_are_in_or_after_the_timeout() {
+        let rig = Rig::new(T0);
+        let mut plant = new_plant(&quiet());
+        // Cycle 0's outputs come 300 us of wall time in; cycle 1's never.
+        rig.outputs_for(T0, T0 + 300_000);
+        let timeout = Duration::from_millis(20);
+        let pace = Pace::Lockstep {
+            timeout,
+            pacer: None,
+        };
+        rig.run(&mut plant, pace, T0 + 300_000 + 20 * MS + 1);
+        assert_eq!(
+            rig.sent_at(),
+            [T0, T0 + 300_000, T0 + 300_000 + 20 * MS],
+            "at once when both are in; after the timeout without them"
+        );
+        assert_eq!(plant.t_ns(), T0 + 3 * PERIOD);
+        assert_ne!(rig.truth.sent()[0].1.flags & truth_bits::LOCKSTEP, 0);
+        assert!(rig.clock.now_ns() >= T0 + 300_000 + 20 * MS);
+    }
+}

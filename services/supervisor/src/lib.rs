@@ -83,6 +83,7 @@
 //! carries NaN or infinity.
 
 mod checks;
+pub mod cycle;
 mod collision;
 mod persist;
 mod stream;

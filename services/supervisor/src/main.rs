@@ -1,8 +1,9 @@
 //! supervisor process: the one safety process. Owns the relay command and the watchdog pulse
-//! line; evaluates every check once per cycle of the time base.
+//! line; evaluates every check once per cycle of the time base. Its cycle is
+//! `supervisor::cycle`; this file wires it to iceoryx2 and keeps what only a process has: the
+//! request servers, the state file, the audit records and the configuration check.
 
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 use anyhow::{Context, Result};
 use exo_config::SimMode;
@@ -20,23 +21,21 @@ use ipc_types::topics::{
     CONTROL_BUFFER, ClockTopic, CommandTopic, EstimateTopic, RECORDER_BUFFER, RawTopic,
     SafetyOutputsTopic, SafetyStatusTopic,
 };
-use ipc_types::{
-    Command, Estimate, RawSensors, RecorderStatus, SafetyOutputs, SafetyStatus, ServiceId,
-};
+use ipc_types::{SafetyOutputs, SafetyStatus, ServiceId};
 use service_common::identity::ForeignProcess;
-use service_common::tamper::{self, Tamper};
-use service_common::{Receiver, Sender, Server, log, monotonic_ns, termination_requested};
-use supervisor::{PersistedState, RestoredState, Supervisor, SupervisorInputs};
+use service_common::shell::ServiceShell;
+use service_common::tamper::Tamper;
+use service_common::{MonotonicClock, Presence, Receiver, Sender, Server, log};
+use supervisor::cycle::{SupervisorPorts, SupervisorShell};
+use supervisor::{PersistedState, RestoredState, Supervisor};
 
 const NAME: &str = "supervisor";
-const IDLE_WAIT: Duration = Duration::from_millis(100);
-/// Cycles between two drains of the other services' `ServiceInfo` (off the hot path: the
-/// verdict only matters for an enable request, which drains again anyway).
-const SERVICE_INFO_DRAIN_CYCLES: u64 = 100;
 
 fn main() {
     service_common::run_service(NAME, run)
 }
+
+type Tampers = Tamper<TamperSupervisorService, SafetyStatus, SafetyOutputs>;
 
 fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
     let cfg = &loaded.config;
@@ -51,7 +50,7 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let recorder_rx = Receiver::<RecorderStatusTopic>::open(node, CONTROL_BUFFER)?;
     // What every service reports about itself, for the configuration check (enable refused
     // while a service runs with other files); never read on the cycle's path.
-    let mut configs = ConfigWatch {
+    let configs = ConfigWatch {
         rx: Receiver::<ServiceInfoTopic>::open(node, RECORDER_BUFFER)?,
         own: service_common::own_config_hash(),
         iox: node.config().clone(),
@@ -65,19 +64,16 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let stop_requests = Server::<SupervisorStopService>::open(node)?;
     let events_tx = Sender::<OperatorEventTopic>::open(node)?;
     let cycle_tx = Sender::<SupervisorCycleTopic>::open(node)?;
-    let mut tamper = Tamper::<TamperSupervisorService, SafetyStatus, SafetyOutputs>::open(
-        node,
-        cfg.sim.fault_injection,
-        loaded.robot.dof(),
-        2,
-    )?;
-    let mut fast_pulse_level = 0;
+    let tamper = Tampers::open(node, cfg.sim.fault_injection, loaded.robot.dof(), 2)?;
 
     let period_ns = cfg.cycle.period_ns();
-    let lockstep = cfg.sim.mode == SimMode::Lockstep;
-    let lockstep_timeout_ns = cfg.sim.lockstep_timeout_ms * 1_000_000;
-    // The safety output must reach the plant before its next sample instant.
-    let input_deadline_ns = period_ns * 7 / 10;
+    let deadline = if cfg.sim.mode == SimMode::Lockstep {
+        cycle::InputDeadline::Timeout {
+            timeout_ns: cfg.sim.lockstep_timeout_ms * 1_000_000,
+        }
+    } else {
+        supervisor::cycle::input_deadline(period_ns)
+    };
     let patient = robot_model::Patient {
         height_m: cfg.patient.height_m,
         mass_kg: cfg.patient.mass_kg,
@@ -101,162 +97,156 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         instance,
         &restored,
     );
-    let mut persisted = core.persisted();
+    let persisted = core.persisted();
     write_state(&state_path, &persisted)
         .with_context(|| format!("writing the supervisor state {}", state_path.display()))?;
-    let mut audit = Audit {
-        events_tx,
-        cycle_tx,
-        stamp: EventStamp::new(instance),
-        instance,
-        next_step: 0,
-        requests: 0,
+    let mut shell = Shell {
+        common: ServiceShell::new(NAME, Presence::announce(NAME, node)?, &tamper),
+        tamper: &tamper,
+        requests,
+        stop_requests,
+        configs,
+        audit: Audit {
+            events_tx,
+            cycle_tx,
+            stamp: EventStamp::new(instance),
+            instance,
+            next_step: 0,
+            requests: 0,
+        },
+        state_path,
+        persisted,
+        fast_pulse_level: 0,
+        clock_rx: &clock_rx,
+        raw_rx: &raw_rx,
+        estimate_rx: &estimate_rx,
+        command_rx: &command_rx,
     };
-    let mut raw: Option<RawSensors> = None;
-    let mut estimate: Option<Estimate> = None;
-    let mut command: Option<Command> = None;
-    let mut recorder: Option<RecorderStatus> = None;
-    let mut last_cycle_t: u64 = 0;
-    let mut cycles: u64 = 0;
-    let mut presence = service_common::Presence::announce(NAME, node)?;
     log(NAME, format!("running, state {}", core.state()));
+    let status = tamper.primary(&status_tx);
+    let outputs = tamper.secondary(&outputs_tx);
+    let ports = SupervisorPorts {
+        clock: &clock_rx,
+        raw: &raw_rx,
+        estimate: &estimate_rx,
+        command: &command_rx,
+        recorder: &recorder_rx,
+        status: &status,
+        outputs: &outputs,
+    };
+    supervisor::cycle::run(&mut core, ports, deadline, &MonotonicClock, &mut shell)
+}
 
-    while !termination_requested() {
-        presence.tick();
-        stop_requests
-            .serve(|req| audit.request(&mut core, req, last_cycle_t, RequestPath::Stop))?;
-        requests.serve(|req| {
-            configs.before_request(&mut core, req);
-            audit.request(&mut core, req, last_cycle_t, RequestPath::Operator)
+/// The supervisor's shell: the common one, the operator's and the stop requests, the
+/// configuration check, the audit records, the persisted state, and the identity of the
+/// inputs' publishers.
+struct Shell<'a> {
+    common: ServiceShell<'a, TamperSupervisorService, SafetyStatus, SafetyOutputs>,
+    tamper: &'a Tampers,
+    requests: Server<OperatorService>,
+    stop_requests: Server<SupervisorStopService>,
+    configs: ConfigWatch,
+    audit: Audit,
+    state_path: PathBuf,
+    /// What the state file says now.
+    persisted: PersistedState,
+    fast_pulse_level: u32,
+    clock_rx: &'a Receiver<ClockTopic>,
+    raw_rx: &'a Receiver<RawTopic>,
+    estimate_rx: &'a Receiver<EstimateTopic>,
+    command_rx: &'a Receiver<CommandTopic>,
+}
+
+impl cycle::Shell for Shell<'_> {
+    fn stop(&self) -> bool {
+        self.common.stop()
+    }
+    fn tick(&mut self) {
+        self.common.tick()
+    }
+    fn fault_requests(&mut self) -> Result<()> {
+        self.common.fault_requests()
+    }
+    fn hung_at(&mut self, t_ns: u64) -> bool {
+        self.common.hung_at(t_ns)
+    }
+}
+
+impl SupervisorShell for Shell<'_> {
+    fn serve_requests(&mut self, core: &mut Supervisor, t_ns: u64) -> Result<()> {
+        let audit = &mut self.audit;
+        self.stop_requests
+            .serve(|req| audit.request(core, req, t_ns, RequestPath::Stop))?;
+        let configs = &mut self.configs;
+        self.requests.serve(|req| {
+            configs.before_request(core, req);
+            audit.request(core, req, t_ns, RequestPath::Operator)
         })?;
-        if !clock_rx.wait(IDLE_WAIT)? {
-            continue;
-        }
-        let Some(tick) = clock_rx.latest()? else {
-            continue;
-        };
-        let mut now = tick.header.t_ns;
-        let deadline = if lockstep {
-            monotonic_ns() + lockstep_timeout_ns
-        } else {
-            now + input_deadline_ns
-        };
-        // Gather this cycle's inputs; a producer that is gone shows up as an old sample.
-        loop {
-            if let Some(r) = raw_rx.latest()? {
-                raw = Some(r);
-            }
-            if let Some(e) = estimate_rx.latest()? {
-                estimate = Some(e);
-            }
-            if let Some(c) = command_rx.latest()? {
-                command = Some(c);
-            }
-            let complete = [
-                raw.map(|r| r.header.t_ns),
-                estimate.map(|e| e.header.t_ns),
-                command.map(|c| c.header.t_ns),
-            ]
-            .iter()
-            .all(|t| *t == Some(now));
-            let wall = monotonic_ns();
-            if complete || wall >= deadline || termination_requested() {
-                break;
-            }
-            command_rx.wait(Duration::from_nanos(deadline - wall))?;
-        }
-        // If this process fell behind while gathering, the plant's clock has moved on: judge the
-        // inputs at the newest time, so that a sample is never "from the future" only because
-        // the supervisor itself was late (and the gap in its own cycles shows instead).
-        if let Some(newer) = clock_rx.latest()? {
-            now = now.max(newer.header.t_ns);
-        }
-        stop_requests.serve(|req| audit.request(&mut core, req, now, RequestPath::Stop))?;
-        requests.serve(|req| {
-            configs.before_request(&mut core, req);
-            audit.request(&mut core, req, now, RequestPath::Operator)
-        })?;
-        if let Some(request) = tamper.serve()? {
-            log(NAME, tamper::describe(&request));
-        }
-        if tamper.hangs_at(now) {
-            log(NAME, "fault injection: hanging");
-            tamper::hang();
-            break;
-        }
-        if let Some(r) = recorder_rx.latest()? {
-            recorder = Some(r);
-        }
-        // Who publishes the inputs: samples of a foreign publisher were dropped by the
-        // receivers; here the core learns that one is there (it latches the fault).
+        Ok(())
+    }
+
+    fn judge_inputs(&mut self, core: &mut Supervisor) {
+        // Samples of a foreign publisher were dropped by the receivers; here the core learns
+        // that one is there (it latches the fault).
         judge_publishers(
-            &mut core,
+            core,
             [
-                (ClockTopic::NAME, clock_rx.foreign_publisher()),
-                (RawTopic::NAME, raw_rx.foreign_publisher()),
-                (EstimateTopic::NAME, estimate_rx.foreign_publisher()),
-                (CommandTopic::NAME, command_rx.foreign_publisher()),
+                (ClockTopic::NAME, self.clock_rx.foreign_publisher()),
+                (RawTopic::NAME, self.raw_rx.foreign_publisher()),
+                (EstimateTopic::NAME, self.estimate_rx.foreign_publisher()),
+                (CommandTopic::NAME, self.command_rx.foreign_publisher()),
             ],
         );
-        let inputs = SupervisorInputs {
-            raw: raw.as_ref(),
-            estimate: estimate.as_ref(),
-            command: command.as_ref(),
-            recorder: recorder.as_ref(),
-        };
-        let mut out = core.step(&inputs, now);
-        // Persist a new state before any output shows it: a supervisor killed after this
-        // knows at its restart what its outputs said (only on a change, never every cycle).
+    }
+
+    fn persist(&mut self, core: &mut Supervisor) {
+        // A supervisor killed after this knows at its restart what its outputs said (only on
+        // a change, never every cycle).
         let now_persisted = core.persisted();
-        if now_persisted != persisted {
-            match write_state(&state_path, &now_persisted) {
-                Ok(()) => persisted = now_persisted,
-                Err(e) => {
-                    log(
-                        NAME,
-                        format!(
-                            "error: cannot persist the state to {}: {e}; enable refused from now on",
-                            state_path.display()
-                        ),
-                    );
-                    core.persist_failed();
-                    persisted = now_persisted;
-                }
-            }
+        if now_persisted == self.persisted {
+            return;
         }
-        if tamper.secondary.pulses_fast_at(now) {
-            fast_pulse_level ^= 1;
-            out.outputs.watchdog_level = fast_pulse_level;
+        if let Err(e) = write_state(&self.state_path, &now_persisted) {
+            log(
+                NAME,
+                format!(
+                    "error: cannot persist the state to {}: {e}; enable refused from now on",
+                    self.state_path.display()
+                ),
+            );
+            core.persist_failed();
         }
-        // Status first: io must see it before the plant starts the next cycle.
-        tamper::send_tampered(&status_tx, &mut tamper.primary, out.status)?;
-        tamper::send_tampered(&outputs_tx, &mut tamper.secondary, out.outputs)?;
-        audit.step(
-            &out,
-            now,
-            [
-                raw.as_ref().map(|r| &r.header),
-                estimate.as_ref().map(|e| &e.header),
-                command.as_ref().map(|c| &c.header),
-                recorder.as_ref().map(|r| &r.header),
-            ],
-        );
-        if let Some(t) = &out.transition {
-            log(NAME, t);
-            presence.status(&t.to_string());
-        }
-        last_cycle_t = now;
-        cycles += 1;
-        if cycles.is_multiple_of(SERVICE_INFO_DRAIN_CYCLES) {
-            configs.drain(&mut core, false);
-            // A foreign publisher that sends nothing is seen, and one that left forgotten.
-            clock_rx.recheck_publishers();
-            raw_rx.recheck_publishers();
-            estimate_rx.recheck_publishers();
-            command_rx.recheck_publishers();
+        self.persisted = now_persisted;
+    }
+
+    fn before_send(&mut self, out: &mut supervisor::SupervisorOutputs, now_ns: u64) {
+        if self.tamper.secondary_pulses_fast_at(now_ns) {
+            self.fast_pulse_level ^= 1;
+            out.outputs.watchdog_level = self.fast_pulse_level;
         }
     }
-    Ok(())
+
+    fn stepped(
+        &mut self,
+        out: &supervisor::SupervisorOutputs,
+        now_ns: u64,
+        inputs: [Option<&ipc_types::Header>; 4],
+    ) {
+        self.audit.step(out, now_ns, inputs);
+        if let Some(t) = &out.transition {
+            log(NAME, t);
+            self.common.presence.status(&t.to_string());
+        }
+    }
+
+    fn housekeeping(&mut self, core: &mut Supervisor) {
+        self.configs.drain(core, false);
+        // A foreign publisher that sends nothing is seen, and one that left forgotten.
+        self.clock_rx.recheck_publishers();
+        self.raw_rx.recheck_publishers();
+        self.estimate_rx.recheck_publishers();
+        self.command_rx.recheck_publishers();
+    }
 }
 
 /// Passes the first foreign publisher of the supervisor's inputs to the core, and logs its

@@ -1882,6 +1882,7 @@ fn a_gap_in_the_supervisors_own_cycles_while_ready_is_no_fault() {
 }
 
 mod catalogue;
+mod cycle_loop;
 mod limits;
 mod properties;
 

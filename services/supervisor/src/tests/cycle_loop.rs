@@ -1,0 +1,160 @@
+//! The supervisor's loop (`cycle::run`) over in-memory ports on simulated time: it steps the
+//! moment a cycle's inputs are complete, at the input deadline without them, serves requests
+//! at the times it promises, and keeps house every hundred cycles.
+
+use std::rc::Rc;
+
+use ::cycle::Shell;
+use ::cycle::memory::{RecordingTx, ScriptedRx, SimClock, StopAt};
+
+use super::*;
+use ipc_types::ClockTick;
+use crate::cycle::{HOUSEKEEPING_CYCLES, SupervisorPorts, SupervisorShell, input_deadline, run};
+
+const US: u64 = 1_000;
+
+/// Records when requests were served and housekeeping was done.
+struct Recorder {
+    stop: StopAt,
+    served_at: Vec<u64>,
+    housekeeping: u32,
+    stepped: Vec<(u64, Option<SafetyState>)>,
+}
+
+impl Shell for Recorder {
+    fn stop(&self) -> bool {
+        self.stop.stop()
+    }
+}
+
+impl SupervisorShell for Recorder {
+    fn serve_requests(&mut self, _core: &mut Supervisor, t_ns: u64) -> anyhow::Result<()> {
+        self.served_at.push(t_ns);
+        Ok(())
+    }
+
+    fn stepped(&mut self, out: &SupervisorOutputs, now_ns: u64, _inputs: [Option<&Header>; 4]) {
+        self.stepped.push((now_ns, out.status.safety_state()));
+    }
+
+    fn housekeeping(&mut self, _core: &mut Supervisor) {
+        self.housekeeping += 1;
+    }
+}
+
+struct Ports {
+    clock: Rc<SimClock>,
+    ticks: ScriptedRx<ClockTick>,
+    raw: ScriptedRx<RawSensors>,
+    estimate: ScriptedRx<Estimate>,
+    command: ScriptedRx<Command>,
+    recorder: ScriptedRx<RecorderStatus>,
+    status: RecordingTx<SafetyStatus>,
+    outputs: RecordingTx<SafetyOutputs>,
+}
+
+impl Ports {
+    fn new() -> Ports {
+        let clock = SimClock::starting_at(T0 - PERIOD);
+        Ports {
+            ticks: ScriptedRx::new(&clock),
+            raw: ScriptedRx::new(&clock),
+            estimate: ScriptedRx::new(&clock),
+            command: ScriptedRx::new(&clock),
+            recorder: ScriptedRx::new(&clock),
+            status: RecordingTx::new(&clock),
+            outputs: RecordingTx::new(&clock),
+            clock,
+        }
+    }
+
+    fn tick(&self, t: u64) {
+        let mut tick = ClockTick::zeroed();
+        tick.header.t_ns = t;
+        self.ticks.arrive_at(t, tick);
+    }
+
+    fn run(&self, sup: &mut Supervisor, until_ns: u64) -> Recorder {
+        let mut shell = Recorder {
+            stop: StopAt::new(&self.clock, until_ns),
+            served_at: Vec::new(),
+            housekeeping: 0,
+            stepped: Vec::new(),
+        };
+        let ports = SupervisorPorts {
+            clock: &self.ticks,
+            raw: &self.raw,
+            estimate: &self.estimate,
+            command: &self.command,
+            recorder: &self.recorder,
+            status: &self.status,
+            outputs: &self.outputs,
+        };
+        run(sup, ports, input_deadline(PERIOD), &*self.clock, &mut shell).unwrap();
+        shell
+    }
+}
+
+#[test]
+fn the_loop_steps_once_a_cycle_is_complete_and_at_the_input_deadline_without_it() {
+    let mut rig = Rig::new();
+    let ports = Ports::new();
+    for i in 0..4u64 {
+        rig.t += PERIOD;
+        let t = rig.t;
+        assert_eq!(t, T0 + i * PERIOD);
+        ports.tick(t);
+        ports.raw.arrive_at(t + 50 * US, rig.make_raw());
+        ports.estimate.arrive_at(t + 100 * US, rig.make_estimate());
+        let command = rig.make_command();
+        // Cycle 2's command never comes.
+        if i != 2 {
+            ports.command.arrive_at(t + 200 * US, command);
+        }
+    }
+    let Rig { mut sup, .. } = rig;
+    let shell = ports.run(&mut sup, T0 + 4 * PERIOD);
+    let status = ports.status.sent();
+    let sent_at: Vec<u64> = status.iter().map(|(at, _)| *at).collect();
+    assert_eq!(
+        sent_at,
+        [
+            T0 + 200 * US,
+            T0 + PERIOD + 200 * US,
+            T0 + 2 * PERIOD + 700 * US,
+            T0 + 3 * PERIOD + 200 * US
+        ],
+        "complete: at once; without the command: at 0.7 period"
+    );
+    let stamps: Vec<u64> = status.iter().map(|(_, s)| s.header.t_ns).collect();
+    assert_eq!(stamps, (0..4).map(|i| T0 + i * PERIOD).collect::<Vec<_>>());
+    assert_eq!(
+        ports.outputs.sent().iter().map(|(at, _)| *at).collect::<Vec<_>>(),
+        sent_at,
+        "the relay outputs go out with the status"
+    );
+    // Requests before each wait (at the previous cycle's time) and after each gathering (at
+    // this cycle's); the first wait comes before any cycle.
+    assert_eq!(&shell.served_at[..4], [0, T0, T0, T0 + PERIOD]);
+    assert_eq!(shell.stepped.len(), 4);
+}
+
+#[test]
+fn housekeeping_comes_every_hundred_cycles_whatever_arrives() {
+    let mut sup = Rig::new().sup;
+    let ports = Ports::new();
+    let cycles = 2 * HOUSEKEEPING_CYCLES + 10;
+    for i in 0..cycles {
+        ports.tick(T0 + i * PERIOD);
+    }
+    let shell = ports.run(&mut sup, T0 + cycles * PERIOD);
+    assert_eq!(shell.stepped.len() as u64, cycles);
+    assert_eq!(shell.housekeeping, 2);
+    assert!(
+        shell
+            .stepped
+            .iter()
+            .all(|(_, state)| *state == Some(SafetyState::Off)),
+        "no inputs: never Ready"
+    );
+}
