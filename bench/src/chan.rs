@@ -67,7 +67,7 @@ impl<T: Payload> RxPort<T> for ChanRx<T> {
         }
     }
 
-    fn drain(&self, mut f: impl FnMut(&T)) -> Result<usize> {
+    fn drain(&self, f: &mut dyn FnMut(&T)) -> Result<usize> {
         let mut n = 0;
         if let Some(v) = self.pending.take() {
             f(&v);

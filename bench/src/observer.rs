@@ -9,7 +9,7 @@ use serde::{Deserialize, Serialize};
 use service_common::monotonic_ns;
 
 use crate::ports::RxPort;
-use crate::stages::IDLE_WAIT;
+use cycle::IDLE_WAIT;
 
 /// What to measure.
 #[derive(Debug, Clone, Copy)]
@@ -158,7 +158,7 @@ pub fn observe<R: RxPort<AmpOutputs>>(
         amp.wait(IDLE_WAIT)?;
         let now = monotonic_ns();
         let mut opened = false;
-        amp.drain(|a| opened |= recorder.arrived(a, now))?;
+        amp.drain(&mut |a| opened |= recorder.arrived(a, now))?;
         if opened {
             on_start();
         }

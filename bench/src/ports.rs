@@ -1,38 +1,16 @@
-//! The port traits the stages of the threaded and the socket variant talk through, shaped like
-//! `service_common`'s `Sender`/`Receiver` (send; wait, then drain), so that one stage function
-//! runs unchanged over crossbeam channels, over Unix sockets, and (for the latency observer)
-//! over iceoryx2.
-
-use std::time::Duration;
+//! The transports of the threaded and the socket variant: each is a set of port types that
+//! implement the services' own port traits (`cycle::RxPort`, `cycle::TxPort`), so that the
+//! services' loops run over crossbeam channels and Unix sockets as they run over iceoryx2.
 
 use anyhow::Result;
-use ipc_types::topics::Topic;
+
+pub use cycle::{RxPort, TxPort};
 
 use crate::wire::Wire;
 
 /// A sample type that can travel over every transport of the benchmark.
 pub trait Payload: Copy + Send + 'static + Wire {}
 impl<T: Copy + Send + 'static + Wire> Payload for T {}
-
-/// The receiving end of one topic for one consumer.
-pub trait RxPort<T: Copy> {
-    /// Waits up to `timeout` for a sample; true if one is ready to drain.
-    fn wait(&self, timeout: Duration) -> Result<bool>;
-    /// Calls `f` with every sample received since the last call, oldest first.
-    fn drain(&self, f: impl FnMut(&T)) -> Result<usize>;
-    /// Drains and returns the newest sample, if any arrived.
-    fn latest(&self) -> Result<Option<T>> {
-        let mut newest = None;
-        self.drain(|v| newest = Some(*v))?;
-        Ok(newest)
-    }
-}
-
-/// The sending end of one topic, delivering to every consumer. Never blocks on a slow or
-/// stopped consumer (the stack's publishers never do either).
-pub trait TxPort<T> {
-    fn send(&self, value: &T) -> Result<()>;
-}
 
 /// A transport: the port types of one variant.
 pub trait Transport: std::fmt::Debug {
@@ -153,17 +131,4 @@ pub trait Net {
         role: Role,
     ) -> Result<<Self::X as Transport>::Rx<T>>;
     fn tx<T: Payload>(&mut self, topic: TopicId) -> Result<<Self::X as Transport>::Tx<T>>;
-}
-
-/// The real stack's receiver as a port, for the observer of variant (a).
-#[derive(Debug)]
-pub struct IceoryxRx<T: Topic>(pub service_common::Receiver<T>);
-
-impl<T: Topic> RxPort<T::Payload> for IceoryxRx<T> {
-    fn wait(&self, timeout: Duration) -> Result<bool> {
-        self.0.wait(timeout)
-    }
-    fn drain(&self, f: impl FnMut(&T::Payload)) -> Result<usize> {
-        self.0.drain(f)
-    }
 }

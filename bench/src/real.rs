@@ -14,7 +14,6 @@ use service_common::{Receiver, create_node, iceoryx_config, monotonic_ns};
 use crate::deployment::{self, Deployment};
 use crate::driver::Driver;
 use crate::observer::{LatencyRecord, Window, observe};
-use crate::ports::IceoryxRx;
 use crate::procfs;
 use crate::rt::with_policy_of;
 use crate::variant::{CpuSnapshot, VariantRun};
@@ -63,10 +62,8 @@ pub fn run(
                 .spawn_scoped(scope, || -> Result<(LatencyRecord, String)> {
                     let run = || -> Result<(LatencyRecord, String)> {
                         let node = create_node("exobench_observer", &iox)?;
-                        let rx = IceoryxRx(Receiver::<AmpOutputsTopic>::open_instrument(
-                            &node,
-                            RECORDER_BUFFER,
-                        )?);
+                        let rx =
+                            Receiver::<AmpOutputsTopic>::open_instrument(&node, RECORDER_BUFFER)?;
                         let policy = procfs::current_thread_policy();
                         subscribed.store(true, Ordering::Release);
                         let record =

@@ -1,33 +1,37 @@
-//! The five stages of the cycle for the in-house variants (b) and (c): the real step functions
-//! (`IoCore`, `Estimator`, `Controller`, `Supervisor`, `Plant`) in loops that follow each
-//! service's `main.rs` in real-time mode line for line — the same waits, deadlines, drains and
-//! order within the cycle (ARCHITECTURE.md "Order within cycle n") — over any [`Transport`].
+//! The five stages of the cycle for the in-house variants (b) and (c): each service's own loop
+//! (`sim_plant::cycle`, `io::cycle`, `estimator::cycle`, `controller::cycle`,
+//! `supervisor::cycle`) in real-time mode, over any [`Transport`] — the loops the services run,
+//! not copies of them.
 //!
-//! Where a service serves operator requests, the stage asks [`crate::exercise`] instead: the
-//! same requests the driver of variant (a) sends over iceoryx2, a few per second.
-
-use std::time::Duration;
+//! Where a service serves operator requests, the stage's shell asks [`crate::exercise`]
+//! instead: the same requests the driver of variant (a) sends over iceoryx2, a few per second.
+//! What only a service process has (presence, fault injection, audit records, the state file)
+//! is not in the stages: none of it is on the critical chain.
 
 use anyhow::Result;
 use controller::Controller;
+use controller::cycle::{ControllerPorts as ControllerCyclePorts, ControllerShell};
+use cycle::{Shell, TxPort};
 use estimator::Estimator;
+use estimator::cycle::EstimatorPorts as EstimatorCyclePorts;
 use exo_config::LoadedConfig;
 use io::IoCore;
+use io::cycle::IoPorts as IoCyclePorts;
+use io::hardware::{HardwareBackend, SimBackend};
 use ipc_types::requests::{SimRequest, sim_kind};
 use ipc_types::{
     AmpOutputs, ClockTick, Command, Estimate, HwSensors, RawSensors, SafetyOutputs, SafetyState,
     SafetyStatus,
 };
 use robot_model::Patient;
-use service_common::{monotonic_ns, sleep_until_ns};
+use service_common::MonotonicClock;
 use sim_plant::Plant;
-use supervisor::{Supervisor, SupervisorInputs};
+use sim_plant::cycle::{Pace, PlantPorts as PlantCyclePorts, PlantShell};
+use supervisor::Supervisor;
+use supervisor::cycle::{SupervisorPorts as SupervisorCyclePorts, SupervisorShell};
 
 use crate::exercise::{Exercise, SafetyOperator};
-use crate::ports::{Net, Role, RxPort, TopicId, Transport, TxPort};
-
-/// How long a stage waits for its input before it looks at `stop` again (as the services).
-pub const IDLE_WAIT: Duration = Duration::from_millis(100);
+use crate::ports::{Net, Role, TopicId, Transport};
 
 /// sim_plant's ports.
 #[derive(Debug)]
@@ -129,9 +133,34 @@ impl<X: Transport> SupervisorPorts<X> {
     }
 }
 
-/// sim_plant in real time (services/sim_plant/src/main.rs): absolute-deadline pacing on
-/// CLOCK_MONOTONIC, sensors and clock at t_n, outputs collected at t_n + period. The
-/// dead-man is held from the start (the operator's hand).
+/// A stage's shell: it stops when the benchmark says so and does nothing else.
+struct Stops<'a>(&'a dyn Fn() -> bool);
+
+impl Shell for Stops<'_> {
+    fn stop(&self) -> bool {
+        (self.0)()
+    }
+}
+
+/// A topic nobody subscribes to: the plant's ground truth, which the benchmark does not read
+/// (the plant still computes it every cycle).
+struct Unsubscribed;
+
+impl<T> TxPort<T> for Unsubscribed {
+    fn send(&self, _value: &T) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// The plant's shell: no requests; the dead-man is held from the start (the operator's hand).
+impl PlantShell for Stops<'_> {
+    fn serve_requests(&mut self, _plant: &mut Plant) -> Result<()> {
+        Ok(())
+    }
+}
+
+/// sim_plant in real time: absolute-deadline pacing on CLOCK_MONOTONIC, sensors and clock at
+/// t_n, outputs collected at t_n + period.
 pub fn plant_stage<X: Transport>(
     ports: &PlantPorts<X>,
     loaded: &LoadedConfig,
@@ -148,7 +177,7 @@ pub fn plant_stage<X: Transport>(
         &patient,
         &cfg.plant,
         period_ns,
-        monotonic_ns() + period_ns,
+        service_common::monotonic_ns() + period_ns,
         cfg.sim.seed,
         service_common::instance_id(),
     );
@@ -157,36 +186,23 @@ pub fn plant_stage<X: Transport>(
         magnitude: 1.0,
         ..Default::default()
     });
-    while !stop() {
-        let cycle_t = plant.t_ns();
-        sleep_until_ns(cycle_t);
-        ports.sensors.send(&plant.sensors())?;
-        ports.clock.send(&plant.tick())?;
-        // Outputs for this cycle must be there before the next sample instant.
-        sleep_until_ns(cycle_t + period_ns);
-        let mut amp: Option<AmpOutputs> = None;
-        let mut safety: Option<SafetyOutputs> = None;
-        ports.amp.drain(|a| {
-            if a.header.t_ns == cycle_t {
-                amp = Some(*a);
-            }
-        })?;
-        ports.safety.drain(|s| {
-            if s.header.t_ns == cycle_t {
-                safety = Some(*s);
-            }
-        })?;
-        plant.step(amp.as_ref(), safety.as_ref());
-        // The real plant publishes its ground truth every cycle; the work stays, the
-        // benchmark has no consumer for it.
-        std::hint::black_box(plant.truth());
-    }
-    Ok(())
+    let cycle_ports = PlantCyclePorts {
+        sensors: &ports.sensors,
+        clock: &ports.clock,
+        truth: &Unsubscribed,
+        amp: &ports.amp,
+        safety: &ports.safety,
+    };
+    sim_plant::cycle::run(
+        &mut plant,
+        cycle_ports,
+        Pace::RealTime,
+        &MonotonicClock,
+        &mut Stops(stop),
+    )
 }
 
-/// io in real time (services/io/src/main.rs with the sim backend inlined): read the newest
-/// hardware sample, convert and publish raw, wait for the command of this cycle until 0.9
-/// period, write the amplifiers gated by the supervisor's status of the previous cycle.
+/// io with the simulated robot's backend, as the service runs it.
 pub fn io_stage<X: Transport>(
     ports: &IoPorts<X>,
     loaded: &LoadedConfig,
@@ -194,67 +210,31 @@ pub fn io_stage<X: Transport>(
 ) -> Result<()> {
     let cfg = &loaded.config;
     let period_ns = cfg.cycle.period_ns();
-    let output_deadline_ns = period_ns * 9 / 10;
     let mut core = IoCore::new(
         &loaded.robot,
         &cfg.io,
         period_ns,
         service_common::instance_id(),
     );
-    let mut status: Option<SafetyStatus> = None;
-    let mut early_status: Option<SafetyStatus> = None;
-    let mut last_t_ns = 0;
-    while !stop() {
-        let mut hw = ports.hw.latest()?;
-        if hw.is_none() {
-            ports.hw.wait(IDLE_WAIT)?;
-            hw = ports.hw.latest()?;
-        }
-        let Some(hw) = hw else {
-            continue;
-        };
-        last_t_ns = hw.header.t_ns;
-        let Some(raw) = core.convert(&hw) else {
-            continue;
-        };
-        ports.raw.send(&raw)?;
-
-        let cycle_t = raw.header.t_ns;
-        if let Some(s) = early_status.filter(|s| s.header.t_ns < cycle_t) {
-            status = Some(s);
-            early_status = None;
-        }
-        let deadline = cycle_t + output_deadline_ns;
-        let mut command: Option<Command> = None;
-        loop {
-            ports.command.drain(|c| {
-                if c.header.t_ns == cycle_t {
-                    command = Some(*c);
-                }
-            })?;
-            ports.status.drain(|s| {
-                if s.header.t_ns < cycle_t {
-                    status = Some(*s);
-                } else {
-                    early_status = Some(*s);
-                }
-            })?;
-            let now = monotonic_ns();
-            if command.is_some() || now >= deadline || stop() {
-                break;
-            }
-            ports.command.wait(Duration::from_nanos(deadline - now))?;
-        }
-        let out = core.output(cycle_t, command.as_ref(), status.as_ref());
-        ports.amp.send(&out)?;
-    }
-    let mut off = AmpOutputs::zeroed();
-    off.header.t_ns = last_t_ns.saturating_add(period_ns);
-    ports.amp.send(&off)
+    let mut backend = SimBackend::new(&ports.hw, &ports.amp, period_ns);
+    let cycle_ports = IoCyclePorts {
+        raw: &ports.raw,
+        command: &ports.command,
+        status: &ports.status,
+    };
+    let result = io::cycle::run(
+        &mut core,
+        &mut backend,
+        cycle_ports,
+        io::cycle::output_deadline(period_ns),
+        &MonotonicClock,
+        &mut Stops(stop),
+    );
+    let disabled = backend.disable();
+    result.and(disabled)
 }
 
-/// The estimator (services/estimator/src/main.rs): every raw sample through the filters,
-/// the newest estimate published.
+/// The estimator, as the service runs it.
 pub fn estimator_stage<X: Transport>(
     ports: &EstimatorPorts<X>,
     loaded: &LoadedConfig,
@@ -267,19 +247,45 @@ pub fn estimator_stage<X: Transport>(
         cfg.cycle.period_ns(),
         service_common::instance_id(),
     );
-    while !stop() {
-        ports.raw.wait(IDLE_WAIT)?;
-        let mut newest: Option<Estimate> = None;
-        ports.raw.drain(|raw| newest = Some(core.step(raw)))?;
-        if let Some(estimate) = newest {
-            ports.estimate.send(&estimate)?;
-        }
-    }
-    Ok(())
+    let cycle_ports = EstimatorCyclePorts {
+        raw: &ports.raw,
+        estimate: &ports.estimate,
+    };
+    estimator::cycle::run(&mut core, cycle_ports, &mut Stops(stop))
 }
 
-/// The controller (services/controller/src/main.rs): woken by the estimate, reads the newest
-/// status, steps, publishes; then the operator's requests (here: the exercise's moves).
+/// The controller's shell in the benchmark: the exercise's moves as the operator's requests.
+struct ExerciseShell<'a> {
+    stop: Stops<'a>,
+    exercise: Exercise,
+}
+
+impl Shell for ExerciseShell<'_> {
+    fn stop(&self) -> bool {
+        self.stop.stop()
+    }
+}
+
+impl ControllerShell for ExerciseShell<'_> {
+    fn serve_requests(
+        &mut self,
+        core: &mut Controller,
+        last_estimate: Option<&Estimate>,
+        status: Option<&SafetyStatus>,
+    ) -> Result<()> {
+        if let Some(est) = last_estimate {
+            let t = est.header.t_ns;
+            let enabled = status.is_some_and(|s| s.safety_state() == Some(SafetyState::Enabled));
+            if let Some(request) = self.exercise.request(enabled, t) {
+                let response = core.handle_request(&request, last_estimate);
+                self.exercise.answered(t, &response);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// The controller, as the service runs it; the exercise's moves are its requests.
 pub fn controller_stage<X: Transport>(
     ports: &ControllerPorts<X>,
     loaded: &LoadedConfig,
@@ -297,35 +303,53 @@ pub fn controller_stage<X: Transport>(
         cfg.cycle.period_ns(),
         service_common::instance_id(),
     );
-    let mut exercise = Exercise::new(loaded.robot.dof());
-    let mut status: Option<SafetyStatus> = None;
-    let mut last_estimate: Option<Estimate> = None;
-    while !stop() {
-        ports.estimate.wait(IDLE_WAIT)?;
-        if let Some(s) = ports.status.latest()? {
-            status = Some(s);
-        }
-        if let Some(estimate) = ports.estimate.latest()? {
-            let command = core.step(&estimate, status.as_ref());
-            ports.command.send(&command)?;
-            last_estimate = Some(estimate);
-        }
-        if let Some(est) = &last_estimate {
-            let t = est.header.t_ns;
-            let enabled = status.is_some_and(|s| s.safety_state() == Some(SafetyState::Enabled));
-            if let Some(request) = exercise.request(enabled, t) {
-                let response = core.handle_request(&request, last_estimate.as_ref());
-                exercise.answered(t, &response);
-            }
-        }
-    }
-    Ok(())
+    let mut shell = ExerciseShell {
+        stop: Stops(stop),
+        exercise: Exercise::new(loaded.robot.dof()),
+    };
+    let cycle_ports = ControllerCyclePorts {
+        estimate: &ports.estimate,
+        status: &ports.status,
+        command: &ports.command,
+    };
+    controller::cycle::run(&mut core, cycle_ports, &mut shell)
 }
 
-/// The supervisor (services/supervisor/src/main.rs): woken by the plant's clock, gathers raw,
-/// estimate and command of the cycle until 0.7 period, steps, publishes status first and then
-/// the relay/watchdog outputs. The operator's requests (enable, reset) come where the service
-/// serves requests.
+/// The supervisor's shell in the benchmark: the operator enables (and resets after a fault).
+struct OperatorShell<'a> {
+    stop: Stops<'a>,
+    operator: SafetyOperator,
+}
+
+impl Shell for OperatorShell<'_> {
+    fn stop(&self) -> bool {
+        self.stop.stop()
+    }
+}
+
+impl SupervisorShell for OperatorShell<'_> {
+    fn serve_requests(&mut self, core: &mut Supervisor, t_ns: u64) -> Result<()> {
+        if let Some(request) = self.operator.request(Some(core.state()), t_ns) {
+            core.handle_request(&request, t_ns);
+        }
+        Ok(())
+    }
+}
+
+/// No recorder in the in-house variants: nothing is ever published on its heartbeat.
+struct Silent;
+
+impl<T: Copy> cycle::RxPort<T> for Silent {
+    fn wait(&self, _timeout: std::time::Duration) -> Result<bool> {
+        Ok(false)
+    }
+
+    fn drain(&self, _f: &mut dyn FnMut(&T)) -> Result<usize> {
+        Ok(0)
+    }
+}
+
+/// The supervisor, as the service runs it, woken by the plant's clock.
 pub fn supervisor_stage<X: Transport>(
     ports: &SupervisorPorts<X>,
     loaded: &LoadedConfig,
@@ -333,7 +357,6 @@ pub fn supervisor_stage<X: Transport>(
 ) -> Result<()> {
     let cfg = &loaded.config;
     let period_ns = cfg.cycle.period_ns();
-    let input_deadline_ns = period_ns * 7 / 10;
     let patient = Patient {
         height_m: cfg.patient.height_m,
         mass_kg: cfg.patient.mass_kg,
@@ -347,57 +370,24 @@ pub fn supervisor_stage<X: Transport>(
         service_common::instance_id(),
         &supervisor::RestoredState::FirstStart,
     );
-    let mut operator = SafetyOperator::default();
-    let mut raw: Option<RawSensors> = None;
-    let mut estimate: Option<Estimate> = None;
-    let mut command: Option<Command> = None;
-    while !stop() {
-        if !ports.clock.wait(IDLE_WAIT)? {
-            continue;
-        }
-        let Some(tick) = ports.clock.latest()? else {
-            continue;
-        };
-        let mut now = tick.header.t_ns;
-        let deadline = now + input_deadline_ns;
-        loop {
-            if let Some(r) = ports.raw.latest()? {
-                raw = Some(r);
-            }
-            if let Some(e) = ports.estimate.latest()? {
-                estimate = Some(e);
-            }
-            if let Some(c) = ports.command.latest()? {
-                command = Some(c);
-            }
-            let complete = [
-                raw.map(|r| r.header.t_ns),
-                estimate.map(|e| e.header.t_ns),
-                command.map(|c| c.header.t_ns),
-            ]
-            .iter()
-            .all(|t| *t == Some(now));
-            let wall = monotonic_ns();
-            if complete || wall >= deadline || stop() {
-                break;
-            }
-            ports.command.wait(Duration::from_nanos(deadline - wall))?;
-        }
-        if let Some(newer) = ports.clock.latest()? {
-            now = now.max(newer.header.t_ns);
-        }
-        if let Some(request) = operator.request(Some(core.state()), now) {
-            core.handle_request(&request, now);
-        }
-        let inputs = SupervisorInputs {
-            raw: raw.as_ref(),
-            estimate: estimate.as_ref(),
-            command: command.as_ref(),
-            recorder: None,
-        };
-        let out = core.step(&inputs, now);
-        ports.status.send(&out.status)?;
-        ports.outputs.send(&out.outputs)?;
-    }
-    Ok(())
+    let mut shell = OperatorShell {
+        stop: Stops(stop),
+        operator: SafetyOperator::default(),
+    };
+    let cycle_ports = SupervisorCyclePorts {
+        clock: &ports.clock,
+        raw: &ports.raw,
+        estimate: &ports.estimate,
+        command: &ports.command,
+        recorder: &Silent,
+        status: &ports.status,
+        outputs: &ports.outputs,
+    };
+    supervisor::cycle::run(
+        &mut core,
+        cycle_ports,
+        supervisor::cycle::input_deadline(period_ns),
+        &MonotonicClock,
+        &mut shell,
+    )
 }

@@ -32,7 +32,7 @@ pub fn count_faults(
     previous: &mut Option<SafetyState>,
 ) -> Result<u32> {
     let mut faults = 0;
-    rx.drain(|s| {
+    rx.drain(&mut |s| {
         let state = s.safety_state();
         if state == Some(SafetyState::Fault) && *previous != Some(SafetyState::Fault) {
             faults += 1;

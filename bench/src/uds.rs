@@ -99,7 +99,7 @@ impl<T: Payload> RxPort<T> for UdsRx<T> {
         Ok(arrived)
     }
 
-    fn drain(&self, mut f: impl FnMut(&T)) -> Result<usize> {
+    fn drain(&self, f: &mut dyn FnMut(&T)) -> Result<usize> {
         let mut n = 0;
         if let Some(v) = self.pending.take() {
             f(&v);
@@ -221,7 +221,8 @@ mod tests {
         for rx in [&io, &sup] {
             assert!(rx.wait(Duration::from_secs(5)).expect("wait"));
             let mut got = Vec::new();
-            rx.drain(|s| got.push(s.header.t_ns)).expect("drain");
+            rx.drain(&mut |s: &ipc_types::Command| got.push(s.header.t_ns))
+                .expect("drain");
             assert_eq!(got, vec![42]);
             assert!(!rx.wait(Duration::from_millis(1)).expect("wait"));
         }

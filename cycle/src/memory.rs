@@ -170,6 +170,8 @@ impl Shell for StopAt {
 }
 
 #[cfg(test)]
+// Tests may unwrap: a panic is a test failure with a message.
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 

@@ -1406,7 +1406,8 @@ mod controller_loop {
         let stamps: Vec<u64> = sent.iter().map(|(_, c)| c.header.t_ns).collect();
         assert_eq!(stamps, [at(0), at(1), at(2), at(3), at(5)]);
         assert!(
-            sent.iter().all(|(when, c)| *when == c.header.t_ns + 100_000),
+            sent.iter()
+                .all(|(when, c)| *when == c.header.t_ns + 100_000),
             "each command goes out the moment its estimate arrives"
         );
         assert_eq!(operator.answers.len(), 1);

@@ -534,10 +534,18 @@ mod io_loop {
             .arrive_at(T0 + 300 * US, command(&rig.robot, T0, 0.4));
         let (core, writes) = rig.run(T0 + PERIOD / 2);
         assert_eq!(rig.raw.sent().len(), 1);
-        assert_eq!(rig.raw.sent()[0].0, T0, "raw is published when the sample is read");
+        assert_eq!(
+            rig.raw.sent()[0].0,
+            T0,
+            "raw is published when the sample is read"
+        );
         assert_eq!(writes.len(), 1);
         let (at, out) = writes[0];
-        assert_eq!(at, T0 + 300 * US, "written when the command came, not at the deadline");
+        assert_eq!(
+            at,
+            T0 + 300 * US,
+            "written when the command came, not at the deadline"
+        );
         assert_eq!(out.header.t_ns, T0);
         assert_eq!(out.enable, joint_mask(rig.robot.dof()));
         assert_eq!(out.current_a[0], 0.4);
@@ -549,7 +557,8 @@ mod io_loop {
         let rig = Rig::new();
         rig.status
             .arrive_at(T0 - PERIOD, status(SafetyState::Enabled, T0 - PERIOD));
-        rig.status.arrive_at(T0 + 100 * US, status(SafetyState::Enabled, T0));
+        rig.status
+            .arrive_at(T0 + 100 * US, status(SafetyState::Enabled, T0));
         rig.sample(0);
         rig.sample(1);
         // Cycle 0's command comes after 0.9 period; cycle 1's never comes.
@@ -557,7 +566,11 @@ mod io_loop {
             .arrive_at(T0 + 950 * US, command(&rig.robot, T0, 0.4));
         let (core, writes) = rig.run(T0 + PERIOD + PERIOD / 2);
         assert_eq!(writes.len(), 2, "{writes:?}");
-        assert_eq!(writes[0].0, T0 + 900 * US, "zero written at the output deadline");
+        assert_eq!(
+            writes[0].0,
+            T0 + 900 * US,
+            "zero written at the output deadline"
+        );
         assert_zero(&writes[0].1);
         assert_eq!(writes[1].0, T0 + PERIOD + 900 * US);
         assert_zero(&writes[1].1);
@@ -570,13 +583,16 @@ mod io_loop {
         // No status older than cycle 0; the one stamped with cycle 0 arrives before its
         // command. Gating with it in cycle 0 would depend on scheduling (lockstep would not
         // be deterministic): cycle 0 stays gated, cycle 1 moves.
-        rig.status.arrive_at(T0 + 100 * US, status(SafetyState::Enabled, T0));
+        rig.status
+            .arrive_at(T0 + 100 * US, status(SafetyState::Enabled, T0));
         rig.sample(0);
         rig.sample(1);
         rig.command
             .arrive_at(T0 + 200 * US, command(&rig.robot, T0, 0.4));
-        rig.command
-            .arrive_at(T0 + PERIOD + 200 * US, command(&rig.robot, T0 + PERIOD, 0.4));
+        rig.command.arrive_at(
+            T0 + PERIOD + 200 * US,
+            command(&rig.robot, T0 + PERIOD, 0.4),
+        );
         let (_, writes) = rig.run(T0 + PERIOD + PERIOD / 2);
         assert_eq!(writes.len(), 2, "{writes:?}");
         assert_zero(&writes[0].1);

@@ -1893,7 +1893,12 @@ mod plant_loop {
         rig.outputs_for(T0, T0 + 500_000);
         rig.run(&mut plant, Pace::RealTime, T0 + 2 * PERIOD + 1);
         assert_eq!(rig.sent_at(), [T0, T0 + PERIOD, T0 + 2 * PERIOD]);
-        let ticks: Vec<u64> = rig.ticks.sent().iter().map(|(_, t)| t.header.t_ns).collect();
+        let ticks: Vec<u64> = rig
+            .ticks
+            .sent()
+            .iter()
+            .map(|(_, t)| t.header.t_ns)
+            .collect();
         assert_eq!(ticks, [T0, T0 + PERIOD, T0 + 2 * PERIOD]);
         let truth = rig.truth.sent();
         assert_eq!(truth[0].0, T0 - PERIOD, "ground truth from the start");

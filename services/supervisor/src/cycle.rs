@@ -55,8 +55,7 @@ pub trait SupervisorShell: Shell {
     fn before_send(&mut self, _out: &mut SupervisorOutputs, _now_ns: u64) {}
     /// After the outputs are sent: audit records of the step and which samples it judged
     /// (raw, estimate, command, recorder).
-    fn stepped(&mut self, _out: &SupervisorOutputs, _now_ns: u64, _inputs: [Option<&Header>; 4]) {
-    }
+    fn stepped(&mut self, _out: &SupervisorOutputs, _now_ns: u64, _inputs: [Option<&Header>; 4]) {}
     /// Every [`HOUSEKEEPING_CYCLES`] cycles, off the hot path.
     fn housekeeping(&mut self, _core: &mut Supervisor) {}
 }

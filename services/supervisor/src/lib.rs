@@ -83,8 +83,8 @@
 //! carries NaN or infinity.
 
 mod checks;
-pub mod cycle;
 mod collision;
+pub mod cycle;
 mod persist;
 mod stream;
 

@@ -8,8 +8,8 @@ use ::cycle::Shell;
 use ::cycle::memory::{RecordingTx, ScriptedRx, SimClock, StopAt};
 
 use super::*;
-use ipc_types::ClockTick;
 use crate::cycle::{HOUSEKEEPING_CYCLES, SupervisorPorts, SupervisorShell, input_deadline, run};
+use ipc_types::ClockTick;
 
 const US: u64 = 1_000;
 
@@ -129,7 +129,12 @@ fn the_loop_steps_once_a_cycle_is_complete_and_at_the_input_deadline_without_it(
     let stamps: Vec<u64> = status.iter().map(|(_, s)| s.header.t_ns).collect();
     assert_eq!(stamps, (0..4).map(|i| T0 + i * PERIOD).collect::<Vec<_>>());
     assert_eq!(
-        ports.outputs.sent().iter().map(|(at, _)| *at).collect::<Vec<_>>(),
+        ports
+            .outputs
+            .sent()
+            .iter()
+            .map(|(at, _)| *at)
+            .collect::<Vec<_>>(),
         sent_at,
         "the relay outputs go out with the status"
     );
