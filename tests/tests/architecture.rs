@@ -36,7 +36,20 @@ fn workspace_dependencies() -> BTreeMap<String, BTreeSet<String>> {
     deps
 }
 
-const SERVICES: [&str; 5] = ["io", "estimator", "controller", "supervisor", "sim_plant"];
+/// The service cores: each service's step functions and its cycle, one crate each.
+const SERVICES: [&str; 6] = [
+    "io",
+    "estimator",
+    "controller",
+    "supervisor",
+    "sim_plant",
+    "recorder",
+];
+
+/// Crates that open, name or wire iceoryx2 ports: only the processes may use them.
+fn is_ipc_wiring(dependency: &str) -> bool {
+    dependency.starts_with("iceoryx2") || dependency == "service_common"
+}
 
 #[test]
 fn ipc_types_depends_on_nothing_but_iceoryx2() {
@@ -54,9 +67,7 @@ fn the_robot_model_does_no_ipc() {
     let deps = workspace_dependencies();
     let model = &deps["robot_model"];
     assert!(
-        !model
-            .iter()
-            .any(|d| d.starts_with("iceoryx2") || d == "ipc_types"),
+        !model.iter().any(|d| is_ipc_wiring(d) || d == "ipc_types"),
         "{model:?}"
     );
 }
@@ -72,31 +83,22 @@ fn no_service_depends_on_another_service() {
 }
 
 #[test]
-fn the_service_libraries_do_no_ipc_only_their_binaries_do() {
-    // The pure cores reach iceoryx2 only through ipc_types' payload types; the wiring lives in
-    // service_common, which only main.rs uses. Checked in the sources: no lib.rs mentions it.
+fn the_service_cores_and_their_ports_do_no_ipc_only_the_processes_do() {
+    // The cores reach iceoryx2 only through ipc_types' payload types (their ZeroCopySend
+    // derive); the ports they run over are the cycle crate's traits, which iceoryx2 (in
+    // service_common), the benchmark's transports and the unit tests' memory implement.
+    let deps = workspace_dependencies();
+    for s in SERVICES.iter().chain(&["cycle"]) {
+        let wiring: Vec<_> = deps[*s].iter().filter(|d| is_ipc_wiring(d)).collect();
+        assert!(wiring.is_empty(), "{s} depends on {wiring:?}");
+    }
+    assert_eq!(
+        deps["cycle"].iter().collect::<Vec<_>>(),
+        vec!["anyhow"],
+        "the port traits depend on nothing of the stack"
+    );
+    let processes = &deps["processes"];
     for s in SERVICES {
-        let lib = integration_tests::repo_root().join(format!("services/{s}/src"));
-        for entry in std::fs::read_dir(&lib).expect("src folder") {
-            let path = entry.expect("entry").path();
-            if path.file_name().is_some_and(|n| n == "main.rs")
-                || path.extension().is_none_or(|e| e != "rs")
-            {
-                continue;
-            }
-            let text = std::fs::read_to_string(&path).expect("source");
-            for forbidden in [
-                "service_common",
-                "iceoryx2::port",
-                "Receiver::<",
-                "Sender::<",
-            ] {
-                assert!(
-                    !text.contains(forbidden),
-                    "{} uses {forbidden}",
-                    path.display()
-                );
-            }
-        }
+        assert!(processes.contains(s), "the {s} process is not in processes");
     }
 }

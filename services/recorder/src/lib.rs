@@ -181,6 +181,10 @@ pub fn file_name(start_unix_ns: u64, instance: u64, index: u64) -> String {
     )
 }
 
+/// Git commit of this build, for the recordings' session metadata (set by build.rs; "unknown"
+/// outside a git checkout).
+pub const GIT_COMMIT: &str = env!("EXO_GIT_COMMIT");
+
 /// Name of the systemd credential holding the recording key (`LoadCredential=` in the
 /// recorder's unit; `exoctl up` provides its own the same way).
 pub const KEY_CREDENTIAL: &str = "recording-key";

@@ -52,8 +52,8 @@ const WRITER_BATCH: Duration = Duration::from_millis(10);
 const HEARTBEAT: Duration = Duration::from_millis(100);
 /// After a failed file creation or write, wait this long before trying a new file.
 const RETRY: Duration = Duration::from_secs(1);
-/// Git commit of this build (set by build.rs).
-const COMMIT: &str = env!("EXO_GIT_COMMIT");
+/// Git commit of this build.
+const COMMIT: &str = recorder::GIT_COMMIT;
 
 fn main() {
     service_common::run_service(NAME, run)
