@@ -1,6 +1,7 @@
 //! The recorder's pure core: per-stream counts of samples received, of gaps in their sequence
 //! numbers and of samples dropped; the heartbeat it publishes; when to start a new file; the
-//! names of its files. No IPC, no clock reads, no I/O (its process, `services/processes/src/bin/recorder.rs`, does those).
+//! names of its files. No IPC, no clock reads, no I/O (its process,
+//! `services/processes/src/bin/recorder.rs`, does those).
 //!
 //! Gaps are counted per publisher instance: a restarted publisher starts its sequence again
 //! from 0, which is not a gap; a stream with several publishers (the events) keeps one count
