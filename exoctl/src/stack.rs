@@ -77,7 +77,7 @@ pub fn send_signal(pid: u32, signal: ProcessSignal) -> Result<()> {
     let pid = i32::try_from(pid).map_err(|_| anyhow!("pid {pid} out of range"))?;
     Process::from_pid(ProcessId::new(pid))
         .send_signal(signal.posix())
-        .map_err(|e| anyhow!("sending {signal:?} to {pid}: {e:?}"))
+        .with_context(|| format!("sending {signal:?} to {pid}"))
 }
 
 /// What happened to a service, for the operator.

@@ -162,15 +162,14 @@ fn probe_if_real_time(name: &str, config: &StackConfig, report: &realtime::Realt
 pub fn iceoryx_config(ipc_settings: &IpcConfig) -> Result<iceoryx2::config::Config> {
     let mut config = iceoryx2::config::Config::default();
     config.global.prefix = FileName::new(ipc_settings.prefix.as_bytes())
-        .map_err(|e| anyhow::anyhow!("ipc.prefix {:?}: {e:?}", ipc_settings.prefix))?;
+        .with_context(|| format!("ipc.prefix {:?}", ipc_settings.prefix))?;
     let mut root = ipc_settings.root_path.to_string_lossy().to_string();
     if !root.ends_with('/') {
         root.push('/');
     }
     std::fs::create_dir_all(&root).with_context(|| format!("creating ipc.root_path {root}"))?;
     config.global.set_root_path(
-        &IoxPath::new(root.as_bytes())
-            .map_err(|e| anyhow::anyhow!("ipc.root_path {root:?}: {e:?}"))?,
+        &IoxPath::new(root.as_bytes()).with_context(|| format!("ipc.root_path {root:?}"))?,
     );
     Ok(config)
 }
@@ -180,13 +179,12 @@ pub fn iceoryx_config(ipc_settings: &IpcConfig) -> Result<iceoryx2::config::Conf
 pub fn create_node(name: &str, config: &iceoryx2::config::Config) -> Result<Node<ipc::Service>> {
     // iceoryx2 reports at info level by default; keep warnings and errors only.
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Warn);
-    let node_name =
-        NodeName::new(name).map_err(|e| anyhow::anyhow!("node name {name:?}: {e:?}"))?;
+    let node_name = NodeName::new(name).with_context(|| format!("node name {name:?}"))?;
     let node = NodeBuilder::new()
         .name(&node_name)
         .config(config)
         .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("creating iceoryx2 node {name}: {e:?}"))?;
+        .with_context(|| format!("creating iceoryx2 node {name}"))?;
     cleanup_dead_nodes(config);
     Ok(node)
 }

@@ -76,14 +76,18 @@ impl<T: Topic> Sender<T> {
                 Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {
                     slot.taken(node, || publisher_pids_of(&services.data))?;
                 }
-                Err(e) => return Err(anyhow!("creating publisher of {}: {e:?}", T::NAME)),
+                Err(e) => {
+                    return Err(
+                        anyhow::Error::new(e).context(format!("creating publisher of {}", T::NAME))
+                    );
+                }
             }
         };
         let notifier = services
             .event
             .notifier_builder()
             .create()
-            .map_err(|e| anyhow!("creating notifier of {}: {e:?}", T::NAME))?;
+            .with_context(|| format!("creating notifier of {}", T::NAME))?;
         Ok(Self {
             publisher,
             notifier,
@@ -95,14 +99,14 @@ impl<T: Topic> Sender<T> {
         let sample = self
             .publisher
             .loan_uninit()
-            .map_err(|e| anyhow!("loan on {}: {e:?}", T::NAME))?;
+            .with_context(|| format!("loan on {}", T::NAME))?;
         sample
             .write_payload(*value)
             .send()
-            .map_err(|e| anyhow!("send on {}: {e:?}", T::NAME))?;
+            .with_context(|| format!("send on {}", T::NAME))?;
         self.notifier
             .notify()
-            .map_err(|e| anyhow!("notify on {}: {e:?}", T::NAME))?;
+            .with_context(|| format!("notify on {}", T::NAME))?;
         Ok(())
     }
 }
@@ -232,14 +236,17 @@ impl<T: Topic> Receiver<T> {
                     cleanup_dead_nodes(node.config());
                     std::thread::sleep(Duration::from_millis(50));
                 }
-                Err(e) => return Err(anyhow!("creating subscriber of {}: {e:?}", T::NAME)),
+                Err(e) => {
+                    return Err(anyhow::Error::new(e)
+                        .context(format!("creating subscriber of {}", T::NAME)));
+                }
             }
         };
         let listener = services
             .event
             .listener_builder()
             .create()
-            .map_err(|e| anyhow!("creating listener of {}: {e:?}", T::NAME))?;
+            .with_context(|| format!("creating listener of {}", T::NAME))?;
         Ok(Self {
             subscriber,
             listener,
@@ -258,7 +265,7 @@ impl<T: Topic> Receiver<T> {
         while let Some(sample) = self
             .subscriber
             .receive()
-            .map_err(|e| anyhow!("receive on {}: {e:?}", T::NAME))?
+            .with_context(|| format!("receive on {}", T::NAME))?
         {
             if let Some(gate) = &self.gate
                 && !gate
@@ -308,7 +315,7 @@ impl<T: Topic> Receiver<T> {
         match self.listener.timed_wait(|_| {}, timeout) {
             Ok(n) => Ok(n > 0),
             Err(ListenerWaitError::InterruptSignal) => Ok(false),
-            Err(e) => Err(anyhow!("waiting on {}: {e:?}", T::NAME)),
+            Err(e) => Err(anyhow::Error::new(e).context(format!("waiting on {}", T::NAME))),
         }
     }
 
@@ -316,7 +323,7 @@ impl<T: Topic> Receiver<T> {
     pub fn clear_notifications(&self) -> Result<()> {
         self.listener
             .try_wait(|_| {})
-            .map_err(|e| anyhow!("waiting on {}: {e:?}", T::NAME))?;
+            .with_context(|| format!("waiting on {}", T::NAME))?;
         Ok(())
     }
 }
@@ -391,7 +398,10 @@ impl<T: Topic> Observer<T> {
             {
                 Ok(s) => Some(s),
                 Err(SubscriberCreateError::ExceedsMaxSupportedSubscribers) => None,
-                Err(e) => return Err(anyhow!("creating subscriber of {}: {e:?}", T::NAME)),
+                Err(e) => {
+                    return Err(anyhow::Error::new(e)
+                        .context(format!("creating subscriber of {}", T::NAME)));
+                }
             };
             let subscribers = services.data.dynamic_config().number_of_subscribers();
             if let Some(subscriber) = subscriber.filter(|_| observer_fits(subscribers)) {
@@ -438,7 +448,11 @@ impl<S: RequestService> Server<S> {
                 Err(ServerCreateError::ExceedsMaxSupportedServers) => {
                     slot.taken(node, || server_pids_of::<S>(&factory))?;
                 }
-                Err(e) => return Err(anyhow!("creating server of {}: {e:?}", S::NAME)),
+                Err(e) => {
+                    return Err(
+                        anyhow::Error::new(e).context(format!("creating server of {}", S::NAME))
+                    );
+                }
             }
         };
         Ok(Self { server })
@@ -452,7 +466,7 @@ impl<S: RequestService> Server<S> {
         while let Some(active) = self
             .server
             .receive()
-            .map_err(|e| anyhow!("receive on {}: {e:?}", S::NAME))?
+            .with_context(|| format!("receive on {}", S::NAME))?
         {
             if !active.is_connected() {
                 continue;
@@ -493,11 +507,11 @@ impl<S: RequestService> Client<S> {
                     std::thread::sleep(Duration::from_millis(10));
                 }
                 Err(e) => {
-                    return Err(anyhow!(
-                        "creating client of {} ({} clients allowed): {e:?}",
+                    return Err(anyhow::Error::new(e).context(format!(
+                        "creating client of {} ({} clients allowed)",
                         S::NAME,
                         S::MAX_CLIENTS
-                    ));
+                    )));
                 }
             }
         }
@@ -508,12 +522,12 @@ impl<S: RequestService> Client<S> {
         let pending = self
             .client
             .send_copy(request)
-            .map_err(|e| anyhow!("sending request to {}: {e:?}", S::NAME))?;
+            .with_context(|| format!("sending request to {}", S::NAME))?;
         let started = Instant::now();
         loop {
             if let Some(response) = pending
                 .receive()
-                .map_err(|e| anyhow!("receiving answer from {}: {e:?}", S::NAME))?
+                .with_context(|| format!("receiving answer from {}", S::NAME))?
             {
                 return Ok(*response.payload());
             }
@@ -695,7 +709,7 @@ fn drain_subscriber<T: Topic>(
     let mut n = 0;
     while let Some(sample) = subscriber
         .receive()
-        .map_err(|e| anyhow!("receive on {}: {e:?}", T::NAME))?
+        .with_context(|| format!("receive on {}", T::NAME))?
     {
         f(sample.payload());
         n += 1;

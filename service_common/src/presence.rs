@@ -10,7 +10,7 @@
 
 use std::time::{Duration, Instant};
 
-use anyhow::Result;
+use anyhow::{Context, Result};
 use iceoryx2::node::Node;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::update_connections::UpdateConnections;
@@ -60,7 +60,11 @@ fn create_info_publisher(
                 cleanup_dead_nodes(node.config());
                 std::thread::sleep(Duration::from_millis(50));
             }
-            Err(e) => anyhow::bail!("creating the publisher of exo/service_info: {e:?}"),
+            Err(e) => {
+                return Err(
+                    anyhow::Error::new(e).context("creating the publisher of exo/service_info")
+                );
+            }
         }
     }
 }
@@ -88,13 +92,8 @@ impl Presence {
                 }
                 payload.config_hash = crate::own_config_hash();
                 let published = create_info_publisher(node).and_then(|publisher| {
-                    let sample = publisher
-                        .loan_uninit()
-                        .map_err(|e| anyhow::anyhow!("loan: {e:?}"))?;
-                    sample
-                        .write_payload(payload)
-                        .send()
-                        .map_err(|e| anyhow::anyhow!("send: {e:?}"))?;
+                    let sample = publisher.loan_uninit().context("loan")?;
+                    sample.write_payload(payload).send().context("send")?;
                     Ok(publisher)
                 });
                 match published {
