@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow, bail};
 use exoctl::stack::{SIM_SERVICES, Stack};
+use ipc_types::ServiceId;
 use ipc_types::topics::{AmpOutputsTopic, RECORDER_BUFFER};
 use service_common::{Receiver, create_node, iceoryx_config, monotonic_ns};
 
@@ -29,7 +30,9 @@ fn snapshot(stack: &Stack) -> CpuSnapshot {
         stack
             .processes()
             .into_iter()
-            .filter_map(|(name, pid)| procfs::process_cpu_ns(pid).map(|ns| (name, ns)))
+            .filter_map(|(service, pid)| {
+                procfs::process_cpu_ns(pid).map(|ns| (service.name().to_string(), ns))
+            })
             .collect(),
     )
 }
@@ -40,7 +43,7 @@ pub fn run(
     bin_dir: &Path,
     rate_hz: u64,
     window: Window,
-    services: &[&str],
+    services: &[ServiceId],
 ) -> Result<VariantRun> {
     let dep = deployment::new(
         source,
@@ -102,7 +105,7 @@ pub fn run(
 fn measure(
     dep: &Deployment,
     bin_dir: &Path,
-    services: &[&str],
+    services: &[ServiceId],
     started: &AtomicBool,
     done: &AtomicBool,
     limit: Duration,
@@ -133,7 +136,7 @@ fn measure(
     let realtime = stack
         .processes()
         .into_iter()
-        .map(|(name, pid)| (name, procfs::process_policy(pid)))
+        .map(|(service, pid)| (service.name().to_string(), procfs::process_policy(pid)))
         .collect();
     stack.stop(Duration::from_secs(3));
     Ok(VariantRun {
@@ -147,6 +150,6 @@ fn measure(
 }
 
 /// The real stack's services.
-pub fn services() -> Vec<&'static str> {
+pub fn services() -> Vec<ServiceId> {
     SIM_SERVICES.to_vec()
 }

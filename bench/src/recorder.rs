@@ -5,7 +5,7 @@ use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
-use exoctl::stack::SIM_SERVICES;
+use exoctl::stack::{RECORDER, SIM_SERVICES};
 use ipc_types::RecorderStatus;
 use ipc_types::recorder::RecorderStatusTopic;
 use ipc_types::topics::RECORDER_BUFFER;
@@ -17,7 +17,6 @@ use crate::driver::Driver;
 use crate::procfs;
 use crate::variant::round;
 
-const RECORDER: &str = "recorder";
 /// How long the stack may take to be enabled and moving with a recorder heartbeat.
 const SETTLE: Duration = Duration::from_secs(30);
 
@@ -121,7 +120,7 @@ fn recorded_run(
 
 /// Measures the recorder at each rate for `seconds`.
 pub fn measure(source: &Path, bin_dir: &Path, rates: &[u64], seconds: f64) -> Result<Value> {
-    if !bin_dir.join(RECORDER).is_file() {
+    if !bin_dir.join(RECORDER.name()).is_file() {
         bail!("no recorder binary in {}", bin_dir.display());
     }
     let mut out = serde_json::Map::new();

@@ -999,7 +999,7 @@ impl Bench {
             std::fs::write(deployment.dir.join("faketime"), "+0\n")?;
             env = faketime_env(&deployment.dir);
         }
-        let services: &[&str] = if recorded {
+        let services: &[ipc_types::ServiceId] = if recorded {
             &SIM_SERVICES_RECORDED
         } else {
             &SIM_SERVICES

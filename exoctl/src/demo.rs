@@ -749,7 +749,7 @@ pub fn run(
             "text": c.text,
         })),
         "wake_up_probe": probe,
-        "processes": processes.iter().map(|(n, p)| json!({"name": n, "pid": p})).collect::<Vec<_>>(),
+        "processes": processes.iter().map(|(n, p)| json!({"name": n.name(), "pid": p})).collect::<Vec<_>>(),
         "recording": recording.as_ref().map(|p| p.to_string_lossy().into_owned()),
         "recording_files": recording_files.iter().map(|p| p.to_string_lossy().into_owned()).collect::<Vec<_>>(),
         "recording_key": recording_key.as_ref().map(|p| p.to_string_lossy().into_owned()),

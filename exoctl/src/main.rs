@@ -518,7 +518,7 @@ pub(crate) fn ensure_no_stack_running(loaded: &LoadedConfig) -> Result<()> {
     let iox = service_common::iceoryx_config(&loaded.config.ipc)?;
     let running: Vec<String> = service_common::live_nodes(&iox)
         .into_iter()
-        .filter(|n| SIM_SERVICES.contains(&n.name.as_str()))
+        .filter(|n| SIM_SERVICES.iter().any(|s| s.name() == n.name))
         .map(|n| format!("{} (pid {})", n.name, n.pid))
         .collect();
     if !running.is_empty() {

@@ -11,7 +11,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
 use exo_config::{LoadedConfig, StackConfig};
-use ipc_types::{Command, FaultCode, GroundTruth, RawSensors, SafetyState, SafetyStatus};
+use ipc_types::{
+    Command, FaultCode, GroundTruth, RawSensors, SafetyState, SafetyStatus, ServiceId,
+};
 
 use crate::link::{Latest, Link, Observed};
 use crate::stack::{ServiceLogs, Stack};
@@ -98,7 +100,7 @@ impl Deployment {
     pub fn start_stack(
         &self,
         bin_dir: &Path,
-        services: &[&str],
+        services: &[ServiceId],
         env: &[(String, String)],
     ) -> Result<Stack> {
         Stack::start_with_env(
@@ -184,7 +186,7 @@ impl Session {
     pub fn start(
         deployment: Deployment,
         bin_dir: &Path,
-        services: &[&str],
+        services: &[ServiceId],
         env: &[(String, String)],
         wait_limit: Duration,
     ) -> Result<Session> {

@@ -18,25 +18,32 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow};
 use iceoryx2_bb_posix::process::{Process, ProcessId};
 use iceoryx2_bb_posix::signal::Signal;
+use ipc_types::ServiceId;
 use service_common::exit;
 pub use service_common::identity::STACK_MARKER_ENV;
 
 /// The services of a simulated stack, in start order.
-pub const SIM_SERVICES: [&str; 5] = ["sim_plant", "supervisor", "io", "estimator", "controller"];
+pub const SIM_SERVICES: [ServiceId; 5] = [
+    ServiceId::SimPlant,
+    ServiceId::Supervisor,
+    ServiceId::Io,
+    ServiceId::Estimator,
+    ServiceId::Controller,
+];
 
 /// The recorder service. Not on the control path: it is restarted like the others, but its
 /// failure (or absence) never stops anything.
-pub const RECORDER: &str = "recorder";
+pub const RECORDER: ServiceId = ServiceId::Recorder;
 
 /// The simulated stack with its recorder, in start order: the recorder first, so that the
 /// recording starts with the stack's first cycle.
-pub const SIM_SERVICES_RECORDED: [&str; 6] = [
+pub const SIM_SERVICES_RECORDED: [ServiceId; 6] = [
     RECORDER,
-    "sim_plant",
-    "supervisor",
-    "io",
-    "estimator",
-    "controller",
+    ServiceId::SimPlant,
+    ServiceId::Supervisor,
+    ServiceId::Io,
+    ServiceId::Estimator,
+    ServiceId::Controller,
 ];
 
 /// A marker no other stack has: exoctl's pid and the time, and a per-process counter.
@@ -83,9 +90,9 @@ pub fn send_signal(pid: u32, signal: ProcessSignal) -> Result<()> {
 /// What happened to a service, for the operator.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum StackEvent {
-    Exited { service: String, status: String },
-    Restarted { service: String, pid: u32 },
-    NotRestarted { service: String, reason: String },
+    Exited { service: ServiceId, status: String },
+    Restarted { service: ServiceId, pid: u32 },
+    NotRestarted { service: ServiceId, reason: String },
 }
 
 impl std::fmt::Display for StackEvent {
@@ -102,7 +109,7 @@ impl std::fmt::Display for StackEvent {
 
 #[derive(Debug)]
 struct Managed {
-    name: String,
+    service: ServiceId,
     child: Option<Child>,
     exited_at: Option<Instant>,
     last_status: Option<ExitStatus>,
@@ -144,7 +151,7 @@ impl Stack {
     pub fn start(
         bin_dir: &Path,
         config: &Path,
-        services: &[&str],
+        services: &[ServiceId],
         logs: ServiceLogs,
     ) -> Result<Stack> {
         Self::start_with_env(bin_dir, config, services, logs, &[])
@@ -154,12 +161,12 @@ impl Stack {
     pub fn start_with_env(
         bin_dir: &Path,
         config: &Path,
-        services: &[&str],
+        services: &[ServiceId],
         logs: ServiceLogs,
         env: &[(String, String)],
     ) -> Result<Stack> {
-        for name in services {
-            let path = bin_dir.join(name);
+        for service in services {
+            let path = bin_dir.join(service.name());
             if !path.is_file() {
                 return Err(anyhow!(
                     "service binary {} not found (build with `cargo build --release`, or pass --bin-dir)",
@@ -173,8 +180,8 @@ impl Stack {
             logs,
             services: services
                 .iter()
-                .map(|n| Managed {
-                    name: n.to_string(),
+                .map(|service| Managed {
+                    service: *service,
                     child: None,
                     exited_at: None,
                     last_status: None,
@@ -195,7 +202,7 @@ impl Stack {
         }
         for i in 0..stack.services.len() {
             let pid = stack.spawn(i)?;
-            if stack.services[i].name == RECORDER && i + 1 < stack.services.len() {
+            if stack.services[i].service == RECORDER && i + 1 < stack.services.len() {
                 // A subscriber misses what a publisher sent before it existed: let the
                 // recorder open its subscribers before the services it records start. Its
                 // failure never stops anything: after the wait the stack starts regardless.
@@ -211,8 +218,9 @@ impl Stack {
     }
 
     fn spawn(&mut self, index: usize) -> Result<u32> {
-        let name = self.services[index].name.clone();
-        let mut command = Command::new(self.bin_dir.join(&name));
+        let service = self.services[index].service;
+        let name = service.name();
+        let mut command = Command::new(self.bin_dir.join(name));
         command
             .arg("--config")
             .arg(&self.config)
@@ -220,7 +228,7 @@ impl Stack {
             .stdout(Stdio::null())
             .envs(self.env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
             .env(STACK_MARKER_ENV, &self.marker);
-        if name == RECORDER
+        if service == RECORDER
             && let Some(dir) = &self.credentials
         {
             command.env("CREDENTIALS_DIRECTORY", dir);
@@ -258,7 +266,7 @@ impl Stack {
     fn index(&self, name: &str) -> Result<usize> {
         self.services
             .iter()
-            .position(|m| m.name == name)
+            .position(|m| m.service.name() == name)
             .ok_or_else(|| anyhow!("no service {name} in this stack"))
     }
 
@@ -302,7 +310,7 @@ impl Stack {
                 managed.exited_at = Some(Instant::now());
                 managed.last_status = Some(status);
                 events.push(StackEvent::Exited {
-                    service: managed.name.clone(),
+                    service: managed.service,
                     status: describe(status),
                 });
             }
@@ -317,7 +325,7 @@ impl Stack {
             if managed.last_status.and_then(|s| s.code()) == Some(exit::CONFIG_INVALID) {
                 if managed.restarts != u32::MAX {
                     events.push(StackEvent::NotRestarted {
-                        service: managed.name.clone(),
+                        service: managed.service,
                         reason: "its configuration is invalid".into(),
                     });
                     self.services[i].restarts = u32::MAX;
@@ -328,12 +336,12 @@ impl Stack {
                 Ok(pid) => {
                     self.services[i].restarts += 1;
                     events.push(StackEvent::Restarted {
-                        service: self.services[i].name.clone(),
+                        service: self.services[i].service,
                         pid,
                     });
                 }
                 Err(e) => events.push(StackEvent::NotRestarted {
-                    service: self.services[i].name.clone(),
+                    service: self.services[i].service,
                     reason: format!("{e:#}"),
                 }),
             }
@@ -346,15 +354,15 @@ impl Stack {
         let name = name.as_ref();
         self.services
             .iter()
-            .find(|m| m.name == name)
+            .find(|m| m.service.name() == name)
             .and_then(|m| m.child.as_ref().map(Child::id))
     }
 
-    /// (name, pid) of every running service.
-    pub fn processes(&self) -> Vec<(String, u32)> {
+    /// (service, pid) of every running service.
+    pub fn processes(&self) -> Vec<(ServiceId, u32)> {
         self.services
             .iter()
-            .filter_map(|m| m.child.as_ref().map(|c| (m.name.clone(), c.id())))
+            .filter_map(|m| m.child.as_ref().map(|c| (m.service, c.id())))
             .collect()
     }
 
@@ -363,7 +371,7 @@ impl Stack {
         let name = name.as_ref();
         self.services
             .iter()
-            .find(|m| m.name == name)
+            .find(|m| m.service.name() == name)
             .map_or(0, |m| m.restarts)
     }
 
@@ -434,7 +442,7 @@ impl Stack {
         let name = name.as_ref();
         self.services
             .iter()
-            .find(|m| m.name == name)
+            .find(|m| m.service.name() == name)
             .and_then(|m| m.last_status)
     }
 }
@@ -509,7 +517,7 @@ fn wait_for_recorder(config: &Path, pid: u32, timeout: Duration) -> bool {
     while started.elapsed() < timeout {
         let alive = service_common::live_nodes(&iox)
             .iter()
-            .any(|n| n.name == RECORDER && u32::try_from(n.pid) == Ok(pid));
+            .any(|n| n.name == RECORDER.name() && u32::try_from(n.pid) == Ok(pid));
         if alive && matches!(rx.latest(), Ok(Some(_))) {
             return true;
         }

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use exoctl::stack::ProcessSignal;
 use integration_tests::{TestStack, WAIT};
-use ipc_types::{ControlMode, GroundTruth, SafetyState, io_flag_bits, truth_bits};
+use ipc_types::{ControlMode, GroundTruth, SafetyState, ServiceId, io_flag_bits, truth_bits};
 use robot_model::SplitMix64;
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
@@ -32,8 +32,12 @@ fn motor_powered(t: &GroundTruth) -> bool {
 }
 
 /// Budget from the first cycle the fault is visible to motor power off (catalogue rows 3, 6-8).
-fn budget_ms(service: &str) -> f64 {
-    if service == "supervisor" { 30.0 } else { 10.0 }
+fn budget_ms(service: ServiceId) -> f64 {
+    if service == ServiceId::Supervisor {
+        30.0
+    } else {
+        10.0
+    }
 }
 
 /// Watches every truth sample for power coming back without the operator.
@@ -139,16 +143,16 @@ fn wait_for(
 
 /// The first cycle in which the fault was visible, from what the stack recorded since the
 /// signal: a missing output at the plant (io, supervisor) or a missing command at io.
-fn visible_at(s: &TestStack, service: &str, after_t: u64) -> Option<u64> {
+fn visible_at(s: &TestStack, service: ServiceId, after_t: u64) -> Option<u64> {
     let period = s.period_ns();
     match service {
-        "io" => s
+        ServiceId::Io => s
             .recorded
             .truth
             .iter()
             .find(|t| t.header.t_ns > after_t && t.flags & truth_bits::IO_OUTPUT_RECEIVED == 0)
             .map(|t| t.header.t_ns - period),
-        "supervisor" => s
+        ServiceId::Supervisor => s
             .recorded
             .truth
             .iter()
@@ -181,7 +185,13 @@ fn random_kills_and_freezes_always_cut_power_in_time_and_never_re_enable() {
     s.recording = true;
     s.wait_state(SafetyState::Ready);
     let mut watch = PowerWatch::default();
-    let services = ["io", "estimator", "controller", "supervisor", "sim_plant"];
+    let services = [
+        ServiceId::Io,
+        ServiceId::Estimator,
+        ServiceId::Controller,
+        ServiceId::Supervisor,
+        ServiceId::SimPlant,
+    ];
     let postures: [[f64; 4]; 3] = [
         [60.0, 0.0, 0.0, 20.0],
         [100.0, 30.0, 0.0, 60.0],
@@ -239,7 +249,7 @@ fn random_kills_and_freezes_always_cut_power_in_time_and_never_re_enable() {
                 std::thread::sleep(Duration::from_millis(2));
             }
         }
-        if service == "sim_plant" {
+        if service == ServiceId::SimPlant {
             // The robot's electronics themselves: a new plant starts unpowered; nothing may
             // enable it but the operator (checked by the power watch).
             if freeze {

@@ -129,7 +129,7 @@ fn every_service_refuses_a_bad_configuration_with_the_configuration_exit_code() 
     for service in SIM_SERVICES_RECORDED {
         for case in &cases {
             for extra in [&[][..], &["--check-config"][..]] {
-                let (code, stderr) = start(service, &dir.join(case.name), extra);
+                let (code, stderr) = start(service.name(), &dir.join(case.name), extra);
                 assert_eq!(
                     code,
                     Some(exit::CONFIG_INVALID),
@@ -152,7 +152,7 @@ fn every_service_refuses_a_bad_configuration_with_the_configuration_exit_code() 
         }
         // No file at all.
         let missing = dir.join("no_such_config.toml");
-        let (code, stderr) = start(service, &missing, &[]);
+        let (code, stderr) = start(service.name(), &missing, &[]);
         assert_eq!(code, Some(exit::CONFIG_INVALID), "{service}: {stderr}");
         assert!(
             stderr.contains("no_such_config.toml") && stderr.contains("cannot read"),
@@ -166,7 +166,7 @@ fn every_service_refuses_a_bad_configuration_with_the_configuration_exit_code() 
 fn check_config_accepts_a_valid_configuration_and_opens_no_shared_memory() {
     let deployment = integration_tests::deployment("checkconfig", false, &[]);
     for service in SIM_SERVICES_RECORDED {
-        let (code, stderr) = start(service, &deployment.config_path, &["--check-config"]);
+        let (code, stderr) = start(service.name(), &deployment.config_path, &["--check-config"]);
         assert_eq!(code, Some(exit::OK), "{service}: {stderr}");
         assert!(
             stderr.contains("configuration valid") && stderr.contains("ARMin III"),

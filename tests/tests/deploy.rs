@@ -20,6 +20,7 @@ use exoctl::stack::{
     ProcessSignal, SIM_SERVICES, SIM_SERVICES_RECORDED, default_bin_dir, send_signal,
 };
 use integration_tests::{Deployment, TestStack, deployment, repo_root};
+use ipc_types::ServiceId;
 use ipc_types::service_info::{ServiceInfo, ServiceInfoTopic};
 use ipc_types::topics::RECORDER_BUFFER;
 use serde_json::Value;
@@ -136,7 +137,11 @@ fn install_into_a_root_produces_the_expected_tree() {
         return;
     }
     let tree = InstalledTree::install("tree", true);
-    for b in SIM_SERVICES_RECORDED.iter().chain(&["exoctl"]) {
+    for b in SIM_SERVICES_RECORDED
+        .iter()
+        .map(|s| s.name())
+        .chain(["exoctl"])
+    {
         let p = tree.path(&format!("/opt/exo/bin/{b}"));
         assert_eq!(mode(&p), 0o755, "{}", p.display());
         assert!(
@@ -342,7 +347,7 @@ fn every_service_unit_has_what_the_safety_chain_relies_on() {
     };
     let target = read_unit("exo.target");
     for service in SIM_SERVICES_RECORDED {
-        let unit = unit_of(service);
+        let unit = unit_of(service.name());
         let s = read_unit(&unit);
         expect(&unit, &s, "Type", "notify");
         expect(&unit, &s, "Restart", "always");
@@ -377,12 +382,12 @@ fn every_service_unit_has_what_the_safety_chain_relies_on() {
                 "{unit} must not set {forbidden}="
             );
         }
-        if service == "io" {
+        if service == ServiceId::Io {
             expect(&unit, &s, "DevicePolicy", "closed");
         } else {
             expect(&unit, &s, "PrivateDevices", "yes");
         }
-        if service == "sim_plant" {
+        if service == ServiceId::SimPlant {
             // Optional: joins the target only when enabled.
             expect(&unit, &s, "WantedBy", "exo.target");
         } else {
@@ -410,13 +415,13 @@ fn unit_priorities_match_the_configuration_with_io_and_supervisor_highest_of_the
         let text = std::fs::read_to_string(repo_root().join(config)).expect("config");
         let parsed: StackConfig = toml::from_str(&text).expect("config parses");
         for service in SIM_SERVICES {
-            let unit = unit_of(service);
+            let unit = unit_of(service.name());
             let s = read_unit(&unit);
             let priority: u64 = s["CPUSchedulingPriority"][0].parse().expect("priority");
             assert_eq!(s["CPUSchedulingPolicy"], vec!["fifo"], "{unit}");
             assert_eq!(
                 Some(priority),
-                parsed.realtime.priority_of(service),
+                parsed.realtime.priority_of(service.name()),
                 "{unit} and {config} [realtime] disagree"
             );
             assert_eq!(s["LimitRTPRIO"], vec![priority.to_string()], "{unit}");
@@ -617,7 +622,7 @@ fn status_shows_that_lockstep_runs_without_real_time_settings_and_why() {
     stack.wait_state(ipc_types::SafetyState::Ready);
     let report = status_json(&stack.deployment.config_path);
     for service in SIM_SERVICES {
-        let rt = &report["services"][service]["realtime"];
+        let rt = &report["services"][service.name()]["realtime"];
         assert!(
             rt.is_object(),
             "{service}: no real-time report in {report:#}"
@@ -639,7 +644,12 @@ fn status_shows_that_lockstep_runs_without_real_time_settings_and_why() {
         assert_eq!(rt["sched_fifo"]["priority"], Value::Null, "{service}");
         assert_eq!(
             rt["sched_fifo"]["requested_priority"].as_u64(),
-            stack.deployment.loaded.config.realtime.priority_of(service),
+            stack
+                .deployment
+                .loaded
+                .config
+                .realtime
+                .priority_of(service.name()),
             "{service}"
         );
     }

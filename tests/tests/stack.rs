@@ -246,7 +246,7 @@ fn fault_during_motion(
     // Killing one service never takes another down.
     for other in exoctl::stack::SIM_SERVICES
         .iter()
-        .filter(|o| **o != service)
+        .filter(|o| o.name() != service)
     {
         assert!(
             s.stack.pid(other).is_some(),
