@@ -296,6 +296,65 @@ struct Hold {
     q: [f64; MAX_JOINTS],
 }
 
+/// True in the states in which the relay is closed (power on): the checks that latch only
+/// with the relay closed latch in them (see the module documentation).
+fn relay_closed_in(state: SafetyState) -> bool {
+    matches!(
+        state,
+        SafetyState::Enabled | SafetyState::Stopping | SafetyState::Holding | SafetyState::Lowering
+    )
+}
+
+/// What the phases of one [`Supervisor::step`] found so far, handed from phase to phase. Each
+/// field names the phase that sets it; a phase reads only what earlier phases set.
+#[derive(Debug, Clone, Copy)]
+struct CycleVerdicts {
+    /// The state at the end of the last step (set at the start): the transition reported
+    /// covers changes that requests made since then too.
+    from: SafetyState,
+    /// The relay command of the last output (set at the start).
+    relay_was_closed: bool,
+    /// Every check failing in this cycle (each checking phase adds its own).
+    fails: FailSet,
+    /// The last stream, in the order raw, estimate, command, whose service came back with a new
+    /// header instance in this cycle (the stream phases).
+    restarted: Option<ServiceId>,
+    /// Raw, estimate and command fresh in this cycle (stream liveness).
+    raw_fresh: bool,
+    est_fresh: bool,
+    cmd_fresh: bool,
+    /// The state at the checks is one with the relay closed (service readiness).
+    relay_phase: bool,
+    /// Why the controlled stop in progress ends in this cycle (stop supervision).
+    stop_complete: Option<&'static str>,
+    /// The lowering reached the rest posture (lowering supervision).
+    lowered: bool,
+    /// A joint is over its soft speed limit (soft limits).
+    soft_overspeed: bool,
+    /// Why the state changed, for the transition (the state machine phases).
+    text: &'static str,
+}
+
+impl CycleVerdicts {
+    /// The verdicts before any phase ran: nothing failing, nothing fresh, nothing decided.
+    fn new(from: SafetyState, relay_was_closed: bool) -> Self {
+        Self {
+            from,
+            relay_was_closed,
+            fails: FailSet::new(),
+            restarted: None,
+            raw_fresh: false,
+            est_fresh: false,
+            cmd_fresh: false,
+            relay_phase: false,
+            stop_complete: None,
+            lowered: false,
+            soft_overspeed: false,
+            text: "",
+        }
+    }
+}
+
 /// A value for the status: the status never carries NaN or infinity (a non-finite value that
 /// tripped a check is reported as +-f64::MAX, NaN as +f64::MAX).
 fn finite_value(v: f64) -> f64 {
@@ -804,15 +863,46 @@ impl Supervisor {
     /// relay closed) or 2 (its restart latch set, not reset by this supervisor); supervisor
     /// restarted: the persisted [`SafetyState`]'s code, or [`RESTORED_UNREADABLE`].
     pub fn step(&mut self, inputs: &SupervisorInputs, now_ns: u64) -> SupervisorOutputs {
-        // The transition reported covers request-made changes since the last step too.
-        let from = self.state_after_step;
-        let relay_was_closed = self.relay_closed;
-        let mut fails = FailSet::new();
+        let mut cycle = CycleVerdicts::new(self.state_after_step, self.relay_closed);
+        // The checks: every one is evaluated in every cycle and state.
+        self.check_time_base(now_ns, &mut cycle);
+        self.observe_raw(inputs.raw, now_ns, &mut cycle);
+        self.observe_estimate(inputs.estimate, now_ns, &mut cycle);
+        self.observe_command(inputs.command, now_ns, &mut cycle);
+        self.check_stream_liveness(now_ns, &mut cycle);
+        self.check_services_ready(&mut cycle);
+        self.supervise_stop(now_ns, &mut cycle);
+        self.supervise_standstill(&mut cycle);
+        self.supervise_lowering(now_ns, &mut cycle);
+        self.update_soft_limits(inputs.recorder, now_ns, &mut cycle);
+        self.check_watchdog_latch(&mut cycle);
+        // The state machine.
+        self.take_request_reason(&mut cycle);
+        self.latch_fault(now_ns, &mut cycle);
+        self.pause_on_soft_overspeed(now_ns, &mut cycle);
+        self.advance_state(now_ns, &mut cycle);
+        // What this cycle publishes.
+        let header = self.close_cycle(inputs.raw, now_ns, &cycle);
+        let status = self.fill_status(header, &cycle);
+        let outputs = self.pulse_outputs(header);
+        let transition = self.report_transition(&cycle);
+        SupervisorOutputs {
+            status,
+            outputs,
+            transition,
+        }
+    }
 
+    /// Time base: a cycle time that does not advance is [`FaultCode::ClockStale`]; one that
+    /// went back also rebases the streams. A gap in the supervisor's own cycles as long as the
+    /// hardware watchdog allows between pulses is ClockStale too while the relay is closed.
+    fn check_time_base(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
         if let Some(last) = self.last_now
             && now_ns <= last
         {
-            fails.set(FaultCode::ClockStale, NO_JOINT, (last - now_ns) as f64);
+            cycle
+                .fails
+                .set(FaultCode::ClockStale, NO_JOINT, (last - now_ns) as f64);
             if now_ns < last {
                 // The time base went back (a restarted simulated plant): the fault latches, and
                 // the streams are judged against the new base so that the stack can recover
@@ -832,27 +922,29 @@ impl Supervisor {
         // so with the relay closed that is a fault even if the watchdog has not tripped yet.
         // Shorter gaps (a descheduled process on a busy machine) are left to the stream checks.
         if let Some(last) = self.last_now
-            && relay_was_closed
+            && cycle.relay_was_closed
             && now_ns > last.saturating_add(self.limits.max_own_gap_ns)
         {
-            fails.set(
+            cycle.fails.set(
                 FaultCode::ClockStale,
                 NO_JOINT,
                 (now_ns - last) as f64 * 1e-6,
             );
         }
         self.last_now = Some(now_ns);
+    }
 
-        let mut restarted = None;
-        // Raw stream.
-        let raw_obs = self.raw_stream.observe(
-            inputs.raw.map(|r| &r.header),
-            now_ns,
-            self.limits.max_future_ns,
-        );
-        if let (Observation::Accepted { restarted: r }, Some(raw)) = (raw_obs, inputs.raw) {
+    /// Raw stream and the supervisor's own checks on it: an accepted sample is validated and
+    /// handed to the [`RawMonitor`] (whose stream restarts after a service restart or a stale
+    /// stream, so that speeds are not taken across the gap); the monitor's failures count in
+    /// every cycle, a new sample or not.
+    fn observe_raw(&mut self, raw: Option<&RawSensors>, now_ns: u64, cycle: &mut CycleVerdicts) {
+        let raw_obs =
+            self.raw_stream
+                .observe(raw.map(|r| &r.header), now_ns, self.limits.max_future_ns);
+        if let (Observation::Accepted { restarted: r }, Some(raw)) = (raw_obs, raw) {
             if r {
-                restarted = Some(ServiceId::Io);
+                cycle.restarted = Some(ServiceId::Io);
             }
             if r || !self.raw_was_fresh {
                 self.monitor.restart_stream();
@@ -865,20 +957,29 @@ impl Supervisor {
                     &self.model,
                     &self.params,
                     &self.limits.raw,
-                    relay_was_closed,
+                    cycle.relay_was_closed,
                 ),
             }
         }
-        fails.merge(self.monitor.fails());
-        // Estimate stream.
+        cycle.fails.merge(self.monitor.fails());
+    }
+
+    /// Estimate stream: an accepted estimate is validated, and gives the estimator's reference
+    /// and its verdict (the second channel); its failures hold until the next accepted estimate.
+    fn observe_estimate(
+        &mut self,
+        estimate: Option<&Estimate>,
+        now_ns: u64,
+        cycle: &mut CycleVerdicts,
+    ) {
         let est_obs = self.estimate_stream.observe(
-            inputs.estimate.map(|e| &e.header),
+            estimate.map(|e| &e.header),
             now_ns,
             self.limits.max_future_ns,
         );
-        if let (Observation::Accepted { restarted: r }, Some(est)) = (est_obs, inputs.estimate) {
+        if let (Observation::Accepted { restarted: r }, Some(est)) = (est_obs, estimate) {
             if r {
-                restarted = Some(ServiceId::Estimator);
+                cycle.restarted = Some(ServiceId::Estimator);
             }
             self.estimate_fails = FailSet::new();
             match checks::validate_estimate(est, &self.params) {
@@ -898,16 +999,25 @@ impl Supervisor {
                 }
             }
         }
-        fails.merge(&self.estimate_fails);
-        // Command stream.
+        cycle.fails.merge(&self.estimate_fails);
+    }
+
+    /// Command stream: an accepted command is validated; its failure holds until the next
+    /// accepted command.
+    fn observe_command(
+        &mut self,
+        command: Option<&Command>,
+        now_ns: u64,
+        cycle: &mut CycleVerdicts,
+    ) {
         let cmd_obs = self.command_stream.observe(
-            inputs.command.map(|c| &c.header),
+            command.map(|c| &c.header),
             now_ns,
             self.limits.max_future_ns,
         );
-        if let (Observation::Accepted { restarted: r }, Some(cmd)) = (cmd_obs, inputs.command) {
+        if let (Observation::Accepted { restarted: r }, Some(cmd)) = (cmd_obs, command) {
             if r {
-                restarted = Some(ServiceId::Controller);
+                cycle.restarted = Some(ServiceId::Controller);
             }
             self.command_fails = FailSet::new();
             if let Some(Failure { joint, value }) = checks::validate_command(cmd, &self.params) {
@@ -915,9 +1025,12 @@ impl Supervisor {
                     .set(FaultCode::CommandInvalid, joint, value);
             }
         }
-        fails.merge(&self.command_fails);
+        cycle.fails.merge(&self.command_fails);
+    }
 
-        // Sequence and liveness.
+    /// Stream liveness: too many samples dropped in a row on any stream is a sequence fault; a
+    /// stream without a new sample for too long is stale (its age in ms is the value).
+    fn check_stream_liveness(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
         let max_dropped = self.limits.max_dropped_in_row;
         for s in [
             &self.raw_stream,
@@ -925,7 +1038,7 @@ impl Supervisor {
             &self.command_stream,
         ] {
             if s.dropped_in_row() >= max_dropped {
-                fails.set(
+                cycle.fails.set(
                     FaultCode::SequenceFault,
                     NO_JOINT,
                     s.dropped_in_row() as f64,
@@ -933,47 +1046,60 @@ impl Supervisor {
             }
         }
         let (cycles, age) = (self.limits.max_stale_cycles, self.limits.max_stale_ns);
-        let raw_fresh = self.raw_stream.fresh(now_ns, cycles, age);
-        let est_fresh = self.estimate_stream.fresh(now_ns, cycles, age);
-        let cmd_fresh = self.command_stream.fresh(now_ns, cycles, age);
+        cycle.raw_fresh = self.raw_stream.fresh(now_ns, cycles, age);
+        cycle.est_fresh = self.estimate_stream.fresh(now_ns, cycles, age);
+        cycle.cmd_fresh = self.command_stream.fresh(now_ns, cycles, age);
         for (fresh, stream, code) in [
-            (raw_fresh, &self.raw_stream, FaultCode::IoStale),
-            (est_fresh, &self.estimate_stream, FaultCode::EstimatorStale),
-            (cmd_fresh, &self.command_stream, FaultCode::ControllerStale),
+            (cycle.raw_fresh, &self.raw_stream, FaultCode::IoStale),
+            (
+                cycle.est_fresh,
+                &self.estimate_stream,
+                FaultCode::EstimatorStale,
+            ),
+            (
+                cycle.cmd_fresh,
+                &self.command_stream,
+                FaultCode::ControllerStale,
+            ),
         ] {
             if !fresh {
-                fails.set(code, NO_JOINT, stream.age_ns(now_ns) as f64 * 1e-6);
+                cycle
+                    .fails
+                    .set(code, NO_JOINT, stream.age_ns(now_ns) as f64 * 1e-6);
             }
         }
-        self.raw_was_fresh = raw_fresh;
-        let relay_phase = matches!(
-            self.state,
-            SafetyState::Enabled
-                | SafetyState::Stopping
-                | SafetyState::Holding
-                | SafetyState::Lowering
-        );
-        if relay_phase {
-            if let Some(service) = restarted {
-                fails.set(
+        self.raw_was_fresh = cycle.raw_fresh;
+    }
+
+    /// Service readiness: with the relay closed, a restarted service or an estimator that lost
+    /// its reference fails; every service alive (fresh and referenced) is what lets Off become
+    /// Ready and what an enable request needs.
+    fn check_services_ready(&mut self, cycle: &mut CycleVerdicts) {
+        cycle.relay_phase = relay_closed_in(self.state);
+        if cycle.relay_phase {
+            if let Some(service) = cycle.restarted {
+                cycle.fails.set(
                     FaultCode::ServiceRestarted,
                     NO_JOINT,
                     f64::from(service.as_u32()),
                 );
             }
-            if est_fresh && !self.estimate_referenced {
-                fails.set(FaultCode::EstimatorVerdict, NO_JOINT, 0.0);
+            if cycle.est_fresh && !self.estimate_referenced {
+                cycle.fails.set(FaultCode::EstimatorVerdict, NO_JOINT, 0.0);
             }
         }
-        self.streams_fresh = raw_fresh && est_fresh && cmd_fresh;
-        self.all_alive = raw_fresh
-            && est_fresh
-            && cmd_fresh
+        self.streams_fresh = cycle.raw_fresh && cycle.est_fresh && cycle.cmd_fresh;
+        self.all_alive = cycle.raw_fresh
+            && cycle.est_fresh
+            && cycle.cmd_fresh
             && self.estimate_referenced
             && self.monitor.referenced();
+    }
 
-        // Controlled stop in progress: speed must be falling after stop_check.
-        let mut stop_complete = None;
+    /// Controlled stop in progress (Stopping): after stop_check every joint's speed must have
+    /// fallen below a ratio of its peak since the stop began ([`FaultCode::StopTooSlow`]); the
+    /// stop is complete once every joint is below the stop speed, or at the longest stop time.
+    fn supervise_stop(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
         if let (SafetyState::Stopping, Some(stop)) = (self.state, self.stop.as_mut()) {
             let elapsed = now_ns.saturating_sub(stop.start_ns);
             let speeds = self.monitor.window_speed();
@@ -993,7 +1119,7 @@ impl Supervisor {
                         .stop_speed
                         .max(self.limits.stop_falling_ratio * peak);
                     if speed.abs() > allowed {
-                        fails.set(FaultCode::StopTooSlow, j as u32, speed);
+                        cycle.fails.set(FaultCode::StopTooSlow, j as u32, speed);
                         break;
                     }
                 }
@@ -1003,42 +1129,63 @@ impl Supervisor {
                 .take(self.params.len())
                 .all(|v| v.abs() < self.limits.stop_speed)
             {
-                stop_complete = Some("controlled stop complete: every joint below the stop speed");
+                cycle.stop_complete =
+                    Some("controlled stop complete: every joint below the stop speed");
             } else if elapsed >= self.limits.max_stop_ns {
-                stop_complete =
+                cycle.stop_complete =
                     Some("controlled stop: longest stop time reached, standstill monitored");
             }
         }
-        // Standstill monitoring of a held posture (category 2) [2]: drifting from where the
-        // arm came to rest, or moving, means the hold is lost (category 0).
+    }
+
+    /// Standstill monitoring of a held posture (category 2) [2]: drifting from where the arm
+    /// came to rest, or moving, means the hold is lost ([`FaultCode::StandstillLost`],
+    /// category 0).
+    fn supervise_standstill(&self, cycle: &mut CycleVerdicts) {
         if let (SafetyState::Holding, Some(hold)) = (self.state, self.hold) {
             let (q, v) = (self.monitor.position(), self.monitor.window_speed());
             for j in 0..self.params.len() {
                 let drift = q[j] - hold.q[j];
                 if drift.abs() > self.limits.standstill_max_drift {
-                    fails.set(FaultCode::StandstillLost, j as u32, drift);
+                    cycle.fails.set(FaultCode::StandstillLost, j as u32, drift);
                     break;
                 }
                 if v[j].abs() > self.limits.standstill_max_speed {
-                    fails.set(FaultCode::StandstillLost, j as u32, v[j]);
+                    cycle.fails.set(FaultCode::StandstillLost, j as u32, v[j]);
                     break;
                 }
             }
         }
-        // Lowering must reach the rest posture in time; blocked or too slow is category 0.
-        let lowered = self.state == SafetyState::Lowering && self.at_rest_posture();
+    }
+
+    /// Lowering must reach the rest posture in time; blocked or too slow is
+    /// [`FaultCode::LoweringFailed`] (category 0). Reaching it lets the state machine open the
+    /// relay.
+    fn supervise_lowering(&self, now_ns: u64, cycle: &mut CycleVerdicts) {
+        cycle.lowered = self.state == SafetyState::Lowering && self.at_rest_posture();
         if let (SafetyState::Lowering, Some(since), false) =
-            (self.state, self.lowering_since, lowered)
+            (self.state, self.lowering_since, cycle.lowered)
         {
             let elapsed = now_ns.saturating_sub(since);
             if elapsed > self.limits.max_lowering_ns {
-                fails.set(FaultCode::LoweringFailed, NO_JOINT, elapsed as f64 * 1e-9);
+                cycle
+                    .fails
+                    .set(FaultCode::LoweringFailed, NO_JOINT, elapsed as f64 * 1e-9);
             }
         }
+    }
 
-        // Soft limits [17, 28]: an F/T or collision measure over its soft limit sets the alarm
-        // (the controller yields); it clears once every measure stayed below the release level
-        // for the hold time.
+    /// Soft limits [17, 28] and the recorder: an F/T or collision measure over its soft limit
+    /// sets the SOFT_LIMIT alarm (the controller yields); it clears once every measure stayed
+    /// below the release level for the hold time. A joint over its soft speed limit is noted
+    /// for the state machine (a pause) and for enable requests, and so is the recorder's
+    /// freshness (recording policy). None of these is a failing check.
+    fn update_soft_limits(
+        &mut self,
+        recorder: Option<&RecorderStatus>,
+        now_ns: u64,
+        cycle: &mut CycleVerdicts,
+    ) {
         let soft = *self.monitor.soft();
         let measure = soft.ft_ratio.max(soft.collision_ratio);
         if measure > 1.0 {
@@ -1055,28 +1202,39 @@ impl Supervisor {
                 self.soft_below_since = None;
             }
         }
-        self.soft_overspeed = soft.overspeed.is_some();
-        self.recorder_ok = recorder_fresh(inputs.recorder, now_ns, self.limits.recorder_max_lag_ns);
+        cycle.soft_overspeed = soft.overspeed.is_some();
+        self.soft_overspeed = cycle.soft_overspeed;
+        self.recorder_ok = recorder_fresh(recorder, now_ns, self.limits.recorder_max_lag_ns);
+    }
 
-        // The hardware watchdog's restart latch [3-5]: it tripped with the relay commanded
-        // closed and this supervisor has not reset it (a restart whose state file was lost, or a
-        // reset that did not reach the watchdog). In Fault it is what the reset will clear.
+    /// The hardware watchdog's restart latch [3-5]: it tripped with the relay commanded closed
+    /// and this supervisor has not reset it (a restart whose state file was lost, or a reset
+    /// that did not reach the watchdog). In Fault it is what the reset will clear.
+    fn check_watchdog_latch(&self, cycle: &mut CycleVerdicts) {
         if self.monitor.inputs() & input_bits::WATCHDOG_LATCHED != 0
             && self.state != SafetyState::Fault
             && self.watchdog_latch_grace == 0
         {
-            fails.set(FaultCode::WatchdogTripped, NO_JOINT, 2.0);
+            cycle.fails.set(FaultCode::WatchdogTripped, NO_JOINT, 2.0);
         }
+    }
 
-        // State machine.
-        let mut text = if self.state != from {
+    /// The reason for a change that a request made since the last step, if it made one: the
+    /// transition's text unless this step changes the state again.
+    fn take_request_reason(&mut self, cycle: &mut CycleVerdicts) {
+        cycle.text = if self.state != cycle.from {
             self.request_text
         } else {
             ""
         };
         self.request_text = "";
-        // A foreign publisher on a control topic latches in any state, before everything
-        // else: whatever follows from its samples (they are dropped) is a consequence.
+    }
+
+    /// Latching: a foreign publisher on a control topic latches in any state, before
+    /// everything else (whatever follows from its samples, which are dropped, is a
+    /// consequence); else the first failing check in [`LATCH_PRIORITY`] that latches in this
+    /// state (every check with the relay closed, the equipment checks with it open) does.
+    fn latch_fault(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
         if let Some(pid) = self.foreign_publisher
             && self.state != SafetyState::Fault
         {
@@ -1088,9 +1246,10 @@ impl Supervisor {
             };
             self.state = SafetyState::Fault;
             self.stop = None;
-            text = FaultCode::ForeignPublisher.description();
+            cycle.text = FaultCode::ForeignPublisher.description();
         }
         if self.state != SafetyState::Fault {
+            let (fails, relay_phase) = (&cycle.fails, cycle.relay_phase);
             let latched = LATCH_PRIORITY
                 .iter()
                 .copied()
@@ -1110,34 +1269,43 @@ impl Supervisor {
                 self.stop = None;
                 self.hold = None;
                 self.lowering_since = None;
-                text = code.description();
+                cycle.text = code.description();
             }
         }
-        // Soft overspeed [18] while enabled: a pause (controlled stop, then the posture held
-        // with power on, category 2); the SOFT_LIMIT alarm shows during the stop and the
-        // transition says why. Opening the relay would drop a raised arm.
-        if soft.overspeed.is_some() && self.state == SafetyState::Enabled && relay_phase {
+    }
+
+    /// Soft overspeed [18] while enabled: a pause (controlled stop, then the posture held with
+    /// power on, category 2); the SOFT_LIMIT alarm shows during the stop and the transition
+    /// says why. Opening the relay would drop a raised arm.
+    fn pause_on_soft_overspeed(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
+        if cycle.soft_overspeed && self.state == SafetyState::Enabled && cycle.relay_phase {
             self.begin_stop(now_ns, AfterStop::Hold, true);
-            text = if self.state == SafetyState::Stopping {
+            cycle.text = if self.state == SafetyState::Stopping {
                 "soft overspeed: controlled stop, then the posture is held"
             } else {
                 "soft overspeed before the relay closed"
             };
         }
+    }
+
+    /// The rest of the state machine: readiness (Off <-> Ready), the dead-man (its release
+    /// stops an enabled robot and turns a stop or a lowering into a hold), and the ends of a
+    /// stop, a hold and a lowering.
+    fn advance_state(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
         let deadman = self.monitor.inputs() & input_bits::DEADMAN_HELD != 0;
         let released = self.deadman_was_held && !deadman;
         match self.state {
             SafetyState::Off if self.all_alive => {
                 self.state = SafetyState::Ready;
-                text = "every service alive and fresh, estimator and own reference done";
+                cycle.text = "every service alive and fresh, estimator and own reference done";
             }
             SafetyState::Ready if !self.all_alive => {
                 self.state = SafetyState::Off;
-                text = "a service is not alive, fresh or referenced";
+                cycle.text = "a service is not alive, fresh or referenced";
             }
             SafetyState::Enabled if !deadman => {
                 self.begin_stop(now_ns, AfterStop::Hold, false);
-                text = if self.state == SafetyState::Stopping {
+                cycle.text = if self.state == SafetyState::Stopping {
                     "dead-man released: controlled stop, then the posture is held"
                 } else {
                     "dead-man released before the relay closed"
@@ -1151,14 +1319,14 @@ impl Supervisor {
                     && stop.then == AfterStop::Lower
                 {
                     stop.then = AfterStop::Hold;
-                    text = "dead-man released during the stop: the posture will be held";
+                    cycle.text = "dead-man released during the stop: the posture will be held";
                 }
-                if let (Some(why), Some(stop)) = (stop_complete, self.stop) {
+                if let (Some(why), Some(stop)) = (cycle.stop_complete, self.stop) {
                     match stop.then {
                         AfterStop::Hold => self.begin_hold(now_ns),
                         AfterStop::Lower => self.begin_lowering(now_ns),
                     }
-                    text = why;
+                    cycle.text = why;
                 }
             }
             SafetyState::Holding => {
@@ -1166,13 +1334,13 @@ impl Supervisor {
                     && now_ns.saturating_sub(hold.start_ns) >= self.limits.max_hold_ns
                 {
                     self.begin_lowering(now_ns);
-                    text = "held longer than the longest hold: lowering to the rest posture";
+                    cycle.text = "held longer than the longest hold: lowering to the rest posture";
                 }
             }
-            SafetyState::Lowering if lowered => {
+            SafetyState::Lowering if cycle.lowered => {
                 self.lowering_since = None;
                 self.state = SafetyState::Ready;
-                text = "lowered to the rest posture: relay opened";
+                cycle.text = "lowered to the rest posture: relay opened";
             }
             // The dead-man let go while lowering (its edge, not its level: a lowering asked for
             // from a hold or by the hold timeout starts with it released): motion stops, the
@@ -1180,29 +1348,39 @@ impl Supervisor {
             SafetyState::Lowering if released => {
                 self.lowering_since = None;
                 self.begin_stop(now_ns, AfterStop::Hold, false);
-                text =
+                cycle.text =
                     "dead-man released while lowering: controlled stop, then the posture is held";
             }
             _ => {}
         }
         self.deadman_was_held = deadman;
+    }
 
-        self.relay_closed = matches!(
-            self.state,
-            SafetyState::Enabled
-                | SafetyState::Stopping
-                | SafetyState::Holding
-                | SafetyState::Lowering
-        );
-        self.last_fails = fails;
+    /// The relay command follows the new state; the cycle's failing checks are kept for
+    /// requests until the next step; the header of this cycle's outputs takes the next
+    /// sequence number.
+    fn close_cycle(
+        &mut self,
+        raw: Option<&RawSensors>,
+        now_ns: u64,
+        cycle: &CycleVerdicts,
+    ) -> Header {
+        self.relay_closed = relay_closed_in(self.state);
+        self.last_fails = cycle.fails;
         let header = Header {
             seq: self.seq,
-            source_seq: inputs.raw.map_or(0, |r| r.header.seq),
+            source_seq: raw.map_or(0, |r| r.header.seq),
             t_ns: now_ns,
             instance: self.instance,
         };
         self.seq += 1;
+        header
+    }
 
+    /// The safety status of this cycle: state, latched fault, relay, inputs, the services
+    /// alive, every failing check, the alarms (recorder, soft limits) and the last sequence
+    /// number of every stream.
+    fn fill_status(&self, header: Header, cycle: &CycleVerdicts) -> SafetyStatus {
         let mut status = SafetyStatus::zeroed();
         status.header = header;
         status.state = self.state.as_u32();
@@ -1211,15 +1389,15 @@ impl Supervisor {
         status.relay_closed = u32::from(self.relay_closed);
         status.inputs = self.monitor.inputs();
         for (fresh, id) in [
-            (raw_fresh, ServiceId::Io),
-            (est_fresh, ServiceId::Estimator),
-            (cmd_fresh, ServiceId::Controller),
+            (cycle.raw_fresh, ServiceId::Io),
+            (cycle.est_fresh, ServiceId::Estimator),
+            (cycle.cmd_fresh, ServiceId::Controller),
         ] {
             if fresh {
                 status.services_alive |= 1 << id.as_u32();
             }
         }
-        status.failing_checks = fails.bits();
+        status.failing_checks = cycle.fails.bits();
         status.foreign_pid = self.foreign_publisher.unwrap_or(0);
         if !self.recorder_ok {
             status.alarms |= alarm_bits::RECORDER;
@@ -1235,8 +1413,13 @@ impl Supervisor {
         last_seq[ServiceId::Controller.as_u32() as usize] = self.command_stream.last_seq();
         last_seq[ServiceId::Supervisor.as_u32() as usize] = header.seq;
         status.last_seq = last_seq;
+        status
+    }
 
-        // The pulse is the last thing a complete check cycle does.
+    /// The outputs: relay command, the watchdog pulse (the last thing a complete check cycle
+    /// does, so that a supervisor stuck before it lets the watchdog trip) and the watchdog's
+    /// reset line, high for a few cycles after an accepted reset, whose grace then runs down.
+    fn pulse_outputs(&mut self, header: Header) -> SafetyOutputs {
         self.watchdog_count += 1;
         if self.watchdog_count >= self.limits.watchdog_toggle_cycles {
             self.watchdog_count = 0;
@@ -1251,8 +1434,15 @@ impl Supervisor {
         };
         self.watchdog_reset_cycles = self.watchdog_reset_cycles.saturating_sub(1);
         self.watchdog_latch_grace = self.watchdog_latch_grace.saturating_sub(1);
+        outputs
+    }
+
+    /// The state this step ends in (requests until the next step are judged against it) and
+    /// the transition for the log, if the state differs from the last step's.
+    fn report_transition(&mut self, cycle: &CycleVerdicts) -> Option<Transition> {
         self.state_after_step = self.state;
-        let transition = (self.state != from).then(|| Transition {
+        let from = cycle.from;
+        (self.state != from).then(|| Transition {
             from,
             to: self.state,
             fault: if self.state == SafetyState::Fault {
@@ -1270,13 +1460,8 @@ impl Supervisor {
             } else {
                 0.0
             },
-            text,
-        });
-        SupervisorOutputs {
-            status,
-            outputs,
-            transition,
-        }
+            text: cycle.text,
+        })
     }
 }
 
