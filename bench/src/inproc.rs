@@ -4,43 +4,24 @@
 //! no figure comes from a repeated input taking a shortcut (a repeated hardware sample, for
 //! one, is rejected by io).
 
+use std::cell::Cell;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
-use controller::Controller;
-use estimator::Estimator;
 use exo_config::StackConfig;
-use io::IoCore;
+use inproc::Cores;
+pub use inproc::Step;
 use ipc_types::requests::{ControllerRequest, SimRequest, controller_kind, sim_kind};
-use ipc_types::{ControlMode, Estimate, SafetyState, SafetyStatus};
-use robot_model::Patient;
-use sim_plant::Plant;
-use supervisor::{Supervisor, SupervisorInputs};
+use ipc_types::{ControlMode, SafetyState};
 
 use crate::exercise::{Exercise, SafetyOperator};
 
-/// The step function a cycle times.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Step {
-    IoConvert,
-    IoOutput,
-    Estimator,
-    Controller,
-    Supervisor,
-    Plant,
-}
-
-/// The pure cores wired together.
+/// The pure cores wired together (`inproc::Cores`), with the benchmark's operator and
+/// exercise.
 #[derive(Debug)]
 pub struct Cycle {
-    plant: Plant,
-    io: IoCore,
-    estimator: Estimator,
-    controller: Controller,
-    supervisor: Supervisor,
-    status: Option<SafetyStatus>,
-    last_estimate: Option<Estimate>,
+    cores: Cores,
     safety: SafetyOperator,
     exercise: Exercise,
     /// The mode the exercise keeps the controller in.
@@ -51,39 +32,14 @@ impl Cycle {
     /// The cores of the deployment configuration at `config`, plant time starting at 0.
     pub fn new(config: &Path) -> Result<Cycle> {
         let loaded = StackConfig::load(config)?;
-        let c = &loaded.config;
-        let period = c.cycle.period_ns();
-        let patient = Patient {
-            height_m: c.patient.height_m,
-            mass_kg: c.patient.mass_kg,
-        };
-        let mut plant = Plant::new(&loaded.robot, &patient, &c.plant, period, 0, c.sim.seed, 1);
-        plant.apply_request(&SimRequest {
+        let mut cores = Cores::new(&loaded, loaded.config.sim.seed);
+        cores.sim(&SimRequest {
             kind: sim_kind::DEADMAN,
             magnitude: 1.0,
             ..Default::default()
         });
         Ok(Cycle {
-            plant,
-            io: IoCore::new(&loaded.robot, &c.io, period, 2),
-            estimator: Estimator::new(&loaded.robot, &c.estimator, period, 3),
-            controller: Controller::new(
-                &loaded.robot.with_patient(&patient),
-                &c.controller,
-                period,
-                4,
-            ),
-            supervisor: Supervisor::new(
-                &loaded.robot,
-                &patient,
-                &c.supervisor,
-                &c.controller.patient_soft_rom(&loaded.robot),
-                period,
-                5,
-                &supervisor::RestoredState::FirstStart,
-            ),
-            status: None,
-            last_estimate: None,
+            cores,
             safety: SafetyOperator::default(),
             exercise: Exercise::new(loaded.robot.dof()),
             mode: ControlMode::Trajectory,
@@ -98,11 +54,14 @@ impl Cycle {
                 return Ok(());
             }
         }
-        bail!("not enabled after 10 s of plant time: {:?}", self.status)
+        bail!(
+            "not enabled after 10 s of plant time: {:?}",
+            self.cores.status()
+        )
     }
 
     pub fn state(&self) -> Option<SafetyState> {
-        self.status.and_then(|s| s.safety_state())
+        self.cores.state()
     }
 
     /// Keeps the controller in `mode` from now on: trajectory and impedance follow the
@@ -117,9 +76,7 @@ impl Cycle {
             mode: mode.as_u32(),
             ..Default::default()
         };
-        let response = self
-            .controller
-            .handle_request(&request, self.last_estimate.as_ref());
+        let response = self.cores.controller_request(&request);
         if response.accepted != 1 {
             bail!("mode {mode} refused: reason {}", response.reason);
         }
@@ -128,62 +85,39 @@ impl Cycle {
 
     /// The controller's mode now.
     pub fn mode(&self) -> ControlMode {
-        self.controller.mode()
+        self.cores.controller.mode()
     }
 
     /// One cycle; returns the time spent in `timed` (zero if None).
     pub fn cycle(&mut self, timed: Option<Step>) -> Duration {
+        if let Some(request) = self.safety.request(self.state(), self.cores.t_ns()) {
+            self.cores.operator(&request);
+        }
+        // The timed step's start, shared by the two observers.
+        let started = Cell::new(Instant::now());
         let mut spent = Duration::ZERO;
-        let time = |step: Step, spent: &mut Duration, started: Instant| {
-            if timed == Some(step) {
-                *spent += started.elapsed();
-            }
-        };
-        let hw = self.plant.sensors();
-        let t = Instant::now();
-        let raw = self.io.convert(&hw);
-        time(Step::IoConvert, &mut spent, t);
-        let Some(raw) = raw else {
-            self.plant.step(None, None);
+        let samples = self.cores.cycle_observed(
+            &mut |step, _| {
+                if timed == Some(step) {
+                    started.set(Instant::now());
+                }
+            },
+            &mut |step, _| {
+                if timed == Some(step) {
+                    spent += started.get().elapsed();
+                }
+            },
+        );
+        let Some(samples) = samples else {
             return spent;
         };
-        let t = Instant::now();
-        let estimate = self.estimator.step(&raw);
-        time(Step::Estimator, &mut spent, t);
-        let t = Instant::now();
-        let command = self.controller.step(&estimate, self.status.as_ref());
-        time(Step::Controller, &mut spent, t);
-        let t = Instant::now();
-        let amp = self
-            .io
-            .output(raw.header.t_ns, Some(&command), self.status.as_ref());
-        time(Step::IoOutput, &mut spent, t);
-        let now = raw.header.t_ns;
-        if let Some(request) = self.safety.request(self.state(), now) {
-            self.supervisor.handle_request(&request, now);
-        }
-        let inputs = SupervisorInputs {
-            raw: Some(&raw),
-            estimate: Some(&estimate),
-            command: Some(&command),
-            recorder: None,
-        };
-        let t = Instant::now();
-        let out = self.supervisor.step(&inputs, now);
-        time(Step::Supervisor, &mut spent, t);
-        self.status = Some(out.status);
-        let t = Instant::now();
-        self.plant.step(Some(&amp), Some(&out.outputs));
-        time(Step::Plant, &mut spent, t);
-        self.last_estimate = Some(estimate);
+        let now = samples.raw.header.t_ns;
         let enabled = self.state() == Some(SafetyState::Enabled);
         if matches!(self.mode, ControlMode::Trajectory | ControlMode::Impedance)
             && let Some(mut request) = self.exercise.request(enabled, now)
         {
             request.mode = self.mode.as_u32();
-            let response = self
-                .controller
-                .handle_request(&request, self.last_estimate.as_ref());
+            let response = self.cores.controller_request(&request);
             self.exercise.answered(now, &response);
         }
         spent

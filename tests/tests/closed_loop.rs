@@ -2,10 +2,8 @@
 //! wire them over iceoryx2 (the cycle contract, ARCHITECTURE.md), without shared memory: tracking accuracy of the
 //! demo reach, determinism, and no false trips in normal motion.
 
-use controller::Controller;
-use estimator::Estimator;
 use exo_config::StackConfig;
-use io::IoCore;
+use inproc::Cores;
 use ipc_types::requests::{
     ControllerRequest, OperatorRequest, SimRequest, controller_kind, operator_kind, sim_kind,
 };
@@ -13,23 +11,28 @@ use ipc_types::{
     Command, ControlMode, FaultCode, GroundTruth, MAX_JOINTS, SafetyState, SafetyStatus,
     command_flag_bits,
 };
-use robot_model::Patient;
-use sim_plant::Plant;
-use supervisor::{Supervisor, SupervisorInputs};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 
+/// The in-process cores with what these tests keep of each cycle.
 struct Loop {
-    plant: Plant,
-    io: IoCore,
-    estimator: Estimator,
-    controller: Controller,
-    supervisor: Supervisor,
-    status: Option<SafetyStatus>,
-    last_estimate: Option<ipc_types::Estimate>,
+    cores: Cores,
     last_command: Option<Command>,
     trace: Vec<(SafetyStatus, Command, GroundTruth)>,
     keep_trace: bool,
+}
+
+impl std::ops::Deref for Loop {
+    type Target = Cores;
+    fn deref(&self) -> &Cores {
+        &self.cores
+    }
+}
+
+impl std::ops::DerefMut for Loop {
+    fn deref_mut(&mut self) -> &mut Cores {
+        &mut self.cores
+    }
 }
 
 impl Loop {
@@ -48,33 +51,8 @@ impl Loop {
         );
         let loaded = StackConfig::load_from_str(&text, &root.join("deploy/exo.toml"))
             .expect("the configuration is valid for this robot");
-        let c = &loaded.config;
-        let period = c.cycle.period_ns();
-        let patient = Patient {
-            height_m: c.patient.height_m,
-            mass_kg: c.patient.mass_kg,
-        };
         Loop {
-            plant: Plant::new(&loaded.robot, &patient, &c.plant, period, 0, seed, 1),
-            io: IoCore::new(&loaded.robot, &c.io, period, 2),
-            estimator: Estimator::new(&loaded.robot, &c.estimator, period, 3),
-            controller: Controller::new(
-                &loaded.robot.with_patient(&patient),
-                &c.controller,
-                period,
-                4,
-            ),
-            supervisor: Supervisor::new(
-                &loaded.robot,
-                &patient,
-                &c.supervisor,
-                &c.controller.patient_soft_rom(&loaded.robot),
-                period,
-                5,
-                &supervisor::RestoredState::FirstStart,
-            ),
-            status: None,
-            last_estimate: None,
+            cores: Cores::new(&loaded, seed),
             last_command: None,
             trace: Vec::new(),
             keep_trace: false,
@@ -82,37 +60,21 @@ impl Loop {
     }
 
     fn cycle(&mut self) {
-        let hw = self.plant.sensors();
-        let raw = self.io.convert(&hw).expect("the plant's samples are valid");
-        let estimate = self.estimator.step(&raw);
-        let command = self.controller.step(&estimate, self.status.as_ref());
-        let amp = self
-            .io
-            .output(raw.header.t_ns, Some(&command), self.status.as_ref());
-        let inputs = SupervisorInputs {
-            raw: Some(&raw),
-            estimate: Some(&estimate),
-            command: Some(&command),
-            recorder: None,
-        };
-        let out = self.supervisor.step(&inputs, raw.header.t_ns);
-        self.status = Some(out.status);
-        self.plant.step(Some(&amp), Some(&out.outputs));
+        let samples = self.cores.cycle().expect("the plant's samples are valid");
         if self.keep_trace {
-            self.trace.push((out.status, command, self.plant.truth()));
+            self.trace.push((
+                samples.supervisor.status,
+                samples.command,
+                self.cores.plant.truth(),
+            ));
         }
-        self.last_estimate = Some(estimate);
-        self.last_command = Some(command);
+        self.last_command = Some(samples.command);
     }
 
     fn run(&mut self, seconds: f64) {
         for _ in 0..(seconds * 1000.0) as usize {
             self.cycle();
         }
-    }
-
-    fn state(&self) -> Option<SafetyState> {
-        self.status.and_then(|s| s.safety_state())
     }
 
     fn enable(&mut self) {
@@ -132,16 +94,12 @@ impl Loop {
             self.state(),
             Some(SafetyState::Ready),
             "status {:?}",
-            self.status
+            self.status()
         );
-        let t = self.status.map_or(0, |s| s.header.t_ns);
-        let r = self.supervisor.handle_request(
-            &OperatorRequest {
-                kind: operator_kind::ENABLE,
-                _reserved: 0,
-            },
-            t,
-        );
+        let r = self.operator(&OperatorRequest {
+            kind: operator_kind::ENABLE,
+            _reserved: 0,
+        });
         assert_eq!(r.accepted, 1, "enable refused: {}", r.reason);
         self.run(0.05);
         assert_eq!(self.state(), Some(SafetyState::Enabled));
@@ -162,9 +120,7 @@ impl Loop {
         for (j, d) in target_deg.iter().enumerate() {
             req.target[j] = d * DEG;
         }
-        let r = self
-            .controller
-            .handle_request(&req, self.last_estimate.as_ref());
+        let r = self.controller_request(&req);
         assert_eq!(
             r.accepted, 1,
             "move refused: reason {} joint {}",
@@ -227,7 +183,7 @@ fn the_reach_exercise_tracks_within_half_a_degree_rms() {
         assert!(rms <= 0.5, "joint {j} rms {rms} deg");
     }
     assert_eq!(l.state(), Some(SafetyState::Enabled));
-    assert_eq!(l.status.map(|s| s.fault), Some(FaultCode::None.as_u32()));
+    assert_eq!(l.status().map(|s| s.fault), Some(FaultCode::None.as_u32()));
 }
 
 /// Rms of the cycle-to-cycle change of the commanded current per joint, over consecutive
@@ -283,9 +239,7 @@ impl Loop {
             mode: mode.as_u32(),
             ..Default::default()
         };
-        let r = self
-            .controller
-            .handle_request(&req, self.last_estimate.as_ref());
+        let r = self.controller_request(&req);
         assert_eq!(r.accepted, 1, "mode {mode:?} refused: reason {}", r.reason);
     }
 
@@ -358,7 +312,7 @@ fn the_drive_is_quiet_while_holding_and_reaching() {
     for (j, d) in [100.0, 40.0, 10.0, 60.0].iter().enumerate() {
         req.target[j] = d * DEG;
     }
-    let r = l.controller.handle_request(&req, l.last_estimate.as_ref());
+    let r = l.controller_request(&req);
     assert_eq!(r.accepted, 1, "impedance move refused: reason {}", r.reason);
     l.run_observed(r.duration_s + 0.5, &mut impedance);
     failures.extend(impedance.excess("impedance", 4, 0.05, 2000));
@@ -431,7 +385,7 @@ fn a_minute_of_reaching_with_noise_never_trips() {
             l.state(),
             Some(SafetyState::Enabled),
             "tripped after {elapsed:.1} s: {:?}",
-            l.status
+            l.status()
         );
     }
 }
@@ -452,5 +406,5 @@ fn the_six_joint_lower_arm_variant_runs_the_same_cycle_from_its_robot_file() {
             &truth.q[..6]
         );
     }
-    assert_eq!(l.state(), Some(SafetyState::Enabled), "{:?}", l.status);
+    assert_eq!(l.state(), Some(SafetyState::Enabled), "{:?}", l.status());
 }

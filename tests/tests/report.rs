@@ -7,32 +7,21 @@
 use std::path::{Path, PathBuf};
 use std::time::Instant;
 
-use controller::Controller;
-use estimator::Estimator;
 use exo_config::StackConfig;
-use io::IoCore;
+use inproc::Cores;
 use ipc_types::events::OperatorEvent;
 use ipc_types::requests::{
     ControllerRequest, OperatorRequest, SimRequest, controller_kind, operator_kind, sim_kind,
 };
-use ipc_types::{ControlMode, Estimate, FaultCode, SafetyState, SafetyStatus};
+use ipc_types::{ControlMode, Estimate, FaultCode, SafetyState};
 use recording::write::RecordingWriter;
 use recording::{Sample, SessionMetadata};
-use robot_model::Patient;
-use sim_plant::Plant;
-use supervisor::{Supervisor, SupervisorInputs};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 
 /// The stack's cores in one process, writing every sample to a recording.
 struct RecordedLoop {
-    plant: Plant,
-    io: IoCore,
-    estimator: Estimator,
-    controller: Controller,
-    supervisor: Supervisor,
-    status: Option<SafetyStatus>,
-    estimate: Option<Estimate>,
+    cores: Cores,
     writer: RecordingWriter,
     /// Log times are this process's monotonic time, as the recorder stamps its own.
     started: Instant,
@@ -55,33 +44,8 @@ impl RecordedLoop {
         let robot_text = std::fs::read_to_string(&robot_path).expect("robot file");
         let mut session = SessionMetadata::new(&loaded, &robot_text, "test", "none", 9);
         session.sim_mode = "lockstep".into();
-        let c = &loaded.config;
-        let period = c.cycle.period_ns();
-        let patient = Patient {
-            height_m: c.patient.height_m,
-            mass_kg: c.patient.mass_kg,
-        };
         RecordedLoop {
-            plant: Plant::new(&loaded.robot, &patient, &c.plant, period, 0, 1, 1),
-            io: IoCore::new(&loaded.robot, &c.io, period, 2),
-            estimator: Estimator::new(&loaded.robot, &c.estimator, period, 3),
-            controller: Controller::new(
-                &loaded.robot.with_patient(&patient),
-                &c.controller,
-                period,
-                4,
-            ),
-            supervisor: Supervisor::new(
-                &loaded.robot,
-                &patient,
-                &c.supervisor,
-                &c.controller.patient_soft_rom(&loaded.robot),
-                period,
-                5,
-                &supervisor::RestoredState::FirstStart,
-            ),
-            status: None,
-            estimate: None,
+            cores: Cores::new(&loaded, 1),
             writer: RecordingWriter::create(file, &session, None).expect("creating the recording"),
             started: Instant::now(),
             estimates: Vec::new(),
@@ -104,30 +68,19 @@ impl RecordedLoop {
     }
 
     fn cycle(&mut self) {
-        let hw = self.plant.sensors();
-        self.write(Sample::HwSensors(hw));
-        self.write(Sample::Clock(self.plant.tick()));
-        self.write(Sample::Truth(self.plant.truth()));
-        let raw = self.io.convert(&hw).expect("the plant's samples are valid");
-        self.write(Sample::Raw(raw));
-        let estimate = self.estimator.step(&raw);
-        self.write(Sample::Estimate(estimate));
-        let command = self.controller.step(&estimate, self.status.as_ref());
-        self.write(Sample::Command(command));
-        let amp = self
-            .io
-            .output(raw.header.t_ns, Some(&command), self.status.as_ref());
-        self.write(Sample::AmpOutputs(amp));
-        let inputs = SupervisorInputs {
-            raw: Some(&raw),
-            estimate: Some(&estimate),
-            command: Some(&command),
-            recorder: None,
-        };
-        let out = self.supervisor.step(&inputs, raw.header.t_ns);
-        self.write(Sample::Safety(out.status));
-        self.write(Sample::SafetyOutputs(out.outputs));
-        if let Some(t) = out.transition {
+        let tick = self.cores.plant.tick();
+        let truth = self.cores.plant.truth();
+        let c = self.cores.cycle().expect("the plant's samples are valid");
+        self.write(Sample::HwSensors(c.hw));
+        self.write(Sample::Clock(tick));
+        self.write(Sample::Truth(truth));
+        self.write(Sample::Raw(c.raw));
+        self.write(Sample::Estimate(c.estimate));
+        self.write(Sample::Command(c.command));
+        self.write(Sample::AmpOutputs(c.amp));
+        self.write(Sample::Safety(c.supervisor.status));
+        self.write(Sample::SafetyOutputs(c.supervisor.outputs));
+        if let Some(t) = c.supervisor.transition {
             self.event(OperatorEvent::transition(
                 t.from,
                 t.to,
@@ -135,14 +88,11 @@ impl RecordedLoop {
                 t.fault_joint,
                 t.fault_value,
                 t.text,
-                raw.header.t_ns,
-                out.status.header.seq,
+                c.raw.header.t_ns,
+                c.supervisor.status.header.seq,
             ));
         }
-        self.status = Some(out.status);
-        self.plant.step(Some(&amp), Some(&out.outputs));
-        self.estimate = Some(estimate);
-        self.estimates.push(estimate);
+        self.estimates.push(c.estimate);
     }
 
     fn run(&mut self, seconds: f64) {
@@ -152,7 +102,7 @@ impl RecordedLoop {
     }
 
     fn state(&self) -> Option<SafetyState> {
-        self.status.and_then(|s| s.safety_state())
+        self.cores.state()
     }
 
     fn sim(&mut self, kind: u32, magnitude: f64) {
@@ -161,7 +111,7 @@ impl RecordedLoop {
             magnitude,
             ..Default::default()
         };
-        let resp = self.plant.apply_request(&req);
+        let resp = self.cores.sim(&req);
         assert_eq!(resp.accepted, 1);
         self.event(OperatorEvent::sim_request(&req, &resp));
     }
@@ -174,15 +124,20 @@ impl RecordedLoop {
                 break;
             }
         }
-        assert_eq!(self.state(), Some(SafetyState::Ready), "{:?}", self.status);
-        let t = self.status.map_or(0, |s| s.header.t_ns);
+        assert_eq!(
+            self.state(),
+            Some(SafetyState::Ready),
+            "{:?}",
+            self.cores.status()
+        );
+        let t = self.cores.t_ns();
         let req = OperatorRequest {
             kind: operator_kind::ENABLE,
             _reserved: 0,
         };
-        let resp = self.supervisor.handle_request(&req, t);
+        let resp = self.cores.operator(&req);
         assert_eq!(resp.accepted, 1, "enable refused: {}", resp.reason);
-        let seq = self.status.map_or(0, |s| s.header.seq + 1);
+        let seq = self.cores.status().map_or(0, |s| s.header.seq + 1);
         self.event(OperatorEvent::operator_request(&req, &resp, t, seq));
         self.run(0.05);
         assert_eq!(self.state(), Some(SafetyState::Enabled));
@@ -199,9 +154,9 @@ impl RecordedLoop {
         for (j, d) in target_deg.iter().enumerate() {
             req.target[j] = d * DEG;
         }
-        let resp = self.controller.handle_request(&req, self.estimate.as_ref());
+        let resp = self.cores.controller_request(&req);
         assert_eq!(resp.accepted, 1, "move refused: {}", resp.reason);
-        let estimate = self.estimate.map(|e| e.header);
+        let estimate = self.cores.last_estimate().map(|e| e.header);
         self.event(OperatorEvent::controller_request(
             &req,
             &resp,

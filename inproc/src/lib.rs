@@ -1,0 +1,222 @@
+//! The five service cores wired in one process, cycle for cycle, in the order of the cycle
+//! contract (ARCHITECTURE.md, "Order within cycle n"): the plant samples, io converts, the
+//! estimator and the controller step, io gates the command with the supervisor's status of the
+//! previous cycle, the supervisor steps on this cycle's samples, the plant applies both
+//! outputs. No IPC, no threads, no clock: plant time starts at 0 and each cycle is one period,
+//! so the same inputs give the same outputs cycle for cycle.
+//!
+//! It is the one harness of the closed-loop tests, the report test and the step-function
+//! benchmarks; the multi-process stack runs the same cores through each service's loop.
+
+use controller::Controller;
+use estimator::Estimator;
+use exo_config::LoadedConfig;
+use io::IoCore;
+use ipc_types::requests::{
+    ControllerRequest, ControllerResponse, OperatorRequest, OperatorResponse, SimRequest,
+    SimResponse,
+};
+use ipc_types::{AmpOutputs, Command, Estimate, HwSensors, RawSensors, SafetyState, SafetyStatus};
+use robot_model::Patient;
+use sim_plant::Plant;
+use supervisor::{Supervisor, SupervisorInputs, SupervisorOutputs};
+
+/// The instance ids of the cores (what their headers carry): one per service, fixed, so that a
+/// run is reproducible.
+pub mod instance {
+    pub const PLANT: u64 = 1;
+    pub const IO: u64 = 2;
+    pub const ESTIMATOR: u64 = 3;
+    pub const CONTROLLER: u64 = 4;
+    pub const SUPERVISOR: u64 = 5;
+}
+
+/// What one cycle produced, in the order it was produced.
+#[derive(Debug, Clone, Copy)]
+pub struct CycleSamples {
+    pub hw: HwSensors,
+    pub raw: RawSensors,
+    pub estimate: Estimate,
+    pub command: Command,
+    pub amp: AmpOutputs,
+    pub supervisor: SupervisorOutputs,
+}
+
+/// A step of the cycle, for a caller that times one ([`Cores::cycle_observed`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Step {
+    IoConvert,
+    Estimator,
+    Controller,
+    IoOutput,
+    Supervisor,
+    Plant,
+}
+
+/// The five cores of one deployment configuration and what passes between cycles.
+#[derive(Debug)]
+pub struct Cores {
+    pub plant: Plant,
+    pub io: IoCore,
+    pub estimator: Estimator,
+    pub controller: Controller,
+    pub supervisor: Supervisor,
+    status: Option<SafetyStatus>,
+    last_estimate: Option<Estimate>,
+}
+
+impl Cores {
+    /// The cores of `loaded`, the plant's noise from `seed`, plant time starting at 0.
+    pub fn new(loaded: &LoadedConfig, seed: u64) -> Cores {
+        let c = &loaded.config;
+        let period = c.cycle.period_ns();
+        let patient = Patient {
+            height_m: c.patient.height_m,
+            mass_kg: c.patient.mass_kg,
+        };
+        Cores {
+            plant: Plant::new(
+                &loaded.robot,
+                &patient,
+                &c.plant,
+                period,
+                0,
+                seed,
+                instance::PLANT,
+            ),
+            io: IoCore::new(&loaded.robot, &c.io, period, instance::IO),
+            estimator: Estimator::new(&loaded.robot, &c.estimator, period, instance::ESTIMATOR),
+            controller: Controller::new(
+                &loaded.robot.with_patient(&patient),
+                &c.controller,
+                period,
+                instance::CONTROLLER,
+            ),
+            supervisor: Supervisor::new(
+                &loaded.robot,
+                &patient,
+                &c.supervisor,
+                &c.controller.patient_soft_rom(&loaded.robot),
+                period,
+                instance::SUPERVISOR,
+                &supervisor::RestoredState::FirstStart,
+            ),
+            status: None,
+            last_estimate: None,
+        }
+    }
+
+    /// One cycle. None if io refused the plant's sample (the plant then steps without
+    /// outputs, as when io's outputs do not arrive).
+    pub fn cycle(&mut self) -> Option<CycleSamples> {
+        self.cycle_observed(&mut |_, _| {}, &mut |_, _| {})
+    }
+
+    /// One cycle, with `before_step(step, t_ns)` and `after_step(step, t_ns)` called around
+    /// every step (a benchmark times one), and the supervisor's requests served first.
+    pub fn cycle_observed(
+        &mut self,
+        before_step: &mut dyn FnMut(Step, u64),
+        after_step: &mut dyn FnMut(Step, u64),
+    ) -> Option<CycleSamples> {
+        let hw = self.plant.sensors();
+        let t = hw.header.t_ns;
+        before_step(Step::IoConvert, t);
+        let raw = self.io.convert(&hw);
+        after_step(Step::IoConvert, t);
+        let Some(raw) = raw else {
+            before_step(Step::Plant, t);
+            self.plant.step(None, None);
+            after_step(Step::Plant, t);
+            return None;
+        };
+        before_step(Step::Estimator, t);
+        let estimate = self.estimator.step(&raw);
+        after_step(Step::Estimator, t);
+        before_step(Step::Controller, t);
+        let command = self.controller.step(&estimate, self.status.as_ref());
+        after_step(Step::Controller, t);
+        before_step(Step::IoOutput, t);
+        let amp = self
+            .io
+            .output(raw.header.t_ns, Some(&command), self.status.as_ref());
+        after_step(Step::IoOutput, t);
+        let inputs = SupervisorInputs {
+            raw: Some(&raw),
+            estimate: Some(&estimate),
+            command: Some(&command),
+            recorder: None,
+        };
+        before_step(Step::Supervisor, t);
+        let out = self.supervisor.step(&inputs, raw.header.t_ns);
+        after_step(Step::Supervisor, t);
+        self.status = Some(out.status);
+        before_step(Step::Plant, t);
+        self.plant.step(Some(&amp), Some(&out.outputs));
+        after_step(Step::Plant, t);
+        self.last_estimate = Some(estimate);
+        Some(CycleSamples {
+            hw,
+            raw,
+            estimate,
+            command,
+            amp,
+            supervisor: out,
+        })
+    }
+
+    /// Runs `cycles` cycles.
+    pub fn run(&mut self, cycles: u64) {
+        for _ in 0..cycles {
+            self.cycle();
+        }
+    }
+
+    /// The supervisor's newest status (None before the first cycle).
+    pub fn status(&self) -> Option<SafetyStatus> {
+        self.status
+    }
+
+    /// The supervisor's state now.
+    pub fn state(&self) -> Option<SafetyState> {
+        self.status.and_then(|s| s.safety_state())
+    }
+
+    /// Plant time of the newest status (0 before the first cycle).
+    pub fn t_ns(&self) -> u64 {
+        self.status.map_or(0, |s| s.header.t_ns)
+    }
+
+    /// The estimate the controller stepped last.
+    pub fn last_estimate(&self) -> Option<&Estimate> {
+        self.last_estimate.as_ref()
+    }
+
+    /// An operator request to the supervisor, at the time of the newest status.
+    pub fn operator(&mut self, request: &OperatorRequest) -> OperatorResponse {
+        let t = self.t_ns();
+        self.supervisor.handle_request(request, t)
+    }
+
+    /// A request to the controller, judged against the estimate it stepped last.
+    pub fn controller_request(&mut self, request: &ControllerRequest) -> ControllerResponse {
+        self.controller
+            .handle_request(request, self.last_estimate.as_ref())
+    }
+
+    /// A simulation request (the operator's hands) to the plant.
+    pub fn sim(&mut self, request: &SimRequest) -> SimResponse {
+        self.plant.apply_request(request)
+    }
+
+    /// Runs until the supervisor reports `state`, at most `max_cycles`; true if it did.
+    pub fn run_until(&mut self, state: SafetyState, max_cycles: u64) -> bool {
+        for _ in 0..max_cycles {
+            self.cycle();
+            if self.state() == Some(state) {
+                return true;
+            }
+        }
+        false
+    }
+}
