@@ -23,7 +23,6 @@ use ipc_types::{
     AmpOutputs, ClockTick, Command, Estimate, HwSensors, RawSensors, SafetyOutputs, SafetyState,
     SafetyStatus,
 };
-use robot_model::Patient;
 use service_common::MonotonicClock;
 use sim_plant::Plant;
 use sim_plant::cycle::{Pace, PlantPorts as PlantCyclePorts, PlantShell};
@@ -168,10 +167,7 @@ pub fn plant_stage<X: Transport>(
 ) -> Result<()> {
     let cfg = &loaded.config;
     let period_ns = cfg.cycle.period_ns();
-    let patient = Patient {
-        height_m: cfg.patient.height_m,
-        mass_kg: cfg.patient.mass_kg,
-    };
+    let patient = cfg.patient.model();
     let mut plant = Plant::new(
         &loaded.robot,
         &patient,
@@ -292,10 +288,7 @@ pub fn controller_stage<X: Transport>(
     stop: &dyn Fn() -> bool,
 ) -> Result<()> {
     let cfg = &loaded.config;
-    let patient = Patient {
-        height_m: cfg.patient.height_m,
-        mass_kg: cfg.patient.mass_kg,
-    };
+    let patient = cfg.patient.model();
     let model = loaded.robot.with_patient(&patient);
     let mut core = Controller::new(
         &model,
@@ -357,10 +350,7 @@ pub fn supervisor_stage<X: Transport>(
 ) -> Result<()> {
     let cfg = &loaded.config;
     let period_ns = cfg.cycle.period_ns();
-    let patient = Patient {
-        height_m: cfg.patient.height_m,
-        mass_kg: cfg.patient.mass_kg,
-    };
+    let patient = cfg.patient.model();
     let mut core = Supervisor::new(
         &loaded.robot,
         &patient,

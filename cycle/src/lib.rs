@@ -38,6 +38,19 @@ pub trait TxPort<T> {
     fn send(&self, value: &T) -> Result<()>;
 }
 
+/// A port in a `#[derive(Debug)]` struct of ports shows as what it is, not what it holds.
+impl<T: Copy> std::fmt::Debug for dyn RxPort<T> + '_ {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("RxPort")
+    }
+}
+
+impl<T> std::fmt::Debug for dyn TxPort<T> + '_ {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("TxPort")
+    }
+}
+
 /// The time a cycle keeps its deadlines by: CLOCK_MONOTONIC in a service, simulated time in a
 /// unit test. Sample timestamps are on the same clock in real-time mode (plant time in
 /// lockstep, where deadlines are wall-clock timeouts instead).

@@ -180,6 +180,17 @@ pub struct PatientConfig {
     pub mass_kg: f64,
 }
 
+impl PatientConfig {
+    /// The patient as the robot model takes it (the arm's segment masses and lengths follow
+    /// from height and mass).
+    pub fn model(&self) -> robot_model::Patient {
+        robot_model::Patient {
+            height_m: self.height_m,
+            mass_kg: self.mass_kg,
+        }
+    }
+}
+
 impl Default for PatientConfig {
     fn default() -> Self {
         Self {

@@ -22,7 +22,7 @@ use ipc_types::{
     SafetyStatus, ServiceId,
 };
 use recording::{Recording, Sample};
-use robot_model::{Patient, Robot};
+use robot_model::Robot;
 use supervisor::{PersistedState, RestoredState, Supervisor, SupervisorInputs};
 
 /// The first place where the replay does not reach what was recorded.
@@ -248,10 +248,7 @@ fn restored_state(first: Option<&SafetyStatus>) -> RestoredState {
 
 fn replay_supervisor(s: &Setup, ix: &Index, report: &mut ReplayReport) -> Result<(), ReplayError> {
     let period_ns = s.config.cycle.period_ns();
-    let patient = Patient {
-        height_m: s.config.patient.height_m,
-        mass_kg: s.config.patient.mass_kg,
-    };
+    let patient = s.config.patient.model();
     let mut core: Option<(u64, Supervisor)> = None;
     let mut next_request: HashMap<u64, usize> = HashMap::new();
     for cycle in &ix.cycles {

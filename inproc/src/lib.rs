@@ -17,7 +17,6 @@ use ipc_types::requests::{
     SimResponse,
 };
 use ipc_types::{AmpOutputs, Command, Estimate, HwSensors, RawSensors, SafetyState, SafetyStatus};
-use robot_model::Patient;
 use sim_plant::Plant;
 use supervisor::{Supervisor, SupervisorInputs, SupervisorOutputs};
 
@@ -70,10 +69,7 @@ impl Cores {
     pub fn new(loaded: &LoadedConfig, seed: u64) -> Cores {
         let c = &loaded.config;
         let period = c.cycle.period_ns();
-        let patient = Patient {
-            height_m: c.patient.height_m,
-            mass_kg: c.patient.mass_kg,
-        };
+        let patient = c.patient.model();
         Cores {
             plant: Plant::new(
                 &loaded.robot,

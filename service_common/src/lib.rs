@@ -27,6 +27,8 @@ use iceoryx2::prelude::{CallbackProgression, Node};
 use iceoryx2::prelude::{FileName, NodeName, NodeState, Path as IoxPath, SemanticString, ipc};
 use iceoryx2_bb_posix::clock::{ClockType, Time};
 
+/// The port traits the processes implement and hand to the loops (for [`delegate_shell!`]).
+pub use cycle;
 pub use ports::{
     Client, Observer, ObserverRefused, Receiver, Sender, Server, client_count, publisher_pids,
     server_pids, stop_request, subscriber_count,
@@ -210,6 +212,22 @@ pub fn monotonic_ns() -> u64 {
         // CLOCK_MONOTONIC is mandatory on Linux; if it ever failed, a zero time makes every
         // freshness check fail, which is the safe direction.
         Err(_) => 0,
+    }
+}
+
+/// The deadline of a cycle's wait for its inputs in this deployment: `real_time` in real time;
+/// in lockstep, where sample times are plant time, a wall-clock timeout of
+/// `sim.lockstep_timeout_ms` (only a process that is gone is that slow).
+pub fn input_deadline(
+    config: &exo_config::StackConfig,
+    real_time: cycle::InputDeadline,
+) -> cycle::InputDeadline {
+    if config.sim.mode == exo_config::SimMode::Lockstep {
+        cycle::InputDeadline::Timeout {
+            timeout_ns: config.sim.lockstep_timeout_ms * 1_000_000,
+        }
+    } else {
+        real_time
     }
 }
 

@@ -66,3 +66,26 @@ where
         true
     }
 }
+
+/// Implements `cycle::Shell` for a process's own shell type (one that adds request servers or
+/// bookkeeping for its service's loop) by handing every hook to its [`ServiceShell`] field:
+/// `delegate_shell!(Shell<'_>, common);`.
+#[macro_export]
+macro_rules! delegate_shell {
+    ($shell:ty, $field:ident) => {
+        impl $crate::cycle::Shell for $shell {
+            fn stop(&self) -> bool {
+                $crate::cycle::Shell::stop(&self.$field)
+            }
+            fn tick(&mut self) {
+                $crate::cycle::Shell::tick(&mut self.$field)
+            }
+            fn fault_requests(&mut self) -> anyhow::Result<()> {
+                $crate::cycle::Shell::fault_requests(&mut self.$field)
+            }
+            fn hung_at(&mut self, t_ns: u64) -> bool {
+                $crate::cycle::Shell::hung_at(&mut self.$field, t_ns)
+            }
+        }
+    };
+}

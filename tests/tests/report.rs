@@ -81,16 +81,7 @@ impl RecordedLoop {
         self.write(Sample::Safety(c.supervisor.status));
         self.write(Sample::SafetyOutputs(c.supervisor.outputs));
         if let Some(t) = c.supervisor.transition {
-            self.event(OperatorEvent::transition(
-                t.from,
-                t.to,
-                t.fault,
-                t.fault_joint,
-                t.fault_value,
-                t.text,
-                c.raw.header.t_ns,
-                c.supervisor.status.header.seq,
-            ));
+            self.event(t.event(c.raw.header.t_ns, c.supervisor.status.header.seq));
         }
         self.estimates.push(c.estimate);
     }

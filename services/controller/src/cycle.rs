@@ -9,17 +9,11 @@ use ipc_types::{Command, ControlMode, Estimate, SafetyStatus};
 use crate::Controller;
 
 /// What the controller receives and publishes.
-#[derive(Clone, Copy)]
+#[derive(Debug, Clone, Copy)]
 pub struct ControllerPorts<'a> {
     pub estimate: &'a dyn RxPort<Estimate>,
     pub status: &'a dyn RxPort<SafetyStatus>,
     pub command: &'a dyn TxPort<Command>,
-}
-
-impl std::fmt::Debug for ControllerPorts<'_> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("ControllerPorts")
-    }
 }
 
 /// The controller's share of its process: where requests come from.

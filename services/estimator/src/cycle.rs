@@ -9,16 +9,10 @@ use ipc_types::{Estimate, RawSensors};
 use crate::Estimator;
 
 /// What the estimator receives and publishes.
-#[derive(Clone, Copy)]
+#[derive(Debug, Clone, Copy)]
 pub struct EstimatorPorts<'a> {
     pub raw: &'a dyn RxPort<RawSensors>,
     pub estimate: &'a dyn TxPort<Estimate>,
-}
-
-impl std::fmt::Debug for EstimatorPorts<'_> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("EstimatorPorts")
-    }
 }
 
 /// Runs the estimator until `shell.stop()` or an error of a port.

@@ -10,17 +10,11 @@ use crate::IoCore;
 use crate::hardware::HardwareBackend;
 
 /// What io reads and writes besides the electronics.
-#[derive(Clone, Copy)]
+#[derive(Debug, Clone, Copy)]
 pub struct IoPorts<'a> {
     pub raw: &'a dyn TxPort<RawSensors>,
     pub command: &'a dyn RxPort<Command>,
     pub status: &'a dyn RxPort<SafetyStatus>,
-}
-
-impl std::fmt::Debug for IoPorts<'_> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("IoPorts")
-    }
 }
 
 /// A command later than 0.9 period after its sample instant misses the cycle: io writes zero

@@ -23,6 +23,7 @@ pub trait HardwareBackend {
 /// The simulated robot's electronics: the plant's sensor samples and amplifier inputs as two
 /// ports. The plant's samples set the pace, and it applies an output only in the cycle it is
 /// stamped for.
+#[derive(Debug)]
 pub struct SimBackend<'a> {
     sensors: &'a dyn RxPort<HwSensors>,
     amplifiers: &'a dyn TxPort<AmpOutputs>,
@@ -43,15 +44,6 @@ impl<'a> SimBackend<'a> {
             last_t_ns: 0,
             period_ns,
         }
-    }
-}
-
-impl std::fmt::Debug for SimBackend<'_> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.debug_struct("SimBackend")
-            .field("last_t_ns", &self.last_t_ns)
-            .field("period_ns", &self.period_ns)
-            .finish_non_exhaustive()
     }
 }
 

@@ -17,7 +17,7 @@ use crate::Plant;
 use crate::pacing::{Pacer, RateMeter};
 
 /// What the plant publishes and receives.
-#[derive(Clone, Copy)]
+#[derive(Debug, Clone, Copy)]
 pub struct PlantPorts<'a> {
     pub sensors: &'a dyn TxPort<HwSensors>,
     pub clock: &'a dyn TxPort<ClockTick>,
@@ -25,12 +25,6 @@ pub struct PlantPorts<'a> {
     pub truth: &'a dyn TxPort<GroundTruth>,
     pub amp: &'a dyn RxPort<AmpOutputs>,
     pub safety: &'a dyn RxPort<SafetyOutputs>,
-}
-
-impl std::fmt::Debug for PlantPorts<'_> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("PlantPorts")
-    }
 }
 
 /// How the plant's time advances.

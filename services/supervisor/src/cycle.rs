@@ -16,7 +16,7 @@ use crate::{Supervisor, SupervisorInputs, SupervisorOutputs};
 pub const HOUSEKEEPING_CYCLES: u64 = 100;
 
 /// What the supervisor receives and publishes.
-#[derive(Clone, Copy)]
+#[derive(Debug, Clone, Copy)]
 pub struct SupervisorPorts<'a> {
     /// The time base: one tick per cycle.
     pub clock: &'a dyn RxPort<ClockTick>,
@@ -27,12 +27,6 @@ pub struct SupervisorPorts<'a> {
     pub recorder: &'a dyn RxPort<RecorderStatus>,
     pub status: &'a dyn TxPort<SafetyStatus>,
     pub outputs: &'a dyn TxPort<SafetyOutputs>,
-}
-
-impl std::fmt::Debug for SupervisorPorts<'_> {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("SupervisorPorts")
-    }
 }
 
 /// The input deadline of the supervisor in real time.

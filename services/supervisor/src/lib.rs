@@ -93,6 +93,7 @@ pub use persist::{PersistedState, RestoredState};
 use checks::{FailSet, Failure, FtRange, JointParams, RawLimits, RawMonitor};
 use exo_config::SupervisorConfig;
 use exo_config::controller::SoftRom;
+use ipc_types::events::OperatorEvent;
 use ipc_types::requests::{OperatorRequest, OperatorResponse, operator_kind};
 use ipc_types::{
     Command, Estimate, FaultCode, Header, MAX_JOINTS, NO_JOINT, RawSensors, RecorderStatus,
@@ -129,6 +130,23 @@ pub struct Transition {
     pub fault_value: f64,
     /// Why, in words.
     pub text: &'static str,
+}
+
+impl Transition {
+    /// The audit record of this transition, made by the step at plant time `t_ns` whose status
+    /// has `status_seq`.
+    pub fn event(&self, t_ns: u64, status_seq: u64) -> OperatorEvent {
+        OperatorEvent::transition(
+            self.from,
+            self.to,
+            self.fault,
+            self.fault_joint,
+            self.fault_value,
+            self.text,
+            t_ns,
+            status_seq,
+        )
+    }
 }
 
 impl core::fmt::Display for Transition {

@@ -11,7 +11,6 @@ use ipc_types::requests::ControllerService;
 use ipc_types::tamper::TamperControllerService;
 use ipc_types::topics::{CONTROL_BUFFER, CommandTopic, EstimateTopic, SafetyStatusTopic};
 use ipc_types::{Command, ControlMode, Estimate, SafetyStatus};
-use robot_model::Patient;
 use service_common::shell::ServiceShell;
 use service_common::tamper::Tamper;
 use service_common::{Presence, Receiver, Sender, Server, log};
@@ -33,20 +32,7 @@ struct Shell<'a> {
     stamp: EventStamp,
 }
 
-impl cycle::Shell for Shell<'_> {
-    fn stop(&self) -> bool {
-        self.common.stop()
-    }
-    fn tick(&mut self) {
-        self.common.tick()
-    }
-    fn fault_requests(&mut self) -> Result<()> {
-        self.common.fault_requests()
-    }
-    fn hung_at(&mut self, t_ns: u64) -> bool {
-        self.common.hung_at(t_ns)
-    }
-}
+service_common::delegate_shell!(Shell<'_>, common);
 
 impl ControllerShell for Shell<'_> {
     fn serve_requests(
@@ -81,10 +67,7 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let requests = Server::<ControllerService>::open(node)?;
     let events_tx = Sender::<OperatorEventTopic>::open(node)?;
     let tamper = Tampers::open(node, cfg.sim.fault_injection, loaded.robot.dof(), 1)?;
-    let patient = Patient {
-        height_m: cfg.patient.height_m,
-        mass_kg: cfg.patient.mass_kg,
-    };
+    let patient = cfg.patient.model();
     let model = loaded.robot.with_patient(&patient);
     let instance = service_common::instance_id();
     let mut core = Controller::new(&model, &cfg.controller, cfg.cycle.period_ns(), instance);

@@ -4,7 +4,6 @@
 use std::time::Duration;
 
 use anyhow::Result;
-use exo_config::SimMode;
 use iceoryx2::node::Node;
 use iceoryx2::prelude::ipc;
 use io::IoCore;
@@ -51,13 +50,7 @@ fn cycles(
     let status_rx = Receiver::<SafetyStatusTopic>::open(node, CONTROL_BUFFER)?;
     let tamper = Tampers::open(node, cfg.sim.fault_injection, loaded.robot.dof(), 2)?;
     let period_ns = cfg.cycle.period_ns();
-    let deadline = if cfg.sim.mode == SimMode::Lockstep {
-        cycle::InputDeadline::Timeout {
-            timeout_ns: cfg.sim.lockstep_timeout_ms * 1_000_000,
-        }
-    } else {
-        io::cycle::output_deadline(period_ns)
-    };
+    let deadline = service_common::input_deadline(cfg, io::cycle::output_deadline(period_ns));
     let mut core = IoCore::new(
         &loaded.robot,
         &cfg.io,

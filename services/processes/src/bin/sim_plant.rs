@@ -13,7 +13,6 @@ use ipc_types::topics::{
     AmpOutputsTopic, CONTROL_BUFFER, ClockTopic, GroundTruthTopic, HwSensorsTopic,
     SafetyOutputsTopic,
 };
-use robot_model::Patient;
 use service_common::{
     MonotonicClock, Presence, Receiver, Sender, Server, log, monotonic_ns, termination_requested,
 };
@@ -49,10 +48,7 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     // answer; the plant waits twice as long for their answers, so that it only advances without
     // one when the process itself is gone (or frozen), never because of their own timeouts.
     let timeout = Duration::from_millis(2 * cfg.sim.lockstep_timeout_ms);
-    let patient = Patient {
-        height_m: cfg.patient.height_m,
-        mass_kg: cfg.patient.mass_kg,
-    };
+    let patient = cfg.patient.model();
     let t0 = if lockstep {
         0
     } else {

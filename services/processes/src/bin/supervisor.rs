@@ -6,7 +6,6 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use exo_config::SimMode;
 use iceoryx2::node::Node;
 use iceoryx2::prelude::ipc;
 use ipc_types::events::{
@@ -67,17 +66,9 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let tamper = Tampers::open(node, cfg.sim.fault_injection, loaded.robot.dof(), 2)?;
 
     let period_ns = cfg.cycle.period_ns();
-    let deadline = if cfg.sim.mode == SimMode::Lockstep {
-        cycle::InputDeadline::Timeout {
-            timeout_ns: cfg.sim.lockstep_timeout_ms * 1_000_000,
-        }
-    } else {
-        supervisor::cycle::input_deadline(period_ns)
-    };
-    let patient = robot_model::Patient {
-        height_m: cfg.patient.height_m,
-        mass_kg: cfg.patient.mass_kg,
-    };
+    let deadline =
+        service_common::input_deadline(cfg, supervisor::cycle::input_deadline(period_ns));
+    let patient = cfg.patient.model();
     let instance = service_common::instance_id();
     // Only now, with every port open (a second supervisor has been refused above), is this the
     // deployment's supervisor: read what the previous one left, and persist at once (a state
@@ -157,20 +148,7 @@ struct Shell<'a> {
     command_rx: &'a Receiver<CommandTopic>,
 }
 
-impl cycle::Shell for Shell<'_> {
-    fn stop(&self) -> bool {
-        self.common.stop()
-    }
-    fn tick(&mut self) {
-        self.common.tick()
-    }
-    fn fault_requests(&mut self) -> Result<()> {
-        self.common.fault_requests()
-    }
-    fn hung_at(&mut self, t_ns: u64) -> bool {
-        self.common.hung_at(t_ns)
-    }
-}
+service_common::delegate_shell!(Shell<'_>, common);
 
 impl SupervisorShell for Shell<'_> {
     fn serve_requests(&mut self, core: &mut Supervisor, t_ns: u64) -> Result<()> {
@@ -404,17 +382,7 @@ impl Audit {
         let cycle = SupervisorCycle::new(seq, now, self.instance, inputs, self.requests);
         let _ = self.cycle_tx.send(&cycle);
         if let Some(t) = &out.transition {
-            let event = OperatorEvent::transition(
-                t.from,
-                t.to,
-                t.fault,
-                t.fault_joint,
-                t.fault_value,
-                t.text,
-                now,
-                seq,
-            );
-            let _ = self.events_tx.send(&self.stamp.stamp(event));
+            let _ = self.events_tx.send(&self.stamp.stamp(t.event(now, seq)));
         }
         self.requests = 0;
         self.next_step = seq + 1;
