@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use exoctl::link::Latest;
 pub use exoctl::session::{Deployment, Folder, Recorded, Session};
 use exoctl::stack::{SIM_SERVICES_RECORDED, default_bin_dir};
-use ipc_types::SafetyState;
+use ipc_types::{ControlMode, SafetyState};
 
 /// The repository root.
 pub fn repo_root() -> PathBuf {
@@ -148,10 +148,52 @@ impl TestStack {
         }
     }
 
+    /// Asks for a minimum-jerk move to `target` (robot joint order, rad) over `duration_s`;
+    /// panics, naming `when`, the reason, the joint and the estimate, if it is refused.
+    pub fn start_move(&mut self, target: &[f64], duration_s: f64, when: &str) {
+        let r = self
+            .link
+            .move_to(target, duration_s, ControlMode::Trajectory)
+            .expect("move answered");
+        assert_eq!(
+            r.accepted,
+            1,
+            "{when}: move refused: reason {} joint {}; estimate {:?}",
+            r.reason,
+            r.joint,
+            self.latest.estimate.map(|e| e.q)
+        );
+    }
+
+    /// Waits until some joint of the arm moves faster than 5 deg/s (ground truth).
+    pub fn wait_moving(&mut self) {
+        let fast = 5f64.to_radians();
+        self.wait_until("the arm moving", |l| {
+            l.truth.is_some_and(|t| t.qd.iter().any(|v| v.abs() > fast))
+        });
+    }
+
     /// Starts recording truth, raw and status samples (clearing what was recorded before).
     pub fn start_recording(&mut self) {
         self.session.start_recording().expect("polling the stack");
     }
+}
+
+/// `exoctl status --json` of the deployment at `config`, parsed, with exit code 0 or, if
+/// `no_stack_answering_is_a_report`, 3 (no stack answering) accepted; panics otherwise.
+pub fn exoctl_status_json(
+    config: &Path,
+    no_stack_answering_is_a_report: bool,
+) -> serde_json::Value {
+    let mut exoctl = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
+    exoctl
+        .arg("--config")
+        .arg(config)
+        .args(["status", "--json"]);
+    let (code, out, err) = run_bounded(exoctl, WAIT);
+    let accepted = code == Some(0) || (no_stack_answering_is_a_report && code == Some(3));
+    assert!(accepted, "exoctl status --json exited {code:?}: {err}");
+    serde_json::from_str(&out).unwrap_or_else(|e| panic!("status JSON: {e}: {out}"))
 }
 
 /// Runs a command with a wall-clock bound; returns (exit code, stdout, stderr). Panics, with

@@ -598,29 +598,11 @@ fn a_service_is_ready_once_its_ports_are_open_and_feeds_the_watchdog_from_its_lo
     assert_eq!(status.code(), Some(service_common::exit::OK));
 }
 
-/// `exoctl status --json` of the deployment at `config`.
-fn status_json(config: &Path) -> Value {
-    let out = Command::new(default_bin_dir().expect("bin dir").join("exoctl"))
-        .arg("--config")
-        .arg(config)
-        .args(["status", "--json"])
-        .stdin(Stdio::null())
-        .output()
-        .expect("exoctl runs");
-    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| {
-        panic!(
-            "status --json: {e}: {}{}",
-            String::from_utf8_lossy(&out.stdout),
-            String::from_utf8_lossy(&out.stderr)
-        )
-    })
-}
-
 #[test]
 fn status_shows_that_lockstep_runs_without_real_time_settings_and_why() {
     let mut stack = TestStack::start("statusrt", true, &[]);
     stack.wait_state(ipc_types::SafetyState::Ready);
-    let report = status_json(&stack.deployment.config_path);
+    let report = integration_tests::exoctl_status_json(&stack.deployment.config_path, false);
     for service in SIM_SERVICES {
         let rt = &report["services"][service.name()]["realtime"];
         assert!(
@@ -685,7 +667,7 @@ fn status_shows_the_real_time_settings_a_service_has_as_the_kernel_reports_them(
     let child = Running(child);
     let pid = child.0.id();
     service_info_of(&deployment, pid);
-    let report = status_json(&deployment.config_path);
+    let report = integration_tests::exoctl_status_json(&deployment.config_path, true);
     let entry = &report["services"]["estimator"];
     assert_eq!(entry["pid"].as_u64(), Some(u64::from(pid)), "{report:#}");
     let rt = &entry["realtime"];

@@ -11,7 +11,7 @@ use std::time::{Duration, Instant};
 
 use exoctl::link::Latest;
 use exoctl::stack::{ProcessSignal, default_bin_dir};
-use integration_tests::{TestStack, WAIT, run_bounded};
+use integration_tests::{TestStack, WAIT};
 use ipc_types::recorder::{RecorderStatus, RecorderStatusTopic, recorder_flag_bits};
 use ipc_types::requests::OperatorResponse;
 use ipc_types::topics::RECORDER_BUFFER;
@@ -159,14 +159,7 @@ fn drive_foreign(
 /// is a report too: while this test runs exoctl it does not forge, so a forged supervisor
 /// status goes stale.
 fn status_report(s: &TestStack) -> serde_json::Value {
-    let mut exoctl = std::process::Command::new(default_bin_dir().expect("bin").join("exoctl"));
-    exoctl
-        .arg("--config")
-        .arg(&s.deployment.config_path)
-        .args(["status", "--json"]);
-    let (code, out, err) = run_bounded(exoctl, WAIT);
-    assert!(matches!(code, Some(0 | 3)), "exoctl status {code:?}: {err}");
-    serde_json::from_str(&out).unwrap_or_else(|e| panic!("status JSON: {e}: {out}"))
+    integration_tests::exoctl_status_json(&s.deployment.config_path, true)
 }
 
 /// Asserts that `exoctl status` lists `pid` on `topic` as foreign, with its executable.

@@ -52,11 +52,7 @@ fn raise(s: &mut TestStack) -> Vec<f64> {
     s.wait_state(SafetyState::Ready);
     s.enable();
     let target = raised_posture(s);
-    let r = s
-        .link
-        .move_to(&target, 3.0, ControlMode::Trajectory)
-        .expect("move answered");
-    assert_eq!(r.accepted, 1, "move refused: reason {}", r.reason);
+    s.start_move(&target, 3.0, "raising the arm");
     s.wait_plant(3.5);
     let truth = s.latest.truth.expect("truth");
     for (j, t) in target.iter().enumerate() {
@@ -215,16 +211,9 @@ fn a_stop_while_the_arm_still_accelerates_early_in_a_move_is_not_a_fault() {
     s.wait_state(SafetyState::Ready);
     s.enable();
     let target = raised_posture(&s);
-    let r = s
-        .link
-        .move_to(&target, 3.0, ControlMode::Trajectory)
-        .expect("move answered");
-    assert_eq!(r.accepted, 1, "move refused: reason {}", r.reason);
+    s.start_move(&target, 3.0, "raising the arm");
     // Early in the minimum-jerk move: moving, and still speeding up for a long while.
-    s.wait_until("the arm moving", |l| {
-        l.truth
-            .is_some_and(|t| t.qd.iter().any(|v| v.abs() > 5.0 * DEG))
-    });
+    s.wait_moving();
     s.start_recording();
     s.link.deadman(false).expect("dead-man release");
     s.wait_until("the hold (or a fault)", |l| {

@@ -8,11 +8,9 @@
 //! number of times, and report the stalls they saw. Nothing is weakened in what counts as
 //! arriving.
 
-use std::process::Command;
 use std::time::{Duration, Instant};
 
-use exoctl::stack::default_bin_dir;
-use integration_tests::{TestStack, run_bounded};
+use integration_tests::{TestStack, exoctl_status_json};
 use ipc_types::{ControlMode, FaultCode, RejectReason, SafetyState, input_bits};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
@@ -234,13 +232,7 @@ fn in_real_time_the_plant_clock_is_the_monotonic_clock_and_the_arm_follows() {
     );
 
     // Every cycle service measured the machine before its first cycle; status shows it.
-    let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
-    cmd.arg("--config")
-        .arg(&s.deployment.config_path)
-        .args(["status", "--json"]);
-    let (code, stdout, stderr) = run_bounded(cmd, Duration::from_secs(30));
-    assert_eq!(code, Some(0), "exoctl status failed: {stderr}");
-    let v: serde_json::Value = serde_json::from_str(&stdout).expect("status is JSON");
+    let v = exoctl_status_json(&s.deployment.config_path, false);
     let expected_wakeups = s.deployment.loaded.config.realtime.probe_ms
         * s.deployment.loaded.config.cycle.rate_hz
         / 1000;

@@ -6,11 +6,10 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use exoctl::stack::{ProcessSignal, default_bin_dir};
-use integration_tests::{TestStack, run_bounded};
+use integration_tests::{TestStack, exoctl_status_json, run_bounded};
 use ipc_types::topics::{CommandTopic, SafetyOutputsTopic, SafetyStatusTopic};
 use ipc_types::{
-    ControlMode, FaultCode, RejectReason, SafetyState, ServiceId, input_bits, io_flag_bits,
-    truth_bits,
+    FaultCode, RejectReason, SafetyState, ServiceId, input_bits, io_flag_bits, truth_bits,
 };
 use service_common::Sender;
 
@@ -48,18 +47,7 @@ fn assert_arm_at(s: &TestStack, target: &[f64], when: &str) {
 /// Moves along a minimum-jerk trajectory of `duration_s`, waits half a second past its end, and
 /// asserts the move was accepted and the arm arrived.
 fn move_and_arrive(s: &mut TestStack, target: &[f64], duration_s: f64, when: &str) {
-    let r = s
-        .link
-        .move_to(target, duration_s, ControlMode::Trajectory)
-        .expect("move answered");
-    assert_eq!(
-        r.accepted,
-        1,
-        "{when}: move refused: reason {} joint {}; estimate {:?}",
-        r.reason,
-        r.joint,
-        s.latest.estimate.map(|e| e.q)
-    );
+    s.start_move(target, duration_s, when);
     s.wait_plant(duration_s + 0.5);
     assert_arm_at(s, target, when);
 }
@@ -74,13 +62,7 @@ fn moves_the_arm_along_a_trajectory_and_reports_status() {
     assert_eq!(s.state(), Some(SafetyState::Enabled));
 
     // exoctl status --json sees the same stack.
-    let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
-    cmd.arg("--config")
-        .arg(&s.deployment.config_path)
-        .args(["status", "--json"]);
-    let (code, stdout, stderr) = run_bounded(cmd, Duration::from_secs(30));
-    assert_eq!(code, Some(0), "exoctl status failed: {stderr}");
-    let v: serde_json::Value = serde_json::from_str(&stdout).expect("status is JSON");
+    let v = exoctl_status_json(&s.deployment.config_path, false);
     assert_eq!(v["state"], "enabled");
     assert_eq!(v["relay_closed"], true);
     assert!(v["fault"].is_null());
@@ -203,11 +185,7 @@ fn fault_during_motion(
     // starts from a posture inside the soft range.
     let home: Vec<f64> = [60.0, 0.0, 0.0, 20.0].iter().map(|d| d * DEG).collect();
     let target = motion_target(&s);
-    let r = s
-        .link
-        .move_to(&target, 2.0, ControlMode::Trajectory)
-        .expect("move answered");
-    assert_eq!(r.accepted, 1, "move refused: {}", r.reason);
+    s.start_move(&target, 2.0, "before the kill");
     s.wait_plant(0.8);
 
     s.stack.hold_down(service).expect("service");
@@ -736,16 +714,9 @@ fn exoctl_cmd(s: &TestStack, args: &[&str]) -> (Option<i32>, String) {
 
 /// Starts a 3 s move and waits until the arm is moving.
 fn start_moving(s: &mut TestStack, target: &[f64]) {
-    let r = s
-        .link
-        .move_to(target, 3.0, ControlMode::Trajectory)
-        .expect("move answered");
-    assert_eq!(r.accepted, 1, "move refused: reason {}", r.reason);
+    s.start_move(target, 3.0, "a 3 s move");
     let accepted_at = s.plant_time();
-    s.wait_until("the arm moving", |l| {
-        l.truth
-            .is_some_and(|t| t.qd.iter().any(|v| v.abs() > 5.0 * DEG))
-    });
+    s.wait_moving();
     // Stop near the middle of the 3 s move, where it cruises and moves fastest: the stop with
     // the most to decelerate.
     let cruising = accepted_at + 1_300_000_000;
