@@ -274,10 +274,30 @@ pub type RequestPortFactory<S> = request_response::PortFactory<
 pub fn open_request_service<S: RequestService>(
     node: &Node<ipc::Service>,
 ) -> Result<RequestPortFactory<S>, RequestOpenError> {
-    let name = service_name(S::NAME).map_err(|_| RequestOpenError::InvalidName(S::NAME))?;
     let contract = RequestResponseContract::of::<S>();
-    let factory = node
-        .service_builder(&name)
+    let factory = open_or_create_request_service::<S>(node, &contract)?;
+    check(
+        S::NAME,
+        &contract,
+        &RequestResponseContract::found(
+            factory.static_config(),
+            factory.attributes().number_of_attributes(),
+        ),
+    )
+    .map_err(RequestOpenError::Contract)?;
+    Ok(factory)
+}
+
+/// The request-response service `S` built with `contract` (exo's own is
+/// [`RequestResponseContract::of`]), opened if one exists with limits at least the contract's,
+/// created otherwise; not checked ([`open_request_service`] checks). With another contract it
+/// is what a foreign process could do, for the tests that show the stack refusing it.
+pub fn open_or_create_request_service<S: RequestService>(
+    node: &Node<ipc::Service>,
+    contract: &RequestResponseContract,
+) -> Result<RequestPortFactory<S>, RequestOpenError> {
+    let name = service_name(S::NAME).map_err(|_| RequestOpenError::InvalidName(S::NAME))?;
+    node.service_builder(&name)
         .request_response::<S::Request, S::Response>()
         .max_servers(contract.max_servers)
         .max_clients(contract.max_clients)
@@ -292,17 +312,7 @@ pub fn open_request_service<S: RequestService>(
         .enable_safe_overflow_for_responses(contract.safe_overflow_for_responses)
         .enable_fire_and_forget_requests(contract.fire_and_forget_requests)
         .open_or_create()
-        .map_err(|e| RequestOpenError::RequestResponse(S::NAME, e))?;
-    check(
-        S::NAME,
-        &contract,
-        &RequestResponseContract::found(
-            factory.static_config(),
-            factory.attributes().number_of_attributes(),
-        ),
-    )
-    .map_err(RequestOpenError::Contract)?;
-    Ok(factory)
+        .map_err(|e| RequestOpenError::RequestResponse(S::NAME, e))
 }
 
 /// Decodes a joint index that came from another process.

@@ -149,6 +149,27 @@ pub(crate) fn service_name(name: &'static str) -> Result<ServiceName, TopicOpenE
     ServiceName::new(name).map_err(|_| TopicOpenError::InvalidName(name))
 }
 
+/// The publish-subscribe service of topic `T` built with `contract` (exo's own is
+/// [`PubSubContract::of`]), opened if one exists with limits at least the contract's, created
+/// otherwise; not checked ([`open_topic`] checks). With another contract it is what a foreign
+/// process could do, for the tests that show the stack refusing it.
+pub fn open_or_create_data<T: Topic>(
+    node: &Node<ipc::Service>,
+    contract: &PubSubContract,
+) -> Result<publish_subscribe::PortFactory<ipc::Service, T::Payload, ()>, TopicOpenError> {
+    node.service_builder(&service_name(T::NAME)?)
+        .publish_subscribe::<T::Payload>()
+        .max_publishers(contract.max_publishers)
+        .max_subscribers(contract.max_subscribers)
+        .max_nodes(contract.max_nodes)
+        .subscriber_max_buffer_size(contract.subscriber_max_buffer_size)
+        .history_size(contract.history_size)
+        .enable_safe_overflow(contract.safe_overflow)
+        .subscriber_max_borrowed_samples(contract.subscriber_max_borrowed_samples)
+        .open_or_create()
+        .map_err(|e| TopicOpenError::PublishSubscribe(T::NAME, e))
+}
+
 /// Opens or creates the publish-subscribe and event services of topic `T`, built from their
 /// contracts ([`PubSubContract::of`], [`EventContract::of`]), and refuses them
 /// ([`TopicOpenError::Contract`]) if what it opened differs from those contracts in any key:
@@ -156,18 +177,7 @@ pub(crate) fn service_name(name: &'static str) -> Result<ServiceName, TopicOpenE
 pub fn open_topic<T: Topic>(node: &Node<ipc::Service>) -> Result<TopicServices<T>, TopicOpenError> {
     let name = service_name(T::NAME)?;
     let data_contract = PubSubContract::of::<T>();
-    let data = node
-        .service_builder(&name)
-        .publish_subscribe::<T::Payload>()
-        .max_publishers(data_contract.max_publishers)
-        .max_subscribers(data_contract.max_subscribers)
-        .max_nodes(data_contract.max_nodes)
-        .subscriber_max_buffer_size(data_contract.subscriber_max_buffer_size)
-        .history_size(data_contract.history_size)
-        .enable_safe_overflow(data_contract.safe_overflow)
-        .subscriber_max_borrowed_samples(data_contract.subscriber_max_borrowed_samples)
-        .open_or_create()
-        .map_err(|e| TopicOpenError::PublishSubscribe(T::NAME, e))?;
+    let data = open_or_create_data::<T>(node, &data_contract)?;
     check(
         T::NAME,
         &data_contract,

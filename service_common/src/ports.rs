@@ -862,19 +862,12 @@ mod tests {
         (),
     > {
         use ipc_types::contract::PubSubContract;
-        use ipc_types::topics::{CommandTopic, Topic};
-        let c = PubSubContract::of::<CommandTopic>();
-        let name = iceoryx2::prelude::ServiceName::new(CommandTopic::NAME).expect("name");
-        node.service_builder(&name)
-            .publish_subscribe::<ipc_types::Command>()
-            .max_publishers(max_publishers)
-            .max_subscribers(c.max_subscribers)
-            .max_nodes(c.max_nodes)
-            .subscriber_max_buffer_size(c.subscriber_max_buffer_size)
-            .history_size(c.history_size)
-            .enable_safe_overflow(c.safe_overflow)
-            .subscriber_max_borrowed_samples(c.subscriber_max_borrowed_samples)
-            .create()
+        use ipc_types::topics::CommandTopic;
+        let contract = PubSubContract {
+            max_publishers,
+            ..PubSubContract::of::<CommandTopic>()
+        };
+        ipc_types::topics::open_or_create_data::<CommandTopic>(node, &contract)
             .expect("pre-creating exo/command")
     }
 
@@ -1000,23 +993,16 @@ mod tests {
     #[test]
     fn a_request_service_created_with_room_for_two_servers_is_refused() {
         use ipc_types::contract::RequestResponseContract;
-        use ipc_types::requests::RequestService;
-        use ipc_types::requests::{ControllerRequest, ControllerResponse, ControllerService};
+        use ipc_types::requests::ControllerService;
         let (node, root) = test_node("contract_rr");
-        let c = RequestResponseContract::of::<ControllerService>();
-        let name = iceoryx2::prelude::ServiceName::new(ControllerService::NAME).expect("name");
-        let foreign = node
-            .service_builder(&name)
-            .request_response::<ControllerRequest, ControllerResponse>()
-            .max_servers(2)
-            .max_clients(c.max_clients)
-            .max_nodes(c.max_nodes)
-            .max_active_requests_per_client(c.max_active_requests_per_client)
-            .max_response_buffer_size(c.max_response_buffer_size)
-            .enable_safe_overflow_for_requests(c.safe_overflow_for_requests)
-            .enable_safe_overflow_for_responses(c.safe_overflow_for_responses)
-            .create()
-            .expect("pre-creating exo/controller/request");
+        let contract = RequestResponseContract {
+            max_servers: 2,
+            ..RequestResponseContract::of::<ControllerService>()
+        };
+        let foreign = ipc_types::requests::open_or_create_request_service::<ControllerService>(
+            &node, &contract,
+        )
+        .expect("pre-creating exo/controller/request");
         let refusals = [
             Server::<ControllerService>::open(&node).map(|_| ()),
             Client::<ControllerService>::open(&node).map(|_| ()),

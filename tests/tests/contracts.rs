@@ -11,10 +11,8 @@ use std::time::{Duration, Instant};
 use exoctl::stack::{ProcessSignal, default_bin_dir};
 use integration_tests::{Deployment, TestStack, deployment, run_bounded};
 use ipc_types::contract::{PubSubContract, RequestResponseContract};
-use ipc_types::requests::{
-    ControllerRequest, ControllerResponse, ControllerService, RequestService,
-};
-use ipc_types::topics::{CommandTopic, RawTopic, SafetyOutputsTopic, Topic};
+use ipc_types::requests::{ControllerService, open_or_create_request_service};
+use ipc_types::topics::{CommandTopic, RawTopic, SafetyOutputsTopic, Topic, open_or_create_data};
 use ipc_types::{SafetyState, ServiceId};
 use service_common::{create_node, exit, iceoryx_config};
 
@@ -57,19 +55,12 @@ fn precreate_with_four_publishers<T: Topic>(
     T::Payload,
     (),
 > {
-    let c = PubSubContract::of::<T>();
-    let name = iceoryx2::prelude::ServiceName::new(T::NAME).expect("name");
-    node.service_builder(&name)
-        .publish_subscribe::<T::Payload>()
-        .max_publishers(4)
-        .max_subscribers(c.max_subscribers)
-        .max_nodes(c.max_nodes)
-        .subscriber_max_buffer_size(c.subscriber_max_buffer_size)
-        .history_size(c.history_size)
-        .enable_safe_overflow(c.safe_overflow)
-        .subscriber_max_borrowed_samples(c.subscriber_max_borrowed_samples)
-        .create()
-        .unwrap_or_else(|e| panic!("pre-creating {}: {e:?}", T::NAME))
+    let contract = PubSubContract {
+        max_publishers: 4,
+        ..PubSubContract::of::<T>()
+    };
+    open_or_create_data::<T>(node, &contract)
+        .unwrap_or_else(|e| panic!("pre-creating {}: {e}", T::NAME))
 }
 
 /// io's raw data and the supervisor's relay outputs, pre-created with room for four
@@ -129,19 +120,11 @@ fn a_controller_request_service_created_with_two_server_slots_makes_its_openers_
     let deployment = deployment("contract_rr", true, &[]);
     let iox = iceoryx_config(&deployment.loaded.config.ipc).expect("iceoryx2 config");
     let node = create_node("foreign", &iox).expect("node");
-    let c = RequestResponseContract::of::<ControllerService>();
-    let name = iceoryx2::prelude::ServiceName::new(ControllerService::NAME).expect("name");
-    let foreign = node
-        .service_builder(&name)
-        .request_response::<ControllerRequest, ControllerResponse>()
-        .max_servers(2)
-        .max_clients(c.max_clients)
-        .max_nodes(c.max_nodes)
-        .max_active_requests_per_client(c.max_active_requests_per_client)
-        .max_response_buffer_size(c.max_response_buffer_size)
-        .enable_safe_overflow_for_requests(c.safe_overflow_for_requests)
-        .enable_safe_overflow_for_responses(c.safe_overflow_for_responses)
-        .create()
+    let contract = RequestResponseContract {
+        max_servers: 2,
+        ..RequestResponseContract::of::<ControllerService>()
+    };
+    let foreign = open_or_create_request_service::<ControllerService>(&node, &contract)
         .expect("pre-creating exo/controller/request");
 
     let expected = [
