@@ -43,6 +43,25 @@ impl Histogram {
     pub fn percentiles(&self) -> Option<Percentiles> {
         histogram_percentiles(&self.counts, self.overflows, self.max_us)
     }
+
+    /// The share of wake-ups later than io's output deadline at `rate_hz` (0.9 period): what
+    /// the machine alone does to a deadline-miss rate. None without samples.
+    pub fn late_fraction(&self, rate_hz: u64) -> Option<f64> {
+        let deadline_us = (900_000 / rate_hz.max(1)) as usize;
+        let total: u64 = self.counts.iter().sum::<u64>() + self.overflows;
+        let late: u64 = self.counts.iter().skip(deadline_us).sum::<u64>() + self.overflows;
+        (total > 0).then(|| late as f64 / total as f64)
+    }
+}
+
+/// A rate is sustained by the fair criterion when the stack misses at most this many times as
+/// many deadlines as the bare timer is late for at the same deadline, in the same run.
+pub const FAIR_MISS_FACTOR: f64 = 2.0;
+
+/// The fair criterion: `miss_rate` at most [`FAIR_MISS_FACTOR`] times the bare timer's late
+/// fraction at the same deadline.
+pub fn sustained_against_floor(miss_rate: f64, timer_late_fraction: f64) -> bool {
+    miss_rate <= FAIR_MISS_FACTOR * timer_late_fraction
 }
 
 /// Parses cyclictest's `-q -h` output.
@@ -124,5 +143,20 @@ mod tests {
         let p = h.percentiles().expect("samples");
         assert_eq!(p.p50, 10.0);
         assert_eq!(p.n, 102);
+        // 1 kHz: the deadline is 900 us; the 1900 us wake-up and both overflows are late.
+        assert_eq!(h.late_fraction(1000), Some(3.0 / 102.0));
+        // 500 Hz: 1800 us; the same three.
+        assert_eq!(h.late_fraction(500), Some(3.0 / 102.0));
+        // 100 Hz: 9 ms; only the overflows.
+        assert_eq!(h.late_fraction(100), Some(2.0 / 102.0));
+        assert_eq!(Histogram::default().late_fraction(1000), None);
+    }
+
+    #[test]
+    fn the_fair_criterion_allows_twice_the_timers_lateness_and_nothing_on_a_perfect_timer() {
+        assert!(sustained_against_floor(2e-3, 1e-3));
+        assert!(!sustained_against_floor(2.1e-3, 1e-3));
+        assert!(sustained_against_floor(0.0, 0.0));
+        assert!(!sustained_against_floor(1e-6, 0.0));
     }
 }

@@ -215,15 +215,10 @@ pub fn run(s: &Settings) -> Value {
         .map_or(Value::Null, |r| json!(r.cpu_us_per_cycle()));
     let floor_json = floor_hist.as_ref().map_or(Value::Null, |h| {
         let mut v = p_json(&h.percentiles());
-        // The share of bare timer wake-ups that come later than io's output deadline: what the
-        // machine alone does to a deadline-miss rate.
-        let deadline_us = (900_000 / s.rate_hz.max(1)) as usize;
-        let total: u64 = h.counts.iter().sum::<u64>() + h.overflows;
-        let late: u64 = h.counts.iter().skip(deadline_us).sum::<u64>() + h.overflows;
         if let Value::Object(m) = &mut v
-            && total > 0
+            && let Some(late) = h.late_fraction(s.rate_hz)
         {
-            m.insert("late_fraction".into(), json!(late as f64 / total as f64));
+            m.insert("late_fraction".into(), json!(late));
         }
         v
     });
@@ -235,11 +230,14 @@ pub fn run(s: &Settings) -> Value {
         }
     };
 
-    // 2: maximum rate of the real stack.
+    // 2: maximum rate of the real stack, by the absolute miss rate and against the bare timer
+    // at the same deadline, run right after each rate (the fair criterion).
     let mut rate_rows = Vec::new();
     let mut max_rate: Option<u64> = None;
+    let mut max_rate_fair: Option<u64> = None;
     if !s.skips("rates") {
         let mut all_lower_passed = true;
+        let mut all_lower_passed_fair = true;
         for rate in &s.rates {
             log(format!(
                 "maximum rate: iceoryx2 at {rate} Hz, {} s",
@@ -259,16 +257,34 @@ pub fn run(s: &Settings) -> Value {
                     if all_lower_passed {
                         max_rate = Some(*rate);
                     }
+                    let timer_late = cyclictest
+                        .as_ref()
+                        .filter(|_| !s.skips("floor"))
+                        .and_then(|bin| {
+                            log(format!("maximum rate: cyclictest at {rate} Hz"));
+                            floor::run(bin, *rate, s.rate_duration_s.ceil() as u64, plant_priority)
+                                .map_err(|e| errors.push(format!("floor at {rate} Hz: {e:#}")))
+                                .ok()
+                        })
+                        .and_then(|h| h.late_fraction(*rate));
+                    let passed_fair = rec.expected > 0
+                        && timer_late.is_some_and(|l| floor::sustained_against_floor(miss_rate, l));
+                    all_lower_passed_fair &= passed_fair;
+                    if all_lower_passed_fair {
+                        max_rate_fair = Some(*rate);
+                    }
                     let p = percentiles(&rec.latencies_ns);
                     rate_rows.push(json!({
                         "rate_hz": rate, "cycles": rec.expected, "misses": rec.misses(),
                         "miss_rate": miss_rate, "sustained": passed, "enabled": rec.enabled,
+                        "timer_late_fraction": timer_late, "sustained_against_timer": passed_fair,
                         "faults": r.faults, "latency_us": p_json(&p),
                         "cpu_us_per_cycle": r.cpu_us_per_cycle(),
                     }));
                 }
                 Err(e) => {
                     all_lower_passed = false;
+                    all_lower_passed_fair = false;
                     errors.push(format!("rate {rate} Hz: {e:#}"));
                 }
             }
@@ -358,6 +374,8 @@ pub fn run(s: &Settings) -> Value {
         "ratios": ratios_json,
         "iceoryx2_slower": slower,
         "max_rate_hz": max_rate,
+        "max_rate_hz_against_timer": max_rate_fair,
+        "fair_miss_factor": floor::FAIR_MISS_FACTOR,
         "rates": rate_rows,
         "reaction_ms": Value::Object(reaction_json),
         "lockstep_rtf": lockstep_rtf,
@@ -458,17 +476,22 @@ pub fn human(report: &Value) -> String {
         }
     }
     out += &format!(
-        "\nmaximum rate (miss rate < {}): {} Hz\n",
+        "\nmaximum rate (miss rate < {}): {} Hz; against the bare timer (miss rate <= {} x its \
+         late fraction at the same deadline): {} Hz\n",
         num(&report["settings"]["max_miss_rate"]),
-        num(&report["max_rate_hz"])
+        num(&report["max_rate_hz"]),
+        num(&report["fair_miss_factor"]),
+        num(&report["max_rate_hz_against_timer"])
     );
     if let Some(rows) = report["rates"].as_array() {
         for r in rows {
             out += &format!(
-                "  {:>5} Hz: {} misses in {} cycles, p50 {} us, p99 {} us, max {} us\n",
+                "  {:>5} Hz: {} misses in {} cycles (timer late {}), p50 {} us, p99 {} us, \
+                 max {} us\n",
                 num(&r["rate_hz"]),
                 num(&r["misses"]),
                 num(&r["cycles"]),
+                num(&r["timer_late_fraction"]),
                 num(&r["latency_us"]["p50"]),
                 num(&r["latency_us"]["p99"]),
                 num(&r["latency_us"]["max"])
