@@ -5,10 +5,12 @@
 use exo_config::StackConfig;
 use iceoryx2_bb_posix::process::Process;
 use iceoryx2_bb_posix::scheduler::Scheduler;
+use iceoryx2_bb_posix::thread::{ThreadHandle, ThreadProperties};
 use service_common::realtime;
 
-/// Runs `spawn` with the calling thread under `service`'s real-time policy, so that the thread
-/// it starts inherits the policy; afterwards the caller returns to default scheduling. Returns
+/// Runs `spawn` with the calling thread under `service`'s real-time policy and CPU placement,
+/// so that the thread it starts inherits both; afterwards the caller returns to default
+/// scheduling and to the CPUs it had. Returns
 /// what `spawn` returned and the setup's report. Call it from the main thread (the
 /// process-level call acts on the thread whose id is the pid).
 pub fn with_policy_of<T>(
@@ -16,9 +18,13 @@ pub fn with_policy_of<T>(
     config: &StackConfig,
     spawn: impl FnOnce() -> T,
 ) -> (T, String) {
+    let cpus_before = ThreadHandle::from_self().get_affinity().ok();
     let report = realtime::apply(service, config).to_string();
     let spawned = spawn();
     // Back to default scheduling (a no-op where nothing was applied or it is not permitted).
     let _ = Process::from_self().set_scheduler(Scheduler::Other);
+    if let Some(cpus) = cpus_before {
+        let _ = ThreadHandle::from_self().set_affinity(&cpus);
+    }
     (spawned, report)
 }

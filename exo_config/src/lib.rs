@@ -392,6 +392,73 @@ pub struct RealtimeConfig {
     /// staleness budget and publishes them (`exoctl status`). 0: no probe. It never refuses to
     /// run: it tells the operator whether stops for stale streams are to be expected.
     pub probe_ms: u64,
+    /// The CPUs each process may run on (`[realtime.cpus]`, e.g. `io = [0]`), applied at start
+    /// in real-time operation; a service not listed runs wherever the kernel puts it. The
+    /// systemd units' `CPUAffinity=` say the same (checked by the deployment tests).
+    pub cpus: CpuPlacement,
+}
+
+/// `[realtime.cpus]`: CPU numbers per process; a process not listed is not placed (the default
+/// for every process: a configuration cannot know the machine's CPUs). The repository's and the
+/// control PC's configuration files set the placement measured best (BENCHMARKS.md,
+/// "Placement").
+#[derive(Debug, Clone, PartialEq, Default, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CpuPlacement {
+    pub sim_plant: Option<Vec<u32>>,
+    pub io: Option<Vec<u32>>,
+    pub supervisor: Option<Vec<u32>>,
+    pub estimator: Option<Vec<u32>>,
+    pub controller: Option<Vec<u32>>,
+    pub recorder: Option<Vec<u32>>,
+}
+
+impl CpuPlacement {
+    /// The highest CPU number a placement may name.
+    pub const MAX_CPU: u32 = 1023;
+
+    /// The processes a placement may name.
+    pub const SERVICES: [&'static str; 6] = [
+        "sim_plant",
+        "io",
+        "supervisor",
+        "estimator",
+        "controller",
+        "recorder",
+    ];
+
+    /// The CPUs of the named service, if it is placed.
+    pub fn of(&self, service: &str) -> Option<&[u32]> {
+        match service {
+            "sim_plant" => self.sim_plant.as_deref(),
+            "io" => self.io.as_deref(),
+            "supervisor" => self.supervisor.as_deref(),
+            "estimator" => self.estimator.as_deref(),
+            "controller" => self.controller.as_deref(),
+            "recorder" => self.recorder.as_deref(),
+            _ => None,
+        }
+    }
+
+    fn validate(&self) -> Result<(), InvalidValue> {
+        for service in Self::SERVICES {
+            let Some(cpus) = self.of(service) else {
+                continue;
+            };
+            let distinct = cpus.iter().enumerate().all(|(i, c)| !cpus[..i].contains(c));
+            if cpus.is_empty() || !distinct || cpus.iter().any(|c| *c > Self::MAX_CPU) {
+                return Err(InvalidValue::new(
+                    format!("realtime.cpus.{service}"),
+                    cpus,
+                    format!(
+                        "a non-empty list of distinct CPU numbers from 0 to {}, e.g. [0]",
+                        Self::MAX_CPU
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
 }
 
 impl Default for RealtimeConfig {
@@ -405,6 +472,7 @@ impl Default for RealtimeConfig {
             estimator_priority: 80,
             controller_priority: 80,
             probe_ms: 2000,
+            cpus: CpuPlacement::default(),
         }
     }
 }
@@ -433,7 +501,7 @@ impl RealtimeConfig {
             check_range_u64(key, value, 1, 99)?;
         }
         check_range_u64("realtime.probe_ms", self.probe_ms, 0, 10_000)?;
-        Ok(())
+        self.cpus.validate()
     }
 }
 

@@ -11,6 +11,7 @@ use exo_config::{SimMode, StackConfig};
 use iceoryx2_bb_posix::memory_lock::{LockMode, MemoryLock, MemoryLockAllError};
 use iceoryx2_bb_posix::process::{Process, ProcessGetSchedulerError, ProcessSetSchedulerError};
 use iceoryx2_bb_posix::scheduler::Scheduler;
+use iceoryx2_bb_posix::thread::{ThreadHandle, ThreadProperties};
 use ipc_types::ServiceId;
 use ipc_types::service_info::{RealtimeNote, ServiceInfo, rt_bits};
 
@@ -370,6 +371,18 @@ fn apply_memory_lock(before: &ProcessState) -> (RealtimeNote, Option<String>) {
     (RealtimeNote::Applied, None)
 }
 
+/// Restricts this thread (and so every thread it starts) to `cpus`.
+fn apply_placement(cpus: &[u32]) -> (RealtimeNote, Option<String>) {
+    let ids: Vec<usize> = cpus.iter().map(|c| *c as usize).collect();
+    match ThreadHandle::from_self().set_affinity(&ids) {
+        Ok(()) => (RealtimeNote::Applied, None),
+        Err(e) => (
+            RealtimeNote::Failed,
+            Some(format!("placement on CPUs {cpus:?} refused: {e:?}")),
+        ),
+    }
+}
+
 /// Applies `[realtime]` to this process (service `name`): in real-time operation, where
 /// permitted; in lockstep or where disabled, it leaves (or puts) the process under default
 /// scheduling. Never fails: what could not be applied is in the report.
@@ -385,6 +398,10 @@ pub fn apply(name: &str, config: &StackConfig) -> RealtimeReport {
             requested |= rt_bits::MEMORY_LOCK;
         }
     }
+    let placement = rt.cpus.of(name).filter(|_| rt.enabled);
+    if placement.is_some() {
+        requested |= rt_bits::CPU_AFFINITY;
+    }
     let lockstep = config.sim.mode == SimMode::Lockstep;
     let before = ProcessState::of_self();
     let mut details = Vec::new();
@@ -398,6 +415,14 @@ pub fn apply(name: &str, config: &StackConfig) -> RealtimeReport {
     let mut scheduling = skipped(rt_bits::FIFO);
     let mut memory_lock = skipped(rt_bits::MEMORY_LOCK);
     let mut stack_prefault = skipped(rt_bits::STACK_PREFAULT);
+    let mut placed = skipped(rt_bits::CPU_AFFINITY);
+    // First, before any other thread exists: every thread the process starts later inherits
+    // the placement.
+    if !lockstep && let Some(cpus) = placement {
+        let (note, text) = apply_placement(cpus);
+        placed = note;
+        details.extend(text);
+    }
 
     if lockstep || requested & rt_bits::FIFO == 0 {
         // A unit's CPUSchedulingPolicy=fifo must not survive into lockstep (flat-out processes
@@ -439,11 +464,13 @@ pub fn apply(name: &str, config: &StackConfig) -> RealtimeReport {
         in_effect |= rt_bits::STACK_PREFAULT;
     }
     let restricted = online != 0 && state.cpus_allowed != 0 && state.cpus_allowed != online;
-    let affinity = if restricted {
+    if restricted {
         in_effect |= rt_bits::CPU_AFFINITY;
-        RealtimeNote::Applied
-    } else {
-        RealtimeNote::NotRequested
+    }
+    // Placed by the configuration, or restricted from outside (a unit's CPUAffinity=, taskset).
+    let affinity = match placed {
+        RealtimeNote::NotRequested if restricted => RealtimeNote::Applied,
+        note => note,
     };
     RealtimeReport {
         requested,

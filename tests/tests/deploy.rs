@@ -434,6 +434,32 @@ fn unit_priorities_match_the_configuration_with_io_and_supervisor_highest_of_the
     }
 }
 
+/// Every unit's `CPUAffinity=` is the control PC configuration's `[realtime.cpus]` for its
+/// service (none where the configuration places it nowhere), so that the process starts where
+/// it will run; the repository's configuration places the same way.
+#[test]
+fn unit_cpu_placement_matches_the_configuration() {
+    for config in ["deploy/exo.toml", "deploy/etc/exo/exo.toml"] {
+        let text = std::fs::read_to_string(repo_root().join(config)).expect("config");
+        let parsed: StackConfig = toml::from_str(&text).expect("config parses");
+        for service in SIM_SERVICES_RECORDED {
+            let unit = unit_of(service.name());
+            let s = read_unit(&unit);
+            let expected = parsed.realtime.cpus.of(service.name()).map(|cpus| {
+                cpus.iter()
+                    .map(u32::to_string)
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            });
+            assert_eq!(
+                s.get("CPUAffinity").map(|v| v.join(" ")),
+                expected,
+                "{unit} and {config} [realtime.cpus] disagree"
+            );
+        }
+    }
+}
+
 #[test]
 fn the_control_pc_configuration_differs_from_the_repository_one_only_in_machine_paths() {
     let read = |p: &str| -> toml::Table {
