@@ -76,6 +76,16 @@ fn cases(dir: &Path) -> Vec<Case> {
             expected: s(&["out_of_range.toml", "cycle.rate_hz", "50000", "100 to 8000"]),
         },
         Case {
+            name: "placement.toml",
+            text: format!("[robot]\nfile = {robot:?}\n[realtime.cpus]\nio = [0, 0]\n"),
+            expected: s(&[
+                "placement.toml",
+                "realtime.cpus.io",
+                "[0, 0]",
+                "distinct CPU numbers",
+            ]),
+        },
+        Case {
             name: "unknown_key.toml",
             text: format!("[robot]\nfile = {robot:?}\n[supervisor]\nmax_stale_cycels = 3\n"),
             expected: s(&["unknown_key.toml", "max_stale_cycels", "unknown field"]),
