@@ -631,7 +631,7 @@ fn restarted_service(
 ) -> Result<()> {
     b.wait_until("the service restarted", |l| {
         l.status
-            .is_some_and(|s| s.services_alive & (1 << ServiceId::Estimator.as_u32()) != 0)
+            .is_some_and(|s| s.services_alive & (1 << service.as_u32()) != 0)
     })?;
     let t = b.plant_time();
     b.wait_plant_until(t + 500_000_000)?;
