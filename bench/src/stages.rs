@@ -288,14 +288,7 @@ pub fn controller_stage<X: Transport>(
     stop: &dyn Fn() -> bool,
 ) -> Result<()> {
     let cfg = &loaded.config;
-    let patient = cfg.patient.model();
-    let model = loaded.robot.with_patient(&patient);
-    let mut core = Controller::new(
-        &model,
-        &cfg.controller,
-        cfg.cycle.period_ns(),
-        service_common::instance_id(),
-    );
+    let mut core = Controller::for_deployment(cfg, &loaded.robot, service_common::instance_id());
     let mut shell = ExerciseShell {
         stop: Stops(stop),
         exercise: Exercise::new(loaded.robot.dof()),
@@ -350,13 +343,9 @@ pub fn supervisor_stage<X: Transport>(
 ) -> Result<()> {
     let cfg = &loaded.config;
     let period_ns = cfg.cycle.period_ns();
-    let patient = cfg.patient.model();
-    let mut core = Supervisor::new(
+    let mut core = Supervisor::for_deployment(
+        cfg,
         &loaded.robot,
-        &patient,
-        &cfg.supervisor,
-        &cfg.controller.patient_soft_rom(&loaded.robot),
-        period_ns,
         service_common::instance_id(),
         &supervisor::RestoredState::FirstStart,
     );

@@ -247,8 +247,6 @@ fn restored_state(first: Option<&SafetyStatus>) -> RestoredState {
 }
 
 fn replay_supervisor(s: &Setup, ix: &Index, report: &mut ReplayReport) -> Result<(), ReplayError> {
-    let period_ns = s.config.cycle.period_ns();
-    let patient = s.config.patient.model();
     let mut core: Option<(u64, Supervisor)> = None;
     let mut next_request: HashMap<u64, usize> = HashMap::new();
     for cycle in &ix.cycles {
@@ -259,12 +257,9 @@ fn replay_supervisor(s: &Setup, ix: &Index, report: &mut ReplayReport) -> Result
                 // The recording started after this supervisor did: its state before is unknown.
                 continue;
             }
-            let sup = Supervisor::new(
+            let sup = Supervisor::for_deployment(
+                &s.config,
                 &s.robot,
-                &patient,
-                &s.config.supervisor,
-                &s.config.controller.patient_soft_rom(&s.robot),
-                period_ns,
                 instance,
                 &restored_state(ix.status.get(&(instance, 0))),
             );

@@ -82,18 +82,10 @@ impl Cores {
             ),
             io: IoCore::new(&loaded.robot, &c.io, period, instance::IO),
             estimator: Estimator::new(&loaded.robot, &c.estimator, period, instance::ESTIMATOR),
-            controller: Controller::new(
-                &loaded.robot.with_patient(&patient),
-                &c.controller,
-                period,
-                instance::CONTROLLER,
-            ),
-            supervisor: Supervisor::new(
+            controller: Controller::for_deployment(c, &loaded.robot, instance::CONTROLLER),
+            supervisor: Supervisor::for_deployment(
+                c,
                 &loaded.robot,
-                &patient,
-                &c.supervisor,
-                &c.controller.patient_soft_rom(&loaded.robot),
-                period,
                 instance::SUPERVISOR,
                 &supervisor::RestoredState::FirstStart,
             ),

@@ -183,6 +183,21 @@ const STALE_REBASE: u32 = 3;
 const ROM_ENTRY_TOLERANCE_RAD: f64 = 0.01;
 
 impl Controller {
+    /// The controller of a deployment: `robot` (as loaded from `config`'s robot file) with the
+    /// configured patient's arm, the control section and the cycle period of `config`.
+    pub fn for_deployment(
+        config: &exo_config::StackConfig,
+        robot: &Robot,
+        instance: u64,
+    ) -> Controller {
+        Controller::new(
+            &robot.with_patient(&config.patient.model()),
+            &config.controller,
+            config.cycle.period_ns(),
+            instance,
+        )
+    }
+
     /// `robot` is the robot WITH the patient model (the lead passes robot.with_patient(...)).
     /// `config` must have been validated for this robot and `period_ns`.
     pub fn new(

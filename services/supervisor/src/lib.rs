@@ -496,6 +496,27 @@ fn restore(restored: &RestoredState) -> (SafetyState, Latched) {
 }
 
 impl Supervisor {
+    /// The supervisor of a deployment: `robot` as loaded from `config`'s robot file, the
+    /// patient, the safety section, the patient's soft range of motion and the cycle period all
+    /// from `config` (the one place the processes, the benchmark, the in-process harness and
+    /// replay build it from).
+    pub fn for_deployment(
+        config: &exo_config::StackConfig,
+        robot: &Robot,
+        instance: u64,
+        restored: &RestoredState,
+    ) -> Supervisor {
+        Supervisor::new(
+            robot,
+            &config.patient.model(),
+            &config.supervisor,
+            &config.controller.patient_soft_rom(robot),
+            config.cycle.period_ns(),
+            instance,
+            restored,
+        )
+    }
+
     /// A supervisor for `robot` (as loaded from the robot file) and the `patient` strapped in
     /// (whose arm's masses the external torque estimate needs), with the (validated) `config`
     /// and the patient's soft range of motion `patient_rom` (`ControllerConfig::

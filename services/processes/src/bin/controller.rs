@@ -67,10 +67,8 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let requests = Server::<ControllerService>::open(node)?;
     let events_tx = Sender::<OperatorEventTopic>::open(node)?;
     let tamper = Tampers::open(node, cfg.sim.fault_injection, loaded.robot.dof(), 1)?;
-    let patient = cfg.patient.model();
-    let model = loaded.robot.with_patient(&patient);
     let instance = service_common::instance_id();
-    let mut core = Controller::new(&model, &cfg.controller, cfg.cycle.period_ns(), instance);
+    let mut core = Controller::for_deployment(cfg, &loaded.robot, instance);
     let mut shell = Shell {
         common: ServiceShell::new(NAME, Presence::announce(NAME, node)?, &tamper),
         requests,

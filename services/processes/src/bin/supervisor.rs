@@ -68,7 +68,6 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
     let period_ns = cfg.cycle.period_ns();
     let deadline =
         service_common::input_deadline(cfg, supervisor::cycle::input_deadline(period_ns));
-    let patient = cfg.patient.model();
     let instance = service_common::instance_id();
     // Only now, with every port open (a second supervisor has been refused above), is this the
     // deployment's supervisor: read what the previous one left, and persist at once (a state
@@ -79,15 +78,7 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
         NAME,
         format!("{}: {}", state_path.display(), describe(&restored)),
     );
-    let mut core = Supervisor::new(
-        &loaded.robot,
-        &patient,
-        &cfg.supervisor,
-        &cfg.controller.patient_soft_rom(&loaded.robot),
-        period_ns,
-        instance,
-        &restored,
-    );
+    let mut core = Supervisor::for_deployment(cfg, &loaded.robot, instance, &restored);
     let persisted = core.persisted();
     write_state(&state_path, &persisted)
         .with_context(|| format!("writing the supervisor state {}", state_path.display()))?;
