@@ -2,12 +2,12 @@
 //! of [`crate::exercise`] over iceoryx2 request-response, and the safety status (plus, where a
 //! run needs it, the ground truth) as an operator's display would subscribe to them.
 
+use ipc_types::StackService;
 use std::time::Duration;
 
 use anyhow::Result;
 use exo_config::LoadedConfig;
 use iceoryx2::node::Node;
-use iceoryx2::prelude::ipc;
 use ipc_types::requests::{ControllerService, OperatorService, SimRequest, SimService, sim_kind};
 use ipc_types::topics::{GroundTruthTopic, RECORDER_BUFFER, SafetyStatusTopic};
 use ipc_types::{GroundTruth, SafetyState, SafetyStatus, input_bits};
@@ -26,7 +26,7 @@ pub struct Driver {
     sim: Client<SimService>,
     status_rx: Receiver<SafetyStatusTopic>,
     truth_rx: Option<Receiver<GroundTruthTopic>>,
-    _node: Node<ipc::Service>,
+    _node: Node<StackService>,
     /// The newest safety status.
     pub status: Option<SafetyStatus>,
     /// Faults latched since the driver started (transitions into Fault).

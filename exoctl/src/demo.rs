@@ -504,6 +504,13 @@ impl Demo<'_> {
                 fault.name(),
                 fault.description()
             );
+            // The start-up's deadline misses fail a check for a while (see below): wait for
+            // the checks to clear, as before enabling, or the reset is refused.
+            let _ = self.wait_for(
+                "no check failing",
+                exoctl::session::CHECKS_CLEAR_LIMIT,
+                |l| l.status.is_some_and(|s| s.failing_checks == 0),
+            );
             let r = self.link.reset()?;
             if r.accepted != 1 {
                 bail!(
@@ -517,6 +524,13 @@ impl Demo<'_> {
                     .is_some_and(|s| s.safety_state() == Some(SafetyState::Ready))
             })?;
         }
+        // As an operator would, and as the test harness does (Session::enable): the start-up's
+        // deadline misses stay in the supervisor's miss window for a while after Ready.
+        let _ = self.wait_for(
+            "no check failing",
+            exoctl::session::CHECKS_CLEAR_LIMIT,
+            |l| l.status.is_some_and(|s| s.failing_checks == 0),
+        );
         self.stats.mark_start();
         eprintln!("demo: all services alive; pressing the dead-man and enabling");
         let r = self.link.deadman(true)?;
@@ -529,8 +543,12 @@ impl Demo<'_> {
         })?;
         let r = self.link.enable()?;
         if r.accepted != 1 {
+            let failing = self
+                .latest
+                .status
+                .map_or(Vec::new(), |s| exoctl::session::failing_checks(&s));
             bail!(
-                "enable refused: {}",
+                "enable refused: {} (checks failing: {failing:?})",
                 ipc_types::RejectReason::try_from(r.reason).map_or("unknown", |x| x.name())
             );
         }

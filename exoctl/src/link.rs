@@ -7,13 +7,13 @@
 //! Why: every client takes one of a request service's few slots. An observer such as
 //! `exoctl status` therefore holds none, and a stop never needs one that others could hold.
 
+use ipc_types::StackService;
 use std::cell::OnceCell;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow};
 use exo_config::IpcConfig;
 use iceoryx2::node::Node;
-use iceoryx2::prelude::ipc;
 use ipc_types::requests::{
     ControllerRequest, ControllerResponse, ControllerService, OperatorRequest, OperatorResponse,
     OperatorService, SimRequest, SimResponse, SimService, SimStopService, SupervisorStopService,
@@ -60,7 +60,7 @@ pub struct Latest {
 #[derive(Debug)]
 pub struct Observers {
     pub iox: iceoryx2::config::Config,
-    node: Node<ipc::Service>,
+    node: Node<StackService>,
     status: Observer<SafetyStatusTopic>,
     estimate: Observer<EstimateTopic>,
     raw: Observer<RawTopic>,
@@ -85,7 +85,7 @@ impl Observers {
     }
 
     /// The observers' node, for further observers.
-    pub fn node(&self) -> &Node<ipc::Service> {
+    pub fn node(&self) -> &Node<StackService> {
         &self.node
     }
 
@@ -154,7 +154,7 @@ fn lazy<T>(cell: &OnceCell<T>, open: impl FnOnce() -> Result<T>) -> Result<&T> {
 #[derive(Debug)]
 pub struct Requests {
     iox: iceoryx2::config::Config,
-    node: OnceCell<Node<ipc::Service>>,
+    node: OnceCell<Node<StackService>>,
     operator: OnceCell<Client<OperatorService>>,
     controller: OnceCell<Client<ControllerService>>,
     sim: OnceCell<Client<SimService>>,
@@ -179,7 +179,7 @@ impl Requests {
         })
     }
 
-    fn node(&self) -> Result<&Node<ipc::Service>> {
+    fn node(&self) -> Result<&Node<StackService>> {
         lazy(&self.node, || create_node("exoctl", &self.iox))
     }
 
@@ -358,7 +358,7 @@ impl Link {
         })
     }
 
-    pub fn node(&self) -> &Node<ipc::Service> {
+    pub fn node(&self) -> &Node<StackService> {
         self.observers.node()
     }
     pub fn poll(&self, latest: &mut Latest, each: impl FnMut(Observed<'_>)) -> Result<()> {
@@ -432,11 +432,11 @@ mod tests {
 
     use super::*;
 
-    fn clients<S: RequestService>(node: &Node<ipc::Service>) -> usize {
+    fn clients<S: RequestService>(node: &Node<StackService>) -> usize {
         client_count::<S>(node).unwrap_or(usize::MAX)
     }
 
-    fn all_clients(node: &Node<ipc::Service>) -> [usize; 5] {
+    fn all_clients(node: &Node<StackService>) -> [usize; 5] {
         [
             clients::<OperatorService>(node),
             clients::<SupervisorStopService>(node),

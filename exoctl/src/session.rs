@@ -20,6 +20,18 @@ use crate::stack::{ServiceLogs, Stack};
 
 /// Where iceoryx2 keeps its files: every one of a deployment's names starts with its prefix.
 const SHM_DIR: &str = "/dev/shm";
+/// The names of the checks a status reports failing.
+pub fn failing_checks(status: &SafetyStatus) -> Vec<&'static str> {
+    FaultCode::ALL
+        .iter()
+        .filter(|f| status.failing_checks & f.check_bit() != 0)
+        .map(|f| f.name())
+        .collect()
+}
+
+/// How long an enable waits for a failing check to clear ([`Session::wait_for_checks_to_clear`]):
+/// the default deadline-miss window (1 s of plant time) twice over, and a margin.
+pub const CHECKS_CLEAR_LIMIT: Duration = Duration::from_secs(3);
 
 /// What happens to a deployment's folder (configuration, logs, recordings) when it is dropped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -271,6 +283,30 @@ impl Session {
         })
     }
 
+    /// In Ready or Holding, waits (at most [`CHECKS_CLEAR_LIMIT`]) until no check fails, as an
+    /// operator would before pressing enable: the supervisor refuses an enable while one does,
+    /// and a check can fail for a while after a correct start-up (io's output deadline is
+    /// missed in every cycle before the controller's first command, and those misses stay in
+    /// the deadline-miss window for its length). Any other state, or a check still failing
+    /// after the limit, leaves the verdict to the enable request.
+    pub fn wait_for_checks_to_clear(&mut self) -> Result<()> {
+        let started = Instant::now();
+        loop {
+            self.poll()?;
+            let waiting = self.latest.status.is_some_and(|s| {
+                s.failing_checks != 0
+                    && matches!(
+                        s.safety_state(),
+                        Some(SafetyState::Ready | SafetyState::Holding)
+                    )
+            });
+            if !waiting || started.elapsed() > CHECKS_CLEAR_LIMIT {
+                return Ok(());
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    }
+
     /// Presses the dead-man (a fresh edge: released first), enables, and waits for Enabled and
     /// then motor power. An error if the plant refuses the press or the supervisor the enable
     /// (with the reason and the checks failing).
@@ -288,15 +324,13 @@ impl Session {
             l.status
                 .is_some_and(|s| s.inputs & ipc_types::input_bits::DEADMAN_HELD != 0)
         })?;
+        self.wait_for_checks_to_clear()?;
         let r = self.link.enable()?;
         if r.accepted != 1 {
-            let failing: Vec<&str> = self.latest.status.map_or(Vec::new(), |s| {
-                FaultCode::ALL
-                    .iter()
-                    .filter(|f| s.failing_checks & f.check_bit() != 0)
-                    .map(|f| f.name())
-                    .collect()
-            });
+            let failing = self
+                .latest
+                .status
+                .map_or(Vec::new(), |s| failing_checks(&s));
             bail!(
                 "enable refused: reason {} {} (checks failing: {failing:?})",
                 r.reason,

@@ -1,6 +1,7 @@
 //! `exoctl status`: the safety state, the services (with the real-time settings each one has in
 //! effect), the joints and (in simulation) the plant.
 
+use ipc_types::StackService;
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
@@ -149,7 +150,7 @@ pub fn status_json(loaded: &LoadedConfig, link: &Observers, latest: &Latest) -> 
 /// (`service_common::identity`, judged against exoctl's binary directory and the marker of the
 /// process publishing `exo/safety`, if that one is the supervisor binary; the supervisor's own
 /// verdict is its `foreign_publisher` fault).
-pub fn publishers_json(node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>) -> Value {
+pub fn publishers_json(node: &iceoryx2::node::Node<StackService>) -> Value {
     use ipc_types::requests::{
         ControllerService, OperatorService, RequestService, SupervisorStopService,
     };
@@ -357,7 +358,7 @@ fn print_text(report: &Value) {
 /// up to `timeout` for services whose info has not arrived yet (a publisher hands its history
 /// to a new subscriber within [`service_common::presence::INFO_REFRESH`]).
 fn gather_service_info(
-    node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+    node: &iceoryx2::node::Node<StackService>,
     iox: &iceoryx2::config::Config,
     timeout: Duration,
 ) -> Result<HashMap<String, ServiceInfo>> {

@@ -533,3 +533,7 @@ impl GroundTruth {
         self.flags & truth_bits::POWERED != 0
     }
 }
+
+/// The iceoryx2 service type of every exo process and tool: iceoryx2's ipc service with a
+/// futex event (see the `ipc_service` crate). All of a deployment's processes must use it.
+pub use ipc_service::Service as StackService;

@@ -1,10 +1,11 @@
 //! Request-response services: operator requests to the supervisor and controller, and the
 //! simulated inputs and fault injection of sim_plant.
 
+use crate::StackService;
 use core::fmt::Debug;
 
 use iceoryx2::node::Node;
-use iceoryx2::prelude::{ZeroCopySend, ipc};
+use iceoryx2::prelude::ZeroCopySend;
 use iceoryx2::service::builder::request_response::RequestResponseOpenOrCreateError;
 use iceoryx2::service::port_factory::{PortFactory, request_response};
 
@@ -259,7 +260,7 @@ impl std::error::Error for RequestOpenError {
 
 /// Port factory of request-response service `S`.
 pub type RequestPortFactory<S> = request_response::PortFactory<
-    ipc::Service,
+    StackService,
     <S as RequestService>::Request,
     (),
     <S as RequestService>::Response,
@@ -272,7 +273,7 @@ pub type RequestPortFactory<S> = request_response::PortFactory<
 /// if what it opened differs from that contract in any key (iceoryx2 itself would accept a
 /// service created with more servers).
 pub fn open_request_service<S: RequestService>(
-    node: &Node<ipc::Service>,
+    node: &Node<StackService>,
 ) -> Result<RequestPortFactory<S>, RequestOpenError> {
     let contract = RequestResponseContract::of::<S>();
     let factory = open_or_create_request_service::<S>(node, &contract)?;
@@ -293,7 +294,7 @@ pub fn open_request_service<S: RequestService>(
 /// created otherwise; not checked ([`open_request_service`] checks). With another contract it
 /// is what a foreign process could do, for the tests that show the stack refusing it.
 pub fn open_or_create_request_service<S: RequestService>(
-    node: &Node<ipc::Service>,
+    node: &Node<StackService>,
     contract: &RequestResponseContract,
 ) -> Result<RequestPortFactory<S>, RequestOpenError> {
     let name = service_name(S::NAME).map_err(|_| RequestOpenError::InvalidName(S::NAME))?;

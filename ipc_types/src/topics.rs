@@ -3,10 +3,11 @@
 //! Every topic has an event service of the same name beside it: the publisher notifies after
 //! each send, consumers wait on it and drain their subscriber (notifications coalesce).
 
+use crate::StackService;
 use core::fmt::Debug;
 
 use iceoryx2::node::Node;
-use iceoryx2::prelude::{EventId, ServiceName, ZeroCopySend, ipc};
+use iceoryx2::prelude::{EventId, ServiceName, ZeroCopySend};
 use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::port_factory::{PortFactory, event, publish_subscribe};
@@ -141,8 +142,8 @@ impl std::error::Error for TopicOpenError {
 /// The two services of one topic, opened (or created) with the one QoS the stack uses.
 #[derive(Debug)]
 pub struct TopicServices<T: Topic> {
-    pub data: publish_subscribe::PortFactory<ipc::Service, T::Payload, ()>,
-    pub event: event::PortFactory<ipc::Service>,
+    pub data: publish_subscribe::PortFactory<StackService, T::Payload, ()>,
+    pub event: event::PortFactory<StackService>,
 }
 
 pub(crate) fn service_name(name: &'static str) -> Result<ServiceName, TopicOpenError> {
@@ -154,9 +155,9 @@ pub(crate) fn service_name(name: &'static str) -> Result<ServiceName, TopicOpenE
 /// otherwise; not checked ([`open_topic`] checks). With another contract it is what a foreign
 /// process could do, for the tests that show the stack refusing it.
 pub fn open_or_create_data<T: Topic>(
-    node: &Node<ipc::Service>,
+    node: &Node<StackService>,
     contract: &PubSubContract,
-) -> Result<publish_subscribe::PortFactory<ipc::Service, T::Payload, ()>, TopicOpenError> {
+) -> Result<publish_subscribe::PortFactory<StackService, T::Payload, ()>, TopicOpenError> {
     node.service_builder(&service_name(T::NAME)?)
         .publish_subscribe::<T::Payload>()
         .max_publishers(contract.max_publishers)
@@ -174,7 +175,7 @@ pub fn open_or_create_data<T: Topic>(
 /// contracts ([`PubSubContract::of`], [`EventContract::of`]), and refuses them
 /// ([`TopicOpenError::Contract`]) if what it opened differs from those contracts in any key:
 /// iceoryx2 itself would accept a service created with larger limits, e.g. more publishers.
-pub fn open_topic<T: Topic>(node: &Node<ipc::Service>) -> Result<TopicServices<T>, TopicOpenError> {
+pub fn open_topic<T: Topic>(node: &Node<StackService>) -> Result<TopicServices<T>, TopicOpenError> {
     let name = service_name(T::NAME)?;
     let data_contract = PubSubContract::of::<T>();
     let data = open_or_create_data::<T>(node, &data_contract)?;

@@ -15,6 +15,7 @@ pub mod shell;
 pub mod tamper;
 pub mod wakeup_probe;
 
+use ipc_types::StackService;
 use std::path::PathBuf;
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -24,7 +25,7 @@ use anyhow::{Context, Result};
 use exo_config::{IpcConfig, LoadedConfig, StackConfig};
 use iceoryx2::node::NodeBuilder;
 use iceoryx2::prelude::{CallbackProgression, Node};
-use iceoryx2::prelude::{FileName, NodeName, NodeState, Path as IoxPath, SemanticString, ipc};
+use iceoryx2::prelude::{FileName, NodeName, NodeState, Path as IoxPath, SemanticString};
 use iceoryx2_bb_posix::clock::{ClockType, Time};
 
 /// The port traits the processes implement and hand to the loops (for [`delegate_shell!`]).
@@ -178,14 +179,14 @@ pub fn iceoryx_config(ipc_settings: &IpcConfig) -> Result<iceoryx2::config::Conf
 
 /// Creates the process's node and removes what dead nodes of earlier runs left behind (a
 /// restarted service would otherwise find its old publisher slot taken).
-pub fn create_node(name: &str, config: &iceoryx2::config::Config) -> Result<Node<ipc::Service>> {
+pub fn create_node(name: &str, config: &iceoryx2::config::Config) -> Result<Node<StackService>> {
     // iceoryx2 reports at info level by default; keep warnings and errors only.
     iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Warn);
     let node_name = NodeName::new(name).with_context(|| format!("node name {name:?}"))?;
     let node = NodeBuilder::new()
         .name(&node_name)
         .config(config)
-        .create::<ipc::Service>()
+        .create::<StackService>()
         .with_context(|| format!("creating iceoryx2 node {name}"))?;
     cleanup_dead_nodes(config);
     Ok(node)
@@ -194,7 +195,7 @@ pub fn create_node(name: &str, config: &iceoryx2::config::Config) -> Result<Node
 /// Removes the resources of every dead node of this deployment. Returns how many were removed.
 pub fn cleanup_dead_nodes(config: &iceoryx2::config::Config) -> usize {
     let mut removed = 0;
-    let _ = Node::<ipc::Service>::list(config, |state| {
+    let _ = Node::<StackService>::list(config, |state| {
         if let NodeState::Dead(dead) = state
             && dead.try_remove_stale_resources().is_ok()
         {
@@ -299,7 +300,7 @@ pub fn sleep_until_ns(deadline_ns: u64) {
 /// `run` until it returns, and exit with the code its result means.
 pub fn run_service(
     name: &'static str,
-    run: impl FnOnce(&LoadedConfig, &Node<ipc::Service>) -> Result<()>,
+    run: impl FnOnce(&LoadedConfig, &Node<StackService>) -> Result<()>,
 ) -> ! {
     use clap::Parser;
     logging::init(name);
@@ -391,7 +392,7 @@ pub struct LiveNode {
 pub fn live_nodes(config: &iceoryx2::config::Config) -> Vec<LiveNode> {
     use iceoryx2::node::NodeView;
     let mut nodes = Vec::new();
-    let _ = Node::<ipc::Service>::list(config, |state| {
+    let _ = Node::<StackService>::list(config, |state| {
         if let NodeState::Alive(view) = &state
             && let Some(details) = view.details()
         {

@@ -2,6 +2,7 @@
 //! [`Receiver`] waits and drains, an [`Observer`] drains without ever taking a service's slot,
 //! [`Server`] and [`Client`] carry operator requests, [`stop_request`] a stop.
 
+use ipc_types::StackService;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
@@ -13,7 +14,7 @@ use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::server::Server as IoxServer;
 use iceoryx2::port::subscriber::{Subscriber, SubscriberCreateError};
-use iceoryx2::prelude::{BackpressureStrategy, CallbackProgression, ipc};
+use iceoryx2::prelude::{BackpressureStrategy, CallbackProgression};
 use iceoryx2::service::port_factory::PortFactory;
 use iceoryx2::service::port_factory::client::ClientCreateError;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
@@ -55,14 +56,14 @@ const PORT_RETRY: Duration = Duration::from_millis(1500);
 /// Publisher of topic `T` with the notifier of its event service.
 #[derive(Debug)]
 pub struct Sender<T: Topic> {
-    publisher: Publisher<ipc::Service, T::Payload, ()>,
-    notifier: Notifier<ipc::Service>,
+    publisher: Publisher<StackService, T::Payload, ()>,
+    notifier: Notifier<StackService>,
 }
 
 impl<T: Topic> Sender<T> {
     /// Opens the topic and creates its publisher. Fails with [`PortRefused`] if another live
     /// process already publishes on it.
-    pub fn open(node: &Node<ipc::Service>) -> Result<Self> {
+    pub fn open(node: &Node<StackService>) -> Result<Self> {
         let services = open_topic::<T>(node)?;
         let mut slot = SlotWait::new(T::NAME);
         let publisher = loop {
@@ -111,17 +112,14 @@ impl<T: Topic> Sender<T> {
     }
 }
 
-/// The shortest wait [`Receiver::wait`] asks iceoryx2 for (see there).
-const MIN_WAIT: Duration = Duration::from_micros(1);
-
 /// Subscriber of topic `T` with a listener on its event service. On a topic with publishing
 /// roles ([`identity::publisher_roles`]) it passes on only samples of publishers attested as
 /// the stack's own process of one of them ([`PublisherGate`]).
 #[derive(Debug)]
 pub struct Receiver<T: Topic> {
-    subscriber: Subscriber<ipc::Service, T::Payload, ()>,
-    listener: Listener<ipc::Service>,
-    data: PubSubFactory<ipc::Service, T::Payload, ()>,
+    subscriber: Subscriber<StackService, T::Payload, ()>,
+    listener: Listener<StackService>,
+    data: PubSubFactory<StackService, T::Payload, ()>,
     /// In a cell so that draining stays `&self` like every other port (one thread uses it).
     gate: Option<std::cell::RefCell<PublisherGate>>,
 }
@@ -151,7 +149,7 @@ impl PublisherGate {
     fn admits<P: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
         &mut self,
         id: UniquePublisherId,
-        data: &PubSubFactory<ipc::Service, P, ()>,
+        data: &PubSubFactory<StackService, P, ()>,
     ) -> bool {
         if self.attested.contains(&id) {
             return true;
@@ -166,13 +164,13 @@ impl PublisherGate {
     /// Lists the service's publishers: new ones are judged, departed ones forgotten.
     fn refresh<P: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
         &mut self,
-        data: &PubSubFactory<ipc::Service, P, ()>,
+        data: &PubSubFactory<StackService, P, ()>,
     ) {
         let mut listed = Vec::new();
         data.dynamic_config().list_publishers(|details| {
             let pid = details
                 .node_id
-                .pid::<ipc::Service>()
+                .pid::<StackService>()
                 .ok()
                 .and_then(|p| u32::try_from(p.value()).ok());
             listed.push((details.publisher_id, pid));
@@ -206,18 +204,18 @@ impl<T: Topic> Receiver<T> {
     /// Opens the topic with a subscriber buffer of `buffer` samples
     /// (`ipc_types::topics::CONTROL_BUFFER` on the control path, `RECORDER_BUFFER` for
     /// observers that must not lose samples).
-    pub fn open(node: &Node<ipc::Service>, buffer: usize) -> Result<Self> {
+    pub fn open(node: &Node<StackService>, buffer: usize) -> Result<Self> {
         Self::open_gated(node, buffer, true)
     }
 
     /// As [`Self::open`] but without the publisher gate: for instruments that measure the
     /// stack from outside (the benchmark's timing taps) and never feed anything back into it.
     /// A service never opens its inputs this way.
-    pub fn open_instrument(node: &Node<ipc::Service>, buffer: usize) -> Result<Self> {
+    pub fn open_instrument(node: &Node<StackService>, buffer: usize) -> Result<Self> {
         Self::open_gated(node, buffer, false)
     }
 
-    fn open_gated(node: &Node<ipc::Service>, buffer: usize, gated: bool) -> Result<Self> {
+    fn open_gated(node: &Node<StackService>, buffer: usize, gated: bool) -> Result<Self> {
         let services = open_topic::<T>(node)?;
         let started = Instant::now();
         // Subscriber slots are shared with observers (exoctl, tests): slots of dead ones are
@@ -307,11 +305,9 @@ impl<T: Topic> Receiver<T> {
     /// drain afterwards. A signal (SIGCONT after SIGSTOP, SIGTERM) ends the wait early with
     /// false; callers look at [`crate::termination_requested`] and at their inputs anyway.
     pub fn wait(&self, timeout: Duration) -> Result<bool> {
-        // iceoryx2 0.10's socket event sets the timeout as SO_RCVTIMEO in whole microseconds,
-        // and a zero SO_RCVTIMEO means "block until data": a wait of less than 1 us (an output
-        // deadline a few hundred ns away) would sleep until the next notification, however
-        // late — seconds, if the publisher stopped. Never ask for less than 1 us.
-        let timeout = timeout.max(MIN_WAIT);
+        // The stack's futex event (ipc_service) keeps a sub-millisecond timeout with a
+        // high-resolution timer, and a zero timeout polls: an output deadline a few hundred ns
+        // away is a poll, never a wait for the next notification.
         match self.listener.timed_wait(|_| {}, timeout) {
             Ok(n) => Ok(n > 0),
             Err(ListenerWaitError::InterruptSignal) => Ok(false),
@@ -349,7 +345,7 @@ impl<T: Topic> cycle::RxPort<T::Payload> for Receiver<T> {
 /// included — can never lock a service out of its inputs. Polled with [`Observer::drain`].
 #[derive(Debug)]
 pub struct Observer<T: Topic> {
-    subscriber: Subscriber<ipc::Service, T::Payload, ()>,
+    subscriber: Subscriber<StackService, T::Payload, ()>,
 }
 
 /// An observer was refused: the topic's observer slots are taken.
@@ -384,7 +380,7 @@ impl<T: Topic> Observer<T> {
     /// Subscribes with a buffer of `buffer` samples. Fails with [`ObserverRefused`] if that
     /// would leave fewer than [`SERVICE_SUBSCRIBER_RESERVE`] slots free (slots of dead
     /// processes are reclaimed first).
-    pub fn open(node: &Node<ipc::Service>, buffer: usize) -> Result<Self> {
+    pub fn open(node: &Node<StackService>, buffer: usize) -> Result<Self> {
         let services = open_topic::<T>(node)?;
         let mut cleaned = false;
         loop {
@@ -435,11 +431,11 @@ impl<T: Topic> Observer<T> {
 /// The one server of request service `S`.
 #[derive(Debug)]
 pub struct Server<S: RequestService> {
-    server: IoxServer<ipc::Service, S::Request, (), S::Response, ()>,
+    server: IoxServer<StackService, S::Request, (), S::Response, ()>,
 }
 
 impl<S: RequestService> Server<S> {
-    pub fn open(node: &Node<ipc::Service>) -> Result<Self> {
+    pub fn open(node: &Node<StackService>) -> Result<Self> {
         let factory = open_request_service::<S>(node)?;
         let mut slot = SlotWait::new(S::NAME);
         let server = loop {
@@ -483,18 +479,18 @@ impl<S: RequestService> Server<S> {
 /// A client of request service `S` (exoctl, tests).
 #[derive(Debug)]
 pub struct Client<S: RequestService> {
-    client: IoxClient<ipc::Service, S::Request, (), S::Response, ()>,
+    client: IoxClient<StackService, S::Request, (), S::Response, ()>,
 }
 
 impl<S: RequestService> Client<S> {
     /// Creates a client; while the service's client slots are exhausted, reclaims those of dead
     /// processes and retries for up to [`PORT_RETRY`].
-    pub fn open(node: &Node<ipc::Service>) -> Result<Self> {
+    pub fn open(node: &Node<StackService>) -> Result<Self> {
         Self::open_within(node, PORT_RETRY)
     }
 
     /// As [`Client::open`], retrying for up to `patience`.
-    pub fn open_within(node: &Node<ipc::Service>, patience: Duration) -> Result<Self> {
+    pub fn open_within(node: &Node<StackService>, patience: Duration) -> Result<Self> {
         let factory = open_request_service::<S>(node)?;
         let started = Instant::now();
         loop {
@@ -544,7 +540,7 @@ impl<S: RequestService> Client<S> {
 }
 
 /// Subscribers topic `T` has now (services and observers of every process).
-pub fn subscriber_count<T: Topic>(node: &Node<ipc::Service>) -> Result<usize> {
+pub fn subscriber_count<T: Topic>(node: &Node<StackService>) -> Result<usize> {
     Ok(open_topic::<T>(node)?
         .data
         .dynamic_config()
@@ -552,23 +548,23 @@ pub fn subscriber_count<T: Topic>(node: &Node<ipc::Service>) -> Result<usize> {
 }
 
 /// The pids of topic `T`'s publishers, as iceoryx2 recorded them for their nodes.
-pub fn publisher_pids<T: Topic>(node: &Node<ipc::Service>) -> Result<Vec<u32>> {
+pub fn publisher_pids<T: Topic>(node: &Node<StackService>) -> Result<Vec<u32>> {
     Ok(publisher_pids_of(&open_topic::<T>(node)?.data))
 }
 
 /// The pids of request service `S`'s servers, as iceoryx2 recorded them for their nodes.
-pub fn server_pids<S: RequestService>(node: &Node<ipc::Service>) -> Result<Vec<u32>> {
+pub fn server_pids<S: RequestService>(node: &Node<StackService>) -> Result<Vec<u32>> {
     Ok(server_pids_of::<S>(&open_request_service::<S>(node)?))
 }
 
 /// The pid iceoryx2 recorded for a node, if it has one that fits a kernel pid.
 fn node_pid(node_id: &iceoryx2::identifiers::UniqueNodeId) -> Option<u32> {
-    let pid = node_id.pid::<ipc::Service>().ok()?;
+    let pid = node_id.pid::<StackService>().ok()?;
     u32::try_from(pid.value()).ok()
 }
 
 fn publisher_pids_of<P: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend>(
-    data: &PubSubFactory<ipc::Service, P, ()>,
+    data: &PubSubFactory<StackService, P, ()>,
 ) -> Vec<u32> {
     let mut pids = Vec::new();
     data.dynamic_config().list_publishers(|details| {
@@ -588,7 +584,7 @@ fn server_pids_of<S: RequestService>(factory: &RequestPortFactory<S>) -> Vec<u32
 }
 
 /// Clients request service `S` has now (of every process).
-pub fn client_count<S: RequestService>(node: &Node<ipc::Service>) -> Result<usize> {
+pub fn client_count<S: RequestService>(node: &Node<StackService>) -> Result<usize> {
     Ok(open_request_service::<S>(node)?
         .dynamic_config()
         .number_of_clients())
@@ -599,7 +595,7 @@ pub fn client_count<S: RequestService>(node: &Node<ipc::Service>) -> Result<usiz
 /// exhausted slots are retried (reclaiming dead processes' slots) within `timeout`, which
 /// bounds the whole call.
 pub fn stop_request<S: RequestService>(
-    node: &Node<ipc::Service>,
+    node: &Node<StackService>,
     request: S::Request,
     timeout: Duration,
 ) -> Result<S::Response> {
@@ -638,7 +634,7 @@ impl SlotWait {
     /// and reclaiming dead processes' slots, or the refusal.
     fn taken(
         &mut self,
-        node: &Node<ipc::Service>,
+        node: &Node<StackService>,
         holders: impl FnOnce() -> Vec<u32>,
     ) -> Result<()> {
         if self.started.elapsed() > PORT_RETRY {
@@ -703,7 +699,7 @@ fn warn_foreign_holder(topic: &str, holder: &ForeignProcess, last: &mut Option<I
 /// Calls `f` with every sample `subscriber` received since the last call, oldest first (the
 /// drain of [`Receiver`] and [`Observer`] alike).
 fn drain_subscriber<T: Topic>(
-    subscriber: &Subscriber<ipc::Service, T::Payload, ()>,
+    subscriber: &Subscriber<StackService, T::Payload, ()>,
     mut f: impl FnMut(&T::Payload),
 ) -> Result<usize> {
     let mut n = 0;
@@ -737,7 +733,7 @@ mod tests {
     fn test_node(
         tag: &str,
     ) -> (
-        iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+        iceoryx2::node::Node<ipc_types::StackService>,
         std::path::PathBuf,
     ) {
         let settings = exo_config::IpcConfig {
@@ -854,10 +850,10 @@ mod tests {
 
     /// Creates `exo/command` as exo's contract says, but with `max_publishers` publishers.
     fn precreate_command_topic(
-        node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
+        node: &iceoryx2::node::Node<ipc_types::StackService>,
         max_publishers: usize,
     ) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-        iceoryx2::prelude::ipc::Service,
+        ipc_types::StackService,
         ipc_types::Command,
         (),
     > {

@@ -8,13 +8,14 @@
 //! connections) every [`INFO_REFRESH`]. A loop that hangs stops ticking, and systemd restarts
 //! the service.
 
+use ipc_types::StackService;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
 use iceoryx2::node::Node;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::update_connections::UpdateConnections;
-use iceoryx2::prelude::{BackpressureStrategy, ipc};
+use iceoryx2::prelude::BackpressureStrategy;
 use ipc_types::ServiceId;
 use ipc_types::contract::ContractMismatch;
 use ipc_types::service_info::{ServiceInfo, ServiceInfoTopic};
@@ -35,15 +36,15 @@ const PUBLISHER_RETRY: Duration = Duration::from_millis(1500);
 pub struct Presence {
     notifier: SystemdNotifier,
     watchdog: Option<WatchdogPacer>,
-    info: Option<Publisher<ipc::Service, ServiceInfo, ()>>,
+    info: Option<Publisher<StackService, ServiceInfo, ()>>,
     next_refresh_ns: u64,
     /// A failed keep-alive is logged once, not once per attempt.
     watchdog_failure_logged: bool,
 }
 
 fn create_info_publisher(
-    node: &Node<ipc::Service>,
-) -> Result<Publisher<ipc::Service, ServiceInfo, ()>> {
+    node: &Node<StackService>,
+) -> Result<Publisher<StackService, ServiceInfo, ()>> {
     let services = open_topic::<ServiceInfoTopic>(node)?;
     let started = Instant::now();
     loop {
@@ -75,7 +76,7 @@ impl Presence {
     /// open. Problems with either are logged once and never stop the service, except one:
     /// an `exo/service_info` service that differs from exo's contract for it is refused like
     /// every other service (the error; the caller exits).
-    pub fn announce(name: &str, node: &Node<ipc::Service>) -> Result<Presence> {
+    pub fn announce(name: &str, node: &Node<StackService>) -> Result<Presence> {
         let notifier = SystemdNotifier::from_env().unwrap_or_else(|e| {
             tracing::warn!("systemd notification off: {e}");
             SystemdNotifier::disabled()

@@ -4,12 +4,12 @@
 //! binaries. The service's core never sees it; it is opened only where the deployment sets
 //! `sim.fault_injection`.
 
+use ipc_types::StackService;
 use std::cell::RefCell;
 
 use anyhow::Result;
 use cycle::TxPort;
 use iceoryx2::node::Node;
-use iceoryx2::prelude::ipc;
 use ipc_types::requests::RequestService;
 use ipc_types::tamper::{TamperRequest, TamperResponse, tamper_kind, tamper_stream};
 use ipc_types::{
@@ -300,7 +300,7 @@ where
 {
     /// Opens the request server if `enabled`; otherwise the tamper does nothing, ever.
     pub fn open(
-        node: &Node<ipc::Service>,
+        node: &Node<StackService>,
         enabled: bool,
         n_joints: usize,
         streams: u32,

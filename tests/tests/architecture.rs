@@ -3,7 +3,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::process::Command;
 
-fn workspace_dependencies() -> BTreeMap<String, BTreeSet<String>> {
+fn workspace_metadata() -> serde_json::Value {
     let out = Command::new(env!("CARGO"))
         .args([
             "metadata",
@@ -20,7 +20,11 @@ fn workspace_dependencies() -> BTreeMap<String, BTreeSet<String>> {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let v: serde_json::Value = serde_json::from_slice(&out.stdout).expect("metadata is JSON");
+    serde_json::from_slice(&out.stdout).expect("metadata is JSON")
+}
+
+fn workspace_dependencies() -> BTreeMap<String, BTreeSet<String>> {
+    let v = workspace_metadata();
     let mut deps = BTreeMap::new();
     for p in v["packages"].as_array().expect("packages") {
         let name = p["name"].as_str().expect("name").to_string();
@@ -48,18 +52,62 @@ const SERVICES: [&str; 6] = [
 
 /// Crates that open, name or wire iceoryx2 ports: only the processes may use them.
 fn is_ipc_wiring(dependency: &str) -> bool {
-    dependency.starts_with("iceoryx2") || dependency == "service_common"
+    dependency.starts_with("iceoryx2")
+        || dependency == "service_common"
+        || dependency == "ipc_service"
 }
 
 #[test]
-fn ipc_types_depends_on_nothing_but_iceoryx2() {
+fn ipc_types_depends_on_nothing_but_iceoryx2_and_the_service_type() {
     let deps = workspace_dependencies();
     let ipc = &deps["ipc_types"];
     assert_eq!(
         ipc.iter().collect::<Vec<_>>(),
-        vec!["iceoryx2"],
+        vec!["iceoryx2", "ipc_service"],
         "ipc_types depends on {ipc:?}"
     );
+    let service = &deps["ipc_service"];
+    assert!(
+        service
+            .iter()
+            .all(|d| d.starts_with("iceoryx2") || d == "libc"),
+        "ipc_service depends on {service:?}"
+    );
+}
+
+#[test]
+fn unsafe_code_is_forbidden_everywhere_but_in_the_futex_event() {
+    // Every crate takes the workspace's lints (`unsafe_code = "forbid"`); only ipc_service
+    // has its own, which deny it outside the blocks that carry a `// SAFETY:` comment.
+    let v = workspace_metadata();
+    for p in v["packages"].as_array().expect("packages") {
+        let name = p["name"].as_str().expect("name");
+        let manifest = p["manifest_path"].as_str().expect("manifest_path");
+        let text = std::fs::read_to_string(manifest).expect("manifest readable");
+        let table: toml::Table = text.parse().expect("manifest is TOML");
+        let lints = table.get("lints");
+        if name == "ipc_service" {
+            let unsafe_level = lints
+                .and_then(|l| l.get("rust"))
+                .and_then(|r| r.get("unsafe_code"))
+                .and_then(|u| u.as_str());
+            assert_eq!(unsafe_level, Some("deny"), "{manifest}");
+            let undocumented = lints
+                .and_then(|l| l.get("clippy"))
+                .and_then(|c| c.get("undocumented_unsafe_blocks"))
+                .and_then(|u| u.as_str());
+            assert_eq!(undocumented, Some("deny"), "{manifest}");
+        } else {
+            let workspace = lints
+                .and_then(|l| l.get("workspace"))
+                .and_then(|w| w.as_bool());
+            assert_eq!(
+                workspace,
+                Some(true),
+                "{name} does not take the workspace lints"
+            );
+        }
+    }
 }
 
 #[test]

@@ -5,6 +5,7 @@
 //! created itself starts, and a restarted service passes the check against the services that
 //! survived it.
 
+use ipc_types::StackService;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -49,12 +50,8 @@ fn assert_refused(binary: &str, deployment: &Deployment, args: &[&str], expected
 /// Creates topic `T` as a foreign process could before the stack starts: exo's contract, but
 /// room for four publishers (iceoryx2 would open it for anyone asking for one).
 fn precreate_with_four_publishers<T: Topic>(
-    node: &iceoryx2::node::Node<iceoryx2::prelude::ipc::Service>,
-) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-    iceoryx2::prelude::ipc::Service,
-    T::Payload,
-    (),
-> {
+    node: &iceoryx2::node::Node<StackService>,
+) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<StackService, T::Payload, ()> {
     let contract = PubSubContract {
         max_publishers: 4,
         ..PubSubContract::of::<T>()

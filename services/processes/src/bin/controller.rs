@@ -5,7 +5,7 @@ use anyhow::Result;
 use controller::Controller;
 use controller::cycle::{ControllerPorts, ControllerShell};
 use iceoryx2::node::Node;
-use iceoryx2::prelude::ipc;
+use ipc_types::StackService;
 use ipc_types::events::{EventStamp, OperatorEvent, OperatorEventTopic};
 use ipc_types::requests::ControllerService;
 use ipc_types::tamper::TamperControllerService;
@@ -59,7 +59,7 @@ impl ControllerShell for Shell<'_> {
     }
 }
 
-fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
+fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<()> {
     let cfg = &loaded.config;
     let estimate_rx = Receiver::<EstimateTopic>::open(node, CONTROL_BUFFER)?;
     let status_rx = Receiver::<SafetyStatusTopic>::open(node, CONTROL_BUFFER)?;

@@ -4,8 +4,8 @@ use anyhow::Result;
 use estimator::Estimator;
 use estimator::cycle::EstimatorPorts;
 use iceoryx2::node::Node;
-use iceoryx2::prelude::ipc;
 use ipc_types::Estimate;
+use ipc_types::StackService;
 use ipc_types::tamper::TamperEstimatorService;
 use ipc_types::topics::{CONTROL_BUFFER, EstimateTopic, RawTopic};
 use service_common::shell::ServiceShell;
@@ -18,7 +18,7 @@ fn main() {
     service_common::run_service(NAME, run)
 }
 
-fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
+fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<()> {
     let cfg = &loaded.config;
     let raw_rx = Receiver::<RawTopic>::open(node, CONTROL_BUFFER)?;
     let estimate_tx = Sender::<EstimateTopic>::open(node)?;

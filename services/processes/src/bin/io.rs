@@ -1,11 +1,11 @@
 //! io process: the only process that touches the robot's electronics (here the sim_plant
 //! backend over iceoryx2). Its cycle is `io::cycle`; this file only wires it.
 
+use ipc_types::StackService;
 use std::time::Duration;
 
 use anyhow::Result;
 use iceoryx2::node::Node;
-use iceoryx2::prelude::ipc;
 use io::IoCore;
 use io::cycle::IoPorts;
 use io::hardware::{HardwareBackend, SimBackend};
@@ -26,7 +26,7 @@ fn main() {
     service_common::run_service(NAME, run)
 }
 
-fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
+fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<()> {
     let cfg = &loaded.config;
     let period_ns = cfg.cycle.period_ns();
     let sensors = Receiver::<HwSensorsTopic>::open(node, CONTROL_BUFFER)?;
@@ -41,7 +41,7 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<(
 /// io's cycle until SIGTERM/SIGINT or an error.
 fn cycles(
     loaded: &exo_config::LoadedConfig,
-    node: &Node<ipc::Service>,
+    node: &Node<StackService>,
     backend: &mut dyn HardwareBackend,
 ) -> Result<()> {
     let cfg = &loaded.config;

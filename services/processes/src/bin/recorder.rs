@@ -14,6 +14,7 @@
 //! stalled disk therefore stalls only the writer; the stack's publishers never wait for the
 //! recorder (safe overflow), and the recorder uses no publisher slot of any stack topic.
 
+use ipc_types::StackService;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -23,7 +24,6 @@ use anyhow::{Context, Result};
 use crossbeam_channel::{Receiver as QueueRx, RecvTimeoutError, Sender as QueueTx, TrySendError};
 use exo_config::{LoadedConfig, RecorderConfig};
 use iceoryx2::node::Node;
-use iceoryx2::prelude::ipc;
 use ipc_types::events::{OperatorEventTopic, SupervisorCycleTopic};
 use ipc_types::recorder::RecorderStatusTopic;
 use ipc_types::topics::{
@@ -79,7 +79,7 @@ impl<T: Topic> Drain for Tap<T> {
 }
 
 fn tap<T: Topic + 'static>(
-    node: &Node<ipc::Service>,
+    node: &Node<StackService>,
     wrap: fn(T::Payload) -> Sample,
 ) -> Result<Box<dyn Drain>> {
     Ok(Box::new(Tap::<T> {
@@ -103,7 +103,7 @@ struct Shared {
     finished: Mutex<Vec<PathBuf>>,
 }
 
-fn run(loaded: &LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
+fn run(loaded: &LoadedConfig, node: &Node<StackService>) -> Result<()> {
     let cfg = loaded.config.recorder.clone();
     let dir = cfg.directory_for(&loaded.path);
     std::fs::create_dir_all(&dir)

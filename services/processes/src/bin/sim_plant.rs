@@ -1,12 +1,12 @@
 //! sim_plant process: runs the simulated robot and its electronics on iceoryx2. Its cycle
 //! (real time or lockstep, paced or not) is `sim_plant::cycle`; this file only wires it.
 
+use ipc_types::StackService;
 use std::time::Duration;
 
 use anyhow::Result;
 use exo_config::SimMode;
 use iceoryx2::node::Node;
-use iceoryx2::prelude::ipc;
 use ipc_types::events::{EventStamp, OperatorEvent, OperatorEventTopic};
 use ipc_types::requests::{SimService, SimStopService};
 use ipc_types::topics::{
@@ -26,7 +26,7 @@ fn main() {
     service_common::run_service(NAME, run)
 }
 
-fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
+fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<()> {
     let cfg = &loaded.config;
     let sensors_tx = Sender::<HwSensorsTopic>::open(node)?;
     let clock_tx = Sender::<ClockTopic>::open(node)?;

@@ -3,11 +3,11 @@
 //! `supervisor::cycle`; this file wires it to iceoryx2 and keeps what only a process has: the
 //! request servers, the state file, the audit records and the configuration check.
 
+use ipc_types::StackService;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use iceoryx2::node::Node;
-use iceoryx2::prelude::ipc;
 use ipc_types::events::{
     EventStamp, OperatorEvent, OperatorEventTopic, SupervisorCycle, SupervisorCycleTopic,
 };
@@ -36,7 +36,7 @@ fn main() {
 
 type Tampers = Tamper<TamperSupervisorService, SafetyStatus, SafetyOutputs>;
 
-fn run(loaded: &exo_config::LoadedConfig, node: &Node<ipc::Service>) -> Result<()> {
+fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<()> {
     let cfg = &loaded.config;
     // In simulation the plant's clock is the time base (plant time in lockstep); a production
     // supervisor runs on its own absolute-deadline timer instead.
