@@ -50,11 +50,17 @@ pub trait Topic {
     const MAX_PUBLISHERS: usize = 1;
     /// Samples a late subscriber receives at once (status topics keep the latest one).
     const HISTORY: usize = 0;
+    /// The name of a second event service, notified after the topic's own, or none. The
+    /// consumer on the critical path waits on the first and runs at once; a consumer of higher
+    /// priority that is not on it (the supervisor, for the command: io must take the command
+    /// before the supervisor's step preempts everything else) waits on this one, so that it is
+    /// woken only after the critical consumer has been.
+    const FOLLOWER_EVENT: Option<&'static str> = None;
 }
 
 /// Declares a [`Topic`] marker type (used by the other modules of this crate too).
 macro_rules! topic {
-    ($(#[$meta:meta])* $marker:ident, $payload:ty, $name:literal, $rec:literal $(, history = $h:literal)?) => {
+    ($(#[$meta:meta])* $marker:ident, $payload:ty, $name:literal, $rec:literal $(, history = $h:literal)? $(, follower_event = $f:literal)?) => {
         $(#[$meta])*
         #[derive(Debug, Clone, Copy)]
         pub struct $marker;
@@ -63,6 +69,7 @@ macro_rules! topic {
             const NAME: &'static str = $name;
             const RECORDING_NAME: &'static str = $rec;
             $(const HISTORY: usize = $h;)?
+            $(const FOLLOWER_EVENT: Option<&'static str> = Some($f);)?
         }
     };
 }
@@ -89,8 +96,9 @@ topic!(
     EstimateTopic, Estimate, "exo/estimate", "/exo/estimate", history = 1
 );
 topic!(
-    /// controller -> io, supervisor.
-    CommandTopic, Command, "exo/command", "/exo/command", history = 1
+    /// controller -> io, supervisor (woken after io: `FOLLOWER_EVENT`).
+    CommandTopic, Command, "exo/command", "/exo/command", history = 1,
+    follower_event = "exo/command/follower"
 );
 topic!(
     /// supervisor -> io, controller, everyone.
@@ -139,11 +147,13 @@ impl std::error::Error for TopicOpenError {
     }
 }
 
-/// The two services of one topic, opened (or created) with the one QoS the stack uses.
+/// The services of one topic, opened (or created) with the one QoS the stack uses.
 #[derive(Debug)]
 pub struct TopicServices<T: Topic> {
     pub data: publish_subscribe::PortFactory<StackService, T::Payload, ()>,
     pub event: event::PortFactory<StackService>,
+    /// The event service [`Topic::FOLLOWER_EVENT`] names, if the topic has one.
+    pub follower_event: Option<event::PortFactory<StackService>>,
 }
 
 pub(crate) fn service_name(name: &'static str) -> Result<ServiceName, TopicOpenError> {
@@ -188,6 +198,25 @@ pub fn open_topic<T: Topic>(node: &Node<StackService>) -> Result<TopicServices<T
         ),
     )
     .map_err(TopicOpenError::Contract)?;
+    let event = open_event::<T>(node, name, T::NAME)?;
+    let follower_event = match T::FOLLOWER_EVENT {
+        Some(follower) => Some(open_event::<T>(node, service_name(follower)?, follower)?),
+        None => None,
+    };
+    Ok(TopicServices {
+        data,
+        event,
+        follower_event,
+    })
+}
+
+/// Opens or creates one event service of topic `T` (named `label`) from
+/// [`EventContract::of`] and checks what it opened against that contract.
+fn open_event<T: Topic>(
+    node: &Node<StackService>,
+    name: ServiceName,
+    label: &'static str,
+) -> Result<event::PortFactory<StackService>, TopicOpenError> {
     let event_contract = EventContract::of::<T>();
     let builder = node
         .service_builder(&name)
@@ -214,9 +243,9 @@ pub fn open_topic<T: Topic>(node: &Node<StackService>) -> Result<TopicServices<T
     };
     let event = builder
         .open_or_create()
-        .map_err(|e| TopicOpenError::Event(T::NAME, e))?;
+        .map_err(|e| TopicOpenError::Event(label, e))?;
     check(
-        T::NAME,
+        label,
         &event_contract,
         &EventContract::found(
             event.static_config(),
@@ -224,5 +253,5 @@ pub fn open_topic<T: Topic>(node: &Node<StackService>) -> Result<TopicServices<T
         ),
     )
     .map_err(TopicOpenError::Contract)?;
-    Ok(TopicServices { data, event })
+    Ok(event)
 }

@@ -58,6 +58,8 @@ const PORT_RETRY: Duration = Duration::from_millis(1500);
 pub struct Sender<T: Topic> {
     publisher: Publisher<StackService, T::Payload, ()>,
     notifier: Notifier<StackService>,
+    /// On the topic's follower event ([`Topic::FOLLOWER_EVENT`]), notified second.
+    follower: Option<Notifier<StackService>>,
 }
 
 impl<T: Topic> Sender<T> {
@@ -89,9 +91,19 @@ impl<T: Topic> Sender<T> {
             .notifier_builder()
             .create()
             .with_context(|| format!("creating notifier of {}", T::NAME))?;
+        let follower = match &services.follower_event {
+            Some(event) => Some(
+                event
+                    .notifier_builder()
+                    .create()
+                    .with_context(|| format!("creating follower notifier of {}", T::NAME))?,
+            ),
+            None => None,
+        };
         Ok(Self {
             publisher,
             notifier,
+            follower,
         })
     }
 
@@ -108,6 +120,11 @@ impl<T: Topic> Sender<T> {
         self.notifier
             .notify()
             .with_context(|| format!("notify on {}", T::NAME))?;
+        if let Some(follower) = &self.follower {
+            follower
+                .notify()
+                .with_context(|| format!("follower notify on {}", T::NAME))?;
+        }
         Ok(())
     }
 }
@@ -122,6 +139,15 @@ pub struct Receiver<T: Topic> {
     data: PubSubFactory<StackService, T::Payload, ()>,
     /// In a cell so that draining stays `&self` like every other port (one thread uses it).
     gate: Option<std::cell::RefCell<PublisherGate>>,
+}
+
+/// Which of a topic's event services a [`Receiver`] waits on.
+#[derive(Debug, Clone, Copy)]
+enum Wake {
+    /// The topic's own: notified first.
+    First,
+    /// The follower event, notified after the first.
+    Follower,
 }
 
 /// The verdict on every publisher a receiver has seen, by port id: /proc is read once per
@@ -205,17 +231,30 @@ impl<T: Topic> Receiver<T> {
     /// (`ipc_types::topics::CONTROL_BUFFER` on the control path, `RECORDER_BUFFER` for
     /// observers that must not lose samples).
     pub fn open(node: &Node<StackService>, buffer: usize) -> Result<Self> {
-        Self::open_gated(node, buffer, true)
+        Self::open_gated(node, buffer, true, Wake::First)
+    }
+
+    /// As [`Self::open`], but woken by the topic's follower event ([`Topic::FOLLOWER_EVENT`];
+    /// the topic's own where it has none): after the consumers that opened with
+    /// [`Self::open`] were woken. For a consumer of higher priority that is not on the critical
+    /// path (the supervisor, for the command), so that it does not run ahead of the one that is.
+    pub fn open_follower(node: &Node<StackService>, buffer: usize) -> Result<Self> {
+        Self::open_gated(node, buffer, true, Wake::Follower)
     }
 
     /// As [`Self::open`] but without the publisher gate: for instruments that measure the
     /// stack from outside (the benchmark's timing taps) and never feed anything back into it.
     /// A service never opens its inputs this way.
     pub fn open_instrument(node: &Node<StackService>, buffer: usize) -> Result<Self> {
-        Self::open_gated(node, buffer, false)
+        Self::open_gated(node, buffer, false, Wake::First)
     }
 
-    fn open_gated(node: &Node<StackService>, buffer: usize, gated: bool) -> Result<Self> {
+    fn open_gated(
+        node: &Node<StackService>,
+        buffer: usize,
+        gated: bool,
+        wake: Wake,
+    ) -> Result<Self> {
         let services = open_topic::<T>(node)?;
         let started = Instant::now();
         // Subscriber slots are shared with observers (exoctl, tests): slots of dead ones are
@@ -240,8 +279,11 @@ impl<T: Topic> Receiver<T> {
                 }
             }
         };
-        let listener = services
-            .event
+        let event = match wake {
+            Wake::Follower => services.follower_event.as_ref().unwrap_or(&services.event),
+            Wake::First => &services.event,
+        };
+        let listener = event
             .listener_builder()
             .create()
             .with_context(|| format!("creating listener of {}", T::NAME))?;
@@ -963,6 +1005,38 @@ mod tests {
             .expect("a sub-microsecond wait blocked (it would until the next notification)");
         assert_eq!(woke, [false; 4], "a notification out of nowhere");
         waiter.join().expect("waiter");
+    }
+
+    #[test]
+    fn the_commands_follower_is_woken_by_every_send_on_its_own_event() {
+        use iceoryx2::service::port_factory::PortFactory as _;
+        use ipc_types::topics::{CommandTopic, Topic};
+        let (node, root) = test_node("follower");
+        let sender = Sender::<CommandTopic>::open(&node).expect("publisher");
+        let first = Receiver::<CommandTopic>::open_instrument(&node, CONTROL_BUFFER).expect("rx");
+        let follower =
+            Receiver::<CommandTopic>::open_follower(&node, CONTROL_BUFFER).expect("follower");
+        let services = ipc_types::topics::open_topic::<CommandTopic>(&node).expect("services");
+        let follower_event = services.follower_event.as_ref().expect("a follower event");
+        assert_eq!(
+            follower_event.name().as_str(),
+            CommandTopic::FOLLOWER_EVENT.expect("named")
+        );
+        // One listener on each event: the follower does not wait on the topic's own.
+        assert_eq!(services.event.dynamic_config().number_of_listeners(), 1);
+        assert_eq!(follower_event.dynamic_config().number_of_listeners(), 1);
+        for _ in 0..3 {
+            sender.send(&ipc_types::Command::zeroed()).expect("send");
+            assert!(first.wait(Duration::from_secs(5)).expect("wait"));
+            assert!(
+                follower
+                    .wait(Duration::from_secs(5))
+                    .expect("follower wait")
+            );
+            assert!(first.latest().expect("receive").is_some());
+        }
+        drop((sender, first, follower, services, node));
+        remove_test_deployment("follower", root);
     }
 
     #[test]

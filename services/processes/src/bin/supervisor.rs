@@ -43,7 +43,9 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
     let clock_rx = Receiver::<ClockTopic>::open(node, CONTROL_BUFFER)?;
     let raw_rx = Receiver::<RawTopic>::open(node, CONTROL_BUFFER)?;
     let estimate_rx = Receiver::<EstimateTopic>::open(node, CONTROL_BUFFER)?;
-    let command_rx = Receiver::<CommandTopic>::open(node, CONTROL_BUFFER)?;
+    // Woken after io: the supervisor's step (priority above the controller's) would otherwise
+    // run between the controller's send and io's output, on the critical path.
+    let command_rx = Receiver::<CommandTopic>::open_follower(node, CONTROL_BUFFER)?;
     // The recorder's heartbeat, for the recording policy (alarm; enable refused with the policy
     // on); never a reason to stop an enabled robot.
     let recorder_rx = Receiver::<RecorderStatusTopic>::open(node, CONTROL_BUFFER)?;
