@@ -1,7 +1,9 @@
 //! The publish-subscribe topics: name, payload, publisher limit and buffer sizes, defined once.
 //!
 //! Every topic has an event service of the same name beside it: the publisher notifies after
-//! each send, consumers wait on it and drain their subscriber (notifications coalesce).
+//! each send, consumers wait on it and drain their subscriber (notifications coalesce). A topic
+//! may have a second, follower event ([`Topic::FOLLOWER_EVENT`]), notified after the first, for
+//! consumers that must not run ahead of the one on the critical path.
 
 use crate::StackService;
 use core::fmt::Debug;
