@@ -192,8 +192,26 @@ fn mode_passive_with_the_arm_raised_is_refused_and_disable_lowers_it_before_the_
     assert!(text.contains("disable: accepted"), "{text}");
     assert_lowered_then_relay_open(&mut s, "disable", 40.0);
 
-    // In the rest posture, passive with power on is what it always was.
+    // In the rest posture, passive with power on is what it always was. Power comes back on
+    // an arm that may still be settling from the lowering (it was at the rest posture, not
+    // necessarily still): the controller rightly refuses passive until it rests, as an operator
+    // would see, so wait for that first.
     s.enable();
+    let rest: Vec<(f64, f64)> = s
+        .deployment
+        .loaded
+        .robot
+        .joints
+        .iter()
+        .map(|joint| (joint.limits.rest, joint.limits.rest_tolerance))
+        .collect();
+    s.wait_until("the arm at rest under power", |l| {
+        l.estimate.is_some_and(|e| {
+            rest.iter().enumerate().all(|(j, &(at, tolerance))| {
+                (e.q[j] - at).abs() <= tolerance && e.qd[j].abs() <= tolerance
+            })
+        })
+    });
     let r = s
         .link
         .set_mode(ControlMode::Passive)
