@@ -287,14 +287,19 @@ impl Session {
     /// operator would before pressing enable: the supervisor refuses an enable while one does,
     /// and a check can fail for a while after a correct start-up (io's output deadline is
     /// missed in every cycle before the controller's first command, and those misses stay in
-    /// the deadline-miss window for its length). Any other state, or a check still failing
-    /// after the limit, leaves the verdict to the enable request.
+    /// the deadline-miss window for its length); with the recording policy on, likewise until
+    /// the recorder's first heartbeat (a stack is Ready before its recorder may be). Any other
+    /// state, or a check still failing after the limit, leaves the verdict to the enable
+    /// request.
     pub fn wait_for_checks_to_clear(&mut self) -> Result<()> {
         let started = Instant::now();
+        let recorder_required = self.deployment.loaded.config.supervisor.require_recorder;
         loop {
             self.poll()?;
             let waiting = self.latest.status.is_some_and(|s| {
-                s.failing_checks != 0
+                let recorder_pending =
+                    recorder_required && s.alarms & ipc_types::alarm_bits::RECORDER != 0;
+                (s.failing_checks != 0 || recorder_pending)
                     && matches!(
                         s.safety_state(),
                         Some(SafetyState::Ready | SafetyState::Holding)
