@@ -37,7 +37,8 @@ pub struct RecorderStatus {
     pub gaps: [u64; MAX_RECORDED_STREAMS],
     /// Samples received but not written (queue overflow or write error), all streams.
     pub dropped: u64,
-    /// Bytes written to the current file.
+    /// Bytes on disk of the file being written, as of its last sealed segment (updated at
+    /// every seal; 0 before the first).
     pub bytes_written: u64,
 }
 

@@ -11,9 +11,12 @@ use std::time::{Duration, Instant};
 
 use exoctl::stack::{ProcessSignal, default_bin_dir};
 use integration_tests::{TestStack, run_bounded};
+use ipc_types::recorder::RecorderStatusTopic;
+use ipc_types::topics::RECORDER_BUFFER;
 use ipc_types::{SafetyState, ServiceId};
 use recording::verify::{VerifyOutcome, verify};
 use serde_json::Value;
+use service_common::Observer;
 
 fn exoctl(args: &[&str]) -> (Option<i32>, String, String) {
     let mut cmd = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
@@ -194,6 +197,27 @@ fn a_killed_recorder_disturbs_nothing_and_leaves_a_file_that_recovers_whole() {
     assert_eq!(rec["gaps"], 0, "{rec}");
     assert_eq!(rec["dropped"], 0, "{rec}");
 
+    // What the recorder sealed before the kill must stay authenticated: wait for its first
+    // sealed segment (its heartbeat's byte count is updated at every seal). In lockstep the
+    // stack can reach this point before the first flush interval has passed.
+    let heartbeat = Observer::<RecorderStatusTopic>::open(s.link.node(), RECORDER_BUFFER)
+        .expect("heartbeat observer");
+    let started = Instant::now();
+    loop {
+        if heartbeat
+            .latest()
+            .expect("observe")
+            .is_some_and(|h| h.bytes_written > 0)
+        {
+            break;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "the recorder sealed no segment"
+        );
+        s.poll();
+        std::thread::sleep(Duration::from_millis(10));
+    }
     let truth = s.latest.truth.expect("truth");
     let raw = s.latest.raw.expect("raw");
     let killed_at = service_common::monotonic_ns();

@@ -1,6 +1,6 @@
 //! The controller's loop: woken by the estimate, it reads the supervisor's newest status, steps,
 //! publishes the command; then the operator's requests, judged against the estimate the step
-//! just used.
+//! just used and the newest status (which may be the supervisor's verdict on that command).
 
 use anyhow::Result;
 use cycle::{IDLE_WAIT, RxPort, Shell, TxPort};
@@ -20,7 +20,8 @@ pub struct ControllerPorts<'a> {
 pub trait ControllerShell: Shell {
     /// Serves the pending operator requests with `core`, judged against `last_estimate` (the
     /// estimate the step just used: an operator who saw "enabled" and asks for a move right
-    /// away must not be refused as "not enabled") and the status that step used.
+    /// away must not be refused as "not enabled") and the newest status, which `core` has
+    /// already observed.
     fn serve_requests(
         &mut self,
         core: &mut Controller,
@@ -53,6 +54,12 @@ pub fn run(
             }
             ports.command.send(&command)?;
             last_estimate = Some(estimate);
+        }
+        // The supervisor's verdict on the command just sent may already be in: requests are
+        // judged against the newest status (Controller::observe_status).
+        if let Some(s) = ports.status.latest()? {
+            core.observe_status(&s);
+            status = Some(s);
         }
         shell.serve_requests(core, last_estimate.as_ref(), status.as_ref())?;
         shell.fault_requests()?;

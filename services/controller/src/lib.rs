@@ -146,12 +146,17 @@ pub struct Controller {
     last_t_ns: Option<u64>,
     /// The reference as evaluated (and clamped) in the last step, where the mode has one.
     last_ref: Option<RefState>,
-    /// The last step found motion allowed (status fresh and allowing, estimate valid).
+    /// Motion is allowed (status fresh and allowing, estimate valid): as the last step found,
+    /// or as a status that arrived after it says ([`Self::observe_status`]).
     motion_allowed: bool,
-    /// The last step's status was Stopping or Holding (a pause: decelerate, then hold).
+    /// The status (as for `motion_allowed`) was Stopping or Holding (a pause: decelerate, then
+    /// hold).
     status_stopping: bool,
-    /// The last step's status was Lowering (the end of a session).
+    /// The status (as for `motion_allowed`) was Lowering (the end of a session).
     status_lowering: bool,
+    /// The last estimate stepped was in sequence and valid, and its time: what a status that
+    /// arrives after the step is judged with.
+    stepped_estimate_ok: bool,
     /// The lowering trajectory to the rest posture is planned (state Lowering).
     lowering: bool,
     /// The state of the last step's status, if it allowed motion.
@@ -261,6 +266,7 @@ impl Controller {
             last_t_ns: None,
             last_ref: None,
             motion_allowed: false,
+            stepped_estimate_ok: false,
             status_stopping: false,
             status_lowering: false,
             lowering: false,
@@ -579,6 +585,42 @@ impl Controller {
         (0..self.dof).find(|&j| !(q[j] >= self.p.soft_min[j] && q[j] <= self.p.soft_max[j]))
     }
 
+    /// Sets `motion_allowed`, `status_stopping` and `status_lowering` from `safety` judged at
+    /// the time `t` of the last estimate stepped; returns the status if it is fresh and its
+    /// state if it allows motion.
+    fn judge_status<'s>(
+        &mut self,
+        t: u64,
+        safety: Option<&'s SafetyStatus>,
+    ) -> (Option<&'s SafetyStatus>, Option<SafetyState>) {
+        // Fresh in both directions: a status stamped far ahead of the estimate (a time base that
+        // went back) is as unusable as an old one.
+        let status = safety.filter(|s| {
+            t.saturating_sub(s.header.t_ns) <= self.status_max_age_ns
+                && s.header.t_ns.saturating_sub(t) <= self.status_max_age_ns
+        });
+        let allowed = status.is_some_and(SafetyStatus::allows_motion);
+        let state = status
+            .and_then(SafetyStatus::safety_state)
+            .filter(|_| allowed);
+        self.status_stopping = matches!(state, Some(SafetyState::Stopping | SafetyState::Holding));
+        self.status_lowering = state == Some(SafetyState::Lowering);
+        self.motion_allowed = allowed && self.stepped_estimate_ok;
+        (status, state)
+    }
+
+    /// A status that arrived after the last step: the supervisor steps on the command that step
+    /// sent, so its verdict for a cycle (an enable accepted, a stop begun) is published after
+    /// the controller's step of that cycle. Requests served before the next step are judged
+    /// against it: an operator who saw "enabled" and asks for a move is not refused as "not
+    /// enabled", and a stop the supervisor has begun refuses motion at once. The next step
+    /// judges its own status as always; nothing else changes.
+    pub fn observe_status(&mut self, safety: &SafetyStatus) {
+        if let Some(t) = self.last_t_ns {
+            self.judge_status(t, Some(safety));
+        }
+    }
+
     /// The estimate can be controlled on: referenced, right joint count, finite q and qd.
     fn estimate_valid(&self, est: &Estimate) -> bool {
         est.referenced == 1
@@ -626,21 +668,10 @@ impl Controller {
             Some(last) => t >= last && t - last <= self.max_gap_ns,
         };
         self.last_t_ns = Some(t);
-        // Fresh in both directions: a status stamped far ahead of the estimate (a time base that
-        // went back) is as unusable as an old one.
-        let status = safety.filter(|s| {
-            t.saturating_sub(s.header.t_ns) <= self.status_max_age_ns
-                && s.header.t_ns.saturating_sub(t) <= self.status_max_age_ns
-        });
-        let allowed = status.is_some_and(SafetyStatus::allows_motion);
-        let state = status
-            .and_then(SafetyStatus::safety_state)
-            .filter(|_| allowed);
+        self.stepped_estimate_ok = in_sequence && self.estimate_valid(est);
+        let (status, state) = self.judge_status(t, safety);
         let previous_state = self.last_state;
         self.last_state = state;
-        self.status_stopping = matches!(state, Some(SafetyState::Stopping | SafetyState::Holding));
-        self.status_lowering = state == Some(SafetyState::Lowering);
-        self.motion_allowed = allowed && in_sequence && self.estimate_valid(est);
         let soft_limit = status.is_some_and(|s| s.alarms & alarm_bits::SOFT_LIMIT != 0);
 
         let mut cmd = self.passive_command(est);

@@ -1322,6 +1322,61 @@ fn enabled_straight_after_a_stop_holds_the_measured_posture_instead_of_resuming(
 
 mod safety;
 
+#[test]
+fn requests_are_judged_against_a_status_that_arrived_after_the_step() {
+    // The supervisor steps on the controller's command, so its verdict for a cycle (an enable
+    // accepted, a stop begun) is published after the controller's step of that cycle, and an
+    // operator who saw it asks at once.
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    let q = home();
+    let target = deg(&[70.0, 30.0, 0.0, 45.0]);
+    let mut ctl = Controller::new(&robot, &config, PERIOD_NS, 77);
+    let est = estimate(0, &q, &[0.0; MAX_JOINTS], dof);
+    ctl.step(&est, Some(&status(SafetyState::Ready, at(0))));
+    assert_refused(
+        &ctl.handle_request(&move_to(&target, 0.0, dof), Some(&est)),
+        RejectReason::NotEnabled,
+    );
+    // Enabled for cycle 0, seen after the step of cycle 0: the move starts.
+    ctl.observe_status(&status(SafetyState::Enabled, at(0)));
+    let resp = ctl.handle_request(&move_to(&target, 0.0, dof), Some(&est));
+    assert!(accepted(&resp), "{resp:?}");
+    let cmd = ctl.step(
+        &estimate(1, &q, &[0.0; MAX_JOINTS], dof),
+        Some(&status(SafetyState::Enabled, at(0))),
+    );
+    assert_eq!(
+        cmd.mode,
+        ControlMode::Trajectory.as_u32(),
+        "the move runs on"
+    );
+    // A stop begun after the step of cycle 1 refuses new motion at once.
+    ctl.observe_status(&status(SafetyState::Stopping, at(1)));
+    assert_refused(
+        &ctl.handle_request(&set_mode(ControlMode::Hold), Some(&est)),
+        RejectReason::NotEnabled,
+    );
+
+    // A status too old for the estimate stepped allows nothing, however it says Enabled.
+    let mut late = Controller::new(&robot, &config, PERIOD_NS, 78);
+    let est = estimate(10, &q, &[0.0; MAX_JOINTS], dof);
+    late.step(&est, Some(&status(SafetyState::Ready, at(10))));
+    late.observe_status(&status(SafetyState::Enabled, at(0)));
+    assert_refused(
+        &late.handle_request(&move_to(&target, 0.0, dof), Some(&est)),
+        RejectReason::NotEnabled,
+    );
+    // Nor does a status seen before any step.
+    let mut fresh = Controller::new(&robot, &config, PERIOD_NS, 79);
+    fresh.observe_status(&status(SafetyState::Enabled, at(0)));
+    assert_refused(
+        &fresh.handle_request(&move_to(&target, 0.0, dof), Some(&est)),
+        RejectReason::NotEnabled,
+    );
+}
+
 // --- the loop (`cycle::run`) over in-memory ports ----------------------------------------------
 
 mod controller_loop {
@@ -1329,6 +1384,7 @@ mod controller_loop {
     use crate::cycle::{ControllerPorts, ControllerShell, run};
     use ::cycle::Shell;
     use ::cycle::memory::{RecordingTx, ScriptedRx, SimClock, StopAt};
+    use std::rc::Rc;
 
     /// Asks for hold mode once an enabled status has been seen, and keeps what it saw.
     struct Operator {
@@ -1366,6 +1422,85 @@ mod controller_loop {
         }
     }
 
+    /// Runs a fresh controller over the ports until `stop_at`; returns what the operator saw.
+    fn run_until(
+        robot: &Robot,
+        clock: &Rc<SimClock>,
+        ports: ControllerPorts<'_>,
+        stop_at: u64,
+    ) -> Operator {
+        let mut core = Controller::new(robot, &ControllerConfig::default(), PERIOD_NS, 77);
+        let mut operator = Operator {
+            stop: StopAt::new(clock, stop_at),
+            asked: false,
+            answers: Vec::new(),
+            modes: Vec::new(),
+        };
+        run(&mut core, ports, &mut operator).unwrap();
+        operator
+    }
+
+    /// The supervisor: each command it receives is answered by its status for that cycle,
+    /// published before the controller serves requests (as on the machine: the supervisor
+    /// steps on the command while the controller still runs).
+    struct SupervisorOnCommand<'a> {
+        sent: RecordingTx<Command>,
+        statuses: &'a ScriptedRx<SafetyStatus>,
+        enabled_from: u64,
+    }
+
+    impl ::cycle::TxPort<Command> for SupervisorOnCommand<'_> {
+        fn send(&self, value: &Command) -> anyhow::Result<()> {
+            self.sent.send(value)?;
+            let t = value.header.t_ns;
+            let state = if t >= self.enabled_from {
+                SafetyState::Enabled
+            } else {
+                SafetyState::Ready
+            };
+            self.statuses.arrive_at(t + 100_000, status(state, t));
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn an_enable_published_after_the_step_is_not_refused_as_not_enabled() {
+        let robot = armin_with_patient();
+        let clock = SimClock::starting_at(at(0) - PERIOD_NS);
+        let estimates = ScriptedRx::new(&clock);
+        let statuses = ScriptedRx::new(&clock);
+        for i in 0..4 {
+            estimates.arrive_at(
+                at(i) + 100_000,
+                estimate(i, &home(), &[0.0; MAX_JOINTS], robot.dof()),
+            );
+        }
+        let commands = SupervisorOnCommand {
+            sent: RecordingTx::new(&clock),
+            statuses: &statuses,
+            enabled_from: at(1),
+        };
+        let ports = ControllerPorts {
+            estimate: &estimates,
+            status: &statuses,
+            command: &commands,
+        };
+        let operator = run_until(&robot, &clock, ports, at(4));
+        // The operator saw Enabled for cycle 1 right after the controller's step of cycle 1,
+        // whose own status (cycle 0's) said Ready.
+        assert_eq!(operator.answers.len(), 1);
+        let (judged_at, resp) = operator.answers[0];
+        assert_eq!(judged_at, at(1));
+        assert!(accepted(&resp), "{resp:?}");
+        let sent = commands.sent.sent();
+        assert_eq!(sent[1].1.mode, ControlMode::Passive.as_u32());
+        assert_eq!(
+            sent[2].1.mode,
+            ControlMode::Hold.as_u32(),
+            "held from cycle 2"
+        );
+    }
+
     #[test]
     fn one_command_per_estimate_then_requests_judged_against_that_estimate() {
         let robot = armin_with_patient();
@@ -1389,19 +1524,12 @@ mod controller_loop {
                 estimate(i, &home(), &[0.0; MAX_JOINTS], robot.dof()),
             );
         }
-        let mut core = Controller::new(&robot, &ControllerConfig::default(), PERIOD_NS, 77);
-        let mut operator = Operator {
-            stop: StopAt::new(&clock, at(6)),
-            asked: false,
-            answers: Vec::new(),
-            modes: Vec::new(),
-        };
         let ports = ControllerPorts {
             estimate: &estimates,
             status: &statuses,
             command: &commands,
         };
-        run(&mut core, ports, &mut operator).unwrap();
+        let operator = run_until(&robot, &clock, ports, at(6));
         let sent = commands.sent();
         let stamps: Vec<u64> = sent.iter().map(|(_, c)| c.header.t_ns).collect();
         assert_eq!(stamps, [at(0), at(1), at(2), at(3), at(5)]);
