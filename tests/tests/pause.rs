@@ -104,7 +104,7 @@ fn assert_held(s: &mut TestStack, what: &str) {
 
 /// Records until the relay is open, then asserts the end of the session: the arm lowered to the
 /// rest posture no faster than any joint's therapy speed, and power off only there, the
-/// elevation having come down at least `min_descent_deg` under power.
+/// elevation having come down at least `min_descent_deg` under power, less what a hold may drift.
 fn assert_lowered_then_relay_open(s: &mut TestStack, what: &str, min_descent_deg: f64) {
     s.wait_until("the relay open", |l| {
         l.truth.is_some_and(|t| !t.powered())
@@ -136,11 +136,14 @@ fn assert_lowered_then_relay_open(s: &mut TestStack, what: &str, min_descent_deg
             joint.limits.rest / DEG
         );
     }
-    // It moved there under power: the elevation came down before the relay opened.
-    let elevation_start = truth[0].q[0];
+    // It moved there under power: the elevation came down before the relay opened, by at least
+    // `min_descent_deg` less what a held posture may drift (a hold already within the rest
+    // tolerance is not lowered further, and rose at most by that drift).
+    let descent = truth[0].q[0] - truth[off].q[0];
     assert!(
-        elevation_start - truth[off].q[0] >= min_descent_deg * DEG,
-        "{what}: the arm was not lowered before the relay opened"
+        descent >= (min_descent_deg - MAX_PAUSE_DEVIATION_DEG) * DEG,
+        "{what}: the arm was not lowered before the relay opened (descent {:.2} deg)",
+        descent / DEG
     );
 }
 
