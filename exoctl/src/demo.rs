@@ -474,6 +474,20 @@ impl Demo<'_> {
         Ok(())
     }
 
+    /// Waits (at most `CHECKS_CLEAR_LIMIT`) while `session::checks_pending`; after that, the
+    /// supervisor's answer to the request says why.
+    fn wait_for_checks_to_clear(&mut self) {
+        let recorder_required = self.loaded.config.supervisor.require_recorder;
+        let _ = self.wait_for(
+            "the checks to clear",
+            exoctl::session::CHECKS_CLEAR_LIMIT,
+            |l| {
+                l.status
+                    .is_some_and(|s| !exoctl::session::checks_pending(&s, recorder_required))
+            },
+        );
+    }
+
     fn state_is(&self, state: SafetyState) -> bool {
         self.latest
             .status
@@ -506,11 +520,7 @@ impl Demo<'_> {
             );
             // The start-up's deadline misses fail a check for a while (see below): wait for
             // the checks to clear, as before enabling, or the reset is refused.
-            let _ = self.wait_for(
-                "no check failing",
-                exoctl::session::CHECKS_CLEAR_LIMIT,
-                |l| l.status.is_some_and(|s| s.failing_checks == 0),
-            );
+            self.wait_for_checks_to_clear();
             let r = self.link.reset()?;
             if r.accepted != 1 {
                 bail!(
@@ -526,11 +536,7 @@ impl Demo<'_> {
         }
         // As an operator would, and as the test harness does (Session::enable): the start-up's
         // deadline misses stay in the supervisor's miss window for a while after Ready.
-        let _ = self.wait_for(
-            "no check failing",
-            exoctl::session::CHECKS_CLEAR_LIMIT,
-            |l| l.status.is_some_and(|s| s.failing_checks == 0),
-        );
+        self.wait_for_checks_to_clear();
         self.stats.mark_start();
         eprintln!("demo: all services alive; pressing the dead-man and enabling");
         let r = self.link.deadman(true)?;

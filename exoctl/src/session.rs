@@ -29,6 +29,17 @@ pub fn failing_checks(status: &SafetyStatus) -> Vec<&'static str> {
         .collect()
 }
 
+/// An enable or a reset now would be refused for a cause that may clear by itself: a check
+/// fails (io's output deadline is missed in every cycle before the controller's first command,
+/// and those misses stay in the deadline-miss window for its length), or, with the recording
+/// policy on (`recorder_required`), the recorder has not been heard yet (a stack is Ready
+/// before its recorder may be). What an operator waits out before pressing enable or reset.
+pub fn checks_pending(status: &SafetyStatus, recorder_required: bool) -> bool {
+    let recorder_pending =
+        recorder_required && status.alarms & ipc_types::alarm_bits::RECORDER != 0;
+    status.failing_checks != 0 || recorder_pending
+}
+
 /// How long an enable waits for a failing check to clear ([`Session::wait_for_checks_to_clear`]):
 /// the default deadline-miss window (1 s of plant time) twice over, and a margin.
 pub const CHECKS_CLEAR_LIMIT: Duration = Duration::from_secs(3);
@@ -283,23 +294,17 @@ impl Session {
         })
     }
 
-    /// In Ready or Holding, waits (at most [`CHECKS_CLEAR_LIMIT`]) until no check fails, as an
-    /// operator would before pressing enable: the supervisor refuses an enable while one does,
-    /// and a check can fail for a while after a correct start-up (io's output deadline is
-    /// missed in every cycle before the controller's first command, and those misses stay in
-    /// the deadline-miss window for its length); with the recording policy on, likewise until
-    /// the recorder's first heartbeat (a stack is Ready before its recorder may be). Any other
-    /// state, or a check still failing after the limit, leaves the verdict to the enable
-    /// request.
+    /// In Ready or Holding, waits (at most [`CHECKS_CLEAR_LIMIT`]) while [`checks_pending`], as
+    /// an operator would before pressing enable: the supervisor refuses an enable meanwhile.
+    /// Any other state, or a check still failing after the limit, leaves the verdict to the
+    /// enable request.
     pub fn wait_for_checks_to_clear(&mut self) -> Result<()> {
         let started = Instant::now();
         let recorder_required = self.deployment.loaded.config.supervisor.require_recorder;
         loop {
             self.poll()?;
             let waiting = self.latest.status.is_some_and(|s| {
-                let recorder_pending =
-                    recorder_required && s.alarms & ipc_types::alarm_bits::RECORDER != 0;
-                (s.failing_checks != 0 || recorder_pending)
+                checks_pending(&s, recorder_required)
                     && matches!(
                         s.safety_state(),
                         Some(SafetyState::Ready | SafetyState::Holding)

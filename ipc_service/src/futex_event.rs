@@ -116,32 +116,40 @@ impl FutexMgmt {
     }
 }
 
-/// The notifier's side: a pointer to the listener's [`FutexMgmt`].
+/// A pointer to a [`FutexMgmt`] in a listener's shared-memory segment, as each side of the
+/// trigger holds it. The segment stays mapped for as long as the pointer lives: the iceoryx2-cal
+/// `Handle` (notifier) or `Waiter` (listener) that owns the side drops its storage after it.
 #[derive(Debug)]
-pub struct FutexNotifier {
-    /// Points into the listener's segment, which the iceoryx2-cal `Handle` that owns this
-    /// value keeps mapped for as long as this value lives (it drops its storage after it).
-    mgmt: NonNull<FutexMgmt>,
-}
+struct MgmtRef(NonNull<FutexMgmt>);
 
 // SAFETY: the pointee is two atomics, made to be shared between threads and processes; the
 // pointer itself is never written after construction.
 #[allow(unsafe_code)]
-unsafe impl Send for FutexNotifier {}
-// SAFETY: as for `Send`: `&FutexNotifier` only ever reaches the atomics.
+unsafe impl Send for MgmtRef {}
+// SAFETY: as for `Send`: `&MgmtRef` only ever reaches the atomics.
 #[allow(unsafe_code)]
-unsafe impl Sync for FutexNotifier {}
+unsafe impl Sync for MgmtRef {}
 
-impl FutexNotifier {
-    fn mgmt(&self) -> &FutexMgmt {
-        // SAFETY: `mgmt` was made from a reference into the listener's segment, which stays
-        // mapped while this notifier lives (see the field); the pointee is initialised (the
-        // segment is opened only after the listener's initialiser finished).
+impl MgmtRef {
+    fn new(mgmt: &FutexMgmt) -> Self {
+        Self(NonNull::from(mgmt))
+    }
+
+    fn get(&self) -> &FutexMgmt {
+        // SAFETY: made from a reference to an initialised `FutexMgmt` (the listener writes it
+        // in `create`; a notifier opens the segment only after the listener's initialiser
+        // finished), in a segment that stays mapped while this value lives (see the type).
         #[allow(unsafe_code)]
         unsafe {
-            self.mgmt.as_ref()
+            self.0.as_ref()
         }
     }
+}
+
+/// The notifier's side: a pointer to the listener's [`FutexMgmt`].
+#[derive(Debug)]
+pub struct FutexNotifier {
+    mgmt: MgmtRef,
 }
 
 impl Abandonable for FutexNotifier {
@@ -160,12 +168,13 @@ impl<E: EventState, Storage: DynamicStorage<State<E, FutexMgmt>>>
         mgmt: &FutexMgmt,
     ) -> Result<Self, NotifierOpenError> {
         Ok(Self {
-            mgmt: NonNull::from(mgmt),
+            mgmt: MgmtRef::new(mgmt),
         })
     }
 
     fn notify(&self) -> Result<(), NotifierNotifyError> {
-        self.mgmt()
+        self.mgmt
+            .get()
             .notify()
             .map_err(|_| NotifierNotifyError::InternalFailure)
     }
@@ -174,27 +183,7 @@ impl<E: EventState, Storage: DynamicStorage<State<E, FutexMgmt>>>
 /// The listener's side: a pointer to its own [`FutexMgmt`].
 #[derive(Debug)]
 pub struct FutexWaiter {
-    /// Points into this listener's own segment, which the iceoryx2-cal `Waiter` that owns
-    /// this value keeps mapped for as long as this value lives (it drops its storage after).
-    mgmt: NonNull<FutexMgmt>,
-}
-
-// SAFETY: as for `FutexNotifier`: the pointee is two atomics; the pointer is never written.
-#[allow(unsafe_code)]
-unsafe impl Send for FutexWaiter {}
-// SAFETY: as for `Send`.
-#[allow(unsafe_code)]
-unsafe impl Sync for FutexWaiter {}
-
-impl FutexWaiter {
-    fn mgmt(&self) -> &FutexMgmt {
-        // SAFETY: `mgmt` points to the value `create` wrote into this listener's segment,
-        // which stays mapped while this waiter lives (see the field).
-        #[allow(unsafe_code)]
-        unsafe {
-            self.mgmt.as_ref()
-        }
-    }
+    mgmt: MgmtRef,
 }
 
 impl Abandonable for FutexWaiter {
@@ -229,29 +218,29 @@ impl<E: EventState, Storage: DynamicStorage<State<E, FutexMgmt>>>
     ) -> Result<Self, ListenerCreateError> {
         let mgmt = mgmt.write(FutexMgmt::new());
         Ok(Self {
-            mgmt: NonNull::from(&*mgmt),
+            mgmt: MgmtRef::new(mgmt),
         })
     }
 
     fn try_wait(&self) -> Result<(), ListenerWaitError> {
-        self.mgmt().take();
+        self.mgmt.get().take();
         Ok(())
     }
 
     fn timed_wait(&self, timeout: Duration) -> Result<(), ListenerWaitError> {
         let deadline = Instant::now().checked_add(timeout);
         match deadline {
-            Some(deadline) => self.mgmt().wait_until(Some(deadline)),
-            None => self.mgmt().wait_until(None),
+            Some(deadline) => self.mgmt.get().wait_until(Some(deadline)),
+            None => self.mgmt.get().wait_until(None),
         }
     }
 
     fn blocking_wait(&self) -> Result<(), ListenerWaitError> {
-        self.mgmt().wait_until(None)
+        self.mgmt.get().wait_until(None)
     }
 
     fn empty_buffer(&self) -> Result<(), ListenerWaitError> {
-        self.mgmt().take();
+        self.mgmt.get().take();
         Ok(())
     }
 }
