@@ -366,6 +366,7 @@ pub fn supervisor_stage<X: Transport>(
         &mut core,
         cycle_ports,
         supervisor::cycle::input_deadline(period_ns),
+        period_ns,
         &MonotonicClock,
         &mut shell,
     )

@@ -101,6 +101,22 @@ impl InputDeadline {
             InputDeadline::Timeout { timeout_ns } => clock.now_ns().saturating_add(timeout_ns),
         }
     }
+
+    /// The deadline of the cycle after the one sampled at `cycle_t_ns`, if it is known before
+    /// that cycle begins: in real time, one period later, but never later than a period after
+    /// `now_ns` (a time base stamped ahead of the clock does not stretch a wait); in lockstep,
+    /// where the next cycle begins whenever the plant has its outputs, it is not known.
+    pub fn of_next_cycle(self, cycle_t_ns: u64, period_ns: u64, now_ns: u64) -> Option<u64> {
+        match self {
+            InputDeadline::AfterSample { budget_ns } => Some(
+                cycle_t_ns
+                    .min(now_ns)
+                    .saturating_add(period_ns)
+                    .saturating_add(budget_ns),
+            ),
+            InputDeadline::Timeout { .. } => None,
+        }
+    }
 }
 
 /// Calls `gather` until it reports the cycle's inputs complete, `deadline_ns` on `clock` has
@@ -122,5 +138,31 @@ pub fn gather_until(
             return Ok(());
         }
         wait(Duration::from_nanos(deadline_ns - now))?;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::InputDeadline;
+
+    const PERIOD: u64 = 1_000_000;
+
+    #[test]
+    fn the_next_cycles_deadline_is_known_in_real_time_and_never_stretched_by_the_time_base() {
+        let real_time = InputDeadline::AfterSample { budget_ns: 700_000 };
+        let t = 5_000_000_000;
+        assert_eq!(
+            real_time.of_next_cycle(t, PERIOD, t + 200_000),
+            Some(t + PERIOD + 700_000)
+        );
+        // A tick stamped a second ahead of the clock: one period and the budget from now.
+        assert_eq!(
+            real_time.of_next_cycle(t + 1_000_000_000, PERIOD, t),
+            Some(t + PERIOD + 700_000)
+        );
+        let lockstep = InputDeadline::Timeout {
+            timeout_ns: 100_000_000,
+        };
+        assert_eq!(lockstep.of_next_cycle(t, PERIOD, t), None);
     }
 }

@@ -1,8 +1,16 @@
-//! The supervisor's loop: woken by the time base (the plant's clock in simulation), it gathers
-//! raw, estimate and command of the cycle until the input deadline (0.7 period: the safety
-//! output must reach the plant before its next sample instant), steps, and publishes the status
-//! first (io must see it before the next cycle) and then the relay and watchdog outputs. The
-//! operator's requests are served before the wait and after gathering.
+//! The supervisor's loop: each cycle begins with the time base's tick (the plant's clock in
+//! simulation); it gathers raw, estimate and command of the cycle until the input deadline (0.7
+//! period: the safety output must reach the plant before its next sample instant), steps, and
+//! publishes the status first (io must see it before the next cycle) and then the relay and
+//! watchdog outputs. The operator's requests are served before the wait and after gathering.
+//!
+//! In real time, once it has stepped a cycle, the supervisor sleeps until the next cycle's
+//! command (the last of its inputs) or that cycle's input deadline, which is known one period
+//! ahead; only then does it take the tick. It has nothing to judge before the command, and
+//! waking at the tick as well put its run ahead of the estimator's and the controller's on the
+//! cycle's critical path. Its verdicts and their times are the same either way.
+
+use std::time::Duration;
 
 use anyhow::Result;
 use cycle::{Clock, IDLE_WAIT, InputDeadline, RxPort, Shell, TxPort, gather_until};
@@ -104,11 +112,45 @@ impl Inputs {
     }
 }
 
-/// Runs the supervisor until `shell.stop()` or an error of a port.
+/// Waits for the tick of the cycle after the one sampled at `last_cycle_t` (0: none yet). Once
+/// that cycle's deadline is known ([`InputDeadline::of_next_cycle`]), the wait is on the command
+/// until then; past it, or in lockstep, on the tick itself.
+fn next_tick(
+    ports: &SupervisorPorts<'_>,
+    deadline: InputDeadline,
+    period_ns: u64,
+    last_cycle_t: u64,
+    clock: &dyn Clock,
+) -> Result<Option<ClockTick>> {
+    let next_deadline = (last_cycle_t > 0)
+        .then(|| deadline.of_next_cycle(last_cycle_t, period_ns, clock.now_ns()))
+        .flatten();
+    if let Some(until) = next_deadline {
+        loop {
+            let now = clock.now_ns();
+            if now >= until {
+                break;
+            }
+            // Woken by a command, or a notification of one already taken: the tick is in once
+            // the cycle has begun.
+            ports.command.wait(Duration::from_nanos(until - now))?;
+            if let Some(tick) = ports.clock.latest()? {
+                return Ok(Some(tick));
+            }
+        }
+    }
+    if !ports.clock.wait(IDLE_WAIT)? {
+        return Ok(None);
+    }
+    ports.clock.latest()
+}
+
+/// Runs the supervisor until `shell.stop()` or an error of a port; `period_ns` is the cycle's.
 pub fn run(
     core: &mut Supervisor,
     ports: SupervisorPorts<'_>,
     deadline: InputDeadline,
+    period_ns: u64,
     clock: &dyn Clock,
     shell: &mut dyn SupervisorShell,
 ) -> Result<()> {
@@ -118,10 +160,7 @@ pub fn run(
     while !shell.stop() {
         shell.tick();
         shell.serve_requests(core, last_cycle_t)?;
-        if !ports.clock.wait(IDLE_WAIT)? {
-            continue;
-        }
-        let Some(tick) = ports.clock.latest()? else {
+        let Some(tick) = next_tick(&ports, deadline, period_ns, last_cycle_t, clock)? else {
             continue;
         };
         let mut now = tick.header.t_ns;

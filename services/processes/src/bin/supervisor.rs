@@ -118,7 +118,14 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
         status: &status,
         outputs: &outputs,
     };
-    supervisor::cycle::run(&mut core, ports, deadline, &MonotonicClock, &mut shell)
+    supervisor::cycle::run(
+        &mut core,
+        ports,
+        deadline,
+        period_ns,
+        &MonotonicClock,
+        &mut shell,
+    )
 }
 
 /// The supervisor's shell: the common one, the operator's and the stop requests, the

@@ -2,10 +2,12 @@
 //! moment a cycle's inputs are complete, at the input deadline without them, serves requests
 //! at the times it promises, and keeps house every hundred cycles.
 
+use std::cell::RefCell;
 use std::rc::Rc;
+use std::time::Duration;
 
-use ::cycle::Shell;
 use ::cycle::memory::{RecordingTx, ScriptedRx, SimClock, StopAt};
+use ::cycle::{Clock, RxPort, Shell};
 
 use super::*;
 use crate::cycle::{HOUSEKEEPING_CYCLES, SupervisorPorts, SupervisorShell, input_deadline, run};
@@ -42,9 +44,44 @@ impl SupervisorShell for Recorder {
     }
 }
 
+/// The time base's port, noting the simulated time of every wait on it and every tick taken.
+struct TickPort {
+    clock: Rc<SimClock>,
+    inner: ScriptedRx<ClockTick>,
+    waits: RefCell<Vec<u64>>,
+    taken: RefCell<Vec<u64>>,
+}
+
+impl TickPort {
+    /// The waits on the tick before `t_ns` (after the script's last cycle the loop waits on).
+    fn waits_before(&self, t_ns: u64) -> Vec<u64> {
+        self.waits
+            .borrow()
+            .iter()
+            .copied()
+            .filter(|w| *w < t_ns)
+            .collect()
+    }
+}
+
+impl RxPort<ClockTick> for TickPort {
+    fn wait(&self, timeout: Duration) -> anyhow::Result<bool> {
+        self.waits.borrow_mut().push(self.clock.now_ns());
+        self.inner.wait(timeout)
+    }
+
+    fn drain(&self, f: &mut dyn FnMut(&ClockTick)) -> anyhow::Result<usize> {
+        let n = self.inner.drain(f)?;
+        if n > 0 {
+            self.taken.borrow_mut().push(self.clock.now_ns());
+        }
+        Ok(n)
+    }
+}
+
 struct Ports {
     clock: Rc<SimClock>,
-    ticks: ScriptedRx<ClockTick>,
+    ticks: TickPort,
     raw: ScriptedRx<RawSensors>,
     estimate: ScriptedRx<Estimate>,
     command: ScriptedRx<Command>,
@@ -57,7 +94,12 @@ impl Ports {
     fn new() -> Ports {
         let clock = SimClock::starting_at(T0 - PERIOD);
         Ports {
-            ticks: ScriptedRx::new(&clock),
+            ticks: TickPort {
+                clock: Rc::clone(&clock),
+                inner: ScriptedRx::new(&clock),
+                waits: RefCell::new(Vec::new()),
+                taken: RefCell::new(Vec::new()),
+            },
             raw: ScriptedRx::new(&clock),
             estimate: ScriptedRx::new(&clock),
             command: ScriptedRx::new(&clock),
@@ -71,7 +113,7 @@ impl Ports {
     fn tick(&self, t: u64) {
         let mut tick = ClockTick::zeroed();
         tick.header.t_ns = t;
-        self.ticks.arrive_at(t, tick);
+        self.ticks.inner.arrive_at(t, tick);
     }
 
     fn run(&self, sup: &mut Supervisor, until_ns: u64) -> Recorder {
@@ -90,7 +132,15 @@ impl Ports {
             status: &self.status,
             outputs: &self.outputs,
         };
-        run(sup, ports, input_deadline(PERIOD), &*self.clock, &mut shell).unwrap();
+        run(
+            sup,
+            ports,
+            input_deadline(PERIOD),
+            PERIOD,
+            &*self.clock,
+            &mut shell,
+        )
+        .unwrap();
         shell
     }
 }
@@ -142,6 +192,44 @@ fn the_loop_steps_once_a_cycle_is_complete_and_at_the_input_deadline_without_it(
     // this cycle's); the first wait comes before any cycle.
     assert_eq!(&shell.served_at[..4], [0, T0, T0, T0 + PERIOD]);
     assert_eq!(shell.stepped.len(), 4);
+    // Only the first cycle is waited for on the tick; from then on the supervisor sleeps until
+    // the command (or the input deadline without it) and takes the tick then, off the critical
+    // path of the estimator and the controller.
+    assert_eq!(ports.ticks.waits_before(T0 + 4 * PERIOD), [T0 - PERIOD]);
+    assert_eq!(
+        *ports.ticks.taken.borrow(),
+        [
+            T0,
+            T0 + PERIOD + 200 * US,
+            T0 + 2 * PERIOD + 700 * US,
+            T0 + 3 * PERIOD + 200 * US
+        ]
+    );
+}
+
+#[test]
+fn a_time_base_that_stops_is_waited_for_on_its_tick_after_the_predicted_deadline() {
+    let mut rig = Rig::new();
+    let ports = Ports::new();
+    // Cycle 0 complete; then nothing until a tick 5 periods later (a stalled plant).
+    rig.t += PERIOD;
+    let t = rig.t;
+    ports.tick(t);
+    ports.raw.arrive_at(t + 50 * US, rig.make_raw());
+    ports.estimate.arrive_at(t + 100 * US, rig.make_estimate());
+    ports.command.arrive_at(t + 200 * US, rig.make_command());
+    ports.tick(t + 5 * PERIOD);
+    let Rig { mut sup, .. } = rig;
+    let shell = ports.run(&mut sup, t + 6 * PERIOD);
+    // Past cycle 1's deadline without its tick, the wait is on the time base again, and the
+    // late tick is taken the moment it comes.
+    assert_eq!(
+        ports.ticks.waits_before(T0 + 5 * PERIOD),
+        [T0 - PERIOD, T0 + PERIOD + 700 * US]
+    );
+    assert_eq!(*ports.ticks.taken.borrow(), [T0, T0 + 5 * PERIOD]);
+    let stepped: Vec<u64> = shell.stepped.iter().map(|(t, _)| *t).collect();
+    assert_eq!(stepped, [T0, T0 + 5 * PERIOD]);
 }
 
 #[test]
