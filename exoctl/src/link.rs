@@ -495,5 +495,6 @@ mod tests {
         assert!(link.requests.open_clients().is_empty());
         drop((link, probe));
         let _ = std::fs::remove_dir_all(&settings.root_path);
+        service_common::remove_shared_memory_of(&settings.prefix);
     }
 }

@@ -14,12 +14,11 @@ use exo_config::{LoadedConfig, StackConfig};
 use ipc_types::{
     Command, FaultCode, GroundTruth, RawSensors, SafetyState, SafetyStatus, ServiceId,
 };
+use service_common::SHM_DIR;
 
 use crate::link::{Latest, Link, Observed};
 use crate::stack::{ServiceLogs, Stack};
 
-/// Where iceoryx2 keeps its files: every one of a deployment's names starts with its prefix.
-const SHM_DIR: &str = "/dev/shm";
 /// The names of the checks a status reports failing.
 pub fn failing_checks(status: &SafetyStatus) -> Vec<&'static str> {
     FaultCode::ALL
@@ -145,16 +144,7 @@ impl Deployment {
 impl Drop for Deployment {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.root_path);
-        // Killed processes leave their shared-memory files behind. Matched by the whole prefix
-        // at the start of the name, so that deployment `x_1` never removes `x_10`'s files.
-        let prefix = self.prefix();
-        if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
-            for e in entries.flatten() {
-                if e.file_name().to_string_lossy().starts_with(&prefix) {
-                    let _ = std::fs::remove_file(e.path());
-                }
-            }
-        }
+        service_common::remove_shared_memory_of(&self.prefix());
         let keep = match self.folder {
             Folder::Remove => false,
             Folder::Keep => return,

@@ -177,6 +177,23 @@ pub fn iceoryx_config(ipc_settings: &IpcConfig) -> Result<iceoryx2::config::Conf
     Ok(config)
 }
 
+/// Where iceoryx2 keeps its shared-memory segments on Linux.
+pub const SHM_DIR: &str = "/dev/shm";
+
+/// Removes a deployment's files in [`SHM_DIR`]: what killed processes leave there, and
+/// iceoryx2's global management segment, which outlives the prefix's last node. Matched by the
+/// whole prefix at the start of the name, so that prefix `x_1_` never removes `x_10_`'s files.
+/// For a deployment that has ended (tests, benchmark runs); nothing of it may still be running.
+pub fn remove_shared_memory_of(prefix: &str) {
+    if let Ok(entries) = std::fs::read_dir(SHM_DIR) {
+        for e in entries.flatten() {
+            if e.file_name().to_string_lossy().starts_with(prefix) {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
+}
+
 /// Creates the process's node and removes what dead nodes of earlier runs left behind (a
 /// restarted service would otherwise find its old publisher slot taken).
 pub fn create_node(name: &str, config: &iceoryx2::config::Config) -> Result<Node<StackService>> {

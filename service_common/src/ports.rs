@@ -792,14 +792,7 @@ mod tests {
     /// Removes what [`test_node`]'s deployment left: its root and its segments in /dev/shm.
     fn remove_test_deployment(tag: &str, root: std::path::PathBuf) {
         let _ = std::fs::remove_dir_all(root);
-        let prefix = format!("sc{}{tag}_", std::process::id());
-        if let Ok(entries) = std::fs::read_dir("/dev/shm") {
-            for e in entries.flatten() {
-                if e.file_name().to_string_lossy().starts_with(&prefix) {
-                    let _ = std::fs::remove_file(e.path());
-                }
-            }
-        }
+        crate::remove_shared_memory_of(&format!("sc{}{tag}_", std::process::id()));
     }
 
     fn disable() -> OperatorRequest {
@@ -1143,6 +1136,6 @@ mod tests {
         });
         assert_eq!(applied, 1);
         drop((server, client, node));
-        let _ = std::fs::remove_dir_all(root);
+        remove_test_deployment("", root);
     }
 }
