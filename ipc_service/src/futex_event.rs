@@ -228,11 +228,10 @@ impl<E: EventState, Storage: DynamicStorage<State<E, FutexMgmt>>>
     }
 
     fn timed_wait(&self, timeout: Duration) -> Result<(), ListenerWaitError> {
-        let deadline = Instant::now().checked_add(timeout);
-        match deadline {
-            Some(deadline) => self.mgmt.get().wait_until(Some(deadline)),
-            None => self.mgmt.get().wait_until(None),
-        }
+        // A timeout too long for an Instant waits without one.
+        self.mgmt
+            .get()
+            .wait_until(Instant::now().checked_add(timeout))
     }
 
     fn blocking_wait(&self) -> Result<(), ListenerWaitError> {

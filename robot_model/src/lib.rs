@@ -168,6 +168,19 @@ pub struct JointLimits {
     pub rest_tolerance: f64,
 }
 
+impl JointLimits {
+    /// Position `q` lies within the rest tolerance of the rest posture.
+    pub fn in_rest_posture(&self, q: f64) -> bool {
+        (q - self.rest).abs() <= self.rest_tolerance
+    }
+
+    /// In the rest posture and still: slower than the rest tolerance per second (not passing
+    /// by). What the controller asks before going passive with power on.
+    pub fn at_rest(&self, q: f64, qd: f64) -> bool {
+        self.in_rest_posture(q) && qd.abs() <= self.rest_tolerance
+    }
+}
+
 /// Motor, gear train and amplifier limit of a joint.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Actuator {

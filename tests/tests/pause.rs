@@ -130,7 +130,7 @@ fn assert_lowered_then_relay_open(s: &mut TestStack, what: &str, min_descent_deg
         );
         let at_off = truth[off].q[j];
         assert!(
-            (at_off - joint.limits.rest).abs() <= joint.limits.rest_tolerance,
+            joint.limits.in_rest_posture(at_off),
             "{what}: the relay opened with joint {j} at {:.1} deg, not at its rest posture {:.1} deg",
             at_off / DEG,
             joint.limits.rest / DEG
@@ -200,19 +200,20 @@ fn mode_passive_with_the_arm_raised_is_refused_and_disable_lowers_it_before_the_
     // necessarily still): the controller rightly refuses passive until it rests, as an operator
     // would see, so wait for that first.
     s.enable();
-    let rest: Vec<(f64, f64)> = s
+    let limits: Vec<_> = s
         .deployment
         .loaded
         .robot
         .joints
         .iter()
-        .map(|joint| (joint.limits.rest, joint.limits.rest_tolerance))
+        .map(|joint| joint.limits)
         .collect();
     s.wait_until("the arm at rest under power", |l| {
         l.estimate.is_some_and(|e| {
-            rest.iter().enumerate().all(|(j, &(at, tolerance))| {
-                (e.q[j] - at).abs() <= tolerance && e.qd[j].abs() <= tolerance
-            })
+            limits
+                .iter()
+                .enumerate()
+                .all(|(j, l)| l.at_rest(e.q[j], e.qd[j]))
         })
     });
     let r = s

@@ -154,7 +154,7 @@ pub struct Controller {
     status_stopping: bool,
     /// The status (as for `motion_allowed`) was Lowering (the end of a session).
     status_lowering: bool,
-    /// The last estimate stepped was in sequence and valid, and its time: what a status that
+    /// The last estimate stepped (at `last_t_ns`) was in sequence and valid: what a status that
     /// arrives after the step is judged with.
     stepped_estimate_ok: bool,
     /// The lowering trajectory to the rest posture is planned (state Lowering).
@@ -575,10 +575,7 @@ impl Controller {
             .iter()
             .take(self.dof)
             .enumerate()
-            .all(|(j, joint)| {
-                let l = &joint.limits;
-                (est.q[j] - l.rest).abs() <= l.rest_tolerance && est.qd[j].abs() <= l.rest_tolerance
-            })
+            .all(|(j, joint)| joint.limits.at_rest(est.q[j], est.qd[j]))
     }
 
     fn outside_soft_rom(&self, q: &JointArray) -> Option<usize> {

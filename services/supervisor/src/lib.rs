@@ -878,8 +878,7 @@ impl Supervisor {
             .take(self.params.len())
             .enumerate()
             .all(|(j, joint)| {
-                (q[j] - joint.limits.rest).abs() <= joint.limits.rest_tolerance
-                    && v[j].abs() < self.limits.stop_speed
+                joint.limits.in_rest_posture(q[j]) && v[j].abs() < self.limits.stop_speed
             })
     }
 
