@@ -85,15 +85,26 @@ impl<T: Payload> RxPort<T> for ChanRx<T> {
 #[derive(Debug, Default)]
 pub struct ChanNet {
     topics: BTreeMap<TopicId, Box<dyn Any>>,
+    /// The observer taps the chain ([`TopicId::subscribers_with`]).
+    taps: bool,
 }
 
 type Channels<T> = Vec<(Role, Sender<T>, Receiver<T>)>;
 
 impl ChanNet {
+    /// A net whose chain topics have the observer's taps as subscribers if `taps`.
+    pub fn new(taps: bool) -> ChanNet {
+        ChanNet {
+            topics: BTreeMap::new(),
+            taps,
+        }
+    }
+
     fn channels<T: Payload>(&mut self, topic: TopicId) -> Result<&Channels<T>> {
+        let taps = self.taps;
         let entry = self.topics.entry(topic).or_insert_with(|| {
             let list: Channels<T> = topic
-                .subscribers()
+                .subscribers_with(taps)
                 .iter()
                 .map(|role| {
                     let (tx, rx) = bounded(topic.buffer(*role));

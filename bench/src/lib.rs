@@ -8,6 +8,7 @@ pub mod deployment;
 pub mod driver;
 pub mod exercise;
 pub mod floor;
+pub mod hops;
 pub mod inproc;
 pub mod lockstep;
 pub mod observer;

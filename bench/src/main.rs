@@ -40,6 +40,10 @@ struct Opts {
     /// Seconds of latency measurement per variant.
     #[arg(long, default_value_t = 60.0)]
     duration: f64,
+    /// Seconds of the per-hop breakdown per variant (runs of their own, the observer tapping
+    /// every sample of the chain).
+    #[arg(long, default_value_t = 20.0)]
+    hops_duration: f64,
     /// Seconds per interleaved chunk (A, B, C, floor, A, B, C, floor, ...).
     #[arg(long, default_value_t = 10.0)]
     chunk: f64,
@@ -77,7 +81,7 @@ struct Opts {
     /// Seconds a run waits for the operator's enable before it measures anyway.
     #[arg(long, default_value_t = 15.0)]
     enable_timeout: f64,
-    /// Phases to leave out: latency, floor, rates, reaction, lockstep, recorder.
+    /// Phases to leave out: latency, floor, hops, rates, reaction, lockstep, recorder.
     #[arg(long, value_delimiter = ',')]
     skip: Vec<String>,
     /// Latency variants to run.
@@ -125,6 +129,7 @@ fn main() {
         bin_dir,
         exe,
         duration_s: o.duration,
+        hops_duration_s: o.hops_duration,
         chunk_s: o.chunk,
         rate_hz: o.rate_hz,
         rates: o.rates.clone(),
@@ -143,6 +148,7 @@ fn main() {
     if o.smoke {
         s.duration_s = 2.0;
         s.chunk_s = 2.0;
+        s.hops_duration_s = 2.0;
         s.rates = vec![1000];
         s.rate_duration_s = 1.0;
         s.reaction_repeats = 1;
@@ -153,6 +159,7 @@ fn main() {
     for (name, value) in [
         ("--duration", s.duration_s),
         ("--chunk", s.chunk_s),
+        ("--hops-duration", s.hops_duration_s),
         ("--rate-duration", s.rate_duration_s),
         ("--lockstep-duration", s.lockstep_duration_s),
         ("--recorder-duration", s.recorder_duration_s),

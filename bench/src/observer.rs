@@ -1,14 +1,17 @@
 //! The latency observer: a subscriber of io's amplifier output that stands where the
 //! amplifiers are and stamps CLOCK_MONOTONIC when each write arrives. Latency of cycle n =
 //! arrival of io's output for n − t_n (the plant's sample instant, stamped in the header). The
-//! same code observes all three variants, each over its own transport.
+//! same code observes all three variants, each over its own transport. With taps, it also
+//! takes every sample of the chain and cuts each cycle's latency into its hops
+//! ([`crate::hops`]).
 
 use anyhow::Result;
-use ipc_types::AmpOutputs;
+use ipc_types::{AmpOutputs, Command, Estimate, HwSensors, RawSensors};
 use serde::{Deserialize, Serialize};
 use service_common::monotonic_ns;
 
-use crate::ports::RxPort;
+use crate::hops::{HopJoin, HopRecord, Tap};
+use crate::ports::{Net, Role, RxPort, TopicId, Transport};
 use cycle::IDLE_WAIT;
 
 /// What to measure.
@@ -21,6 +24,77 @@ pub struct Window {
     /// enabled and the exercise runs); if that has not happened this long (wall clock) after
     /// the observer started, it opens anyway and the record says `enabled: false`.
     pub enable_timeout_ns: u64,
+    /// The observer also subscribes to every topic of the chain, for the per-hop breakdown
+    /// ([`Taps`]). Off for the headline latency: the extra subscribers cost the variants
+    /// unequally (a system call per sample on the sockets).
+    pub taps: bool,
+}
+
+/// The observer's subscriptions to the chain before io's output, for the per-hop breakdown.
+#[derive(Debug, Clone, Copy)]
+pub struct Taps<'a> {
+    pub hw: &'a dyn RxPort<HwSensors>,
+    pub raw: &'a dyn RxPort<RawSensors>,
+    pub estimate: &'a dyn RxPort<Estimate>,
+    pub command: &'a dyn RxPort<Command>,
+}
+
+/// The observer's own subscriptions to the chain, lent out as [`Taps`].
+#[derive(Debug)]
+pub struct ChainTaps<H, R, E, C> {
+    pub hw: H,
+    pub raw: R,
+    pub estimate: E,
+    pub command: C,
+}
+
+impl<H, R, E, C> ChainTaps<H, R, E, C>
+where
+    H: RxPort<HwSensors>,
+    R: RxPort<RawSensors>,
+    E: RxPort<Estimate>,
+    C: RxPort<Command>,
+{
+    pub fn taps(&self) -> Taps<'_> {
+        Taps {
+            hw: &self.hw,
+            raw: &self.raw,
+            estimate: &self.estimate,
+            command: &self.command,
+        }
+    }
+}
+
+/// The taps of a variant built from the stages' port traits (threads, sockets).
+pub type NetTaps<X> = ChainTaps<
+    <X as Transport>::Rx<HwSensors>,
+    <X as Transport>::Rx<RawSensors>,
+    <X as Transport>::Rx<Estimate>,
+    <X as Transport>::Rx<Command>,
+>;
+
+/// Opens the observer's taps on `net` (whose chain topics must have been made with taps).
+pub fn open_net_taps<N: Net>(net: &mut N) -> Result<NetTaps<N::X>> {
+    Ok(ChainTaps {
+        hw: net.rx(TopicId::Hw, Role::Observer)?,
+        raw: net.rx(TopicId::Raw, Role::Observer)?,
+        estimate: net.rx(TopicId::Estimate, Role::Observer)?,
+        command: net.rx(TopicId::Command, Role::Observer)?,
+    })
+}
+
+impl Taps<'_> {
+    /// Hands every sample that arrived on the taps to `join`.
+    fn drain_into(&self, join: &mut HopJoin) -> Result<()> {
+        self.hw.drain(&mut |s| join.tapped(Tap::Plant, &s.header))?;
+        self.raw
+            .drain(&mut |s| join.tapped(Tap::IoSensors, &s.header))?;
+        self.estimate
+            .drain(&mut |s| join.tapped(Tap::Estimator, &s.header))?;
+        self.command
+            .drain(&mut |s| join.tapped(Tap::Controller, &s.header))?;
+        Ok(())
+    }
 }
 
 /// One run's latencies.
@@ -40,6 +114,9 @@ pub struct LatencyRecord {
     pub late: u64,
     /// Latency of every received cycle, ns, in arrival order.
     pub latencies_ns: Vec<u32>,
+    /// The per-hop breakdown (empty without taps).
+    #[serde(default)]
+    pub hops: HopRecord,
 }
 
 impl LatencyRecord {
@@ -65,6 +142,7 @@ impl LatencyRecord {
         self.received += other.received;
         self.late += other.late;
         self.latencies_ns.extend_from_slice(&other.latencies_ns);
+        self.hops.merge(&other.hops);
     }
 }
 
@@ -76,6 +154,7 @@ pub struct Recorder {
     start: Option<u64>,
     last_t: u64,
     record: LatencyRecord,
+    hops: HopJoin,
 }
 
 impl Recorder {
@@ -91,12 +170,19 @@ impl Recorder {
                 latencies_ns: Vec::with_capacity(capacity),
                 ..Default::default()
             },
+            hops: HopJoin::default(),
         }
+    }
+
+    /// The taps' stamps, for the breakdown of the cycles still to come.
+    pub fn hops_mut(&mut self) -> &mut HopJoin {
+        &mut self.hops
     }
 
     /// io's output `amp` arrived at `now_ns`. True if this opened the window.
     pub fn arrived(&mut self, amp: &AmpOutputs, now_ns: u64) -> bool {
         let t = amp.header.t_ns;
+        self.hops.forget_before(t);
         let Some(start) = self.start else {
             let timed_out = now_ns >= self.started_wall_ns + self.window.enable_timeout_ns;
             if amp.enable != 0 || timed_out {
@@ -120,6 +206,9 @@ impl Recorder {
         self.record
             .latencies_ns
             .push(u32::try_from(latency).unwrap_or(u32::MAX));
+        if self.window.taps {
+            self.hops.output(&amp.header, now_ns);
+        }
         false
     }
 
@@ -142,13 +231,16 @@ impl Recorder {
         } else {
             0
         };
+        self.record.hops = self.hops.finish();
         self.record
     }
 }
 
-/// Observes `amp` until the window is over or `stop`; `on_start` runs when the window opens.
+/// Observes `amp` (and with `window.taps`, `taps`) until the window is over or `stop`;
+/// `on_start` runs when the window opens.
 pub fn observe<R: RxPort<AmpOutputs>>(
     amp: &R,
+    taps: Option<Taps<'_>>,
     window: Window,
     stop: &dyn Fn() -> bool,
     mut on_start: impl FnMut(),
@@ -157,6 +249,10 @@ pub fn observe<R: RxPort<AmpOutputs>>(
     while !stop() {
         amp.wait(IDLE_WAIT)?;
         let now = monotonic_ns();
+        // The chain's samples of a cycle were published before its output: drained first.
+        if let Some(taps) = taps.as_ref().filter(|_| window.taps) {
+            taps.drain_into(recorder.hops_mut())?;
+        }
         let mut opened = false;
         amp.drain(&mut |a| opened |= recorder.arrived(a, now))?;
         if opened {
@@ -188,6 +284,7 @@ mod tests {
             period_ns: P,
             duration_ns: 5 * P,
             enable_timeout_ns: 100 * P,
+            taps: false,
         };
         let mut r = Recorder::new(window, 0);
         assert!(!r.arrived(&amp(10 * P, 0), 10 * P + 50_000));
@@ -212,11 +309,64 @@ mod tests {
     }
 
     #[test]
+    fn with_taps_each_cycle_of_the_window_is_cut_into_its_hops() {
+        use crate::hops::{SEGMENTS, Tap};
+        let window = Window {
+            period_ns: P,
+            duration_ns: 3 * P,
+            enable_timeout_ns: 100 * P,
+            taps: true,
+        };
+        let mut r = Recorder::new(window, 0);
+        let stamped = |t_ns: u64, woke_ns: u64, sent_ns: u64| ipc_types::Header {
+            t_ns,
+            woke_ns,
+            sent_ns,
+            ..Default::default()
+        };
+        let tap_cycle = |r: &mut Recorder, t: u64| {
+            let hops = r.hops_mut();
+            hops.tapped(Tap::Plant, &stamped(t, t + 5_000, t + 8_000));
+            hops.tapped(Tap::IoSensors, &stamped(t, t + 12_000, t + 14_000));
+            hops.tapped(Tap::Estimator, &stamped(t, t + 20_000, t + 22_000));
+            hops.tapped(Tap::Controller, &stamped(t, t + 30_000, t + 33_000));
+        };
+        let output = |t: u64| {
+            let mut a = amp(t, 1);
+            a.header.stamp(t + 40_000, t + 41_000);
+            a
+        };
+        // Before the window: opened, not cut.
+        tap_cycle(&mut r, 10 * P);
+        assert!(r.arrived(&output(10 * P), 10 * P + 45_000));
+        // Cycles 11 and 12 are cut; 13's estimate is lost.
+        for i in [11, 12] {
+            tap_cycle(&mut r, i * P);
+            r.arrived(&output(i * P), i * P + 45_000);
+        }
+        r.hops_mut()
+            .tapped(Tap::Plant, &stamped(13 * P, 13 * P + 1, 13 * P + 2));
+        r.arrived(&output(13 * P), 13 * P + 45_000);
+        let rec = r.finish();
+        assert_eq!(rec.received, 3);
+        assert_eq!((rec.hops.joined, rec.hops.unjoined), (2, 1));
+        assert_eq!(rec.hops.segments_ns.len(), SEGMENTS.len());
+        for cycle in 0..2 {
+            let sum: u32 = rec.hops.segments_ns.iter().map(|s| s[cycle]).sum();
+            assert_eq!(
+                sum, rec.latencies_ns[cycle],
+                "the hops add up to the latency"
+            );
+        }
+    }
+
+    #[test]
     fn without_an_enable_the_window_opens_after_the_timeout_and_says_so() {
         let window = Window {
             period_ns: P,
             duration_ns: 2 * P,
             enable_timeout_ns: 3 * P,
+            taps: false,
         };
         let mut r = Recorder::new(window, 0);
         assert!(!r.arrived(&amp(P, 0), P));

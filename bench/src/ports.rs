@@ -112,6 +112,25 @@ impl TopicId {
         }
     }
 
+    /// The topics of the chain before io's output, which the observer taps for the per-hop
+    /// breakdown.
+    pub const CHAIN: [TopicId; 4] = [
+        TopicId::Hw,
+        TopicId::Raw,
+        TopicId::Estimate,
+        TopicId::Command,
+    ];
+
+    /// [`Self::subscribers`], and with `taps` the observer on every topic of [`Self::CHAIN`]
+    /// (last: the stages are delivered to first).
+    pub fn subscribers_with(self, taps: bool) -> Vec<Role> {
+        let mut roles = self.subscribers().to_vec();
+        if taps && Self::CHAIN.contains(&self) {
+            roles.push(Role::Observer);
+        }
+        roles
+    }
+
     /// Samples a subscriber may hold: the control-path buffer of the real stack, and the
     /// recorder-sized buffer for the observer and the driver.
     pub fn buffer(self, subscriber: Role) -> usize {

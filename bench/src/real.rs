@@ -9,12 +9,14 @@ use std::time::{Duration, Instant};
 use anyhow::{Result, anyhow, bail};
 use exoctl::stack::{SIM_SERVICES, Stack};
 use ipc_types::ServiceId;
-use ipc_types::topics::{AmpOutputsTopic, RECORDER_BUFFER};
+use ipc_types::topics::{
+    AmpOutputsTopic, CommandTopic, EstimateTopic, HwSensorsTopic, RECORDER_BUFFER, RawTopic,
+};
 use service_common::{Receiver, create_node, iceoryx_config, monotonic_ns};
 
 use crate::deployment::{self, Deployment};
 use crate::driver::Driver;
-use crate::observer::{LatencyRecord, Window, observe};
+use crate::observer::{ChainTaps, LatencyRecord, Window, observe};
 use crate::procfs;
 use crate::rt::with_policy_of;
 use crate::variant::{CpuSnapshot, VariantRun};
@@ -35,6 +37,24 @@ fn snapshot(stack: &Stack) -> CpuSnapshot {
             })
             .collect(),
     )
+}
+
+/// The observer's subscriptions to the chain, for the per-hop breakdown: instruments, as the
+/// recorder's are (never woken; drained when io's output arrives).
+type StackTaps = ChainTaps<
+    Receiver<HwSensorsTopic>,
+    Receiver<RawTopic>,
+    Receiver<EstimateTopic>,
+    Receiver<CommandTopic>,
+>;
+
+fn open_stack_taps(node: &iceoryx2::node::Node<ipc_types::StackService>) -> Result<StackTaps> {
+    Ok(ChainTaps {
+        hw: Receiver::open_instrument(node, RECORDER_BUFFER)?,
+        raw: Receiver::open_instrument(node, RECORDER_BUFFER)?,
+        estimate: Receiver::open_instrument(node, RECORDER_BUFFER)?,
+        command: Receiver::open_instrument(node, RECORDER_BUFFER)?,
+    })
 }
 
 /// Runs the real stack at `rate_hz` (extra configuration `overrides`) for one window.
@@ -67,12 +87,20 @@ pub fn run(
                         let node = create_node("exobench_observer", &iox)?;
                         let rx =
                             Receiver::<AmpOutputsTopic>::open_instrument(&node, RECORDER_BUFFER)?;
+                        let chain = if window.taps {
+                            Some(open_stack_taps(&node)?)
+                        } else {
+                            None
+                        };
                         let policy = procfs::current_thread_policy();
                         subscribed.store(true, Ordering::Release);
-                        let record =
-                            observe(&rx, window, &|| stop.load(Ordering::Relaxed), || {
-                                started.store(true, Ordering::Release)
-                            })?;
+                        let record = observe(
+                            &rx,
+                            chain.as_ref().map(StackTaps::taps),
+                            window,
+                            &|| stop.load(Ordering::Relaxed),
+                            || started.store(true, Ordering::Release),
+                        )?;
                         Ok((record, policy))
                     };
                     let result = run();

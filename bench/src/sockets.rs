@@ -16,7 +16,7 @@ use ipc_types::{AmpOutputs, SafetyStatus};
 use service_common::{monotonic_ns, realtime, termination_requested};
 
 use crate::deployment;
-use crate::observer::{LatencyRecord, Window, observe};
+use crate::observer::{LatencyRecord, NetTaps, Window, observe, open_net_taps};
 use crate::ports::{Net, Role, TopicId};
 use crate::procfs;
 use crate::real::{POLL, RUN_SLACK};
@@ -72,7 +72,7 @@ pub fn run(source: &Path, exe: &Path, rate_hz: u64, window: Window) -> Result<Va
         &[("cycle.rate_hz", toml::Value::Integer(rate_hz as i64))],
     )?;
     let sockets = dep.dir.join("sock");
-    let mut net = UdsNet::new(&sockets)?;
+    let mut net = UdsNet::new(&sockets, window.taps)?;
     let driver_rx: UdsRx<SafetyStatus> = net.rx(TopicId::Status, Role::Driver)?;
     std::fs::create_dir_all(dep.logs())?;
     let mut children = Children(Vec::new());
@@ -88,6 +88,7 @@ pub fn run(source: &Path, exe: &Path, rate_hz: u64, window: Window) -> Result<Va
             .args(["--period-ns", &window.period_ns.to_string()])
             .args(["--duration-ns", &window.duration_ns.to_string()])
             .args(["--enable-timeout-ns", &window.enable_timeout_ns.to_string()])
+            .args(window.taps.then_some("--taps"))
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .stderr(Stdio::from(log))
@@ -177,6 +178,9 @@ pub struct StageArgs {
     pub duration_ns: u64,
     #[arg(long)]
     pub enable_timeout_ns: u64,
+    /// The observer taps the chain for the per-hop breakdown.
+    #[arg(long)]
+    pub taps: bool,
 }
 
 /// One stage process of variant (c), until SIGTERM.
@@ -186,23 +190,30 @@ pub fn stage_main(args: &StageArgs) -> Result<()> {
     let role = Role::from_name(&args.role).ok_or_else(|| anyhow!("no stage {}", args.role))?;
     let loaded = StackConfig::load(&args.config)?;
     let config = &loaded.config;
-    let mut net = UdsNet::new(&args.dir)?;
+    let mut net = UdsNet::new(&args.dir, args.taps)?;
     let stop = || termination_requested();
     let apply = |name: &str| eprintln!("{name}: real-time: {}", realtime::apply(name, config));
     match role {
         Role::SimPlant => {
             let ports = PlantPorts::<Uds>::open(&mut net)?;
             let amp_rx: UdsRx<AmpOutputs> = net.rx(TopicId::Amp, Role::Observer)?;
+            let taps = if args.taps {
+                Some(open_net_taps(&mut net)?)
+            } else {
+                None
+            };
             apply("sim_plant");
             let window = Window {
                 period_ns: args.period_ns,
                 duration_ns: args.duration_ns,
                 enable_timeout_ns: args.enable_timeout_ns,
+                taps: args.taps,
             };
             let dir = args.dir.clone();
             // Spawned after the policy is applied: the observer inherits the plant's.
             let observer = std::thread::spawn(move || -> Result<()> {
-                let record = observe(&amp_rx, window, &termination_requested, || {
+                let taps = taps.as_ref().map(NetTaps::<Uds>::taps);
+                let record = observe(&amp_rx, taps, window, &termination_requested, || {
                     let _ = std::fs::write(dir.join(WINDOW_STARTED), b"");
                 })?;
                 let tmp = dir.join(format!("{RESULT}.tmp"));

@@ -247,7 +247,7 @@ pub fn estimator_stage<X: Transport>(
         raw: &ports.raw,
         estimate: &ports.estimate,
     };
-    estimator::cycle::run(&mut core, cycle_ports, &mut Stops(stop))
+    estimator::cycle::run(&mut core, cycle_ports, &MonotonicClock, &mut Stops(stop))
 }
 
 /// The controller's shell in the benchmark: the exercise's moves as the operator's requests.
@@ -298,7 +298,7 @@ pub fn controller_stage<X: Transport>(
         status: &ports.status,
         command: &ports.command,
     };
-    controller::cycle::run(&mut core, cycle_ports, &mut shell)
+    controller::cycle::run(&mut core, cycle_ports, &MonotonicClock, &mut shell)
 }
 
 /// The supervisor's shell in the benchmark: the operator enables (and resets after a fault).

@@ -8,6 +8,7 @@ use anyhow::Result;
 use serde_json::{Value, json};
 
 use crate::floor::{self, Histogram};
+use crate::hops::SEGMENTS;
 use crate::observer::Window;
 use crate::procfs;
 use crate::reaction;
@@ -26,6 +27,8 @@ pub struct Settings {
     pub exe: PathBuf,
     /// Seconds of latency measurement per variant.
     pub duration_s: f64,
+    /// Seconds of the per-hop breakdown per variant (the observer tapping the chain).
+    pub hops_duration_s: f64,
     /// Seconds per interleaved chunk.
     pub chunk_s: f64,
     /// Cycle rate of the latency runs.
@@ -42,7 +45,7 @@ pub struct Settings {
     pub recorder_duration_s: f64,
     /// Seconds a run waits for the operator's enable before it measures anyway.
     pub enable_timeout_s: f64,
-    /// Phases left out: latency, floor, rates, reaction, lockstep, recorder.
+    /// Phases left out: latency, floor, hops, rates, reaction, lockstep, recorder.
     pub skip: Vec<String>,
     /// The latency variants to run (default: all three).
     pub variants: Vec<String>,
@@ -59,12 +62,86 @@ impl Settings {
 /// The latency variants, in interleaving order.
 pub const VARIANTS: [&str; 3] = ["iceoryx2", "threads", "uds"];
 
-fn window(rate_hz: u64, seconds: f64, enable_timeout_s: f64) -> Window {
+fn window(rate_hz: u64, seconds: f64, enable_timeout_s: f64, taps: bool) -> Window {
     Window {
         period_ns: 1_000_000_000 / rate_hz.max(1),
         duration_ns: (seconds * 1e9) as u64,
         enable_timeout_ns: (enable_timeout_s * 1e9) as u64,
+        taps,
     }
+}
+
+/// Runs the chosen variants for `total_s` each at the latency rate, interleaved in chunks of
+/// `s.chunk_s` (A, B, C, A, B, C, ...); `after_round` runs after each round's variants (the
+/// floor's chunk).
+fn interleaved(
+    s: &Settings,
+    phase: &str,
+    total_s: f64,
+    taps: bool,
+    errors: &mut Vec<String>,
+    mut after_round: impl FnMut(usize, usize, f64, &mut Vec<String>),
+) -> BTreeMap<&'static str, VariantRun> {
+    let mut runs: BTreeMap<&'static str, VariantRun> = BTreeMap::new();
+    let rounds = (total_s / s.chunk_s).ceil().max(1.0) as usize;
+    for round_index in 0..rounds {
+        let seconds = (total_s - s.chunk_s * round_index as f64).min(s.chunk_s);
+        if seconds <= 0.0 {
+            break;
+        }
+        let w = window(s.rate_hz, seconds, s.enable_timeout_s, taps);
+        for variant in VARIANTS
+            .iter()
+            .filter(|v| s.variants.iter().any(|x| x == *v))
+        {
+            let variant = *variant;
+            log(format!(
+                "{phase} round {}/{rounds}: {variant}, {seconds} s",
+                round_index + 1
+            ));
+            match run_variant(s, variant, s.rate_hz, w) {
+                Ok(r) => runs.entry(variant).or_default().merge(r),
+                Err(e) => errors.push(format!("{phase} {variant}: {e:#}")),
+            }
+        }
+        after_round(round_index, rounds, seconds, errors);
+    }
+    runs
+}
+
+/// The per-hop breakdown of one variant's tapped runs.
+fn hops_json(run: &VariantRun) -> Value {
+    let hops = &run.record.hops;
+    let segments: Vec<Value> = SEGMENTS
+        .iter()
+        .enumerate()
+        .map(|(k, (key, what))| {
+            let p = hops.segments_ns.get(k).and_then(|ns| percentiles(ns));
+            let mut v = p_json(&p);
+            if let Value::Object(m) = &mut v {
+                m.insert("segment".into(), json!(key));
+                m.insert("what".into(), json!(what));
+            }
+            v
+        })
+        .collect();
+    // The cycles' latencies are the sums of their segments; their mean, the sum of the means.
+    let sums: Vec<u32> = (0..hops.joined as usize)
+        .map(|i| {
+            hops.segments_ns
+                .iter()
+                .map(|ns| ns.get(i).copied().unwrap_or(0))
+                .fold(0u32, u32::saturating_add)
+        })
+        .collect();
+    json!({
+        "cycles": run.record.expected,
+        "joined": hops.joined,
+        "unjoined": hops.unjoined,
+        "unordered": hops.unordered,
+        "latency_us": p_json(&percentiles(&sums)),
+        "segments": segments,
+    })
 }
 
 fn run_variant(s: &Settings, variant: &str, rate_hz: u64, w: Window) -> Result<VariantRun> {
@@ -121,37 +198,40 @@ pub fn run(s: &Settings) -> Value {
     let mut runs: BTreeMap<&str, VariantRun> = BTreeMap::new();
     let mut floor_hist: Option<Histogram> = None;
     if !s.skips("latency") {
-        let rounds = (s.duration_s / s.chunk_s).ceil().max(1.0) as usize;
-        for round_index in 0..rounds {
-            let seconds = (s.duration_s - s.chunk_s * round_index as f64).min(s.chunk_s);
-            if seconds <= 0.0 {
-                break;
-            }
-            let w = window(s.rate_hz, seconds, s.enable_timeout_s);
-            for variant in VARIANTS
-                .iter()
-                .filter(|v| s.variants.iter().any(|x| x == *v))
-            {
-                let variant = *variant;
-                log(format!(
-                    "latency round {}/{rounds}: {variant}, {seconds} s",
-                    round_index + 1
-                ));
-                match run_variant(s, variant, s.rate_hz, w) {
-                    Ok(r) => runs.entry(variant).or_default().merge(r),
-                    Err(e) => errors.push(format!("latency {variant}: {e:#}")),
+        runs = interleaved(
+            s,
+            "latency",
+            s.duration_s,
+            false,
+            &mut errors,
+            |round_index, rounds, seconds, errors| {
+                if let Some(bin) = cyclictest.as_ref().filter(|_| !s.skips("floor")) {
+                    log(format!(
+                        "floor round {}/{rounds}: cyclictest",
+                        round_index + 1
+                    ));
+                    match floor::run(bin, s.rate_hz, seconds.ceil() as u64, plant_priority) {
+                        Ok(h) => floor_hist.get_or_insert_with(Histogram::default).merge(&h),
+                        Err(e) => errors.push(format!("floor: {e:#}")),
+                    }
                 }
-            }
-            if let Some(bin) = cyclictest.as_ref().filter(|_| !s.skips("floor")) {
-                log(format!(
-                    "floor round {}/{rounds}: cyclictest",
-                    round_index + 1
-                ));
-                match floor::run(bin, s.rate_hz, seconds.ceil() as u64, plant_priority) {
-                    Ok(h) => floor_hist.get_or_insert_with(Histogram::default).merge(&h),
-                    Err(e) => errors.push(format!("floor: {e:#}")),
-                }
-            }
+            },
+        );
+    }
+    // 7: where the time goes: the variants again, the observer tapping every sample of the
+    // chain, each cycle cut into its segments (in runs of their own: the taps are not free).
+    let mut hops = serde_json::Map::new();
+    if !s.skips("hops") {
+        let tapped = interleaved(
+            s,
+            "hops",
+            s.hops_duration_s,
+            true,
+            &mut errors,
+            |_, _, _, _| {},
+        );
+        for v in VARIANTS {
+            hops.insert(v.into(), tapped.get(v).map_or(Value::Null, hops_json));
         }
     }
     let pcts: BTreeMap<&str, Option<Percentiles>> = VARIANTS
@@ -243,7 +323,7 @@ pub fn run(s: &Settings) -> Value {
                 "maximum rate: iceoryx2 at {rate} Hz, {} s",
                 s.rate_duration_s
             ));
-            let w = window(*rate, s.rate_duration_s, s.enable_timeout_s);
+            let w = window(*rate, s.rate_duration_s, s.enable_timeout_s, false);
             match real::run(&s.config, &s.bin_dir, *rate, w, &real::services()) {
                 Ok(r) => {
                     let rec = &r.record;
@@ -373,6 +453,7 @@ pub fn run(s: &Settings) -> Value {
         "latency_us": Value::Object(latency),
         "ratios": ratios_json,
         "iceoryx2_slower": slower,
+        "hops": Value::Object(hops),
         "max_rate_hz": max_rate,
         "max_rate_hz_against_timer": max_rate_fair,
         "fair_miss_factor": floor::FAIR_MISS_FACTOR,
@@ -388,6 +469,7 @@ pub fn run(s: &Settings) -> Value {
         "floor_note": floor_note,
         "realtime": Value::Object(realtime),
         "duration_s": s.duration_s,
+        "hops_duration_s": s.hops_duration_s,
         "settings": {
             "rate_hz": s.rate_hz, "chunk_s": s.chunk_s, "rates": s.rates,
             "rate_duration_s": s.rate_duration_s, "max_miss_rate": s.max_miss_rate,
@@ -475,6 +557,7 @@ pub fn human(report: &Value) -> String {
             out += &format!("  note: {}\n", line.as_str().unwrap_or(""));
         }
     }
+    out += &hops_table(report);
     out += &format!(
         "\nmaximum rate (miss rate < {}): {} Hz; against the bare timer (miss rate <= {} x its \
          late fraction at the same deadline): {} Hz\n",
@@ -533,5 +616,52 @@ pub fn human(report: &Value) -> String {
             out += &format!("  {}\n", e.as_str().unwrap_or(""));
         }
     }
+    out
+}
+
+/// The per-hop breakdown as a table: a row per segment, mean, p50 and p99 per variant.
+fn hops_table(report: &Value) -> String {
+    let hops = &report["hops"];
+    if hops
+        .as_object()
+        .is_none_or(|m| m.values().all(Value::is_null))
+    {
+        return String::new();
+    }
+    let mut out =
+        String::from("\nwhere the time goes (tapped runs), us: mean / p50 / p99 per segment\n");
+    out += &format!("  {:<16}", "segment");
+    for v in VARIANTS {
+        out += &format!(" {v:>24}");
+    }
+    out += "\n";
+    let cell = |x: &Value| {
+        format!(
+            "{} / {} / {}",
+            num(&x["mean"]),
+            num(&x["p50"]),
+            num(&x["p99"])
+        )
+    };
+    for (k, (key, _)) in SEGMENTS.iter().enumerate() {
+        out += &format!("  {key:<16}");
+        for v in VARIANTS {
+            out += &format!(" {:>24}", cell(&hops[v]["segments"][k]));
+        }
+        out += "\n";
+    }
+    out += &format!("  {:<16}", "latency (sum)");
+    for v in VARIANTS {
+        out += &format!(" {:>24}", cell(&hops[v]["latency_us"]));
+    }
+    out += "\n";
+    out += &format!("  {:<16}", "cycles joined");
+    for v in VARIANTS {
+        out += &format!(
+            " {:>24}",
+            format!("{} of {}", num(&hops[v]["joined"]), num(&hops[v]["cycles"]))
+        );
+    }
+    out += "\n";
     out
 }

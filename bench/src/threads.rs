@@ -15,7 +15,7 @@ use ipc_types::{AmpOutputs, SafetyState, SafetyStatus};
 
 use crate::chan::{Chan, ChanNet, ChanRx};
 use crate::deployment;
-use crate::observer::{LatencyRecord, Window, observe};
+use crate::observer::{LatencyRecord, NetTaps, Window, observe, open_net_taps};
 use crate::ports::{Net, Role, RxPort, TopicId};
 use crate::procfs;
 use crate::real::{POLL, RUN_SLACK};
@@ -71,13 +71,18 @@ pub fn run(source: &Path, rate_hz: u64, window: Window) -> Result<VariantRun> {
     )?;
     let loaded = &dep.loaded;
     let config = &loaded.config;
-    let mut net = ChanNet::default();
+    let mut net = ChanNet::new(window.taps);
     let plant = PlantPorts::<Chan>::open(&mut net)?;
     let io = IoPorts::<Chan>::open(&mut net)?;
     let estimator = EstimatorPorts::<Chan>::open(&mut net)?;
     let controller = ControllerPorts::<Chan>::open(&mut net)?;
     let supervisor = SupervisorPorts::<Chan>::open(&mut net)?;
     let observer_rx: ChanRx<AmpOutputs> = net.rx(TopicId::Amp, Role::Observer)?;
+    let taps = if window.taps {
+        Some(open_net_taps(&mut net)?)
+    } else {
+        None
+    };
     let driver_rx: ChanRx<SafetyStatus> = net.rx(TopicId::Status, Role::Driver)?;
 
     let stop = AtomicBool::new(false);
@@ -109,7 +114,8 @@ pub fn run(source: &Path, rate_hz: u64, window: Window) -> Result<VariantRun> {
                 .name("observer".into())
                 .spawn_scoped(scope, move || -> Result<LatencyRecord> {
                     announce();
-                    let record = observe(&observer_rx, window, &stop_now, || {
+                    let taps = taps.as_ref().map(NetTaps::<Chan>::taps);
+                    let record = observe(&observer_rx, taps, window, &stop_now, || {
                         started.store(true, Ordering::Release)
                     });
                     done.store(true, Ordering::Release);

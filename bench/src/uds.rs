@@ -159,13 +159,17 @@ impl<T: Payload> TxPort<T> for UdsTx<T> {
 #[derive(Debug)]
 pub struct UdsNet {
     dir: PathBuf,
+    /// The observer taps the chain ([`TopicId::subscribers_with`]).
+    taps: bool,
 }
 
 impl UdsNet {
-    pub fn new(dir: &Path) -> Result<UdsNet> {
+    /// The sockets under `dir`; the chain topics have the observer's taps as peers if `taps`.
+    pub fn new(dir: &Path, taps: bool) -> Result<UdsNet> {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
         Ok(UdsNet {
             dir: dir.to_path_buf(),
+            taps,
         })
     }
 }
@@ -180,7 +184,7 @@ impl Net for UdsNet {
     fn tx<T: Payload>(&mut self, topic: TopicId) -> Result<UdsTx<T>> {
         Ok(UdsTx {
             peers: topic
-                .subscribers()
+                .subscribers_with(self.taps)
                 .iter()
                 .map(|role| (socket_path(&self.dir, topic, *role), RefCell::new(None)))
                 .collect(),
@@ -211,7 +215,7 @@ mod tests {
     #[test]
     fn a_sample_sent_to_both_subscribers_arrives_once_at_each() {
         let dir = std::env::temp_dir().join(format!("exobench-uds-{}", std::process::id()));
-        let mut net = UdsNet::new(&dir).expect("dir");
+        let mut net = UdsNet::new(&dir, false).expect("dir");
         let io: UdsRx<Command> = net.rx(TopicId::Command, Role::Io).expect("io");
         let sup: UdsRx<Command> = net.rx(TopicId::Command, Role::Supervisor).expect("sup");
         let tx: UdsTx<Command> = net.tx(TopicId::Command).expect("tx");

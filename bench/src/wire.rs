@@ -41,6 +41,8 @@ struct HeaderDef {
     source_seq: u64,
     t_ns: u64,
     instance: u64,
+    woke_ns: u64,
+    sent_ns: u64,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -207,6 +209,8 @@ mod tests {
             source_seq: 6,
             t_ns: 123_456_789_000,
             instance: u64::MAX - 3,
+            woke_ns: 0,
+            sent_ns: 0,
         };
         let mut raw = RawSensors::zeroed();
         raw.header = header;

@@ -186,8 +186,16 @@ fn setup(rec: &Recording) -> Result<Setup, ReplayError> {
     Ok(Setup { config, robot })
 }
 
-/// The first field where two samples differ (by their recorded JSON form), if any.
+/// The first field where two samples differ (by their recorded JSON form), if any. The
+/// timing stamps (`Header::woke_ns`, `sent_ns`) are the wall clock of the run, not behaviour,
+/// and are not compared.
 fn first_difference(recorded: &Sample, replayed: &Sample) -> Option<(String, String, String)> {
+    let (mut recorded, mut replayed) = (*recorded, *replayed);
+    for sample in [&mut recorded, &mut replayed] {
+        let header = sample.header_mut();
+        *header = header.without_timing();
+    }
+    let (recorded, replayed) = (&recorded, &replayed);
     if recorded == replayed {
         return None;
     }
@@ -475,5 +483,30 @@ fn replay_estimator(s: &Setup, ix: &Index, report: &mut ReplayReport) {
                 return;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ipc_types::Estimate;
+
+    #[test]
+    fn replay_compares_behaviour_not_the_wall_clock_stamps_of_the_run() {
+        let mut recorded = Estimate::zeroed();
+        recorded.header.t_ns = 5_000_000;
+        recorded.q[1] = 0.25;
+        recorded.header.stamp(123_456, 124_000);
+        let mut replayed = recorded;
+        replayed.header.stamp(0, 0);
+        assert_eq!(
+            first_difference(&Sample::Estimate(recorded), &Sample::Estimate(replayed)),
+            None
+        );
+        replayed.q[1] = 0.5;
+        let (field, _, _) =
+            first_difference(&Sample::Estimate(recorded), &Sample::Estimate(replayed))
+                .expect("a changed joint value is a divergence");
+        assert_eq!(field, "q");
     }
 }

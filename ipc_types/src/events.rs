@@ -94,7 +94,8 @@ pub struct OperatorEvent {
     pub text: [u8; EVENT_TEXT_LEN],
 }
 
-const _: () = assert!(core::mem::size_of::<OperatorEvent>() == 32 + 40 + 40 + 64 + 64);
+const _: () =
+    assert!(core::mem::size_of::<OperatorEvent>() == crate::HEADER_BYTES + 40 + 40 + 64 + 64);
 
 impl Default for OperatorEvent {
     fn default() -> Self {
@@ -352,7 +353,7 @@ pub struct SupervisorCycle {
     pub recorder_seq: u64,
 }
 
-const _: () = assert!(core::mem::size_of::<SupervisorCycle>() == 32 + 8 + 64);
+const _: () = assert!(core::mem::size_of::<SupervisorCycle>() == crate::HEADER_BYTES + 8 + 64);
 
 impl SupervisorCycle {
     /// The record of a step at `now_ns` with status seq `step_seq` by supervisor `instance`
@@ -377,6 +378,8 @@ impl SupervisorCycle {
                 source_seq: raw_seq,
                 t_ns: now_ns,
                 instance,
+                woke_ns: 0,
+                sent_ns: 0,
             },
             present: bit(raw, cycle_input_bits::RAW)
                 | bit(estimate, cycle_input_bits::ESTIMATE)

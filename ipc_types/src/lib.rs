@@ -44,6 +44,31 @@ pub struct Header {
     pub t_ns: u64,
     /// Identifies the publishing process instance; changes when the publisher restarts.
     pub instance: u64,
+    /// When the publishing stage had the input this sample was computed from: its wait
+    /// returned (CLOCK_MONOTONIC ns in every mode, also in lockstep). With [`Self::sent_ns`],
+    /// the timing of the hop that brought the input and of the stage's work on it. Timing only:
+    /// no step function reads it. 0 where the publisher is not a cycle stage.
+    pub woke_ns: u64,
+    /// CLOCK_MONOTONIC ns just before this sample was published (0: as [`Self::woke_ns`]).
+    pub sent_ns: u64,
+}
+
+/// Bytes of [`Header`] in every sample.
+pub const HEADER_BYTES: usize = 48;
+
+impl Header {
+    /// Stamps the stage's timing: it had its input at `woke_ns` and publishes at `sent_ns`.
+    pub fn stamp(&mut self, woke_ns: u64, sent_ns: u64) {
+        self.woke_ns = woke_ns;
+        self.sent_ns = sent_ns;
+    }
+
+    /// This header as the stage's step function made it: without the timing stamps (which
+    /// differ from run to run even in lockstep; replay compares the rest).
+    pub fn without_timing(mut self) -> Header {
+        self.stamp(0, 0);
+        self
+    }
 }
 
 /// Bits of [`HwSensors::inputs`] and [`RawSensors::inputs`] (digital inputs of the robot).
@@ -337,17 +362,22 @@ pub struct GroundTruth {
     pub patient_torque_nm: JointArray,
 }
 
-const _: () = assert!(core::mem::size_of::<Header>() == 32);
-const _: () = assert!(core::mem::size_of::<HwSensors>() == 32 + 16 + 64 + 32 + 32 + 48);
-const _: () = assert!(core::mem::size_of::<AmpOutputs>() == 32 + 8 + 64);
-const _: () = assert!(core::mem::size_of::<SafetyOutputs>() == 32 + 16);
+const _: () = assert!(core::mem::size_of::<Header>() == HEADER_BYTES);
 const _: () =
-    assert!(core::mem::size_of::<RawSensors>() == 32 + 24 + 16 + 64 * 2 + 32 + 64 * 3 + 96);
-const _: () = assert!(core::mem::size_of::<Estimate>() == 32 + 16 + 64 * 3 + 48);
-const _: () = assert!(core::mem::size_of::<Command>() == 32 + 16 + 64 * 4);
-const _: () = assert!(core::mem::size_of::<SafetyStatus>() == 32 + 32 + 24 + 8 * SERVICE_COUNT);
-const _: () = assert!(core::mem::size_of::<ClockTick>() == 40);
-const _: () = assert!(core::mem::size_of::<GroundTruth>() == 32 + 24 + 32 + 16 + 64 * 5);
+    assert!(core::mem::size_of::<HwSensors>() == crate::HEADER_BYTES + 16 + 64 + 32 + 32 + 48);
+const _: () = assert!(core::mem::size_of::<AmpOutputs>() == crate::HEADER_BYTES + 8 + 64);
+const _: () = assert!(core::mem::size_of::<SafetyOutputs>() == crate::HEADER_BYTES + 16);
+const _: () = assert!(
+    core::mem::size_of::<RawSensors>() == crate::HEADER_BYTES + 24 + 16 + 64 * 2 + 32 + 64 * 3 + 96
+);
+const _: () = assert!(core::mem::size_of::<Estimate>() == crate::HEADER_BYTES + 16 + 64 * 3 + 48);
+const _: () = assert!(core::mem::size_of::<Command>() == crate::HEADER_BYTES + 16 + 64 * 4);
+const _: () = assert!(
+    core::mem::size_of::<SafetyStatus>() == crate::HEADER_BYTES + 32 + 24 + 8 * SERVICE_COUNT
+);
+const _: () = assert!(core::mem::size_of::<ClockTick>() == crate::HEADER_BYTES + 8);
+const _: () =
+    assert!(core::mem::size_of::<GroundTruth>() == crate::HEADER_BYTES + 24 + 32 + 16 + 64 * 5);
 
 /// Joint index meaning "no joint".
 pub const NO_JOINT: u32 = u32::MAX;
@@ -389,6 +419,8 @@ const H0: Header = Header {
     source_seq: 0,
     t_ns: 0,
     instance: 0,
+    woke_ns: 0,
+    sent_ns: 0,
 };
 const J0: JointArray = [0.0; MAX_JOINTS];
 

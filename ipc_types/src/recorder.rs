@@ -42,7 +42,8 @@ pub struct RecorderStatus {
     pub bytes_written: u64,
 }
 
-const _: () = assert!(core::mem::size_of::<RecorderStatus>() == 32 + 8 + 128 * 2 + 16);
+const _: () =
+    assert!(core::mem::size_of::<RecorderStatus>() == crate::HEADER_BYTES + 8 + 128 * 2 + 16);
 
 crate::topics::topic_marker!(
     /// recorder -> supervisor, exoctl: the recorder's heartbeat.

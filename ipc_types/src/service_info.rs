@@ -119,8 +119,10 @@ pub struct ServiceInfo {
 /// Length of [`ServiceInfo::config_hash`].
 pub const CONFIG_HASH_BYTES: usize = 16;
 
-const _: () =
-    assert!(core::mem::size_of::<ServiceInfo>() == 32 + 12 * 4 + 11 * 8 + CONFIG_HASH_BYTES);
+const _: () = assert!(
+    core::mem::size_of::<ServiceInfo>()
+        == crate::HEADER_BYTES + 12 * 4 + 11 * 8 + CONFIG_HASH_BYTES
+);
 
 impl ServiceInfo {
     /// A report with every field zero (service io, nothing requested, nothing in effect).
@@ -131,6 +133,8 @@ impl ServiceInfo {
                 source_seq: 0,
                 t_ns: 0,
                 instance: 0,
+                woke_ns: 0,
+                sent_ns: 0,
             },
             service: 0,
             pid: 0,

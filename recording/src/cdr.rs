@@ -303,11 +303,13 @@ pub(crate) fn schema_with_header(fields: &[(String, &str)], uses_header: bool) -
     text
 }
 
-const HEADER_FIELDS: [(&str, &str); 4] = [
+const HEADER_FIELDS: [(&str, &str); 6] = [
     ("uint64", "seq"),
     ("uint64", "source_seq"),
     ("uint64", "t_ns"),
     ("uint64", "instance"),
+    ("uint64", "woke_ns"),
+    ("uint64", "sent_ns"),
 ];
 
 impl CdrField for ipc_types::Header {
@@ -315,7 +317,14 @@ impl CdrField for ipc_types::Header {
         "exo/Header".to_string()
     }
     fn put(&self, w: &mut CdrWriter<'_>) {
-        for v in [self.seq, self.source_seq, self.t_ns, self.instance] {
+        for v in [
+            self.seq,
+            self.source_seq,
+            self.t_ns,
+            self.instance,
+            self.woke_ns,
+            self.sent_ns,
+        ] {
             CdrPrimitive::put(&v, w);
         }
     }
@@ -325,12 +334,14 @@ impl CdrField for ipc_types::Header {
             source_seq: <u64 as CdrPrimitive>::get(r)?,
             t_ns: <u64 as CdrPrimitive>::get(r)?,
             instance: <u64 as CdrPrimitive>::get(r)?,
+            woke_ns: <u64 as CdrPrimitive>::get(r)?,
+            sent_ns: <u64 as CdrPrimitive>::get(r)?,
         })
     }
     fn json(&self, out: &mut String) {
         out.push_str(&format!(
-            "{{\"seq\":{},\"source_seq\":{},\"t_ns\":{},\"instance\":{}}}",
-            self.seq, self.source_seq, self.t_ns, self.instance
+            "{{\"seq\":{},\"source_seq\":{},\"t_ns\":{},\"instance\":{},\"woke_ns\":{},\"sent_ns\":{}}}",
+            self.seq, self.source_seq, self.t_ns, self.instance, self.woke_ns, self.sent_ns
         ));
     }
     fn example(counter: &mut u64) -> Self {
@@ -339,6 +350,8 @@ impl CdrField for ipc_types::Header {
             source_seq: <u64 as CdrPrimitive>::example(counter),
             t_ns: <u64 as CdrPrimitive>::example(counter),
             instance: <u64 as CdrPrimitive>::example(counter),
+            woke_ns: <u64 as CdrPrimitive>::example(counter),
+            sent_ns: <u64 as CdrPrimitive>::example(counter),
         }
     }
 }

@@ -165,6 +165,10 @@ macro_rules! sample_impl {
             pub fn header(&self) -> &Header {
                 match self { $(Sample::$variant(s) => &s.header),* }
             }
+            /// The sample's header, to change.
+            pub fn header_mut(&mut self) -> &mut Header {
+                match self { $(Sample::$variant(s) => &mut s.header),* }
+            }
             /// The CDR message body (into `out`, cleared first).
             pub fn encode(&self, out: &mut Vec<u8>) {
                 match self { $(Sample::$variant(s) => s.encode(out)),* }

@@ -95,6 +95,26 @@ fn the_smoke_run_reports_every_figure_for_every_variant() {
             );
         }
     }
+    // The per-hop breakdown: every variant's tapped cycles, cut into segments whose means add
+    // up to the mean latency of those cycles (nothing unattributed).
+    for variant in ["iceoryx2", "threads", "uds"] {
+        let h = &r["hops"][variant];
+        assert!(
+            h["joined"].as_u64().is_some_and(|n| n > 0),
+            "{variant}: no cycle joined: {h}"
+        );
+        let segments = h["segments"].as_array().expect("segments");
+        assert_eq!(segments.len(), 11, "{h}");
+        let sum: f64 = segments
+            .iter()
+            .map(|seg| finite(&seg["mean"], &format!("{variant} {}", seg["segment"])))
+            .sum();
+        let mean = finite(&h["latency_us"]["mean"], &format!("{variant} tapped mean"));
+        assert!(
+            (sum - mean).abs() <= 0.1 * 12.0,
+            "{variant}: segments add up to {sum} us, the latency to {mean} us: {h}"
+        );
+    }
     for pair in ["iceoryx2_vs_threads", "iceoryx2_vs_uds"] {
         for key in ["p50", "p99", "p999", "max"] {
             assert!(finite(&r["ratios"][pair][key], pair) > 0.0);

@@ -46,6 +46,8 @@ fn header(seq: u64, t_ns: u64) -> Header {
         source_seq: seq,
         t_ns,
         instance: 7,
+        woke_ns: 0,
+        sent_ns: 0,
     }
 }
 

@@ -3,7 +3,7 @@
 //! just used and the newest status (which may be the supervisor's verdict on that command).
 
 use anyhow::Result;
-use cycle::{IDLE_WAIT, RxPort, Shell, TxPort};
+use cycle::{Clock, IDLE_WAIT, RxPort, Shell, TxPort};
 use ipc_types::{Command, ControlMode, Estimate, SafetyStatus};
 
 use crate::Controller;
@@ -32,10 +32,12 @@ pub trait ControllerShell: Shell {
     fn mode_changed(&mut self, _mode: ControlMode) {}
 }
 
-/// Runs the controller until `shell.stop()` or an error of a port.
+/// Runs the controller until `shell.stop()` or an error of a port; `clock` stamps the
+/// commands' timing (`Header::woke_ns`, `sent_ns`).
 pub fn run(
     core: &mut Controller,
     ports: ControllerPorts<'_>,
+    clock: &dyn Clock,
     shell: &mut dyn ControllerShell,
 ) -> Result<()> {
     let mut status: Option<SafetyStatus> = None;
@@ -44,14 +46,16 @@ pub fn run(
     while !shell.stop() {
         shell.tick();
         ports.estimate.wait(IDLE_WAIT)?;
+        let woke_ns = clock.now_ns();
         if let Some(s) = ports.status.latest()? {
             status = Some(s);
         }
         if let Some(estimate) = ports.estimate.latest()? {
-            let command = core.step(&estimate, status.as_ref());
+            let mut command = core.step(&estimate, status.as_ref());
             if shell.hung_at(command.header.t_ns) {
                 break;
             }
+            command.header.stamp(woke_ns, clock.now_ns());
             ports.command.send(&command)?;
             last_estimate = Some(estimate);
         }

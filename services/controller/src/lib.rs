@@ -1053,6 +1053,8 @@ impl Controller {
             source_seq: cmd.header.source_seq,
             t_ns: cmd.header.t_ns,
             instance: self.instance,
+            woke_ns: 0,
+            sent_ns: 0,
         };
         cmd.mode = self.mode.as_u32();
         self.seq = self.seq.wrapping_add(1);

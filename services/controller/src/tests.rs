@@ -66,6 +66,8 @@ fn estimate(i: u64, q: &JointArray, qd: &JointArray, dof: usize) -> Estimate {
         source_seq: i,
         t_ns: at(i),
         instance: 5,
+        woke_ns: 0,
+        sent_ns: 0,
     };
     e.n_joints = dof as u32;
     e.referenced = 1;
@@ -160,7 +162,9 @@ fn headers_follow_the_rules() {
                 seq: i,
                 source_seq: 900 + i,
                 t_ns: at(i),
-                instance: 0x1234
+                instance: 0x1234,
+                woke_ns: 0,
+                sent_ns: 0
             }
         );
         assert_eq!(cmd.n_joints as usize, robot.dof());
@@ -1436,7 +1440,7 @@ mod controller_loop {
             answers: Vec::new(),
             modes: Vec::new(),
         };
-        run(&mut core, ports, &mut operator).unwrap();
+        run(&mut core, ports, clock.as_ref(), &mut operator).unwrap();
         operator
     }
 
@@ -1494,6 +1498,11 @@ mod controller_loop {
         assert!(accepted(&resp), "{resp:?}");
         let sent = commands.sent.sent();
         assert_eq!(sent[1].1.mode, ControlMode::Passive.as_u32());
+        // Every command says when the controller had its estimate, and when it was sent.
+        for (i, (published_at, command)) in sent.iter().enumerate() {
+            assert_eq!(command.header.woke_ns, at(i as u64) + 100_000);
+            assert_eq!(command.header.sent_ns, *published_at);
+        }
         assert_eq!(
             sent[2].1.mode,
             ControlMode::Hold.as_u32(),

@@ -298,6 +298,8 @@ impl Estimator {
             source_seq: raw.header.seq,
             t_ns,
             instance: self.instance,
+            woke_ns: 0,
+            sent_ns: 0,
         };
         self.seq = self.seq.wrapping_add(1);
         Estimate {

@@ -60,6 +60,8 @@ impl Sensors {
             source_seq: self.seq,
             t_ns,
             instance: 9,
+            woke_ns: 0,
+            sent_ns: 0,
         };
         self.seq += 1;
         raw.n_joints = n as u32;
@@ -514,7 +516,9 @@ fn headers_follow_the_rules() {
                 seq: i,
                 source_seq: raw.header.seq,
                 t_ns: raw.header.t_ns,
-                instance: 0xABCD
+                instance: 0xABCD,
+                woke_ns: 0,
+                sent_ns: 0
             }
         );
         assert_eq!(e.n_joints as usize, robot.dof());
@@ -659,11 +663,19 @@ fn the_loop_publishes_an_estimate_for_every_raw_sample_in_order() {
         raw: &raw,
         estimate: &estimates,
     };
-    run(&mut core, ports, &mut stop).unwrap();
+    run(&mut core, ports, clock.as_ref(), &mut stop).unwrap();
     let sent = estimates.sent();
     let stamps: Vec<u64> = sent.iter().map(|(_, e)| e.header.t_ns).collect();
     let expected: Vec<u64> = (0..6).map(|i| T0_NS + i * PERIOD_NS).collect();
     assert_eq!(stamps, expected);
     assert_eq!(sent[3].0, sent[4].0, "the queued pair goes out together");
+    // The timing stamps: each estimate says when the estimator woke for its raw sample (the
+    // queued pair at once, one period late) and when it was published.
+    let woke: Vec<u64> = sent.iter().map(|(_, e)| e.header.woke_ns).collect();
+    let t = |i: u64| T0_NS + i * PERIOD_NS;
+    assert_eq!(woke, vec![t(0), t(1), t(2), t(4), t(4), t(5)]);
+    for (published_at, e) in &sent {
+        assert_eq!(e.header.sent_ns, *published_at);
+    }
     assert!(stop.ticks > 0);
 }

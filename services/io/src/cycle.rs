@@ -69,13 +69,15 @@ pub fn run(
         let Some(hw) = hardware.read(IDLE_WAIT)? else {
             continue;
         };
+        let sensors_woke_ns = clock.now_ns();
         shell.fault_requests()?;
-        let Some(raw) = core.convert(&hw) else {
+        let Some(mut raw) = core.convert(&hw) else {
             continue;
         };
         if shell.hung_at(raw.header.t_ns) {
             break;
         }
+        raw.header.stamp(sensors_woke_ns, clock.now_ns());
         ports.raw.send(&raw)?;
 
         // Wait for the command computed from this sample, until the output deadline.
@@ -97,7 +99,9 @@ pub fn run(
             },
             |left| ports.command.wait(left),
         )?;
-        let out = core.output(cycle_t, command.as_ref(), status.current.as_ref());
+        let command_woke_ns = clock.now_ns();
+        let mut out = core.output(cycle_t, command.as_ref(), status.current.as_ref());
+        out.header.stamp(command_woke_ns, clock.now_ns());
         hardware.write(&out)?;
     }
     Ok(())

@@ -123,6 +123,8 @@ impl IoCore {
             source_seq: hw.header.seq,
             t_ns: hw.header.t_ns,
             instance: self.instance,
+            woke_ns: 0,
+            sent_ns: 0,
         };
         self.raw_seq += 1;
         raw.n_joints = self.dof as u32;
@@ -218,6 +220,8 @@ impl IoCore {
             source_seq: command.map_or(0, |c| c.header.seq),
             t_ns: cycle_t_ns,
             instance: self.instance,
+            woke_ns: 0,
+            sent_ns: 0,
         };
         self.out_seq += 1;
         out.n_joints = self.dof as u32;

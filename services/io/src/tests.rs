@@ -23,6 +23,8 @@ fn hw(robot: &Robot, seq: u64, t_ns: u64) -> HwSensors {
         source_seq: 0,
         t_ns,
         instance: 5,
+        woke_ns: 0,
+        sent_ns: 0,
     };
     hw.n_joints = robot.dof() as u32;
     hw.n_ft = robot.ft_sensors.len() as u32;
@@ -50,6 +52,8 @@ fn command(robot: &Robot, t_ns: u64, current: f64) -> Command {
         source_seq: 0,
         t_ns,
         instance: 3,
+        woke_ns: 0,
+        sent_ns: 0,
     };
     c.n_joints = robot.dof() as u32;
     for j in 0..robot.dof() {
@@ -125,7 +129,9 @@ fn raw_header_has_own_seq_source_seq_time_and_instance() {
             seq: 0,
             source_seq: 40,
             t_ns: T0,
-            instance: 77
+            instance: 77,
+            woke_ns: 0,
+            sent_ns: 0
         }
     );
     assert_eq!(
@@ -134,7 +140,9 @@ fn raw_header_has_own_seq_source_seq_time_and_instance() {
             seq: 1,
             source_seq: 41,
             t_ns: T0 + PERIOD,
-            instance: 77
+            instance: 77,
+            woke_ns: 0,
+            sent_ns: 0
         }
     );
 }
@@ -195,7 +203,9 @@ fn all_conditions_met_writes_the_command() {
             seq: 0,
             source_seq: 9,
             t_ns: T0,
-            instance: 77
+            instance: 77,
+            woke_ns: 0,
+            sent_ns: 0
         }
     );
     let raw = io.convert(&hw(&robot, 1, T0 + PERIOD)).unwrap();
@@ -432,7 +442,7 @@ proptest! {
         {
             t += PERIOD;
             let mut c = Command::zeroed();
-            c.header = Header { seq: k as u64, source_seq: 0, t_ns: t - cmd_age * PERIOD / 2, instance: 1 };
+            c.header = Header { seq: k as u64, source_seq: 0, t_ns: t - cmd_age * PERIOD / 2, instance: 1, woke_ns: 0, sent_ns: 0 };
             c.n_joints = if n_joints >= 8 { robot.dof() as u32 } else { n_joints };
             c.current_a = currents;
             let mut s = SafetyStatus::zeroed();
@@ -550,6 +560,14 @@ mod io_loop {
         assert_eq!(out.enable, joint_mask(rig.robot.dof()));
         assert_eq!(out.current_a[0], 0.4);
         assert_eq!(core.commands_missed(), 0);
+        // The timing stamps: raw says io had the sample at T0, the output that io had the
+        // command 300 us later; each is sent when stamped (no time passes in a step here).
+        let raw = rig.raw.sent()[0].1;
+        assert_eq!((raw.header.woke_ns, raw.header.sent_ns), (T0, T0));
+        assert_eq!(
+            (out.header.woke_ns, out.header.sent_ns),
+            (T0 + 300 * US, T0 + 300 * US)
+        );
     }
 
     #[test]

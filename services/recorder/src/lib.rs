@@ -131,6 +131,8 @@ pub fn heartbeat(
             source_seq: 0,
             t_ns: writer.newest_t_ns,
             instance,
+            woke_ns: 0,
+            sent_ns: 0,
         },
         n_streams: counters.streams.len().min(MAX_RECORDED_STREAMS) as u32,
         dropped: counters.total_dropped(),
@@ -257,6 +259,8 @@ mod tests {
             source_seq: 0,
             t_ns: 0,
             instance,
+            woke_ns: 0,
+            sent_ns: 0,
         }
     }
 

@@ -72,6 +72,9 @@ pub fn run(
         ports.truth.send(&truth)
     };
     publish_truth(plant, 0.0)?;
+    // When the plant woke for the coming sample instant (real time: the sleep at the end of the
+    // previous cycle), for the sensors' timing stamp.
+    let mut sample_woke_ns: Option<u64> = None;
 
     while !shell.stop() {
         shell.tick();
@@ -92,7 +95,10 @@ pub fn run(
             }
             Pace::Lockstep { pacer: None, .. } => {}
         }
-        ports.sensors.send(&plant.sensors())?;
+        let mut sensors = plant.sensors();
+        let woke_ns = sample_woke_ns.take().unwrap_or_else(|| clock.now_ns());
+        sensors.header.stamp(woke_ns, clock.now_ns());
+        ports.sensors.send(&sensors)?;
         ports.clock.send(&plant.tick())?;
 
         let mut amp: Option<AmpOutputs> = None;
@@ -130,6 +136,7 @@ pub fn run(
             Pace::RealTime => {
                 // Outputs for this cycle must be there before the next sample instant.
                 clock.sleep_until_ns(cycle_t + period_ns);
+                sample_woke_ns = Some(clock.now_ns());
                 collect()?;
             }
         }

@@ -378,6 +378,8 @@ impl Plant {
             source_seq: 0,
             t_ns: self.t_ns(),
             instance: self.instance,
+            woke_ns: 0,
+            sent_ns: 0,
         }
     }
 

@@ -1904,6 +1904,12 @@ mod plant_loop {
         assert_eq!(truth[0].0, T0 - PERIOD, "ground truth from the start");
         assert_eq!(truth[1].0, T0 + PERIOD, "then after each step");
         assert_eq!(truth[0].1.flags & truth_bits::LOCKSTEP, 0);
+        // The sensors' timing stamps: the plant woke for each sample instant on its timer
+        // (from the second on, the sleep at the end of the cycle before) and sent at once.
+        for (at, sensors) in rig.sensors.sent() {
+            assert_eq!(sensors.header.woke_ns, sensors.header.t_ns);
+            assert_eq!(sensors.header.sent_ns, at);
+        }
     }
 
     #[test]

@@ -171,6 +171,7 @@ pub fn run(
             || inputs.gather(&ports, now),
             |left| ports.command.wait(left),
         )?;
+        let woke_ns = clock.now_ns();
         // If this process fell behind while gathering, the time base has moved on: judge the
         // inputs at the newest time, so that a sample is never "from the future" only because
         // the supervisor itself was late (and the gap in its own cycles shows instead).
@@ -189,6 +190,9 @@ pub fn run(
         let mut out = core.step(&inputs.for_step(), now);
         shell.persist(core);
         shell.before_send(&mut out, now);
+        let sent_ns = clock.now_ns();
+        out.status.header.stamp(woke_ns, sent_ns);
+        out.outputs.header.stamp(woke_ns, sent_ns);
         ports.status.send(&out.status)?;
         ports.outputs.send(&out.outputs)?;
         shell.stepped(&out, now, inputs.headers());

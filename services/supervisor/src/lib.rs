@@ -1410,6 +1410,8 @@ impl Supervisor {
             source_seq: raw.map_or(0, |r| r.header.seq),
             t_ns: now_ns,
             instance: self.instance,
+            woke_ns: 0,
+            sent_ns: 0,
         };
         self.seq += 1;
         header

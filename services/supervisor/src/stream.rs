@@ -122,6 +122,8 @@ mod tests {
             source_seq: 0,
             t_ns,
             instance,
+            woke_ns: 0,
+            sent_ns: 0,
         }
     }
 

@@ -211,6 +211,8 @@ impl Rig {
             source_seq: 0,
             t_ns: self.t,
             instance: self.samples.raw.header.instance,
+            woke_ns: 0,
+            sent_ns: 0,
         };
         self.seqs[0] += 1;
         raw.n_joints = self.n as u32;
@@ -310,6 +312,8 @@ impl Rig {
             source_seq: 0,
             t_ns: self.t,
             instance: self.samples.est.header.instance,
+            woke_ns: 0,
+            sent_ns: 0,
         };
         self.seqs[1] += 1;
         est.n_joints = self.n as u32;
@@ -329,6 +333,8 @@ impl Rig {
             source_seq: 0,
             t_ns: self.t,
             instance: self.samples.cmd.header.instance,
+            woke_ns: 0,
+            sent_ns: 0,
         };
         self.seqs[2] += 1;
         cmd.n_joints = self.n as u32;

@@ -13,7 +13,7 @@ use ipc_types::topics::{CONTROL_BUFFER, CommandTopic, EstimateTopic, SafetyStatu
 use ipc_types::{Command, ControlMode, Estimate, SafetyStatus};
 use service_common::shell::ServiceShell;
 use service_common::tamper::Tamper;
-use service_common::{Presence, Receiver, Sender, Server, log};
+use service_common::{MonotonicClock, Presence, Receiver, Sender, Server, log};
 
 const NAME: &str = "controller";
 
@@ -82,5 +82,5 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
         status: &status_rx,
         command: &command,
     };
-    controller::cycle::run(&mut core, ports, &mut shell)
+    controller::cycle::run(&mut core, ports, &MonotonicClock, &mut shell)
 }

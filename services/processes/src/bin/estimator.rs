@@ -10,7 +10,7 @@ use ipc_types::tamper::TamperEstimatorService;
 use ipc_types::topics::{CONTROL_BUFFER, EstimateTopic, RawTopic};
 use service_common::shell::ServiceShell;
 use service_common::tamper::Tamper;
-use service_common::{Presence, Receiver, Sender, log};
+use service_common::{MonotonicClock, Presence, Receiver, Sender, log};
 
 const NAME: &str = "estimator";
 
@@ -41,5 +41,5 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
         raw: &raw_rx,
         estimate: &estimate,
     };
-    estimator::cycle::run(&mut core, ports, &mut shell)
+    estimator::cycle::run(&mut core, ports, &MonotonicClock, &mut shell)
 }
