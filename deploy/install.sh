@@ -82,6 +82,7 @@ fi
 for unit in "$repo"/deploy/systemd/*; do
     install_file 0644 "$unit" "/etc/systemd/system/$(basename "$unit")"
 done
+install_file 0644 "$repo/deploy/udev/60-exo-cpu-latency.rules" /etc/udev/rules.d/60-exo-cpu-latency.rules
 install_file 0644 "$repo/deploy/README.md" /opt/exo/share/doc/deploy/README.md
 install_file 0644 "$repo/deploy/sysusers.d/exo.conf" /usr/lib/sysusers.d/exo.conf
 
@@ -116,6 +117,14 @@ say "${check#* supervisor: }"
 if [ "$root" = / ] && [ -d /run/systemd/system ]; then
     systemctl daemon-reload
     say "systemctl daemon-reload"
+fi
+# The udev rule takes effect at the next boot, or now where udev runs.
+if [ "$root" = / ] && command -v udevadm >/dev/null && [ -e /sys/class/misc/cpu_dma_latency ]; then
+    if udevadm control --reload && udevadm trigger --action=add /sys/class/misc/cpu_dma_latency; then
+        say "udev: /dev/cpu_dma_latency is now the exo group's ($(stat -c %G /dev/cpu_dma_latency))"
+    else
+        say "udev did not apply the rule now; it will at the next boot"
+    fi
 fi
 say "done. Start the stack with: systemctl start exo.target; watch it with: journalctl -f -u 'exo-*'"
 say "operate it as the exo user: sudo -u exo exoctl status"

@@ -63,6 +63,13 @@ fn spawn_stage<'scope, 'env>(
 
 /// Runs the threaded variant at `rate_hz` for one window.
 pub fn run(source: &Path, rate_hz: u64, window: Window) -> Result<VariantRun> {
+    let result = run_window(source, rate_hz, window);
+    // The io and plant threads' CPU idle latency request is this process's: it ends with them.
+    service_common::realtime::release_cpu_latency();
+    result
+}
+
+fn run_window(source: &Path, rate_hz: u64, window: Window) -> Result<VariantRun> {
     let dep = deployment::new(
         source,
         "threads",

@@ -392,6 +392,14 @@ pub struct RealtimeConfig {
     /// staleness budget and publishes them (`exoctl status`). 0: no probe. It never refuses to
     /// run: it tells the operator whether stops for stale streams are to be expected.
     pub probe_ms: u64,
+    /// The deepest CPU idle state allowed while the stack runs, as the exit latency in µs the
+    /// kernel may not exceed (its PM QoS CPU latency request, `/dev/cpu_dma_latency`). Held by
+    /// io, the process whose wake-up begins every cycle ([`Self::holds_cpu_latency`]), for as
+    /// long as it runs; the request is machine-wide, so every stage (and the simulated plant)
+    /// wakes under it. 0: idle CPUs poll instead of halting, so a wake-up costs no exit from an
+    /// idle state (on this VM the plant's timer wakes about 25 µs sooner at the median). None
+    /// (the default): no request.
+    pub cpu_latency_us: Option<u64>,
     /// The CPUs each process may run on (`[realtime.cpus]`, e.g. `io = [0]`), applied at start
     /// in real-time operation; a service not listed runs wherever the kernel puts it. The
     /// systemd units' `CPUAffinity=` say the same (checked by the deployment tests).
@@ -472,12 +480,16 @@ impl Default for RealtimeConfig {
             estimator_priority: 80,
             controller_priority: 80,
             probe_ms: 2000,
+            cpu_latency_us: None,
             cpus: CpuPlacement::default(),
         }
     }
 }
 
 impl RealtimeConfig {
+    /// The largest [`Self::cpu_latency_us`]: beyond a few ms no idle state is deeper.
+    pub const MAX_CPU_LATENCY_US: u64 = 10_000;
+
     /// The configured priority of the named service, if it is a cycle process.
     pub fn priority_of(&self, service: &str) -> Option<u64> {
         match service {
@@ -488,6 +500,12 @@ impl RealtimeConfig {
             "controller" => Some(self.controller_priority),
             _ => None,
         }
+    }
+
+    /// True for the process that holds [`Self::cpu_latency_us`]: io, whose wake-up on the
+    /// electronics' data begins every cycle (one holder is enough: the request is machine-wide).
+    pub fn holds_cpu_latency(service: &str) -> bool {
+        service == "io"
     }
 
     fn validate(&self) -> Result<(), InvalidValue> {
@@ -501,6 +519,9 @@ impl RealtimeConfig {
             check_range_u64(key, value, 1, 99)?;
         }
         check_range_u64("realtime.probe_ms", self.probe_ms, 0, 10_000)?;
+        if let Some(us) = self.cpu_latency_us {
+            check_range_u64("realtime.cpu_latency_us", us, 0, Self::MAX_CPU_LATENCY_US)?;
+        }
         self.cpus.validate()
     }
 }

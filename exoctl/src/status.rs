@@ -408,6 +408,7 @@ pub fn realtime_json(info: &ServiceInfo) -> Value {
         "sched_fifo": fifo,
         "memory_lock": lock,
         "stack_prefault": setting_json(info, rt_bits::STACK_PREFAULT, info.stack_prefault_note),
+        "cpu_latency": setting_json(info, rt_bits::CPU_LATENCY, info.cpu_latency_note),
         "cpus": {
             "allowed": cpu_mask_list(info.cpus_allowed),
             "online": cpu_mask_list(info.cpus_online),
@@ -551,8 +552,15 @@ fn realtime_text(rt: &Value) -> Option<String> {
         lock_text += &format!(" ({} KiB)", lock["locked_kib"]);
     }
     let cpus = &rt["cpus"];
+    // Only io holds the CPU idle latency request: shown where it was asked for.
+    let cpu_latency = &rt["cpu_latency"];
+    let cpu_latency_text = if cpu_latency["requested"].as_bool().unwrap_or(false) {
+        format!("; {}", yes_no(cpu_latency, "CPU idle latency held".into()))
+    } else {
+        String::new()
+    };
     Some(format!(
-        "{}; {}; {}; CPUs {}{}",
+        "{}; {}; {}{cpu_latency_text}; CPUs {}{}",
         yes_no(fifo, fifo_name),
         lock_text,
         yes_no(&rt["stack_prefault"], "stack pre-faulted".into()),
@@ -592,6 +600,18 @@ mod tests {
         );
         assert!(line.contains("memory locked: yes (9000 KiB)"), "{line}");
         assert!(line.ends_with("CPUs 0-1"), "{line}");
+        assert!(!line.contains("idle latency"), "not asked for: {line}");
         assert_eq!(realtime_text(&Value::Null), None);
+        // io asked for the CPU idle latency request, and its unit hid the device.
+        let io = ServiceInfo {
+            requested: rt_bits::CPU_LATENCY,
+            cpu_latency_note: RealtimeNote::Unavailable.as_u32(),
+            ..info
+        };
+        let line = realtime_text(&realtime_json(&io)).expect("a line");
+        assert!(
+            line.contains("CPU idle latency held: no (unavailable here"),
+            "{line}"
+        );
     }
 }

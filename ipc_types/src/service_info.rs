@@ -24,6 +24,9 @@ pub mod rt_bits {
     /// The process may run on a subset of the online CPUs only (systemd `CPUAffinity=`). Never
     /// requested by the configuration: the unit file sets it.
     pub const CPU_AFFINITY: u32 = 1 << 3;
+    /// The machine's CPU idle latency request (`realtime.cpu_latency_us`) is held by this
+    /// process.
+    pub const CPU_LATENCY: u32 = 1 << 4;
 }
 
 wire_enum! {
@@ -45,6 +48,9 @@ wire_enum! {
         NotAsRequested = 5 => "not_as_requested",
         /// Any other error (the service's log says which).
         Failed = 6 => "failed",
+        /// The kernel interface is missing or hidden from the process (a unit without access
+        /// to the device; the service's log says which).
+        Unavailable = 7 => "unavailable",
     }
 }
 
@@ -59,6 +65,7 @@ impl RealtimeNote {
             Self::LimitTooLow => "refused: the resource limit is too low",
             Self::NotAsRequested => "not as requested",
             Self::Failed => "failed (see the service's log)",
+            Self::Unavailable => "unavailable here (see the service's log)",
         }
     }
 }
@@ -90,7 +97,8 @@ pub struct ServiceInfo {
     pub affinity_note: u32,
     /// Soft RLIMIT_RTPRIO (the highest SCHED_FIFO priority an unprivileged process may take).
     pub rtprio_limit: u32,
-    pub _reserved: u32,
+    /// [`RealtimeNote`] as u32 of the CPU idle latency request ([`rt_bits::CPU_LATENCY`]).
+    pub cpu_latency_note: u32,
     /// Soft RLIMIT_MEMLOCK in KiB (`u64::MAX`: unlimited).
     pub memlock_limit_kib: u64,
     /// Locked memory in KiB (VmLck).
@@ -147,7 +155,7 @@ impl ServiceInfo {
             stack_prefault_note: 0,
             affinity_note: 0,
             rtprio_limit: 0,
-            _reserved: 0,
+            cpu_latency_note: 0,
             memlock_limit_kib: 0,
             locked_kib: 0,
             cpus_allowed: 0,

@@ -1,5 +1,6 @@
-//! Real-time setup of a cycle process: locked memory, SCHED_FIFO at the configured priority and
-//! a pre-faulted stack, applied where the process is permitted to, never in lockstep; then what
+//! Real-time setup of a cycle process: locked memory, SCHED_FIFO at the configured priority, a
+//! pre-faulted stack and (io) the machine's CPU idle latency request, applied where
+//! the process is permitted to, never in lockstep; then what
 //! the kernel reports as in effect, for the log (once) and for `exoctl status` (as
 //! [`ServiceInfo`]).
 //!
@@ -7,7 +8,10 @@
 //! priority, locked memory, limits and CPUs back from `/proc/self` (std file reads, no unsafe),
 //! so a unit file's `CPUSchedulingPolicy=` or `CPUAffinity=` shows up as it really is.
 
-use exo_config::{SimMode, StackConfig};
+use std::io::Write;
+use std::sync::Mutex;
+
+use exo_config::{RealtimeConfig, SimMode, StackConfig};
 use iceoryx2_bb_posix::memory_lock::{LockMode, MemoryLock, MemoryLockAllError};
 use iceoryx2_bb_posix::process::{Process, ProcessGetSchedulerError, ProcessSetSchedulerError};
 use iceoryx2_bb_posix::scheduler::Scheduler;
@@ -18,6 +22,13 @@ use ipc_types::service_info::{RealtimeNote, ServiceInfo, rt_bits};
 /// Bytes of stack touched at start: far more than any cycle path uses (the cores keep their
 /// state in fixed-size arrays), far less than the 8 MiB default stack.
 pub const STACK_PREFAULT_BYTES: usize = 256 * 1024;
+
+/// The kernel's PM QoS CPU latency interface: a request holds while its file stays open.
+pub const CPU_LATENCY_DEVICE: &str = "/dev/cpu_dma_latency";
+
+/// This process's CPU latency request, open for as long as the process runs (or until
+/// [`release_cpu_latency`]).
+static CPU_LATENCY_REQUEST: Mutex<Option<std::fs::File>> = Mutex::new(None);
 
 /// Linux's SCHED_FIFO policy number, as `/proc/<pid>/stat` reports it.
 const SCHED_FIFO: u32 = 1;
@@ -178,6 +189,9 @@ pub struct RealtimeReport {
     pub memory_lock: RealtimeNote,
     pub stack_prefault: RealtimeNote,
     pub affinity: RealtimeNote,
+    /// The CPU idle latency request, and the latency asked for (µs).
+    pub cpu_latency: RealtimeNote,
+    pub cpu_latency_us: Option<u64>,
     /// Why something was refused, in the kernel's words (for the log).
     pub details: Vec<String>,
 }
@@ -205,6 +219,7 @@ impl RealtimeReport {
             memory_lock_note: self.memory_lock.as_u32(),
             stack_prefault_note: self.stack_prefault.as_u32(),
             affinity_note: self.affinity.as_u32(),
+            cpu_latency_note: self.cpu_latency.as_u32(),
             rtprio_limit: self.state.rtprio_limit.min(u64::from(u32::MAX)) as u32,
             memlock_limit_kib: self.state.memlock_limit_kib.unwrap_or(u64::MAX),
             locked_kib: self.state.locked_kib,
@@ -244,6 +259,17 @@ impl std::fmt::Display for RealtimeReport {
         write!(f, ", CPUs {}", cpu_mask_list(self.state.cpus_allowed))?;
         if self.in_effect & rt_bits::CPU_AFFINITY != 0 {
             write!(f, " of {}", cpu_mask_list(self.cpus_online))?;
+        }
+        if let Some(us) = self.cpu_latency_us {
+            if self.in_effect & rt_bits::CPU_LATENCY != 0 {
+                write!(f, ", CPU idle latency held at {us} us")?;
+            } else if self.requested & rt_bits::CPU_LATENCY != 0 {
+                write!(
+                    f,
+                    ", CPU idle latency not held (asked {us} us: {})",
+                    self.cpu_latency.description()
+                )?;
+            }
         }
         if !self.details.is_empty() {
             write!(f, " [{}]", self.details.join("; "))?;
@@ -371,6 +397,60 @@ fn apply_memory_lock(before: &ProcessState) -> (RealtimeNote, Option<String>) {
     (RealtimeNote::Applied, None)
 }
 
+/// Holds the machine's CPU idle latency at `us` for as long as this process runs: the
+/// kernel keeps every CPU out of idle states that take longer to leave, while the request's
+/// file is open. Needs write access to [`CPU_LATENCY_DEVICE`] (root, or the group the
+/// deployment's udev rule gives it).
+fn hold_cpu_latency(us: u64) -> (RealtimeNote, Option<String>) {
+    let value = i32::try_from(us).unwrap_or(i32::MAX);
+    let opened = std::fs::OpenOptions::new()
+        .write(true)
+        .open(CPU_LATENCY_DEVICE)
+        .and_then(|mut file| file.write_all(&value.to_ne_bytes()).map(|()| file));
+    match opened {
+        Ok(file) => {
+            // A poisoned lock still holds the file: replace it either way.
+            let mut held = CPU_LATENCY_REQUEST
+                .lock()
+                .unwrap_or_else(std::sync::PoisonError::into_inner);
+            *held = Some(file);
+            (RealtimeNote::Applied, None)
+        }
+        Err(e) => {
+            let note = match e.kind() {
+                std::io::ErrorKind::PermissionDenied => RealtimeNote::PermissionDenied,
+                std::io::ErrorKind::NotFound => RealtimeNote::Unavailable,
+                _ => RealtimeNote::Failed,
+            };
+            (
+                note,
+                Some(format!(
+                    "CPU idle latency not held at {us} us: {CPU_LATENCY_DEVICE}: {e} (the \
+                     deployment's udev rule gives the exo group write access)"
+                )),
+            )
+        }
+    }
+}
+
+/// True if this process may make a CPU idle latency request (write access to
+/// [`CPU_LATENCY_DEVICE`]).
+pub fn can_request_cpu_latency() -> bool {
+    std::fs::OpenOptions::new()
+        .write(true)
+        .open(CPU_LATENCY_DEVICE)
+        .is_ok()
+}
+
+/// Ends this process's CPU idle latency request, if it holds one (the benchmark's in-process
+/// stages, between runs; a service holds it until it exits).
+pub fn release_cpu_latency() {
+    let mut held = CPU_LATENCY_REQUEST
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    *held = None;
+}
+
 /// Restricts this thread (and so every thread it starts) to `cpus`.
 fn apply_placement(cpus: &[u32]) -> (RealtimeNote, Option<String>) {
     let ids: Vec<usize> = cpus.iter().map(|c| *c as usize).collect();
@@ -402,6 +482,12 @@ pub fn apply(name: &str, config: &StackConfig) -> RealtimeReport {
     if placement.is_some() {
         requested |= rt_bits::CPU_AFFINITY;
     }
+    let cpu_latency_us = rt
+        .cpu_latency_us
+        .filter(|_| rt.enabled && priority.is_some() && RealtimeConfig::holds_cpu_latency(name));
+    if cpu_latency_us.is_some() {
+        requested |= rt_bits::CPU_LATENCY;
+    }
     let lockstep = config.sim.mode == SimMode::Lockstep;
     let before = ProcessState::of_self();
     let mut details = Vec::new();
@@ -416,6 +502,7 @@ pub fn apply(name: &str, config: &StackConfig) -> RealtimeReport {
     let mut memory_lock = skipped(rt_bits::MEMORY_LOCK);
     let mut stack_prefault = skipped(rt_bits::STACK_PREFAULT);
     let mut placed = skipped(rt_bits::CPU_AFFINITY);
+    let mut cpu_latency = skipped(rt_bits::CPU_LATENCY);
     // First, before any other thread exists: every thread the process starts later inherits
     // the placement.
     if !lockstep && let Some(cpus) = placement {
@@ -444,6 +531,11 @@ pub fn apply(name: &str, config: &StackConfig) -> RealtimeReport {
         prefault_stack();
         stack_prefault = RealtimeNote::Applied;
     }
+    if !lockstep && let Some(us) = cpu_latency_us {
+        let (note, text) = hold_cpu_latency(us);
+        cpu_latency = note;
+        details.extend(text);
+    }
 
     let state = ProcessState::of_self();
     let online = cpus_online();
@@ -462,6 +554,9 @@ pub fn apply(name: &str, config: &StackConfig) -> RealtimeReport {
     }
     if stack_prefault == RealtimeNote::Applied {
         in_effect |= rt_bits::STACK_PREFAULT;
+    }
+    if cpu_latency == RealtimeNote::Applied {
+        in_effect |= rt_bits::CPU_LATENCY;
     }
     let restricted = online != 0 && state.cpus_allowed != 0 && state.cpus_allowed != online;
     if restricted {
@@ -486,6 +581,8 @@ pub fn apply(name: &str, config: &StackConfig) -> RealtimeReport {
         memory_lock,
         stack_prefault,
         affinity,
+        cpu_latency,
+        cpu_latency_us,
         details,
     }
 }
@@ -505,6 +602,30 @@ mod tests {
         assert_eq!(parse_stat_policy("1234 (io) S 1 2"), None);
         let own = std::fs::read_to_string("/proc/self/stat").expect("own stat");
         assert!(parse_stat_policy(&own).is_some());
+    }
+
+    #[test]
+    fn a_cpu_latency_request_holds_the_machine_at_most_at_its_value_until_released() {
+        let (note, text) = hold_cpu_latency(7);
+        if !can_request_cpu_latency() {
+            // Not root here: refused, and the log line says what would give access.
+            assert_eq!(note, RealtimeNote::PermissionDenied, "{text:?}");
+            assert!(text.is_some_and(|t| t.contains(CPU_LATENCY_DEVICE)));
+            return;
+        }
+        assert_eq!((note, text), (RealtimeNote::Applied, None));
+        // Reading the device gives the machine's target: the smallest request held (another
+        // test's stack may hold a smaller one).
+        let mut bytes = [0u8; 4];
+        std::io::Read::read_exact(
+            &mut std::fs::File::open(CPU_LATENCY_DEVICE).expect("open"),
+            &mut bytes,
+        )
+        .expect("read");
+        assert!(i32::from_ne_bytes(bytes) <= 7);
+        assert!(CPU_LATENCY_REQUEST.lock().expect("lock").is_some());
+        release_cpu_latency();
+        assert!(CPU_LATENCY_REQUEST.lock().expect("lock").is_none());
     }
 
     #[test]

@@ -86,6 +86,16 @@ fn cases(dir: &Path) -> Vec<Case> {
             ]),
         },
         Case {
+            name: "cpu_latency.toml",
+            text: format!("[robot]\nfile = {robot:?}\n[realtime]\ncpu_latency_us = 20000\n"),
+            expected: s(&[
+                "cpu_latency.toml",
+                "realtime.cpu_latency_us",
+                "20000",
+                "0 to 10000",
+            ]),
+        },
+        Case {
             name: "unknown_key.toml",
             text: format!("[robot]\nfile = {robot:?}\n[supervisor]\nmax_stale_cycels = 3\n"),
             expected: s(&["unknown_key.toml", "max_stale_cycels", "unknown field"]),

@@ -177,6 +177,11 @@ fn install_into_a_root_produces_the_expected_tree() {
         assert!(tree.path(&format!("/etc/exo/robots/{robot}")).is_file());
     }
     assert!(tree.path("/usr/lib/sysusers.d/exo.conf").is_file());
+    assert_eq!(
+        std::fs::read(tree.path("/etc/udev/rules.d/60-exo-cpu-latency.rules"))
+            .expect("the CPU latency udev rule"),
+        std::fs::read(repo_root().join("deploy/udev/60-exo-cpu-latency.rules")).expect("rule"),
+    );
     assert!(tree.path("/opt/exo/share/doc/deploy/README.md").is_file());
     let passwd = std::fs::read_to_string(tree.path("/etc/passwd")).expect("passwd");
     let exo = passwd

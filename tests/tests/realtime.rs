@@ -261,6 +261,23 @@ fn in_real_time_the_plant_clock_is_the_monotonic_clock_and_the_arm_follows() {
         );
     }
 
+    // io holds the machine's CPU idle latency request (in effect where this test may make it:
+    // as root); the other stages do not ask for it.
+    assert_eq!(s.deployment.loaded.config.realtime.cpu_latency_us, Some(0));
+    for (name, holds) in [
+        ("sim_plant", false),
+        ("io", true),
+        ("estimator", false),
+        ("controller", false),
+        ("supervisor", false),
+    ] {
+        let latency = &v["services"][name]["realtime"]["cpu_latency"];
+        assert_eq!(latency["requested"], holds, "{name}: {latency}");
+        if holds && service_common::realtime::can_request_cpu_latency() {
+            assert_eq!(latency["in_effect"], true, "{name}: {latency}");
+        }
+    }
+
     s.wait_until("a referenced estimate", |l| {
         l.estimate.is_some_and(|e| e.referenced == 1)
     });
