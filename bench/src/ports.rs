@@ -1,6 +1,6 @@
 //! The transports of the threaded and the socket variant: each is a set of port types that
 //! implement the services' own port traits (`cycle::RxPort`, `cycle::TxPort`), so that the
-//! services' loops run over crossbeam channels and Unix sockets as they run over iceoryx2.
+//! services' loops run over in-process queues and Unix sockets as they run over iceoryx2.
 
 use anyhow::Result;
 

@@ -1,6 +1,6 @@
 //! Variant (b): the same step functions in one process, one thread per stage, connected by
-//! crossbeam channels with blocking receive — the single-process design (ros2_control,
-//! copper-rs). Every thread runs under the `[realtime]` policy of the service it stands for.
+//! in-process queues with blocking receive (`chan`: a mutex and a condition variable per
+//! queue) — the single-process design (ros2_control, copper-rs). Every thread runs under the `[realtime]` policy of the service it stands for.
 
 use std::collections::BTreeMap;
 use std::path::Path;

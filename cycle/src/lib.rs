@@ -3,7 +3,7 @@
 //! A service's loop (`io::cycle::run`, `estimator::cycle::run`, ...) lives in the service's
 //! library and talks only to the traits here: it receives through [`RxPort`]s, publishes
 //! through [`TxPort`]s and keeps time by a [`Clock`]. The transports are implementations of
-//! them: iceoryx2 in `service_common` (the real stack), crossbeam channels and Unix sockets in
+//! them: iceoryx2 in `service_common` (the real stack), in-process queues and Unix sockets in
 //! the benchmark (variants b and c run the services' own loops), and [`memory`] for unit tests,
 //! where time is simulated and every wait is deterministic.
 //!

@@ -138,6 +138,17 @@ fn a_notifier_in_another_process_wakes_every_timed_wait() {
     };
     drop((listener, answer, ping, pong, node));
     let _ = std::fs::remove_dir_all(&root);
+    // iceoryx2 keeps its global management segment in /dev/shm under the prefix.
+    if let Ok(entries) = std::fs::read_dir("/dev/shm") {
+        for e in entries.flatten() {
+            if e.file_name()
+                .to_string_lossy()
+                .starts_with("exo_futex_test_")
+            {
+                let _ = std::fs::remove_file(e.path());
+            }
+        }
+    }
     assert_eq!(
         woken, ROUNDS,
         "notifications from the other process were lost"

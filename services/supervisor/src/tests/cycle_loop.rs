@@ -188,6 +188,12 @@ fn the_loop_steps_once_a_cycle_is_complete_and_at_the_input_deadline_without_it(
         sent_at,
         "the relay outputs go out with the status"
     );
+    // Status and outputs say when the supervisor had its inputs (the command, or the deadline
+    // without it) and when they went out.
+    for ((at, status), (_, outputs)) in status.iter().zip(ports.outputs.sent()) {
+        assert_eq!((status.header.woke_ns, status.header.sent_ns), (*at, *at));
+        assert_eq!(outputs.header.woke_ns, status.header.woke_ns);
+    }
     // Requests before each wait (at the previous cycle's time) and after each gathering (at
     // this cycle's); the first wait comes before any cycle.
     assert_eq!(&shell.served_at[..4], [0, T0, T0, T0 + PERIOD]);
