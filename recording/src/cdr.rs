@@ -303,6 +303,32 @@ pub(crate) fn schema_with_header(fields: &[(String, &str)], uses_header: bool) -
     text
 }
 
+/// Bytes of the header's fields before the timing stamps (`seq`, `source_seq`, `t_ns`,
+/// `instance`): the whole header of a recording made before the stamps existed.
+const UNTIMED_HEADER_BYTES: usize = 32;
+
+/// True if a schema text's `exo/Header` has the timing stamps (those of recordings made before
+/// they existed do not).
+pub fn schema_has_timing(schema_text: &str) -> bool {
+    schema_text
+        .split_once("MSG: exo/Header")
+        .is_some_and(|(_, header)| header.lines().any(|l| l.trim() == "uint64 woke_ns"))
+}
+
+/// A message body recorded before the headers carried timing stamps, in today's layout: the
+/// two stamps inserted as 0 after the header's first four fields. Every message begins with its
+/// header, and 16 bytes keep the alignment of all that follows. None if the body is too short
+/// to hold an old header (its decode then reports what is missing).
+pub fn with_untimed_header(data: &[u8]) -> Option<Vec<u8>> {
+    let at = ENCAPSULATION.len() + UNTIMED_HEADER_BYTES;
+    let (head, rest) = (data.get(..at)?, data.get(at..)?);
+    let mut out = Vec::with_capacity(data.len() + 16);
+    out.extend_from_slice(head);
+    out.extend_from_slice(&[0; 16]);
+    out.extend_from_slice(rest);
+    Some(out)
+}
+
 const HEADER_FIELDS: [(&str, &str); 6] = [
     ("uint64", "seq"),
     ("uint64", "source_seq"),

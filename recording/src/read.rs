@@ -144,7 +144,10 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordingReadError> {
         path: path.to_path_buf(),
         error,
     })?;
-    let mut channels: HashMap<u16, (String, Option<Stream>)> = HashMap::new();
+    // Per channel: its topic, its stream, and whether it was recorded before the headers carried
+    // timing stamps (its schema's header has no `woke_ns`).
+    let mut channels: HashMap<u16, (String, Option<Stream>, bool)> = HashMap::new();
+    let mut untimed_schemas: HashMap<u16, bool> = HashMap::new();
     let mut messages = Vec::new();
     let mut session: Option<SessionMetadata> = None;
     let mut attachments: BTreeMap<String, String> = BTreeMap::new();
@@ -160,16 +163,26 @@ pub fn read_recording(path: &Path) -> Result<Recording, RecordingReadError> {
         // A killed recorder's file ends in a partial record: everything before it counts.
         let Ok(record) = record else { break };
         match record {
+            Record::Schema { header, data } => {
+                let text = String::from_utf8_lossy(&data);
+                untimed_schemas.insert(header.id, !crate::cdr::schema_has_timing(&text));
+            }
             Record::Channel(c) => {
                 let stream = Stream::from_topic(&c.topic);
-                channels.entry(c.id).or_insert((c.topic, stream));
+                let untimed = untimed_schemas.get(&c.schema_id).copied().unwrap_or(false);
+                channels.entry(c.id).or_insert((c.topic, stream, untimed));
             }
             Record::Message { header, data } => {
-                let Some((topic, stream)) = channels.get(&header.channel_id) else {
+                let Some((topic, stream, untimed)) = channels.get(&header.channel_id) else {
                     continue;
                 };
                 let Some(stream) = stream else { continue };
-                let sample = crate::Sample::decode(*stream, &data).map_err(|error| {
+                // A recording made before the timing stamps: read with the stamps 0.
+                let upgraded = untimed
+                    .then(|| crate::cdr::with_untimed_header(&data))
+                    .flatten();
+                let body = upgraded.as_deref().unwrap_or(&data);
+                let sample = crate::Sample::decode(*stream, body).map_err(|error| {
                     RecordingReadError::Decode {
                         path: path.to_path_buf(),
                         topic: topic.clone(),

@@ -558,23 +558,36 @@ fn a_folder_is_checked_across_the_files_of_each_session() {
     let _ = std::fs::remove_dir_all(dir);
 }
 
+/// A bare MCAP writer with the exo profile, for files written by hand in an older layout.
+fn mcap_writer(path: &Path) -> mcap::Writer<std::io::BufWriter<std::fs::File>> {
+    let file = std::fs::File::create(path).unwrap();
+    mcap::WriteOptions::new()
+        .profile(crate::PROFILE)
+        .create(std::io::BufWriter::new(file))
+        .unwrap()
+}
+
+/// Adds `stream`'s channel with the schema `text` (today's or an older one) to `w`.
+fn add_channel(
+    w: &mut mcap::Writer<std::io::BufWriter<std::fs::File>>,
+    stream: Stream,
+    text: &str,
+) -> u16 {
+    let schema = w
+        .add_schema(stream.schema_name(), "ros2msg", text.as_bytes())
+        .unwrap();
+    w.add_channel(schema, stream.topic(), "cdr", &BTreeMap::new())
+        .unwrap()
+}
+
 /// A file as written before keyed recordings (format 1): no `recording_format` or `key_id` in
 /// the session record, `-v1` tags.
 fn write_format_1_file(path: &Path) {
     use crate::chain::{ChannelDescription, Seal, SegmentHasher};
-    let file = std::fs::File::create(path).unwrap();
-    let mut w = mcap::WriteOptions::new()
-        .profile(crate::PROFILE)
-        .create(std::io::BufWriter::new(file))
-        .unwrap();
+    let mut w = mcap_writer(path);
     let stream = Stream::Raw;
     let text = stream.schema_text();
-    let schema = w
-        .add_schema(stream.schema_name(), "ros2msg", text.as_bytes())
-        .unwrap();
-    let channel = w
-        .add_channel(schema, stream.topic(), "cdr", &BTreeMap::new())
-        .unwrap();
+    let channel = add_channel(&mut w, stream, &text);
     let s = session();
     for (name, text) in [
         (crate::CONFIG_ATTACHMENT, &s.config_text),
@@ -642,6 +655,52 @@ fn a_file_from_before_keyed_recordings_is_recognised_and_never_authenticated() {
         assert!(!r.authenticated());
         assert_eq!((r.segments, r.messages), (1, 3));
         assert_eq!(r.session.unwrap().format, 1);
+    }
+    let _ = std::fs::remove_dir_all(dir);
+}
+
+/// A recording made before the headers carried timing stamps (`woke_ns`, `sent_ns`): its
+/// schemas' `exo/Header` has four fields and every message body is 16 bytes shorter. It is
+/// still read, field for field, with the stamps 0.
+#[test]
+fn a_recording_from_before_the_timing_stamps_reads_with_the_stamps_zero() {
+    let dir = temp_dir("untimed");
+    let path = dir.join("untimed.mcap");
+    let mut w = mcap_writer(&path);
+    w.write_metadata(&mcap::records::Metadata {
+        name: crate::SESSION_METADATA.into(),
+        metadata: session().to_map(),
+    })
+    .unwrap();
+    let streams = [Stream::Raw, Stream::Command, Stream::Safety];
+    for (i, stream) in streams.into_iter().enumerate() {
+        let text = stream
+            .schema_text()
+            .replace("uint64 woke_ns\nuint64 sent_ns\n", "");
+        assert!(!crate::cdr::schema_has_timing(&text));
+        assert!(crate::cdr::schema_has_timing(&stream.schema_text()));
+        let channel = add_channel(&mut w, stream, &text);
+        let mut body = Vec::new();
+        Sample::example(stream).encode(&mut body);
+        // The old layout: the header ended after `instance`.
+        body.drain(4 + 32..4 + 48);
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: i as u32 + 1,
+            log_time: i as u64 + 1,
+            publish_time: Sample::example(stream).header().t_ns,
+        };
+        w.write_to_known_channel(&header, &body).unwrap();
+    }
+    w.finish().unwrap();
+
+    let rec = read_recording(&path).unwrap();
+    assert_eq!(rec.messages.len(), streams.len());
+    for (m, stream) in rec.messages.iter().zip(streams) {
+        let mut expected = Sample::example(stream);
+        let header = expected.header_mut();
+        *header = header.without_timing();
+        assert_eq!(m.sample, expected, "{stream:?}");
     }
     let _ = std::fs::remove_dir_all(dir);
 }
