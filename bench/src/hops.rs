@@ -74,12 +74,17 @@ impl HopRecord {
         self.joined += other.joined;
         self.unjoined += other.unjoined;
         self.unordered += other.unordered;
+        for (mine, theirs) in self.segment_lists().iter_mut().zip(&other.segments_ns) {
+            mine.extend_from_slice(theirs);
+        }
+    }
+
+    /// The per-segment lists, made on first use.
+    fn segment_lists(&mut self) -> &mut [Vec<u32>] {
         if self.segments_ns.is_empty() {
             self.segments_ns = vec![Vec::new(); SEGMENTS.len()];
         }
-        for (mine, theirs) in self.segments_ns.iter_mut().zip(&other.segments_ns) {
-            mine.extend_from_slice(theirs);
-        }
+        &mut self.segments_ns
     }
 }
 
@@ -124,8 +129,11 @@ impl HopJoin {
     /// Cuts the waiting cycles that are complete; gives up on those waited for too long (all
     /// of them if `last`).
     fn settle(&mut self, last: bool) {
-        let mut kept = VecDeque::with_capacity(self.waiting.len());
-        for (amp, arrival_ns, before) in std::mem::take(&mut self.waiting) {
+        // Each waiting output once, oldest first; those still waiting go back in order.
+        for _ in 0..self.waiting.len() {
+            let Some((amp, arrival_ns, before)) = self.waiting.pop_front() else {
+                break;
+            };
             let later_outputs = self.outputs - 1 - before;
             let cut = self
                 .stamps
@@ -138,20 +146,16 @@ impl HopJoin {
                     self.record.unjoined += 1
                 }
                 None => {
-                    kept.push_back((amp, arrival_ns, before));
+                    self.waiting.push_back((amp, arrival_ns, before));
                     continue;
                 }
             }
             self.stamps.remove(&amp.t_ns);
         }
-        self.waiting = kept;
     }
 
     fn record_cycle(&mut self, segments: [u32; SEGMENTS.len()]) {
-        if self.record.segments_ns.is_empty() {
-            self.record.segments_ns = vec![Vec::new(); SEGMENTS.len()];
-        }
-        for (list, ns) in self.record.segments_ns.iter_mut().zip(segments) {
+        for (list, ns) in self.record.segment_lists().iter_mut().zip(segments) {
             list.push(ns);
         }
         self.record.joined += 1;

@@ -65,20 +65,6 @@ pub fn run(
     window: Window,
     services: &[ServiceId],
 ) -> Result<VariantRun> {
-    let result = run_window(source, bin_dir, rate_hz, window, services);
-    // The observer took the plant's policy, and with it a CPU idle latency request of this
-    // process (the stack's io and plant hold their own): it ends with the run.
-    service_common::realtime::release_cpu_latency();
-    result
-}
-
-fn run_window(
-    source: &Path,
-    bin_dir: &Path,
-    rate_hz: u64,
-    window: Window,
-    services: &[ServiceId],
-) -> Result<VariantRun> {
     let dep = deployment::new(
         source,
         "iox",

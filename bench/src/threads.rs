@@ -64,7 +64,7 @@ fn spawn_stage<'scope, 'env>(
 /// Runs the threaded variant at `rate_hz` for one window.
 pub fn run(source: &Path, rate_hz: u64, window: Window) -> Result<VariantRun> {
     let result = run_window(source, rate_hz, window);
-    // The io and plant threads' CPU idle latency request is this process's: it ends with them.
+    // The io thread's CPU idle latency request is this process's: it ends with the run.
     service_common::realtime::release_cpu_latency();
     result
 }

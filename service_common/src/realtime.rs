@@ -409,11 +409,7 @@ fn hold_cpu_latency(us: u64) -> (RealtimeNote, Option<String>) {
         .and_then(|mut file| file.write_all(&value.to_ne_bytes()).map(|()| file));
     match opened {
         Ok(file) => {
-            // A poisoned lock still holds the file: replace it either way.
-            let mut held = CPU_LATENCY_REQUEST
-                .lock()
-                .unwrap_or_else(std::sync::PoisonError::into_inner);
-            *held = Some(file);
+            *held_cpu_latency() = Some(file);
             (RealtimeNote::Applied, None)
         }
         Err(e) => {
@@ -445,10 +441,15 @@ pub fn can_request_cpu_latency() -> bool {
 /// Ends this process's CPU idle latency request, if it holds one (the benchmark's in-process
 /// stages, between runs; a service holds it until it exits).
 pub fn release_cpu_latency() {
-    let mut held = CPU_LATENCY_REQUEST
+    *held_cpu_latency() = None;
+}
+
+/// This process's request, also after a panic while it was locked (the lock guards nothing
+/// but the file's presence).
+fn held_cpu_latency() -> std::sync::MutexGuard<'static, Option<std::fs::File>> {
+    CPU_LATENCY_REQUEST
         .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner);
-    *held = None;
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
 /// Restricts this thread (and so every thread it starts) to `cpus`.
@@ -623,9 +624,9 @@ mod tests {
         )
         .expect("read");
         assert!(i32::from_ne_bytes(bytes) <= 7);
-        assert!(CPU_LATENCY_REQUEST.lock().expect("lock").is_some());
+        assert!(held_cpu_latency().is_some());
         release_cpu_latency();
-        assert!(CPU_LATENCY_REQUEST.lock().expect("lock").is_none());
+        assert!(held_cpu_latency().is_none());
     }
 
     #[test]
