@@ -86,6 +86,7 @@ mod checks;
 mod collision;
 pub mod cycle;
 mod persist;
+mod state;
 mod stream;
 
 pub use persist::{PersistedState, RestoredState};
@@ -101,6 +102,7 @@ use ipc_types::{
     input_bits, recorder_flag_bits,
 };
 use robot_model::{Patient, Robot};
+use state::{AfterStop, Hold, Latched, Lowering, Phase, Stop};
 use stream::{Observation, StreamTracker};
 
 /// What the supervisor has in one cycle: the latest sample of each stream it received.
@@ -268,61 +270,6 @@ struct Limits {
     raw: RawLimits,
 }
 
-/// The latched fault.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Latched {
-    code: FaultCode,
-    joint: u32,
-    value: f64,
-    t_ns: u64,
-}
-
-const NO_FAULT: Latched = Latched {
-    code: FaultCode::None,
-    joint: NO_JOINT,
-    value: 0.0,
-    t_ns: 0,
-};
-
-/// What follows a controlled stop once the joints are at rest.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum AfterStop {
-    /// A pause (dead-man release, soft overspeed): hold the posture with power on.
-    Hold,
-    /// The end of a session (disable, rest): lower the arm to the rest posture, then Ready.
-    Lower,
-}
-
-/// A controlled stop in progress.
-#[derive(Debug, Clone, Copy)]
-struct Stop {
-    start_ns: u64,
-    /// Highest |smoothed speed| per joint since the stop began. Judged against the peak, not
-    /// the speed at the stop's start: a joint still accelerating behind its reference when the
-    /// stop is commanded goes on speeding up for a few milliseconds (the smoothed speed and the
-    /// ramp's first cycles lag), which is not a stop that fails to slow down.
-    peak_speed: [f64; MAX_JOINTS],
-    then: AfterStop,
-    /// A soft limit (soft overspeed) caused it: the SOFT_LIMIT alarm shows during the stop.
-    soft: bool,
-}
-
-/// A held posture (state Holding): where and when the arm came to rest.
-#[derive(Debug, Clone, Copy)]
-struct Hold {
-    start_ns: u64,
-    q: [f64; MAX_JOINTS],
-}
-
-/// True in the states in which the relay is closed (power on): the checks that latch only
-/// with the relay closed latch in them (see the module documentation).
-fn relay_closed_in(state: SafetyState) -> bool {
-    matches!(
-        state,
-        SafetyState::Enabled | SafetyState::Stopping | SafetyState::Holding | SafetyState::Lowering
-    )
-}
-
 /// What the phases of one [`Supervisor::step`] found so far, handed from phase to phase. Each
 /// field names the phase that sets it; a phase reads only what earlier phases set.
 #[derive(Debug, Clone, Copy)]
@@ -408,12 +355,8 @@ pub struct Supervisor {
     limits: Limits,
     instance: u64,
     seq: u64,
-    state: SafetyState,
-    fault: Latched,
-    stop: Option<Stop>,
-    hold: Option<Hold>,
-    /// When the lowering to the rest posture began (state Lowering).
-    lowering_since: Option<u64>,
+    /// The safety state with its data (a stop's peaks, the held posture, the fault).
+    phase: Phase,
     /// The dead-man was held in the last step (its release edge pauses a lowering).
     deadman_was_held: bool,
     raw_stream: StreamTracker,
@@ -459,42 +402,6 @@ pub struct Supervisor {
     foreign_publisher: Option<u32>,
 }
 
-/// The state and latched fault a supervisor starts with, from what its previous instance left.
-fn restore(restored: &RestoredState) -> (SafetyState, Latched) {
-    let restarted = |value: f64| {
-        (
-            SafetyState::Fault,
-            Latched {
-                code: FaultCode::SupervisorRestarted,
-                joint: NO_JOINT,
-                value,
-                t_ns: 0,
-            },
-        )
-    };
-    match restored {
-        RestoredState::FirstStart => (SafetyState::Off, NO_FAULT),
-        RestoredState::Unreadable => restarted(RESTORED_UNREADABLE),
-        RestoredState::Persisted(p) => match p.state {
-            SafetyState::Off | SafetyState::Ready => (SafetyState::Off, NO_FAULT),
-            SafetyState::Enabled
-            | SafetyState::Stopping
-            | SafetyState::Holding
-            | SafetyState::Lowering => restarted(f64::from(p.state.as_u32())),
-            SafetyState::Fault if p.fault == FaultCode::None => restarted(RESTORED_UNREADABLE),
-            SafetyState::Fault => (
-                SafetyState::Fault,
-                Latched {
-                    code: p.fault,
-                    joint: p.fault_joint,
-                    value: finite_value(p.fault_value),
-                    t_ns: p.fault_t_ns,
-                },
-            ),
-        },
-    }
-}
-
 impl Supervisor {
     /// The supervisor of a deployment: `robot` as loaded from `config`'s robot file, the
     /// patient, the safety section, the patient's soft range of motion and the cycle period all
@@ -533,7 +440,7 @@ impl Supervisor {
         instance: u64,
         restored: &RestoredState,
     ) -> Supervisor {
-        let (state, fault) = restore(restored);
+        let phase = Phase::restored(restored);
         let params = JointParams::resolve(robot, config, patient_rom);
         let raw = RawLimits::new(config, period_ns);
         let ft = robot
@@ -581,11 +488,7 @@ impl Supervisor {
             limits,
             instance,
             seq: 0,
-            state,
-            fault,
-            stop: None,
-            hold: None,
-            lowering_since: None,
+            phase,
             deadman_was_held: false,
             raw_stream: StreamTracker::new(),
             estimate_stream: StreamTracker::new(),
@@ -603,7 +506,7 @@ impl Supervisor {
             watchdog_count: 0,
             last_now: None,
             state_after_step: SafetyState::Off,
-            request_text: if state == SafetyState::Fault {
+            request_text: if phase.state() == SafetyState::Fault {
                 "restored at start: the previous supervisor's state"
             } else {
                 ""
@@ -623,12 +526,13 @@ impl Supervisor {
     /// What the process persists: the state and latched fault. Called after a step (then it is
     /// the state that step's outputs show) and at start.
     pub fn persisted(&self) -> PersistedState {
+        let fault = self.phase.latched();
         PersistedState {
-            state: self.state,
-            fault: self.fault.code,
-            fault_joint: self.fault.joint,
-            fault_value: self.fault.value,
-            fault_t_ns: self.fault.t_ns,
+            state: self.phase.state(),
+            fault: fault.code,
+            fault_joint: fault.joint,
+            fault_value: fault.value,
+            fault_t_ns: fault.t_ns,
         }
     }
 
@@ -668,12 +572,12 @@ impl Supervisor {
 
     /// The current safety state.
     pub fn state(&self) -> SafetyState {
-        self.state
+        self.phase.state()
     }
 
     /// The latched fault ([`FaultCode::None`] unless in Fault).
     pub fn fault(&self) -> FaultCode {
-        self.fault.code
+        self.phase.latched().code
     }
 
     /// Operator requests, handled between cycles at time now_ns (the last cycle's time).
@@ -711,8 +615,8 @@ impl Supervisor {
         OperatorResponse {
             accepted: 0,
             reason: RejectReason::InvalidRequest.as_u32(),
-            state: self.state.as_u32(),
-            fault: self.fault.code.as_u32(),
+            state: self.phase.state().as_u32(),
+            fault: self.phase.latched().code.as_u32(),
         }
     }
 
@@ -723,7 +627,7 @@ impl Supervisor {
             operator_kind::RESET => self.request_reset(),
             _ => Err(RejectReason::InvalidRequest),
         };
-        if result.is_ok() && self.state != self.state_after_step {
+        if result.is_ok() && self.phase.state() != self.state_after_step {
             self.request_text = match req.kind {
                 operator_kind::ENABLE => "operator enable request accepted",
                 operator_kind::DISABLE => "operator disable request: stop, then lower to rest",
@@ -735,19 +639,19 @@ impl Supervisor {
         OperatorResponse {
             accepted: u32::from(result.is_ok()),
             reason: reason.as_u32(),
-            state: self.state.as_u32(),
-            fault: self.fault.code.as_u32(),
+            state: self.phase.state().as_u32(),
+            fault: self.phase.latched().code.as_u32(),
         }
     }
 
     fn request_enable(&mut self) -> Result<(), RejectReason> {
-        match self.state {
-            SafetyState::Fault => return Err(RejectReason::FaultLatched),
-            SafetyState::Off if self.streams_fresh => return Err(RejectReason::NotReferenced),
-            SafetyState::Off => return Err(RejectReason::ServicesNotReady),
-            SafetyState::Stopping | SafetyState::Lowering => return Err(RejectReason::Busy),
-            SafetyState::Enabled => return Err(RejectReason::InvalidRequest),
-            SafetyState::Ready | SafetyState::Holding => {}
+        match self.phase {
+            Phase::Fault(_) => return Err(RejectReason::FaultLatched),
+            Phase::Off if self.streams_fresh => return Err(RejectReason::NotReferenced),
+            Phase::Off => return Err(RejectReason::ServicesNotReady),
+            Phase::Stopping(_) | Phase::Lowering(_) => return Err(RejectReason::Busy),
+            Phase::Enabled => return Err(RejectReason::InvalidRequest),
+            Phase::Ready | Phase::Holding(_) => {}
         }
         if self.foreign_publisher.is_some() {
             return Err(RejectReason::ForeignPublisher);
@@ -780,34 +684,31 @@ impl Supervisor {
             return Err(RejectReason::DeadmanNotHeld);
         }
         // From Holding the relay stays closed and the controller keeps the held posture.
-        self.state = SafetyState::Enabled;
-        self.hold = None;
+        self.phase = Phase::Enabled;
         Ok(())
     }
 
     fn request_disable(&mut self, now_ns: u64) -> Result<(), RejectReason> {
-        match self.state {
-            SafetyState::Enabled => {
+        match &mut self.phase {
+            Phase::Enabled => {
                 self.begin_stop(now_ns, AfterStop::Lower, false);
                 Ok(())
             }
-            SafetyState::Stopping => {
-                if let Some(stop) = &mut self.stop {
-                    stop.then = AfterStop::Lower;
-                }
+            Phase::Stopping(stop) => {
+                stop.then = AfterStop::Lower;
                 Ok(())
             }
-            SafetyState::Holding => {
+            Phase::Holding(_) => {
                 self.begin_lowering(now_ns);
                 Ok(())
             }
-            SafetyState::Lowering => Ok(()),
-            _ => Err(RejectReason::NotEnabled),
+            Phase::Lowering(_) => Ok(()),
+            Phase::Off | Phase::Ready | Phase::Fault(_) => Err(RejectReason::NotEnabled),
         }
     }
 
     fn request_reset(&mut self) -> Result<(), RejectReason> {
-        if self.state != SafetyState::Fault {
+        if !matches!(self.phase, Phase::Fault(_)) {
             return Err(RejectReason::NotInFault);
         }
         if self.foreign_publisher.is_some() {
@@ -816,14 +717,13 @@ impl Supervisor {
         if !self.last_fails.is_empty() || self.monitor.relay_welded() {
             return Err(RejectReason::FaultPersists);
         }
-        self.fault = NO_FAULT;
         // The watchdog's restart latch (if set) clears on the reset line.
         self.watchdog_reset_cycles = WATCHDOG_RESET_PULSE_CYCLES;
         self.watchdog_latch_grace = WATCHDOG_RESET_GRACE_CYCLES;
-        self.state = if self.all_alive {
-            SafetyState::Ready
+        self.phase = if self.all_alive {
+            Phase::Ready
         } else {
-            SafetyState::Off
+            Phase::Off
         };
         Ok(())
     }
@@ -832,7 +732,7 @@ impl Supervisor {
     /// `then`: hold or lower once at rest; `soft`: a soft limit caused it.
     fn begin_stop(&mut self, now_ns: u64, then: AfterStop, soft: bool) {
         if !self.relay_closed {
-            self.state = SafetyState::Ready;
+            self.phase = Phase::Ready;
             return;
         }
         let mut peak_speed = [0.0; MAX_JOINTS];
@@ -842,31 +742,25 @@ impl Supervisor {
         {
             *v = w.abs();
         }
-        self.stop = Some(Stop {
+        self.phase = Phase::Stopping(Stop {
             start_ns: now_ns,
             peak_speed,
             then,
             soft,
         });
-        self.state = SafetyState::Stopping;
     }
 
     /// Holds the posture where the stop brought the arm to rest (category 2: power on).
     fn begin_hold(&mut self, now_ns: u64) {
-        self.hold = Some(Hold {
+        self.phase = Phase::Holding(Hold {
             start_ns: now_ns,
             q: *self.monitor.position(),
         });
-        self.stop = None;
-        self.state = SafetyState::Holding;
     }
 
     /// Lowers the arm to the rest posture (the controller plans it), relay closed.
     fn begin_lowering(&mut self, now_ns: u64) {
-        self.hold = None;
-        self.stop = None;
-        self.lowering_since = Some(now_ns);
-        self.state = SafetyState::Lowering;
+        self.phase = Phase::Lowering(Lowering { start_ns: now_ns });
     }
 
     /// Every joint within its rest tolerance of the rest posture and below the stop speed.
@@ -1113,7 +1007,7 @@ impl Supervisor {
     /// its reference fails; every service alive (fresh and referenced) is what lets Off become
     /// Ready and what an enable request needs.
     fn check_services_ready(&mut self, cycle: &mut CycleVerdicts) {
-        cycle.relay_phase = relay_closed_in(self.state);
+        cycle.relay_phase = self.phase.relay_closed();
         if cycle.relay_phase {
             if let Some(service) = cycle.restarted {
                 cycle.fails.set(
@@ -1138,7 +1032,7 @@ impl Supervisor {
     /// fallen below a ratio of its peak since the stop began ([`FaultCode::StopTooSlow`]); the
     /// stop is complete once every joint is below the stop speed, or at the longest stop time.
     fn supervise_stop(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
-        if let (SafetyState::Stopping, Some(stop)) = (self.state, self.stop.as_mut()) {
+        if let Phase::Stopping(stop) = &mut self.phase {
             let elapsed = now_ns.saturating_sub(stop.start_ns);
             let speeds = self.monitor.window_speed();
             for (peak, speed) in stop.peak_speed.iter_mut().zip(speeds.iter()) {
@@ -1180,7 +1074,7 @@ impl Supervisor {
     /// came to rest, or moving, means the hold is lost ([`FaultCode::StandstillLost`],
     /// category 0).
     fn supervise_standstill(&self, cycle: &mut CycleVerdicts) {
-        if let (SafetyState::Holding, Some(hold)) = (self.state, self.hold) {
+        if let Phase::Holding(hold) = self.phase {
             let (q, v) = (self.monitor.position(), self.monitor.window_speed());
             for j in 0..self.params.len() {
                 let drift = q[j] - hold.q[j];
@@ -1200,11 +1094,9 @@ impl Supervisor {
     /// [`FaultCode::LoweringFailed`] (category 0). Reaching it lets the state machine open the
     /// relay.
     fn supervise_lowering(&self, now_ns: u64, cycle: &mut CycleVerdicts) {
-        cycle.lowered = self.state == SafetyState::Lowering && self.at_rest_posture();
-        if let (SafetyState::Lowering, Some(since), false) =
-            (self.state, self.lowering_since, cycle.lowered)
-        {
-            let elapsed = now_ns.saturating_sub(since);
+        cycle.lowered = matches!(self.phase, Phase::Lowering(_)) && self.at_rest_posture();
+        if let (Phase::Lowering(lowering), false) = (self.phase, cycle.lowered) {
+            let elapsed = now_ns.saturating_sub(lowering.start_ns);
             if elapsed > self.limits.max_lowering_ns {
                 cycle
                     .fails
@@ -1250,7 +1142,7 @@ impl Supervisor {
     /// that did not reach the watchdog). In Fault it is what the reset will clear.
     fn check_watchdog_latch(&self, cycle: &mut CycleVerdicts) {
         if self.monitor.inputs() & input_bits::WATCHDOG_LATCHED != 0
-            && self.state != SafetyState::Fault
+            && !matches!(self.phase, Phase::Fault(_))
             && self.watchdog_latch_grace == 0
         {
             cycle.fails.set(FaultCode::WatchdogTripped, NO_JOINT, 2.0);
@@ -1260,7 +1152,7 @@ impl Supervisor {
     /// The reason for a change that a request made since the last step, if it made one: the
     /// transition's text unless this step changes the state again.
     fn take_request_reason(&mut self, cycle: &mut CycleVerdicts) {
-        cycle.text = if self.state != cycle.from {
+        cycle.text = if self.phase.state() != cycle.from {
             self.request_text
         } else {
             ""
@@ -1274,19 +1166,17 @@ impl Supervisor {
     /// state (every check with the relay closed, the equipment checks with it open) does.
     fn latch_fault(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
         if let Some(pid) = self.foreign_publisher
-            && self.state != SafetyState::Fault
+            && !matches!(self.phase, Phase::Fault(_))
         {
-            self.fault = Latched {
+            self.phase = Phase::Fault(Latched {
                 code: FaultCode::ForeignPublisher,
                 joint: NO_JOINT,
                 value: f64::from(pid),
                 t_ns: now_ns,
-            };
-            self.state = SafetyState::Fault;
-            self.stop = None;
+            });
             cycle.text = FaultCode::ForeignPublisher.description();
         }
-        if self.state != SafetyState::Fault {
+        if !matches!(self.phase, Phase::Fault(_)) {
             let (fails, relay_phase) = (&cycle.fails, cycle.relay_phase);
             let latched = LATCH_PRIORITY
                 .iter()
@@ -1297,16 +1187,12 @@ impl Supervisor {
                     joint: NO_JOINT,
                     value: 0.0,
                 });
-                self.fault = Latched {
+                self.phase = Phase::Fault(Latched {
                     code,
                     joint: f.joint,
                     value: finite_value(f.value),
                     t_ns: now_ns,
-                };
-                self.state = SafetyState::Fault;
-                self.stop = None;
-                self.hold = None;
-                self.lowering_since = None;
+                });
                 cycle.text = code.description();
             }
         }
@@ -1316,9 +1202,9 @@ impl Supervisor {
     /// power on, category 2); the SOFT_LIMIT alarm shows during the stop and the transition
     /// says why. Opening the relay would drop a raised arm.
     fn pause_on_soft_overspeed(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
-        if cycle.soft_overspeed && self.state == SafetyState::Enabled && cycle.relay_phase {
+        if cycle.soft_overspeed && self.phase == Phase::Enabled && cycle.relay_phase {
             self.begin_stop(now_ns, AfterStop::Hold, true);
-            cycle.text = if self.state == SafetyState::Stopping {
+            cycle.text = if matches!(self.phase, Phase::Stopping(_)) {
                 "soft overspeed: controlled stop, then the posture is held"
             } else {
                 "soft overspeed before the relay closed"
@@ -1332,34 +1218,32 @@ impl Supervisor {
     fn advance_state(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
         let deadman = self.monitor.inputs() & input_bits::DEADMAN_HELD != 0;
         let released = self.deadman_was_held && !deadman;
-        match self.state {
-            SafetyState::Off if self.all_alive => {
-                self.state = SafetyState::Ready;
+        match self.phase {
+            Phase::Off if self.all_alive => {
+                self.phase = Phase::Ready;
                 cycle.text = "every service alive and fresh, estimator and own reference done";
             }
-            SafetyState::Ready if !self.all_alive => {
-                self.state = SafetyState::Off;
+            Phase::Ready if !self.all_alive => {
+                self.phase = Phase::Off;
                 cycle.text = "a service is not alive, fresh or referenced";
             }
-            SafetyState::Enabled if !deadman => {
+            Phase::Enabled if !deadman => {
                 self.begin_stop(now_ns, AfterStop::Hold, false);
-                cycle.text = if self.state == SafetyState::Stopping {
+                cycle.text = if matches!(self.phase, Phase::Stopping(_)) {
                     "dead-man released: controlled stop, then the posture is held"
                 } else {
                     "dead-man released before the relay closed"
                 };
             }
-            SafetyState::Stopping => {
+            Phase::Stopping(mut stop) => {
                 // The dead-man let go during a stop that would lower the arm: the therapist
                 // wants no motion, so the stop ends in a hold (rest or disable lowers it then).
-                if released
-                    && let Some(stop) = &mut self.stop
-                    && stop.then == AfterStop::Lower
-                {
+                if released && stop.then == AfterStop::Lower {
                     stop.then = AfterStop::Hold;
+                    self.phase = Phase::Stopping(stop);
                     cycle.text = "dead-man released during the stop: the posture will be held";
                 }
-                if let (Some(why), Some(stop)) = (cycle.stop_complete, self.stop) {
+                if let Some(why) = cycle.stop_complete {
                     match stop.then {
                         AfterStop::Hold => self.begin_hold(now_ns),
                         AfterStop::Lower => self.begin_lowering(now_ns),
@@ -1367,29 +1251,25 @@ impl Supervisor {
                     cycle.text = why;
                 }
             }
-            SafetyState::Holding => {
-                if let Some(hold) = self.hold
-                    && now_ns.saturating_sub(hold.start_ns) >= self.limits.max_hold_ns
-                {
+            Phase::Holding(hold) => {
+                if now_ns.saturating_sub(hold.start_ns) >= self.limits.max_hold_ns {
                     self.begin_lowering(now_ns);
                     cycle.text = "held longer than the longest hold: lowering to the rest posture";
                 }
             }
-            SafetyState::Lowering if cycle.lowered => {
-                self.lowering_since = None;
-                self.state = SafetyState::Ready;
+            Phase::Lowering(_) if cycle.lowered => {
+                self.phase = Phase::Ready;
                 cycle.text = "lowered to the rest posture: relay opened";
             }
             // The dead-man let go while lowering (its edge, not its level: a lowering asked for
             // from a hold or by the hold timeout starts with it released): motion stops, the
             // posture is held (category 2); rest or disable lowers again.
-            SafetyState::Lowering if released => {
-                self.lowering_since = None;
+            Phase::Lowering(_) if released => {
                 self.begin_stop(now_ns, AfterStop::Hold, false);
                 cycle.text =
                     "dead-man released while lowering: controlled stop, then the posture is held";
             }
-            _ => {}
+            Phase::Off | Phase::Ready | Phase::Enabled | Phase::Lowering(_) | Phase::Fault(_) => {}
         }
         self.deadman_was_held = deadman;
     }
@@ -1403,7 +1283,7 @@ impl Supervisor {
         now_ns: u64,
         cycle: &CycleVerdicts,
     ) -> Header {
-        self.relay_closed = relay_closed_in(self.state);
+        self.relay_closed = self.phase.relay_closed();
         self.last_fails = cycle.fails;
         let header = Header {
             seq: self.seq,
@@ -1423,9 +1303,10 @@ impl Supervisor {
     fn fill_status(&self, header: Header, cycle: &CycleVerdicts) -> SafetyStatus {
         let mut status = SafetyStatus::zeroed();
         status.header = header;
-        status.state = self.state.as_u32();
-        status.fault = self.fault.code.as_u32();
-        status.fault_joint = self.fault.joint;
+        let fault = self.phase.latched();
+        status.state = self.phase.state().as_u32();
+        status.fault = fault.code.as_u32();
+        status.fault_joint = fault.joint;
         status.relay_closed = u32::from(self.relay_closed);
         status.inputs = self.monitor.inputs();
         for (fresh, id) in [
@@ -1442,11 +1323,12 @@ impl Supervisor {
         if !self.recorder_ok {
             status.alarms |= alarm_bits::RECORDER;
         }
-        if self.soft_active || self.soft_overspeed || self.stop.is_some_and(|s| s.soft) {
+        let soft_stop = matches!(self.phase, Phase::Stopping(stop) if stop.soft);
+        if self.soft_active || self.soft_overspeed || soft_stop {
             status.alarms |= alarm_bits::SOFT_LIMIT;
         }
-        status.fault_value = self.fault.value;
-        status.fault_t_ns = self.fault.t_ns;
+        status.fault_value = fault.value;
+        status.fault_t_ns = fault.t_ns;
         let mut last_seq = [0u64; SERVICE_COUNT];
         last_seq[ServiceId::Io.as_u32() as usize] = self.raw_stream.last_seq();
         last_seq[ServiceId::Estimator.as_u32() as usize] = self.estimate_stream.last_seq();
@@ -1480,26 +1362,17 @@ impl Supervisor {
     /// The state this step ends in (requests until the next step are judged against it) and
     /// the transition for the log, if the state differs from the last step's.
     fn report_transition(&mut self, cycle: &CycleVerdicts) -> Option<Transition> {
-        self.state_after_step = self.state;
+        let to = self.phase.state();
+        self.state_after_step = to;
         let from = cycle.from;
-        (self.state != from).then(|| Transition {
+        // The fault's fields are NO_FAULT's outside Fault.
+        let fault = self.phase.latched();
+        (to != from).then_some(Transition {
             from,
-            to: self.state,
-            fault: if self.state == SafetyState::Fault {
-                self.fault.code
-            } else {
-                FaultCode::None
-            },
-            fault_joint: if self.state == SafetyState::Fault {
-                self.fault.joint
-            } else {
-                NO_JOINT
-            },
-            fault_value: if self.state == SafetyState::Fault {
-                self.fault.value
-            } else {
-                0.0
-            },
+            to,
+            fault: fault.code,
+            fault_joint: fault.joint,
+            fault_value: fault.value,
             text: cycle.text,
         })
     }

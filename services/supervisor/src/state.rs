@@ -1,0 +1,220 @@
+//! The safety state with the data each state holds: a stop's start and peaks, the held
+//! posture, when a lowering began, the latched fault. An impossible combination (a hold
+//! posture outside Holding, a fault without Fault, a stop that is not in progress) cannot be
+//! written, so no step has to keep parallel fields consistent.
+
+use ipc_types::{FaultCode, MAX_JOINTS, NO_JOINT, SafetyState};
+
+use crate::persist::RestoredState;
+use crate::{RESTORED_UNREADABLE, finite_value};
+
+/// A latched fault: the check, its joint ([`NO_JOINT`] where none), the value that tripped it
+/// and the cycle time it latched at (0: restored from the previous supervisor).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Latched {
+    pub(crate) code: FaultCode,
+    pub(crate) joint: u32,
+    pub(crate) value: f64,
+    pub(crate) t_ns: u64,
+}
+
+/// What the status and the state file say outside Fault.
+pub(crate) const NO_FAULT: Latched = Latched {
+    code: FaultCode::None,
+    joint: NO_JOINT,
+    value: 0.0,
+    t_ns: 0,
+};
+
+/// What follows a controlled stop once the joints are at rest.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum AfterStop {
+    /// A pause (dead-man release, soft overspeed): hold the posture with power on.
+    Hold,
+    /// The end of a session (disable, rest): lower the arm to the rest posture, then Ready.
+    Lower,
+}
+
+/// A controlled stop in progress (state Stopping).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Stop {
+    pub(crate) start_ns: u64,
+    /// Highest |smoothed speed| per joint since the stop began. Judged against the peak, not
+    /// the speed at the stop's start: a joint still accelerating behind its reference when the
+    /// stop is commanded goes on speeding up for a few milliseconds (the smoothed speed and the
+    /// ramp's first cycles lag), which is not a stop that fails to slow down.
+    pub(crate) peak_speed: [f64; MAX_JOINTS],
+    pub(crate) then: AfterStop,
+    /// A soft limit (soft overspeed) caused it: the SOFT_LIMIT alarm shows during the stop.
+    pub(crate) soft: bool,
+}
+
+/// A held posture (state Holding): where and when the arm came to rest.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct Hold {
+    pub(crate) start_ns: u64,
+    pub(crate) q: [f64; MAX_JOINTS],
+}
+
+/// A lowering to the rest posture in progress (state Lowering). The controller plans the
+/// trajectory; the supervisor only bounds how long it may take.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) struct Lowering {
+    pub(crate) start_ns: u64,
+}
+
+/// The supervisor's safety state, each state with its own data; [`Phase::state`] is what the
+/// wire, the log and the state file call it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Phase {
+    Off,
+    Ready,
+    Enabled,
+    Stopping(Stop),
+    Holding(Hold),
+    Lowering(Lowering),
+    Fault(Latched),
+}
+
+impl Phase {
+    /// The state's name on the wire.
+    pub(crate) fn state(&self) -> SafetyState {
+        match self {
+            Self::Off => SafetyState::Off,
+            Self::Ready => SafetyState::Ready,
+            Self::Enabled => SafetyState::Enabled,
+            Self::Stopping(_) => SafetyState::Stopping,
+            Self::Holding(_) => SafetyState::Holding,
+            Self::Lowering(_) => SafetyState::Lowering,
+            Self::Fault(_) => SafetyState::Fault,
+        }
+    }
+
+    /// The latched fault ([`NO_FAULT`] outside Fault).
+    pub(crate) fn latched(&self) -> Latched {
+        match self {
+            Self::Fault(latched) => *latched,
+            _ => NO_FAULT,
+        }
+    }
+
+    /// True in the states in which the relay is closed (power on): the checks that latch only
+    /// with the relay closed latch in them (see the crate documentation).
+    pub(crate) fn relay_closed(&self) -> bool {
+        matches!(
+            self,
+            Self::Enabled | Self::Stopping(_) | Self::Holding(_) | Self::Lowering(_)
+        )
+    }
+
+    /// The state a supervisor starts in, from what its previous instance left: Off, or Fault
+    /// with the persisted fault, or [`FaultCode::SupervisorRestarted`] where the previous one
+    /// ended with the relay closed or left nothing readable.
+    pub(crate) fn restored(restored: &RestoredState) -> Phase {
+        let restarted = |value: f64| {
+            Phase::Fault(Latched {
+                code: FaultCode::SupervisorRestarted,
+                joint: NO_JOINT,
+                value,
+                t_ns: 0,
+            })
+        };
+        match restored {
+            RestoredState::FirstStart => Phase::Off,
+            RestoredState::Unreadable => restarted(RESTORED_UNREADABLE),
+            RestoredState::Persisted(p) => match p.state {
+                SafetyState::Off | SafetyState::Ready => Phase::Off,
+                SafetyState::Enabled
+                | SafetyState::Stopping
+                | SafetyState::Holding
+                | SafetyState::Lowering => restarted(f64::from(p.state.as_u32())),
+                SafetyState::Fault if p.fault == FaultCode::None => restarted(RESTORED_UNREADABLE),
+                SafetyState::Fault => Phase::Fault(Latched {
+                    code: p.fault,
+                    joint: p.fault_joint,
+                    value: finite_value(p.fault_value),
+                    t_ns: p.fault_t_ns,
+                }),
+            },
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::PersistedState;
+
+    #[test]
+    fn a_fault_is_reported_only_in_fault_and_power_only_in_the_powered_states() {
+        let stop = Stop {
+            start_ns: 1,
+            peak_speed: [0.0; MAX_JOINTS],
+            then: AfterStop::Hold,
+            soft: false,
+        };
+        let hold = Hold {
+            start_ns: 1,
+            q: [0.0; MAX_JOINTS],
+        };
+        let fault = Latched {
+            code: FaultCode::EncoderJump,
+            joint: 2,
+            value: 1000.0,
+            t_ns: 5,
+        };
+        let all = [
+            (Phase::Off, SafetyState::Off, false),
+            (Phase::Ready, SafetyState::Ready, false),
+            (Phase::Enabled, SafetyState::Enabled, true),
+            (Phase::Stopping(stop), SafetyState::Stopping, true),
+            (Phase::Holding(hold), SafetyState::Holding, true),
+            (
+                Phase::Lowering(Lowering { start_ns: 1 }),
+                SafetyState::Lowering,
+                true,
+            ),
+            (Phase::Fault(fault), SafetyState::Fault, false),
+        ];
+        for (phase, state, powered) in all {
+            assert_eq!(phase.state(), state);
+            assert_eq!(phase.relay_closed(), powered, "{state}");
+            let expected = if state == SafetyState::Fault {
+                fault
+            } else {
+                NO_FAULT
+            };
+            assert_eq!(phase.latched(), expected, "{state}");
+        }
+    }
+
+    #[test]
+    fn a_restart_from_a_powered_state_or_an_unreadable_file_starts_in_fault() {
+        let persisted = |state| {
+            RestoredState::Persisted(PersistedState {
+                state,
+                fault: FaultCode::None,
+                fault_joint: NO_JOINT,
+                fault_value: 0.0,
+                fault_t_ns: 0,
+            })
+        };
+        assert_eq!(Phase::restored(&RestoredState::FirstStart), Phase::Off);
+        assert_eq!(Phase::restored(&persisted(SafetyState::Ready)), Phase::Off);
+        for state in [
+            SafetyState::Enabled,
+            SafetyState::Stopping,
+            SafetyState::Holding,
+            SafetyState::Lowering,
+        ] {
+            let phase = Phase::restored(&persisted(state));
+            assert_eq!(phase.latched().code, FaultCode::SupervisorRestarted);
+            assert_eq!(phase.latched().value, f64::from(state.as_u32()));
+        }
+        for restored in [RestoredState::Unreadable, persisted(SafetyState::Fault)] {
+            let phase = Phase::restored(&restored);
+            assert_eq!(phase.latched().code, FaultCode::SupervisorRestarted);
+            assert_eq!(phase.latched().value, RESTORED_UNREADABLE);
+        }
+    }
+}
