@@ -416,6 +416,7 @@ pub fn replay_cmd(file: &Path, as_json: bool) -> i32 {
             "supervisor_steps": report.supervisor_steps,
             "supervisor_instances": report.supervisor_instances,
             "requests": report.requests,
+            "facts": report.facts,
             "steps_not_compared": report.steps_not_compared,
             "estimates": report.estimates,
             "estimator_instances": report.estimator_instances,
@@ -429,11 +430,12 @@ pub fn replay_cmd(file: &Path, as_json: bool) -> i32 {
     } else {
         match &report.divergence {
             None => println!(
-                "identical: {} supervisor steps ({} instance(s)) and {} operator requests reach \
-                 the recorded decisions; {} estimates ({} instance(s)) match",
+                "identical: {} supervisor steps ({} instance(s)), {} operator requests and {} \
+                 observed facts reach the recorded decisions; {} estimates ({} instance(s)) match",
                 report.supervisor_steps,
                 report.supervisor_instances,
                 report.requests,
+                report.facts,
                 report.estimates,
                 report.estimator_instances
             ),

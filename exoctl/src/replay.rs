@@ -3,9 +3,10 @@
 //!
 //! All logic takes time from sample headers, so this works offline. The supervisor: for each of
 //! its recorded steps (`/exo/supervisor/cycle`: which raw, estimate, command and recorder
-//! samples the step held, by instance and seq), the operator requests it handled before that
-//! step (`/exo/events`, with the time they were handled at) are applied in their order, then the
-//! step runs on the same samples at the same time; its status and relay/watchdog outputs must
+//! samples the step held, by instance and seq), the operator requests it handled and the facts
+//! its process observed before that step (`/exo/events`: a service's configuration, a foreign
+//! publisher, a failed state write, each with the time it was handled at) are applied in their
+//! order, then the step runs on the same samples at the same time; its status and relay/watchdog outputs must
 //! equal the recorded ones, and every request's answer the recorded answer. The estimator: the
 //! recorded raw samples go through a fresh estimator per recorded estimator instance, and every
 //! recorded estimate must equal the replayed one for the same raw sample. The configuration and
@@ -23,7 +24,7 @@ use ipc_types::{
 };
 use recording::{Recording, Sample};
 use robot_model::Robot;
-use supervisor::{PersistedState, RestoredState, Supervisor, SupervisorInputs};
+use supervisor::{PersistedState, RestoredState, ShellFact, Supervisor, SupervisorInputs};
 
 /// The first place where the replay does not reach what was recorded.
 #[derive(Debug, Clone, PartialEq)]
@@ -67,6 +68,9 @@ pub struct ReplayReport {
     pub supervisor_instances: u64,
     /// Operator requests replayed and compared.
     pub requests: u64,
+    /// Facts the supervisor's process observed (configuration reports, foreign publishers,
+    /// state writes), fed to the core where they were recorded.
+    pub facts: u64,
     /// Steps whose recorded status or outputs are missing from the recording (not compared).
     pub steps_not_compared: u64,
     /// Estimates compared.
@@ -120,7 +124,7 @@ struct Index {
     status: HashMap<Key, SafetyStatus>,
     outputs: HashMap<Key, SafetyOutputs>,
     cycles: Vec<SupervisorCycle>,
-    /// Supervisor request events per supervisor instance, in publication order.
+    /// Supervisor request and fact events per supervisor instance, in publication order.
     requests: HashMap<u64, Vec<OperatorEvent>>,
 }
 
@@ -151,7 +155,8 @@ impl Index {
                 }
                 Sample::SupervisorCycle(c) => ix.cycles.push(*c),
                 Sample::Event(e)
-                    if e.kind == event_kind::OPERATOR_REQUEST
+                    if (e.kind == event_kind::OPERATOR_REQUEST
+                        || e.kind == event_kind::SUPERVISOR_INPUT)
                         && e.source == ServiceId::Supervisor.as_u32() =>
                 {
                     ix.requests.entry(e.header.instance).or_default().push(*e);
@@ -277,7 +282,7 @@ fn replay_supervisor(s: &Setup, ix: &Index, report: &mut ReplayReport) -> Result
         let Some((_, sup)) = core.as_mut() else {
             continue;
         };
-        // The requests handled before this step, in the order they were handled.
+        // The requests and facts handled before this step, in the order they were handled.
         let events = ix.requests.get(&instance).map_or(&[][..], Vec::as_slice);
         let next = next_request.entry(instance).or_insert(0);
         let mut applied = 0u32;
@@ -286,6 +291,21 @@ fn replay_supervisor(s: &Setup, ix: &Index, report: &mut ReplayReport) -> Result
             .filter(|e| e.header.source_seq <= step_seq)
         {
             *next += 1;
+            if let Some(input) = e.as_supervisor_input() {
+                match ShellFact::from_input(&input) {
+                    Some(fact) => {
+                        sup.observe(&fact);
+                        report.facts += 1;
+                    }
+                    None => {
+                        return Err(ReplayError::MissingInput {
+                            step_seq,
+                            what: format!("a supervisor input of unknown kind {}", input.kind),
+                        });
+                    }
+                }
+                continue;
+            }
             applied += 1;
             let Some((req, recorded)) = e.as_operator_request() else {
                 continue;

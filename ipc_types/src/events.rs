@@ -21,6 +21,23 @@ use crate::requests::{
 use crate::topics::Topic;
 use crate::{FaultCode, Header, JointArray, NO_JOINT, SafetyState, ServiceId};
 
+/// The fields of a [`event_kind::SUPERVISOR_INPUT`] event, as the supervisor's core encodes and
+/// decodes its observations.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct SupervisorInput {
+    /// [`supervisor_input_kind`].
+    pub kind: u32,
+    /// The service or topic it concerns.
+    pub subject: u32,
+    pub present: bool,
+    /// A foreign publisher's pid (0 where none).
+    pub pid: u32,
+    /// A configuration hash (zero where none).
+    pub hash: [u8; crate::service_info::CONFIG_HASH_BYTES],
+}
+
+const _: () = assert!(crate::service_info::CONFIG_HASH_BYTES <= EVENT_TEXT_LEN);
+
 /// Kinds of [`OperatorEvent`] (values of [`OperatorEvent::kind`]).
 pub mod event_kind {
     /// The supervisor handled an [`crate::requests::OperatorRequest`] (enable, disable, reset).
@@ -32,6 +49,27 @@ pub mod event_kind {
     /// The supervisor's safety state changed in a step (a change a request made is reported by
     /// the step after it, as `Supervisor::step` reports it).
     pub const TRANSITION: u32 = 4;
+    /// The supervisor's process observed something outside the samples that the core judges
+    /// (`Supervisor::observe`): a service's configuration report, a foreign publisher on a
+    /// control topic, a failed write of the state file. Published when the core's knowledge
+    /// changed, before the request or step that first saw it, so that replay feeds the core
+    /// the same facts at the same point. [`super::supervisor_input_kind`] says which.
+    pub const SUPERVISOR_INPUT: u32 = 5;
+}
+
+/// What a [`event_kind::SUPERVISOR_INPUT`] event reports (its [`OperatorEvent::request_kind`]).
+/// `joint` holds the subject, `accepted` whether the thing is present (1) or gone (0).
+pub mod supervisor_input_kind {
+    /// A service's configuration hash: subject = the [`crate::ServiceId`], present = it
+    /// reports one now (the hash in the first bytes of `text`), else it reports none (never
+    /// did, or its process is gone).
+    pub const CONFIGURATION_REPORT: u32 = 1;
+    /// A publisher on a control topic that is not the stack's process of the topic's role:
+    /// subject = the topic's index (clock, raw, estimate, command), present = one is there
+    /// (its pid in `request_code`).
+    pub const FOREIGN_PUBLISHER: u32 = 2;
+    /// The state file's write: present = it succeeded, else it failed.
+    pub const STATE_WRITE: u32 = 3;
 }
 
 /// Length of [`OperatorEvent::text`].
@@ -158,6 +196,46 @@ impl OperatorEvent {
             request_code: 1,
             ..Self::operator_request(req, resp, t_ns, next_step_seq)
         }
+    }
+
+    /// What the supervisor's process observed, for its core (see
+    /// [`event_kind::SUPERVISOR_INPUT`]): `kind` of [`supervisor_input_kind`], its `subject`,
+    /// whether it is `present`, a `pid` and a configuration `hash` where the kind has them, at
+    /// cycle time `t_ns`, before step `next_step_seq`.
+    pub fn supervisor_input(input: SupervisorInput, t_ns: u64, next_step_seq: u64) -> Self {
+        let mut text = [0u8; EVENT_TEXT_LEN];
+        text[..input.hash.len()].copy_from_slice(&input.hash);
+        Self {
+            header: Header {
+                source_seq: next_step_seq,
+                t_ns,
+                ..Header::default()
+            },
+            source: ServiceId::Supervisor.as_u32(),
+            kind: event_kind::SUPERVISOR_INPUT,
+            request_kind: input.kind,
+            accepted: u32::from(input.present),
+            joint: input.subject,
+            request_code: input.pid,
+            text,
+            ..Self::default()
+        }
+    }
+
+    /// The supervisor's observation, if this is such an event.
+    pub fn as_supervisor_input(&self) -> Option<SupervisorInput> {
+        if self.kind != event_kind::SUPERVISOR_INPUT {
+            return None;
+        }
+        let mut hash = [0u8; crate::service_info::CONFIG_HASH_BYTES];
+        hash.copy_from_slice(&self.text[..crate::service_info::CONFIG_HASH_BYTES]);
+        Some(SupervisorInput {
+            kind: self.request_kind,
+            subject: self.joint,
+            present: self.accepted == 1,
+            pid: self.request_code,
+            hash,
+        })
     }
 
     /// True for an operator request that came over the stop service.

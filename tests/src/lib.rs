@@ -225,3 +225,37 @@ pub fn run_bounded(mut command: Command, timeout: Duration) -> (Option<i32>, Str
         std::thread::sleep(Duration::from_millis(20));
     }
 }
+
+/// Stops `s`'s stack (the recorder seals its file on SIGTERM) and replays each recording of its
+/// deployment with `exoctl replay --json`: the supervisor's step and requests fed the recorded
+/// inputs and facts. Returns every file's report; panics if there is none or a replay does not
+/// run.
+pub fn stop_and_replay(s: &mut TestStack) -> Vec<serde_json::Value> {
+    s.session.stack.stop(Duration::from_secs(10));
+    let dir = s.session.deployment.dir.join("recordings");
+    let mut files: Vec<PathBuf> = std::fs::read_dir(&dir)
+        .map(|entries| {
+            entries
+                .filter_map(|e| e.ok().map(|e| e.path()))
+                .filter(|p| p.extension().is_some_and(|x| x == "mcap"))
+                .collect()
+        })
+        .unwrap_or_default();
+    files.sort();
+    assert!(!files.is_empty(), "no sealed recording in {dir:?}");
+    files
+        .iter()
+        .map(|file| {
+            let mut exoctl = Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
+            exoctl.arg("replay").arg("--json").arg(file);
+            let (code, out, err) = run_bounded(exoctl, Duration::from_secs(300));
+            let v: serde_json::Value = serde_json::from_str(out.trim())
+                .unwrap_or_else(|e| panic!("replay JSON of {file:?} ({e}): {out}{err}"));
+            assert!(
+                code == Some(0) || code == Some(4),
+                "replay of {file:?}: {v} {err}"
+            );
+            v
+        })
+        .collect()
+}

@@ -114,4 +114,14 @@ fn a_controller_with_a_wider_soft_range_than_the_supervisors_refuses_enable() {
     let r = request_enable(&mut s);
     assert_eq!(r.accepted, 1, "enable refused: reason {}", r.reason);
     s.wait_state(SafetyState::Enabled);
+
+    // The refusal and the acceptance replay from the recording: the configurations the
+    // supervisor's process saw are inputs of its core, recorded where they changed.
+    for replay in integration_tests::stop_and_replay(&mut s) {
+        assert_eq!(replay["identical"], true, "{replay}");
+        assert!(replay["requests"].as_u64() >= Some(2), "{replay}");
+        // Its own configuration, the controller's other one, and the controller's return at
+        // least.
+        assert!(replay["facts"].as_u64() >= Some(3), "{replay}");
+    }
 }

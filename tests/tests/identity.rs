@@ -311,6 +311,14 @@ fn foreign_publisher_scenario<T: Topic>(
     reset_until_accepted(&mut s, "after the foreign publisher left");
     s.wait_state(SafetyState::Ready);
     s.enable();
+
+    // Every decision replays from the recording, the fault and the refusals included: who
+    // published is an input of the supervisor's core, recorded where it changed.
+    for replay in integration_tests::stop_and_replay(&mut s) {
+        assert_eq!(replay["identical"], true, "{replay}");
+        // Its own configuration, the foreign publisher's arrival and its leaving at least.
+        assert!(replay["facts"].as_u64() >= Some(3), "{replay}");
+    }
 }
 
 /// Takes the slot of `T` with this test process's own publisher, sending `forge`'s samples.

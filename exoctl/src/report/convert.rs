@@ -4,9 +4,9 @@
 
 use std::path::{Path, PathBuf};
 
-use ipc_types::events::{OperatorEvent, event_kind};
+use ipc_types::events::{OperatorEvent, event_kind, supervisor_input_kind};
 use ipc_types::requests::{controller_kind, operator_kind, sim_kind};
-use ipc_types::{ControlMode, FaultCode, PlantFault, RejectReason, SafetyState};
+use ipc_types::{ControlMode, FaultCode, PlantFault, RejectReason, SafetyState, ServiceId};
 use recording::{Recording, RecordingReadError, Sample, read_recording};
 
 use super::{
@@ -251,6 +251,37 @@ fn state_name(code: u32) -> String {
     SafetyState::try_from(code).map_or_else(|e| e.to_string(), |s| s.name().into())
 }
 
+/// What the supervisor's process observed, in words.
+fn supervisor_input_text(e: &OperatorEvent) -> String {
+    let Some(input) = e.as_supervisor_input() else {
+        return String::new();
+    };
+    let service =
+        || ServiceId::try_from(input.subject).map_or_else(|x| x.to_string(), |s| s.name().into());
+    match input.kind {
+        supervisor_input_kind::CONFIGURATION_REPORT if input.present => {
+            let hash: String = input.hash.iter().map(|b| format!("{b:02x}")).collect();
+            format!("{} runs configuration {hash}", service())
+        }
+        supervisor_input_kind::CONFIGURATION_REPORT => {
+            format!("{} reports no configuration (gone)", service())
+        }
+        supervisor_input_kind::FOREIGN_PUBLISHER => {
+            let topic = supervisor::WatchedTopic::ALL
+                .get(input.subject as usize)
+                .map_or("an unknown topic", |t| t.name());
+            if input.present {
+                format!("foreign publisher on {topic}: pid {}", input.pid)
+            } else {
+                format!("no foreign publisher on {topic}")
+            }
+        }
+        supervisor_input_kind::STATE_WRITE if input.present => "state file written".into(),
+        supervisor_input_kind::STATE_WRITE => "state file could not be written".into(),
+        other => format!("supervisor input of kind {other}"),
+    }
+}
+
 /// One row of the event table.
 pub fn event_from(e: &OperatorEvent) -> SessionEvent {
     let t_ns = (e.header.t_ns != 0).then_some(e.header.t_ns);
@@ -330,6 +361,7 @@ pub fn event_from(e: &OperatorEvent) -> SessionEvent {
             }
             ("transition", text)
         }
+        event_kind::SUPERVISOR_INPUT => ("supervisor input", supervisor_input_text(e)),
         _ => ("unknown", format!("event kind {}", e.kind)),
     };
     SessionEvent {

@@ -85,15 +85,19 @@
 mod checks;
 mod collision;
 pub mod cycle;
+mod facts;
 mod persist;
+pub mod process;
 mod state;
 mod stream;
 
+pub use facts::{ConfigHash, ShellFact, WatchedTopic};
 pub use persist::{PersistedState, RestoredState};
 
 use checks::{FailSet, Failure, FtRange, JointParams, RawLimits, RawMonitor};
 use exo_config::SupervisorConfig;
 use exo_config::controller::SoftRom;
+use facts::ShellKnowledge;
 use ipc_types::events::OperatorEvent;
 use ipc_types::requests::{OperatorRequest, OperatorResponse, operator_kind};
 use ipc_types::{
@@ -393,13 +397,9 @@ pub struct Supervisor {
     watchdog_reset_cycles: u32,
     /// Cycles the watchdog's restart latch may still read set (after an accepted reset).
     watchdog_latch_grace: u32,
-    /// The state could not be persisted: no enable until the process restarts.
-    persist_failed: bool,
-    /// A service of the stack that runs with another configuration or robot file than this
-    /// supervisor, as the shell last found it (refuses enable).
-    configuration_mismatch: Option<ServiceId>,
-    /// The pid of a foreign publisher on a control topic, as the shell last found it.
-    foreign_publisher: Option<u32>,
+    /// What the process observed outside the samples ([`ShellFact`]): the services'
+    /// configurations, foreign publishers, failed state writes.
+    shell: ShellKnowledge,
 }
 
 impl Supervisor {
@@ -517,9 +517,7 @@ impl Supervisor {
             recorder_ok: false,
             watchdog_reset_cycles: 0,
             watchdog_latch_grace: 0,
-            persist_failed: false,
-            configuration_mismatch: None,
-            foreign_publisher: None,
+            shell: ShellKnowledge::default(),
         }
     }
 
@@ -536,38 +534,45 @@ impl Supervisor {
         }
     }
 
-    /// The process could not persist a state: enable is refused from now on (a restart after
-    /// a kill would not know the relay was closed), so that the operator has it repaired.
-    pub fn persist_failed(&mut self) {
-        self.persist_failed = true;
+    /// Takes what the process observed outside the samples, at once (the next request and
+    /// step see it); returns true if it changed what the core knows, which is when the process
+    /// records it (`SUPERVISOR_INPUT` events), so that replay can feed it back at the same
+    /// point. What the facts mean is decided here:
+    ///
+    /// - a service whose reported configuration hash differs from the supervisor's own (the
+    ///   first in [`ServiceId`] order) refuses enable
+    ///   ([`RejectReason::ConfigurationMismatch`]) while it differs; an enabled robot is not
+    ///   stopped for it (a service restarted while enabled is a fault anyway);
+    /// - a foreign publisher on a control topic (the first in [`WatchedTopic::ALL`] order)
+    ///   latches [`FaultCode::ForeignPublisher`] at the next step in any state (the stack is
+    ///   not what it was started as; the value is its pid), and refuses reset while it is there;
+    /// - a failed write of the state file refuses enable until the process restarts (a restart
+    ///   after a kill would not know that the relay was closed), so that the operator has it
+    ///   repaired.
+    pub fn observe(&mut self, fact: &ShellFact) -> bool {
+        self.shell.observe(fact)
     }
 
-    /// The shell's verdict on the stack's configuration: `Some(service)` while that service
-    /// runs with another configuration or robot file than this supervisor (its reported hash
-    /// differs), None while every service that reported agrees. Enable is refused meanwhile
-    /// ([`RejectReason::ConfigurationMismatch`]); an enabled robot is not stopped for it (a
-    /// service restarted while enabled is a fault anyway).
-    pub fn set_configuration_mismatch(&mut self, service: Option<ServiceId>) {
-        self.configuration_mismatch = service;
+    /// The status seq the next step will publish: what a request or fact handled now comes
+    /// before.
+    pub fn next_step_seq(&self) -> u64 {
+        self.seq
     }
 
-    /// The shell's verdict on who publishes on the control topics: `Some(pid)` while a
-    /// process that is not the stack's own process of the topic's role publishes on one (its
-    /// samples are dropped in the shell, never inputs). The next step latches
-    /// [`FaultCode::ForeignPublisher`] in any state (the stack is not what it was started as;
-    /// the value is the pid), and reset is refused while it is present.
-    pub fn set_foreign_publisher(&mut self, pid: Option<u32>) {
-        self.foreign_publisher = pid;
+    /// The time of the last step (0 before the first): a request or fact handled between
+    /// steps is applied at it.
+    pub fn last_step_t_ns(&self) -> u64 {
+        self.last_now.unwrap_or(0)
     }
 
-    /// The pid given by the last [`Self::set_foreign_publisher`].
+    /// The pid of the foreign publisher that counts, if any.
     pub fn foreign_publisher(&self) -> Option<u32> {
-        self.foreign_publisher
+        self.shell.foreign_publisher()
     }
 
-    /// The service named by the last [`Self::set_configuration_mismatch`].
+    /// The service whose configuration differs, if any.
     pub fn configuration_mismatch(&self) -> Option<ServiceId> {
-        self.configuration_mismatch
+        self.shell.configuration_mismatch()
     }
 
     /// The current safety state.
@@ -653,10 +658,10 @@ impl Supervisor {
             Phase::Enabled => return Err(RejectReason::InvalidRequest),
             Phase::Ready | Phase::Holding(_) => {}
         }
-        if self.foreign_publisher.is_some() {
+        if self.shell.foreign_publisher().is_some() {
             return Err(RejectReason::ForeignPublisher);
         }
-        if self.configuration_mismatch.is_some() {
+        if self.shell.configuration_mismatch().is_some() {
             return Err(RejectReason::ConfigurationMismatch);
         }
         let inputs = self.monitor.inputs();
@@ -670,7 +675,7 @@ impl Supervisor {
             return Err(RejectReason::ServicesNotReady);
         }
         if inputs & (input_bits::WATCHDOG_TRIPPED | input_bits::WATCHDOG_LATCHED) != 0
-            || self.persist_failed
+            || self.shell.state_write_failed()
         {
             return Err(RejectReason::ServicesNotReady);
         }
@@ -711,7 +716,7 @@ impl Supervisor {
         if !matches!(self.phase, Phase::Fault(_)) {
             return Err(RejectReason::NotInFault);
         }
-        if self.foreign_publisher.is_some() {
+        if self.shell.foreign_publisher().is_some() {
             return Err(RejectReason::ForeignPublisher);
         }
         if !self.last_fails.is_empty() || self.monitor.relay_welded() {
@@ -1165,7 +1170,7 @@ impl Supervisor {
     /// consequence); else the first failing check in [`LATCH_PRIORITY`] that latches in this
     /// state (every check with the relay closed, the equipment checks with it open) does.
     fn latch_fault(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
-        if let Some(pid) = self.foreign_publisher
+        if let Some(pid) = self.shell.foreign_publisher()
             && !matches!(self.phase, Phase::Fault(_))
         {
             self.phase = Phase::Fault(Latched {
@@ -1319,7 +1324,7 @@ impl Supervisor {
             }
         }
         status.failing_checks = cycle.fails.bits();
-        status.foreign_pid = self.foreign_publisher.unwrap_or(0);
+        status.foreign_pid = self.shell.foreign_publisher().unwrap_or(0);
         if !self.recorder_ok {
             status.alarms |= alarm_bits::RECORDER;
         }

@@ -1890,6 +1890,7 @@ fn a_gap_in_the_supervisors_own_cycles_while_ready_is_no_fault() {
 mod catalogue;
 mod cycle_loop;
 mod limits;
+mod process;
 mod properties;
 
 impl Rig {
@@ -2052,7 +2053,9 @@ fn a_watchdog_latch_that_the_reset_did_not_clear_refuses_enable_and_latches_agai
 fn a_supervisor_that_cannot_persist_refuses_enable() {
     let mut rig = Rig::new();
     rig.start();
-    rig.sup.persist_failed();
+    assert!(rig.sup.observe(&ShellFact::StateWrite { ok: false }));
+    // A later write that succeeds does not undo it: the file may have missed a state.
+    rig.sup.observe(&ShellFact::StateWrite { ok: true });
     rig.buttons |= input_bits::DEADMAN_HELD;
     rig.cycle();
     let r = rig.request(operator_kind::ENABLE);

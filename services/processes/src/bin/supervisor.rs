@@ -1,16 +1,15 @@
 //! supervisor process: the one safety process. Owns the relay command and the watchdog pulse
 //! line; evaluates every check once per cycle of the time base. Its cycle is
-//! `supervisor::cycle`; this file wires it to iceoryx2 and keeps what only a process has: the
-//! request servers, the state file, the audit records and the configuration check.
+//! `supervisor::cycle`, and what it keeps around the core (audit records, configuration
+//! reports, the state file) is `supervisor::process`; this file wires them to iceoryx2 and
+//! gathers the facts only a process can see: who publishes on the control topics, which
+//! services are alive.
 
 use ipc_types::StackService;
-use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use iceoryx2::node::Node;
-use ipc_types::events::{
-    EventStamp, OperatorEvent, OperatorEventTopic, SupervisorCycle, SupervisorCycleTopic,
-};
+use ipc_types::events::{OperatorEventTopic, SupervisorCycleTopic};
 use ipc_types::recorder::RecorderStatusTopic;
 use ipc_types::requests::{OperatorService, SupervisorStopService, operator_kind};
 use ipc_types::service_info::{ServiceInfo, ServiceInfoTopic};
@@ -20,13 +19,14 @@ use ipc_types::topics::{
     CONTROL_BUFFER, ClockTopic, CommandTopic, EstimateTopic, RECORDER_BUFFER, RawTopic,
     SafetyOutputsTopic, SafetyStatusTopic,
 };
-use ipc_types::{SafetyOutputs, SafetyStatus, ServiceId};
+use ipc_types::{RejectReason, SafetyOutputs, SafetyStatus, ServiceId};
 use service_common::identity::ForeignProcess;
 use service_common::shell::ServiceShell;
 use service_common::tamper::Tamper;
 use service_common::{MonotonicClock, Presence, Receiver, Sender, Server, log};
 use supervisor::cycle::{SupervisorPorts, SupervisorShell};
-use supervisor::{PersistedState, RestoredState, Supervisor};
+use supervisor::process::{Audit, ConfigReports, RequestPath, StateFile, StateKeeper, describe};
+use supervisor::{ShellFact, Supervisor, WatchedTopic};
 
 const NAME: &str = "supervisor";
 
@@ -49,14 +49,9 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
     // The recorder's heartbeat, for the recording policy (alarm; enable refused with the policy
     // on); never a reason to stop an enabled robot.
     let recorder_rx = Receiver::<RecorderStatusTopic>::open(node, CONTROL_BUFFER)?;
-    // What every service reports about itself, for the configuration check (enable refused
-    // while a service runs with other files); never read on the cycle's path.
-    let configs = ConfigWatch {
-        rx: Receiver::<ServiceInfoTopic>::open(node, RECORDER_BUFFER)?,
-        own: service_common::own_config_hash(),
-        iox: node.config().clone(),
-        newest: Vec::new(),
-    };
+    // What every service reports about itself, for the configuration check; never read on the
+    // cycle's path.
+    let infos_rx = Receiver::<ServiceInfoTopic>::open(node, RECORDER_BUFFER)?;
     let status_tx = Sender::<SafetyStatusTopic>::open(node)?;
     let outputs_tx = Sender::<SafetyOutputsTopic>::open(node)?;
     let requests = Server::<OperatorService>::open(node)?;
@@ -74,37 +69,44 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
     // Only now, with every port open (a second supervisor has been refused above), is this the
     // deployment's supervisor: read what the previous one left, and persist at once (a state
     // file that cannot be written is no way to run).
-    let state_path = state_file(&cfg.ipc);
-    let restored = read_state(&state_path);
+    let file = StateFile::of_deployment(&cfg.ipc);
+    let restored = file.read();
     log(
         NAME,
-        format!("{}: {}", state_path.display(), describe(&restored)),
+        format!("{}: {}", file.path().display(), describe(&restored)),
     );
     let mut core = Supervisor::for_deployment(cfg, &loaded.robot, instance, &restored);
     let persisted = core.persisted();
-    write_state(&state_path, &persisted)
-        .with_context(|| format!("writing the supervisor state {}", state_path.display()))?;
+    file.write(&persisted)
+        .with_context(|| format!("writing the supervisor state {}", file.path().display()))?;
+    let mut audit = Audit::new(&events_tx, &cycle_tx, instance);
+    // The configuration every other service is judged against: the supervisor's own.
+    audit.observe(
+        &mut core,
+        &ShellFact::ConfigurationReport {
+            service: ServiceId::Supervisor,
+            hash: Some(service_common::own_config_hash()),
+        },
+    );
     let mut shell = Shell {
         common: ServiceShell::new(NAME, Presence::announce(NAME, node)?, &tamper),
         tamper: &tamper,
         requests,
         stop_requests,
-        configs,
-        audit: Audit {
-            events_tx,
-            cycle_tx,
-            stamp: EventStamp::new(instance),
-            instance,
-            next_step: 0,
-            requests: 0,
+        configs: Configurations {
+            rx: infos_rx,
+            reports: ConfigReports::default(),
+            iox: node.config().clone(),
         },
-        state_path,
-        persisted,
+        audit,
+        state: StateKeeper::new(file, persisted),
         fast_pulse_level: 0,
-        clock_rx: &clock_rx,
-        raw_rx: &raw_rx,
-        estimate_rx: &estimate_rx,
-        command_rx: &command_rx,
+        watched: [
+            (WatchedTopic::Clock, ClockTopic::NAME, &clock_rx),
+            (WatchedTopic::Raw, RawTopic::NAME, &raw_rx),
+            (WatchedTopic::Estimate, EstimateTopic::NAME, &estimate_rx),
+            (WatchedTopic::Command, CommandTopic::NAME, &command_rx),
+        ],
     };
     log(NAME, format!("running, state {}", core.state()));
     let status = tamper.primary(&status_tx);
@@ -128,27 +130,119 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
     )
 }
 
+/// A control topic whose publishers are watched: its name for the log and its receiver, which
+/// judges every publisher's identity from /proc and drops a foreign one's samples.
+type Watched<'a> = (WatchedTopic, &'static str, &'a dyn ForeignPublishers);
+
+/// What the shell asks of a receiver of a watched topic.
+trait ForeignPublishers {
+    fn foreign(&self) -> Option<ForeignProcess>;
+    fn recheck(&self);
+}
+
+impl<T: Topic> ForeignPublishers for Receiver<T> {
+    fn foreign(&self) -> Option<ForeignProcess> {
+        self.foreign_publisher()
+    }
+    fn recheck(&self) {
+        self.recheck_publishers();
+    }
+}
+
 /// The supervisor's shell: the common one, the operator's and the stop requests, the
-/// configuration check, the audit records, the persisted state, and the identity of the
-/// inputs' publishers.
+/// services' reports, the audit, the state file, and the watched topics.
 struct Shell<'a> {
     common: ServiceShell<'a, TamperSupervisorService, SafetyStatus, SafetyOutputs>,
     tamper: &'a Tampers,
     requests: Server<OperatorService>,
     stop_requests: Server<SupervisorStopService>,
-    configs: ConfigWatch,
-    audit: Audit,
-    state_path: PathBuf,
-    /// What the state file says now.
-    persisted: PersistedState,
+    configs: Configurations,
+    audit: Audit<'a>,
+    state: StateKeeper,
     fast_pulse_level: u32,
-    clock_rx: &'a Receiver<ClockTopic>,
-    raw_rx: &'a Receiver<RawTopic>,
-    estimate_rx: &'a Receiver<EstimateTopic>,
-    command_rx: &'a Receiver<CommandTopic>,
+    watched: [Watched<'a>; 4],
 }
 
 service_common::delegate_shell!(Shell<'_>, common);
+
+/// The services' configuration reports: their receiver, the newest of each, and iceoryx2's
+/// view of which nodes are alive.
+struct Configurations {
+    rx: Receiver<ServiceInfoTopic>,
+    reports: ConfigReports,
+    iox: iceoryx2::config::Config,
+}
+
+impl Configurations {
+    /// Takes the reports that arrived; with `prune_dead`, first forgets services whose process
+    /// is gone. Hands what each service reports now to the core.
+    fn report(&mut self, core: &mut Supervisor, audit: &mut Audit<'_>, prune_dead: bool) {
+        let reports = &mut self.reports;
+        if let Err(e) = self.rx.drain(|info| reports.take(info)) {
+            log(NAME, format!("service info not received: {e:#}"));
+        }
+        if prune_dead {
+            let live = service_common::live_nodes(&self.iox);
+            self.reports.retain_live(|info| {
+                live.iter().any(|n| {
+                    n.pid == info.pid as i32
+                        && ServiceId::from_name(&n.name).map(|id| id.as_u32()) == Some(info.service)
+                })
+            });
+        }
+        for fact in self.reports.facts() {
+            audit.observe(core, &fact);
+        }
+    }
+
+    /// Names the service whose configuration made the core refuse an enable.
+    fn log_refusal(&self, core: &Supervisor) {
+        if let Some(service) = core.configuration_mismatch()
+            && let Some(info) = self.reports.of(service)
+        {
+            let own = ServiceInfo {
+                config_hash: service_common::own_config_hash(),
+                ..ServiceInfo::zeroed()
+            };
+            log(
+                NAME,
+                format!(
+                    "enable refused: configuration_mismatch: {service} (pid {}) runs with \
+                     configuration hash {}, the supervisor with {}",
+                    info.pid,
+                    info.config_hash_hex(),
+                    own.config_hash_hex()
+                ),
+            );
+        }
+    }
+}
+
+impl Shell<'_> {
+    /// Hands who publishes on each watched topic to the core, and logs a foreign publisher's
+    /// topic, pid and executable when it appears and when it is gone.
+    fn report_publishers(&mut self, core: &mut Supervisor) {
+        for (topic, name, rx) in self.watched {
+            let foreign = rx.foreign();
+            let fact = ShellFact::ForeignPublisher {
+                topic,
+                pid: foreign.as_ref().map(|f| f.pid),
+            };
+            if self.audit.observe(core, &fact) {
+                match foreign {
+                    Some(f) => log(
+                        NAME,
+                        format!(
+                            "foreign_publisher on {name}: {f}; its samples are dropped, enable \
+                             and reset are refused while it is there"
+                        ),
+                    ),
+                    None => log(NAME, format!("the foreign publisher on {name} is gone")),
+                }
+            }
+        }
+    }
+}
 
 impl SupervisorShell for Shell<'_> {
     fn serve_requests(&mut self, core: &mut Supervisor, t_ns: u64) -> Result<()> {
@@ -157,44 +251,34 @@ impl SupervisorShell for Shell<'_> {
             .serve(|req| audit.request(core, req, t_ns, RequestPath::Stop))?;
         let configs = &mut self.configs;
         self.requests.serve(|req| {
-            configs.before_request(core, req);
-            audit.request(core, req, t_ns, RequestPath::Operator)
+            // An enable is judged against what the services report now.
+            let enable = req.kind == operator_kind::ENABLE;
+            if enable {
+                configs.report(core, audit, true);
+            }
+            let resp = audit.request(core, req, t_ns, RequestPath::Operator);
+            if enable && resp.reason == RejectReason::ConfigurationMismatch.as_u32() {
+                configs.log_refusal(core);
+            }
+            resp
         })?;
         Ok(())
     }
 
     fn judge_inputs(&mut self, core: &mut Supervisor) {
-        // Samples of a foreign publisher were dropped by the receivers; here the core learns
-        // that one is there (it latches the fault).
-        judge_publishers(
-            core,
-            [
-                (ClockTopic::NAME, self.clock_rx.foreign_publisher()),
-                (RawTopic::NAME, self.raw_rx.foreign_publisher()),
-                (EstimateTopic::NAME, self.estimate_rx.foreign_publisher()),
-                (CommandTopic::NAME, self.command_rx.foreign_publisher()),
-            ],
-        );
+        self.report_publishers(core);
     }
 
     fn persist(&mut self, core: &mut Supervisor) {
-        // A supervisor killed after this knows at its restart what its outputs said (only on
-        // a change, never every cycle).
-        let now_persisted = core.persisted();
-        if now_persisted == self.persisted {
-            return;
-        }
-        if let Err(e) = write_state(&self.state_path, &now_persisted) {
+        if let Err(e) = self.state.after_step(core, &mut self.audit) {
             log(
                 NAME,
                 format!(
                     "error: cannot persist the state to {}: {e}; enable refused from now on",
-                    self.state_path.display()
+                    self.state.file().path().display()
                 ),
             );
-            core.persist_failed();
         }
-        self.persisted = now_persisted;
     }
 
     fn before_send(&mut self, out: &mut supervisor::SupervisorOutputs, now_ns: u64) {
@@ -218,218 +302,10 @@ impl SupervisorShell for Shell<'_> {
     }
 
     fn housekeeping(&mut self, core: &mut Supervisor) {
-        self.configs.drain(core, false);
+        self.configs.report(core, &mut self.audit, false);
         // A foreign publisher that sends nothing is seen, and one that left forgotten.
-        self.clock_rx.recheck_publishers();
-        self.raw_rx.recheck_publishers();
-        self.estimate_rx.recheck_publishers();
-        self.command_rx.recheck_publishers();
-    }
-}
-
-/// Passes the first foreign publisher of the supervisor's inputs to the core, and logs its
-/// topic, pid and executable when it appears and when it is gone.
-fn judge_publishers(core: &mut Supervisor, topics: [(&str, Option<ForeignProcess>); 4]) {
-    let foreign = topics
-        .into_iter()
-        .find_map(|(topic, f)| f.map(|f| (topic, f)));
-    let pid = foreign.as_ref().map(|(_, f)| f.pid);
-    if pid != core.foreign_publisher() {
-        match foreign {
-            Some((topic, f)) => log(
-                NAME,
-                format!(
-                    "foreign_publisher on {topic}: {f}; its samples are dropped, enable and \
-                     reset are refused while it is there"
-                ),
-            ),
-            None => log(NAME, "the foreign publisher is gone"),
+        for (_, _, rx) in self.watched {
+            rx.recheck();
         }
-    }
-    core.set_foreign_publisher(pid);
-}
-
-/// The configuration check's shell: the newest `ServiceInfo` of every service, compared with
-/// the supervisor's own configuration hash; the verdict goes into the core, which refuses an
-/// enable while a service differs.
-struct ConfigWatch {
-    rx: Receiver<ServiceInfoTopic>,
-    own: [u8; ipc_types::service_info::CONFIG_HASH_BYTES],
-    iox: iceoryx2::config::Config,
-    /// Newest info per service (by publication time).
-    newest: Vec<ServiceInfo>,
-}
-
-impl ConfigWatch {
-    /// Takes what arrived; with `prune_dead`, first forgets services whose process is gone
-    /// (a killed service's last word is no reason to refuse forever). Passes the verdict on.
-    fn drain(&mut self, core: &mut Supervisor, prune_dead: bool) {
-        let newest = &mut self.newest;
-        let drained =
-            self.rx.drain(
-                |info| match newest.iter_mut().find(|n| n.service == info.service) {
-                    Some(n) if n.header.t_ns <= info.header.t_ns => *n = *info,
-                    Some(_) => {}
-                    None => newest.push(*info),
-                },
-            );
-        if let Err(e) = drained {
-            log(NAME, format!("service info not received: {e:#}"));
-        }
-        if prune_dead {
-            let live = service_common::live_nodes(&self.iox);
-            self.newest.retain(|info| {
-                live.iter().any(|n| {
-                    n.pid == info.pid as i32
-                        && ServiceId::from_name(&n.name).map(|id| id.as_u32()) == Some(info.service)
-                })
-            });
-        }
-        let mismatch = self
-            .newest
-            .iter()
-            .filter(|info| info.service != ServiceId::Supervisor.as_u32())
-            .find(|info| info.config_hash != self.own);
-        core.set_configuration_mismatch(mismatch.and_then(ServiceInfo::service_id));
-    }
-
-    /// Before a request is handled: an enable is judged against what the services report now,
-    /// and a refusal for a mismatch names the service in the log.
-    fn before_request(
-        &mut self,
-        core: &mut Supervisor,
-        req: &ipc_types::requests::OperatorRequest,
-    ) {
-        if req.kind != operator_kind::ENABLE {
-            return;
-        }
-        self.drain(core, true);
-        if let Some(service) = core.configuration_mismatch()
-            && let Some(info) = self.newest.iter().find(|i| i.service == service.as_u32())
-        {
-            let own = ServiceInfo {
-                config_hash: self.own,
-                ..ServiceInfo::zeroed()
-            };
-            log(
-                NAME,
-                format!(
-                    "enable refused: configuration_mismatch: {service} (pid {}) runs with \
-                     configuration hash {}, the supervisor with {}",
-                    info.pid,
-                    info.config_hash_hex(),
-                    own.config_hash_hex()
-                ),
-            );
-        }
-    }
-}
-
-/// The service a request came over.
-#[derive(Debug, Clone, Copy)]
-enum RequestPath {
-    Operator,
-    Stop,
-}
-
-/// What the recorder and `exoctl replay` need beyond the status: every handled request, every
-/// transition, and which samples each step judged. Published after the status and outputs and
-/// never waited for; a record that cannot be sent is no reason to stop the safety process (the
-/// recorder sees its missing seq as a gap).
-struct Audit {
-    events_tx: Sender<OperatorEventTopic>,
-    cycle_tx: Sender<SupervisorCycleTopic>,
-    stamp: EventStamp,
-    instance: u64,
-    /// Status seq of the next step.
-    next_step: u64,
-    /// Requests handled since the last step.
-    requests: u32,
-}
-
-impl Audit {
-    fn request(
-        &mut self,
-        core: &mut Supervisor,
-        req: &ipc_types::requests::OperatorRequest,
-        t_ns: u64,
-        path: RequestPath,
-    ) -> ipc_types::requests::OperatorResponse {
-        let (resp, event) = match path {
-            RequestPath::Operator => {
-                let resp = core.handle_request(req, t_ns);
-                let event = OperatorEvent::operator_request(req, &resp, t_ns, self.next_step);
-                (resp, event)
-            }
-            RequestPath::Stop => {
-                let resp = core.handle_stop_request(req, t_ns);
-                let event = OperatorEvent::operator_stop_request(req, &resp, t_ns, self.next_step);
-                (resp, event)
-            }
-        };
-        let _ = self.events_tx.send(&self.stamp.stamp(event));
-        self.requests += 1;
-        resp
-    }
-
-    fn step(
-        &mut self,
-        out: &supervisor::SupervisorOutputs,
-        now: u64,
-        inputs: [Option<&ipc_types::Header>; 4],
-    ) {
-        let seq = out.status.header.seq;
-        let cycle = SupervisorCycle::new(seq, now, self.instance, inputs, self.requests);
-        let _ = self.cycle_tx.send(&cycle);
-        if let Some(t) = &out.transition {
-            let _ = self.events_tx.send(&self.stamp.stamp(t.event(now, seq)));
-        }
-        self.requests = 0;
-        self.next_step = seq + 1;
-    }
-}
-
-/// The supervisor's state file: in the deployment's runtime directory (iceoryx2's root path, on
-/// tmpfs), one per deployment prefix. Like the robot's watchdog latch after a power cycle, it
-/// is gone after a reboot.
-fn state_file(ipc: &exo_config::IpcConfig) -> PathBuf {
-    ipc.root_path
-        .join(format!("{}supervisor.state", ipc.prefix))
-}
-
-/// What the previous supervisor left: nothing (first start), its state, or something that
-/// cannot be read (never taken as "no fault").
-fn read_state(path: &Path) -> RestoredState {
-    match std::fs::read(path) {
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => RestoredState::FirstStart,
-        Err(_) => RestoredState::Unreadable,
-        Ok(bytes) => std::str::from_utf8(&bytes)
-            .ok()
-            .and_then(PersistedState::parse)
-            .map_or(RestoredState::Unreadable, RestoredState::Persisted),
-    }
-}
-
-/// Writes the state to a temporary file and renames it over the state file, so that a kill at
-/// any moment leaves either the old or the new state, never a partial one. No fsync: the file
-/// lives on tmpfs, and a cycle must not wait for a disk.
-fn write_state(path: &Path, state: &PersistedState) -> std::io::Result<()> {
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir)?;
-    }
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".tmp");
-    std::fs::write(&tmp, state.encode())?;
-    std::fs::rename(&tmp, path)
-}
-
-fn describe(restored: &RestoredState) -> String {
-    match restored {
-        RestoredState::FirstStart => "no previous state (first start)".into(),
-        RestoredState::Unreadable => "previous state unreadable: starting in fault".into(),
-        RestoredState::Persisted(p) if p.fault != ipc_types::FaultCode::None => {
-            format!("previous state {} (fault {})", p.state, p.fault)
-        }
-        RestoredState::Persisted(p) => format!("previous state {}", p.state),
     }
 }

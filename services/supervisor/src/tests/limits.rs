@@ -199,8 +199,17 @@ fn a_service_with_another_configuration_refuses_enable_until_it_agrees() {
     rig.start();
     rig.buttons |= input_bits::DEADMAN_HELD;
     rig.cycle();
-    rig.sup
-        .set_configuration_mismatch(Some(ServiceId::Controller));
+    let report = |service, hash| ShellFact::ConfigurationReport {
+        service,
+        hash: Some([hash; 16]),
+    };
+    assert!(rig.sup.observe(&report(ServiceId::Supervisor, 1)));
+    assert!(rig.sup.observe(&report(ServiceId::Io, 1)));
+    assert!(rig.sup.observe(&report(ServiceId::Controller, 2)));
+    assert_eq!(
+        rig.sup.configuration_mismatch(),
+        Some(ServiceId::Controller)
+    );
     let r = rig.request(operator_kind::ENABLE);
     assert_eq!(
         (r.accepted, r.reason),
@@ -209,7 +218,8 @@ fn a_service_with_another_configuration_refuses_enable_until_it_agrees() {
     rig.cycles(3);
     assert_eq!(rig.state(), SafetyState::Ready);
     assert_eq!(rig.last.unwrap().outputs.relay_close, 0);
-    rig.sup.set_configuration_mismatch(None);
+    // The controller restarted with the stack's files.
+    assert!(rig.sup.observe(&report(ServiceId::Controller, 1)));
     let r = rig.request(operator_kind::ENABLE);
     assert_eq!(r.accepted, 1, "{r:?}");
     assert_eq!(rig.cycle().outputs.relay_close, 1);
@@ -225,7 +235,11 @@ fn a_foreign_publisher_opens_the_relay_at_once_and_blocks_reset_until_it_is_gone
     assert_eq!(r.accepted, 1, "{r:?}");
     assert_eq!(rig.cycle().outputs.relay_close, 1);
 
-    rig.sup.set_foreign_publisher(Some(4242));
+    let foreign = |pid| ShellFact::ForeignPublisher {
+        topic: WatchedTopic::Command,
+        pid,
+    };
+    assert!(rig.sup.observe(&foreign(Some(4242))));
     let out = rig.cycle();
     assert_eq!(
         out.outputs.relay_close, 0,
@@ -241,7 +255,7 @@ fn a_foreign_publisher_opens_the_relay_at_once_and_blocks_reset_until_it_is_gone
     rig.cycles(3);
     assert_eq!(rig.state(), SafetyState::Fault);
 
-    rig.sup.set_foreign_publisher(None);
+    assert!(rig.sup.observe(&foreign(None)));
     rig.cycle();
     let r = rig.request(operator_kind::RESET);
     assert_eq!(r.accepted, 1, "{r:?}");
@@ -254,7 +268,10 @@ fn a_foreign_publisher_latches_with_the_relay_open_too() {
     let mut rig = Rig::new();
     rig.start();
     assert_eq!(rig.state(), SafetyState::Ready);
-    rig.sup.set_foreign_publisher(Some(7));
+    rig.sup.observe(&ShellFact::ForeignPublisher {
+        topic: WatchedTopic::Clock,
+        pid: Some(7),
+    });
     rig.cycle();
     assert_eq!(rig.state(), SafetyState::Fault);
     rig.buttons |= input_bits::DEADMAN_HELD;
