@@ -1,7 +1,10 @@
-//! The recorder's pure core: per-stream counts of samples received, of gaps in their sequence
+//! The recorder service: per-stream counts of samples received, of gaps in their sequence
 //! numbers and of samples dropped; the heartbeat it publishes; when to start a new file; the
-//! names of its files. No IPC, no clock reads, no I/O (its process,
-//! `services/processes/src/bin/recorder.rs`, does those).
+//! names of its files (this module: no clock reads, no I/O); and the process's work behind
+//! seams — the receive side over [`receive::Drain`] streams and a [`cycle::TxPort`] for the
+//! heartbeat ([`receive`]), the writer and its files in a given folder ([`writer`]), both
+//! threads with the queue between them ([`threads`]), the key ([`recording_key`]). No IPC:
+//! its process (`services/processes/src/bin/recorder.rs`) opens the iceoryx2 ports.
 //!
 //! Gaps are counted per publisher instance: a restarted publisher starts its sequence again
 //! from 0, which is not a gap; a stream with several publishers (the events) keeps one count
@@ -10,6 +13,20 @@
 use ipc_types::Header;
 use ipc_types::recorder::{MAX_RECORDED_STREAMS, RecorderStatus, recorder_flag_bits};
 use recording::{Stream, StreamCounts};
+
+pub mod receive;
+pub mod recording_key;
+pub mod shared;
+pub mod threads;
+pub mod writer;
+
+#[cfg(test)]
+mod loop_tests;
+
+pub use threads::{Setup, run};
+
+/// Where the recorder's lines go (the process logs them under its name).
+pub type Log = fn(&str);
 
 /// Publisher instances remembered per stream (the events have three publishers, and restarts
 /// add more); the least recently seen is forgotten first.
