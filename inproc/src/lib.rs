@@ -5,10 +5,21 @@
 //! outputs. No IPC, no threads, no clock: plant time starts at 0 and each cycle is one period,
 //! so the same inputs give the same outputs cycle for cycle.
 //!
+//! The controller keeps its statuses as its loop does, through the same
+//! [`controller::cycle::ControllerCycle`]: its step uses the newest status before it (that of
+//! the previous cycle), and the supervisor's verdict on the cycle is observed after the
+//! supervisor's step, so that requests between cycles are judged against the newest status (a
+//! move right after the cycle that began a stop is refused; one right after the cycle that
+//! enabled is not refused as "not enabled"). The loops themselves are not run here: each
+//! blocks on its ports, so running them would take a thread each (as the benchmark's threads
+//! variant does) and a lockstep transport between them, at the cost of determinism of the
+//! interleaving, of the per-step timing the benchmarks take, and of a wake-up per hop.
+//!
 //! It is the one harness of the closed-loop tests, the report test and the step-function
 //! benchmarks; the multi-process stack runs the same cores through each service's loop.
 
 use controller::Controller;
+use controller::cycle::ControllerCycle;
 use estimator::Estimator;
 use exo_config::LoadedConfig;
 use io::IoCore;
@@ -61,7 +72,8 @@ pub struct Cores {
     pub controller: Controller,
     pub supervisor: Supervisor,
     status: Option<SafetyStatus>,
-    last_estimate: Option<Estimate>,
+    /// The statuses and the estimate the controller's step and requests are judged against.
+    controller_order: ControllerCycle,
 }
 
 impl Cores {
@@ -90,7 +102,7 @@ impl Cores {
                 &supervisor::RestoredState::FirstStart,
             ),
             status: None,
-            last_estimate: None,
+            controller_order: ControllerCycle::default(),
         }
     }
 
@@ -122,7 +134,7 @@ impl Cores {
         let estimate = self.estimator.step(&raw);
         after_step(Step::Estimator, t);
         before_step(Step::Controller, t);
-        let command = self.controller.step(&estimate, self.status.as_ref());
+        let command = self.controller_order.step(&mut self.controller, &estimate);
         after_step(Step::Controller, t);
         before_step(Step::IoOutput, t);
         let amp = self
@@ -139,10 +151,12 @@ impl Cores {
         let out = self.supervisor.step(&inputs, raw.header.t_ns);
         after_step(Step::Supervisor, t);
         self.status = Some(out.status);
+        // The supervisor's verdict on this cycle is the controller's newest status.
+        self.controller_order
+            .verdict_arrived(&mut self.controller, Some(out.status));
         before_step(Step::Plant, t);
         self.plant.step(Some(&amp), Some(&out.outputs));
         after_step(Step::Plant, t);
-        self.last_estimate = Some(estimate);
         Some(CycleSamples {
             hw,
             raw,
@@ -177,7 +191,7 @@ impl Cores {
 
     /// The estimate the controller stepped last.
     pub fn last_estimate(&self) -> Option<&Estimate> {
-        self.last_estimate.as_ref()
+        self.controller_order.last_estimate()
     }
 
     /// An operator request to the supervisor, at the time of the newest status.
@@ -186,10 +200,10 @@ impl Cores {
         self.supervisor.handle_request(request, t)
     }
 
-    /// A request to the controller, judged against the estimate it stepped last.
+    /// A request to the controller, judged as its loop judges one: against the estimate it
+    /// stepped last and the supervisor's newest status.
     pub fn controller_request(&mut self, request: &ControllerRequest) -> ControllerResponse {
-        self.controller
-            .handle_request(request, self.last_estimate.as_ref())
+        self.controller_order.request(&mut self.controller, request)
     }
 
     /// A simulation request (the operator's hands) to the plant.
@@ -208,3 +222,6 @@ impl Cores {
         false
     }
 }
+
+#[cfg(test)]
+mod tests;
