@@ -78,7 +78,8 @@ pub fn run(source: &Path, exe: &Path, rate_hz: u64, window: Window) -> Result<Va
     let mut children = Children(Vec::new());
     for role in Role::STAGES {
         let log = File::create(dep.logs().join(format!("{}.log", role.name())))?;
-        let child = Command::new(exe)
+        let mut command = Command::new(exe);
+        command
             .arg("uds-stage")
             .args(["--role", role.name()])
             .arg("--config")
@@ -89,10 +90,14 @@ pub fn run(source: &Path, exe: &Path, rate_hz: u64, window: Window) -> Result<Va
             .args(["--duration-ns", &window.duration_ns.to_string()])
             .args(["--enable-timeout-ns", &window.enable_timeout_ns.to_string()])
             .args(window.taps.then_some("--taps"))
+            .arg(service_common::parent::END_WITH_PARENT_FLAG)
+            .arg(std::process::id().to_string())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
-            .stderr(Stdio::from(log))
-            .spawn()
+            .stderr(Stdio::from(log));
+        // From the thread that spawns the stack's services too: the stage's parent-death
+        // signal fires when the thread that forked it exits.
+        let child = exoctl::stack::spawn_from_lasting_thread(command)
             .with_context(|| format!("starting the {} stage", role.name()))?;
         children.0.push((role, child));
     }
@@ -181,10 +186,19 @@ pub struct StageArgs {
     /// The observer taps the chain for the per-hop breakdown.
     #[arg(long)]
     pub taps: bool,
+    /// The exobench that started this stage: the stage ends (SIGKILL from the kernel) with it,
+    /// as the stack's services end with exoctl (`service_common::parent`).
+    #[arg(long, value_name = "PID")]
+    pub end_with_parent: Option<u32>,
 }
 
 /// One stage process of variant (c), until SIGTERM.
 pub fn stage_main(args: &StageArgs) -> Result<()> {
+    // First: from here on the stage, real-time or not, cannot outlive the exobench that
+    // started it.
+    if let Some(pid) = args.end_with_parent {
+        service_common::parent::end_with_parent_process(pid).map_err(|e| anyhow!(e))?;
+    }
     // Installs the SIGTERM/SIGINT handlers before anything else.
     let _ = termination_requested();
     let role = Role::from_name(&args.role).ok_or_else(|| anyhow!("no stage {}", args.role))?;

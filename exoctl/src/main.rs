@@ -601,8 +601,10 @@ fn up(
             .map_or_else(|e| e.to_string(), |k| k.id().to_string());
         eprintln!(
             "exoctl: recordings of this stack are sealed with key {id} ({}; kept after the \
-             stack ends: `exoctl verify {} --key {}`)",
+             stack ends, among the keys of the deployment's last {} ended stacks: `exoctl \
+             verify {} --key {}`)",
             key.display(),
+            exoctl::stack::KEPT_KEY_FOLDERS,
             effective
                 .config
                 .recorder

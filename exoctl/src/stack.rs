@@ -2,18 +2,32 @@
 //! when one exits (as systemd's `Restart=always` would, but not after a configuration error),
 //! signalled, and stopped. Nothing in the safety chain depends on this process being alive.
 //!
+//! Nothing of the stack outlives exoctl, even a SIGKILLed one: every service is started with
+//! `--end-with-parent <exoctl's pid>` (`service_common::parent`), so the kernel SIGKILLs it
+//! when exoctl's spawning thread exits, and one thread that lives as long as exoctl spawns
+//! every service ([`spawn_from_lasting_thread`]): the kernel's parent is the forking
+//! *thread*, and a stack started or restarted from a thread that ends would otherwise be
+//! killed with it. An orderly end of exoctl still stops the stack with SIGTERM first
+//! ([`Stack::stop`]); the parent-death signal is for the end that runs no code.
+//!
 //! A stack with a recorder gets a recording key of its own: 32 random bytes from
 //! `/dev/urandom`, written to `<ipc.root_path>/exoctl-stack-<pid>-<n>/recording-key` (the
 //! deployment's runtime directory, never the recordings folder) and handed to the recorder as
 //! systemd would hand it a credential (`CREDENTIALS_DIRECTORY`). The key is kept after the
-//! stack stops, so that its recordings can be verified with it (`exoctl verify --key`).
+//! stack stops, so that its recordings can be verified with it (`exoctl verify --key`), but
+//! not without bound: the stack holds a lock on `<folder>/lock` while it lives (released by
+//! the kernel however exoctl ends, so no pid is trusted, reused or not), and each new stack of
+//! the deployment removes the folders of ended stacks but the newest [`KEPT_KEY_FOLDERS`]
+//! ([`sweep_key_folders`]).
 
 use std::fs::File;
 use std::io::{Read, Write};
 use std::os::unix::fs::{DirBuilderExt, OpenOptionsExt};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
-use std::time::{Duration, Instant};
+use std::sync::OnceLock;
+use std::sync::mpsc;
+use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{Context, Result, anyhow};
 use iceoryx2_bb_posix::process::{Process, ProcessId};
@@ -21,6 +35,7 @@ use iceoryx2_bb_posix::signal::Signal;
 use ipc_types::ServiceId;
 use service_common::exit;
 pub use service_common::identity::STACK_MARKER_ENV;
+use service_common::parent::END_WITH_PARENT_FLAG;
 
 /// The services of a simulated stack, in start order.
 pub const SIM_SERVICES: [ServiceId; 5] = [
@@ -144,6 +159,9 @@ pub struct Stack {
     marker: String,
     /// The folder holding this stack's recording key (the recorder's `CREDENTIALS_DIRECTORY`).
     credentials: Option<PathBuf>,
+    /// The lock on that folder, held while this stack lives: a stack starting later in the
+    /// deployment never removes it ([`sweep_key_folders`]).
+    _key_folder_lock: Option<File>,
 }
 
 impl Stack {
@@ -196,9 +214,12 @@ impl Stack {
                 .find(|(k, _)| k == STACK_MARKER_ENV)
                 .map_or_else(new_marker, |(_, v)| v.clone()),
             credentials: None,
+            _key_folder_lock: None,
         };
         if services.contains(&RECORDER) {
-            stack.credentials = Some(create_recording_key(config)?);
+            let (dir, lock) = create_recording_key(config)?;
+            stack.credentials = Some(dir);
+            stack._key_folder_lock = Some(lock);
         }
         for i in 0..stack.services.len() {
             let pid = stack.spawn(i)?;
@@ -224,6 +245,8 @@ impl Stack {
         command
             .arg("--config")
             .arg(&self.config)
+            .arg(END_WITH_PARENT_FLAG)
+            .arg(std::process::id().to_string())
             .stdin(Stdio::null())
             .stdout(Stdio::null())
             .envs(self.env.iter().map(|(k, v)| (k.as_str(), v.as_str())))
@@ -248,9 +271,8 @@ impl Stack {
                 command.stderr(Stdio::from(file));
             }
         }
-        let child = command
-            .spawn()
-            .with_context(|| format!("starting {name}"))?;
+        let child =
+            spawn_from_lasting_thread(command).with_context(|| format!("starting {name}"))?;
         let pid = child.id();
         let managed = &mut self.services[index];
         managed.child = Some(child);
@@ -453,17 +475,106 @@ impl Drop for Stack {
     }
 }
 
+/// Spawns `command` from the one thread of this process that spawns services, which lives as
+/// long as the process. The services' parent-death signal (`--end-with-parent`) fires when
+/// the thread that forked them exits, not when exoctl does: spawned from a caller's thread (a
+/// test's, a benchmark's scoped thread), a stack would die when that thread ends, though the
+/// `Stack` lived on.
+pub fn spawn_from_lasting_thread(command: Command) -> std::io::Result<Child> {
+    type Job = (Command, mpsc::Sender<std::io::Result<Child>>);
+    static SPAWNER: OnceLock<Result<mpsc::Sender<Job>, String>> = OnceLock::new();
+    let spawner = SPAWNER.get_or_init(|| {
+        let (jobs, incoming) = mpsc::channel::<Job>();
+        std::thread::Builder::new()
+            .name("exoctl-spawner".into())
+            .spawn(move || {
+                // Ends only with the process: the sender lives in a static.
+                for (mut command, reply) in incoming {
+                    let _ = reply.send(command.spawn());
+                }
+            })
+            .map(|_| jobs)
+            .map_err(|e| format!("starting the thread that spawns services: {e}"))
+    });
+    let spawner = spawner
+        .as_ref()
+        .map_err(|e| std::io::Error::other(e.clone()))?;
+    let (reply, answer) = mpsc::channel();
+    spawner
+        .send((command, reply))
+        .map_err(|_| std::io::Error::other("the thread that spawns services is gone"))?;
+    answer
+        .recv()
+        .map_err(|_| std::io::Error::other("the thread that spawns services did not answer"))?
+}
+
 /// The credential name the recorder reads its key from (as in its systemd unit).
 pub const RECORDING_KEY_CREDENTIAL: &str = "recording-key";
 
+/// How many key folders of ended stacks a deployment keeps under its runtime root (the newest;
+/// a running stack's folder is never counted or removed): enough to verify the recordings of
+/// the last few runs, bounded however often stacks start or how they end.
+pub const KEPT_KEY_FOLDERS: usize = 8;
+
+/// The start of every stack key folder's name under `ipc.root_path`.
+pub const KEY_FOLDER_PREFIX: &str = "exoctl-stack-";
+
+/// The file in a key folder that its stack holds locked while it lives.
+pub const KEY_FOLDER_LOCK: &str = "lock";
+
+/// True if a stack holds `dir`'s lock. A folder without a lock file (older than this rule, or
+/// of an exoctl killed between making it and locking it) counts as ended.
+fn key_folder_in_use(dir: &Path) -> bool {
+    match File::open(dir.join(KEY_FOLDER_LOCK)) {
+        Ok(file) => matches!(
+            file.try_lock_shared(),
+            Err(std::fs::TryLockError::WouldBlock)
+        ),
+        Err(_) => false,
+    }
+}
+
+/// Removes the key folders (`exoctl-stack-*`) in `root` of stacks that ended — however they
+/// ended: the lock dies with its process — but the newest `keep` (by the folder's time of
+/// change, set when its key was written). Returns the folders removed. A folder being made
+/// by another exoctl at this moment is the newest and so kept. Only real folders count (a
+/// symbolic link of that name is left alone).
+pub fn sweep_key_folders(root: &Path, keep: usize) -> Vec<PathBuf> {
+    let Ok(entries) = std::fs::read_dir(root) else {
+        return Vec::new();
+    };
+    let mut ended: Vec<(SystemTime, PathBuf)> = entries
+        .filter_map(|e| e.ok())
+        .filter(|e| {
+            e.file_name()
+                .to_string_lossy()
+                .starts_with(KEY_FOLDER_PREFIX)
+        })
+        .filter_map(|e| {
+            let meta = std::fs::symlink_metadata(e.path()).ok()?;
+            meta.is_dir()
+                .then(|| (meta.modified().unwrap_or(SystemTime::UNIX_EPOCH), e.path()))
+        })
+        .filter(|(_, dir)| !key_folder_in_use(dir))
+        .collect();
+    ended.sort_by(|a, b| b.cmp(a));
+    ended
+        .into_iter()
+        .skip(keep)
+        .filter_map(|(_, dir)| std::fs::remove_dir_all(&dir).ok().map(|()| dir))
+        .collect()
+}
+
 /// Creates a fresh random recording key for one stack of the deployment configured in
-/// `config`, in its runtime directory (`ipc.root_path`), readable only by this user. Returns
-/// the folder holding it.
-fn create_recording_key(config: &Path) -> Result<PathBuf> {
+/// `config`, in its runtime directory (`ipc.root_path`), readable only by this user, after
+/// removing the key folders of ended stacks but the newest [`KEPT_KEY_FOLDERS`]. Returns the
+/// folder holding it and its lock, held (the stack keeps the file) while the stack lives.
+fn create_recording_key(config: &Path) -> Result<(PathBuf, File)> {
     let loaded = exo_config::StackConfig::load(config)
         .map_err(|e| anyhow!("the configuration is invalid: {e}"))?;
     let root = &loaded.config.ipc.root_path;
     std::fs::create_dir_all(root).with_context(|| format!("creating {}", root.display()))?;
+    sweep_key_folders(root, KEPT_KEY_FOLDERS);
     // A folder of its own per stack (one exoctl may run several, e.g. the campaign), never
     // one a stack before it used: its recordings are verified with the key it holds.
     let dir = (0u32..)
@@ -476,6 +587,17 @@ fn create_recording_key(config: &Path) -> Result<PathBuf> {
             },
         )
         .unwrap_or_else(|| Err(anyhow!("no free key folder in {}", root.display())))?;
+    let lock_path = dir.join(KEY_FOLDER_LOCK);
+    let lock = File::options()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(&lock_path)
+        .with_context(|| format!("creating {}", lock_path.display()))?;
+    // Blocking: another exoctl's sweep may be looking at it this instant (a shared lock it
+    // drops at once).
+    lock.lock()
+        .with_context(|| format!("locking {}", lock_path.display()))?;
     let mut key = [0u8; recording::key::GENERATED_KEY_BYTES];
     File::open("/dev/urandom")
         .and_then(|mut f| f.read_exact(&mut key))
@@ -488,7 +610,7 @@ fn create_recording_key(config: &Path) -> Result<PathBuf> {
         .open(&path)
         .and_then(|mut f| f.write_all(&key))
         .with_context(|| format!("writing the recording key {}", path.display()))?;
-    Ok(dir)
+    Ok((dir, lock))
 }
 
 /// How long [`Stack::start`] waits for the recorder to be ready before it starts the rest.
@@ -563,4 +685,97 @@ pub fn default_bin_dir() -> Result<PathBuf> {
         return Ok(up.to_path_buf());
     }
     Ok(dir.to_path_buf())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A fresh folder standing for a deployment's runtime root, removed on drop.
+    struct Root(PathBuf);
+
+    impl Root {
+        fn new(test: &str) -> Root {
+            let dir = std::env::temp_dir().join(format!(
+                "exoctl-unit-{test}-{}-{}",
+                std::process::id(),
+                new_marker()
+            ));
+            std::fs::create_dir_all(&dir).expect("test root");
+            Root(dir)
+        }
+
+        /// A key folder changed `age_s` seconds ago, with its lock file (locked if `live`).
+        fn folder(&self, name: &str, age_s: u64, live: bool) -> (PathBuf, Option<File>) {
+            let dir = self.0.join(name);
+            std::fs::create_dir(&dir).expect("key folder");
+            let lock = File::create(dir.join(KEY_FOLDER_LOCK)).expect("lock file");
+            let held = live.then(|| {
+                lock.try_lock().expect("locked");
+                lock
+            });
+            File::open(&dir)
+                .and_then(|d| d.set_modified(SystemTime::now() - Duration::from_secs(age_s)))
+                .expect("folder time");
+            (dir, held)
+        }
+    }
+
+    impl Drop for Root {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    #[test]
+    fn ended_stacks_folders_beyond_the_newest_are_removed_and_running_ones_never() {
+        let root = Root::new("sweep");
+        // Ten ended stacks, the oldest first, and two running ones older than all of them.
+        let ended: Vec<PathBuf> = (0..10)
+            .map(|i| {
+                root.folder(&format!("exoctl-stack-{i}-0"), 100 - i, false)
+                    .0
+            })
+            .collect();
+        let (running_a, _held_a) = root.folder("exoctl-stack-77-0", 1000, true);
+        let (running_b, _held_b) = root.folder("exoctl-stack-77-1", 1000, true);
+        // Not a key folder: left alone.
+        std::fs::create_dir(root.0.join("supervisor-state")).expect("other folder");
+
+        let mut removed = sweep_key_folders(&root.0, 8);
+        removed.sort();
+        assert_eq!(removed, vec![ended[0].clone(), ended[1].clone()]);
+        for dir in &ended[2..] {
+            assert!(dir.is_dir(), "{} was kept", dir.display());
+        }
+        assert!(running_a.is_dir() && running_b.is_dir());
+        assert!(root.0.join("supervisor-state").is_dir());
+        // Nothing more to remove: the bound holds, and a second sweep is a no-op.
+        assert!(sweep_key_folders(&root.0, 8).is_empty());
+    }
+
+    #[test]
+    fn a_folder_whose_stack_ended_without_a_lock_file_counts_as_ended() {
+        let root = Root::new("nolock");
+        let dir = root.0.join("exoctl-stack-5-0");
+        std::fs::create_dir(&dir).expect("key folder");
+        assert_eq!(sweep_key_folders(&root.0, 0), vec![dir.clone()]);
+        assert!(!dir.exists());
+    }
+
+    #[test]
+    fn a_released_lock_is_an_ended_stack() {
+        let root = Root::new("released");
+        let (dir, held) = root.folder("exoctl-stack-9-0", 5, true);
+        assert!(key_folder_in_use(&dir));
+        drop(held);
+        assert!(!key_folder_in_use(&dir));
+        assert_eq!(sweep_key_folders(&root.0, 0), vec![dir]);
+    }
+
+    #[test]
+    fn a_missing_root_has_nothing_to_sweep() {
+        let root = Root::new("missing");
+        assert!(sweep_key_folders(&root.0.join("not-there"), 0).is_empty());
+    }
 }

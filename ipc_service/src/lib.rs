@@ -29,6 +29,7 @@ use iceoryx2_cal::{
 
 pub mod futex;
 pub mod futex_event;
+pub mod parent_death;
 
 use futex_event::{FutexEvent, FutexMgmt};
 

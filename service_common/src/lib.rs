@@ -8,6 +8,7 @@
 pub mod identity;
 pub mod logging;
 pub mod notify;
+pub mod parent;
 pub mod ports;
 pub mod presence;
 pub mod realtime;
@@ -52,7 +53,8 @@ pub mod exit {
     pub const RUNTIME_FAILURE: i32 = 70;
 }
 
-/// The command line every service takes: only the configuration file.
+/// The command line every service takes: the configuration file, and whether it ends with
+/// the process that started it.
 #[derive(Debug, clap::Parser)]
 pub struct ServiceArgs {
     /// The stack's configuration file (TOML).
@@ -62,6 +64,11 @@ pub struct ServiceArgs {
     /// valid, 78 if not. Opens no shared memory.
     #[arg(long)]
     pub check_config: bool,
+    /// Started by exoctl's stack, process PID: the kernel ends this service (SIGKILL) when
+    /// that process does, and it refuses to start if PID is no longer its parent. Never passed
+    /// under systemd.
+    #[arg(long, value_name = "PID")]
+    pub end_with_parent: Option<u32>,
 }
 
 /// Loads and validates the configuration, or logs why not and exits with
@@ -312,7 +319,8 @@ pub fn sleep_until_ns(deadline_ns: u64) {
     }
 }
 
-/// The whole life of a service process: parse `--config`, load and validate the configuration
+/// The whole life of a service process: parse `--config`, end with the process that started
+/// it if told so (`--end-with-parent`, [`parent`]), load and validate the configuration
 /// (exit [`exit::CONFIG_INVALID`] if it is bad), create the iceoryx2 node of the deployment, run
 /// `run` until it returns, and exit with the code its result means.
 pub fn run_service(
@@ -322,6 +330,14 @@ pub fn run_service(
     use clap::Parser;
     logging::init(name);
     let args = ServiceArgs::parse();
+    // First, before anything that takes time: from here on the service cannot outlive the
+    // exoctl that started it.
+    if let Some(pid) = args.end_with_parent
+        && let Err(e) = parent::end_with_parent_process(pid)
+    {
+        logging::error_line(name, &e);
+        std::process::exit(exit::RUNTIME_FAILURE);
+    }
     let loaded = load_config_or_exit(name, &args);
     if args.check_config {
         tracing::info!(
