@@ -19,7 +19,7 @@ use serde::Deserialize;
 
 pub use controller::ControllerConfig;
 pub use estimator::EstimatorConfig;
-pub use io::IoConfig;
+pub use io::{IoBackend, IoConfig};
 pub use plant::PlantConfig;
 pub use recorder::RecorderConfig;
 pub use supervisor::SupervisorConfig;
@@ -298,7 +298,8 @@ impl SimMode {
     }
 }
 
-/// `[sim]`: simulation settings (ignored with real hardware).
+/// `[sim]`: settings of the simulated plant (`io.backend = "sim_plant"` only: a file of any
+/// other backend with a `[sim]` section is refused, see [`StackConfig::load`]).
 #[derive(Debug, Clone, PartialEq, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SimConfig {
@@ -341,11 +342,6 @@ impl SimConfig {
     pub const MIN_REAL_TIME_FACTOR: f64 = 0.01;
     /// The largest real-time factor.
     pub const MAX_REAL_TIME_FACTOR: f64 = 100.0;
-
-    /// True if the plant waits for the wall clock (lockstep with a factor above 0).
-    pub fn paced(&self) -> bool {
-        self.mode == SimMode::Lockstep && self.real_time_factor > 0.0
-    }
 
     fn validate(&self) -> Result<(), InvalidValue> {
         let f = self.real_time_factor;
@@ -544,6 +540,60 @@ pub struct StackConfig {
     pub recorder: RecorderConfig,
 }
 
+/// How a deployment keeps time: the one answer every service, exoctl and the benchmark take
+/// ([`StackConfig::timing`]), derived from what io drives first and from `[sim]` only with the
+/// simulated plant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Timing {
+    /// Real time: the electronics (or the plant standing in for them) pace the cycle on
+    /// CLOCK_MONOTONIC, every input has a deadline within the period, and the cycle processes
+    /// apply `[realtime]` (SCHED_FIFO, locked memory, placement).
+    RealTime,
+    /// Lockstep (the simulated plant only): samples carry plant time, a process waits
+    /// `timeout_ms` of wall clock for an input before it takes the producer for gone, nothing
+    /// runs with real-time priority, and the plant waits for the wall clock to reach plant
+    /// time / `real_time_factor` (0: as fast as the processes allow).
+    Lockstep {
+        timeout_ms: u64,
+        real_time_factor: f64,
+    },
+}
+
+impl Timing {
+    /// True in real time.
+    pub const fn is_real_time(&self) -> bool {
+        matches!(self, Self::RealTime)
+    }
+
+    /// The wall-clock wait for an input in lockstep, ns (`None` in real time, where inputs have
+    /// deadlines within the period).
+    pub const fn lockstep_timeout_ns(&self) -> Option<u64> {
+        match self {
+            Self::RealTime => None,
+            Self::Lockstep { timeout_ms, .. } => Some(*timeout_ms * 1_000_000),
+        }
+    }
+
+    /// The real-time factor the plant is paced to, if it waits for the wall clock at all
+    /// (lockstep with a factor above 0).
+    pub fn paced(&self) -> Option<f64> {
+        match self {
+            Self::Lockstep {
+                real_time_factor, ..
+            } if *real_time_factor > 0.0 => Some(*real_time_factor),
+            _ => None,
+        }
+    }
+
+    /// `realtime` or `lockstep`, as `sim.mode` spells them (status, recordings, summaries).
+    pub const fn name(&self) -> &'static str {
+        match self {
+            Self::RealTime => SimMode::Realtime.name(),
+            Self::Lockstep { .. } => SimMode::Lockstep.name(),
+        }
+    }
+}
+
 /// A validated configuration with its robot loaded.
 #[derive(Debug, Clone)]
 pub struct LoadedConfig {
@@ -593,12 +643,21 @@ impl StackConfig {
             robot_file: config.robot.file.clone(),
             message: e.to_string(),
         })?;
-        config.validate(&robot).map_err(|e| ConfigError::Invalid {
+        // Serde's defaults make an absent key and a key set to its default look alike; what
+        // the file itself states is in its table.
+        let stated: toml::Table = toml::from_str(text).map_err(|e| ConfigError::Parse {
             file: path.to_path_buf(),
-            key: e.key,
-            value: e.value,
-            allowed: e.allowed,
+            message: e.to_string().trim_end().to_string(),
         })?;
+        config
+            .validate(&robot)
+            .and_then(|()| config.validate_stated(&stated))
+            .map_err(|e| ConfigError::Invalid {
+                file: path.to_path_buf(),
+                key: e.key,
+                value: e.value,
+                allowed: e.allowed,
+            })?;
         Ok(LoadedConfig {
             path: path.to_path_buf(),
             config,
@@ -607,6 +666,73 @@ impl StackConfig {
             text: text.to_string(),
             robot_text,
         })
+    }
+
+    /// How this deployment keeps time: real time with any backend but the simulated plant;
+    /// with the simulated plant as `sim.mode` says.
+    pub fn timing(&self) -> Timing {
+        if !self.io.backend.is_simulated() {
+            return Timing::RealTime;
+        }
+        match self.sim.mode {
+            SimMode::Realtime => Timing::RealTime,
+            SimMode::Lockstep => Timing::Lockstep {
+                timeout_ms: self.sim.lockstep_timeout_ms,
+                real_time_factor: self.sim.real_time_factor,
+            },
+        }
+    }
+
+    /// Checks what the file states beside the values ([`Self::validate`]), given its table:
+    /// `io.backend` is there (a deployment never guesses what it drives); a backend other than
+    /// the simulated plant has no `[sim]` section (it would configure a plant that is not
+    /// there, and such a deployment always runs in real time); `sim.real_time_factor` and
+    /// `sim.lockstep_timeout_ms` are stated only in lockstep, where they apply.
+    pub fn validate_stated(&self, stated: &toml::Table) -> Result<(), InvalidValue> {
+        let section = |name: &str| stated.get(name).and_then(toml::Value::as_table);
+        if section("io").is_none_or(|io| !io.contains_key("backend")) {
+            return Err(InvalidValue {
+                key: "io.backend".into(),
+                value: "(missing)".into(),
+                allowed: format!(
+                    "{}; every configuration file says what io drives",
+                    IoBackend::allowed()
+                ),
+            });
+        }
+        let backend = self.io.backend;
+        if let Some(sim) = section("sim") {
+            if !backend.is_simulated() {
+                let (key, value) = match sim.iter().next() {
+                    Some((k, v)) => (format!("sim.{k}"), v.to_string()),
+                    None => ("sim".to_string(), "[sim]".to_string()),
+                };
+                return Err(InvalidValue {
+                    key,
+                    value,
+                    allowed: format!(
+                        "no [sim] section with io.backend = {:?}: it configures the simulated \
+                         plant, and a deployment on hardware always runs in real time",
+                        backend.name()
+                    ),
+                });
+            }
+            if self.sim.mode == SimMode::Realtime {
+                for key in ["real_time_factor", "lockstep_timeout_ms"] {
+                    if let Some(value) = sim.get(key) {
+                        return Err(InvalidValue {
+                            key: format!("sim.{key}"),
+                            value: value.to_string(),
+                            allowed: "nothing with sim.mode = \"realtime\" (lockstep only: in \
+                                      real time the plant paces the cycle on CLOCK_MONOTONIC and \
+                                      inputs have deadlines within the period); remove the key"
+                                .into(),
+                        });
+                    }
+                }
+            }
+        }
+        Ok(())
     }
 
     /// Checks every value against what is allowed for `robot`.
@@ -624,5 +750,130 @@ impl StackConfig {
         self.plant.validate(robot, period_ns)?;
         self.recorder.validate()?;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // a panic is how a test fails
+mod tests {
+    use super::*;
+
+    /// Loads `text` (after a `[robot]` section naming the repository's ARMin III) as
+    /// `/x/t.toml`.
+    fn load(text: &str) -> Result<LoadedConfig, ConfigError> {
+        let robot = Path::new(env!("CARGO_MANIFEST_DIR")).join("../robots/armin3.toml");
+        let text = format!("[robot]\nfile = {:?}\n{text}", robot.to_string_lossy());
+        StackConfig::load_from_str(&text, Path::new("/x/t.toml"))
+    }
+
+    fn invalid_key(text: &str) -> (String, String, String) {
+        match load(text) {
+            Err(ConfigError::Invalid {
+                file,
+                key,
+                value,
+                allowed,
+            }) => {
+                assert_eq!(file, Path::new("/x/t.toml"));
+                (key, value, allowed)
+            }
+            other => panic!("{text}: expected an invalid value, got {other:?}"),
+        }
+    }
+
+    #[test]
+    fn a_file_must_say_what_io_drives() {
+        let (key, value, allowed) = invalid_key("[cycle]\nrate_hz = 1000\n");
+        assert_eq!((key.as_str(), value.as_str()), ("io.backend", "(missing)"));
+        assert!(
+            allowed.contains("\"sim_plant\"") && allowed.contains("\"ethercat\""),
+            "{allowed}"
+        );
+        assert!(load("[io]\nbackend = \"sim_plant\"\n").is_ok());
+    }
+
+    #[test]
+    fn timing_comes_from_the_backend_first_and_from_sim_only_with_the_plant() {
+        let sim = load("[io]\nbackend = \"sim_plant\"\n").unwrap().config;
+        assert_eq!(
+            sim.timing(),
+            Timing::Lockstep {
+                timeout_ms: 100,
+                real_time_factor: 1.0
+            },
+            "the simulated plant's default is paced lockstep"
+        );
+        assert_eq!(sim.timing().paced(), Some(1.0));
+        assert_eq!(sim.timing().lockstep_timeout_ns(), Some(100_000_000));
+        let fast = load(
+            "[io]\nbackend = \"sim_plant\"\n[sim]\nreal_time_factor = 0.0\nlockstep_timeout_ms = 40\n",
+        )
+        .unwrap()
+        .config;
+        assert_eq!(fast.timing().paced(), None);
+        assert_eq!(fast.timing().lockstep_timeout_ns(), Some(40_000_000));
+        assert!(!fast.timing().is_real_time());
+        let rt = load("[io]\nbackend = \"sim_plant\"\n[sim]\nmode = \"realtime\"\nseed = 3\n")
+            .unwrap()
+            .config;
+        assert_eq!(rt.timing(), Timing::RealTime);
+        assert_eq!(rt.timing().lockstep_timeout_ns(), None);
+        // A hardware deployment without [sim] runs in real time, whatever [sim]'s defaults say.
+        let hw = load("[io]\nbackend = \"ethercat\"\n").unwrap().config;
+        assert_eq!(hw.sim.mode, SimMode::Lockstep, "the section's default");
+        assert_eq!(hw.timing(), Timing::RealTime);
+        assert_eq!(hw.timing().name(), "realtime");
+        assert_eq!(sim.timing().name(), "lockstep");
+    }
+
+    #[test]
+    fn a_hardware_deployment_with_a_sim_section_is_refused_naming_it() {
+        let (key, value, allowed) = invalid_key("[io]\nbackend = \"ethercat\"\n[sim]\nseed = 2\n");
+        assert_eq!((key.as_str(), value.as_str()), ("sim.seed", "2"));
+        assert!(allowed.contains("io.backend = \"ethercat\""), "{allowed}");
+        assert!(allowed.contains("real time"), "{allowed}");
+        // Even an empty section, and even one that states only the defaults.
+        let (key, _, _) = invalid_key("[io]\nbackend = \"ethercat\"\n[sim]\n");
+        assert_eq!(key, "sim");
+        let (key, value, _) =
+            invalid_key("[io]\nbackend = \"ethercat\"\n[sim]\nmode = \"lockstep\"\n");
+        assert_eq!((key.as_str(), value.as_str()), ("sim.mode", "\"lockstep\""));
+    }
+
+    #[test]
+    fn lockstep_keys_are_refused_in_real_time_even_at_their_defaults() {
+        for (key, value) in [("real_time_factor", "1.0"), ("lockstep_timeout_ms", "100")] {
+            let text = format!(
+                "[io]\nbackend = \"sim_plant\"\n[sim]\nmode = \"realtime\"\n{key} = {value}\n"
+            );
+            let (k, v, allowed) = invalid_key(&text);
+            assert_eq!(
+                (k.as_str(), v.as_str()),
+                (format!("sim.{key}").as_str(), value)
+            );
+            assert!(allowed.contains("sim.mode = \"realtime\""), "{allowed}");
+            assert!(allowed.contains("remove the key"), "{allowed}");
+        }
+        // In lockstep they apply.
+        assert!(
+            load("[io]\nbackend = \"sim_plant\"\n[sim]\nmode = \"lockstep\"\nreal_time_factor = 1.0\nlockstep_timeout_ms = 100\n")
+                .is_ok()
+        );
+    }
+
+    #[test]
+    fn the_repository_and_control_pc_files_are_valid() {
+        let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+        for file in ["deploy/exo.toml", "deploy/etc/exo/exo.toml"] {
+            let path = root.join(file);
+            let text = std::fs::read_to_string(&path).unwrap();
+            // The control PC's file names its robot by the installed path; take the repository's.
+            let text = text.replace(
+                "file = \"robots/armin3.toml\"",
+                "file = \"../../../robots/armin3.toml\"",
+            );
+            let loaded = StackConfig::load_from_str(&text, &path).unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(loaded.config.io.backend, IoBackend::SimPlant, "{file}");
+        }
     }
 }

@@ -6,7 +6,7 @@ use std::path::Path;
 use std::time::Duration;
 
 use anyhow::{Result, anyhow, bail};
-use exo_config::{LoadedConfig, SimMode};
+use exo_config::LoadedConfig;
 use exoctl::link::{Latest, Link, Observed};
 use exoctl::stack::{ServiceLogs, Stack};
 use ipc_types::{
@@ -662,7 +662,8 @@ pub fn run(
         &dir,
         Some(&recordings),
     )?;
-    let real_time = effective.config.sim.mode == SimMode::Realtime;
+    let timing = effective.config.timing();
+    let real_time = timing.is_real_time();
     eprintln!("demo: {}", pacing_text(&effective));
     let processes = stack.processes();
     let link = Link::open(&effective.config.ipc)?;
@@ -750,13 +751,12 @@ pub fn run(
         stop_cause(fault, joint, t_ns, gap, budget_ns)
     });
     let achieved = demo.stats.achieved_factor();
-    let sim = &effective.config.sim;
     let summary = json!({
         "ok": ok,
         "error": error,
-        "mode": sim.mode.name(),
+        "mode": timing.name(),
         "real_time_factor": achieved,
-        "real_time_factor_configured": sim.paced().then_some(sim.real_time_factor),
+        "real_time_factor_configured": timing.paced(),
         "cycles": cycles,
         "missed_cycles": missed,
         "rms_tracking_error_deg": rms_deg,

@@ -22,6 +22,19 @@ pub fn effective_config(
     dest: &Path,
     overrides: &[(&str, toml::Value)],
 ) -> Result<PathBuf> {
+    effective_config_edited(source, dest, &[], overrides)
+}
+
+/// As [`effective_config`], with the dotted keys `removals` taken out of the copy before the
+/// overrides apply (a real-time run drops the keys that apply in lockstep only, which the
+/// configuration refuses beside `sim.mode = "realtime"`). A section left empty by a removal
+/// stays, empty.
+pub fn effective_config_edited(
+    source: &Path,
+    dest: &Path,
+    removals: &[&str],
+    overrides: &[(&str, toml::Value)],
+) -> Result<PathBuf> {
     let text =
         std::fs::read_to_string(source).with_context(|| format!("reading {}", source.display()))?;
     let mut doc: toml::Table =
@@ -58,6 +71,9 @@ pub fn effective_config(
             toml::Value::String(base.join(dir).to_string_lossy().into_owned()),
         );
     }
+    for key in removals {
+        remove_key(&mut doc, key);
+    }
     for (key, value) in overrides {
         set_key(&mut doc, key, value.clone());
     }
@@ -87,6 +103,19 @@ fn set_key(doc: &mut toml::Table, dotted: &str, value: toml::Value) {
         };
     }
     table.insert(last.to_string(), value);
+}
+
+fn remove_key(doc: &mut toml::Table, dotted: &str) {
+    let mut parts: Vec<&str> = dotted.split('.').collect();
+    let last = parts.pop().unwrap_or(dotted);
+    let mut table = doc;
+    for part in parts {
+        table = match table.get_mut(part) {
+            Some(toml::Value::Table(t)) => t,
+            _ => return,
+        };
+    }
+    table.remove(last);
 }
 
 /// Degrees from radians, for people.

@@ -71,7 +71,20 @@ struct Pacing {
     real_time_factor: Option<f64>,
 }
 
+/// The `[sim]` keys that apply in lockstep only: a real-time run's effective configuration
+/// leaves them out (the configuration refuses them beside `sim.mode = "realtime"`).
+const LOCKSTEP_ONLY_KEYS: [&str; 2] = ["sim.real_time_factor", "sim.lockstep_timeout_ms"];
+
 impl Pacing {
+    /// The keys this choice removes from the configuration (before [`Self::overrides`]).
+    fn removals(&self) -> &'static [&'static str] {
+        if self.realtime {
+            &LOCKSTEP_ONLY_KEYS
+        } else {
+            &[]
+        }
+    }
+
     /// The `[sim]` overrides this choice means, given the configuration's own factor.
     fn overrides(&self, configured_factor: f64) -> Vec<(&'static str, toml::Value)> {
         if self.realtime {
@@ -542,6 +555,14 @@ pub(crate) fn start_sim_stack(
     dir: &Path,
     recordings: Option<&Path>,
 ) -> Result<(Stack, LoadedConfig)> {
+    if !loaded.config.io.backend.is_simulated() {
+        bail!(
+            "{}: key `io.backend` has value {:?}: this runs the simulated plant, which needs \
+             io.backend = \"sim_plant\"",
+            config_path.display(),
+            loaded.config.io.backend.name()
+        );
+    }
     ensure_no_stack_running(loaded)?;
     let mut overrides = pacing.overrides(loaded.config.sim.real_time_factor);
     if let Some(r) = recordings {
@@ -550,7 +571,12 @@ pub(crate) fn start_sim_stack(
             toml::Value::String(r.to_string_lossy().into_owned()),
         ));
     }
-    let effective = exoctl::effective_config(config_path, &dir.join("exo.toml"), &overrides)?;
+    let effective = exoctl::effective_config_edited(
+        config_path,
+        &dir.join("exo.toml"),
+        pacing.removals(),
+        &overrides,
+    )?;
     let effective_loaded = StackConfig::load(&effective)
         .map_err(|e| anyhow!("the effective configuration is invalid: {e}"))?;
     let bin_dir = match bin_dir {
@@ -563,17 +589,16 @@ pub(crate) fn start_sim_stack(
 
 /// One line about how the stack is paced, for the operator.
 pub(crate) fn pacing_text(loaded: &LoadedConfig) -> String {
-    let sim = &loaded.config.sim;
-    if sim.mode == exo_config::SimMode::Realtime {
-        "real time: the plant paces the cycle on CLOCK_MONOTONIC".to_string()
-    } else if sim.paced() {
-        format!(
-            "simulated time, paced to {} x the wall clock (a stall of this machine slows it down; \
-             --realtime for real time)",
-            sim.real_time_factor
-        )
-    } else {
-        "simulated time, as fast as the processes allow".to_string()
+    let timing = loaded.config.timing();
+    match timing.paced() {
+        _ if timing.is_real_time() => {
+            "real time: the plant paces the cycle on CLOCK_MONOTONIC".to_string()
+        }
+        Some(factor) => format!(
+            "simulated time, paced to {factor} x the wall clock (a stall of this machine slows it \
+             down; --realtime for real time)"
+        ),
+        None => "simulated time, as fast as the processes allow".to_string(),
     }
 }
 
@@ -616,7 +641,7 @@ fn up(
         loaded.config.ipc.prefix,
         pacing_text(&effective)
     );
-    let mut probe_reported = effective.config.sim.mode != exo_config::SimMode::Realtime;
+    let mut probe_reported = !effective.config.timing().is_real_time();
     while !termination_requested() {
         for event in stack.supervise() {
             eprintln!("exoctl: {event}");
@@ -786,5 +811,43 @@ mod tests {
         let rt = pacing(true, false, None).overrides(1.0);
         assert_eq!(mode(&rt).as_deref(), Some("realtime"));
         assert_eq!(factor(&rt), None);
+        // Real time removes the keys that apply in lockstep only (refused beside it); the
+        // lockstep choices keep the file's.
+        assert_eq!(pacing(true, false, None).removals(), LOCKSTEP_ONLY_KEYS);
+        assert!(pacing(false, true, None).removals().is_empty());
+        assert!(pacing(false, false, Some(2.5)).removals().is_empty());
+    }
+
+    #[test]
+    fn every_pacing_choice_on_the_repository_file_is_a_valid_configuration() {
+        let source = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/exo.toml");
+        let dir = std::env::temp_dir().join(format!("exoctl-pacing-{}", std::process::id()));
+        for (realtime, fast, factor) in [
+            (true, false, None),
+            (false, true, None),
+            (false, false, Some(2.5)),
+            (false, false, None),
+        ] {
+            let pacing = Pacing {
+                realtime,
+                fast,
+                real_time_factor: factor,
+            };
+            let dest = dir.join("exo.toml");
+            let path = exoctl::effective_config_edited(
+                &source,
+                &dest,
+                pacing.removals(),
+                &pacing.overrides(1.0),
+            )
+            .expect("written");
+            let loaded = StackConfig::load(&path).unwrap_or_else(|e| panic!("{pacing:?}: {e}"));
+            assert_eq!(
+                loaded.config.timing().is_real_time(),
+                realtime,
+                "{pacing:?}"
+            );
+        }
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -74,13 +74,52 @@ pub struct Deployment {
 impl Deployment {
     /// Writes a copy of `source` to `dir/exo.toml` with prefix `<name>_`, root
     /// `/dev/shm/<family>-<name>/`, `sim.mode` lockstep or real time, lockstep as fast as the
-    /// processes allow, then `overrides` (later keys win), and loads it.
+    /// processes allow (in real time without the keys that apply in lockstep only), then
+    /// `overrides` (later keys win), and loads it.
     pub fn create(
         source: &Path,
         family: &str,
         name: String,
         dir: PathBuf,
         lockstep: bool,
+        overrides: &[(&str, toml::Value)],
+        folder: Folder,
+    ) -> Result<Deployment> {
+        let mut all: Vec<(&str, toml::Value)> = vec![(
+            "sim.mode",
+            toml::Value::String(if lockstep { "lockstep" } else { "realtime" }.into()),
+        )];
+        let removals: &[&str] = if lockstep {
+            // Lockstep as fast as the processes allow: plant time, not the wall clock, is what
+            // every check and budget runs on.
+            all.push(("sim.real_time_factor", toml::Value::Float(0.0)));
+            &[]
+        } else {
+            &["sim.real_time_factor", "sim.lockstep_timeout_ms"]
+        };
+        all.extend(overrides.iter().cloned());
+        Self::create_edited(source, family, name, dir, removals, &all, folder)
+    }
+
+    /// As [`Self::create`], but with the timing `source` states: only the prefix, the root and
+    /// `overrides` change (a hardware-style file without `[sim]` stays without it).
+    pub fn create_as_written(
+        source: &Path,
+        family: &str,
+        name: String,
+        dir: PathBuf,
+        overrides: &[(&str, toml::Value)],
+        folder: Folder,
+    ) -> Result<Deployment> {
+        Self::create_edited(source, family, name, dir, &[], overrides, folder)
+    }
+
+    fn create_edited(
+        source: &Path,
+        family: &str,
+        name: String,
+        dir: PathBuf,
+        removals: &[&str],
         overrides: &[(&str, toml::Value)],
         folder: Folder,
     ) -> Result<Deployment> {
@@ -91,16 +130,10 @@ impl Deployment {
                 "ipc.root_path",
                 toml::Value::String(root_path.to_string_lossy().into_owned()),
             ),
-            (
-                "sim.mode",
-                toml::Value::String(if lockstep { "lockstep" } else { "realtime" }.into()),
-            ),
-            // Lockstep as fast as the processes allow: plant time, not the wall clock, is what
-            // every check and budget runs on.
-            ("sim.real_time_factor", toml::Value::Float(0.0)),
         ];
         all.extend(overrides.iter().cloned());
-        let config_path = crate::effective_config(source, &dir.join("exo.toml"), &all)?;
+        let config_path =
+            crate::effective_config_edited(source, &dir.join("exo.toml"), removals, &all)?;
         let loaded = StackConfig::load(&config_path)?;
         Ok(Deployment {
             name,

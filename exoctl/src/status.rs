@@ -9,7 +9,7 @@ use anyhow::Result;
 use exo_config::LoadedConfig;
 use exoctl::deg;
 use exoctl::link::{Latest, Observers};
-use ipc_types::service_info::{RealtimeNote, ServiceInfo, ServiceInfoTopic, rt_bits};
+use ipc_types::service_info::{RealtimeNote, ServiceInfo, ServiceInfoTopic, TimingMode, rt_bits};
 use ipc_types::topics::RECORDER_BUFFER;
 use ipc_types::{FaultCode, NO_JOINT, SafetyState, ServiceId};
 use serde_json::{Value, json};
@@ -295,6 +295,9 @@ fn print_text(report: &Value) {
             if let Some(line) = realtime_text(&s["realtime"]) {
                 println!("  {:<11} real-time: {line}", "");
             }
+            if let Some(timing) = s["realtime"]["timing"]["text"].as_str() {
+                println!("  {:<11} timing: {timing}", "");
+            }
             if let Some(probe) = s["realtime"]["wake_up_probe"]["text"].as_str() {
                 println!("  {:<11} wake-up probe: {probe}", "");
             }
@@ -417,6 +420,34 @@ pub fn realtime_json(info: &ServiceInfo) -> Value {
         "rtprio_limit": info.rtprio_limit,
         "memlock_limit_kib": (info.memlock_limit_kib != u64::MAX).then_some(info.memlock_limit_kib),
         "wake_up_probe": WakeupProbe::from_info(info).map_or(Value::Null, |p| probe_json(&p)),
+        "timing": timing_json(info),
+    })
+}
+
+/// How the service keeps time, as it says: `mode` (`realtime`, `lockstep`, null where it did
+/// not say), how it waits for its inputs (`deadline`: within the cycle period;
+/// `wall_clock_timeout`: `lockstep_timeout_ms` of wall clock) and the text for people.
+pub fn timing_json(info: &ServiceInfo) -> Value {
+    let mode = info.timing_mode();
+    let (input_wait, text) = match mode {
+        Some(TimingMode::RealTime) => (
+            Some("deadline"),
+            "real time: inputs have deadlines within the cycle period".to_string(),
+        ),
+        Some(TimingMode::Lockstep) => (
+            Some("wall_clock_timeout"),
+            format!(
+                "lockstep: an input is waited for up to {} ms of wall clock",
+                info.lockstep_timeout_ms
+            ),
+        ),
+        None => (None, "not reported".to_string()),
+    };
+    json!({
+        "mode": mode.map(TimingMode::name),
+        "input_wait": input_wait,
+        "lockstep_timeout_ms": (mode == Some(TimingMode::Lockstep)).then_some(info.lockstep_timeout_ms),
+        "text": text,
     })
 }
 
@@ -613,5 +644,29 @@ mod tests {
             line.contains("CPU idle latency held: no (unavailable here"),
             "{line}"
         );
+    }
+
+    #[test]
+    fn the_timing_says_deadlines_in_real_time_and_the_timeout_in_lockstep() {
+        let rt = ServiceInfo {
+            timing: TimingMode::RealTime.as_u32(),
+            ..ServiceInfo::zeroed()
+        };
+        let t = timing_json(&rt);
+        assert_eq!(t["mode"], "realtime");
+        assert_eq!(t["input_wait"], "deadline");
+        assert_eq!(t["lockstep_timeout_ms"], Value::Null);
+        let lockstep = ServiceInfo {
+            timing: TimingMode::Lockstep.as_u32(),
+            lockstep_timeout_ms: 100,
+            ..ServiceInfo::zeroed()
+        };
+        let t = timing_json(&lockstep);
+        assert_eq!(t["mode"], "lockstep");
+        assert_eq!(t["input_wait"], "wall_clock_timeout");
+        assert_eq!(t["lockstep_timeout_ms"], 100);
+        assert!(t["text"].as_str().is_some_and(|x| x.contains("100 ms")));
+        assert_eq!(timing_json(&ServiceInfo::zeroed())["mode"], Value::Null);
+        assert_eq!(realtime_json(&lockstep)["timing"], t);
     }
 }

@@ -54,6 +54,18 @@ wire_enum! {
     }
 }
 
+wire_enum! {
+    /// How the service keeps time ([`ServiceInfo::timing`]; 0, before a service says, decodes
+    /// as unknown).
+    TimingMode {
+        /// Real time: inputs have deadlines within the cycle period, `[realtime]` applies.
+        RealTime = 1 => "realtime",
+        /// Lockstep (the simulated plant only): inputs are waited for
+        /// [`ServiceInfo::lockstep_timeout_ms`] of wall clock, no real-time scheduling.
+        Lockstep = 2 => "lockstep",
+    }
+}
+
 impl RealtimeNote {
     /// One phrase for the operator.
     pub const fn description(self) -> &'static str {
@@ -99,6 +111,12 @@ pub struct ServiceInfo {
     pub rtprio_limit: u32,
     /// [`RealtimeNote`] as u32 of the CPU idle latency request ([`rt_bits::CPU_LATENCY`]).
     pub cpu_latency_note: u32,
+    /// [`TimingMode`] as u32: how the service keeps time (the deployment's
+    /// `StackConfig::timing`).
+    pub timing: u32,
+    /// In lockstep, how long the service waits on the wall clock for an input before it takes
+    /// the producer for gone, ms (`sim.lockstep_timeout_ms`); 0 in real time.
+    pub lockstep_timeout_ms: u32,
     /// Soft RLIMIT_MEMLOCK in KiB (`u64::MAX`: unlimited).
     pub memlock_limit_kib: u64,
     /// Locked memory in KiB (VmLck).
@@ -129,7 +147,7 @@ pub const CONFIG_HASH_BYTES: usize = 16;
 
 const _: () = assert!(
     core::mem::size_of::<ServiceInfo>()
-        == crate::HEADER_BYTES + 12 * 4 + 11 * 8 + CONFIG_HASH_BYTES
+        == crate::HEADER_BYTES + 14 * 4 + 11 * 8 + CONFIG_HASH_BYTES
 );
 
 impl ServiceInfo {
@@ -156,6 +174,8 @@ impl ServiceInfo {
             affinity_note: 0,
             rtprio_limit: 0,
             cpu_latency_note: 0,
+            timing: 0,
+            lockstep_timeout_ms: 0,
             memlock_limit_kib: 0,
             locked_kib: 0,
             cpus_allowed: 0,
@@ -189,6 +209,12 @@ impl ServiceInfo {
     /// True if the service ran the wake-up probe.
     pub fn probed(&self) -> bool {
         self.probe_wakeups > 0
+    }
+
+    /// How the service keeps time; `None` for a value no mode has (0: a service that did not
+    /// say).
+    pub fn timing_mode(&self) -> Option<TimingMode> {
+        TimingMode::try_from(self.timing).ok()
     }
 
     /// The configuration hash as lowercase hex (32 digits).

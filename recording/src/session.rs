@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::time::{SystemTime, UNIX_EPOCH};
 
-use exo_config::{LoadedConfig, SimMode};
+use exo_config::LoadedConfig;
 
 /// The session, as a recording describes it.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -25,7 +25,8 @@ pub struct SessionMetadata {
     pub config_file: String,
     /// Cycle rate, Hz.
     pub rate_hz: u64,
-    /// `realtime` or `lockstep`.
+    /// `realtime` or `lockstep`: how the deployment kept time (`StackConfig::timing`; a
+    /// hardware deployment is always `realtime`). The name is the recording format's.
     pub sim_mode: String,
     /// Version of the recorder binary (the workspace version).
     pub software_version: String,
@@ -98,11 +99,7 @@ impl SessionMetadata {
             config_sha256: crate::sha256_hex(loaded.text.as_bytes()),
             config_file: loaded.path.display().to_string(),
             rate_hz: loaded.config.cycle.rate_hz,
-            sim_mode: match loaded.config.sim.mode {
-                SimMode::Realtime => "realtime",
-                SimMode::Lockstep => "lockstep",
-            }
-            .to_string(),
+            sim_mode: loaded.config.timing().name().to_string(),
             software_version: software_version.to_string(),
             commit: commit.to_string(),
             start_time_utc: rfc3339_utc(start_unix_ns),

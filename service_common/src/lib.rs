@@ -138,10 +138,7 @@ pub fn wakeup_probe() -> Option<&'static wakeup_probe::WakeupProbe> {
 fn probe_if_real_time(name: &str, config: &StackConfig, report: &realtime::RealtimeReport) {
     use ipc_types::service_info::rt_bits;
     let cycle_process = report.requested & rt_bits::FIFO != 0;
-    if config.sim.mode != exo_config::SimMode::Realtime
-        || !cycle_process
-        || config.realtime.probe_ms == 0
-    {
+    if !config.timing().is_real_time() || !cycle_process || config.realtime.probe_ms == 0 {
         return;
     }
     let period_ns = config.cycle.period_ns();
@@ -233,19 +230,17 @@ pub fn monotonic_ns() -> u64 {
     }
 }
 
-/// The deadline of a cycle's wait for its inputs in this deployment: `real_time` in real time;
-/// in lockstep, where sample times are plant time, a wall-clock timeout of
-/// `sim.lockstep_timeout_ms` (only a process that is gone is that slow).
+/// The deadline of a cycle's wait for its inputs in this deployment (`StackConfig::timing`):
+/// `real_time` in real time (every hardware deployment); in lockstep, where sample times are
+/// plant time, a wall-clock timeout of `sim.lockstep_timeout_ms` (only a process that is gone
+/// is that slow).
 pub fn input_deadline(
     config: &exo_config::StackConfig,
     real_time: cycle::InputDeadline,
 ) -> cycle::InputDeadline {
-    if config.sim.mode == exo_config::SimMode::Lockstep {
-        cycle::InputDeadline::Timeout {
-            timeout_ns: config.sim.lockstep_timeout_ms * 1_000_000,
-        }
-    } else {
-        real_time
+    match config.timing().lockstep_timeout_ns() {
+        Some(timeout_ns) => cycle::InputDeadline::Timeout { timeout_ns },
+        None => real_time,
     }
 }
 
@@ -319,10 +314,31 @@ pub fn run_service(
     name: &'static str,
     run: impl FnOnce(&LoadedConfig, &Node<StackService>) -> Result<()>,
 ) -> ! {
+    run_service_refusing(name, |_| None, run)
+}
+
+/// As [`run_service`], with a check of what this service in particular cannot run with
+/// (`refuse` returns why, naming key, value and what is allowed): a valid configuration this
+/// service has no means for (io and a backend it has no driver for) is refused like an invalid
+/// one — exit [`exit::CONFIG_INVALID`], also with `--check-config` — before any real-time setup
+/// or shared memory.
+pub fn run_service_refusing(
+    name: &'static str,
+    refuse: impl FnOnce(&LoadedConfig) -> Option<String>,
+    run: impl FnOnce(&LoadedConfig, &Node<StackService>) -> Result<()>,
+) -> ! {
     use clap::Parser;
     logging::init(name);
     let args = ServiceArgs::parse();
     let loaded = load_config_or_exit(name, &args);
+    if let Some(why) = refuse(&loaded) {
+        let text = format!("configuration invalid: {}: {why}", loaded.path.display());
+        logging::error_line(name, &text);
+        if let Ok(n) = notify::SystemdNotifier::from_env() {
+            let _ = n.status(&text);
+        }
+        std::process::exit(exit::CONFIG_INVALID);
+    }
     if args.check_config {
         tracing::info!(
             "configuration valid: {} (robot {} from {})",
@@ -426,6 +442,25 @@ pub fn live_nodes(config: &iceoryx2::config::Config) -> Vec<LiveNode> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn inputs_have_deadlines_in_real_time_and_wall_clock_timeouts_only_in_lockstep() {
+        let real_time = cycle::InputDeadline::AfterSample { budget_ns: 900_000 };
+        let mut config = StackConfig::default();
+        config.sim.lockstep_timeout_ms = 30;
+        assert_eq!(
+            input_deadline(&config, real_time),
+            cycle::InputDeadline::Timeout {
+                timeout_ns: 30_000_000
+            }
+        );
+        config.sim.mode = exo_config::SimMode::Realtime;
+        assert_eq!(input_deadline(&config, real_time), real_time);
+        // Hardware: real time, whatever [sim]'s defaults say.
+        config.sim.mode = exo_config::SimMode::Lockstep;
+        config.io.backend = exo_config::IoBackend::Ethercat;
+        assert_eq!(input_deadline(&config, real_time), real_time);
+    }
 
     #[test]
     fn the_config_hash_changes_with_either_file_and_with_nothing_else() {

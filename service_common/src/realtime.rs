@@ -11,13 +11,13 @@
 use std::io::Write;
 use std::sync::Mutex;
 
-use exo_config::{RealtimeConfig, SimMode, StackConfig};
+use exo_config::{RealtimeConfig, StackConfig, Timing};
 use iceoryx2_bb_posix::memory_lock::{LockMode, MemoryLock, MemoryLockAllError};
 use iceoryx2_bb_posix::process::{Process, ProcessGetSchedulerError, ProcessSetSchedulerError};
 use iceoryx2_bb_posix::scheduler::Scheduler;
 use iceoryx2_bb_posix::thread::{ThreadHandle, ThreadProperties};
 use ipc_types::ServiceId;
-use ipc_types::service_info::{RealtimeNote, ServiceInfo, rt_bits};
+use ipc_types::service_info::{RealtimeNote, ServiceInfo, TimingMode, rt_bits};
 
 /// Bytes of stack touched at start: far more than any cycle path uses (the cores keep their
 /// state in fixed-size arrays), far less than the 8 MiB default stack.
@@ -176,7 +176,7 @@ pub fn cpu_mask_list(mask: u64) -> String {
 }
 
 /// What the real-time setup asked for and achieved, as the kernel reports it afterwards.
-#[derive(Debug, Clone, PartialEq, Eq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct RealtimeReport {
     /// [`rt_bits`] the configuration asked for.
     pub requested: u32,
@@ -194,6 +194,9 @@ pub struct RealtimeReport {
     pub cpu_latency_us: Option<u64>,
     /// Why something was refused, in the kernel's words (for the log).
     pub details: Vec<String>,
+    /// How the deployment keeps time (`StackConfig::timing`): what decided whether any of
+    /// this was applied.
+    pub timing: Timing,
 }
 
 impl RealtimeReport {
@@ -225,6 +228,15 @@ impl RealtimeReport {
             locked_kib: self.state.locked_kib,
             cpus_allowed: self.state.cpus_allowed,
             cpus_online: self.cpus_online,
+            timing: match self.timing {
+                Timing::RealTime => TimingMode::RealTime,
+                Timing::Lockstep { .. } => TimingMode::Lockstep,
+            }
+            .as_u32(),
+            lockstep_timeout_ms: self
+                .timing
+                .lockstep_timeout_ns()
+                .map_or(0, |ns| u32::try_from(ns / 1_000_000).unwrap_or(u32::MAX)),
             ..ServiceInfo::zeroed()
         }
     }
@@ -464,8 +476,9 @@ fn apply_placement(cpus: &[u32]) -> (RealtimeNote, Option<String>) {
     }
 }
 
-/// Applies `[realtime]` to this process (service `name`): in real-time operation, where
-/// permitted; in lockstep or where disabled, it leaves (or puts) the process under default
+/// Applies `[realtime]` to this process (service `name`): in real-time operation
+/// (`StackConfig::timing`: every hardware deployment, the simulated plant in `sim.mode =
+/// "realtime"`), where permitted; in lockstep or where disabled, it leaves (or puts) the process under default
 /// scheduling. Never fails: what could not be applied is in the report.
 pub fn apply(name: &str, config: &StackConfig) -> RealtimeReport {
     let rt = &config.realtime;
@@ -489,7 +502,8 @@ pub fn apply(name: &str, config: &StackConfig) -> RealtimeReport {
     if cpu_latency_us.is_some() {
         requested |= rt_bits::CPU_LATENCY;
     }
-    let lockstep = config.sim.mode == SimMode::Lockstep;
+    let timing = config.timing();
+    let lockstep = !timing.is_real_time();
     let before = ProcessState::of_self();
     let mut details = Vec::new();
     let skipped = |bit: u32| {
@@ -585,6 +599,7 @@ pub fn apply(name: &str, config: &StackConfig) -> RealtimeReport {
         cpu_latency,
         cpu_latency_us,
         details,
+        timing,
     }
 }
 
@@ -666,7 +681,8 @@ mod tests {
     #[test]
     fn lockstep_applies_nothing_and_says_why() {
         let mut config = StackConfig::default();
-        config.sim.mode = SimMode::Lockstep;
+        config.sim.mode = exo_config::SimMode::Lockstep;
+        config.sim.lockstep_timeout_ms = 40;
         let report = apply("io", &config);
         assert_eq!(
             report.requested,
@@ -683,6 +699,30 @@ mod tests {
             ServiceInfo::note(info.scheduling_note),
             RealtimeNote::Lockstep
         );
+        assert_eq!(info.timing_mode(), Some(TimingMode::Lockstep));
+        assert_eq!(info.lockstep_timeout_ms, 40);
+    }
+
+    #[test]
+    fn a_hardware_deployment_asks_for_real_time_whatever_sim_says() {
+        // [sim]'s defaults say lockstep; the backend decides.
+        let mut config = StackConfig::default();
+        config.io.backend = exo_config::IoBackend::Ethercat;
+        assert_eq!(config.sim.mode, exo_config::SimMode::Lockstep);
+        let report = apply("estimator", &config);
+        assert_eq!(report.timing, Timing::RealTime);
+        assert_ne!(
+            report.scheduling,
+            RealtimeNote::Lockstep,
+            "SCHED_FIFO was attempted"
+        );
+        assert_ne!(report.memory_lock, RealtimeNote::Lockstep);
+        assert_eq!(report.stack_prefault, RealtimeNote::Applied);
+        let info = report.service_info(ServiceId::Estimator);
+        assert!(info.was_requested(rt_bits::FIFO | rt_bits::MEMORY_LOCK));
+        assert_eq!(info.fifo_priority_requested, 80);
+        assert_eq!(info.timing_mode(), Some(TimingMode::RealTime));
+        assert_eq!(info.lockstep_timeout_ms, 0);
     }
 
     #[test]

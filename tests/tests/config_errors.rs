@@ -1,5 +1,6 @@
-//! Every service started with a broken configuration — a missing key, a value of the wrong type
-//! or out of range, an unknown key, a robot file that is missing, malformed or holds a value no
+//! Every service started with a broken configuration — a missing key (also `io.backend`), a
+//! value of the wrong type or out of range, an unknown key, a `[sim]` key that cannot apply (a
+//! lockstep key beside real time, any `[sim]` beside a hardware backend), a robot file that is missing, malformed or holds a value no
 //! robot of its kind can have, no file at all —
 //! exits with the configuration exit code (78, which systemd's `RestartPreventExitStatus=` does
 //! not restart) and a message naming the file, the key, the value and what is allowed; it never
@@ -93,6 +94,53 @@ fn cases(dir: &Path) -> Vec<Case> {
                 "realtime.cpu_latency_us",
                 "20000",
                 "0 to 10000",
+            ]),
+        },
+        Case {
+            name: "no_backend.toml",
+            text: format!("[robot]\nfile = {robot:?}\n[cycle]\nrate_hz = 1000\n"),
+            expected: s(&[
+                "no_backend.toml",
+                "io.backend",
+                "\"sim_plant\"",
+                "\"ethercat\"",
+            ]),
+        },
+        Case {
+            name: "lockstep_key_in_real_time.toml",
+            text: format!(
+                "[robot]\nfile = {robot:?}\n[io]\nbackend = \"sim_plant\"\n[sim]\nmode = \"realtime\"\n\
+                 real_time_factor = 1.0\n"
+            ),
+            expected: s(&[
+                "lockstep_key_in_real_time.toml",
+                "sim.real_time_factor",
+                "1.0",
+                "sim.mode = \"realtime\"",
+            ]),
+        },
+        Case {
+            name: "lockstep_timeout_in_real_time.toml",
+            text: format!(
+                "[robot]\nfile = {robot:?}\n[io]\nbackend = \"sim_plant\"\n[sim]\nmode = \"realtime\"\n\
+                 lockstep_timeout_ms = 100\n"
+            ),
+            expected: s(&[
+                "lockstep_timeout_in_real_time.toml",
+                "sim.lockstep_timeout_ms",
+                "100",
+            ]),
+        },
+        Case {
+            name: "sim_on_hardware.toml",
+            text: format!(
+                "[robot]\nfile = {robot:?}\n[io]\nbackend = \"ethercat\"\n[sim]\nseed = 2\n"
+            ),
+            expected: s(&[
+                "sim_on_hardware.toml",
+                "sim.seed",
+                "io.backend = \"ethercat\"",
+                "real time",
             ]),
         },
         Case {

@@ -505,11 +505,14 @@ fn the_control_pc_configuration_differs_from_the_repository_one_only_in_machine_
         Some(true),
         "clinical sessions on the control PC are recorded: no enable without a recorder"
     );
+    // Keys of paced lockstep, which the repository's file runs in: refused beside real time.
     for (section, key) in [
         ("ipc", "root_path"),
         ("recorder", "directory"),
         ("robot", "file"),
         ("supervisor", "require_recorder"),
+        ("sim", "real_time_factor"),
+        ("sim", "lockstep_timeout_ms"),
     ] {
         take(&mut repo, section, key);
     }

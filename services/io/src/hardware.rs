@@ -7,7 +7,30 @@ use std::time::Duration;
 
 use anyhow::Result;
 use cycle::{RxPort, TxPort};
+use exo_config::IoBackend;
 use ipc_types::{AmpOutputs, HwSensors};
+
+/// The backends io has a driver for.
+pub const AVAILABLE: [IoBackend; 1] = [IoBackend::SimPlant];
+
+/// Why io cannot drive `backend` (`io.backend`), or `None` if it has a driver for it: a text
+/// naming the key, the value and what is available, for the configuration exit code. Accepted
+/// by the configuration so that a hardware deployment can be written and every other service
+/// runs with it in real time; io itself must not pretend to drive electronics it cannot reach.
+pub fn unavailable(backend: IoBackend) -> Option<String> {
+    if AVAILABLE.contains(&backend) {
+        return None;
+    }
+    let available: Vec<String> = AVAILABLE
+        .iter()
+        .map(|b| format!("{:?}", b.name()))
+        .collect();
+    Some(format!(
+        "key `io.backend` has value {:?}: io has no driver for it yet; available: {}",
+        backend.name(),
+        available.join(", ")
+    ))
+}
 
 /// Encoder counters, ADCs and digital inputs to read, amplifier enables and analogue setpoints
 /// to write. Nothing else in the stack touches them.
@@ -70,5 +93,21 @@ impl HardwareBackend for SimBackend<'_> {
         let mut off = AmpOutputs::zeroed();
         off.header.t_ns = self.last_t_ns.saturating_add(self.period_ns);
         self.amplifiers.send(&off)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_the_simulated_plant_has_a_driver_and_the_refusal_names_key_value_and_choice() {
+        assert_eq!(unavailable(IoBackend::SimPlant), None);
+        let Some(text) = unavailable(IoBackend::Ethercat) else {
+            panic!("ethercat has no driver yet");
+        };
+        assert!(text.contains("io.backend"), "{text}");
+        assert!(text.contains("\"ethercat\""), "{text}");
+        assert!(text.contains("available: \"sim_plant\""), "{text}");
     }
 }

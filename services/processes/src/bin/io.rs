@@ -23,7 +23,13 @@ const NAME: &str = "io";
 type Tampers = Tamper<TamperIoService, RawSensors, AmpOutputs>;
 
 fn main() {
-    service_common::run_service(NAME, run)
+    // io drives only what it has a driver for: any other backend is refused before any
+    // real-time setup or port (exit 78, which systemd does not restart).
+    service_common::run_service_refusing(
+        NAME,
+        |loaded| io::hardware::unavailable(loaded.config.io.backend),
+        run,
+    )
 }
 
 fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<()> {
@@ -58,7 +64,14 @@ fn cycles(
         service_common::instance_id(),
     );
     let mut shell = ServiceShell::new(NAME, Presence::announce(NAME, node)?, &tamper);
-    log(NAME, "running with the sim_plant backend");
+    log(
+        NAME,
+        format!(
+            "running with the {} backend ({})",
+            cfg.io.backend.name(),
+            cfg.timing().name()
+        ),
+    );
     let raw = tamper.primary(&raw_tx);
     let ports = IoPorts {
         raw: &raw,

@@ -5,7 +5,7 @@ use ipc_types::StackService;
 use std::time::Duration;
 
 use anyhow::Result;
-use exo_config::SimMode;
+use exo_config::Timing;
 use iceoryx2::node::Node;
 use ipc_types::events::{EventStamp, OperatorEvent, OperatorEventTopic};
 use ipc_types::requests::{SimService, SimStopService};
@@ -23,7 +23,22 @@ use sim_plant::pacing::Pacer;
 const NAME: &str = "sim_plant";
 
 fn main() {
-    service_common::run_service(NAME, run)
+    // The plant stands in for the electronics of `io.backend = "sim_plant"` only: beside a
+    // hardware backend it would be a second source of sensor data.
+    service_common::run_service_refusing(
+        NAME,
+        |loaded| {
+            let backend = loaded.config.io.backend;
+            (!backend.is_simulated()).then(|| {
+                format!(
+                    "key `io.backend` has value {:?}: the simulated plant runs only with \
+                     io.backend = \"sim_plant\"",
+                    backend.name()
+                )
+            })
+        },
+        run,
+    )
 }
 
 fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<()> {
@@ -43,11 +58,8 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
     let presence = Presence::announce(NAME, node)?;
 
     let period_ns = cfg.cycle.period_ns();
-    let lockstep = cfg.sim.mode == SimMode::Lockstep;
-    // io and the supervisor give up on a missing input after lockstep_timeout_ms and still
-    // answer; the plant waits twice as long for their answers, so that it only advances without
-    // one when the process itself is gone (or frozen), never because of their own timeouts.
-    let timeout = Duration::from_millis(2 * cfg.sim.lockstep_timeout_ms);
+    let timing = cfg.timing();
+    let lockstep = !timing.is_real_time();
     let patient = cfg.patient.model();
     let t0 = if lockstep {
         0
@@ -64,15 +76,10 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
         cfg.sim.seed,
         instance,
     );
-    let pace_text = if !lockstep {
-        "real time".to_string()
-    } else if cfg.sim.paced() {
-        format!(
-            "lockstep paced to {} x the wall clock",
-            cfg.sim.real_time_factor
-        )
-    } else {
-        "lockstep, as fast as possible".to_string()
+    let pace_text = match timing.paced() {
+        _ if !lockstep => "real time".to_string(),
+        Some(factor) => format!("lockstep paced to {factor} x the wall clock"),
+        None => "lockstep, as fast as possible".to_string(),
     };
     log(
         NAME,
@@ -81,16 +88,18 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
             loaded.robot.name, cfg.cycle.rate_hz, cfg.patient.height_m, cfg.patient.mass_kg
         ),
     );
-    let pace = if lockstep {
-        Pace::Lockstep {
-            timeout,
-            pacer: cfg
-                .sim
+    let pace = match timing {
+        Timing::RealTime => Pace::RealTime,
+        // io and the supervisor give up on a missing input after lockstep_timeout_ms and still
+        // answer; the plant waits twice as long for their answers, so that it only advances
+        // without one when the process itself is gone (or frozen), never because of their own
+        // timeouts.
+        Timing::Lockstep { timeout_ms, .. } => Pace::Lockstep {
+            timeout: Duration::from_millis(2 * timeout_ms),
+            pacer: timing
                 .paced()
-                .then(|| Pacer::new(cfg.sim.real_time_factor, plant.t_ns(), monotonic_ns())),
-        }
-    } else {
-        Pace::RealTime
+                .map(|factor| Pacer::new(factor, plant.t_ns(), monotonic_ns())),
+        },
     };
     let mut shell = Shell {
         presence,
