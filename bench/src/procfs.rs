@@ -1,65 +1,38 @@
-//! What /proc says about processes and threads: CPU time (schedstat, ns), scheduling policy
-//! and priority (stat), and the machine (cores, kernel, CPU model).
-
-use std::path::Path;
+//! What /proc says about processes and threads (CPU time, scheduling policy and priority, read
+//! through `service_common::procfs`) and the machine (cores, kernel, CPU model).
 
 use serde::Serialize;
-
-/// CPU time of one task (`/proc/.../schedstat`, first field: time on a CPU, ns).
-fn task_cpu_ns(task_dir: &Path) -> Option<u64> {
-    let text = std::fs::read_to_string(task_dir.join("schedstat")).ok()?;
-    text.split_whitespace().next()?.parse().ok()
-}
+use service_common::procfs::{self, Task};
 
 /// CPU time of every thread of process `pid`, ns (None if it is gone).
 pub fn process_cpu_ns(pid: u32) -> Option<u64> {
-    let tasks = std::fs::read_dir(format!("/proc/{pid}/task")).ok()?;
-    let mut total = 0;
-    for task in tasks.flatten() {
-        total += task_cpu_ns(&task.path()).unwrap_or(0);
-    }
-    Some(total)
+    let threads = procfs::threads(pid).ok()?;
+    Some(
+        threads
+            .into_iter()
+            .map(|tid| procfs::cpu_ns(Task::Thread { pid, tid }).unwrap_or(0))
+            .sum(),
+    )
 }
 
 /// CPU time of thread `tid` of this process, ns.
 pub fn thread_cpu_ns(tid: u32) -> Option<u64> {
-    task_cpu_ns(Path::new(&format!("/proc/self/task/{tid}")))
+    procfs::cpu_ns(Task::OwnTask(tid)).ok()
 }
 
 /// The calling thread's id.
 pub fn current_tid() -> Option<u32> {
-    let link = std::fs::read_link("/proc/thread-self").ok()?;
-    link.file_name()?.to_str()?.parse().ok()
+    procfs::own_thread_id().ok()
 }
 
-/// Scheduling policy and real-time priority of a task, from its `stat`: e.g. "SCHED_FIFO 90"
-/// or "SCHED_OTHER".
-fn policy_of(stat_path: &Path) -> Option<String> {
-    let text = std::fs::read_to_string(stat_path).ok()?;
-    // Fields after the command name in parentheses (which may contain spaces) start at
-    // field 3; rt_priority is field 40 and policy field 41.
-    let rest = &text[text.rfind(')')? + 1..];
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    let rt_priority: u32 = fields.get(40 - 3)?.parse().ok()?;
-    let policy: u32 = fields.get(41 - 3)?.parse().ok()?;
-    Some(match policy {
-        0 => "SCHED_OTHER".to_string(),
-        1 => format!("SCHED_FIFO {rt_priority}"),
-        2 => format!("SCHED_RR {rt_priority}"),
-        3 => "SCHED_BATCH".to_string(),
-        5 => "SCHED_IDLE".to_string(),
-        other => format!("policy {other}"),
-    })
-}
-
-/// Policy of process `pid` (its main thread).
+/// Policy of process `pid` (its main thread): e.g. "SCHED_FIFO 90" or "SCHED_OTHER".
 pub fn process_policy(pid: u32) -> String {
-    policy_of(Path::new(&format!("/proc/{pid}/stat"))).unwrap_or_else(|| "unknown".into())
+    procfs::stat(Task::Pid(pid)).map_or_else(|_| "unknown".into(), |s| s.policy_text())
 }
 
 /// Policy of the calling thread.
 pub fn current_thread_policy() -> String {
-    policy_of(Path::new("/proc/thread-self/stat")).unwrap_or_else(|| "unknown".into())
+    procfs::stat(Task::OwnThread).map_or_else(|_| "unknown".into(), |s| s.policy_text())
 }
 
 /// The machine-wide CPU counters of /proc/stat (ticks): busy (user, nice, system, irq,
@@ -72,15 +45,7 @@ pub struct CpuTicks {
 }
 
 pub fn cpu_ticks() -> CpuTicks {
-    let text = std::fs::read_to_string("/proc/stat").unwrap_or_default();
-    let Some(line) = text.lines().find(|l| l.starts_with("cpu ")) else {
-        return CpuTicks::default();
-    };
-    let v: Vec<u64> = line
-        .split_whitespace()
-        .skip(1)
-        .map(|x| x.parse().unwrap_or(0))
-        .collect();
+    let v = procfs::cpu_ticks().unwrap_or_default();
     let at = |i: usize| v.get(i).copied().unwrap_or(0);
     CpuTicks {
         busy: at(0) + at(1) + at(2) + at(5) + at(6),

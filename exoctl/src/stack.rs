@@ -528,13 +528,8 @@ fn wait_for_recorder(config: &Path, pid: u32, timeout: Duration) -> bool {
 
 /// True if process `pid` is stopped (state `T` in `/proc/<pid>/stat`).
 fn is_stopped(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .ok()
-        .and_then(|stat| {
-            stat.rsplit_once(')')
-                .map(|(_, rest)| rest.trim_start().starts_with('T'))
-        })
-        .unwrap_or(false)
+    use service_common::procfs::{Task, stat};
+    stat(Task::Pid(pid)).is_ok_and(|s| s.is_stopped())
 }
 
 /// Human description of an exit status.

@@ -26,6 +26,8 @@
 
 use std::path::PathBuf;
 
+use crate::procfs::{self, CgroupLine, Task};
+
 /// Environment variable that marks every process of one stack started by `exoctl up` (or the
 /// test harness): a publisher whose marker differs from the receiver's is not of its stack.
 pub const STACK_MARKER_ENV: &str = "EXO_STACK_MARKER";
@@ -51,17 +53,16 @@ pub struct ProcFs;
 
 impl ProcessTable for ProcFs {
     fn exe(&self, pid: u32) -> Option<PathBuf> {
-        std::fs::read_link(format!("/proc/{pid}/exe")).ok()
+        procfs::exe(Task::Pid(pid)).ok()
     }
 
     fn cgroup(&self, pid: u32) -> Option<String> {
-        let text = std::fs::read_to_string(format!("/proc/{pid}/cgroup")).ok()?;
-        Some(systemd_cgroup(&text)?.to_owned())
+        let lines = procfs::cgroup(Task::Pid(pid)).ok()?;
+        Some(systemd_cgroup(&lines)?.to_owned())
     }
 
     fn env_var(&self, pid: u32, name: &str) -> Result<Option<String>, EnvUnreadable> {
-        let bytes = std::fs::read(format!("/proc/{pid}/environ")).map_err(|_| EnvUnreadable)?;
-        Ok(find_env(&bytes, name))
+        procfs::env_var(Task::Pid(pid), name).map_err(|_| EnvUnreadable)
     }
 }
 
@@ -69,29 +70,22 @@ impl ProcessTable for ProcFs {
 /// any hierarchy that ends in one of exo's units (on a hybrid or legacy cgroup setup systemd
 /// keeps units in its `name=systemd` hierarchy and the unified `0::` line may be just `/`);
 /// else the unified path; else the `name=systemd` path.
-fn systemd_cgroup(text: &str) -> Option<&str> {
-    let paths = || text.lines().filter_map(|l| l.splitn(3, ':').nth(2));
-    paths()
-        .find(|p| exo_unit(p).is_some())
-        .or_else(|| text.lines().find_map(|l| l.strip_prefix("0::")))
+fn systemd_cgroup(lines: &[CgroupLine]) -> Option<&str> {
+    lines
+        .iter()
+        .find(|l| exo_unit(&l.path).is_some())
         .or_else(|| {
-            text.lines()
-                .find(|l| l.contains(":name=systemd:"))
-                .and_then(|l| l.splitn(3, ':').nth(2))
+            lines
+                .iter()
+                .find(|l| l.hierarchy == 0 && l.controllers.is_empty())
         })
+        .or_else(|| lines.iter().find(|l| l.controllers == "name=systemd"))
+        .map(|l| l.path.as_str())
 }
 
 /// True if `pid` runs in the systemd unit of `role` (e.g. `exo-supervisor.service`).
 pub fn runs_in_unit_of(table: &impl ProcessTable, pid: u32, role: &str) -> bool {
     table.cgroup(pid).as_deref().and_then(exo_unit) == Some(unit_of(role).as_str())
-}
-
-/// The value of `name` in a NUL-separated environment block.
-fn find_env(block: &[u8], name: &str) -> Option<String> {
-    block.split(|&b| b == 0).find_map(|entry| {
-        let rest = entry.strip_prefix(name.as_bytes())?.strip_prefix(b"=")?;
-        Some(String::from_utf8_lossy(rest).into_owned())
-    })
 }
 
 /// The systemd unit a cgroup path ends in, if it is one of exo's (`exo-<name>.service`).
@@ -408,17 +402,21 @@ mod tests {
 
     #[test]
     fn the_unit_is_read_from_a_hybrid_or_a_unified_cgroup_file() {
+        let unit = |text: &str| systemd_cgroup(&procfs::parse_cgroup(text)).map(String::from);
         let hybrid = "9:name=systemd:/system.slice/exo-io.service\n4:memory:/x\n0::/\n";
-        assert_eq!(systemd_cgroup(hybrid), Some("/system.slice/exo-io.service"));
+        assert_eq!(
+            unit(hybrid).as_deref(),
+            Some("/system.slice/exo-io.service")
+        );
         let unified = "0::/system.slice/exo-sim-plant.service\n";
         assert_eq!(
-            systemd_cgroup(unified),
+            unit(unified).as_deref(),
             Some("/system.slice/exo-sim-plant.service")
         );
         let user = "9:name=systemd:/user.slice/session-2.scope\n0::/\n";
-        assert_eq!(systemd_cgroup(user), Some("/"));
+        assert_eq!(unit(user).as_deref(), Some("/"));
         assert_eq!(
-            systemd_cgroup("1:name=systemd:/user.slice\n"),
+            unit("1:name=systemd:/user.slice\n").as_deref(),
             Some("/user.slice")
         );
     }
@@ -471,8 +469,14 @@ mod tests {
     #[test]
     fn environment_blocks_are_parsed_exactly() {
         let block = b"EXO_STACK_MARKERX=no\0EXO_STACK_MARKER=abc\0PATH=/bin\0";
-        assert_eq!(find_env(block, STACK_MARKER_ENV), Some("abc".into()));
-        assert_eq!(find_env(b"PATH=/bin\0", STACK_MARKER_ENV), None);
+        assert_eq!(
+            procfs::parse_env_var(block, STACK_MARKER_ENV),
+            Some("abc".into())
+        );
+        assert_eq!(
+            procfs::parse_env_var(b"PATH=/bin\0", STACK_MARKER_ENV),
+            None
+        );
     }
 
     #[test]

@@ -10,6 +10,7 @@ pub mod logging;
 pub mod notify;
 pub mod ports;
 pub mod presence;
+pub mod procfs;
 pub mod realtime;
 pub mod shell;
 pub mod tamper;

@@ -30,8 +30,7 @@ pub const CPU_LATENCY_DEVICE: &str = "/dev/cpu_dma_latency";
 /// [`release_cpu_latency`]).
 static CPU_LATENCY_REQUEST: Mutex<Option<std::fs::File>> = Mutex::new(None);
 
-/// Linux's SCHED_FIFO policy number, as `/proc/<pid>/stat` reports it.
-const SCHED_FIFO: u32 = 1;
+use crate::procfs::policy::SCHED_FIFO;
 /// Capability bits in `/proc/<pid>/status` `CapEff:`.
 const CAP_IPC_LOCK: u32 = 14;
 const CAP_SYS_NICE: u32 = 23;
@@ -59,31 +58,27 @@ impl ProcessState {
     /// Reads this process's state. Fields that cannot be read stay 0 (a report that claims
     /// less than is true is the safe direction).
     pub fn of_self() -> Self {
+        use crate::procfs::{self, Limit, Task};
         let mut state = Self::default();
-        if let Ok(stat) = std::fs::read_to_string("/proc/self/stat")
-            && let Some((policy, prio)) = parse_stat_policy(&stat)
-        {
-            state.policy = policy;
-            state.rt_priority = prio;
+        if let Ok(stat) = procfs::stat(Task::Own) {
+            state.policy = stat.policy;
+            state.rt_priority = stat.rt_priority;
         }
-        if let Ok(status) = std::fs::read_to_string("/proc/self/status") {
-            state.locked_kib = status_field(&status, "VmLck:")
-                .and_then(|v| v.trim_end_matches("kB").trim().parse().ok())
-                .unwrap_or(0);
-            state.capabilities = status_field(&status, "CapEff:")
-                .and_then(|v| u64::from_str_radix(v.trim(), 16).ok())
-                .unwrap_or(0);
-            state.cpus_allowed = status_field(&status, "Cpus_allowed_list:")
-                .map(cpu_list_mask)
-                .unwrap_or(0);
+        if let Ok(status) = procfs::status(Task::Own) {
+            state.locked_kib = status.locked_kib().unwrap_or(0);
+            state.capabilities = status.effective_capabilities().unwrap_or(0);
+            state.cpus_allowed = status.cpus_allowed().unwrap_or(0);
         }
-        if let Ok(limits) = std::fs::read_to_string("/proc/self/limits") {
-            state.rtprio_limit = limit_soft(&limits, "Max realtime priority")
-                .flatten()
-                .unwrap_or(0);
-            state.memlock_limit_kib = limit_soft(&limits, "Max locked memory")
-                .unwrap_or(Some(0))
-                .map(|bytes| bytes / 1024);
+        if let Ok(limits) = procfs::limits(Task::Own) {
+            state.rtprio_limit = match limits.soft("Max realtime priority") {
+                Some(Limit::Value(v)) => v,
+                _ => 0,
+            };
+            state.memlock_limit_kib = match limits.soft("Max locked memory") {
+                Some(Limit::Value(bytes)) => Some(bytes / 1024),
+                Some(Limit::Unlimited) => None,
+                None => Some(0),
+            };
         }
         state
     }
@@ -105,53 +100,7 @@ pub fn cpus_online() -> u64 {
         .unwrap_or(0)
 }
 
-/// Policy and real-time priority from a `/proc/<pid>/stat` line (fields 41 and 40; the command
-/// name in parentheses may itself contain spaces and parentheses).
-pub fn parse_stat_policy(stat: &str) -> Option<(u32, u32)> {
-    let rest = &stat[stat.rfind(')')? + 1..];
-    let fields: Vec<&str> = rest.split_whitespace().collect();
-    // `rest` starts at field 3 (state).
-    let rt_priority = fields.get(40 - 3)?.parse().ok()?;
-    let policy = fields.get(41 - 3)?.parse().ok()?;
-    Some((policy, rt_priority))
-}
-
-/// The value after `key` on its line of `/proc/<pid>/status`.
-fn status_field<'a>(status: &'a str, key: &str) -> Option<&'a str> {
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix(key))
-        .map(str::trim)
-}
-
-/// The soft limit of the `/proc/<pid>/limits` line starting with `name`: `Some(None)` for
-/// unlimited.
-fn limit_soft(limits: &str, name: &str) -> Option<Option<u64>> {
-    let line = limits.lines().find(|l| l.starts_with(name))?;
-    let soft = line[name.len()..].split_whitespace().next()?;
-    if soft == "unlimited" {
-        Some(None)
-    } else {
-        soft.parse().ok().map(Some)
-    }
-}
-
-/// A CPU list such as `0-3,6` as a bit mask (CPUs above 63 are left out).
-pub fn cpu_list_mask(list: &str) -> u64 {
-    let mut mask = 0u64;
-    for part in list.trim().split(',').filter(|p| !p.is_empty()) {
-        let (lo, hi) = match part.split_once('-') {
-            Some((a, b)) => (a.trim().parse::<u32>(), b.trim().parse::<u32>()),
-            None => (part.trim().parse::<u32>(), part.trim().parse::<u32>()),
-        };
-        if let (Ok(lo), Ok(hi)) = (lo, hi) {
-            for cpu in lo..=hi.min(63) {
-                mask |= 1 << cpu;
-            }
-        }
-    }
-    mask
-}
+pub use crate::procfs::cpu_list_mask;
 
 /// A bit mask of CPUs as a list (`0-1,3`).
 pub fn cpu_mask_list(mask: u64) -> String {
@@ -593,19 +542,6 @@ mod tests {
     use super::*;
 
     #[test]
-    fn policy_and_priority_come_from_the_end_of_the_stat_line() {
-        // A command name with spaces and parentheses, SCHED_FIFO (1) priority 85.
-        let mut fields: Vec<String> = (4..=52).map(|i| i.to_string()).collect();
-        fields[40 - 4] = "85".into();
-        fields[41 - 4] = "1".into();
-        let line = format!("1234 (sim (plant) x) S {}", fields.join(" "));
-        assert_eq!(parse_stat_policy(&line), Some((1, 85)));
-        assert_eq!(parse_stat_policy("1234 (io) S 1 2"), None);
-        let own = std::fs::read_to_string("/proc/self/stat").expect("own stat");
-        assert!(parse_stat_policy(&own).is_some());
-    }
-
-    #[test]
     fn a_cpu_latency_request_holds_the_machine_at_most_at_its_value_until_released() {
         let (note, text) = hold_cpu_latency(7);
         if !can_request_cpu_latency() {
@@ -640,16 +576,7 @@ mod tests {
     }
 
     #[test]
-    fn limits_read_numbers_and_unlimited() {
-        let limits = "Limit                     Soft Limit           Hard Limit           Units\n\
-                      Max locked memory         8388608              8388608              bytes\n\
-                      Max realtime priority     unlimited            unlimited\n";
-        assert_eq!(
-            limit_soft(limits, "Max locked memory"),
-            Some(Some(8_388_608))
-        );
-        assert_eq!(limit_soft(limits, "Max realtime priority"), Some(None));
-        assert_eq!(limit_soft(limits, "Max nice priority"), None);
+    fn the_own_state_comes_from_proc() {
         let own = ProcessState::of_self();
         assert_ne!(own.cpus_allowed, 0, "this process runs on some CPU");
     }

@@ -670,16 +670,13 @@ fn status_shows_that_lockstep_runs_without_real_time_settings_and_why() {
 
 /// Policy and priority of `pid`, and its locked memory in KiB, as the kernel reports them.
 fn kernel_view(pid: u32) -> (u32, u32, u64) {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).expect("stat");
-    let (policy, priority) =
-        service_common::realtime::parse_stat_policy(&stat).expect("policy in stat");
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).expect("status");
-    let locked = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmLck:"))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+    use service_common::procfs::{Task, stat, status};
+    let stat = stat(Task::Pid(pid)).expect("stat");
+    let locked = status(Task::Pid(pid))
+        .expect("status")
+        .locked_kib()
         .expect("VmLck");
-    (policy, priority, locked)
+    (stat.policy, stat.rt_priority, locked)
 }
 
 #[test]
@@ -726,8 +723,10 @@ fn under_systemd_the_units_start_restart_alone_catch_a_hang_and_refuse_a_bad_con
     if systemd_tool("systemd-nspawn").is_none() || systemd_tool("systemd-sysusers").is_none() {
         return;
     }
-    let root =
-        std::os::unix::fs::MetadataExt::uid(&std::fs::metadata("/proc/self").expect("proc")) == 0;
+    let root = service_common::procfs::status(service_common::procfs::Task::Own)
+        .expect("own status")
+        .effective_uid()
+        == Some(0);
     if !root {
         assert!(
             std::env::var_os("CI").is_none(),

@@ -632,13 +632,8 @@ impl Drop for Stalled {
 }
 
 fn is_stopped(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .ok()
-        .and_then(|stat| {
-            stat.rsplit_once(')')
-                .and_then(|(_, rest)| rest.split_whitespace().next().map(|s| s == "T"))
-        })
-        .unwrap_or(false)
+    use service_common::procfs::{Task, stat};
+    stat(Task::Pid(pid)).is_ok_and(|s| s.is_stopped())
 }
 
 /// Starts `n` `exoctl status` processes and freezes each one while it holds its ports: the last
