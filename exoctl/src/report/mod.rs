@@ -606,6 +606,16 @@ fn points<T>(
         .collect()
 }
 
+/// The least span of an angle plot's axis, deg: a joint that did not move (its readings
+/// flicker by an encoder count, about 0.001 deg) is drawn flat, while a movement of a tenth of
+/// a degree, well below what the supervisor's standstill check tolerates, still shows.
+const ANGLE_MIN_SPAN_DEG: f64 = 5.0;
+/// The same for a prismatic joint's position, mm.
+const POSITION_MIN_SPAN_MM: f64 = 5.0;
+/// The least span of a current plot's axis, A: the amplifier monitor's noise of a few mA stays
+/// flat, a chatter of some tens of mA (what the joint table's chatter figure is about) shows.
+const CURRENT_MIN_SPAN_A: f64 = 0.2;
+
 fn joint_plot(
     ctx: &Ctx<'_>,
     id: String,
@@ -613,6 +623,7 @@ fn joint_plot(
     y_label: String,
     series: Vec<Series>,
     y_include: Vec<f64>,
+    y_min_span: f64,
 ) -> String {
     svg::line_plot(&LinePlot {
         id,
@@ -621,6 +632,7 @@ fn joint_plot(
         y_label,
         x_range: ctx.x_range,
         y_include,
+        y_min_span,
         series,
         bands: ctx.bands.clone(),
         markers: ctx.markers.clone(),
@@ -688,6 +700,11 @@ fn angle_section(out: &mut String, ctx: &Ctx<'_>) {
             format!("{quantity} ({unit})"),
             series,
             Vec::new(),
+            if ctx.meta.prismatic(j) {
+                POSITION_MIN_SPAN_MM
+            } else {
+                ANGLE_MIN_SPAN_DEG
+            },
         ));
         out.push('\n');
     }
@@ -760,6 +777,7 @@ fn current_section(out: &mut String, ctx: &Ctx<'_>) {
             "current (A)".into(),
             series,
             vec![0.0],
+            CURRENT_MIN_SPAN_A,
         ));
         out.push('\n');
     }

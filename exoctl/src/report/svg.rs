@@ -78,6 +78,10 @@ pub struct LinePlot {
     pub x_range: (f64, f64),
     /// Values the y axis must include besides the data (e.g. zero for currents).
     pub y_include: Vec<f64>,
+    /// The least span of the y axis (data units), centred on the data: a signal that barely
+    /// moves (a joint at rest, whose readings flicker by one quantisation step) is drawn as the
+    /// flat line it is, not stretched over the whole plot like a signal.
+    pub y_min_span: f64,
     pub series: Vec<Series>,
     pub bands: Bands,
     pub markers: Vec<Marker>,
@@ -453,8 +457,9 @@ fn markers(out: &mut String, f: &Frame, markers: &[Marker]) {
     }
 }
 
-/// Renders a [`LinePlot`] as one `<svg>` element.
-pub fn line_plot(p: &LinePlot) -> String {
+/// The y range of a [`LinePlot`] before padding: its data within the x range, the values it
+/// must include, widened about their middle to at least `y_min_span`.
+pub fn y_axis_range(p: &LinePlot) -> (f64, f64) {
     let mut lo = f64::INFINITY;
     let mut hi = f64::NEG_INFINITY;
     for s in &p.series {
@@ -469,7 +474,25 @@ pub fn line_plot(p: &LinePlot) -> String {
         lo = lo.min(v);
         hi = hi.max(v);
     }
-    let (lo, hi) = usable_range(lo, hi);
+    if lo.is_finite() && hi.is_finite() && p.y_min_span.is_finite() && hi - lo < p.y_min_span {
+        let middle = (lo + hi) / 2.0;
+        lo = middle - p.y_min_span / 2.0;
+        hi = middle + p.y_min_span / 2.0;
+        // Keep what must be included (zero for currents) on the axis.
+        for &v in &p.y_include {
+            if v < lo {
+                (lo, hi) = (v, v + p.y_min_span);
+            } else if v > hi {
+                (lo, hi) = (v - p.y_min_span, v);
+            }
+        }
+    }
+    usable_range(lo, hi)
+}
+
+/// Renders a [`LinePlot`] as one `<svg>` element.
+pub fn line_plot(p: &LinePlot) -> String {
+    let (lo, hi) = y_axis_range(p);
     let pad = (hi - lo) * 0.06;
     let mut legend_names: Vec<&str> = p.series.iter().map(|s| s.name.as_str()).collect();
     let show_bands = !p.bands.name.is_empty() && !p.bands.spans.is_empty();

@@ -7,7 +7,7 @@ use ipc_types::{
 };
 
 use super::summary::{quantile, summarize, tally};
-use super::svg::{downsample_min_max, escape};
+use super::svg::{Bands, LinePlot, Series, Stroke, downsample_min_max, escape, y_axis_range};
 use super::{JointLabel, ReportMeta, SessionData, StreamCount, Timed, render_html};
 
 const PERIOD_NS: u64 = 1_000_000;
@@ -580,4 +580,52 @@ fn a_file_that_is_not_a_recording_is_refused_with_its_name() {
     let err = write_report(&file, None).expect_err("refused");
     assert!(err.to_string().contains("notes.mcap"), "{err}");
     assert!(!scratch.0.join("notes.html").exists());
+}
+
+/// A plot of one series with the given points, the least span and the values to include.
+fn plot_of(points: Vec<(f64, f64)>, y_min_span: f64, y_include: Vec<f64>) -> LinePlot {
+    LinePlot {
+        id: "p".into(),
+        title: "p".into(),
+        x_label: "time (s)".into(),
+        y_label: "angle (°)".into(),
+        x_range: (0.0, 10.0),
+        y_include,
+        y_min_span,
+        series: vec![Series {
+            name: "measured".into(),
+            color: "#000",
+            stroke: Stroke::Solid,
+            points,
+        }],
+        bands: Bands::default(),
+        markers: Vec::new(),
+        max_gap: 1.0,
+        height: 200.0,
+    }
+}
+
+#[test]
+fn a_joint_that_did_not_move_is_drawn_on_an_axis_of_the_least_span() {
+    // Internal rotation at rest: 0.0008 deg of quantisation flicker around 12 deg.
+    let flicker: Vec<(f64, f64)> = (0..100)
+        .map(|i| (i as f64 * 0.1, 12.0 + if i % 2 == 0 { 0.0 } else { 0.0008 }))
+        .collect();
+    let (lo, hi) = y_axis_range(&plot_of(flicker.clone(), 5.0, Vec::new()));
+    assert!((hi - lo - 5.0).abs() < 1e-9, "{lo}..{hi}");
+    assert!(
+        (lo + hi) / 2.0 - 12.0004 < 1e-9,
+        "centred on the data: {lo}..{hi}"
+    );
+    // Without a least span the flicker fills the axis (what the report did before).
+    let (lo, hi) = y_axis_range(&plot_of(flicker, 0.0, Vec::new()));
+    assert!(hi - lo < 0.001, "{lo}..{hi}");
+    // A real movement keeps its own range.
+    let reach = vec![(0.0, 10.0), (5.0, 90.0)];
+    assert_eq!(y_axis_range(&plot_of(reach, 5.0, Vec::new())), (10.0, 90.0));
+    // A small current keeps zero on the axis.
+    let current = vec![(0.0, 0.05), (1.0, 0.06)];
+    let (lo, hi) = y_axis_range(&plot_of(current, 0.2, vec![0.0]));
+    assert!(lo <= 0.0 && hi >= 0.06, "{lo}..{hi}");
+    assert!((hi - lo - 0.2).abs() < 1e-9, "{lo}..{hi}");
 }
