@@ -783,16 +783,16 @@ pub fn run(
         eprintln!("demo: stopped: {}", c.text);
     }
     if as_json {
-        println!("{}", serde_json::to_string(&summary)?);
+        exoctl::outln!("{}", serde_json::to_string(&summary)?);
     } else {
         eprintln!("demo: {}", if ok { "completed" } else { "FAILED" });
         if let Some(e) = &error {
             eprintln!("demo: {e}");
         }
-        println!("cycles: {cycles}, missed: {missed}");
+        exoctl::outln!("cycles: {cycles}, missed: {missed}");
         match achieved {
-            Some(f) => println!("simulated time ran at {f:.3} x the wall clock"),
-            None => println!("simulated time: too short a run to measure its pace"),
+            Some(f) => exoctl::outln!("simulated time ran at {f:.3} x the wall clock"),
+            None => exoctl::outln!("simulated time: too short a run to measure its pace"),
         }
         let joints: Vec<&str> = loaded
             .robot
@@ -801,19 +801,22 @@ pub fn run(
             .map(|j| j.name.as_str())
             .collect();
         for j in 0..dof {
-            println!(
+            exoctl::outln!(
                 "  {:<22} rms {:.3} deg  max {:.3} deg  current chatter {:.3} A rms",
-                joints[j], rms_deg[j], max_deg[j], chatter_a[j]
+                joints[j],
+                rms_deg[j],
+                max_deg[j],
+                chatter_a[j]
             );
         }
-        println!("faults: {}", demo.stats.faults.len());
-        println!("service logs: {}", logs.display());
+        exoctl::outln!("faults: {}", demo.stats.faults.len());
+        exoctl::outln!("service logs: {}", logs.display());
         match &recording {
-            Some(r) => println!("recording: {}", r.display()),
-            None => println!("recording: none"),
+            Some(r) => exoctl::outln!("recording: {}", r.display()),
+            None => exoctl::outln!("recording: none"),
         }
         if let Some(k) = &recording_key {
-            println!(
+            exoctl::outln!(
                 "recording key: {} (`exoctl verify {} --key {}`)",
                 k.display(),
                 recordings.display(),

@@ -3,8 +3,10 @@
 //! the effective configuration of a run ([`effective_config`]).
 
 pub mod campaign;
+pub mod config_diff;
 pub mod faults;
 pub mod link;
+pub mod out;
 pub mod replay;
 pub mod report;
 pub mod session;

@@ -254,17 +254,17 @@ fn main() {
     // A report reads only the recording (which carries its own configuration): it needs no
     // configuration file.
     if let Cmd::Report { file, out, json } = &cli.command {
-        std::process::exit(report(file, out.as_deref(), *json));
+        finish(report(file, out.as_deref(), *json));
     }
     // So do the recorder's offline commands.
     match &cli.command {
         Cmd::Verify { file, key, json } => {
-            std::process::exit(recorder_cmds::verify_cmd(file, key.as_deref(), *json))
+            finish(recorder_cmds::verify_cmd(file, key.as_deref(), *json))
         }
         Cmd::Recover { file, output } => {
-            std::process::exit(recorder_cmds::recover_cmd(file, output.as_deref()))
+            finish(recorder_cmds::recover_cmd(file, output.as_deref()))
         }
-        Cmd::Replay { file, json } => std::process::exit(recorder_cmds::replay_cmd(file, *json)),
+        Cmd::Replay { file, json } => finish(recorder_cmds::replay_cmd(file, *json)),
         _ => {}
     }
     let config = match config_path(
@@ -285,7 +285,7 @@ fn main() {
         }
     };
     match run(&cli, &config, &loaded) {
-        Ok(code) => std::process::exit(code),
+        Ok(code) => finish(code),
         Err(e) => {
             eprintln!("exoctl: {e:#}");
             // A service that differs from exo's contract (or a refused port) exits as the
@@ -297,6 +297,11 @@ fn main() {
             });
         }
     }
+}
+
+/// Ends exoctl with a command's exit code (see [`exoctl::out::exit_code`]).
+fn finish(code: i32) -> ! {
+    std::process::exit(exoctl::out::exit_code(code))
 }
 
 fn run(cli: &Cli, config: &Path, loaded: &LoadedConfig) -> Result<i32> {
@@ -380,11 +385,11 @@ fn run(cli: &Cli, config: &Path, loaded: &LoadedConfig) -> Result<i32> {
 fn report(file: &Path, out: Option<&Path>, json: bool) -> i32 {
     match exoctl::report::convert::write_report_with_figures(file, out) {
         Ok((_, figures)) if json => {
-            println!("{figures}");
+            exoctl::outln!("{figures}");
             0
         }
         Ok((path, _)) => {
-            println!("{}", path.display());
+            exoctl::outln!("{}", path.display());
             0
         }
         Err(e) => {
@@ -438,7 +443,7 @@ fn inject(
         count,
     };
     exoctl::faults::inject(&link, &injection)?;
-    println!(
+    exoctl::outln!(
         "inject {}: accepted, starts at plant time {:.3} s",
         fault.name(),
         at_ns as f64 * 1e-9
@@ -492,7 +497,7 @@ fn campaign(
     let passed = results.iter().filter(|r| r.pass).count();
     let failed = results.len() - passed;
     if as_json {
-        println!(
+        exoctl::outln!(
             "{}",
             serde_json::to_string(&serde_json::json!({
                 "rows": results,
@@ -501,7 +506,7 @@ fn campaign(
             }))?
         );
     } else {
-        println!("campaign: {passed} passed, {failed} failed");
+        exoctl::outln!("campaign: {passed} passed, {failed} failed");
     }
     if failed == 0 {
         let _ = std::fs::remove_dir_all(&work);
@@ -651,10 +656,10 @@ fn operator(
     let r = call(&link).with_context(|| format!("{what}: the supervisor did not answer"))?;
     let state = SafetyState::try_from(r.state).map_or("unknown", |s| s.name());
     if r.accepted == 1 {
-        println!("{what}: accepted, state {state}");
+        exoctl::outln!("{what}: accepted, state {state}");
         Ok(0)
     } else {
-        println!("{what}: refused ({}), state {state}", reason_text(r.reason));
+        exoctl::outln!("{what}: refused ({}), state {state}", reason_text(r.reason));
         Ok(2)
     }
 }
@@ -667,10 +672,10 @@ fn sim_input(
     let link = Requests::open(&loaded.config.ipc)?;
     let r = call(&link).with_context(|| format!("{what}: the simulated plant did not answer"))?;
     if r.accepted == 1 {
-        println!("{what}: done at plant time {:.3} s", r.t_ns as f64 * 1e-9);
+        exoctl::outln!("{what}: done at plant time {:.3} s", r.t_ns as f64 * 1e-9);
         Ok(0)
     } else {
-        println!("{what}: refused ({})", reason_text(r.reason));
+        exoctl::outln!("{what}: refused ({})", reason_text(r.reason));
         Ok(2)
     }
 }
@@ -683,7 +688,7 @@ fn report_controller(
     loaded: &LoadedConfig,
 ) -> Result<i32> {
     if accepted == 1 {
-        println!("{what}: accepted");
+        exoctl::outln!("{what}: accepted");
         return Ok(0);
     }
     let joint_text = loaded
@@ -692,7 +697,7 @@ fn report_controller(
         .get(joint as usize)
         .map(|j| format!(" (joint {} {})", joint + 1, j.name))
         .unwrap_or_default();
-    println!("{what}: refused ({}){joint_text}", reason_text(reason));
+    exoctl::outln!("{what}: refused ({}){joint_text}", reason_text(reason));
     Ok(2)
 }
 
@@ -725,7 +730,7 @@ fn move_to(loaded: &LoadedConfig, to_deg: &[f64], duration: f64, impedance: bool
     let r = link.move_to(&target, duration, mode)?;
     let code = report_controller(r.accepted, r.reason, "move", r.joint, loaded)?;
     if r.accepted == 1 {
-        println!("move: {:.2} s", r.duration_s);
+        exoctl::outln!("move: {:.2} s", r.duration_s);
     }
     Ok(code)
 }

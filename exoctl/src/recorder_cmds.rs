@@ -82,9 +82,11 @@ fn counts_json(report: &VerifyReport) -> Value {
 
 fn print_counts(report: &VerifyReport) {
     for s in &report.streams {
-        println!(
+        exoctl::outln!(
             "  {:<24} {:>9} messages  {:>3} gaps",
-            s.topic, s.messages, s.sequence_gaps
+            s.topic,
+            s.messages,
+            s.sequence_gaps
         );
     }
 }
@@ -112,7 +114,7 @@ pub fn verify_cmd(path: &Path, key_file: Option<&Path>, as_json: bool) -> i32 {
     };
     let (v, exit) = file_json(path, &outcome);
     if as_json {
-        println!("{v}");
+        exoctl::outln!("{v}");
     } else {
         print_file(path, &outcome, key.as_ref());
     }
@@ -209,26 +211,30 @@ fn print_file(path: &Path, outcome: &VerifyOutcome, key: Option<&RecordingKey>) 
             } else {
                 "OK, INTEGRITY NOT AUTHENTICATED"
             };
-            println!(
+            exoctl::outln!(
                 "{head}: {} segments, {} messages, chain head {}",
-                r.segments, r.messages, r.chain_head
+                r.segments,
+                r.messages,
+                r.chain_head
             );
-            println!("  {}", sealing_text(&r.sealing));
+            exoctl::outln!("  {}", sealing_text(&r.sealing));
             if key.is_some() && !r.authenticated() {
-                println!("  (a key was given, but this file is not sealed with one)");
+                exoctl::outln!("  (a key was given, but this file is not sealed with one)");
             }
             print_counts(r);
         }
         VerifyOutcome::Incomplete { report, unsealed } => {
             if report.recovered_segments > 0 {
-                println!(
+                exoctl::outln!(
                     "INCOMPLETE: {} segments ({} messages) match; the recorder did not seal the \
                      end: the last segment ({} messages) was added by `exoctl recover`, and a \
                      file cut after any sealed segment would look the same.",
-                    report.segments, report.messages, report.recovered_messages
+                    report.segments,
+                    report.messages,
+                    report.recovered_messages
                 );
             } else {
-                println!(
+                exoctl::outln!(
                     "INCOMPLETE: {} segments ({} messages) match; the file was not finished \
                      ({unsealed} messages after the last seal). `exoctl recover {}` makes it \
                      readable by indexed readers; its end stays unsealed by the recorder.",
@@ -237,14 +243,15 @@ fn print_file(path: &Path, outcome: &VerifyOutcome, key: Option<&RecordingKey>) 
                     path.display()
                 );
             }
-            println!("  {}", sealing_text(&report.sealing));
+            exoctl::outln!("  {}", sealing_text(&report.sealing));
             print_counts(report);
         }
         VerifyOutcome::Mismatch { report, mismatch } => {
-            println!("FAILED: {mismatch}");
-            println!(
+            exoctl::outln!("FAILED: {mismatch}");
+            exoctl::outln!(
                 "  {} segments ({} messages) before it match",
-                report.segments, report.messages
+                report.segments,
+                report.messages
             );
         }
     }
@@ -283,14 +290,14 @@ fn verify_folder_cmd(dir: &Path, key: Option<&RecordingKey>, as_json: bool) -> i
                             r.messages
                         ),
                     };
-                    println!("{}: {}{extra}", f.path.display(), word.to_uppercase());
+                    exoctl::outln!("{}: {}{extra}", f.path.display(), word.to_uppercase());
                 }
                 files_json.push(v);
             }
             Err(e) => {
                 note(code::UNREADABLE);
                 if !as_json {
-                    println!("{}: UNREADABLE: {e}", f.path.display());
+                    exoctl::outln!("{}: UNREADABLE: {e}", f.path.display());
                 }
                 files_json.push(json!({
                     "verdict": "unreadable",
@@ -302,7 +309,7 @@ fn verify_folder_cmd(dir: &Path, key: Option<&RecordingKey>, as_json: bool) -> i
     }
     for (part, finished) in &folder.superseded {
         if !as_json {
-            println!(
+            exoctl::outln!(
                 "{}: left out (recovered into {})",
                 part.display(),
                 finished.display()
@@ -321,7 +328,7 @@ fn verify_folder_cmd(dir: &Path, key: Option<&RecordingKey>, as_json: bool) -> i
                 let texts: Vec<String> = s.problems.iter().map(ToString::to_string).collect();
                 format!("FAILED: {}", texts.join("; "))
             };
-            println!(
+            exoctl::outln!(
                 "session of recorder {} started {}: {} file(s): {state}",
                 s.recorder_instance,
                 s.start_time_utc,
@@ -350,7 +357,7 @@ fn verify_folder_cmd(dir: &Path, key: Option<&RecordingKey>, as_json: bool) -> i
         return code::UNREADABLE;
     }
     if as_json {
-        println!(
+        exoctl::outln!(
             "{}",
             json!({
                 "verdict": word,
@@ -360,7 +367,7 @@ fn verify_folder_cmd(dir: &Path, key: Option<&RecordingKey>, as_json: bool) -> i
             })
         );
     } else {
-        println!("verdict: {}", word.to_uppercase().replace('_', " "));
+        exoctl::outln!("verdict: {}", word.to_uppercase().replace('_', " "));
     }
     worst
 }
@@ -370,7 +377,7 @@ pub fn recover_cmd(file: &Path, output: Option<&Path>) -> i32 {
     let out = output.map_or_else(|| default_output(file), Path::to_path_buf);
     match recover(file, &out) {
         Ok(r) => {
-            println!(
+            exoctl::outln!(
                 "recovered {} messages in {} sealed segments{} into {}",
                 r.messages,
                 r.segments,
@@ -425,10 +432,10 @@ pub fn replay_cmd(file: &Path, as_json: bool) -> i32 {
                 "text": d.to_string(),
             })),
         });
-        println!("{v}");
+        exoctl::outln!("{v}");
     } else {
         match &report.divergence {
-            None => println!(
+            None => exoctl::outln!(
                 "identical: {} supervisor steps ({} instance(s)) and {} operator requests reach \
                  the recorded decisions; {} estimates ({} instance(s)) match",
                 report.supervisor_steps,
@@ -437,7 +444,7 @@ pub fn replay_cmd(file: &Path, as_json: bool) -> i32 {
                 report.estimates,
                 report.estimator_instances
             ),
-            Some(d) => println!("DIVERGES: {d}"),
+            Some(d) => exoctl::outln!("DIVERGES: {d}"),
         }
     }
     if identical { 0 } else { code::MISMATCH }
@@ -495,7 +502,7 @@ pub fn status_json(link: &Observers, latest: &Latest, recorder_pid: Option<i32>)
 /// The recorder's lines of the text status.
 pub fn print_status(r: &Value) {
     if r["attached"] != true {
-        println!("recorder: not attached");
+        exoctl::outln!("recorder: not attached");
         return;
     }
     let state = if r["write_error"] == true {
@@ -505,7 +512,7 @@ pub fn print_status(r: &Value) {
     } else {
         "not recording"
     };
-    println!(
+    exoctl::outln!(
         "recorder: {state}  pid {}  {:.1} MB in the current file  lag {} ms",
         r["pid"],
         r["bytes_written"].as_f64().unwrap_or(0.0) / 1e6,
@@ -513,7 +520,7 @@ pub fn print_status(r: &Value) {
             .as_f64()
             .map_or("-".into(), |l| format!("{l:.0}"))
     );
-    println!(
+    exoctl::outln!(
         "  received {} samples, {} sequence gaps, {} dropped{}",
         r["received"],
         r["gaps"],
@@ -529,7 +536,7 @@ pub fn print_status(r: &Value) {
             .iter()
             .filter(|st| st["gaps"].as_u64().unwrap_or(0) > 0)
         {
-            println!(
+            exoctl::outln!(
                 "  gaps on {}: {} of {}",
                 st["topic"].as_str().unwrap_or("?"),
                 st["gaps"],

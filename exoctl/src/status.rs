@@ -45,7 +45,7 @@ pub fn run(loaded: &LoadedConfig, as_json: bool) -> Result<i32> {
     add_config_hashes(&mut report, loaded, &infos);
     report["publishers"] = publishers_json(link.node());
     if as_json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        exoctl::outln!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_text(&report);
         crate::recorder_cmds::print_status(&report["recorder"]);
@@ -267,16 +267,16 @@ fn print_text(report: &Value) {
         Value::String(s) => s.clone(),
         other => other.to_string(),
     };
-    println!("robot:  {}", text(&report["robot"]));
-    println!("config: {} (this file)", text(&report["config_hash"]));
-    println!(
+    exoctl::outln!("robot:  {}", text(&report["robot"]));
+    print_config(report);
+    exoctl::outln!(
         "state:  {}   relay closed: {}",
         text(&report["state"]),
         text(&report["relay_closed"])
     );
     match &report["fault"] {
-        Value::Null => println!("fault:  none"),
-        f => println!(
+        Value::Null => exoctl::outln!("fault:  none"),
+        f => exoctl::outln!(
             "fault:  {}: {} (joint {}, value {})",
             text(&f["name"]),
             text(&f["text"]),
@@ -286,25 +286,28 @@ fn print_text(report: &Value) {
     }
     if let Value::Object(services) = &report["services"] {
         for (name, s) in services {
-            println!(
+            exoctl::outln!(
                 "  {name:<11} alive: {:<5}  pid: {:<8} last seq: {}",
                 text(&s["alive"]),
                 text(&s["pid"]),
                 text(&s["last_seq"])
             );
             if let Some(line) = realtime_text(&s["realtime"]) {
-                println!("  {:<11} real-time: {line}", "");
+                exoctl::outln!("  {:<11} real-time: {line}", "");
             }
             if let Some(probe) = s["realtime"]["wake_up_probe"]["text"].as_str() {
-                println!("  {:<11} wake-up probe: {probe}", "");
+                exoctl::outln!("  {:<11} wake-up probe: {probe}", "");
             }
             if let Some(hash) = s["config_hash"].as_str() {
-                let differs = if s["config_hash"] == report["config_hash"] {
-                    ""
+                let differs = if s["config_agrees"] == Value::Bool(false) {
+                    " (DIFFERS from the supervisor's)"
                 } else {
-                    " (differs from this file)"
+                    ""
                 };
-                println!("  {:<11} config: {hash}{differs}", "");
+                let file = s["config_file"]
+                    .as_str()
+                    .map_or_else(String::new, |f| format!(" {f}"));
+                exoctl::outln!("  {:<11} config: {hash}{file}{differs}", "");
             }
         }
     }
@@ -313,7 +316,7 @@ fn print_text(report: &Value) {
             .iter()
             .filter(|p| p["foreign"] == Value::Bool(true))
         {
-            println!(
+            exoctl::outln!(
                 "FOREIGN {} on {}: pid {} executable {} ({}; its samples are dropped, \
                  enable and reset refused)",
                 text(&p["kind"]).to_uppercase(),
@@ -339,17 +342,17 @@ fn print_text(report: &Value) {
             _ => "-".into(),
         }
     };
-    println!("q (deg, estimated): {}", angles(&report["q_deg"]));
+    exoctl::outln!("q (deg, estimated): {}", angles(&report["q_deg"]));
     if let Value::Object(_) = &report["plant"] {
         let p = &report["plant"];
-        println!(
+        exoctl::outln!(
             "plant: powered {}  t {:.3} s  q true (deg): {}",
             text(&p["powered"]),
             p["t_s"].as_f64().unwrap_or(0.0),
             angles(&p["q_true_deg"])
         );
         if let Some(f) = p["real_time_factor"].as_f64() {
-            println!("plant: simulated time runs at {f:.3} x the wall clock");
+            exoctl::outln!("plant: simulated time runs at {f:.3} x the wall clock");
         }
     }
 }
@@ -492,32 +495,134 @@ fn add_realtime(report: &mut Value, infos: &HashMap<String, ServiceInfo>) {
     }
 }
 
-/// Adds `config_hash` (hex, or null where the service sent no info) to every service of the
-/// report, and at the top the hash of the files exoctl itself read: a service whose hash
-/// differs runs with another configuration or robot file (the supervisor refuses to enable).
+/// The hash of a configuration as the services report it (hex).
+fn hash_hex(hash: [u8; ipc_types::service_info::CONFIG_HASH_BYTES]) -> String {
+    ServiceInfo {
+        config_hash: hash,
+        ..ServiceInfo::zeroed()
+    }
+    .config_hash_hex()
+}
+
+/// Adds what configuration the services run: per service `config_hash` (hex, or null where the
+/// service sent no info), `config_file` (from its command line, where readable) and
+/// `config_agrees` (with the supervisor's, which is what the supervisor checks before an
+/// enable); at the top `config_hash` (the file status was given) and `config`: the supervisor's
+/// hash and file, which services disagree with it, and how that file compares with the one
+/// status was given. `exoctl up` runs the services on a copy of the file it was given (robot
+/// file made absolute, pacing applied), whose hash always differs; that copy is compared
+/// setting by setting ([`exoctl::config_diff`]), so only a setting that differs is named.
 fn add_config_hashes(
     report: &mut Value,
     loaded: &LoadedConfig,
     infos: &HashMap<String, ServiceInfo>,
 ) {
     let own = service_common::config_hash(&loaded.text, &loaded.robot_text);
-    report["config_hash"] = json!(
-        ServiceInfo {
-            config_hash: own,
-            ..ServiceInfo::zeroed()
+    report["config_hash"] = json!(hash_hex(own));
+    let reference = infos
+        .get(ServiceId::Supervisor.name())
+        .map(|i| i.config_hash);
+    let file_of = |name: &str| {
+        infos
+            .get(name)
+            .and_then(|i| exoctl::config_diff::config_file_of(i.pid))
+    };
+    let mut disagreeing = Vec::new();
+    let mut entry_for = |name: &str, entry: &mut serde_json::Map<String, Value>| {
+        let info = infos.get(name);
+        entry.insert(
+            "config_hash".into(),
+            info.map_or(Value::Null, |i| json!(i.config_hash_hex())),
+        );
+        entry.insert(
+            "config_file".into(),
+            json!(file_of(name).map(|f| f.display().to_string())),
+        );
+        let agrees = info
+            .zip(reference)
+            .map(|(i, reference)| i.config_hash == reference);
+        if agrees == Some(false) {
+            disagreeing.push(name.to_string());
         }
-        .config_hash_hex()
-    );
+        entry.insert("config_agrees".into(), json!(agrees));
+    };
     if let Value::Object(services) = &mut report["services"] {
         for (name, entry) in services.iter_mut() {
-            entry["config_hash"] = infos
-                .get(name)
-                .map_or(Value::Null, |i| json!(i.config_hash_hex()));
+            if let Value::Object(entry) = entry {
+                entry_for(name, entry);
+            }
         }
     }
-    if let (Value::Object(recorder), Some(info)) = (&mut report["recorder"], infos.get("recorder"))
+    if let (Value::Object(recorder), true) =
+        (&mut report["recorder"], infos.contains_key("recorder"))
     {
-        recorder.insert("config_hash".into(), json!(info.config_hash_hex()));
+        entry_for("recorder", recorder);
+    }
+    // The supervisor's file, if it is still what the supervisor read (same hash).
+    let services_file = file_of(ServiceId::Supervisor.name());
+    let services_loaded = services_file
+        .as_deref()
+        .and_then(|f| exo_config::StackConfig::load(f).ok())
+        .filter(|l| Some(service_common::config_hash(&l.text, &l.robot_text)) == reference);
+    let (compared, differences) = match (reference, &services_loaded) {
+        (None, _) => ("unknown", Vec::new()),
+        (Some(r), _) if r == own => ("same", Vec::new()),
+        (Some(_), Some(running)) => {
+            let d = exoctl::config_diff::differences(loaded, running);
+            (
+                if d.is_empty() {
+                    "equivalent"
+                } else {
+                    "differs"
+                },
+                d,
+            )
+        }
+        (Some(_), None) => ("unknown", Vec::new()),
+    };
+    report["config"] = json!({
+        "file": loaded.path.display().to_string(),
+        "hash": hash_hex(own),
+        "services_hash": reference.map(hash_hex),
+        "services_file": services_loaded.as_ref().map(|l| l.path.display().to_string()),
+        "services_agree": reference.is_some().then_some(disagreeing.is_empty()),
+        "disagreeing": disagreeing,
+        "compared_with_file": compared,
+        "differences": differences,
+    });
+}
+
+/// The configuration lines of the text report.
+fn print_config(report: &Value) {
+    let c = &report["config"];
+    let text = |v: &Value| v.as_str().unwrap_or("-").to_string();
+    exoctl::outln!("config: {} ({})", text(&c["hash"]), text(&c["file"]));
+    let Some(hash) = c["services_hash"].as_str() else {
+        exoctl::outln!("config: no supervisor reports its configuration");
+        return;
+    };
+    let file = c["services_file"]
+        .as_str()
+        .map_or_else(|| "file not known".to_string(), String::from);
+    let relation = match c["compared_with_file"].as_str() {
+        Some("same") => "this very file".to_string(),
+        Some("equivalent") => "the same settings as this file".to_string(),
+        Some("differs") => format!(
+            "DIFFERS from this file in {}",
+            c["differences"]
+                .as_array()
+                .map(|d| d.iter().map(text).collect::<Vec<_>>().join(", "))
+                .unwrap_or_default()
+        ),
+        _ => "not comparable with this file (its file is not readable)".to_string(),
+    };
+    exoctl::outln!("config: the supervisor runs {hash} ({file}): {relation}");
+    match c["disagreeing"].as_array() {
+        Some(d) if !d.is_empty() => exoctl::outln!(
+            "CONFIGURATION MISMATCH: {} run(s) another configuration than the supervisor              (enable is refused)",
+            d.iter().map(text).collect::<Vec<_>>().join(", ")
+        ),
+        _ => exoctl::outln!("config: every service that reports one runs the supervisor's"),
     }
 }
 

@@ -101,6 +101,44 @@ fn a_controller_with_a_wider_soft_range_than_the_supervisors_refuses_enable() {
         std::thread::sleep(Duration::from_millis(20));
     }
 
+    // `exoctl status` names the controller as running another configuration.
+    let out = Command::new(default_bin_dir().expect("binary folder").join("exoctl"))
+        .arg("--config")
+        .arg(&s.deployment.config_path)
+        .args(["status", "--json"])
+        .stdin(Stdio::null())
+        .output()
+        .expect("exoctl status runs");
+    let report: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("status --json is JSON");
+    let config = &report["config"];
+    assert_eq!(config["services_agree"], false, "{config}");
+    assert_eq!(
+        config["disagreeing"],
+        serde_json::json!(["controller"]),
+        "{config}"
+    );
+    assert_eq!(report["services"]["controller"]["config_agrees"], false);
+    assert_eq!(
+        report["services"]["controller"]["config_file"].as_str(),
+        wide.to_str(),
+        "the hand-started controller's file"
+    );
+    // The stack's other services run the very file status was given.
+    assert_eq!(config["compared_with_file"], "same", "{config}");
+    let out = Command::new(default_bin_dir().expect("binary folder").join("exoctl"))
+        .arg("--config")
+        .arg(&s.deployment.config_path)
+        .arg("status")
+        .stdin(Stdio::null())
+        .output()
+        .expect("exoctl status runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        text.contains("CONFIGURATION MISMATCH: controller"),
+        "{text}"
+    );
+
     // The stack's own controller back: enable accepted.
     drop(hand_started);
     s.wait_until("the hand-started controller gone", |l| {

@@ -243,3 +243,143 @@ fn exo_config_names_the_configuration_file() {
     );
     assert_eq!(code, 3, "{text}");
 }
+
+/// Starts `exoctl up --sim --lockstep` on `config` (of deployment `d`) and waits until the
+/// stack is Ready.
+fn up_ready(d: &Deployment, config: &std::path::Path) -> (Up, Link) {
+    let up = Command::new(default_bin_dir().expect("bin dir").join("exoctl"))
+        .arg("--config")
+        .arg(config)
+        .args(["up", "--sim", "--lockstep"])
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("exoctl up starts");
+    let up = Up { child: up };
+    let link = Link::open(&d.loaded.config.ipc).expect("link");
+    let mut latest = Latest::default();
+    wait_for("ready", || {
+        state(&link, &mut latest) == Some(SafetyState::Ready)
+    });
+    (up, link)
+}
+
+/// Runs exoctl with its stdout a pipe whose reader goes away: after the first line, or (when
+/// `first_line` is false) before exoctl writes anything. Returns the exit code and stderr.
+fn exoctl_into_closed_pipe(
+    config: &std::path::Path,
+    args: &[&str],
+    first_line: bool,
+) -> (i32, String) {
+    use std::io::{BufRead, BufReader, Read};
+    let mut child = Command::new(default_bin_dir().expect("bin dir").join("exoctl"))
+        .arg("--config")
+        .arg(config)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("exoctl runs");
+    let stdout = child.stdout.take().expect("stdout pipe");
+    if first_line {
+        let mut line = String::new();
+        BufReader::new(stdout)
+            .read_line(&mut line)
+            .expect("first line");
+        assert!(!line.is_empty(), "exoctl {args:?} wrote nothing");
+    } else {
+        drop(stdout);
+    }
+    let mut stderr = String::new();
+    child
+        .stderr
+        .take()
+        .expect("stderr pipe")
+        .read_to_string(&mut stderr)
+        .expect("stderr");
+    let started = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            break s;
+        }
+        assert!(
+            started.elapsed() < Duration::from_secs(30),
+            "exoctl {args:?} did not end"
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    (status.code().unwrap_or(-1), stderr)
+}
+
+#[test]
+fn status_of_an_up_stack_survives_a_closed_pipe_and_raises_no_false_configuration_alarm() {
+    let d = deployment("clistatus", true, &[]);
+    // The operator's own file: the deployment's settings with a note of the operator's, so
+    // that exoctl up's copy of it (written by `toml`, without the comment) hashes otherwise.
+    let operator = d.dir.join("operator.toml");
+    let text = std::fs::read_to_string(&d.config_path).expect("deployment configuration");
+    std::fs::write(&operator, format!("# the operator's notes\n{text}")).expect("operator file");
+    let (_up, _link) = up_ready(&d, &operator);
+
+    // `exoctl status | head -1`: the reader leaves; exoctl ends quietly with its own code.
+    for args in [&["status"][..], &["status", "--json"][..]] {
+        for first_line in [true, false] {
+            let (code, stderr) = exoctl_into_closed_pipe(&operator, args, first_line);
+            assert_eq!(
+                code, 0,
+                "exoctl {args:?} (first line read: {first_line}): {stderr}"
+            );
+            assert!(
+                !stderr.contains("panicked") && !stderr.contains("Broken pipe"),
+                "exoctl {args:?}: {stderr}"
+            );
+        }
+    }
+
+    // The services run exoctl up's copy of the file: the same settings, no alarm.
+    let out = Command::new(default_bin_dir().expect("bin dir").join("exoctl"))
+        .arg("--config")
+        .arg(&operator)
+        .arg("status")
+        .stdin(Stdio::null())
+        .output()
+        .expect("exoctl runs");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(0), "{text}");
+    assert!(!text.to_lowercase().contains("differs"), "{text}");
+    assert!(!text.contains("MISMATCH"), "{text}");
+    assert!(text.contains("the same settings as this file"), "{text}");
+    let out = Command::new(default_bin_dir().expect("bin dir").join("exoctl"))
+        .arg("--config")
+        .arg(&operator)
+        .args(["status", "--json"])
+        .stdin(Stdio::null())
+        .output()
+        .expect("exoctl runs");
+    assert_eq!(out.status.code(), Some(0), "{out:?}");
+    let report: serde_json::Value =
+        serde_json::from_slice(&out.stdout).expect("status --json is JSON");
+    let config = &report["config"];
+    assert_eq!(config["compared_with_file"], "equivalent", "{config}");
+    assert_eq!(config["differences"], serde_json::json!([]), "{config}");
+    assert_eq!(config["services_agree"], true, "{config}");
+    let services_file = config["services_file"]
+        .as_str()
+        .expect("the services' file");
+    assert_ne!(
+        std::path::Path::new(services_file),
+        operator.as_path(),
+        "exoctl up runs its own copy"
+    );
+    assert_ne!(config["services_hash"], config["hash"], "{config}");
+    for (name, s) in report["services"].as_object().expect("services") {
+        assert_eq!(s["config_agrees"], true, "{name}: {s}");
+        assert_eq!(
+            s["config_file"].as_str(),
+            Some(services_file),
+            "{name}: {s}"
+        );
+    }
+}
