@@ -11,6 +11,7 @@ pub mod notify;
 pub mod parent;
 pub mod ports;
 pub mod presence;
+pub mod procfs;
 pub mod realtime;
 pub mod shell;
 pub mod tamper;
