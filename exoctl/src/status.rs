@@ -296,7 +296,7 @@ fn print_text(report: &Value) {
                 exoctl::outln!("  {:<11} real-time: {line}", "");
             }
             if let Some(timing) = s["realtime"]["timing"]["text"].as_str() {
-                println!("  {:<11} timing: {timing}", "");
+                exoctl::outln!("  {:<11} timing: {timing}", "");
             }
             if let Some(probe) = s["realtime"]["wake_up_probe"]["text"].as_str() {
                 exoctl::outln!("  {:<11} wake-up probe: {probe}", "");
