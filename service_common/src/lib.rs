@@ -202,8 +202,8 @@ pub fn remove_shared_memory_of(prefix: &str) {
 /// Creates the process's node and removes what dead nodes of earlier runs left behind (a
 /// restarted service would otherwise find its old publisher slot taken).
 pub fn create_node(name: &str, config: &iceoryx2::config::Config) -> Result<Node<StackService>> {
-    // iceoryx2 reports at info level by default; keep warnings and errors only.
-    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Warn);
+    // One short line per warning, the routine dead-node clean-up at info (logging.rs).
+    logging::bridge_iceoryx2();
     let node_name = NodeName::new(name).with_context(|| format!("node name {name:?}"))?;
     let node = NodeBuilder::new()
         .name(&node_name)

@@ -118,9 +118,25 @@ fn stderr_is_journal() -> bool {
     }
 }
 
-/// Forwards iceoryx2's log to tracing (warnings and errors of its own, e.g. a stale node it
-/// cleaned up).
+/// Forwards iceoryx2's log to tracing, or, in a process without a log (exoctl, the tests), its
+/// warnings and errors to stderr: one line with what happened. iceoryx2 also passes where a
+/// line comes from, often a whole builder or configuration struct's debug form (thousands of
+/// characters on one line): that goes to debug level only.
 struct Iceoryx2Bridge;
+
+/// The level a line of iceoryx2's is logged at: its warnings and errors as such, except the
+/// dead-node clean-up, which the stack asks for itself at every node creation and after every
+/// refused port (`cleanup_dead_nodes`) and which follows every killed process (info); its
+/// info and below at debug.
+fn bridged_level(level: iceoryx2_log::LogLevel, message: &str) -> Level {
+    use iceoryx2_log::LogLevel as L;
+    match level {
+        L::Trace | L::Debug | L::Info => Level::DEBUG,
+        L::Warn if message.starts_with("Detected dead node") => Level::INFO,
+        L::Warn => Level::WARN,
+        L::Error | L::Fatal => Level::ERROR,
+    }
+}
 
 impl iceoryx2_log::Log for Iceoryx2Bridge {
     fn log(
@@ -129,12 +145,21 @@ impl iceoryx2_log::Log for Iceoryx2Bridge {
         origin: fmt::Arguments,
         formatted_message: fmt::Arguments,
     ) {
-        use iceoryx2_log::LogLevel as L;
-        match log_level {
-            L::Trace | L::Debug => tracing::debug!("iceoryx2: {origin}: {formatted_message}"),
-            L::Info => tracing::info!("iceoryx2: {origin}: {formatted_message}"),
-            L::Warn => tracing::warn!("iceoryx2: {origin}: {formatted_message}"),
-            L::Error | L::Fatal => tracing::error!("iceoryx2: {origin}: {formatted_message}"),
+        let message = formatted_message.to_string();
+        let message = message.trim_end();
+        let level = bridged_level(log_level, message);
+        if tracing::dispatcher::has_been_set() {
+            match level {
+                Level::ERROR => tracing::error!("iceoryx2: {message}"),
+                Level::WARN => tracing::warn!("iceoryx2: {message}"),
+                Level::INFO => tracing::info!("iceoryx2: {message}"),
+                _ => tracing::debug!("iceoryx2: {message}"),
+            }
+            tracing::debug!("iceoryx2: (from {origin})");
+        } else if level == Level::ERROR {
+            eprintln!("iceoryx2: error: {message}");
+        } else if level == Level::WARN {
+            eprintln!("iceoryx2: warning: {message}");
         }
     }
 }
@@ -149,6 +174,15 @@ pub fn error_line(service: &str, message: &str) {
     } else {
         eprintln!("{service}: error: {message}");
     }
+}
+
+/// Routes iceoryx2's log through [`Iceoryx2Bridge`] in this process (once; it must come before
+/// iceoryx2 logs anything, or iceoryx2 keeps its own console logger) and keeps only its
+/// warnings and errors. Every process that creates a node does this ([`crate::create_node`]).
+pub fn bridge_iceoryx2() {
+    iceoryx2::prelude::set_logger(&ICEORYX2_BRIDGE);
+    // iceoryx2 reports at info level by default; keep its warnings and errors only.
+    iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Warn);
 }
 
 /// Installs the log of service `service` (once per process; later calls do nothing).
@@ -174,9 +208,7 @@ pub fn init(service: &'static str) {
         .try_init()
         .is_ok();
     if installed {
-        iceoryx2::prelude::set_logger(&ICEORYX2_BRIDGE);
-        // iceoryx2 reports at info level by default; keep its warnings and errors only.
-        iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Warn);
+        bridge_iceoryx2();
     }
     if let Some(value) = bad {
         tracing::warn!(
@@ -188,6 +220,17 @@ pub fn init(service: &'static str) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn iceoryx2s_routine_dead_node_clean_up_is_info_and_its_chatter_debug() {
+        use iceoryx2_log::LogLevel as L;
+        let dead = "Detected dead node 3000043ae in service bcdd41. Trying to cleanup stale resources.";
+        assert_eq!(bridged_level(L::Warn, dead), Level::INFO);
+        assert_eq!(bridged_level(L::Warn, "Unable to open the service"), Level::WARN);
+        assert_eq!(bridged_level(L::Error, dead), Level::ERROR);
+        assert_eq!(bridged_level(L::Fatal, "x"), Level::ERROR);
+        assert_eq!(bridged_level(L::Info, "x"), Level::DEBUG);
+    }
 
     #[test]
     fn rust_log_names_one_level_or_is_refused() {
