@@ -29,6 +29,9 @@ use iceoryx2_cal::{
 
 pub mod futex;
 pub mod futex_event;
+pub mod wire;
+
+pub use wire::Wire;
 
 use futex_event::{FutexEvent, FutexMgmt};
 

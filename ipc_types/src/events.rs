@@ -12,13 +12,10 @@
 //! Neither topic is on the control path: nothing in the stack subscribes to them but the
 //! recorder and exoctl, and a publisher never waits for them (safe overflow, like every topic).
 
-use iceoryx2::prelude::ZeroCopySend;
-
 use crate::requests::{
     ControllerRequest, ControllerResponse, OperatorRequest, OperatorResponse, SimRequest,
     SimResponse,
 };
-use crate::topics::Topic;
 use crate::{FaultCode, Header, JointArray, NO_JOINT, SafetyState, ServiceId};
 
 /// Kinds of [`OperatorEvent`] (values of [`OperatorEvent::kind`]).
@@ -46,9 +43,8 @@ pub const EVENT_TEXT_LEN: usize = 64;
 /// step after a request (it was applied between step `source_seq - 1` and step `source_seq`)
 /// or the seq of the step that made a transition; for the controller, the seq of the estimate
 /// the request was judged against; 0 for the plant.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
-#[type_name("exo::OperatorEvent")]
 pub struct OperatorEvent {
     pub header: Header,
     /// [`ServiceId`] of the publisher, as u32.
@@ -67,7 +63,7 @@ pub struct OperatorEvent {
     pub joint: u32,
     /// Controller request: the [`crate::ControlMode`] asked for; sim request: the
     /// [`crate::PlantFault`]; operator request: 1 if it came over the stop service
-    /// ([`crate::requests::SupervisorStopService`]), else 0; transition: the [`SafetyState`]
+    /// (`ipc_topics::requests::SupervisorStopService`), else 0; transition: the [`SafetyState`]
     /// before.
     pub request_code: u32,
     /// Operator response: [`SafetyState`] after; controller response: [`crate::ControlMode`]
@@ -93,6 +89,26 @@ pub struct OperatorEvent {
     /// Transition: why, in words (UTF-8, zero-padded, cut at [`EVENT_TEXT_LEN`] bytes).
     pub text: [u8; EVENT_TEXT_LEN],
 }
+crate::wire::wire_type!(OperatorEvent = "exo::OperatorEvent" {
+    header,
+    source,
+    kind,
+    request_kind,
+    accepted,
+    reason,
+    joint,
+    request_code,
+    result_code,
+    fault,
+    n_joints,
+    value,
+    result_value,
+    at_ns,
+    duration_ns,
+    result_t_ns,
+    target,
+    text
+});
 
 const _: () =
     assert!(core::mem::size_of::<OperatorEvent>() == crate::HEADER_BYTES + 40 + 40 + 64 + 64);
@@ -334,9 +350,8 @@ pub mod cycle_input_bits {
 /// estimate, command, recorder heartbeat). `header`: `seq` = the step's status seq, `t_ns` =
 /// the step's `now`, `instance` = the supervisor's instance, `source_seq` = the raw sample's
 /// seq (as in the status).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
-#[type_name("exo::SupervisorCycle")]
 pub struct SupervisorCycle {
     pub header: Header,
     /// [`cycle_input_bits`].
@@ -352,6 +367,19 @@ pub struct SupervisorCycle {
     pub recorder_instance: u64,
     pub recorder_seq: u64,
 }
+crate::wire::wire_type!(SupervisorCycle = "exo::SupervisorCycle" {
+    header,
+    present,
+    requests,
+    raw_instance,
+    raw_seq,
+    estimate_instance,
+    estimate_seq,
+    command_instance,
+    command_seq,
+    recorder_instance,
+    recorder_seq
+});
 
 const _: () = assert!(core::mem::size_of::<SupervisorCycle>() == crate::HEADER_BYTES + 8 + 64);
 
@@ -422,30 +450,6 @@ impl EventStamp {
         event
     }
 }
-
-/// supervisor, controller, sim_plant -> recorder, exoctl: handled requests and transitions.
-/// Several publishers (one per server process, and room for restarted ones whose dead
-/// predecessor is not cleaned up yet); not a control topic. A subscriber connects to a new
-/// publisher only at its next receive: the history hands it what was published before, so
-/// that the recording of a session starts with its first event.
-#[derive(Debug, Clone, Copy)]
-pub struct OperatorEventTopic;
-
-impl Topic for OperatorEventTopic {
-    type Payload = OperatorEvent;
-    const NAME: &'static str = "exo/events";
-    const RECORDING_NAME: &'static str = "/exo/events";
-    const MAX_PUBLISHERS: usize = 6;
-    const HISTORY: usize = 64;
-}
-
-crate::topics::topic_marker!(
-    /// supervisor -> recorder: which samples each step judged (for `exoctl replay`). The
-    /// history (256 steps) lets the recorder's subscriber, which connects to the supervisor's
-    /// publisher only at its next receive, start with step 0 (replay needs every step).
-    SupervisorCycleTopic, SupervisorCycle, "exo/supervisor/cycle", "/exo/supervisor/cycle",
-    history = 256
-);
 
 #[cfg(test)]
 mod tests {

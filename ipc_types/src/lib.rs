@@ -1,39 +1,40 @@
-//! Every payload and every iceoryx2 service definition of the exo stack, in one place.
+//! Every payload of the exo stack, in one place: plain data, no IPC.
 //!
 //! Payloads are fixed-size `#[repr(C)]` plain data, sized for the largest robot
 //! ([`MAX_JOINTS`]) with the active joint count inside the sample. Every sample starts with a
 //! [`Header`]. Enumerations travel as `u32` and are decoded with `TryFrom`, so that a value from
-//! another process can never panic a consumer. Service names, payload types and QoS are defined
-//! once here ([`topics`], [`requests`]), each service's static configuration as one contract
-//! ([`contract`]) that builds it and that every opener checks it against, so that creator and
-//! openers can never disagree.
+//! another process can never panic a consumer. Every payload is a [`WireType`] ([`wire`]: its
+//! name on the wire and a compile-time check of its layout), which is all the transport needs:
+//! the service definitions — names, QoS, contracts, opening — are the `ipc_topics` crate's, so
+//! that the pure cores, which use these types, never compile iceoryx2.
 
 pub mod codes;
-pub mod contract;
 pub mod events;
 pub mod recorder;
 pub mod requests;
 pub mod service_info;
 pub mod tamper;
-pub mod topics;
-
-use iceoryx2::prelude::ZeroCopySend;
+pub mod wire;
 
 pub use codes::*;
 pub use recorder::{MAX_RECORDED_STREAMS, RecorderStatus, recorder_flag_bits};
+pub use wire::{Plain, WireType};
 
 /// Joints in the largest robot we support (every seed robot fits).
 pub const MAX_JOINTS: usize = 8;
 /// Force/torque sensors per robot (a cuff on the upper and one on the lower arm).
 pub const MAX_FT_SENSORS: usize = 2;
+/// Buffer of a subscriber on the control path, in samples: small, so a consumer always sees
+/// recent data, and the most one drain of such a port can hand a core at once (a core sizes
+/// its per-cycle storage by it). `ipc_topics` opens the control path's subscribers with it.
+pub const CONTROL_BUFFER: usize = 4;
 
 /// Per-joint array of SI values (rad, rad/s, A, Nm), indexed in the robot file's joint order.
 pub type JointArray = [f64; MAX_JOINTS];
 
 /// Common header of every sample.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[repr(C)]
-#[type_name("exo::Header")]
 pub struct Header {
     /// Sequence number of this publisher instance, counting from 0 at its start.
     pub seq: u64,
@@ -52,6 +53,14 @@ pub struct Header {
     /// CLOCK_MONOTONIC ns just before this sample was published (0: as [`Self::woke_ns`]).
     pub sent_ns: u64,
 }
+crate::wire::wire_type!(Header = "exo::Header" {
+    seq,
+    source_seq,
+    t_ns,
+    instance,
+    woke_ns,
+    sent_ns
+});
 
 /// Bytes of [`Header`] in every sample.
 pub const HEADER_BYTES: usize = 48;
@@ -91,9 +100,8 @@ pub mod input_bits {
 
 /// The robot's electronics as read in one cycle: what the ADCs and counters deliver, before io
 /// converts it to SI units. Published by sim_plant (or read by a hardware backend).
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
-#[type_name("exo::HwSensors")]
 pub struct HwSensors {
     pub header: Header,
     pub n_joints: u32,
@@ -111,11 +119,21 @@ pub struct HwSensors {
     /// Force/torque sensor gauge counts: fx, fy, fz, tx, ty, tz per sensor.
     pub ft_counts: [[i32; 6]; MAX_FT_SENSORS],
 }
+crate::wire::wire_type!(HwSensors = "exo::HwSensors" {
+    header,
+    n_joints,
+    n_ft,
+    inputs,
+    amp_fault,
+    encoder_counts,
+    pot_adc,
+    current_adc,
+    ft_counts
+});
 
 /// What io writes to the current amplifiers in one cycle. Consumed by sim_plant.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
-#[type_name("exo::AmpOutputs")]
 pub struct AmpOutputs {
     pub header: Header,
     pub n_joints: u32,
@@ -124,11 +142,16 @@ pub struct AmpOutputs {
     /// Current setpoints in A (the analogue outputs), per joint. Zero where not enabled.
     pub current_a: JointArray,
 }
+crate::wire::wire_type!(AmpOutputs = "exo::AmpOutputs" {
+    header,
+    n_joints,
+    enable,
+    current_a
+});
 
 /// The supervisor's digital outputs to the relay circuit and the hardware watchdog.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
-#[type_name("exo::SafetyOutputs")]
 pub struct SafetyOutputs {
     pub header: Header,
     /// 1: close (energise) the motor power relay; 0: open it.
@@ -141,6 +164,13 @@ pub struct SafetyOutputs {
     pub watchdog_reset: u32,
     pub _reserved: u32,
 }
+crate::wire::wire_type!(SafetyOutputs = "exo::SafetyOutputs" {
+    header,
+    relay_close,
+    watchdog_level,
+    watchdog_reset,
+    _reserved
+});
 
 /// Bits of [`RawSensors::io_flags`]: what io did in the previous cycle.
 pub mod io_flag_bits {
@@ -159,9 +189,8 @@ pub mod io_flag_bits {
 }
 
 /// io's sensor sample in SI units, one per cycle.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
-#[type_name("exo::RawSensors")]
 pub struct RawSensors {
     pub header: Header,
     pub n_joints: u32,
@@ -193,11 +222,28 @@ pub struct RawSensors {
     /// Forces (N) and torques (Nm) per F/T sensor.
     pub ft: [[f64; 6]; MAX_FT_SENSORS],
 }
+crate::wire::wire_type!(RawSensors = "exo::RawSensors" {
+    header,
+    n_joints,
+    n_ft,
+    inputs,
+    amp_fault,
+    io_flags,
+    amp_enabled_out,
+    commands_missed,
+    commands_rejected,
+    encoder_counts,
+    q_encoder_rel,
+    pot_adc,
+    q_pot,
+    current_measured_a,
+    current_out_a,
+    ft
+});
 
 /// The estimator's state estimate, one per raw sample.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
-#[type_name("exo::Estimate")]
 pub struct Estimate {
     pub header: Header,
     pub n_joints: u32,
@@ -217,6 +263,18 @@ pub struct Estimate {
     /// Humerus head (shoulder centre) in the base frame, m.
     pub humerus_head: [f64; 3],
 }
+crate::wire::wire_type!(Estimate = "exo::Estimate" {
+    header,
+    n_joints,
+    referenced,
+    joint_ok,
+    _reserved,
+    q,
+    qd,
+    residual,
+    end_point,
+    humerus_head
+});
 
 /// Bits of [`Command::flags`].
 pub mod command_flag_bits {
@@ -231,9 +289,8 @@ pub mod command_flag_bits {
 }
 
 /// The controller's output, one per estimate.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
-#[type_name("exo::Command")]
 pub struct Command {
     pub header: Header,
     pub n_joints: u32,
@@ -251,11 +308,21 @@ pub struct Command {
     /// Reference velocity, rad/s.
     pub qd_ref: JointArray,
 }
+crate::wire::wire_type!(Command = "exo::Command" {
+    header,
+    n_joints,
+    mode,
+    flags,
+    _reserved,
+    current_a,
+    torque_nm,
+    q_ref,
+    qd_ref
+});
 
 /// The supervisor's decision, one per cycle. Read by io (gating), the controller, exoctl.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
-#[type_name("exo::SafetyStatus")]
 pub struct SafetyStatus {
     pub header: Header,
     /// [`SafetyState`] as u32.
@@ -285,6 +352,21 @@ pub struct SafetyStatus {
     /// Last `seq` seen per [`ServiceId`].
     pub last_seq: [u64; SERVICE_COUNT],
 }
+crate::wire::wire_type!(SafetyStatus = "exo::SafetyStatus" {
+    header,
+    state,
+    fault,
+    fault_joint,
+    relay_closed,
+    inputs,
+    services_alive,
+    alarms,
+    foreign_pid,
+    failing_checks,
+    fault_value,
+    fault_t_ns,
+    last_seq
+});
 
 /// Bits of [`SafetyStatus::alarms`].
 pub mod alarm_bits {
@@ -297,13 +379,16 @@ pub mod alarm_bits {
 
 /// One cycle of the simulated plant's clock. Paces the supervisor in simulation; in production
 /// the supervisor runs on its own timer.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
-#[type_name("exo::ClockTick")]
 pub struct ClockTick {
     pub header: Header,
     pub period_ns: u64,
 }
+crate::wire::wire_type!(ClockTick = "exo::ClockTick" {
+    header,
+    period_ns
+});
 
 /// Bits of [`GroundTruth::flags`].
 pub mod truth_bits {
@@ -322,9 +407,8 @@ pub mod truth_bits {
 }
 
 /// The simulated plant's ground truth, one per cycle: for tests and audits, never for control.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
-#[type_name("exo::GroundTruth")]
 pub struct GroundTruth {
     pub header: Header,
     pub n_joints: u32,
@@ -361,6 +445,26 @@ pub struct GroundTruth {
     /// Torque the virtual patient applies, Nm.
     pub patient_torque_nm: JointArray,
 }
+crate::wire::wire_type!(GroundTruth = "exo::GroundTruth" {
+    header,
+    n_joints,
+    flags,
+    amp_enabled,
+    fault_kind,
+    fault_joint,
+    _reserved,
+    fault_magnitude,
+    fault_start_ns,
+    io_missing_cycles,
+    supervisor_missing_cycles,
+    wall_ns,
+    real_time_factor,
+    q,
+    qd,
+    motor_current_a,
+    motor_torque_nm,
+    patient_torque_nm
+});
 
 const _: () = assert!(core::mem::size_of::<Header>() == HEADER_BYTES);
 const _: () =
@@ -565,7 +669,3 @@ impl GroundTruth {
         self.flags & truth_bits::POWERED != 0
     }
 }
-
-/// The iceoryx2 service type of every exo process and tool: iceoryx2's ipc service with a
-/// futex event (see the `ipc_service` crate). All of a deployment's processes must use it.
-pub use ipc_service::Service as StackService;

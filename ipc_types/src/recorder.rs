@@ -1,8 +1,6 @@
 //! The recorder's heartbeat: what it has written, what it lost, whether it can still write
 //! (fault catalogue row 24; the supervisor's recording policy reads it).
 
-use iceoryx2::prelude::ZeroCopySend;
-
 use crate::Header;
 
 /// Streams the recorder counts separately, at most this many.
@@ -19,9 +17,8 @@ pub mod recorder_flag_bits {
 }
 
 /// Published by the recorder about every 100 ms of wall-clock time.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 #[repr(C)]
-#[type_name("exo::RecorderStatus")]
 pub struct RecorderStatus {
     /// `t_ns` is the newest cycle time (from the recorded samples' headers) that has been
     /// written to the file, so the supervisor can judge in its own time base whether the
@@ -41,14 +38,18 @@ pub struct RecorderStatus {
     /// every seal; 0 before the first).
     pub bytes_written: u64,
 }
+crate::wire::wire_type!(RecorderStatus = "exo::RecorderStatus" {
+    header,
+    flags,
+    n_streams,
+    received,
+    gaps,
+    dropped,
+    bytes_written
+});
 
 const _: () =
     assert!(core::mem::size_of::<RecorderStatus>() == crate::HEADER_BYTES + 8 + 128 * 2 + 16);
-
-crate::topics::topic_marker!(
-    /// recorder -> supervisor, exoctl: the recorder's heartbeat.
-    RecorderStatusTopic, RecorderStatus, "exo/recorder/status", "/exo/recorder/status", history = 1
-);
 
 impl Default for RecorderStatus {
     /// No stream, nothing written.

@@ -1,16 +1,6 @@
-//! Request-response services: operator requests to the supervisor and controller, and the
-//! simulated inputs and fault injection of sim_plant.
+//! Request-response payloads: operator requests to the supervisor and controller, and the
+//! simulated inputs and fault injection of sim_plant (their services: `ipc_topics::requests`).
 
-use crate::StackService;
-use core::fmt::Debug;
-
-use iceoryx2::node::Node;
-use iceoryx2::prelude::ZeroCopySend;
-use iceoryx2::service::builder::request_response::RequestResponseOpenOrCreateError;
-use iceoryx2::service::port_factory::{PortFactory, request_response};
-
-use crate::contract::{ContractMismatch, RequestResponseContract, check};
-use crate::topics::service_name;
 use crate::{JointArray, MAX_JOINTS};
 
 /// Kinds of [`OperatorRequest`].
@@ -27,14 +17,17 @@ pub mod operator_kind {
 }
 
 /// An operator request to the supervisor.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
-#[type_name("exo::OperatorRequest")]
 pub struct OperatorRequest {
     /// [`operator_kind`].
     pub kind: u32,
     pub _reserved: u32,
 }
+crate::wire::wire_type!(OperatorRequest = "exo::OperatorRequest" {
+    kind,
+    _reserved
+});
 
 impl OperatorRequest {
     /// A request that only ever takes motion away (disable): the only kind the supervisor's
@@ -46,9 +39,8 @@ impl OperatorRequest {
 }
 
 /// The supervisor's answer.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
-#[type_name("exo::OperatorResponse")]
 pub struct OperatorResponse {
     /// 1 if the request was accepted.
     pub accepted: u32,
@@ -59,6 +51,12 @@ pub struct OperatorResponse {
     /// [`crate::FaultCode`] latched after the request.
     pub fault: u32,
 }
+crate::wire::wire_type!(OperatorResponse = "exo::OperatorResponse" {
+    accepted,
+    reason,
+    state,
+    fault
+});
 
 /// Kinds of [`ControllerRequest`].
 pub mod controller_kind {
@@ -71,9 +69,8 @@ pub mod controller_kind {
 }
 
 /// A request to the controller.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
-#[type_name("exo::ControllerRequest")]
 pub struct ControllerRequest {
     /// [`controller_kind`].
     pub kind: u32,
@@ -86,11 +83,18 @@ pub struct ControllerRequest {
     /// Target joint positions, rad.
     pub target: JointArray,
 }
+crate::wire::wire_type!(ControllerRequest = "exo::ControllerRequest" {
+    kind,
+    mode,
+    n_joints,
+    _reserved,
+    duration_s,
+    target
+});
 
 /// The controller's answer.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
-#[type_name("exo::ControllerResponse")]
 pub struct ControllerResponse {
     pub accepted: u32,
     /// [`crate::RejectReason`] as u32.
@@ -102,6 +106,13 @@ pub struct ControllerResponse {
     /// Duration of the accepted trajectory, s.
     pub duration_s: f64,
 }
+crate::wire::wire_type!(ControllerResponse = "exo::ControllerResponse" {
+    accepted,
+    reason,
+    mode,
+    joint,
+    duration_s
+});
 
 /// Kinds of [`SimRequest`].
 pub mod sim_kind {
@@ -120,9 +131,8 @@ pub mod sim_kind {
 }
 
 /// A request to the simulated plant: its physical inputs and fault injection.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
-#[type_name("exo::SimRequest")]
 pub struct SimRequest {
     /// [`sim_kind`].
     pub kind: u32,
@@ -136,6 +146,15 @@ pub struct SimRequest {
     /// How long it lasts (0 = until cleared).
     pub duration_ns: u64,
 }
+crate::wire::wire_type!(SimRequest = "exo::SimRequest" {
+    kind,
+    fault,
+    joint,
+    _reserved,
+    magnitude,
+    at_ns,
+    duration_ns
+});
 
 impl SimRequest {
     /// A request that only ever takes motion away (dead-man release, e-stop press): the only
@@ -150,9 +169,8 @@ impl SimRequest {
 }
 
 /// The plant's answer.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
-#[type_name("exo::SimResponse")]
 pub struct SimResponse {
     pub accepted: u32,
     /// [`crate::RejectReason`] as u32.
@@ -160,6 +178,11 @@ pub struct SimResponse {
     /// Plant time when the request was applied.
     pub t_ns: u64,
 }
+crate::wire::wire_type!(SimResponse = "exo::SimResponse" {
+    accepted,
+    reason,
+    t_ns
+});
 
 const _: () = assert!(core::mem::size_of::<OperatorRequest>() == 8);
 const _: () = assert!(core::mem::size_of::<OperatorResponse>() == 16);
@@ -167,154 +190,6 @@ const _: () = assert!(core::mem::size_of::<ControllerRequest>() == 24 + 8 * MAX_
 const _: () = assert!(core::mem::size_of::<ControllerResponse>() == 24);
 const _: () = assert!(core::mem::size_of::<SimRequest>() == 40);
 const _: () = assert!(core::mem::size_of::<SimResponse>() == 16);
-
-/// Clients one ordinary request service may have at once. Only commands that send a request
-/// open a client (observers such as `exoctl status` open none), so this bounds concurrent or
-/// stalled exoctl and test processes, with headroom; stop requests never depend on it (see
-/// [`STOP_CLIENTS`]).
-pub const REQUEST_CLIENTS: usize = 16;
-/// Clients a stop service may have at once. A stop client lives only for the one request it
-/// sends, so exhausting these takes that many processes frozen inside a stop; even then the
-/// stop each of them sent was delivered.
-pub const STOP_CLIENTS: usize = 32;
-
-/// One request-response service of the stack.
-pub trait RequestService {
-    type Request: Debug + Copy + ZeroCopySend + 'static;
-    type Response: Debug + Copy + ZeroCopySend + 'static;
-    const NAME: &'static str;
-    /// Clients the service admits at once.
-    const MAX_CLIENTS: usize = REQUEST_CLIENTS;
-}
-
-macro_rules! request_service {
-    ($(#[$meta:meta])* $marker:ident, $req:ty, $resp:ty, $name:literal $(, max_clients = $c:expr)?) => {
-        $(#[$meta])*
-        #[derive(Debug, Clone, Copy)]
-        pub struct $marker;
-        impl $crate::requests::RequestService for $marker {
-            type Request = $req;
-            type Response = $resp;
-            const NAME: &'static str = $name;
-            $(const MAX_CLIENTS: usize = $c;)?
-        }
-    };
-}
-
-pub(crate) use request_service as request_service_marker;
-
-request_service!(
-    /// exoctl -> supervisor: enable, disable, reset.
-    OperatorService, OperatorRequest, OperatorResponse, "exo/supervisor/request"
-);
-request_service!(
-    /// exoctl -> controller: mode changes and moves.
-    ControllerService, ControllerRequest, ControllerResponse, "exo/controller/request"
-);
-request_service!(
-    /// exoctl -> sim_plant: dead-man, e-stop, fault injection (simulation only).
-    SimService, SimRequest, SimResponse, "exo/sim/request"
-);
-request_service!(
-    /// exoctl -> supervisor: disable only (anything else is refused). Kept apart from
-    /// [`OperatorService`] so that clients holding that service's slots (stalled or many
-    /// exoctl processes) can never lock out a stop; its clients exist only for one request.
-    SupervisorStopService, OperatorRequest, OperatorResponse, "exo/supervisor/stop",
-    max_clients = STOP_CLIENTS
-);
-request_service!(
-    /// exoctl -> sim_plant: dead-man release and e-stop press only (anything else is refused),
-    /// apart from [`SimService`] for the same reason as [`SupervisorStopService`].
-    SimStopService, SimRequest, SimResponse, "exo/sim/stop",
-    max_clients = STOP_CLIENTS
-);
-
-/// Opening a request-response service failed.
-#[derive(Debug)]
-pub enum RequestOpenError {
-    InvalidName(&'static str),
-    RequestResponse(&'static str, RequestResponseOpenOrCreateError),
-    /// The service exists with another static configuration than exo's contract for it.
-    Contract(ContractMismatch),
-}
-
-impl core::fmt::Display for RequestOpenError {
-    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        match self {
-            Self::InvalidName(n) => write!(f, "invalid service name {n:?}"),
-            Self::RequestResponse(n, e) => write!(f, "request-response service {n}: {e:?}"),
-            // The mismatch itself is the source, printed after this.
-            Self::Contract(_) => write!(f, "refused to use a service"),
-        }
-    }
-}
-
-impl std::error::Error for RequestOpenError {
-    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
-        match self {
-            Self::Contract(mismatch) => Some(mismatch),
-            _ => None,
-        }
-    }
-}
-
-/// Port factory of request-response service `S`.
-pub type RequestPortFactory<S> = request_response::PortFactory<
-    StackService,
-    <S as RequestService>::Request,
-    (),
-    <S as RequestService>::Response,
-    (),
->;
-
-/// Opens or creates request-response service `S`, built from its contract
-/// ([`RequestResponseContract::of`]: one server — a second server of the same service is
-/// refused —, up to `S::MAX_CLIENTS` clients), and refuses it ([`RequestOpenError::Contract`])
-/// if what it opened differs from that contract in any key (iceoryx2 itself would accept a
-/// service created with more servers).
-pub fn open_request_service<S: RequestService>(
-    node: &Node<StackService>,
-) -> Result<RequestPortFactory<S>, RequestOpenError> {
-    let contract = RequestResponseContract::of::<S>();
-    let factory = open_or_create_request_service::<S>(node, &contract)?;
-    check(
-        S::NAME,
-        &contract,
-        &RequestResponseContract::found(
-            factory.static_config(),
-            factory.attributes().number_of_attributes(),
-        ),
-    )
-    .map_err(RequestOpenError::Contract)?;
-    Ok(factory)
-}
-
-/// The request-response service `S` built with `contract` (exo's own is
-/// [`RequestResponseContract::of`]), opened if one exists with limits at least the contract's,
-/// created otherwise; not checked ([`open_request_service`] checks). With another contract it
-/// is what a foreign process could do, for the tests that show the stack refusing it.
-pub fn open_or_create_request_service<S: RequestService>(
-    node: &Node<StackService>,
-    contract: &RequestResponseContract,
-) -> Result<RequestPortFactory<S>, RequestOpenError> {
-    let name = service_name(S::NAME).map_err(|_| RequestOpenError::InvalidName(S::NAME))?;
-    node.service_builder(&name)
-        .request_response::<S::Request, S::Response>()
-        .max_servers(contract.max_servers)
-        .max_clients(contract.max_clients)
-        .max_nodes(contract.max_nodes)
-        .max_active_requests_per_client(contract.max_active_requests_per_client)
-        .max_response_buffer_size(contract.max_response_buffer_size)
-        .max_loaned_requests(contract.max_loaned_requests)
-        .max_borrowed_responses_per_pending_response(
-            contract.max_borrowed_responses_per_pending_response,
-        )
-        .enable_safe_overflow_for_requests(contract.safe_overflow_for_requests)
-        .enable_safe_overflow_for_responses(contract.safe_overflow_for_responses)
-        .enable_fire_and_forget_requests(contract.fire_and_forget_requests)
-        .open_or_create()
-        .map_err(|e| RequestOpenError::RequestResponse(S::NAME, e))
-}
 
 /// Decodes a joint index that came from another process.
 pub fn joint_index(joint: u32, n_joints: usize) -> Option<usize> {

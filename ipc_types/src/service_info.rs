@@ -6,10 +6,7 @@
 //! [`ServiceInfo`] of every running service. A service publishes it once when it is ready (and
 //! again should a setting change); nothing on the control path reads it.
 
-use iceoryx2::prelude::ZeroCopySend;
-
 use crate::codes::wire_enum;
-use crate::topics::Topic;
 use crate::{Header, ServiceId, UnknownCode};
 
 /// Real-time settings, as bits of [`ServiceInfo::requested`] and [`ServiceInfo::in_effect`].
@@ -73,9 +70,8 @@ impl RealtimeNote {
 /// A service's report about itself. `header.t_ns` is CLOCK_MONOTONIC at publication (this is
 /// no cycle sample), `header.instance` the publisher's instance, `header.seq` counts its
 /// publications.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(C)]
-#[type_name("exo::ServiceInfo")]
 pub struct ServiceInfo {
     pub header: Header,
     /// [`ServiceId`] as u32.
@@ -123,6 +119,33 @@ pub struct ServiceInfo {
     /// one differs from its own.
     pub config_hash: [u8; CONFIG_HASH_BYTES],
 }
+crate::wire::wire_type!(ServiceInfo = "exo::ServiceInfo" {
+    header,
+    service,
+    pid,
+    requested,
+    in_effect,
+    fifo_priority_requested,
+    fifo_priority,
+    scheduling_note,
+    memory_lock_note,
+    stack_prefault_note,
+    affinity_note,
+    rtprio_limit,
+    cpu_latency_note,
+    memlock_limit_kib,
+    locked_kib,
+    cpus_allowed,
+    cpus_online,
+    probe_wakeups,
+    probe_over_budget,
+    probe_duration_ns,
+    probe_budget_ns,
+    probe_p50_late_ns,
+    probe_p99_late_ns,
+    probe_max_late_ns,
+    config_hash
+});
 
 /// Length of [`ServiceInfo::config_hash`].
 pub const CONFIG_HASH_BYTES: usize = 16;
@@ -209,20 +232,6 @@ impl Default for ServiceInfo {
     fn default() -> Self {
         Self::zeroed()
     }
-}
-
-/// every service -> exoctl, recorder: the service's [`ServiceInfo`], history 1 per publisher.
-#[derive(Debug, Clone, Copy)]
-pub struct ServiceInfoTopic;
-
-impl Topic for ServiceInfoTopic {
-    type Payload = ServiceInfo;
-    const NAME: &'static str = "exo/service_info";
-    const RECORDING_NAME: &'static str = "/exo/service_info";
-    /// One per service of the stack, with room for restarted ones whose dead node has not been
-    /// cleaned up yet.
-    const MAX_PUBLISHERS: usize = 16;
-    const HISTORY: usize = 1;
 }
 
 #[cfg(test)]

@@ -3,8 +3,6 @@
 //! 20). Served only where the deployment enables `sim.fault_injection`; never on a clinical
 //! system.
 
-use iceoryx2::prelude::ZeroCopySend;
-
 /// Kinds of [`TamperRequest`].
 pub mod tamper_kind {
     /// Remove the active tamper: samples pass unchanged again.
@@ -75,9 +73,8 @@ pub mod tamper_stream {
 }
 
 /// A message fault for one service's published samples.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
-#[type_name("exo::TamperRequest")]
 pub struct TamperRequest {
     /// [`tamper_kind`].
     pub kind: u32,
@@ -94,33 +91,27 @@ pub struct TamperRequest {
     /// `header.t_ns >= at_ns` is the first faulty one (0 = the next one).
     pub at_ns: u64,
 }
+crate::wire::wire_type!(TamperRequest = "exo::TamperRequest" {
+    kind,
+    stream,
+    joint,
+    count,
+    magnitude,
+    at_ns
+});
 
 /// The service's answer.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 #[repr(C)]
-#[type_name("exo::TamperResponse")]
 pub struct TamperResponse {
     pub accepted: u32,
     /// [`crate::RejectReason`] as u32.
     pub reason: u32,
 }
+crate::wire::wire_type!(TamperResponse = "exo::TamperResponse" {
+    accepted,
+    reason
+});
 
 const _: () = assert!(core::mem::size_of::<TamperRequest>() == 32);
 const _: () = assert!(core::mem::size_of::<TamperResponse>() == 8);
-
-crate::requests::request_service_marker!(
-    /// exoctl -> io: message faults on raw samples and amplifier outputs.
-    TamperIoService, TamperRequest, TamperResponse, "exo/sim/tamper/io"
-);
-crate::requests::request_service_marker!(
-    /// exoctl -> estimator: message faults on estimates.
-    TamperEstimatorService, TamperRequest, TamperResponse, "exo/sim/tamper/estimator"
-);
-crate::requests::request_service_marker!(
-    /// exoctl -> controller: message faults on commands.
-    TamperControllerService, TamperRequest, TamperResponse, "exo/sim/tamper/controller"
-);
-crate::requests::request_service_marker!(
-    /// exoctl -> supervisor: message faults on the safety status and relay/watchdog outputs.
-    TamperSupervisorService, TamperRequest, TamperResponse, "exo/sim/tamper/supervisor"
-);

@@ -5,20 +5,23 @@
 //! may have a second, follower event ([`Topic::FOLLOWER_EVENT`]), notified after the first, for
 //! consumers that must not run ahead of the one on the critical path.
 
-use crate::StackService;
-use core::fmt::Debug;
+use crate::{StackService, Wire};
 
 use iceoryx2::node::Node;
-use iceoryx2::prelude::{EventId, ServiceName, ZeroCopySend};
+use iceoryx2::prelude::{EventId, ServiceName};
 use iceoryx2::service::builder::event::EventOpenOrCreateError;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenOrCreateError;
 use iceoryx2::service::port_factory::{PortFactory, event, publish_subscribe};
 
 use crate::contract::{ContractMismatch, EventContract, PubSubContract, check};
-use crate::{
+use ipc_types::{
     AmpOutputs, ClockTick, Command, Estimate, GroundTruth, HwSensors, RawSensors, SafetyOutputs,
-    SafetyStatus,
+    SafetyStatus, WireType,
 };
+
+/// Buffer of a subscriber on the control path (defined with the wire types: a core sizes what
+/// one drain can hand it by it).
+pub use ipc_types::CONTROL_BUFFER;
 
 /// Nodes one service may have: every process of the stack, several exoctl instances and
 /// restarted processes whose dead node has not been cleaned up yet.
@@ -36,18 +39,15 @@ pub const SERVICE_SUBSCRIBER_RESERVE: usize = 8;
 pub const MAX_OBSERVERS: usize = 16;
 /// Subscribers one topic may have.
 pub const MAX_SUBSCRIBERS: usize = STACK_SUBSCRIBERS + SERVICE_SUBSCRIBER_RESERVE + MAX_OBSERVERS;
-/// Buffer of a subscriber on the control path: small, so a consumer always sees recent data.
-pub const CONTROL_BUFFER: usize = 4;
 /// Buffer of the recorder and other observers that must not lose samples.
 pub const RECORDER_BUFFER: usize = 512;
 
 /// One publish-subscribe topic of the stack.
 pub trait Topic {
-    type Payload: Debug + Copy + ZeroCopySend + 'static;
+    /// What it carries (as [`Wire`]`<Payload>` on iceoryx2's side).
+    type Payload: WireType;
     /// iceoryx2 service name (the deployment's prefix keeps deployments apart).
     const NAME: &'static str;
-    /// MCAP topic name for recordings.
-    const RECORDING_NAME: &'static str;
     /// 1 on the control path: a second publisher is refused.
     const MAX_PUBLISHERS: usize = 1;
     /// Samples a late subscriber receives at once (status topics keep the latest one).
@@ -62,14 +62,13 @@ pub trait Topic {
 
 /// Declares a [`Topic`] marker type (used by the other modules of this crate too).
 macro_rules! topic {
-    ($(#[$meta:meta])* $marker:ident, $payload:ty, $name:literal, $rec:literal $(, history = $h:literal)? $(, follower_event = $f:literal)?) => {
+    ($(#[$meta:meta])* $marker:ident, $payload:ty, $name:literal $(, history = $h:literal)? $(, follower_event = $f:literal)?) => {
         $(#[$meta])*
         #[derive(Debug, Clone, Copy)]
         pub struct $marker;
         impl $crate::topics::Topic for $marker {
             type Payload = $payload;
             const NAME: &'static str = $name;
-            const RECORDING_NAME: &'static str = $rec;
             $(const HISTORY: usize = $h;)?
             $(const FOLLOWER_EVENT: Option<&'static str> = Some($f);)?
         }
@@ -79,40 +78,40 @@ pub(crate) use topic as topic_marker;
 
 topic!(
     /// sim_plant (or hardware) -> io: encoder counts, ADC codes, digital inputs.
-    HwSensorsTopic, HwSensors, "exo/hw/sensors", "/exo/hw/sensors"
+    HwSensorsTopic, HwSensors, "exo/hw/sensors"
 );
 topic!(
     /// io -> sim_plant (or hardware): amplifier enables and current setpoints.
-    AmpOutputsTopic, AmpOutputs, "exo/hw/amp", "/exo/hw/amp"
+    AmpOutputsTopic, AmpOutputs, "exo/hw/amp"
 );
 topic!(
     /// supervisor -> relay circuit and hardware watchdog.
-    SafetyOutputsTopic, SafetyOutputs, "exo/hw/safety_out", "/exo/hw/safety_out"
+    SafetyOutputsTopic, SafetyOutputs, "exo/hw/safety_out"
 );
 topic!(
     /// io -> estimator, supervisor: sensor data in SI units.
-    RawTopic, RawSensors, "exo/raw", "/exo/raw", history = 1
+    RawTopic, RawSensors, "exo/raw", history = 1
 );
 topic!(
     /// estimator -> controller, supervisor.
-    EstimateTopic, Estimate, "exo/estimate", "/exo/estimate", history = 1
+    EstimateTopic, Estimate, "exo/estimate", history = 1
 );
 topic!(
     /// controller -> io, supervisor (woken after io: `FOLLOWER_EVENT`).
-    CommandTopic, Command, "exo/command", "/exo/command", history = 1,
+    CommandTopic, Command, "exo/command", history = 1,
     follower_event = "exo/command/follower"
 );
 topic!(
     /// supervisor -> io, controller, everyone.
-    SafetyStatusTopic, SafetyStatus, "exo/safety", "/exo/safety", history = 1
+    SafetyStatusTopic, SafetyStatus, "exo/safety", history = 1
 );
 topic!(
     /// sim_plant -> supervisor (simulation only): the plant's cycle clock.
-    ClockTopic, ClockTick, "exo/sim/clock", "/exo/sim/clock"
+    ClockTopic, ClockTick, "exo/sim/clock"
 );
 topic!(
     /// sim_plant -> tests, exoctl, recorder: ground truth.
-    GroundTruthTopic, GroundTruth, "exo/sim/truth", "/exo/sim/truth", history = 1
+    GroundTruthTopic, GroundTruth, "exo/sim/truth", history = 1
 );
 
 /// Opening a topic's services failed.
@@ -149,10 +148,14 @@ impl std::error::Error for TopicOpenError {
     }
 }
 
+/// The publish-subscribe service of topic `T`, its payload as iceoryx2 carries it.
+pub type DataFactory<T> =
+    publish_subscribe::PortFactory<StackService, Wire<<T as Topic>::Payload>, ()>;
+
 /// The services of one topic, opened (or created) with the one QoS the stack uses.
 #[derive(Debug)]
 pub struct TopicServices<T: Topic> {
-    pub data: publish_subscribe::PortFactory<StackService, T::Payload, ()>,
+    pub data: DataFactory<T>,
     pub event: event::PortFactory<StackService>,
     /// The event service [`Topic::FOLLOWER_EVENT`] names, if the topic has one.
     pub follower_event: Option<event::PortFactory<StackService>>,
@@ -169,9 +172,9 @@ pub(crate) fn service_name(name: &'static str) -> Result<ServiceName, TopicOpenE
 pub fn open_or_create_data<T: Topic>(
     node: &Node<StackService>,
     contract: &PubSubContract,
-) -> Result<publish_subscribe::PortFactory<StackService, T::Payload, ()>, TopicOpenError> {
+) -> Result<DataFactory<T>, TopicOpenError> {
     node.service_builder(&service_name(T::NAME)?)
-        .publish_subscribe::<T::Payload>()
+        .publish_subscribe::<Wire<T::Payload>>()
         .max_publishers(contract.max_publishers)
         .max_subscribers(contract.max_subscribers)
         .max_nodes(contract.max_nodes)

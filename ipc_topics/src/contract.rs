@@ -20,6 +20,7 @@ use iceoryx2::service::static_config::message_type_details::{
 };
 use iceoryx2::service::static_config::{event, publish_subscribe, request_response};
 
+use crate::Wire;
 use crate::requests::RequestService;
 use crate::topics::{MAX_NODES, MAX_SUBSCRIBERS, RECORDER_BUFFER, Topic};
 
@@ -188,7 +189,7 @@ impl PubSubContract {
             subscriber_max_borrowed_samples: SUBSCRIBER_BORROWED_SAMPLES,
             // Publishers never block on a slow or dead subscriber.
             safe_overflow: true,
-            message: MessageShape::of::<header::publish_subscribe::Header, T::Payload>(),
+            message: MessageShape::of::<header::publish_subscribe::Header, Wire<T::Payload>>(),
             attributes: 0,
         }
     }
@@ -371,8 +372,10 @@ impl RequestResponseContract {
             safe_overflow_for_responses: true,
             // iceoryx2's default, kept explicit so that no configuration file changes it.
             fire_and_forget_requests: true,
-            request: MessageShape::of::<header::request_response::RequestHeader, S::Request>(),
-            response: MessageShape::of::<header::request_response::ResponseHeader, S::Response>(),
+            request: MessageShape::of::<header::request_response::RequestHeader, Wire<S::Request>>(
+            ),
+            response: MessageShape::of::<header::request_response::ResponseHeader, Wire<S::Response>>(
+            ),
             attributes: 0,
         }
     }
@@ -644,7 +647,8 @@ mod tests {
     fn another_payload_type_is_refused_by_name() {
         let expected = PubSubContract::of::<CommandTopic>();
         let found = PubSubContract {
-            message: MessageShape::of::<header::publish_subscribe::Header, crate::Estimate>(),
+            message: MessageShape::of::<header::publish_subscribe::Header, Wire<ipc_types::Estimate>>(
+            ),
             ..expected.clone()
         };
         let err = check("exo/command", &expected, &found).expect_err("accepted");
