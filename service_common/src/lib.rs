@@ -15,7 +15,7 @@ pub mod shell;
 pub mod tamper;
 pub mod wakeup_probe;
 
-use ipc_types::StackService;
+use ipc_topics::StackService;
 use std::path::PathBuf;
 use std::sync::OnceLock;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -390,12 +390,12 @@ pub fn exit_with(service: &str, result: Result<()>) -> ! {
 
 /// True if `error` means that this deployment's shared memory is not as exo defines it: a port
 /// was refused (another live process holds the one publisher or server slot), or a service
-/// differs from exo's contract for it (`ipc_types::contract`), wherever in the error's chain.
+/// differs from exo's contract for it (`ipc_topics::contract`), wherever in the error's chain.
 pub fn is_ipc_refusal(error: &anyhow::Error) -> bool {
     error.downcast_ref::<ports::PortRefused>().is_some()
         || error
             .chain()
-            .any(|cause| cause.is::<ipc_types::contract::ContractMismatch>())
+            .any(|cause| cause.is::<ipc_topics::contract::ContractMismatch>())
 }
 
 /// A live process of the deployment, as iceoryx2's node registry sees it.

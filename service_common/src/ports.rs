@@ -1,8 +1,11 @@
-//! Typed ports over the services defined in `ipc_types`: a [`Sender`] publishes and notifies, a
+//! Typed ports over the services defined in `ipc_topics`: a [`Sender`] publishes and notifies, a
 //! [`Receiver`] waits and drains, an [`Observer`] drains without ever taking a service's slot,
 //! [`Server`] and [`Client`] carry operator requests, [`stop_request`] a stop.
+//!
+//! iceoryx2 carries each payload `P` as `ipc_topics::Wire<P>` (its layout, its wire name);
+//! the ports take and hand out the payloads themselves, so their users never see the wrapper.
 
-use ipc_types::StackService;
+use ipc_topics::{StackService, Wire};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow};
@@ -19,8 +22,8 @@ use iceoryx2::service::port_factory::PortFactory;
 use iceoryx2::service::port_factory::client::ClientCreateError;
 use iceoryx2::service::port_factory::publish_subscribe::PortFactory as PubSubFactory;
 use iceoryx2::service::port_factory::server::ServerCreateError;
-use ipc_types::requests::{RequestPortFactory, RequestService, open_request_service};
-use ipc_types::topics::{
+use ipc_topics::requests::{RequestPortFactory, RequestService, open_request_service};
+use ipc_topics::topics::{
     MAX_OBSERVERS, MAX_SUBSCRIBERS, SERVICE_SUBSCRIBER_RESERVE, Topic, open_topic,
 };
 
@@ -56,7 +59,7 @@ const PORT_RETRY: Duration = Duration::from_millis(1500);
 /// Publisher of topic `T` with the notifier of its event service.
 #[derive(Debug)]
 pub struct Sender<T: Topic> {
-    publisher: Publisher<StackService, T::Payload, ()>,
+    publisher: Publisher<StackService, Wire<T::Payload>, ()>,
     notifier: Notifier<StackService>,
     /// On the topic's follower event ([`Topic::FOLLOWER_EVENT`]), notified second.
     follower: Option<Notifier<StackService>>,
@@ -114,7 +117,7 @@ impl<T: Topic> Sender<T> {
             .loan_uninit()
             .with_context(|| format!("loan on {}", T::NAME))?;
         sample
-            .write_payload(*value)
+            .write_payload(Wire(*value))
             .send()
             .with_context(|| format!("send on {}", T::NAME))?;
         self.notifier
@@ -134,9 +137,9 @@ impl<T: Topic> Sender<T> {
 /// the stack's own process of one of them ([`PublisherGate`]).
 #[derive(Debug)]
 pub struct Receiver<T: Topic> {
-    subscriber: Subscriber<StackService, T::Payload, ()>,
+    subscriber: Subscriber<StackService, Wire<T::Payload>, ()>,
     listener: Listener<StackService>,
-    data: PubSubFactory<StackService, T::Payload, ()>,
+    data: PubSubFactory<StackService, Wire<T::Payload>, ()>,
     /// In a cell so that draining stays `&self` like every other port (one thread uses it).
     gate: Option<std::cell::RefCell<PublisherGate>>,
 }
@@ -228,7 +231,7 @@ impl PublisherGate {
 
 impl<T: Topic> Receiver<T> {
     /// Opens the topic with a subscriber buffer of `buffer` samples
-    /// (`ipc_types::topics::CONTROL_BUFFER` on the control path, `RECORDER_BUFFER` for
+    /// (`ipc_topics::topics::CONTROL_BUFFER` on the control path, `RECORDER_BUFFER` for
     /// observers that must not lose samples).
     pub fn open(node: &Node<StackService>, buffer: usize) -> Result<Self> {
         Self::open_gated(node, buffer, true, Wake::First)
@@ -314,7 +317,7 @@ impl<T: Topic> Receiver<T> {
             {
                 continue;
             }
-            f(sample.payload());
+            f(&sample.payload().0);
             n += 1;
         }
         Ok(n)
@@ -387,7 +390,7 @@ impl<T: Topic> cycle::RxPort<T::Payload> for Receiver<T> {
 /// included — can never lock a service out of its inputs. Polled with [`Observer::drain`].
 #[derive(Debug)]
 pub struct Observer<T: Topic> {
-    subscriber: Subscriber<StackService, T::Payload, ()>,
+    subscriber: Subscriber<StackService, Wire<T::Payload>, ()>,
 }
 
 /// An observer was refused: the topic's observer slots are taken.
@@ -473,7 +476,7 @@ impl<T: Topic> Observer<T> {
 /// The one server of request service `S`.
 #[derive(Debug)]
 pub struct Server<S: RequestService> {
-    server: IoxServer<StackService, S::Request, (), S::Response, ()>,
+    server: IoxServer<StackService, Wire<S::Request>, (), Wire<S::Response>, ()>,
 }
 
 impl<S: RequestService> Server<S> {
@@ -509,9 +512,9 @@ impl<S: RequestService> Server<S> {
             if !active.is_connected() {
                 continue;
             }
-            let response = f(active.payload());
+            let response = f(&active.payload().0);
             // A client that gave up has no one to answer; that is not our failure.
-            let _ = active.send_copy(response);
+            let _ = active.send_copy(Wire(response));
             n += 1;
         }
         Ok(n)
@@ -521,7 +524,7 @@ impl<S: RequestService> Server<S> {
 /// A client of request service `S` (exoctl, tests).
 #[derive(Debug)]
 pub struct Client<S: RequestService> {
-    client: IoxClient<StackService, S::Request, (), S::Response, ()>,
+    client: IoxClient<StackService, Wire<S::Request>, (), Wire<S::Response>, ()>,
 }
 
 impl<S: RequestService> Client<S> {
@@ -559,7 +562,7 @@ impl<S: RequestService> Client<S> {
     pub fn call(&self, request: S::Request, timeout: Duration) -> Result<S::Response> {
         let pending = self
             .client
-            .send_copy(request)
+            .send_copy(Wire(request))
             .with_context(|| format!("sending request to {}", S::NAME))?;
         let started = Instant::now();
         loop {
@@ -567,7 +570,7 @@ impl<S: RequestService> Client<S> {
                 .receive()
                 .with_context(|| format!("receiving answer from {}", S::NAME))?
             {
-                return Ok(*response.payload());
+                return Ok(response.payload().0);
             }
             if started.elapsed() > timeout {
                 return Err(anyhow!(
@@ -741,7 +744,7 @@ fn warn_foreign_holder(topic: &str, holder: &ForeignProcess, last: &mut Option<I
 /// Calls `f` with every sample `subscriber` received since the last call, oldest first (the
 /// drain of [`Receiver`] and [`Observer`] alike).
 fn drain_subscriber<T: Topic>(
-    subscriber: &Subscriber<StackService, T::Payload, ()>,
+    subscriber: &Subscriber<StackService, Wire<T::Payload>, ()>,
     mut f: impl FnMut(&T::Payload),
 ) -> Result<usize> {
     let mut n = 0;
@@ -749,7 +752,7 @@ fn drain_subscriber<T: Topic>(
         .receive()
         .with_context(|| format!("receive on {}", T::NAME))?
     {
-        f(sample.payload());
+        f(&sample.payload().0);
         n += 1;
     }
     Ok(n)
@@ -759,14 +762,15 @@ fn drain_subscriber<T: Topic>(
 mod tests {
     use std::time::Duration;
 
-    use ipc_types::requests::{OperatorRequest, OperatorResponse, OperatorService, operator_kind};
+    use ipc_topics::requests::OperatorService;
+    use ipc_types::requests::{OperatorRequest, OperatorResponse, operator_kind};
 
-    use ipc_types::SafetyStatus;
-    use ipc_types::requests::{REQUEST_CLIENTS, STOP_CLIENTS, SupervisorStopService};
-    use ipc_types::topics::{
+    use ipc_topics::requests::{REQUEST_CLIENTS, STOP_CLIENTS, SupervisorStopService};
+    use ipc_topics::topics::{
         CONTROL_BUFFER, MAX_SUBSCRIBERS, RECORDER_BUFFER, SERVICE_SUBSCRIBER_RESERVE,
         SafetyStatusTopic,
     };
+    use ipc_types::SafetyStatus;
 
     use super::{Client, Observer, Receiver, Sender, Server, stop_request};
     use crate::{create_node, iceoryx_config};
@@ -775,7 +779,7 @@ mod tests {
     fn test_node(
         tag: &str,
     ) -> (
-        iceoryx2::node::Node<ipc_types::StackService>,
+        iceoryx2::node::Node<ipc_topics::StackService>,
         std::path::PathBuf,
     ) {
         let settings = exo_config::IpcConfig {
@@ -885,26 +889,22 @@ mod tests {
 
     /// Creates `exo/command` as exo's contract says, but with `max_publishers` publishers.
     fn precreate_command_topic(
-        node: &iceoryx2::node::Node<ipc_types::StackService>,
+        node: &iceoryx2::node::Node<ipc_topics::StackService>,
         max_publishers: usize,
-    ) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<
-        ipc_types::StackService,
-        ipc_types::Command,
-        (),
-    > {
-        use ipc_types::contract::PubSubContract;
-        use ipc_types::topics::CommandTopic;
+    ) -> ipc_topics::topics::DataFactory<ipc_topics::topics::CommandTopic> {
+        use ipc_topics::contract::PubSubContract;
+        use ipc_topics::topics::CommandTopic;
         let contract = PubSubContract {
             max_publishers,
             ..PubSubContract::of::<CommandTopic>()
         };
-        ipc_types::topics::open_or_create_data::<CommandTopic>(node, &contract)
+        ipc_topics::topics::open_or_create_data::<CommandTopic>(node, &contract)
             .expect("pre-creating exo/command")
     }
 
     #[test]
     fn a_topic_created_with_room_for_more_publishers_is_refused_by_every_port() {
-        use ipc_types::topics::CommandTopic;
+        use ipc_topics::topics::CommandTopic;
         let (node, root) = test_node("contract");
         let foreign = precreate_command_topic(&node, 4);
         let refusals = [
@@ -929,7 +929,7 @@ mod tests {
 
     #[test]
     fn a_topic_created_as_contracted_is_used() {
-        use ipc_types::topics::CommandTopic;
+        use ipc_topics::topics::CommandTopic;
         let (node, root) = test_node("contract_ok");
         let created = precreate_command_topic(&node, 1);
         let sender = Sender::<CommandTopic>::open(&node).expect("the contracted service");
@@ -943,7 +943,7 @@ mod tests {
 
     #[test]
     fn a_control_topics_receiver_drops_a_foreign_publishers_samples_and_names_it() {
-        use ipc_types::topics::CommandTopic;
+        use ipc_topics::topics::CommandTopic;
         let (node, root) = test_node("foreign");
         // This test process is not the stack's controller binary: a foreign publisher.
         let foreign = Sender::<CommandTopic>::open(&node).expect("publisher");
@@ -978,7 +978,7 @@ mod tests {
 
     #[test]
     fn a_wait_shorter_than_a_microsecond_ends_without_a_notification() {
-        use ipc_types::topics::CommandTopic;
+        use ipc_topics::topics::CommandTopic;
         // Nobody publishes: a wait that turned into "until the next notification" never ends,
         // so the waits run on a thread and this one gives them 10 s.
         let (done_tx, done_rx) = std::sync::mpsc::channel();
@@ -1003,13 +1003,13 @@ mod tests {
     #[test]
     fn the_commands_follower_is_woken_by_every_send_on_its_own_event() {
         use iceoryx2::service::port_factory::PortFactory as _;
-        use ipc_types::topics::{CommandTopic, Topic};
+        use ipc_topics::topics::{CommandTopic, Topic};
         let (node, root) = test_node("follower");
         let sender = Sender::<CommandTopic>::open(&node).expect("publisher");
         let first = Receiver::<CommandTopic>::open_instrument(&node, CONTROL_BUFFER).expect("rx");
         let follower =
             Receiver::<CommandTopic>::open_follower(&node, CONTROL_BUFFER).expect("follower");
-        let services = ipc_types::topics::open_topic::<CommandTopic>(&node).expect("services");
+        let services = ipc_topics::topics::open_topic::<CommandTopic>(&node).expect("services");
         let follower_event = services.follower_event.as_ref().expect("a follower event");
         assert_eq!(
             follower_event.name().as_str(),
@@ -1034,16 +1034,16 @@ mod tests {
 
     #[test]
     fn a_receiver_off_the_control_path_takes_every_publisher() {
-        use ipc_types::topics::Topic;
+        use ipc_topics::topics::Topic;
         let (node, root) = test_node("offpath");
         assert_eq!(
-            crate::identity::publisher_roles(ipc_types::service_info::ServiceInfoTopic::NAME),
+            crate::identity::publisher_roles(ipc_topics::service_info::ServiceInfoTopic::NAME),
             [] as [&str; 0]
         );
         let sender =
-            Sender::<ipc_types::service_info::ServiceInfoTopic>::open(&node).expect("publisher");
+            Sender::<ipc_topics::service_info::ServiceInfoTopic>::open(&node).expect("publisher");
         let receiver =
-            Receiver::<ipc_types::service_info::ServiceInfoTopic>::open(&node, RECORDER_BUFFER)
+            Receiver::<ipc_topics::service_info::ServiceInfoTopic>::open(&node, RECORDER_BUFFER)
                 .expect("receiver");
         sender
             .send(&ipc_types::service_info::ServiceInfo::zeroed())
@@ -1055,14 +1055,14 @@ mod tests {
 
     #[test]
     fn a_request_service_created_with_room_for_two_servers_is_refused() {
-        use ipc_types::contract::RequestResponseContract;
-        use ipc_types::requests::ControllerService;
+        use ipc_topics::contract::RequestResponseContract;
+        use ipc_topics::requests::ControllerService;
         let (node, root) = test_node("contract_rr");
         let contract = RequestResponseContract {
             max_servers: 2,
             ..RequestResponseContract::of::<ControllerService>()
         };
-        let foreign = ipc_types::requests::open_or_create_request_service::<ControllerService>(
+        let foreign = ipc_topics::requests::open_or_create_request_service::<ControllerService>(
             &node, &contract,
         )
         .expect("pre-creating exo/controller/request");

@@ -8,7 +8,7 @@
 //! connections) every [`INFO_REFRESH`]. A loop that hangs stops ticking, and systemd restarts
 //! the service.
 
-use ipc_types::StackService;
+use ipc_topics::{StackService, Wire};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result};
@@ -16,10 +16,11 @@ use iceoryx2::node::Node;
 use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::update_connections::UpdateConnections;
 use iceoryx2::prelude::BackpressureStrategy;
+use ipc_topics::contract::ContractMismatch;
+use ipc_topics::service_info::ServiceInfoTopic;
+use ipc_topics::topics::open_topic;
 use ipc_types::ServiceId;
-use ipc_types::contract::ContractMismatch;
-use ipc_types::service_info::{ServiceInfo, ServiceInfoTopic};
-use ipc_types::topics::open_topic;
+use ipc_types::service_info::ServiceInfo;
 
 use crate::notify::{SystemdNotifier, WatchdogPacer, watchdog_timeout};
 use crate::{cleanup_dead_nodes, instance_id, monotonic_ns, realtime_report};
@@ -36,7 +37,7 @@ const PUBLISHER_RETRY: Duration = Duration::from_millis(1500);
 pub struct Presence {
     notifier: SystemdNotifier,
     watchdog: Option<WatchdogPacer>,
-    info: Option<Publisher<StackService, ServiceInfo, ()>>,
+    info: Option<Publisher<StackService, Wire<ServiceInfo>, ()>>,
     next_refresh_ns: u64,
     /// A failed keep-alive is logged once, not once per attempt.
     watchdog_failure_logged: bool,
@@ -44,7 +45,7 @@ pub struct Presence {
 
 fn create_info_publisher(
     node: &Node<StackService>,
-) -> Result<Publisher<StackService, ServiceInfo, ()>> {
+) -> Result<Publisher<StackService, Wire<ServiceInfo>, ()>> {
     let services = open_topic::<ServiceInfoTopic>(node)?;
     let started = Instant::now();
     loop {
@@ -94,7 +95,7 @@ impl Presence {
                 payload.config_hash = crate::own_config_hash();
                 let published = create_info_publisher(node).and_then(|publisher| {
                     let sample = publisher.loan_uninit().context("loan")?;
-                    sample.write_payload(payload).send().context("send")?;
+                    sample.write_payload(Wire(payload)).send().context("send")?;
                     Ok(publisher)
                 });
                 match published {

@@ -3,7 +3,7 @@
 //! `sim.fault_injection`, serves fault-injection requests and hangs when one says so.
 
 use anyhow::Result;
-use ipc_types::requests::RequestService;
+use ipc_topics::requests::RequestService;
 use ipc_types::tamper::{TamperRequest, TamperResponse};
 
 use crate::presence::Presence;

@@ -4,13 +4,13 @@
 //! binaries. The service's core never sees it; it is opened only where the deployment sets
 //! `sim.fault_injection`.
 
-use ipc_types::StackService;
+use ipc_topics::StackService;
 use std::cell::RefCell;
 
 use anyhow::Result;
 use cycle::TxPort;
 use iceoryx2::node::Node;
-use ipc_types::requests::RequestService;
+use ipc_topics::requests::RequestService;
 use ipc_types::tamper::{TamperRequest, TamperResponse, tamper_kind, tamper_stream};
 use ipc_types::{
     AmpOutputs, Command, Estimate, Header, MAX_JOINTS, RawSensors, RejectReason, SafetyOutputs,
