@@ -33,12 +33,7 @@ pub mod sessions;
 pub mod verify;
 pub mod write;
 
-use ipc_types::events::{OperatorEvent, OperatorEventTopic, SupervisorCycle, SupervisorCycleTopic};
-use ipc_types::recorder::RecorderStatusTopic;
-use ipc_types::topics::{
-    AmpOutputsTopic, ClockTopic, CommandTopic, EstimateTopic, GroundTruthTopic, HwSensorsTopic,
-    RawTopic, SafetyOutputsTopic, SafetyStatusTopic, Topic,
-};
+use ipc_types::events::{OperatorEvent, SupervisorCycle};
 use ipc_types::{
     AmpOutputs, ClockTick, Command, Estimate, GroundTruth, Header, HwSensors, RawSensors,
     RecorderStatus, SafetyOutputs, SafetyStatus,
@@ -104,21 +99,22 @@ impl Stream {
         self as usize
     }
 
-    /// The MCAP topic (`Topic::RECORDING_NAME`).
+    /// The MCAP topic: `/` and the iceoryx2 service name the stream was received on
+    /// (`ipc_topics`). Part of the file format: a recording names its channels by it.
     pub fn topic(self) -> &'static str {
         match self {
-            Stream::HwSensors => HwSensorsTopic::RECORDING_NAME,
-            Stream::AmpOutputs => AmpOutputsTopic::RECORDING_NAME,
-            Stream::SafetyOutputs => SafetyOutputsTopic::RECORDING_NAME,
-            Stream::Raw => RawTopic::RECORDING_NAME,
-            Stream::Estimate => EstimateTopic::RECORDING_NAME,
-            Stream::Command => CommandTopic::RECORDING_NAME,
-            Stream::Safety => SafetyStatusTopic::RECORDING_NAME,
-            Stream::Clock => ClockTopic::RECORDING_NAME,
-            Stream::Truth => GroundTruthTopic::RECORDING_NAME,
-            Stream::Event => OperatorEventTopic::RECORDING_NAME,
-            Stream::SupervisorCycle => SupervisorCycleTopic::RECORDING_NAME,
-            Stream::Recorder => RecorderStatusTopic::RECORDING_NAME,
+            Stream::HwSensors => "/exo/hw/sensors",
+            Stream::AmpOutputs => "/exo/hw/amp",
+            Stream::SafetyOutputs => "/exo/hw/safety_out",
+            Stream::Raw => "/exo/raw",
+            Stream::Estimate => "/exo/estimate",
+            Stream::Command => "/exo/command",
+            Stream::Safety => "/exo/safety",
+            Stream::Clock => "/exo/sim/clock",
+            Stream::Truth => "/exo/sim/truth",
+            Stream::Event => "/exo/events",
+            Stream::SupervisorCycle => "/exo/supervisor/cycle",
+            Stream::Recorder => "/exo/recorder/status",
         }
     }
 

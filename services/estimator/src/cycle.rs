@@ -3,7 +3,7 @@
 
 use anyhow::Result;
 use cycle::{Clock, IDLE_WAIT, RxPort, Shell, TxPort};
-use ipc_types::topics::CONTROL_BUFFER;
+use ipc_types::CONTROL_BUFFER;
 use ipc_types::{Estimate, RawSensors};
 
 use crate::Estimator;
