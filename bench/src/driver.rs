@@ -2,14 +2,15 @@
 //! of [`crate::exercise`] over iceoryx2 request-response, and the safety status (plus, where a
 //! run needs it, the ground truth) as an operator's display would subscribe to them.
 
-use ipc_types::StackService;
+use ipc_topics::StackService;
 use std::time::Duration;
 
 use anyhow::Result;
 use exo_config::LoadedConfig;
 use iceoryx2::node::Node;
-use ipc_types::requests::{ControllerService, OperatorService, SimRequest, SimService, sim_kind};
-use ipc_types::topics::{GroundTruthTopic, RECORDER_BUFFER, SafetyStatusTopic};
+use ipc_topics::requests::{ControllerService, OperatorService, SimService};
+use ipc_topics::topics::{GroundTruthTopic, RECORDER_BUFFER, SafetyStatusTopic};
+use ipc_types::requests::{SimRequest, sim_kind};
 use ipc_types::{GroundTruth, SafetyState, SafetyStatus, input_bits};
 use service_common::{Client, Receiver, create_node, iceoryx_config};
 

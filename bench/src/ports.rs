@@ -135,8 +135,8 @@ impl TopicId {
     /// recorder-sized buffer for the observer and the driver.
     pub fn buffer(self, subscriber: Role) -> usize {
         match subscriber {
-            Role::Observer | Role::Driver => ipc_types::topics::RECORDER_BUFFER,
-            _ => ipc_types::topics::CONTROL_BUFFER,
+            Role::Observer | Role::Driver => ipc_topics::topics::RECORDER_BUFFER,
+            _ => ipc_topics::topics::CONTROL_BUFFER,
         }
     }
 }

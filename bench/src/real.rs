@@ -8,10 +8,10 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow, bail};
 use exoctl::stack::{SIM_SERVICES, Stack};
-use ipc_types::ServiceId;
-use ipc_types::topics::{
+use ipc_topics::topics::{
     AmpOutputsTopic, CommandTopic, EstimateTopic, HwSensorsTopic, RECORDER_BUFFER, RawTopic,
 };
+use ipc_types::ServiceId;
 use service_common::{Receiver, create_node, iceoryx_config, monotonic_ns};
 
 use crate::deployment::{self, Deployment};
@@ -48,7 +48,7 @@ type StackTaps = ChainTaps<
     Receiver<CommandTopic>,
 >;
 
-fn open_stack_taps(node: &iceoryx2::node::Node<ipc_types::StackService>) -> Result<StackTaps> {
+fn open_stack_taps(node: &iceoryx2::node::Node<ipc_topics::StackService>) -> Result<StackTaps> {
     Ok(ChainTaps {
         hw: Receiver::open_instrument(node, RECORDER_BUFFER)?,
         raw: Receiver::open_instrument(node, RECORDER_BUFFER)?,

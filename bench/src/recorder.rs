@@ -6,9 +6,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Result, bail};
 use exoctl::stack::{RECORDER, SIM_SERVICES};
+use ipc_topics::recorder::RecorderStatusTopic;
+use ipc_topics::topics::RECORDER_BUFFER;
 use ipc_types::RecorderStatus;
-use ipc_types::recorder::RecorderStatusTopic;
-use ipc_types::topics::RECORDER_BUFFER;
 use serde_json::{Value, json};
 use service_common::{Receiver, create_node, iceoryx_config};
 

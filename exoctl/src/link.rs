@@ -7,25 +7,27 @@
 //! Why: every client takes one of a request service's few slots. An observer such as
 //! `exoctl status` therefore holds none, and a stop never needs one that others could hold.
 
-use ipc_types::StackService;
+use ipc_topics::StackService;
 use std::cell::OnceCell;
 use std::time::{Duration, Instant};
 
 use anyhow::{Result, anyhow};
 use exo_config::IpcConfig;
 use iceoryx2::node::Node;
-use ipc_types::requests::{
-    ControllerRequest, ControllerResponse, ControllerService, OperatorRequest, OperatorResponse,
-    OperatorService, SimRequest, SimResponse, SimService, SimStopService, SupervisorStopService,
-    controller_kind, operator_kind, sim_kind,
+use ipc_topics::requests::{
+    ControllerService, OperatorService, SimService, SimStopService, SupervisorStopService,
 };
-use ipc_types::tamper::{
-    TamperControllerService, TamperEstimatorService, TamperIoService, TamperRequest,
-    TamperResponse, TamperSupervisorService,
+use ipc_topics::tamper::{
+    TamperControllerService, TamperEstimatorService, TamperIoService, TamperSupervisorService,
 };
-use ipc_types::topics::{
+use ipc_topics::topics::{
     CommandTopic, EstimateTopic, GroundTruthTopic, RECORDER_BUFFER, RawTopic, SafetyStatusTopic,
 };
+use ipc_types::requests::{
+    ControllerRequest, ControllerResponse, OperatorRequest, OperatorResponse, SimRequest,
+    SimResponse, controller_kind, operator_kind, sim_kind,
+};
+use ipc_types::tamper::{TamperRequest, TamperResponse};
 use ipc_types::{
     Command, ControlMode, Estimate, GroundTruth, MAX_JOINTS, PlantFault, RawSensors, SafetyStatus,
     ServiceId,
@@ -184,7 +186,7 @@ impl Requests {
     }
 
     /// `cell`'s client, opened on first use.
-    fn client<'a, S: ipc_types::requests::RequestService>(
+    fn client<'a, S: ipc_topics::requests::RequestService>(
         &'a self,
         cell: &'a OnceCell<Client<S>>,
     ) -> Result<&'a Client<S>> {
@@ -194,7 +196,7 @@ impl Requests {
 
     /// Request kinds whose client is open (for tests: what a command took).
     pub fn open_clients(&self) -> Vec<&'static str> {
-        use ipc_types::requests::RequestService;
+        use ipc_topics::requests::RequestService;
         fn name<S: RequestService>(cell: &OnceCell<Client<S>>) -> Option<&'static str> {
             cell.get().map(|_| S::NAME)
         }
@@ -427,7 +429,7 @@ impl Link {
 
 #[cfg(test)]
 mod tests {
-    use ipc_types::requests::RequestService;
+    use ipc_topics::requests::RequestService;
     use service_common::{Server, client_count};
 
     use super::*;

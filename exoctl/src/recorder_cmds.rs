@@ -7,8 +7,9 @@ use std::time::{Duration, Instant};
 
 use exoctl::link::{Latest, Observers};
 use exoctl::replay::replay;
-use ipc_types::recorder::{RecorderStatus, RecorderStatusTopic, recorder_flag_bits};
-use ipc_types::topics::CONTROL_BUFFER;
+use ipc_topics::recorder::RecorderStatusTopic;
+use ipc_topics::topics::CONTROL_BUFFER;
+use ipc_types::recorder::{RecorderStatus, recorder_flag_bits};
 use recording::Stream;
 use recording::key::RecordingKey;
 use recording::recover::{default_output, recover};

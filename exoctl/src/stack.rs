@@ -497,7 +497,7 @@ pub const RECORDER_READY_WAIT: Duration = Duration::from_secs(5);
 /// Waits until the recorder `pid` of the deployment configured in `config` publishes its
 /// heartbeat (it does once every subscriber is open). False after `timeout`.
 fn wait_for_recorder(config: &Path, pid: u32, timeout: Duration) -> bool {
-    use ipc_types::recorder::RecorderStatusTopic;
+    use ipc_topics::recorder::RecorderStatusTopic;
     let Ok(loaded) = exo_config::StackConfig::load(config) else {
         return false;
     };
@@ -509,7 +509,7 @@ fn wait_for_recorder(config: &Path, pid: u32, timeout: Duration) -> bool {
     };
     let Ok(rx) = service_common::Observer::<RecorderStatusTopic>::open(
         &node,
-        ipc_types::topics::CONTROL_BUFFER,
+        ipc_topics::topics::CONTROL_BUFFER,
     ) else {
         return false;
     };

@@ -1,7 +1,7 @@
 //! `exoctl status`: the safety state, the services (with the real-time settings each one has in
 //! effect), the joints and (in simulation) the plant.
 
-use ipc_types::StackService;
+use ipc_topics::StackService;
 use std::collections::HashMap;
 use std::time::{Duration, Instant};
 
@@ -9,8 +9,9 @@ use anyhow::Result;
 use exo_config::LoadedConfig;
 use exoctl::deg;
 use exoctl::link::{Latest, Observers};
-use ipc_types::service_info::{RealtimeNote, ServiceInfo, ServiceInfoTopic, rt_bits};
-use ipc_types::topics::RECORDER_BUFFER;
+use ipc_topics::service_info::ServiceInfoTopic;
+use ipc_topics::topics::RECORDER_BUFFER;
+use ipc_types::service_info::{RealtimeNote, ServiceInfo, rt_bits};
 use ipc_types::{FaultCode, NO_JOINT, SafetyState, ServiceId};
 use serde_json::{Value, json};
 use service_common::realtime::cpu_mask_list;
@@ -151,10 +152,10 @@ pub fn status_json(loaded: &LoadedConfig, link: &Observers, latest: &Latest) -> 
 /// process publishing `exo/safety`, if that one is the supervisor binary; the supervisor's own
 /// verdict is its `foreign_publisher` fault).
 pub fn publishers_json(node: &iceoryx2::node::Node<StackService>) -> Value {
-    use ipc_types::requests::{
+    use ipc_topics::requests::{
         ControllerService, OperatorService, RequestService, SupervisorStopService,
     };
-    use ipc_types::topics::{
+    use ipc_topics::topics::{
         AmpOutputsTopic, CommandTopic, EstimateTopic, HwSensorsTopic, RawTopic, SafetyOutputsTopic,
         SafetyStatusTopic, Topic,
     };

@@ -5,15 +5,17 @@
 //! created itself starts, and a restarted service passes the check against the services that
 //! survived it.
 
-use ipc_types::StackService;
+use ipc_topics::StackService;
 use std::process::Command;
 use std::time::{Duration, Instant};
 
 use exoctl::stack::{ProcessSignal, default_bin_dir};
 use integration_tests::{Deployment, TestStack, deployment, run_bounded};
-use ipc_types::contract::{PubSubContract, RequestResponseContract};
-use ipc_types::requests::{ControllerService, open_or_create_request_service};
-use ipc_types::topics::{CommandTopic, RawTopic, SafetyOutputsTopic, Topic, open_or_create_data};
+use ipc_topics::contract::{PubSubContract, RequestResponseContract};
+use ipc_topics::requests::{ControllerService, open_or_create_request_service};
+use ipc_topics::topics::{
+    CommandTopic, DataFactory, RawTopic, SafetyOutputsTopic, Topic, open_or_create_data,
+};
 use ipc_types::{SafetyState, ServiceId};
 use service_common::{create_node, exit, iceoryx_config};
 
@@ -51,7 +53,7 @@ fn assert_refused(binary: &str, deployment: &Deployment, args: &[&str], expected
 /// room for four publishers (iceoryx2 would open it for anyone asking for one).
 fn precreate_with_four_publishers<T: Topic>(
     node: &iceoryx2::node::Node<StackService>,
-) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<StackService, T::Payload, ()> {
+) -> DataFactory<T> {
     let contract = PubSubContract {
         max_publishers: 4,
         ..PubSubContract::of::<T>()

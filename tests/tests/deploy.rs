@@ -20,9 +20,10 @@ use exoctl::stack::{
     ProcessSignal, SIM_SERVICES, SIM_SERVICES_RECORDED, default_bin_dir, send_signal,
 };
 use integration_tests::{Deployment, TestStack, deployment, repo_root};
+use ipc_topics::service_info::ServiceInfoTopic;
+use ipc_topics::topics::RECORDER_BUFFER;
 use ipc_types::ServiceId;
-use ipc_types::service_info::{ServiceInfo, ServiceInfoTopic};
-use ipc_types::topics::RECORDER_BUFFER;
+use ipc_types::service_info::ServiceInfo;
 use serde_json::Value;
 use service_common::{Receiver, create_node, iceoryx_config};
 

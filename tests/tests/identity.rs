@@ -12,10 +12,11 @@ use std::time::{Duration, Instant};
 use exoctl::link::Latest;
 use exoctl::stack::{ProcessSignal, default_bin_dir};
 use integration_tests::{TestStack, WAIT};
-use ipc_types::recorder::{RecorderStatus, RecorderStatusTopic, recorder_flag_bits};
+use ipc_topics::recorder::RecorderStatusTopic;
+use ipc_topics::topics::RECORDER_BUFFER;
+use ipc_topics::topics::{CommandTopic, RawTopic, SafetyOutputsTopic, SafetyStatusTopic, Topic};
+use ipc_types::recorder::{RecorderStatus, recorder_flag_bits};
 use ipc_types::requests::OperatorResponse;
-use ipc_types::topics::RECORDER_BUFFER;
-use ipc_types::topics::{CommandTopic, RawTopic, SafetyOutputsTopic, SafetyStatusTopic, Topic};
 use ipc_types::{
     Command, FaultCode, RejectReason, SafetyOutputs, SafetyState, ServiceId, alarm_bits, input_bits,
 };

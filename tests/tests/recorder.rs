@@ -11,8 +11,8 @@ use std::time::{Duration, Instant};
 
 use exoctl::stack::{ProcessSignal, default_bin_dir};
 use integration_tests::{TestStack, run_bounded};
-use ipc_types::recorder::RecorderStatusTopic;
-use ipc_types::topics::RECORDER_BUFFER;
+use ipc_topics::recorder::RecorderStatusTopic;
+use ipc_topics::topics::RECORDER_BUFFER;
 use ipc_types::{SafetyState, ServiceId};
 use recording::verify::{VerifyOutcome, verify};
 use serde_json::Value;

@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use exoctl::stack::{ProcessSignal, default_bin_dir};
 use integration_tests::{TestStack, exoctl_status_json, run_bounded};
-use ipc_types::topics::{CommandTopic, SafetyOutputsTopic, SafetyStatusTopic};
+use ipc_topics::topics::{CommandTopic, SafetyOutputsTopic, SafetyStatusTopic};
 use ipc_types::{
     FaultCode, RejectReason, SafetyState, ServiceId, input_bits, io_flag_bits, truth_bits,
 };
@@ -645,8 +645,10 @@ fn is_stopped(pid: u32) -> bool {
 /// observer status opens is on the service-info topic, after those of the main topics.
 fn stall_status_processes(s: &TestStack, n: usize) -> Stalled {
     let subscribers = || {
-        service_common::subscriber_count::<ipc_types::service_info::ServiceInfoTopic>(s.link.node())
-            .expect("service-info topic")
+        service_common::subscriber_count::<ipc_topics::service_info::ServiceInfoTopic>(
+            s.link.node(),
+        )
+        .expect("service-info topic")
     };
     let mut stalled = Stalled {
         children: Vec::new(),
@@ -698,7 +700,7 @@ fn stall_status_processes(s: &TestStack, n: usize) -> Stalled {
     stalled
 }
 
-fn request_clients<S: ipc_types::requests::RequestService>(s: &TestStack) -> usize {
+fn request_clients<S: ipc_topics::requests::RequestService>(s: &TestStack) -> usize {
     service_common::client_count::<S>(s.link.node()).expect("request service")
 }
 
@@ -748,7 +750,9 @@ fn plant_time_of(text: &str) -> u64 {
 
 #[test]
 fn stalled_status_processes_never_lock_out_disable_the_dead_man_or_the_estop() {
-    use ipc_types::requests::{OperatorService, SimService, SimStopService, SupervisorStopService};
+    use ipc_topics::requests::{
+        OperatorService, SimService, SimStopService, SupervisorStopService,
+    };
     let mut s = TestStack::start("lockout", true, &[]);
     s.wait_state(SafetyState::Ready);
     s.enable();

@@ -1,7 +1,7 @@
 //! io process: the only process that touches the robot's electronics (here the sim_plant
 //! backend over iceoryx2). Its cycle is `io::cycle`; this file only wires it.
 
-use ipc_types::StackService;
+use ipc_topics::StackService;
 use std::time::Duration;
 
 use anyhow::Result;
@@ -9,8 +9,8 @@ use iceoryx2::node::Node;
 use io::IoCore;
 use io::cycle::IoPorts;
 use io::hardware::{HardwareBackend, SimBackend};
-use ipc_types::tamper::TamperIoService;
-use ipc_types::topics::{
+use ipc_topics::tamper::TamperIoService;
+use ipc_topics::topics::{
     AmpOutputsTopic, CONTROL_BUFFER, CommandTopic, HwSensorsTopic, RawTopic, SafetyStatusTopic,
 };
 use ipc_types::{AmpOutputs, HwSensors, RawSensors};

@@ -14,7 +14,7 @@
 //! stalled disk therefore stalls only the writer; the stack's publishers never wait for the
 //! recorder (safe overflow), and the recorder uses no publisher slot of any stack topic.
 
-use ipc_types::StackService;
+use ipc_topics::StackService;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
@@ -24,9 +24,9 @@ use anyhow::{Context, Result};
 use crossbeam_channel::{Receiver as QueueRx, RecvTimeoutError, Sender as QueueTx, TrySendError};
 use exo_config::{LoadedConfig, RecorderConfig};
 use iceoryx2::node::Node;
-use ipc_types::events::{OperatorEventTopic, SupervisorCycleTopic};
-use ipc_types::recorder::RecorderStatusTopic;
-use ipc_types::topics::{
+use ipc_topics::events::{OperatorEventTopic, SupervisorCycleTopic};
+use ipc_topics::recorder::RecorderStatusTopic;
+use ipc_topics::topics::{
     AmpOutputsTopic, ClockTopic, CommandTopic, EstimateTopic, GroundTruthTopic, HwSensorsTopic,
     RECORDER_BUFFER, RawTopic, SafetyOutputsTopic, SafetyStatusTopic, Topic,
 };
@@ -432,6 +432,38 @@ fn finish(
             shared.write_error.store(true, Ordering::Relaxed);
             log(NAME, format!("finishing the recording failed: {e}"));
             None
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The MCAP topic a stream's channel is named by (the recording crate's, part of the file
+    /// format) is `/` and the service the receive thread takes it from.
+    #[test]
+    fn every_stream_is_recorded_under_the_name_of_the_service_it_comes_from() {
+        fn recorded<T: Topic>() -> String {
+            format!("/{}", T::NAME)
+        }
+        let pairs = [
+            (Stream::HwSensors, recorded::<HwSensorsTopic>()),
+            (Stream::AmpOutputs, recorded::<AmpOutputsTopic>()),
+            (Stream::SafetyOutputs, recorded::<SafetyOutputsTopic>()),
+            (Stream::Raw, recorded::<RawTopic>()),
+            (Stream::Estimate, recorded::<EstimateTopic>()),
+            (Stream::Command, recorded::<CommandTopic>()),
+            (Stream::Safety, recorded::<SafetyStatusTopic>()),
+            (Stream::Clock, recorded::<ClockTopic>()),
+            (Stream::Truth, recorded::<GroundTruthTopic>()),
+            (Stream::Event, recorded::<OperatorEventTopic>()),
+            (Stream::SupervisorCycle, recorded::<SupervisorCycleTopic>()),
+            (Stream::Recorder, recorded::<RecorderStatusTopic>()),
+        ];
+        assert_eq!(pairs.len(), Stream::ALL.len());
+        for (stream, name) in pairs {
+            assert_eq!(stream.topic(), name, "{stream:?}");
         }
     }
 }

@@ -1,18 +1,19 @@
 //! sim_plant process: runs the simulated robot and its electronics on iceoryx2. Its cycle
 //! (real time or lockstep, paced or not) is `sim_plant::cycle`; this file only wires it.
 
-use ipc_types::StackService;
+use ipc_topics::StackService;
 use std::time::Duration;
 
 use anyhow::Result;
 use exo_config::SimMode;
 use iceoryx2::node::Node;
-use ipc_types::events::{EventStamp, OperatorEvent, OperatorEventTopic};
-use ipc_types::requests::{SimService, SimStopService};
-use ipc_types::topics::{
+use ipc_topics::events::OperatorEventTopic;
+use ipc_topics::requests::{SimService, SimStopService};
+use ipc_topics::topics::{
     AmpOutputsTopic, CONTROL_BUFFER, ClockTopic, GroundTruthTopic, HwSensorsTopic,
     SafetyOutputsTopic,
 };
+use ipc_types::events::{EventStamp, OperatorEvent};
 use service_common::{
     MonotonicClock, Presence, Receiver, Sender, Server, log, monotonic_ns, termination_requested,
 };

@@ -3,23 +3,24 @@
 //! `supervisor::cycle`; this file wires it to iceoryx2 and keeps what only a process has: the
 //! request servers, the state file, the audit records and the configuration check.
 
-use ipc_types::StackService;
+use ipc_topics::StackService;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 use iceoryx2::node::Node;
-use ipc_types::events::{
-    EventStamp, OperatorEvent, OperatorEventTopic, SupervisorCycle, SupervisorCycleTopic,
-};
-use ipc_types::recorder::RecorderStatusTopic;
-use ipc_types::requests::{OperatorService, SupervisorStopService, operator_kind};
-use ipc_types::service_info::{ServiceInfo, ServiceInfoTopic};
-use ipc_types::tamper::TamperSupervisorService;
-use ipc_types::topics::Topic;
-use ipc_types::topics::{
+use ipc_topics::events::{OperatorEventTopic, SupervisorCycleTopic};
+use ipc_topics::recorder::RecorderStatusTopic;
+use ipc_topics::requests::{OperatorService, SupervisorStopService};
+use ipc_topics::service_info::ServiceInfoTopic;
+use ipc_topics::tamper::TamperSupervisorService;
+use ipc_topics::topics::Topic;
+use ipc_topics::topics::{
     CONTROL_BUFFER, ClockTopic, CommandTopic, EstimateTopic, RECORDER_BUFFER, RawTopic,
     SafetyOutputsTopic, SafetyStatusTopic,
 };
+use ipc_types::events::{EventStamp, OperatorEvent, SupervisorCycle};
+use ipc_types::requests::operator_kind;
+use ipc_types::service_info::ServiceInfo;
 use ipc_types::{SafetyOutputs, SafetyStatus, ServiceId};
 use service_common::identity::ForeignProcess;
 use service_common::shell::ServiceShell;
