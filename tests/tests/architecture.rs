@@ -1,17 +1,14 @@
-//! The dependency rules of ARCHITECTURE.md, checked over `cargo metadata`.
+//! The dependency rules of ARCHITECTURE.md, checked over `cargo metadata`: the direct
+//! dependencies of the workspace's crates, and for the pure cores everything they compile
+//! (the resolved graph).
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::process::Command;
 
-fn workspace_metadata() -> serde_json::Value {
+fn cargo_metadata(extra: &[&str]) -> serde_json::Value {
     let out = Command::new(env!("CARGO"))
-        .args([
-            "metadata",
-            "--format-version",
-            "1",
-            "--no-deps",
-            "--offline",
-        ])
+        .args(["metadata", "--format-version", "1", "--offline"])
+        .args(extra)
         .current_dir(integration_tests::repo_root())
         .output()
         .expect("cargo metadata runs");
@@ -21,6 +18,91 @@ fn workspace_metadata() -> serde_json::Value {
         String::from_utf8_lossy(&out.stderr)
     );
     serde_json::from_slice(&out.stdout).expect("metadata is JSON")
+}
+
+fn workspace_metadata() -> serde_json::Value {
+    cargo_metadata(&["--no-deps"])
+}
+
+/// The machine's target triple, as cargo reports it (`host: ...` of `cargo -vV`).
+fn host_triple() -> String {
+    let out = Command::new(env!("CARGO"))
+        .arg("-vV")
+        .output()
+        .expect("cargo -vV runs");
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    text.lines()
+        .find_map(|l| l.strip_prefix("host: "))
+        .unwrap_or_else(|| panic!("no host in cargo -vV: {text}"))
+        .to_string()
+}
+
+/// The resolved dependency graph of the workspace for this machine's target: package name ->
+/// the names of what it needs to build (normal and build dependencies, not dev ones).
+/// Filtered to the host's platform, so that `--offline` needs no crate of another platform.
+fn resolved_build_graph() -> BTreeMap<String, BTreeSet<String>> {
+    let v = cargo_metadata(&["--filter-platform", &host_triple()]);
+    let names: BTreeMap<&str, &str> = v["packages"]
+        .as_array()
+        .expect("packages")
+        .iter()
+        .map(|p| {
+            (
+                p["id"].as_str().expect("id"),
+                p["name"].as_str().expect("name"),
+            )
+        })
+        .collect();
+    let mut graph: BTreeMap<String, BTreeSet<String>> = BTreeMap::new();
+    for node in v["resolve"]["nodes"].as_array().expect("resolve nodes") {
+        let name = names[node["id"].as_str().expect("node id")];
+        let deps = node["deps"]
+            .as_array()
+            .expect("deps")
+            .iter()
+            .filter(|d| {
+                d["dep_kinds"]
+                    .as_array()
+                    .expect("dep_kinds")
+                    .iter()
+                    .any(|k| k["kind"].is_null() || k["kind"] == "build")
+            })
+            .map(|d| names[d["pkg"].as_str().expect("dep pkg")].to_string());
+        graph.entry(name.to_string()).or_default().extend(deps);
+    }
+    graph
+}
+
+/// The first crate `forbidden` says no to that `root` reaches in `graph`, with the chain of
+/// dependencies that leads to it (root first).
+fn forbidden_path(
+    graph: &BTreeMap<String, BTreeSet<String>>,
+    root: &str,
+    forbidden: impl Fn(&str) -> bool,
+) -> Option<Vec<String>> {
+    let mut came_from: BTreeMap<&str, &str> = BTreeMap::new();
+    let mut queue = std::collections::VecDeque::from([root]);
+    while let Some(at) = queue.pop_front() {
+        for dep in graph.get(at).into_iter().flatten() {
+            let dep = dep.as_str();
+            if dep == root || came_from.contains_key(dep) {
+                continue;
+            }
+            came_from.insert(dep, at);
+            if forbidden(dep) {
+                let mut chain = vec![dep.to_string()];
+                let mut step = dep;
+                while let Some(&before) = came_from.get(step) {
+                    chain.push(before.to_string());
+                    step = before;
+                }
+                chain.reverse();
+                return Some(chain);
+            }
+            queue.push_back(dep);
+        }
+    }
+    None
 }
 
 fn workspace_dependencies() -> BTreeMap<String, BTreeSet<String>> {
@@ -50,29 +132,89 @@ const SERVICES: [&str; 6] = [
     "recorder",
 ];
 
-/// Crates that open, name or wire iceoryx2 ports: only the processes may use them.
+/// The pure crates: the service cores, the port traits, the robot model, the configuration,
+/// the recording format, the in-process wiring of the cores, and the wire types they share.
+/// None of them may compile iceoryx2 or anything that wires it, not even through another crate.
+const PURE: [&str; 12] = [
+    "io",
+    "estimator",
+    "controller",
+    "supervisor",
+    "sim_plant",
+    "recorder",
+    "cycle",
+    "robot_model",
+    "exo_config",
+    "recording",
+    "inproc",
+    "ipc_types",
+];
+
+/// Crates that open, name or wire iceoryx2 ports: only the processes and tools may use them.
 fn is_ipc_wiring(dependency: &str) -> bool {
     dependency.starts_with("iceoryx2")
         || dependency == "service_common"
+        || dependency == "ipc_topics"
         || dependency == "ipc_service"
 }
 
 #[test]
-fn ipc_types_depends_on_nothing_but_iceoryx2_and_the_service_type() {
+fn the_wire_types_depend_on_nothing_and_the_transport_on_iceoryx2_and_them() {
     let deps = workspace_dependencies();
-    let ipc = &deps["ipc_types"];
+    let wire = &deps["ipc_types"];
+    assert!(wire.is_empty(), "ipc_types depends on {wire:?}");
+    let topics = &deps["ipc_topics"];
     assert_eq!(
-        ipc.iter().collect::<Vec<_>>(),
-        vec!["iceoryx2", "ipc_service"],
-        "ipc_types depends on {ipc:?}"
+        topics.iter().collect::<Vec<_>>(),
+        vec!["iceoryx2", "ipc_service", "ipc_types"],
+        "ipc_topics depends on {topics:?}"
     );
     let service = &deps["ipc_service"];
     assert!(
         service
             .iter()
-            .all(|d| d.starts_with("iceoryx2") || d == "libc"),
+            .all(|d| d.starts_with("iceoryx2") || d == "libc" || d == "ipc_types"),
         "ipc_service depends on {service:?}"
     );
+}
+
+#[test]
+fn no_pure_crate_reaches_iceoryx2_through_any_dependency() {
+    let graph = resolved_build_graph();
+    for core in PURE {
+        assert!(
+            graph.contains_key(core),
+            "{core} is not in the resolved graph"
+        );
+        if let Some(chain) = forbidden_path(&graph, core, is_ipc_wiring) {
+            panic!("{core} compiles {}", chain.join(" -> "));
+        }
+    }
+}
+
+#[test]
+fn the_transitive_check_finds_a_crate_several_dependencies_away() {
+    // The check above passes on a clean tree; here it must name a dependency that only a
+    // dependency of a dependency brings in, and the way there.
+    let graph: BTreeMap<String, BTreeSet<String>> = [
+        ("core", vec!["model", "anyhow"]),
+        ("model", vec!["helper"]),
+        ("helper", vec!["iceoryx2-bb-posix"]),
+        ("anyhow", vec![]),
+    ]
+    .into_iter()
+    .map(|(k, v)| (k.to_string(), v.into_iter().map(str::to_string).collect()))
+    .collect();
+    assert_eq!(
+        forbidden_path(&graph, "core", is_ipc_wiring),
+        Some(vec![
+            "core".to_string(),
+            "model".to_string(),
+            "helper".to_string(),
+            "iceoryx2-bb-posix".to_string()
+        ])
+    );
+    assert_eq!(forbidden_path(&graph, "model", |d| d == "anyhow"), None);
 }
 
 #[test]
@@ -132,8 +274,8 @@ fn no_service_depends_on_another_service() {
 
 #[test]
 fn the_service_cores_and_their_ports_do_no_ipc_only_the_processes_do() {
-    // The cores reach iceoryx2 only through ipc_types' payload types (their ZeroCopySend
-    // derive); the ports they run over are the cycle crate's traits, which iceoryx2 (in
+    // The cores share only ipc_types' plain payload types (no IPC at all: the transport is
+    // ipc_topics'); the ports they run over are the cycle crate's traits, which iceoryx2 (in
     // service_common), the benchmark's transports and the unit tests' memory implement.
     let deps = workspace_dependencies();
     for s in SERVICES.iter().chain(&["cycle"]) {
