@@ -30,6 +30,9 @@ use iceoryx2_cal::{
 pub mod futex;
 pub mod futex_event;
 pub mod parent_death;
+pub mod wire;
+
+pub use wire::Wire;
 
 use futex_event::{FutexEvent, FutexMgmt};
 

@@ -224,9 +224,13 @@ mod tests {
     #[test]
     fn iceoryx2s_routine_dead_node_clean_up_is_info_and_its_chatter_debug() {
         use iceoryx2_log::LogLevel as L;
-        let dead = "Detected dead node 3000043ae in service bcdd41. Trying to cleanup stale resources.";
+        let dead =
+            "Detected dead node 3000043ae in service bcdd41. Trying to cleanup stale resources.";
         assert_eq!(bridged_level(L::Warn, dead), Level::INFO);
-        assert_eq!(bridged_level(L::Warn, "Unable to open the service"), Level::WARN);
+        assert_eq!(
+            bridged_level(L::Warn, "Unable to open the service"),
+            Level::WARN
+        );
         assert_eq!(bridged_level(L::Error, dead), Level::ERROR);
         assert_eq!(bridged_level(L::Fatal, "x"), Level::ERROR);
         assert_eq!(bridged_level(L::Info, "x"), Level::DEBUG);

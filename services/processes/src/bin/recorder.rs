@@ -6,15 +6,15 @@
 //! SIGTERM/SIGINT, which finish the file. The recorder takes no publisher slot of any stack
 //! topic, and no publisher of the stack ever waits for it (safe overflow).
 
-use ipc_types::StackService;
+use ipc_topics::StackService;
 use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use exo_config::LoadedConfig;
 use iceoryx2::node::Node;
-use ipc_types::events::{OperatorEventTopic, SupervisorCycleTopic};
-use ipc_types::recorder::RecorderStatusTopic;
-use ipc_types::topics::{
+use ipc_topics::events::{OperatorEventTopic, SupervisorCycleTopic};
+use ipc_topics::recorder::RecorderStatusTopic;
+use ipc_topics::topics::{
     AmpOutputsTopic, ClockTopic, CommandTopic, EstimateTopic, GroundTruthTopic, HwSensorsTopic,
     RECORDER_BUFFER, RawTopic, SafetyOutputsTopic, SafetyStatusTopic, Topic,
 };
@@ -107,4 +107,38 @@ fn run(loaded: &LoadedConfig, node: &Node<StackService>) -> Result<()> {
     let setup = recorder::Setup::from_config(cfg, session, key, dir);
     recorder::run(setup, &taps, &status, MonotonicClock, &mut shell, log_line)?;
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ipc_topics::topics::{GroundTruthTopic, Topic};
+    use recording::Stream;
+
+    /// The MCAP topic a stream's channel is named by (the recording crate's, part of the file
+    /// format) is `/` and the service the receive side takes it from.
+    #[test]
+    fn every_stream_is_recorded_under_the_name_of_the_service_it_comes_from() {
+        fn recorded<T: Topic>() -> String {
+            format!("/{}", T::NAME)
+        }
+        let pairs = [
+            (Stream::HwSensors, recorded::<HwSensorsTopic>()),
+            (Stream::AmpOutputs, recorded::<AmpOutputsTopic>()),
+            (Stream::SafetyOutputs, recorded::<SafetyOutputsTopic>()),
+            (Stream::Raw, recorded::<RawTopic>()),
+            (Stream::Estimate, recorded::<EstimateTopic>()),
+            (Stream::Command, recorded::<CommandTopic>()),
+            (Stream::Safety, recorded::<SafetyStatusTopic>()),
+            (Stream::Clock, recorded::<ClockTopic>()),
+            (Stream::Truth, recorded::<GroundTruthTopic>()),
+            (Stream::Event, recorded::<OperatorEventTopic>()),
+            (Stream::SupervisorCycle, recorded::<SupervisorCycleTopic>()),
+            (Stream::Recorder, recorded::<RecorderStatusTopic>()),
+        ];
+        assert_eq!(pairs.len(), Stream::ALL.len());
+        for (stream, name) in pairs {
+            assert_eq!(stream.topic(), name, "{stream:?}");
+        }
+    }
 }

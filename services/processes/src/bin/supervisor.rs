@@ -5,20 +5,22 @@
 //! gathers the facts only a process can see: who publishes on the control topics, which
 //! services are alive.
 
-use ipc_types::StackService;
+use ipc_topics::StackService;
 
 use anyhow::{Context, Result};
 use iceoryx2::node::Node;
-use ipc_types::events::{OperatorEventTopic, SupervisorCycleTopic};
-use ipc_types::recorder::RecorderStatusTopic;
-use ipc_types::requests::{OperatorService, SupervisorStopService, operator_kind};
-use ipc_types::service_info::{ServiceInfo, ServiceInfoTopic};
-use ipc_types::tamper::TamperSupervisorService;
-use ipc_types::topics::Topic;
-use ipc_types::topics::{
+use ipc_topics::events::{OperatorEventTopic, SupervisorCycleTopic};
+use ipc_topics::recorder::RecorderStatusTopic;
+use ipc_topics::requests::{OperatorService, SupervisorStopService};
+use ipc_topics::service_info::ServiceInfoTopic;
+use ipc_topics::tamper::TamperSupervisorService;
+use ipc_topics::topics::Topic;
+use ipc_topics::topics::{
     CONTROL_BUFFER, ClockTopic, CommandTopic, EstimateTopic, RECORDER_BUFFER, RawTopic,
     SafetyOutputsTopic, SafetyStatusTopic,
 };
+use ipc_types::requests::operator_kind;
+use ipc_types::service_info::ServiceInfo;
 use ipc_types::{RejectReason, SafetyOutputs, SafetyStatus, ServiceId};
 use service_common::identity::ForeignProcess;
 use service_common::shell::ServiceShell;
