@@ -183,6 +183,10 @@ struct StallWatch {
     commands_missed: Option<u64>,
     command_run: u64,
     gaps: VecDeque<Gap>,
+    /// The latest the plant woke over the whole run (real time), ns: set beside the probe.
+    plant_late_max_ns: u64,
+    /// The largest gap of the whole run (the bounded `gaps` may have let it go).
+    largest: Option<Gap>,
 }
 
 impl StallWatch {
@@ -195,7 +199,27 @@ impl StallWatch {
     }
 
     fn push(&mut self, gap: Gap) {
+        if self.largest.is_none_or(|l| gap.gap_ns > l.gap_ns) {
+            self.largest = Some(gap);
+        }
         push_bounded(&mut self.gaps, gap, 512);
+    }
+
+    /// The worst lateness of the run and where it showed: the plant's latest wake-up or the
+    /// largest gap, runs still open included (`None`: nothing was late at all).
+    fn worst(&self) -> Option<(u64, &'static str)> {
+        let now = self.last.map_or(0, |l| l.0);
+        let open = self.largest_near(now, 0, 0).filter(|g| g.t_ns == now);
+        let plant = (self.plant_late_max_ns > 0).then_some(Gap {
+            t_ns: now,
+            source: "the plant's own wake-up (the cycle's clock)",
+            gap_ns: self.plant_late_max_ns,
+        });
+        [self.largest, open, plant]
+            .into_iter()
+            .flatten()
+            .max_by_key(|g| g.gap_ns)
+            .map(|g| (g.gap_ns, g.source))
     }
 
     /// A run of `run` missed cycles that ended at `t_ns` becomes a gap.
@@ -215,6 +239,7 @@ impl StallWatch {
         let now = t.header.t_ns;
         if self.real_time {
             let late = t.wall_ns.saturating_sub(now);
+            self.plant_late_max_ns = self.plant_late_max_ns.max(late);
             if late > self.period_ns {
                 self.push(Gap {
                     t_ns: now,
@@ -653,7 +678,7 @@ pub fn run(
     let logs = dir.join("logs");
     // The demo records by default, into its own folder beside its logs.
     let recordings = dir.join("recordings");
-    let (stack, effective) = start_sim_stack(
+    let (stack, effective, machine) = start_sim_stack(
         config_path,
         loaded,
         pacing,
@@ -679,32 +704,6 @@ pub fn run(
         },
         loaded: &effective,
     };
-    // In real time every cycle service measures the machine before its first cycle: say what
-    // it found before the exercise starts.
-    let mut probe = serde_json::Value::Null;
-    if real_time {
-        let started = std::time::Instant::now();
-        let wait = Duration::from_millis(effective.config.realtime.probe_ms * 3 + 10_000);
-        loop {
-            let _ = demo.poll();
-            match crate::status::probe_summary(&effective, Duration::from_millis(300)) {
-                Ok(Some((text, figures))) => {
-                    eprintln!("demo: {text}");
-                    probe = figures;
-                    break;
-                }
-                Ok(None) if started.elapsed() < wait => {}
-                Ok(None) => {
-                    eprintln!("demo: the services' wake-up probes did not arrive in {wait:?}");
-                    break;
-                }
-                Err(e) => {
-                    eprintln!("demo: the wake-up probes could not be read: {e:#}");
-                    break;
-                }
-            }
-        }
-    }
     let outcome = demo.exercise();
     let was_enabled_to_end = outcome.is_ok() && demo.state_is(SafetyState::Enabled);
     demo.shut_down();
@@ -751,6 +750,22 @@ pub fn run(
         stop_cause(fault, joint, t_ns, gap, budget_ns)
     });
     let achieved = demo.stats.achieved_factor();
+    // The probe (before the stack started) beside the worst the run itself showed.
+    let beside_run = machine.as_ref().map(|m| {
+        let (late_ns, place) = demo
+            .stats
+            .stalls
+            .worst()
+            .map_or((0, None), |(l, w)| (l, Some(w)));
+        crate::probe::compare(&m.figures(), late_ns, place)
+    });
+    let probe = machine.as_ref().map_or(serde_json::Value::Null, |m| {
+        let mut v = m.to_json();
+        v["run"] = beside_run
+            .as_ref()
+            .map_or(serde_json::Value::Null, |c| c.to_json());
+        v
+    });
     let summary = json!({
         "ok": ok,
         "error": error,
@@ -781,6 +796,9 @@ pub fn run(
     });
     if let Some(c) = &cause {
         eprintln!("demo: stopped: {}", c.text);
+    }
+    if let Some(c) = &beside_run {
+        eprintln!("demo: {}", c.text);
     }
     if as_json {
         exoctl::outln!("{}", serde_json::to_string(&summary)?);
@@ -879,6 +897,35 @@ mod tests {
         let mut lockstep = StallWatch::new(MS, false);
         lockstep.observe_truth(&truth(200, 90_000, 0));
         assert_eq!(lockstep.largest_near(200 * MS, 10 * MS, 10 * MS), None);
+    }
+
+    #[test]
+    fn the_worst_of_a_run_is_its_largest_lateness_wherever_it_showed() {
+        let mut watch = StallWatch::new(MS, true);
+        assert_eq!(watch.worst(), None, "nothing observed");
+        // The plant wakes a little late (under a period: no gap), then io misses 5 cycles.
+        watch.observe_truth(&truth(100, 100, 0));
+        assert_eq!(watch.worst(), None, "on time");
+        watch.observe_truth(&truth(101, 101, 0));
+        let mut late = truth(102, 102, 0);
+        late.wall_ns += MS / 2;
+        watch.observe_truth(&late);
+        assert_eq!(
+            watch.worst(),
+            Some((MS / 2, "the plant's own wake-up (the cycle's clock)"))
+        );
+        watch.observe_truth(&truth(103, 103, 5));
+        assert_eq!(
+            watch.worst(),
+            Some((5 * MS, "io's output to the amplifiers")),
+            "a run still open counts"
+        );
+        watch.observe_truth(&truth(104, 104, 5));
+        // Hundreds of small gaps later the largest is still the one of the run.
+        for i in 0..600 {
+            watch.observe_truth(&truth(200 + 2 * i, 200 + 2 * i + 2, 5));
+        }
+        assert_eq!(watch.worst().map(|w| w.0), Some(5 * MS));
     }
 
     #[test]

@@ -1,6 +1,7 @@
 //! exoctl: the operator and developer command line of the exo stack.
 
 mod demo;
+mod probe;
 mod recorder_cmds;
 mod status;
 
@@ -243,6 +244,15 @@ enum Cmd {
         #[arg(long)]
         bin_dir: Option<PathBuf>,
     },
+    /// Measure how late this machine wakes io's real-time thread: for `realtime.probe_ms`, in
+    /// this process with io's real-time settings (priority, CPUs, memory lock, CPU idle latency
+    /// request), against the staleness budget. Refused while a stack of the deployment runs and
+    /// for a configuration in simulated time. Never changes what the stack does.
+    Probe {
+        /// One JSON object (figures in ns, `realtime`, `realtime_complete`) instead of the line.
+        #[arg(long)]
+        json: bool,
+    },
     /// Bring up the simulated robot with its recorder, press the dead-man, enable, run a reach
     /// exercise of minimum-jerk moves, disable and shut down; report tracking, cycles, missed
     /// cycles, faults and the real-time factor. Exits 0 when the exercise completed without a
@@ -390,6 +400,7 @@ fn run(cli: &Cli, config: &Path, loaded: &LoadedConfig) -> Result<i32> {
             pacing,
             bin_dir,
         } => demo::run(config, loaded, *json, pacing, bin_dir.as_deref()),
+        Cmd::Probe { json } => probe::run(config, loaded, *json),
     }
 }
 
@@ -550,7 +561,9 @@ pub(crate) fn ensure_no_stack_running(loaded: &LoadedConfig) -> Result<()> {
 }
 
 /// Starts the simulated stack with its recorder, paced as `pacing` says; `recordings` overrides
-/// `recorder.directory`. Returns the stack and the effective configuration it runs with.
+/// `recorder.directory`. Returns the stack, the effective configuration it runs with, and in
+/// real time the wake-up probe measured before the stack started (`None` where it was off or
+/// failed; why is printed).
 pub(crate) fn start_sim_stack(
     config_path: &Path,
     loaded: &LoadedConfig,
@@ -559,7 +572,7 @@ pub(crate) fn start_sim_stack(
     logs: ServiceLogs,
     dir: &Path,
     recordings: Option<&Path>,
-) -> Result<(Stack, LoadedConfig)> {
+) -> Result<(Stack, LoadedConfig, Option<probe::MachineProbe>)> {
     if !loaded.config.io.backend.is_simulated() {
         bail!(
             "{}: key `io.backend` has value {:?}: this runs the simulated plant, which needs \
@@ -588,8 +601,24 @@ pub(crate) fn start_sim_stack(
         Some(d) => d.to_path_buf(),
         None => default_bin_dir()?,
     };
+    // The machine, measured before the stack's start-up competes with the probe for the CPU.
+    let rt = &effective_loaded.config;
+    let machine = if rt.timing().is_real_time() && rt.realtime.probe_ms > 0 {
+        match probe::measure_in_child(&effective, rt.realtime.probe_ms) {
+            Ok(p) => {
+                eprintln!("exoctl: {}", p.describe());
+                Some(p)
+            }
+            Err(e) => {
+                eprintln!("exoctl: no wake-up probe: {e:#}");
+                None
+            }
+        }
+    } else {
+        None
+    };
     let stack = Stack::start(&bin_dir, &effective, &SIM_SERVICES_RECORDED, logs)?;
-    Ok((stack, effective_loaded))
+    Ok((stack, effective_loaded, machine))
 }
 
 /// One line about how the stack is paced, for the operator.
@@ -614,7 +643,7 @@ fn up(
     bin_dir: Option<&Path>,
 ) -> Result<i32> {
     let dir = run_dir("up");
-    let (mut stack, effective) = start_sim_stack(
+    let (mut stack, effective, _probe) = start_sim_stack(
         config_path,
         loaded,
         pacing,
@@ -648,19 +677,9 @@ fn up(
         loaded.config.ipc.prefix,
         pacing_text(&effective)
     );
-    let mut probe_reported = !effective.config.timing().is_real_time();
     while !termination_requested() {
         for event in stack.supervise() {
             eprintln!("exoctl: {event}");
-        }
-        if !probe_reported {
-            // The services measure the machine before their first real-time cycle.
-            if let Ok(Some((text, _))) =
-                status::probe_summary(&effective, Duration::from_millis(200))
-            {
-                eprintln!("exoctl: {text}");
-                probe_reported = true;
-            }
         }
         std::thread::sleep(Duration::from_millis(50));
     }

@@ -299,9 +299,6 @@ fn print_text(report: &Value) {
             if let Some(timing) = s["realtime"]["timing"]["text"].as_str() {
                 exoctl::outln!("  {:<11} timing: {timing}", "");
             }
-            if let Some(probe) = s["realtime"]["wake_up_probe"]["text"].as_str() {
-                exoctl::outln!("  {:<11} wake-up probe: {probe}", "");
-            }
             if let Some(hash) = s["config_hash"].as_str() {
                 let differs = if s["config_agrees"] == Value::Bool(false) {
                     " (DIFFERS from the supervisor's)"
@@ -423,7 +420,6 @@ pub fn realtime_json(info: &ServiceInfo) -> Value {
         },
         "rtprio_limit": info.rtprio_limit,
         "memlock_limit_kib": (info.memlock_limit_kib != u64::MAX).then_some(info.memlock_limit_kib),
-        "wake_up_probe": WakeupProbe::from_info(info).map_or(Value::Null, |p| probe_json(&p)),
         "timing": timing_json(info),
     })
 }
@@ -455,7 +451,7 @@ pub fn timing_json(info: &ServiceInfo) -> Value {
     })
 }
 
-/// A wake-up probe's figures as JSON (milliseconds), with the sentence the service logged.
+/// A wake-up probe's figures as JSON (milliseconds), with the sentence for the operator.
 pub fn probe_json(p: &WakeupProbe) -> Value {
     let ms = |ns: u64| ns as f64 * 1e-6;
     json!({
@@ -473,45 +469,6 @@ pub fn probe_json(p: &WakeupProbe) -> Value {
         },
         "text": p.describe(),
     })
-}
-
-/// The cycle services' wake-up probes, once every live cycle service of the stack has published
-/// one (waiting up to `timeout` for their reports): the worst of them in one sentence, and each
-/// service's figures. `None` while a cycle service has not reported its probe yet.
-pub fn probe_summary(loaded: &LoadedConfig, timeout: Duration) -> Result<Option<(String, Value)>> {
-    let iox = service_common::iceoryx_config(&loaded.config.ipc)?;
-    let node = service_common::create_node("exoctl", &iox)?;
-    let infos = gather_service_info(&node, &iox, timeout)?;
-    let cycle = [
-        ServiceId::SimPlant,
-        ServiceId::Io,
-        ServiceId::Estimator,
-        ServiceId::Controller,
-        ServiceId::Supervisor,
-    ];
-    let mut probes = Vec::new();
-    for id in cycle {
-        match infos.get(id.name()).and_then(WakeupProbe::from_info) {
-            Some(p) => probes.push((id, p)),
-            None => return Ok(None),
-        }
-    }
-    let Some((worst_id, worst)) = probes.iter().max_by_key(|(_, p)| p.max_late_ns) else {
-        return Ok(None);
-    };
-    let per_service: serde_json::Map<String, Value> = probes
-        .iter()
-        .map(|(id, p)| (id.name().to_string(), probe_json(p)))
-        .collect();
-    Ok(Some((
-        format!(
-            "wake-up probe ({} services, worst {}): {}",
-            probes.len(),
-            worst_id.name(),
-            worst.describe()
-        ),
-        Value::Object(per_service),
-    )))
 }
 
 /// Adds `realtime` (or null where the service sent no info) to every service of the report.

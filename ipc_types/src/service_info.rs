@@ -121,9 +121,11 @@ pub struct ServiceInfo {
     pub cpus_allowed: u64,
     /// CPUs online, bit per CPU (CPUs 0..63).
     pub cpus_online: u64,
-    /// The wake-up probe run before the first real-time cycle (all zero: no probe ran, as in
-    /// lockstep): wake-ups measured, how many came later than the staleness budget, how long it
-    /// ran, the budget, and the median, 99th percentile and largest lateness, all ns.
+    /// Always zero: the services no longer run the wake-up probe (exoctl measures the machine
+    /// before it starts a stack, `exoctl probe`). Kept so that the payload's layout, and with it
+    /// the wire contract, stays as it was: wake-ups measured, how many came later than the
+    /// staleness budget, how long it ran, the budget, and the median, 99th percentile and largest
+    /// lateness, all ns.
     pub probe_wakeups: u64,
     pub probe_over_budget: u64,
     pub probe_duration_ns: u64,
@@ -229,11 +231,6 @@ impl ServiceInfo {
     /// True if every bit of `bits` is in effect.
     pub fn is_in_effect(&self, bits: u32) -> bool {
         self.in_effect & bits == bits
-    }
-
-    /// True if the service ran the wake-up probe.
-    pub fn probed(&self) -> bool {
-        self.probe_wakeups > 0
     }
 
     /// How the service keeps time; `None` for a value no mode has (0: a service that did not

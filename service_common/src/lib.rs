@@ -133,38 +133,6 @@ pub fn realtime_report() -> Option<&'static realtime::RealtimeReport> {
     REALTIME.get()
 }
 
-static PROBE: OnceLock<wakeup_probe::WakeupProbe> = OnceLock::new();
-
-/// The wake-up probe this process ran before its first real-time cycle (none in lockstep, for
-/// a process off the control path, or with `realtime.probe_ms = 0`).
-pub fn wakeup_probe() -> Option<&'static wakeup_probe::WakeupProbe> {
-    PROBE.get()
-}
-
-/// Runs the wake-up probe where it belongs: a cycle process (one that asked for SCHED_FIFO) in
-/// real time, with `realtime.probe_ms` above 0. Logs the result against the staleness budget.
-fn probe_if_real_time(name: &str, config: &StackConfig, report: &realtime::RealtimeReport) {
-    use ipc_types::service_info::rt_bits;
-    let cycle_process = report.requested & rt_bits::FIFO != 0;
-    if !config.timing().is_real_time() || !cycle_process || config.realtime.probe_ms == 0 {
-        return;
-    }
-    let period_ns = config.cycle.period_ns();
-    let budget_ns = config.supervisor.max_stale_cycles * period_ns;
-    let probe = PROBE.get_or_init(|| {
-        wakeup_probe::measure(
-            Duration::from_millis(config.realtime.probe_ms),
-            period_ns,
-            budget_ns,
-        )
-    });
-    let text = format!("{name}: wake-up probe: {}", probe.describe());
-    match probe.verdict() {
-        wakeup_probe::ProbeVerdict::WithinBudget => tracing::info!("{text}"),
-        _ => tracing::warn!("{text}"),
-    }
-}
-
 /// The iceoryx2 configuration of a deployment: the global defaults with the deployment's prefix
 /// and root path.
 pub fn iceoryx_config(ipc_settings: &IpcConfig) -> Result<iceoryx2::config::Config> {
@@ -376,7 +344,9 @@ pub fn run_service_refusing(
             } else {
                 tracing::warn!("real-time: {report}");
             }
-            probe_if_real_time(name, &loaded.config, report);
+            // No wake-up probe here: at start-up the stages share a CPU while the others lock
+            // and fault in their memory, so a probe would measure the stack's start, not the
+            // machine. exoctl measures the machine before it starts a stack (`exoctl probe`).
             run(&loaded, &node)
         });
     exit_with(name, result)

@@ -89,9 +89,6 @@ impl Presence {
                 payload.locked_kib = crate::realtime::ProcessState::of_self().locked_kib;
                 payload.header.t_ns = monotonic_ns();
                 payload.header.instance = instance_id();
-                if let Some(probe) = crate::wakeup_probe() {
-                    probe.fill(&mut payload);
-                }
                 payload.config_hash = crate::own_config_hash();
                 let published = create_info_publisher(node).and_then(|publisher| {
                     let sample = publisher.loan_uninit().context("loan")?;

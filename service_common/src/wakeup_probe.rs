@@ -1,12 +1,14 @@
-//! How late this machine wakes a real-time thread: a short in-process cyclictest, run before a
-//! real-time cycle starts, so that the operator learns before the first stop whether the host can
-//! hold the staleness budget at all.
+//! How late this machine wakes a real-time thread: a short in-process cyclictest, so that the
+//! operator learns before the first stop whether the host can hold the staleness budget at all.
 //!
 //! The probe sleeps to absolute deadlines one cycle period apart (CLOCK_MONOTONIC), at whatever
-//! scheduling the calling thread has (a cycle service calls it after its real-time setup, so at
-//! its SCHED_FIFO priority), and records how late each wake-up came. It never refuses anything:
-//! the figures are reported, and the stack's checks stay as they are. A stall the probe saw is a
-//! stall the supervisor will see during a run, and a stop for it is the correct reaction.
+//! scheduling the calling thread has, and records how late each wake-up came. exoctl runs it in
+//! a process of its own with io's real-time settings before it starts a stack (`exoctl probe`),
+//! not in the services at their start: there the stages share one CPU while the others lock and
+//! fault in their memory, and the probe measured that start-up rather than the machine. It never
+//! refuses anything: the figures are reported, and the stack's checks stay as they are. A stall
+//! the probe saw is a stall the supervisor will see during a run, and a stop for it is the
+//! correct reaction.
 
 use std::time::Duration;
 
@@ -32,7 +34,8 @@ pub struct WakeupProbe {
 }
 
 /// How the probe's figures compare with the staleness budget.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// Ordered from the best to the worst, so that two verdicts can be compared.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord)]
 pub enum ProbeVerdict {
     /// Every wake-up came well inside the budget (at most half of it late).
     WithinBudget,
@@ -40,6 +43,19 @@ pub enum ProbeVerdict {
     CloseToBudget,
     /// Some wake-up came later than the budget: expect stops for stale streams.
     OverBudget,
+}
+
+impl ProbeVerdict {
+    /// The verdict on a largest lateness of `late_ns` against the staleness budget `budget_ns`.
+    pub fn of(late_ns: u64, budget_ns: u64) -> Self {
+        if late_ns > budget_ns {
+            Self::OverBudget
+        } else if late_ns > budget_ns / 2 {
+            Self::CloseToBudget
+        } else {
+            Self::WithinBudget
+        }
+    }
 }
 
 impl WakeupProbe {
@@ -65,39 +81,9 @@ impl WakeupProbe {
         }
     }
 
-    /// Writes the figures into a service's report.
-    pub fn fill(&self, info: &mut ipc_types::service_info::ServiceInfo) {
-        info.probe_wakeups = u64::from(self.wakeups);
-        info.probe_over_budget = u64::from(self.over_budget);
-        info.probe_duration_ns = self.duration_ns;
-        info.probe_budget_ns = self.budget_ns;
-        info.probe_p50_late_ns = self.p50_late_ns;
-        info.probe_p99_late_ns = self.p99_late_ns;
-        info.probe_max_late_ns = self.max_late_ns;
-    }
-
-    /// The figures of a service's report (`None` if it ran no probe).
-    pub fn from_info(info: &ipc_types::service_info::ServiceInfo) -> Option<Self> {
-        info.probed().then(|| Self {
-            wakeups: u32::try_from(info.probe_wakeups).unwrap_or(u32::MAX),
-            duration_ns: info.probe_duration_ns,
-            p50_late_ns: info.probe_p50_late_ns,
-            p99_late_ns: info.probe_p99_late_ns,
-            max_late_ns: info.probe_max_late_ns,
-            over_budget: u32::try_from(info.probe_over_budget).unwrap_or(u32::MAX),
-            budget_ns: info.probe_budget_ns,
-        })
-    }
-
     /// The verdict against the budget.
     pub fn verdict(&self) -> ProbeVerdict {
-        if self.max_late_ns > self.budget_ns {
-            ProbeVerdict::OverBudget
-        } else if self.max_late_ns > self.budget_ns / 2 {
-            ProbeVerdict::CloseToBudget
-        } else {
-            ProbeVerdict::WithinBudget
-        }
+        ProbeVerdict::of(self.max_late_ns, self.budget_ns)
     }
 
     /// One sentence for the operator, e.g. "this machine woke up to 2.7 ms late in 2.0 s
@@ -182,13 +168,21 @@ mod tests {
     }
 
     #[test]
-    fn the_figures_travel_in_the_service_info() {
-        let mut late = vec![20_000, 30_000, 4_500_000];
-        let p = WakeupProbe::from_lateness(&mut late, 1_000_000_000, 3_000_000);
-        let mut info = ipc_types::service_info::ServiceInfo::zeroed();
-        assert_eq!(WakeupProbe::from_info(&info), None, "no probe ran");
-        p.fill(&mut info);
-        assert_eq!(WakeupProbe::from_info(&info), Some(p));
+    fn verdicts_are_ordered_from_the_best_to_the_worst() {
+        assert_eq!(
+            ProbeVerdict::of(1_500_000, 3_000_000),
+            ProbeVerdict::WithinBudget
+        );
+        assert_eq!(
+            ProbeVerdict::of(1_500_001, 3_000_000),
+            ProbeVerdict::CloseToBudget
+        );
+        assert_eq!(
+            ProbeVerdict::of(3_000_001, 3_000_000),
+            ProbeVerdict::OverBudget
+        );
+        assert!(ProbeVerdict::WithinBudget < ProbeVerdict::CloseToBudget);
+        assert!(ProbeVerdict::CloseToBudget < ProbeVerdict::OverBudget);
     }
 
     #[test]
