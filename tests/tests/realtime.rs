@@ -10,7 +10,7 @@
 
 use std::time::{Duration, Instant};
 
-use integration_tests::{TestStack, exoctl_status_json};
+use integration_tests::{TestStack, WAIT, deployment, exoctl_status_json, run_bounded, serial};
 use ipc_types::{ControlMode, FaultCode, RejectReason, SafetyState, input_bits};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
@@ -220,6 +220,78 @@ fn move_in_real_time(
     Ok(())
 }
 
+/// Runs `exoctl probe` (with `--json` if `json`) on `config`: exit code, stdout, stderr.
+fn exoctl_probe(config: &std::path::Path, json: bool) -> (Option<i32>, String, String) {
+    let mut exoctl = std::process::Command::new(
+        exoctl::stack::default_bin_dir()
+            .expect("bin dir")
+            .join("exoctl"),
+    );
+    exoctl.arg("--config").arg(config).arg("probe");
+    if json {
+        exoctl.arg("--json");
+    }
+    run_bounded(exoctl, WAIT)
+}
+
+#[test]
+fn the_wake_up_probe_measures_the_machine_with_ios_real_time_settings() {
+    let _serial = serial();
+    let d = deployment(
+        "probe",
+        false,
+        &[("realtime.probe_ms", toml::Value::Integer(300))],
+    );
+    let (code, out, err) = exoctl_probe(&d.config_path, true);
+    assert_eq!(code, Some(0), "{out}{err}");
+    let p: serde_json::Value = serde_json::from_str(out.trim()).expect("one JSON object");
+    // One wake-up per cycle period for probe_ms, judged against max_stale_cycles periods.
+    let config = &d.loaded.config;
+    assert_eq!(
+        p["wakeups"].as_u64(),
+        Some(300 * config.cycle.rate_hz / 1000),
+        "{p}"
+    );
+    assert_eq!(
+        p["budget_ns"].as_u64(),
+        Some(config.supervisor.max_stale_cycles * config.cycle.period_ns()),
+        "{p}"
+    );
+    let (p50, max) = (
+        p["p50_late_ns"].as_u64().expect("p50"),
+        p["max_late_ns"].as_u64().expect("max"),
+    );
+    assert!(p50 <= max, "{p}");
+    assert!(
+        p["duration_ns"].as_u64().expect("duration") >= 300_000_000,
+        "{p}"
+    );
+    // It ran under io's settings (SCHED_FIFO where this machine permits it) and says which.
+    let settings = p["realtime"].as_str().expect("settings");
+    assert!(
+        settings.starts_with("SCHED_FIFO priority") || settings.starts_with("default scheduling"),
+        "{p}"
+    );
+
+    // The line for the operator judges the figures against the staleness budget.
+    let (code, out, err) = exoctl_probe(&d.config_path, false);
+    assert_eq!(code, Some(0), "{out}{err}");
+    assert!(
+        out.starts_with("wake-up probe before the stack (io's real-time settings"),
+        "{out}"
+    );
+    assert!(
+        out.contains("streams are judged stale after 3.0 ms"),
+        "{out}"
+    );
+
+    // In simulated time there is nothing to measure against: refused, saying why.
+    let lockstep = deployment("probe_lockstep", true, &[]);
+    let (code, _, err) = exoctl_probe(&lockstep.config_path, true);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("simulated time (lockstep)"), "{err}");
+}
+
 #[test]
 fn in_real_time_the_plant_clock_is_the_monotonic_clock_and_the_arm_follows() {
     let mut s = TestStack::start("realtime", false, &[]);
@@ -231,35 +303,16 @@ fn in_real_time_the_plant_clock_is_the_monotonic_clock_and_the_arm_follows() {
         "plant time is {lag_ns} ns away from CLOCK_MONOTONIC"
     );
 
-    // Every cycle service measured the machine before its first cycle; status shows it.
+    // The services no longer measure the machine at their start (that measured the start-up),
+    // and the probe refuses to run beside the stack: it would take io's CPU at io's priority.
     let v = exoctl_status_json(&s.deployment.config_path, false);
-    let expected_wakeups = s.deployment.loaded.config.realtime.probe_ms
-        * s.deployment.loaded.config.cycle.rate_hz
-        / 1000;
-    for name in ["sim_plant", "io", "estimator", "controller", "supervisor"] {
-        let probe = &v["services"][name]["realtime"]["wake_up_probe"];
-        assert_eq!(
-            probe["wakeups"].as_u64(),
-            Some(expected_wakeups),
-            "{name}: {probe}"
-        );
-        assert_eq!(
-            probe["stale_budget_ms"].as_f64(),
-            Some(3.0),
-            "{name}: {probe}"
-        );
-        let (p50, max) = (
-            probe["p50_late_ms"].as_f64().expect("p50"),
-            probe["max_late_ms"].as_f64().expect("max"),
-        );
-        assert!(p50 <= max, "{name}: {probe}");
-        assert!(
-            probe["text"]
-                .as_str()
-                .is_some_and(|t| t.contains("streams are judged stale after 3.0 ms")),
-            "{name}: {probe}"
-        );
-    }
+    let (code, out, err) = exoctl_probe(&s.deployment.config_path, true);
+    assert_eq!(code, Some(1), "probe beside a running stack: {out}{err}");
+    assert!(
+        err.contains("beside the stack: a stack is already running"),
+        "{err}"
+    );
+    assert!(out.is_empty(), "{out}");
 
     // io holds the machine's CPU idle latency request (in effect where this test may make it:
     // as root); the other stages do not ask for it.
