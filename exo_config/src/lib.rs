@@ -383,10 +383,11 @@ pub struct RealtimeConfig {
     pub supervisor_priority: u64,
     pub estimator_priority: u64,
     pub controller_priority: u64,
-    /// Before its first real-time cycle, every cycle process measures for this long how late the
-    /// machine wakes it at its priority (an in-process cyclictest), logs the figures against the
-    /// staleness budget and publishes them (`exoctl status`). 0: no probe. It never refuses to
-    /// run: it tells the operator whether stops for stale streams are to be expected.
+    /// How long the wake-up probe measures how late the machine wakes a thread with io's
+    /// real-time settings (a cyclictest in a process of its own), judged against the staleness
+    /// budget: `exoctl probe` with the stack stopped, and `exoctl up --sim --realtime` and `exoctl
+    /// demo --realtime` before they start the stack. 0: no probe. It never refuses to run: it
+    /// tells the operator whether stops for stale streams are to be expected.
     pub probe_ms: u64,
     /// The deepest CPU idle state allowed while the stack runs, as the exit latency in µs the
     /// kernel may not exceed (its PM QoS CPU latency request, `/dev/cpu_dma_latency`). Held by

@@ -144,6 +144,10 @@ impl Stats {
         self.first_cycle = Some(self.last_cycle);
         self.missed_at_start = Some(self.missed_now);
         self.pace_start = Some(self.pace_now);
+        // The run's worst lateness, set beside the probe, is the exercise's too: at start-up
+        // io and the supervisor miss cycles while the other stages come up, which says nothing
+        // about the machine.
+        self.stalls.forget_worst();
         // A fault latched before the exercise (and reset by the demo, which says so) is not
         // one of the run's.
         self.faults.clear();
@@ -205,11 +209,39 @@ impl StallWatch {
         push_bounded(&mut self.gaps, gap, 512);
     }
 
+    /// The runs of missed cycles still open, as gaps at plant time `now`.
+    fn open_runs(&self, now: u64) -> impl Iterator<Item = Gap> + '_ {
+        [
+            (self.io_run, "io's output to the amplifiers"),
+            (
+                self.supervisor_run,
+                "the supervisor's relay and watchdog output",
+            ),
+            (
+                self.command_run,
+                "the estimator's and controller's command at io's deadline",
+            ),
+        ]
+        .into_iter()
+        .filter(|(run, _)| *run > 0)
+        .map(move |(run, source)| Gap {
+            t_ns: now,
+            source,
+            gap_ns: run * self.period_ns,
+        })
+    }
+
+    /// Starts the run's worst lateness afresh (the gaps stay, for telling a stop's cause).
+    fn forget_worst(&mut self) {
+        self.plant_late_max_ns = 0;
+        self.largest = None;
+    }
+
     /// The worst lateness of the run and where it showed: the plant's latest wake-up or the
     /// largest gap, runs still open included (`None`: nothing was late at all).
     fn worst(&self) -> Option<(u64, &'static str)> {
         let now = self.last.map_or(0, |l| l.0);
-        let open = self.largest_near(now, 0, 0).filter(|g| g.t_ns == now);
+        let open = self.open_runs(now).max_by_key(|g| g.gap_ns);
         let plant = (self.plant_late_max_ns > 0).then_some(Gap {
             t_ns: now,
             source: "the plant's own wake-up (the cycle's clock)",
@@ -292,24 +324,7 @@ impl StallWatch {
     /// runs still open included.
     fn largest_near(&self, t_ns: u64, before_ns: u64, after_ns: u64) -> Option<Gap> {
         let now = self.last.map_or(t_ns, |l| l.0);
-        let open = [
-            (self.io_run, "io's output to the amplifiers"),
-            (
-                self.supervisor_run,
-                "the supervisor's relay and watchdog output",
-            ),
-            (
-                self.command_run,
-                "the estimator's and controller's command at io's deadline",
-            ),
-        ]
-        .into_iter()
-        .filter(|(run, _)| *run > 0)
-        .map(|(run, source)| Gap {
-            t_ns: now,
-            source,
-            gap_ns: run * self.period_ns,
-        });
+        let open = self.open_runs(now);
         self.gaps
             .iter()
             .copied()
@@ -926,6 +941,11 @@ mod tests {
             watch.observe_truth(&truth(200 + 2 * i, 200 + 2 * i + 2, 5));
         }
         assert_eq!(watch.worst().map(|w| w.0), Some(5 * MS));
+        // From the exercise's start on, what start-up showed is no longer the run's.
+        watch.forget_worst();
+        assert_eq!(watch.worst(), None);
+        watch.observe_truth(&truth(1500, 1501, 5));
+        assert_eq!(watch.worst().map(|w| w.0), Some(MS));
     }
 
     #[test]
