@@ -617,6 +617,10 @@ pub(crate) fn start_sim_stack(
     } else {
         None
     };
+    // Ctrl-C during the probe ends exoctl before any service starts.
+    if termination_requested() {
+        bail!("interrupted before the stack started");
+    }
     let stack = Stack::start(&bin_dir, &effective, &SIM_SERVICES_RECORDED, logs)?;
     Ok((stack, effective_loaded, machine))
 }
