@@ -33,8 +33,6 @@ pub struct Audit<'a> {
     cycles: &'a dyn TxPort<SupervisorCycle>,
     stamp: EventStamp,
     instance: u64,
-    /// Status seq of the next step.
-    next_step: u64,
     /// Requests handled since the last step.
     requests: u32,
 }
@@ -43,7 +41,6 @@ impl std::fmt::Debug for Audit<'_> {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Audit")
             .field("instance", &self.instance)
-            .field("next_step", &self.next_step)
             .field("requests", &self.requests)
             .finish_non_exhaustive()
     }
@@ -61,7 +58,6 @@ impl<'a> Audit<'a> {
             cycles,
             stamp: EventStamp::new(instance),
             instance,
-            next_step: 0,
             requests: 0,
         }
     }
@@ -79,14 +75,14 @@ impl<'a> Audit<'a> {
                 let resp = core.handle_request(req, t_ns);
                 (
                     resp,
-                    OperatorEvent::operator_request(req, &resp, t_ns, self.next_step),
+                    OperatorEvent::operator_request(req, &resp, t_ns, core.next_step_seq()),
                 )
             }
             RequestPath::Stop => {
                 let resp = core.handle_stop_request(req, t_ns);
                 (
                     resp,
-                    OperatorEvent::operator_stop_request(req, &resp, t_ns, self.next_step),
+                    OperatorEvent::operator_stop_request(req, &resp, t_ns, core.next_step_seq()),
                 )
             }
         };
@@ -122,7 +118,6 @@ impl<'a> Audit<'a> {
             let _ = self.events.send(&self.stamp.stamp(t.event(now_ns, seq)));
         }
         self.requests = 0;
-        self.next_step = seq + 1;
     }
 }
 
