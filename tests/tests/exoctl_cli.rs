@@ -57,21 +57,8 @@ fn state(link: &Link, latest: &mut Latest) -> Option<SafetyState> {
 #[test]
 fn operator_commands_drive_a_stack_that_exoctl_up_supervises() {
     let d = deployment("cli", true, &[]);
-    let up = Command::new(default_bin_dir().expect("bin dir").join("exoctl"))
-        .arg("--config")
-        .arg(&d.config_path)
-        .args(["up", "--sim", "--lockstep"])
-        .stdin(Stdio::null())
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .expect("exoctl up starts");
-    let mut up = Up { child: up };
-    let link = Link::open(&d.loaded.config.ipc).expect("link");
+    let (mut up, link) = up_ready(&d, &d.config_path);
     let mut latest = Latest::default();
-    wait_for("ready", || {
-        state(&link, &mut latest) == Some(SafetyState::Ready)
-    });
 
     // Enabling without the dead-man is refused, and says why.
     let (code, text) = exoctl(&d, &["enable"]);

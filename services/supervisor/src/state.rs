@@ -143,7 +143,7 @@ impl Phase {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::PersistedState;
+    use crate::tests::persisted;
 
     #[test]
     fn a_fault_is_reported_only_in_fault_and_power_only_in_the_powered_states() {
@@ -190,15 +190,6 @@ mod tests {
 
     #[test]
     fn a_restart_from_a_powered_state_or_an_unreadable_file_starts_in_fault() {
-        let persisted = |state| {
-            RestoredState::Persisted(PersistedState {
-                state,
-                fault: FaultCode::None,
-                fault_joint: NO_JOINT,
-                fault_value: 0.0,
-                fault_t_ns: 0,
-            })
-        };
         assert_eq!(Phase::restored(&RestoredState::FirstStart), Phase::Off);
         assert_eq!(Phase::restored(&persisted(SafetyState::Ready)), Phase::Off);
         for state in [

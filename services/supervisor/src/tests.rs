@@ -1938,7 +1938,8 @@ impl Rig {
     }
 }
 
-fn persisted(state: SafetyState) -> RestoredState {
+/// What a previous supervisor persisted in `state`, without a fault.
+pub(crate) fn persisted(state: SafetyState) -> RestoredState {
     RestoredState::Persisted(PersistedState {
         state,
         fault: FaultCode::None,
