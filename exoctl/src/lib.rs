@@ -16,6 +16,10 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
 
+/// The configuration's keys besides `robot.file` that hold a path relative to the file's folder
+/// (`exo_config::RecorderConfig::directory_for`, `key_file_for`).
+const RELATIVE_PATH_KEYS: [&str; 2] = ["recorder.directory", "recorder.key_file"];
+
 /// Writes a copy of the configuration at `source` to `dest` with `robot.file` made absolute and
 /// `overrides` (dotted key, TOML value) applied, so that a run (lockstep, a test prefix) never
 /// edits the operator's file. Returns `dest`.
@@ -59,19 +63,24 @@ pub fn effective_config_edited(
         "robot.file",
         toml::Value::String(absolute.to_string_lossy().into_owned()),
     );
-    // The copy lives elsewhere: a relative recordings folder still means the source's.
-    if let Some(dir) = doc
-        .get("recorder")
-        .and_then(|r| r.get("directory"))
-        .and_then(|d| d.as_str())
-        .map(PathBuf::from)
-        .filter(|d| d.is_relative())
-    {
-        set_key(
-            &mut doc,
-            "recorder.directory",
-            toml::Value::String(base.join(dir).to_string_lossy().into_owned()),
-        );
+    // The copy lives elsewhere: a relative path in it (the recordings folder, the recording
+    // key) still means the source's folder, as it did when the services read the source.
+    for key in RELATIVE_PATH_KEYS {
+        let (section, name) = key.split_once('.').unwrap_or((key, ""));
+        if let Some(path) = doc
+            .get(section)
+            .and_then(|r| r.get(name))
+            .and_then(|d| d.as_str())
+            .filter(|d| !d.is_empty())
+            .map(PathBuf::from)
+            .filter(|d| d.is_relative())
+        {
+            set_key(
+                &mut doc,
+                key,
+                toml::Value::String(base.join(path).to_string_lossy().into_owned()),
+            );
+        }
     }
     for key in removals {
         remove_key(&mut doc, key);
@@ -123,4 +132,47 @@ fn remove_key(doc: &mut toml::Table, dotted: &str) {
 /// Degrees from radians, for people.
 pub fn deg(rad: f64) -> f64 {
     rad.to_degrees()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A copy written elsewhere resolves every relative path as the source did: the services
+    /// of `exoctl up` read the copy, and a recording key or folder named relative to the
+    /// operator's file must not silently become one beside the temporary copy.
+    #[test]
+    fn the_copy_resolves_relative_paths_from_the_source_folder() {
+        let dir = std::env::temp_dir().join(format!("exoctl-effective-{}", std::process::id()));
+        let source_dir = dir.join("site");
+        std::fs::create_dir_all(&source_dir).expect("test folder");
+        let robot = source_dir.join("robot.toml");
+        std::fs::write(&robot, "").expect("robot file");
+        let source = source_dir.join("exo.toml");
+        std::fs::write(
+            &source,
+            "[robot]\nfile = \"robot.toml\"\n[recorder]\ndirectory = \"rec\"\n\
+             key_file = \"../keys/recording.key\"\n",
+        )
+        .expect("source file");
+        let copy = effective_config(&source, &dir.join("elsewhere/exo.toml"), &[]).expect("copy");
+        let doc: toml::Table = toml::from_str(&std::fs::read_to_string(&copy).expect("read copy"))
+            .expect("parse copy");
+        let get = |s: &str, k: &str| doc[s][k].as_str().expect("a string").to_string();
+        let config = exo_config::RecorderConfig {
+            directory: get("recorder", "directory").into(),
+            key_file: get("recorder", "key_file").into(),
+            ..Default::default()
+        };
+        assert_eq!(config.directory_for(&copy), source_dir.join("rec"));
+        assert_eq!(
+            config.key_file_for(&copy),
+            Some(source_dir.join("../keys/recording.key"))
+        );
+        assert_eq!(
+            PathBuf::from(get("robot", "file")),
+            robot.canonicalize().expect("robot path")
+        );
+        std::fs::remove_dir_all(&dir).expect("clean up");
+    }
 }
