@@ -139,6 +139,11 @@ pub struct AmpOutputs {
     pub n_joints: u32,
     /// Amplifier enable lines, one bit per joint.
     pub enable: u32,
+    /// Holding-brake release lines, one bit per joint with a brake: a set bit energises the
+    /// brake's coil and releases it; a clear bit (and any joint without a brake) leaves it
+    /// engaged. io sets a bit only together with that joint's enable bit.
+    pub brake_release: u32,
+    pub _reserved: u32,
     /// Current setpoints in A (the analogue outputs), per joint. Zero where not enabled.
     pub current_a: JointArray,
 }
@@ -146,6 +151,8 @@ crate::wire::wire_type!(AmpOutputs = "exo::AmpOutputs" {
     header,
     n_joints,
     enable,
+    brake_release,
+    _reserved,
     current_a
 });
 
@@ -469,7 +476,7 @@ crate::wire::wire_type!(GroundTruth = "exo::GroundTruth" {
 const _: () = assert!(core::mem::size_of::<Header>() == HEADER_BYTES);
 const _: () =
     assert!(core::mem::size_of::<HwSensors>() == crate::HEADER_BYTES + 16 + 64 + 32 + 32 + 48);
-const _: () = assert!(core::mem::size_of::<AmpOutputs>() == crate::HEADER_BYTES + 8 + 64);
+const _: () = assert!(core::mem::size_of::<AmpOutputs>() == crate::HEADER_BYTES + 16 + 64);
 const _: () = assert!(core::mem::size_of::<SafetyOutputs>() == crate::HEADER_BYTES + 16);
 const _: () = assert!(
     core::mem::size_of::<RawSensors>() == crate::HEADER_BYTES + 24 + 16 + 64 * 2 + 32 + 64 * 3 + 96
@@ -543,6 +550,8 @@ impl_zeroed!(AmpOutputs {
     header: H0,
     n_joints: 0,
     enable: 0,
+    brake_release: 0,
+    _reserved: 0,
     current_a: J0
 });
 impl_zeroed!(SafetyOutputs {

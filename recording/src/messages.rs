@@ -24,6 +24,8 @@ cdr_message!(AmpOutputs {
     header: Header,
     n_joints: u32,
     enable: u32,
+    brake_release: u32,
+    _reserved as "reserved": u32,
     current_a: [f64; 8],
 });
 

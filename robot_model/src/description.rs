@@ -129,6 +129,9 @@ struct RawActuator {
     unpowered_hold: RawHold,
     brake_torque_nm: Option<f64>,
     brake_force_n: Option<f64>,
+    /// Time from the release line's de-energising to the brake's full torque; absent: 0 (the
+    /// brake holds in the cycle its line drops, an engagement delay not modelled).
+    brake_engagement_time_s: Option<f64>,
 }
 
 #[derive(Debug, Clone, Copy, Deserialize)]
@@ -1140,11 +1143,28 @@ impl Validator<'_> {
                 format!("no {other} on a {kind:?} joint (use {key})").to_lowercase(),
             ));
         }
+        let engagement_key = format!("{ap}.brake_engagement_time_s");
+        let engagement_time_s = match (a.unpowered_hold, a.brake_engagement_time_s) {
+            (RawHold::Brake, Some(t)) => {
+                self.plausible(&engagement_key, &t)?;
+                self.non_negative(&engagement_key, t)?
+            }
+            (RawHold::Brake, None) => 0.0,
+            (_, Some(t)) => {
+                return Err(self.invalid(
+                    &engagement_key,
+                    t,
+                    "no brake engagement time unless unpowered_hold = \"brake\"",
+                ));
+            }
+            (_, None) => 0.0,
+        };
         match (a.unpowered_hold, value) {
             (RawHold::Brake, Some(v)) => {
                 self.plausible(&key, &v)?;
                 Ok(UnpoweredHold::Brake {
                     holding_torque: self.positive(&key, v)?,
+                    engagement_time_s,
                 })
             }
             (RawHold::Brake, None) => Err(self.invalid(

@@ -93,6 +93,7 @@ mod plausible;
 mod rng;
 #[cfg(test)]
 mod tests;
+mod unpowered;
 
 use std::path::{Path, PathBuf};
 
@@ -103,6 +104,7 @@ pub use plausible::{
     DERIVED_RANGES, PLAUSIBLE_RANGES, PlausibleRange, RangeApplies, plausible_range,
 };
 pub use rng::SplitMix64;
+pub use unpowered::{Category0Outcome, JointAfterCategory0, after_category0};
 
 /// Joints in the largest robot supported (equals `ipc_types::MAX_JOINTS`).
 pub const MAX_JOINTS: usize = 8;
@@ -212,12 +214,16 @@ pub enum UnpoweredHold {
     /// The relay's rest contact shorts the motor windings: the back-EMF drives a current that
     /// brakes the joint with `k_t^2 / R * N^2 * qd` (see [`Actuator::dynamic_braking_damping`]).
     DynamicBraking,
-    /// A holding brake that engages when the relay opens (spring-applied, released by power):
-    /// holds up to `holding_torque` at the joint (Nm, N for prismatic), slips beyond it with that
-    /// torque.
+    /// A spring-applied holding brake: engaged unless its release line is energised, which io
+    /// does only while it drives the joint and only with motor power on (so it engages when
+    /// the relay opens or io disables the amplifier). Holds up to `holding_torque` at the joint
+    /// (Nm, N for prismatic), slips beyond it with that torque.
     Brake {
         /// Joint-side holding torque (Nm) or force (N).
         holding_torque: f64,
+        /// Time from the release line's drop to the full holding torque, s (0: at once, the
+        /// file gives none).
+        engagement_time_s: f64,
     },
 }
 
@@ -267,7 +273,17 @@ impl Actuator {
     /// Holding torque (or force) of a brake while power is off, or 0.
     pub fn unpowered_holding_torque(&self) -> f64 {
         match self.unpowered_hold {
-            UnpoweredHold::Brake { holding_torque } => holding_torque,
+            UnpoweredHold::Brake { holding_torque, .. } => holding_torque,
+            _ => 0.0,
+        }
+    }
+
+    /// Engagement time of a brake, s, or 0 (no brake, or none given).
+    pub fn brake_engagement_time_s(&self) -> f64 {
+        match self.unpowered_hold {
+            UnpoweredHold::Brake {
+                engagement_time_s, ..
+            } => engagement_time_s,
             _ => 0.0,
         }
     }

@@ -260,6 +260,12 @@ pub const PLAUSIBLE_RANGES: &[PlausibleRange] = &[
         "joint-side holding torque of a motor brake through the gear train, at most the joint's peak torque class",
     ),
     PlausibleRange::each(
+        "brake_engagement_time_s",
+        0.0,
+        0.5,
+        "time a spring-applied motor brake takes from de-energising to full torque: some milliseconds to about 100 ms (datasheets of brakes for 10-500 W servo motors list 5-60 ms)",
+    ),
+    PlausibleRange::each(
         "brake_force_n",
         1.0,
         5000.0,

@@ -560,7 +560,7 @@ const NOT_PHYSICAL: &[&str] = &["code_range"];
 /// says which range a newly added key still lacks.
 #[test]
 fn every_number_of_the_shipped_robot_files_is_range_checked_on_load() {
-    for file in ["armin3.toml", "armin3_lower_arm.toml"] {
+    for file in ["armin3.toml", "armin3_lower_arm.toml", "armin3_brakes.toml"] {
         let text = std::fs::read_to_string(super::util::robots_dir().join(file)).unwrap();
         let doc: toml::Value = toml::from_str(&text).unwrap();
         let mut leaves = Vec::new();
@@ -686,7 +686,8 @@ fn dynamic_braking_and_a_brake_load_as_declared() {
     assert_eq!(
         a.unpowered_hold,
         UnpoweredHold::Brake {
-            holding_torque: 30.0
+            holding_torque: 30.0,
+            engagement_time_s: 0.0
         }
     );
     assert_eq!(a.unpowered_holding_torque(), 30.0);
@@ -730,6 +731,21 @@ fn unknown_ways_of_holding_and_misplaced_brake_torques_are_refused() {
         "unpowered_hold = \"brake\"\nbrake_force_n = 200.0",
     );
     assert_invalid(&err, "joints[0].actuator.brake_force_n");
+    // An engagement time belongs to a brake, and is a time a brake can take.
+    let err = load_modified(
+        "unpowered_hold = \"none\"",
+        "unpowered_hold = \"none\"\nbrake_engagement_time_s = 0.02",
+    );
+    assert_invalid(&err, "joints[0].actuator.brake_engagement_time_s");
+    for bad in ["-0.01", "2.0", "nan"] {
+        let err = load_modified(
+            "unpowered_hold = \"none\"",
+            &format!(
+                "unpowered_hold = \"brake\"\nbrake_torque_nm = 30.0\nbrake_engagement_time_s = {bad}"
+            ),
+        );
+        assert_invalid(&err, "joints[0].actuator.brake_engagement_time_s");
+    }
 }
 
 #[test]

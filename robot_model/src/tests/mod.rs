@@ -9,4 +9,5 @@ mod kinematics;
 mod load;
 mod paper;
 mod patient;
+mod unpowered;
 pub(crate) mod util;

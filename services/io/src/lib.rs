@@ -7,6 +7,15 @@
 //! joint's current limit. Anything else writes zero with the enables off. A command over a limit
 //! is rejected as a whole, never clamped: an out-of-range command is a sign of a broken
 //! controller, and a clamped one would still move the patient.
+//!
+//! Holding brakes (`unpowered_hold = "brake"` in the robot file) are spring-applied: engaged
+//! unless their release line is energised. io energises a joint's release line exactly in the
+//! cycles in which it enables that joint's amplifier (`brake_release == enable & brakes`), and
+//! clears it in the same output that disables the amplifier: a brake is released only while
+//! its joint is driven, never for a joint io does not power. Real drives often release a
+//! little before enabling and engage a little after disabling to hand the load over smoothly;
+//! that would mean a released brake on an undriven joint (or a driven joint against its
+//! brake), so io does neither.
 
 pub mod cycle;
 pub mod hardware;
@@ -16,7 +25,7 @@ use ipc_types::{
     AmpOutputs, Command, Header, HwSensors, MAX_FT_SENSORS, MAX_JOINTS, RawSensors, SafetyStatus,
     io_flag_bits, joint_mask,
 };
-use robot_model::Robot;
+use robot_model::{Robot, UnpoweredHold};
 
 /// Per-joint conversion factors and limits, taken from the robot file once at start.
 #[derive(Debug, Clone)]
@@ -26,12 +35,25 @@ struct JointConversion {
     current_limit_a: f64,
 }
 
+/// Joints (bit per joint) whose robot file declares a holding brake.
+fn brake_mask(robot: &Robot) -> u32 {
+    robot
+        .joints
+        .iter()
+        .take(MAX_JOINTS)
+        .enumerate()
+        .filter(|(_, j)| matches!(j.actuator.unpowered_hold, UnpoweredHold::Brake { .. }))
+        .fold(0, |mask, (i, _)| mask | (1 << i))
+}
+
 /// The io core: one per io process instance.
 #[derive(Debug, Clone)]
 pub struct IoCore {
     robot: Robot,
     joints: Vec<JointConversion>,
     dof: usize,
+    /// Joints with a holding brake (their release line exists).
+    brakes: u32,
     n_ft: usize,
     /// Force (N) and torque (Nm) per gauge count, per F/T sensor: fx fy fz tx ty tz.
     ft_scale: [[f64; 6]; MAX_FT_SENSORS],
@@ -81,6 +103,7 @@ impl IoCore {
             robot: robot.clone(),
             joints,
             dof,
+            brakes: brake_mask(robot),
             n_ft,
             ft_scale,
             instance,
@@ -229,6 +252,8 @@ impl IoCore {
             out.enable = joint_mask(self.dof);
             out.current_a[..self.dof].copy_from_slice(&c.current_a[..self.dof]);
         }
+        // A brake is released only while its joint's amplifier drives it.
+        out.brake_release = out.enable & self.brakes;
         self.pending_flags |= flags;
         self.last_enable = out.enable;
         self.last_current = out.current_a;

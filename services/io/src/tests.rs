@@ -649,3 +649,87 @@ mod io_loop {
         assert_zero(&off[0].1);
     }
 }
+
+// --- holding brakes ------------------------------------------------------------------------------
+
+fn braked_robot() -> Robot {
+    let path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../robots/armin3_brakes.toml");
+    Robot::load(&path).unwrap()
+}
+
+#[test]
+fn a_brake_is_released_exactly_while_its_joint_is_driven() {
+    let robot = braked_robot();
+    let mut io = core(&robot);
+    // Elevation (0) and elbow (3) have brakes; the other joints have no release line.
+    let cycle = |io: &mut IoCore, n: u64, state, command_ok: bool| {
+        let t = T0 + n * PERIOD;
+        let c = command(&robot, if command_ok { t } else { t - PERIOD }, 0.5);
+        io.output(t, Some(&c), Some(&status(state, t)))
+    };
+    let out = cycle(&mut io, 0, SafetyState::Enabled, true);
+    assert_eq!(out.enable, 0b1111);
+    assert_eq!(out.brake_release, 0b1001);
+    for state in [
+        SafetyState::Stopping,
+        SafetyState::Holding,
+        SafetyState::Lowering,
+    ] {
+        assert_eq!(cycle(&mut io, 1, state, true).brake_release, 0b1001);
+    }
+    // Engaged in the very output that disables the amplifiers: a stale or missing command, a
+    // status that does not allow motion, no status at all.
+    let out = cycle(&mut io, 2, SafetyState::Enabled, false);
+    assert_eq!((out.enable, out.brake_release), (0, 0));
+    for state in [SafetyState::Fault, SafetyState::Ready, SafetyState::Off] {
+        let out = cycle(&mut io, 3, state, true);
+        assert_eq!((out.enable, out.brake_release), (0, 0), "{state:?}");
+    }
+    let t = T0 + 4 * PERIOD;
+    let out = io.output(t, Some(&command(&robot, t, 0.5)), None);
+    assert_eq!((out.enable, out.brake_release), (0, 0));
+    let old = status(SafetyState::Enabled, T0);
+    let t = T0 + 100 * PERIOD;
+    let out = io.output(t, Some(&command(&robot, t, 0.5)), Some(&old));
+    assert_eq!((out.enable, out.brake_release), (0, 0), "stale status");
+    // A command over a limit: rejected, nothing driven, nothing released.
+    let t = T0 + 101 * PERIOD;
+    let out = io.output(
+        t,
+        Some(&command(&robot, t, 1.0e3)),
+        Some(&status(SafetyState::Enabled, t)),
+    );
+    assert_eq!((out.enable, out.brake_release), (0, 0));
+}
+
+#[test]
+fn a_robot_without_brakes_gets_no_release_line() {
+    let robot = robot();
+    let mut io = core(&robot);
+    let out = io.output(
+        T0,
+        Some(&command(&robot, T0, 0.5)),
+        Some(&status(SafetyState::Enabled, T0)),
+    );
+    assert_eq!(out.enable, 0b1111);
+    assert_eq!(out.brake_release, 0);
+}
+
+proptest! {
+    #[test]
+    fn io_never_releases_a_brake_of_a_joint_it_does_not_power(
+        steps in proptest::collection::vec((0u32..8, any::<bool>(), -20.0f64..20.0, -2i64..3), 1..40)
+    ) {
+        let robot = braked_robot();
+        let mut io = core(&robot);
+        for (n, (state, present, current, lag)) in steps.into_iter().enumerate() {
+            let t = T0 + n as u64 * PERIOD;
+            let c = command(&robot, t.saturating_add_signed(lag * PERIOD as i64), current);
+            let s = status(SafetyState::try_from(state).unwrap_or(SafetyState::Fault), t);
+            let out = io.output(t, present.then_some(&c), Some(&s));
+            prop_assert_eq!(out.brake_release & !out.enable, 0);
+            prop_assert_eq!(out.brake_release & !0b1001, 0);
+        }
+    }
+}

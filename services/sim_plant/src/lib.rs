@@ -27,12 +27,17 @@
 //!   axis is above its breakaway torque in most postures (the spring of the ARMin III paper (Nef, Guidali, Riener 2009), eq. (20), is
 //!   sized for the robot's own masses): without power the arm then sinks onto the lower end stop
 //!   and rests there. The plant reproduces this; it does not hide it.
-//! - Without power (relay open) each joint is held as its robot file declares
-//!   (`Actuator::unpowered_hold`): by friction and the spring alone, by a holding brake that
-//!   engages in the cycle the relay opens (its torque adds to the breakaway torque: it holds below
-//!   it and slips beyond it with that torque; a real brake's engagement delay of some ten
-//!   milliseconds is not modelled), or by dynamic braking (windings shorted by the relay's rest
-//!   contact: viscous `k_t^2 / R * N^2 * qd`). Both are taken implicitly like friction.
+//! - Without power each joint is held as its robot file declares (`Actuator::unpowered_hold`):
+//!   by friction and the spring alone, by a spring-applied holding brake, or by dynamic braking
+//!   (windings shorted by the relay's rest contact while the relay is open: viscous
+//!   `k_t^2 / R * N^2 * qd`). A brake is released only while its coil has power: the relay
+//!   closed and io's `AmpOutputs::brake_release` bit for the joint set in a fresh output (it
+//!   drops like an enable line after one missed io output). Once its coil loses power it engages
+//!   after the robot file's `brake_engagement_time_s` (counted in whole cycles; without one, in
+//!   the same cycle: the delay is then not modelled), and from then on its torque adds to the
+//!   breakaway torque: it holds below it and slips beyond it with that torque. Releasing is
+//!   immediate (a real brake's release delay is not modelled). Both holds are taken implicitly
+//!   like friction.
 //! - Amplifiers: an amplifier drives only while its enable bit is high, motor power is on, and an
 //!   io output arrived in this cycle or the previous one (the analogue outputs hold their value
 //!   for one missed cycle; from the second missed cycle on the amplifiers are off). A disabled
@@ -130,8 +135,10 @@ struct JointConstants {
     friction_viscous: f64,
     /// Viscous coefficient added while the relay is open (dynamic braking of shorted windings).
     unpowered_damping: f64,
-    /// Breakaway torque added while the relay is open (a holding brake).
+    /// Breakaway torque added while the holding brake is engaged.
     brake_torque: f64,
+    /// Time from the release line's drop to the brake's full torque, s.
+    brake_engagement_s: f64,
 }
 
 /// Standard normal samples drawn for one sample instant (drawn in a fixed order every cycle).
@@ -221,6 +228,11 @@ pub struct Plant {
     io_received: bool,
     supervisor_received: bool,
     amp_driving: u32,
+    /// Time each brake's release line has been without power, s (0 while released; starts
+    /// engaged, as at power-up).
+    brake_unreleased_s: JointVector,
+    /// Brakes holding (bit per joint): unreleased for their engagement time.
+    brake_engaged: u32,
     io_missing_cycles: u64,
     supervisor_missing_cycles: u64,
 
@@ -295,6 +307,7 @@ impl Plant {
                 friction_viscous: joint.friction.viscous_nm_s_per_rad,
                 unpowered_damping: joint.actuator.unpowered_damping(),
                 brake_torque: joint.actuator.unpowered_holding_torque(),
+                brake_engagement_s: joint.actuator.brake_engagement_time_s(),
             };
         }
         let amp_tau = 1.0 / (2.0 * core::f64::consts::PI * config.amp_bandwidth_hz.max(1.0));
@@ -328,6 +341,8 @@ impl Plant {
             deadman_held: false,
             scheduled_switches: [None; MAX_SCHEDULED_SWITCHES],
             patient_torque: [0.0; MAX_JOINTS],
+            brake_unreleased_s: [f64::INFINITY; MAX_JOINTS],
+            brake_engaged: 0,
             last_amp: AmpOutputs::zeroed(),
             amp_setpoint_fault: 0,
             io_received_prev: false,
@@ -732,25 +747,45 @@ impl Plant {
             } else {
                 self.current_a[j] = 0.0;
             }
+            // A brake's coil is fed through the power relay like the amplifiers, and its
+            // digital output drops with io's outputs like an enable line.
+            let released = powered
+                && outputs_fresh
+                && layout_ok
+                && self.last_amp.brake_release & (1 << j) != 0;
+            if released {
+                self.brake_unreleased_s[j] = 0.0;
+            } else {
+                self.brake_unreleased_s[j] += self.period_ns as f64 * 1.0e-9;
+            }
+            let engaged = !released
+                && self.joints[j].brake_torque > 0.0
+                && self.brake_unreleased_s[j] >= self.joints[j].brake_engagement_s;
+            if engaged {
+                self.brake_engaged |= 1 << j;
+            } else {
+                self.brake_engaged &= !(1 << j);
+            }
         }
         target
     }
 
     /// Joint torque of the smoothed friction model and its slope d(torque)/d(speed), with what
-    /// holds the joint while the relay is open: a brake adds to the breakaway torque (it holds
-    /// below its torque and slips with it beyond), shorted windings add viscous damping. Both act
-    /// exactly while the relay's contacts are open (a welded relay keeps the motor powered and
-    /// the brake released).
+    /// holds the joint without power: an engaged brake adds to the breakaway torque (it holds
+    /// below its torque and slips with it beyond), shorted windings add viscous damping. The
+    /// brake engages its engagement time after its release line lost power (relay open, or io's
+    /// `brake_release` bit clear); the windings are shorted exactly while the relay's contacts
+    /// are open (its rest contact; a welded relay keeps them driven).
     fn friction(&self, j: usize, w: f64) -> (f64, f64) {
         let c = &self.joints[j];
-        let (coulomb, viscous) = if self.relay_closed {
-            (c.friction_static, c.friction_viscous)
-        } else {
-            (
-                c.friction_static + c.brake_torque,
-                c.friction_viscous + c.unpowered_damping,
-            )
-        };
+        let mut coulomb = c.friction_static;
+        let mut viscous = c.friction_viscous;
+        if self.brake_engaged & (1 << j) != 0 {
+            coulomb += c.brake_torque;
+        }
+        if !self.relay_closed {
+            viscous += c.unpowered_damping;
+        }
         let th = (w / self.friction_smoothing).tanh();
         (
             coulomb * th + viscous * w,

@@ -93,6 +93,8 @@ fn amp_out(enable: u32, current_a: JointVector) -> AmpOutputs {
         header: Header::default(),
         n_joints: 4,
         enable,
+        brake_release: 0,
+        _reserved: 0,
         current_a,
     }
 }
@@ -1794,24 +1796,121 @@ fn a_brake_holds_the_raised_arm_below_its_torque_and_slips_beyond_it() {
 }
 
 #[test]
-fn the_hold_acts_only_without_power() {
-    // With the relay closed a brake is released and the windings are driven, not shorted: the
-    // holding current keeps the arm still and no braking torque shows.
+fn a_brake_is_released_only_while_io_energises_its_line_with_power_on() {
+    // With the relay closed and io's release bits set the brakes are released and the windings
+    // driven: without current the arm moves. The same powered plant without release bits holds
+    // the arm on its brakes.
     let robot = armin_held_by("unpowered_hold = \"brake\"\nbrake_torque_nm = 30.0");
+    let released = AmpOutputs {
+        brake_release: 0b1111,
+        ..no_current()
+    };
+    for (amp, moves) in [(released, true), (no_current(), false)] {
+        let mut p = Plant::new(&robot, &patient(), &posture(RAISED), PERIOD, T0, 1, 1);
+        let mut sup = Pulser::new();
+        power_on(&mut p, &mut sup, &amp);
+        let q0 = p.truth().q;
+        for _ in 0..300 {
+            p.step(Some(&amp), Some(&sup.next()));
+        }
+        assert!(powered(&p));
+        let moved = (p.truth().q[0] - q0[0]).abs();
+        if moves {
+            assert!(
+                moved > 5.0 * DEG,
+                "released, the arm falls: {} deg",
+                moved / DEG
+            );
+        } else {
+            assert!(
+                moved < 0.2 * DEG,
+                "engaged, the brake holds: {} deg",
+                moved / DEG
+            );
+        }
+    }
+}
+
+#[test]
+fn a_release_bit_without_power_or_without_a_fresh_io_output_releases_nothing() {
+    let robot = armin_held_by("unpowered_hold = \"brake\"\nbrake_torque_nm = 30.0");
+    let released = AmpOutputs {
+        brake_release: 0b1111,
+        ..no_current()
+    };
+    // Relay open: the bits alone do not release (the coils are fed through the relay).
     let mut p = Plant::new(&robot, &patient(), &posture(RAISED), PERIOD, T0, 1, 1);
-    let mut sup = Pulser::new();
-    // A push on the elbow that the brake (30 Nm) would hold but friction (1.2 Nm) does not.
-    power_on(&mut p, &mut sup, &no_current());
-    assert!(powered(&p));
     let q0 = p.truth().q;
     for _ in 0..300 {
-        p.step(Some(&no_current()), Some(&sup.next()));
+        p.step(Some(&released), None);
+    }
+    assert!(!powered(&p));
+    assert!((p.truth().q[0] - q0[0]).abs() < 0.2 * DEG);
+    // Powered and released, then io falls silent: the line drops after one missed output and
+    // the brake catches the falling arm.
+    let mut p = Plant::new(&robot, &patient(), &posture(RAISED), PERIOD, T0, 1, 1);
+    let mut sup = Pulser::new();
+    power_on(&mut p, &mut sup, &released);
+    for _ in 0..20 {
+        p.step(Some(&released), Some(&sup.next()));
+    }
+    for _ in 0..500 {
+        p.step(None, Some(&sup.next()));
+    }
+    let caught = p.truth().q[0];
+    for _ in 0..500 {
+        p.step(None, Some(&sup.next()));
     }
     assert!(powered(&p));
     assert!(
-        (p.truth().q[0] - q0[0]).abs() > 5.0 * DEG,
-        "powered without current the brake is released and the arm moves"
+        (p.truth().q[0] - caught).abs() < 0.01 * DEG,
+        "held once caught"
     );
+    assert!(caught > robot.joints[0].limits.stop_min + 10.0 * DEG);
+}
+
+/// Elevation descent (deg) over 1 s after the brakes' lines drop with the relay closed, for a
+/// brake of `engagement` s.
+fn descent_with_engagement(engagement: &str) -> f64 {
+    let robot = armin_held_by(&format!(
+        "unpowered_hold = \"brake\"\nbrake_torque_nm = 36.0{engagement}"
+    ));
+    let released = AmpOutputs {
+        brake_release: 0b1111,
+        ..holding_current(&robot.with_patient(&patient()), &deg_vector(RAISED))
+    };
+    let mut p = Plant::new(&robot, &patient(), &posture(RAISED), PERIOD, T0, 1, 1);
+    let mut sup = Pulser::new();
+    power_on(&mut p, &mut sup, &released);
+    let q0 = p.truth().q[0];
+    // The relay opens (the e-stop): amplifiers off, the brakes' coils without power.
+    for _ in 0..1000 {
+        sup.relay_close = 0;
+        p.step(Some(&no_current()), Some(&sup.next()));
+    }
+    assert!(!powered(&p));
+    (q0 - p.truth().q[0]) / DEG
+}
+
+fn deg_vector(d: [f64; 4]) -> JointVector {
+    let mut q = [0.0; MAX_JOINTS];
+    for j in 0..4 {
+        q[j] = d[j] * DEG;
+    }
+    q
+}
+
+#[test]
+fn a_brakes_engagement_time_lets_the_arm_sink_before_it_holds() {
+    let at_once = descent_with_engagement("");
+    let after_20_ms = descent_with_engagement("\nbrake_engagement_time_s = 0.02");
+    let after_100_ms = descent_with_engagement("\nbrake_engagement_time_s = 0.1");
+    assert!(at_once < 0.05, "{at_once} deg");
+    assert!(
+        after_20_ms > at_once && after_20_ms < 1.0,
+        "{after_20_ms} deg"
+    );
+    assert!(after_100_ms > 2.0 * after_20_ms, "{after_100_ms} deg");
 }
 
 /// The plant's loop (`cycle::run`) over in-memory ports on simulated time.
