@@ -1,6 +1,7 @@
 //! exoctl: the operator and developer command line of the exo stack.
 
 mod demo;
+mod model;
 mod probe;
 mod recorder_cmds;
 mod status;
@@ -244,6 +245,16 @@ enum Cmd {
         #[arg(long)]
         bin_dir: Option<PathBuf>,
     },
+    /// State what the configuration's robot file and patient imply, without a stack: per joint
+    /// what holds it without power (none, a brake, dynamic braking) and what a category 0 stop
+    /// does to the raised arm (100 deg elevation, 70 deg elbow): held, sinks at most at a
+    /// terminal speed, or falls onto its end stop (computed from gravity, spring, friction and
+    /// the hold, not simulated).
+    Model {
+        /// One JSON object (`robot`, `patient`, `joints[]` with `hold`, `category0`, ...).
+        #[arg(long)]
+        json: bool,
+    },
     /// Measure how late this machine wakes io's real-time thread: for `realtime.probe_ms`, in
     /// this process with io's real-time settings (priority, CPUs, memory lock, CPU idle latency
     /// request), against the staleness budget. Refused while a stack of the deployment runs and
@@ -401,6 +412,7 @@ fn run(cli: &Cli, config: &Path, loaded: &LoadedConfig) -> Result<i32> {
             bin_dir,
         } => demo::run(config, loaded, *json, pacing, bin_dir.as_deref()),
         Cmd::Probe { json } => probe::run(config, loaded, *json),
+        Cmd::Model { json } => model::run(loaded, *json),
     }
 }
 
