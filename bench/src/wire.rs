@@ -67,6 +67,8 @@ struct AmpOutputsDef {
     header: Header,
     n_joints: u32,
     enable: u32,
+    brake_release: u32,
+    _reserved: u32,
     current_a: [f64; MAX_JOINTS],
 }
 
