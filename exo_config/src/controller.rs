@@ -112,6 +112,15 @@ pub struct ControllerConfig {
     /// A gap between consecutive estimates longer than this many cycles drops the controller to
     /// passive (a trajectory would otherwise jump ahead by the gap). 5, as above.
     pub max_estimate_gap_cycles: u64,
+    /// The compliant hold of a category 1 fault stop (the supervisor's status carries
+    /// `alarm_bits::FAULT_STOP` in Holding): the hold's stiffness is this fraction of the
+    /// normal hold's (kp; the static stiffness against slow loads is left out), its damping the
+    /// square root of it times the normal damping (the same damping ratio), with the model's
+    /// gravity compensation in full. 0.3: a spasm is not fought at full stiffness (it meets
+    /// less than a third of the resistance, so neither the patient nor the hold saturates),
+    /// while the arm stays supported: the model's gravity term carries the arm, and 0.3 of
+    /// ARMin III's elevation hold still keeps a 5 Nm model error to about a degree.
+    pub fault_hold_stiffness_fraction: f64,
 }
 
 impl Default for ControllerConfig {
@@ -141,6 +150,7 @@ impl Default for ControllerConfig {
             max_torque_nm: None,
             status_max_age_cycles: 5,
             max_estimate_gap_cycles: 5,
+            fault_hold_stiffness_fraction: 0.3,
         }
     }
 }
@@ -454,6 +464,12 @@ impl ControllerConfig {
         if let Some(v) = &self.stop_deceleration_rad_s2 {
             check_joint_list("controller.stop_deceleration_rad_s2", v, n, 0.1, 1000.0)?;
         }
+        check_range(
+            "controller.fault_hold_stiffness_fraction",
+            self.fault_hold_stiffness_fraction,
+            0.05,
+            1.0,
+        )?;
         if let Some(v) = &self.max_torque_nm {
             check_joint_list("controller.max_torque_nm", v, n, 0.0, f64::MAX)?;
             for (j, t) in v.iter().enumerate() {

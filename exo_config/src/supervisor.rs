@@ -161,6 +161,21 @@ pub struct SupervisorConfig {
     /// 30: lowering ARMin III through its whole range at the controller's speeds takes under
     /// 10 s.
     pub max_lowering_s: f64,
+    /// The compliant hold of a category 1 fault stop: a joint further than this from where the
+    /// stop brought it to rest is a lost hold (`fault_hold_lost`, category 0), deg. Default 10:
+    /// the compliant hold yields to a spasm by design (a few degrees), and the patient's range
+    /// margin is of that order; further is an arm the reduced stiffness no longer carries.
+    pub fault_hold_max_drift_deg: f64,
+    /// The compliant hold of a category 1 fault stop lasts at least this long before the
+    /// lowering may begin (and then only with the dead-man held), ms. Default 1000: a spasm
+    /// or a push that caused the stop has a second to subside before the arm is moved, and the
+    /// therapist sees the stop before the arm moves.
+    pub fault_hold_min_ms: u64,
+    /// Attribution of an over-force or a collision to the patient (category 1): a joint whose
+    /// external torque is significant counts as "nearly still" below this smoothed speed,
+    /// rad/s (m/s). Default 0.05 (the stop speed, about 3 deg/s): below it the robot is not
+    /// driving the joint anywhere.
+    pub attribution_still_speed: f64,
     /// Cycles between edges of the watchdog pulse line. `None`: 5 ms worth of cycles (a 100 Hz
     /// square wave, ARMin III's 100 Hz service pulses, Nef, Guidali, Riener 2009, section 2.7), in the middle of
     /// the hardware watchdog's window of 2..10 ms between edges. The resulting interval must be
@@ -312,6 +327,9 @@ impl Default for SupervisorConfig {
             standstill_max_speed: 0.2,
             max_hold_s: 120.0,
             max_lowering_s: 30.0,
+            fault_hold_max_drift_deg: 10.0,
+            fault_hold_min_ms: 1000,
+            attribution_still_speed: 0.05,
             watchdog_toggle_cycles: None,
             encoder_stuck_ms: 10,
             encoder_stuck_pot_sigmas: 6.0,
@@ -518,6 +536,24 @@ impl SupervisorConfig {
         )?;
         check_range("supervisor.max_hold_s", self.max_hold_s, 1.0, 3600.0)?;
         check_range("supervisor.max_lowering_s", self.max_lowering_s, 1.0, 120.0)?;
+        check_range(
+            "supervisor.fault_hold_max_drift_deg",
+            self.fault_hold_max_drift_deg,
+            1.0,
+            20.0,
+        )?;
+        check_range_u64(
+            "supervisor.fault_hold_min_ms",
+            self.fault_hold_min_ms,
+            100,
+            10_000,
+        )?;
+        check_range(
+            "supervisor.attribution_still_speed",
+            self.attribution_still_speed,
+            0.001,
+            0.5,
+        )?;
         let toggle = self.watchdog_toggle_cycles(period_ns);
         let edge_ns = toggle.saturating_mul(period_ns);
         if !(WATCHDOG_EDGE_MIN_NS..=WATCHDOG_EDGE_MAX_NS).contains(&edge_ns) || toggle == 0 {

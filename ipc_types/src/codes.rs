@@ -195,6 +195,10 @@ wire_enum! {
         /// Row 29: a control topic had a publisher that is not the stack's own process of the
         /// topic's role (its executable, unit or stack marker differ).
         ForeignPublisher = 33 => "foreign_publisher",
+        /// Row 2: the compliant hold of a category 1 fault stop drifted further than
+        /// `supervisor.fault_hold_max_drift_deg` from where the stop brought the arm to rest,
+        /// or a joint that was inside the patient's range (plus margin) left it (category 0).
+        FaultHoldLost = 36 => "fault_hold_lost",
     }
 }
 
@@ -267,6 +271,9 @@ impl FaultCode {
             Self::LoweringFailed => "the arm was not lowered to its rest posture in time",
             Self::ForeignPublisher => {
                 "a process that is not the stack's own published on a control topic"
+            }
+            Self::FaultHoldLost => {
+                "the compliant hold of a category 1 stop drifted or left the patient's range"
             }
         }
     }

@@ -286,6 +286,9 @@ pub mod command_flag_bits {
     pub const YIELDING: u32 = 1 << 2;
     /// The controller is decelerating for a category 1 stop.
     pub const STOPPING: u32 = 1 << 3;
+    /// The controller holds compliantly (reduced stiffness and damping, gravity compensated):
+    /// the hold of a category 1 fault stop (`alarm_bits::FAULT_STOP` in Holding).
+    pub const COMPLIANT_HOLD: u32 = 1 << 4;
 }
 
 /// The controller's output, one per estimate.
@@ -375,6 +378,10 @@ pub mod alarm_bits {
     pub const RECORDER: u32 = 1 << 0;
     /// A soft limit is active (soft overspeed stop, soft force or collision yield).
     pub const SOFT_LIMIT: u32 = 1 << 1;
+    /// A category 1 fault stop is under way (states Stopping, Holding, Lowering): the status's
+    /// `fault`, `fault_joint`, `fault_value` and `fault_t_ns` carry its cause; it ends in Fault
+    /// with the relay open once the arm is lowered to rest.
+    pub const FAULT_STOP: u32 = 1 << 4;
 }
 
 /// One cycle of the simulated plant's clock. Paces the supervisor in simulation; in production

@@ -940,9 +940,13 @@ struct ForceChecks {
 }
 
 impl ForceChecks {
-    fn check(&mut self, sample: &Sample, f: &mut FailSet, soft: &mut SoftSignals) {
+    /// Returns the first F/T sensor repeating its reading, if any: the caller records it
+    /// after the encoder checks, so that a stuck encoder is never reported as a stuck F/T
+    /// sensor (their stop categories differ; the first failure of a code is the one kept).
+    fn check(&mut self, sample: &Sample, f: &mut FailSet, soft: &mut SoftSignals) -> Option<usize> {
         let (raw, t, limits) = (sample.raw, sample.t, sample.limits);
         let n_ft = raw.n_ft as usize;
+        let mut stuck = None;
         let mut over_force: Option<f64> = None;
         for (s, w) in raw.ft.iter().enumerate().take(n_ft.min(MAX_FT_SENSORS)) {
             let force = (w[0] * w[0] + w[1] * w[1] + w[2] * w[2]).sqrt();
@@ -959,7 +963,7 @@ impl ForceChecks {
             if limits.ft_stuck_ns > 0 {
                 let same = self.previous.is_some_and(|prev| prev[s] == *w);
                 if self.same[s].update(same, t, limits.ft_stuck_ns) {
-                    f.set(FaultCode::SensorStuck, NO_JOINT, s as f64);
+                    stuck = stuck.or(Some(s));
                 }
             }
         }
@@ -969,6 +973,7 @@ impl ForceChecks {
         {
             f.set(FaultCode::OverForce, NO_JOINT, value);
         }
+        stuck
     }
 }
 
@@ -1322,7 +1327,7 @@ impl RawMonitor {
         s.ring.update_window_speed(oldest, &sample);
         s.encoder_pot.check(&sample, &mut f);
         s.currents.check(&sample, &mut f);
-        s.force.check(&sample, &mut f, &mut soft);
+        let ft_stuck = s.force.check(&sample, &mut f, &mut soft);
 
         let q = s.encoder_pot.absolute(&sample);
         for j in 0..n {
@@ -1342,6 +1347,9 @@ impl RawMonitor {
                 ),
                 None => f.set(FaultCode::Collision, c.joint, c.value),
             }
+        }
+        if let Some(sensor) = ft_stuck {
+            f.set(FaultCode::SensorStuck, NO_JOINT, sensor as f64);
         }
         s.soft = soft;
 
@@ -1389,7 +1397,6 @@ impl RawMonitor {
     }
 
     /// The external torque estimate per joint after the last new raw sample, Nm (N).
-    #[cfg(test)]
     pub(crate) fn external_torque(&self) -> &[f64; MAX_JOINTS] {
         self.stream.collision.run.residual()
     }

@@ -79,7 +79,6 @@ pub(crate) struct ObserverRun {
 
 impl ObserverRun {
     /// The estimated external torque per joint, Nm (N), after the last update.
-    #[cfg(test)]
     pub(crate) fn residual(&self) -> &JointVector {
         &self.residual
     }

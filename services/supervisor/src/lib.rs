@@ -82,6 +82,7 @@
 //! only after an accepted reset and then an accepted enable with the dead-man held. No output
 //! carries NaN or infinity.
 
+mod category;
 mod checks;
 mod collision;
 pub mod cycle;
@@ -94,6 +95,7 @@ mod stream;
 pub use facts::{ConfigHash, ShellFact, WatchedTopic};
 pub use persist::{PersistedState, RestoredState};
 
+use category::{Attribution, JointInteraction, StopCategory, attribute, stop_category};
 use checks::{FailSet, Failure, FtRange, JointParams, RawLimits, RawMonitor};
 use exo_config::SupervisorConfig;
 use exo_config::controller::SoftRom;
@@ -106,7 +108,7 @@ use ipc_types::{
     input_bits, recorder_flag_bits,
 };
 use robot_model::{Patient, Robot};
-use state::{AfterStop, Hold, Latched, Lowering, Phase, Stop};
+use state::{AfterStop, FaultStep, FaultStop, Hold, Latched, Lowering, Phase, Stop};
 use stream::{Observation, StreamTracker};
 
 /// What the supervisor has in one cycle: the latest sample of each stream it received.
@@ -225,7 +227,13 @@ const LATCH_PRIORITY: &[FaultCode] = &[
     FaultCode::StopTooSlow,
     FaultCode::StandstillLost,
     FaultCode::LoweringFailed,
+    FaultCode::FaultHoldLost,
 ];
+
+/// A command's torque (or current) at or above this fraction of the joint's limit counts as
+/// saturated: the controller clamps there, so a command that reaches it is not asking for a
+/// particular torque any more (a runaway looks like that).
+const SATURATED_FRACTION: f64 = 0.98;
 
 /// Checks that latch only while the relay is closed (see the module documentation).
 fn latches_when_relay_open(code: FaultCode) -> bool {
@@ -244,8 +252,42 @@ fn latches_when_relay_open(code: FaultCode) -> bool {
             | FaultCode::StopTooSlow
             | FaultCode::StandstillLost
             | FaultCode::LoweringFailed
+            | FaultCode::FaultHoldLost
             | FaultCode::ServiceRestarted
     )
+}
+
+/// The text of a transition for a cause: `$prefix` and the cause's wire name, for every cause
+/// of category 1 ([`stop_category`]); event texts are static and at most 64 bytes.
+macro_rules! per_cause {
+    ($code:expr, $prefix:literal, $suffix:literal) => {
+        match $code {
+            FaultCode::PatientRange => concat!($prefix, "patient_range", $suffix),
+            FaultCode::TherapyOverspeed => concat!($prefix, "therapy_overspeed", $suffix),
+            FaultCode::StandstillLost => concat!($prefix, "standstill_lost", $suffix),
+            FaultCode::DeadlineMisses => concat!($prefix, "deadline_misses", $suffix),
+            FaultCode::SensorStuck => concat!($prefix, "sensor_stuck", $suffix),
+            FaultCode::ForeignPublisher => concat!($prefix, "foreign_publisher", $suffix),
+            FaultCode::OverForce => concat!($prefix, "over_force", $suffix),
+            FaultCode::Collision => concat!($prefix, "collision", $suffix),
+            _ => concat!($prefix, "a fault", $suffix),
+        }
+    };
+}
+
+/// Why a category 1 fault stop began.
+fn fault_stop_text(cause: FaultCode) -> &'static str {
+    per_cause!(cause, "category 1 stop for ", ": stop, hold, then lower")
+}
+
+/// Why a category 1 fault stop ended at rest with the relay open.
+fn fault_stop_done_text(cause: FaultCode) -> &'static str {
+    per_cause!(cause, "category 1 stop for ", ": at rest, relay opened")
+}
+
+/// Why a category 0 fault ended a category 1 fault stop (the new fault is the transition's).
+fn escalation_text(cause: FaultCode) -> &'static str {
+    per_cause!(cause, "category 0 during the category 1 stop for ", "")
 }
 
 /// Limits from the configuration, in the units the step uses.
@@ -263,6 +305,12 @@ struct Limits {
     standstill_max_speed: f64,
     max_hold_ns: u64,
     max_lowering_ns: u64,
+    /// The compliant hold of a category 1 fault stop: its drift band, rad, and how long it
+    /// lasts at least before the lowering may begin.
+    fault_hold_max_drift: f64,
+    fault_hold_min_ns: u64,
+    /// Below this speed a joint counts as still for the attribution of a force, rad/s.
+    attribution_still_speed: f64,
     watchdog_toggle_cycles: u64,
     /// A gap in the supervisor's own cycles longer than this (one watchdog pulse period) while
     /// the relay is closed is a fault.
@@ -302,6 +350,9 @@ struct CycleVerdicts {
     soft_overspeed: bool,
     /// Why the state changed, for the transition (the state machine phases).
     text: &'static str,
+    /// A category 1 fault stop began in this cycle (latching): reported as a transition even
+    /// where the wire's state stays the same (a stop that becomes a fault stop).
+    fault_stop_began: bool,
 }
 
 impl CycleVerdicts {
@@ -320,6 +371,7 @@ impl CycleVerdicts {
             lowered: false,
             soft_overspeed: false,
             text: "",
+            fault_stop_began: false,
         }
     }
 }
@@ -400,6 +452,11 @@ pub struct Supervisor {
     /// What the process observed outside the samples ([`ShellFact`]): the services'
     /// configurations, foreign publishers, failed state writes.
     shell: ShellKnowledge,
+    /// Per joint: the last accepted command's torque or current is at its limit (the
+    /// attribution of a force: a saturated command may be a runaway).
+    command_saturated: [bool; MAX_JOINTS],
+    /// Per joint: the last accepted command's reference speed (the attribution of a force).
+    command_qd_ref: [f64; MAX_JOINTS],
 }
 
 impl Supervisor {
@@ -466,6 +523,9 @@ impl Supervisor {
             standstill_max_speed: config.standstill_max_speed,
             max_hold_ns: (config.max_hold_s * 1e9) as u64,
             max_lowering_ns: (config.max_lowering_s * 1e9) as u64,
+            fault_hold_max_drift: config.fault_hold_max_drift_deg.to_radians(),
+            fault_hold_min_ns: config.fault_hold_min_ms * ms,
+            attribution_still_speed: config.attribution_still_speed,
             watchdog_toggle_cycles: config.watchdog_toggle_cycles(period_ns).max(1),
             max_own_gap_ns: config
                 .watchdog_toggle_cycles(period_ns)
@@ -518,6 +578,8 @@ impl Supervisor {
             watchdog_reset_cycles: 0,
             watchdog_latch_grace: 0,
             shell: ShellKnowledge::default(),
+            command_saturated: [false; MAX_JOINTS],
+            command_qd_ref: [0.0; MAX_JOINTS],
         }
     }
 
@@ -651,7 +713,7 @@ impl Supervisor {
 
     fn request_enable(&mut self) -> Result<(), RejectReason> {
         match self.phase {
-            Phase::Fault(_) => return Err(RejectReason::FaultLatched),
+            Phase::Fault(_) | Phase::FaultStop(_) => return Err(RejectReason::FaultLatched),
             Phase::Off if self.streams_fresh => return Err(RejectReason::NotReferenced),
             Phase::Off => return Err(RejectReason::ServicesNotReady),
             Phase::Stopping(_) | Phase::Lowering(_) => return Err(RejectReason::Busy),
@@ -707,12 +769,16 @@ impl Supervisor {
                 self.begin_lowering(now_ns);
                 Ok(())
             }
-            Phase::Lowering(_) => Ok(()),
+            // A category 1 fault stop already ends lowered with the relay open.
+            Phase::Lowering(_) | Phase::FaultStop(_) => Ok(()),
             Phase::Off | Phase::Ready | Phase::Fault(_) => Err(RejectReason::NotEnabled),
         }
     }
 
     fn request_reset(&mut self) -> Result<(), RejectReason> {
+        if matches!(self.phase, Phase::FaultStop(_)) {
+            return Err(RejectReason::FaultLatched);
+        }
         if !matches!(self.phase, Phase::Fault(_)) {
             return Err(RejectReason::NotInFault);
         }
@@ -740,6 +806,11 @@ impl Supervisor {
             self.phase = Phase::Ready;
             return;
         }
+        self.phase = Phase::Stopping(self.new_stop(now_ns, then, soft));
+    }
+
+    /// A controlled stop beginning now, its peaks the present speeds.
+    fn new_stop(&self, now_ns: u64, then: AfterStop, soft: bool) -> Stop {
         let mut peak_speed = [0.0; MAX_JOINTS];
         for (v, w) in peak_speed
             .iter_mut()
@@ -747,12 +818,12 @@ impl Supervisor {
         {
             *v = w.abs();
         }
-        self.phase = Phase::Stopping(Stop {
+        Stop {
             start_ns: now_ns,
             peak_speed,
             then,
             soft,
-        });
+        }
     }
 
     /// Holds the posture where the stop brought the arm to rest (category 2: power on).
@@ -810,6 +881,7 @@ impl Supervisor {
         self.check_services_ready(&mut cycle);
         self.supervise_stop(now_ns, &mut cycle);
         self.supervise_standstill(&mut cycle);
+        self.supervise_fault_hold(&mut cycle);
         self.supervise_lowering(now_ns, &mut cycle);
         self.update_soft_limits(inputs.recorder, now_ns, &mut cycle);
         self.check_watchdog_latch(&mut cycle);
@@ -957,6 +1029,12 @@ impl Supervisor {
                 cycle.restarted = Some(ServiceId::Controller);
             }
             self.command_fails = FailSet::new();
+            for (j, p) in self.params.iter().enumerate() {
+                self.command_saturated[j] = cmd.torque_nm[j].abs()
+                    >= SATURATED_FRACTION * p.max_torque
+                    || cmd.current_a[j].abs() >= SATURATED_FRACTION * p.current_limit;
+                self.command_qd_ref[j] = cmd.qd_ref[j];
+            }
             if let Some(Failure { joint, value }) = checks::validate_command(cmd, &self.params) {
                 self.command_fails
                     .set(FaultCode::CommandInvalid, joint, value);
@@ -1037,7 +1115,7 @@ impl Supervisor {
     /// fallen below a ratio of its peak since the stop began ([`FaultCode::StopTooSlow`]); the
     /// stop is complete once every joint is below the stop speed, or at the longest stop time.
     fn supervise_stop(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
-        if let Phase::Stopping(stop) = &mut self.phase {
+        if let Some(stop) = self.phase.stop_mut() {
             let elapsed = now_ns.saturating_sub(stop.start_ns);
             let speeds = self.monitor.window_speed();
             for (peak, speed) in stop.peak_speed.iter_mut().zip(speeds.iter()) {
@@ -1095,12 +1173,38 @@ impl Supervisor {
         }
     }
 
+    /// The compliant hold of a category 1 fault stop: it yields to a spasm by design, but a
+    /// joint further than the hold's band from where the stop brought it to rest, or one that
+    /// was inside the patient's range (plus margin) when the hold began and has left it, is a
+    /// lost hold ([`FaultCode::FaultHoldLost`], category 0). A joint already outside the
+    /// patient's range (the cause of a `patient_range` stop) is bounded by the band alone.
+    fn supervise_fault_hold(&self, cycle: &mut CycleVerdicts) {
+        let Some(FaultStop {
+            step: FaultStep::Holding(hold),
+            ..
+        }) = self.phase.fault_stop()
+        else {
+            return;
+        };
+        let q = self.monitor.position();
+        for (j, p) in self.params.iter().enumerate() {
+            let drift = q[j] - hold.q[j];
+            let inside = |x: f64| x >= p.patient_min && x <= p.patient_max;
+            if drift.abs() > self.limits.fault_hold_max_drift
+                || (inside(hold.q[j]) && !inside(q[j]))
+            {
+                cycle.fails.set(FaultCode::FaultHoldLost, j as u32, drift);
+                break;
+            }
+        }
+    }
+
     /// Lowering must reach the rest posture in time; blocked or too slow is
     /// [`FaultCode::LoweringFailed`] (category 0). Reaching it lets the state machine open the
     /// relay.
     fn supervise_lowering(&self, now_ns: u64, cycle: &mut CycleVerdicts) {
-        cycle.lowered = matches!(self.phase, Phase::Lowering(_)) && self.at_rest_posture();
-        if let (Phase::Lowering(lowering), false) = (self.phase, cycle.lowered) {
+        cycle.lowered = self.phase.lowering().is_some() && self.at_rest_posture();
+        if let (Some(lowering), false) = (self.phase.lowering(), cycle.lowered) {
             let elapsed = now_ns.saturating_sub(lowering.start_ns);
             if elapsed > self.limits.max_lowering_ns {
                 cycle
@@ -1165,42 +1269,177 @@ impl Supervisor {
         self.request_text = "";
     }
 
-    /// Latching: a foreign publisher on a control topic latches in any state, before
-    /// everything else (whatever follows from its samples, which are dropped, is a
-    /// consequence); else the first failing check in [`LATCH_PRIORITY`] that latches in this
-    /// state (every check with the relay closed, the equipment checks with it open) does.
+    /// Latching. With the relay open, a foreign publisher on a control topic latches first
+    /// (whatever follows from its samples, which are dropped, is a consequence), else the first
+    /// failing check in [`LATCH_PRIORITY`] that latches with the relay open (the equipment
+    /// checks) does: Fault. With the relay closed, every failing check counts, by its stop
+    /// category ([`stop_category`]): the first of category 0 latches Fault and the relay opens
+    /// in this cycle's output (also during a category 1 fault stop: the transition says so);
+    /// else the first of category 1 (the foreign publisher first) begins a category 1 fault
+    /// stop for it, unless one is under way (a category 1 check then is its cause or a
+    /// consequence, and does not latch again).
     fn latch_fault(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
-        if let Some(pid) = self.shell.foreign_publisher()
-            && !matches!(self.phase, Phase::Fault(_))
-        {
-            self.phase = Phase::Fault(Latched {
-                code: FaultCode::ForeignPublisher,
+        if matches!(self.phase, Phase::Fault(_)) {
+            return;
+        }
+        let (fails, relay_phase) = (cycle.fails, cycle.relay_phase);
+        let foreign = self.shell.foreign_publisher().map(|pid| {
+            let f = Failure {
                 joint: NO_JOINT,
                 value: f64::from(pid),
-                t_ns: now_ns,
-            });
-            cycle.text = FaultCode::ForeignPublisher.description();
-        }
-        if !matches!(self.phase, Phase::Fault(_)) {
-            let (fails, relay_phase) = (&cycle.fails, cycle.relay_phase);
-            let latched = LATCH_PRIORITY
-                .iter()
-                .copied()
-                .find(|&code| fails.has(code) && (relay_phase || latches_when_relay_open(code)));
-            if let Some(code) = latched {
-                let f = fails.get(code).unwrap_or(Failure {
-                    joint: NO_JOINT,
-                    value: 0.0,
-                });
-                self.phase = Phase::Fault(Latched {
-                    code,
-                    joint: f.joint,
-                    value: finite_value(f.value),
-                    t_ns: now_ns,
-                });
-                cycle.text = code.description();
+            };
+            (FaultCode::ForeignPublisher, f)
+        });
+        let candidates = || {
+            foreign.into_iter().chain(
+                LATCH_PRIORITY
+                    .iter()
+                    .copied()
+                    .filter(|&code| {
+                        fails.has(code) && (relay_phase || latches_when_relay_open(code))
+                    })
+                    .map(|code| {
+                        let f = fails.get(code).unwrap_or(Failure {
+                            joint: NO_JOINT,
+                            value: 0.0,
+                        });
+                        (code, f)
+                    }),
+            )
+        };
+        let latched = |(code, f): (FaultCode, Failure)| Latched {
+            code,
+            joint: f.joint,
+            value: finite_value(f.value),
+            t_ns: now_ns,
+        };
+        if !relay_phase {
+            if let Some(first) = candidates().next() {
+                let cause = latched(first);
+                self.phase = Phase::Fault(cause);
+                cycle.text = cause.code.description();
             }
+            return;
         }
+        let attribution = if fails.has(FaultCode::OverForce) || fails.has(FaultCode::Collision) {
+            self.attribution()
+        } else {
+            Attribution::Robot
+        };
+        let category =
+            |&(code, f): &(FaultCode, Failure)| stop_category(code, f.joint, attribution);
+        if let Some(first) = candidates().find(|c| category(c) == StopCategory::Zero) {
+            let cause = latched(first);
+            cycle.text = match self.phase.fault_stop() {
+                Some(fs) => escalation_text(fs.cause.code),
+                None => cause.code.description(),
+            };
+            self.phase = Phase::Fault(cause);
+            return;
+        }
+        if self.phase.fault_stop().is_some() {
+            return;
+        }
+        if let Some(first) = candidates().next() {
+            self.begin_fault_stop(latched(first), now_ns, cycle);
+        }
+    }
+
+    /// Who an over-force or a collision failing now is attributed to, from the external
+    /// torque estimate, the joints' speeds and the last command ([`attribute`]).
+    fn attribution(&self) -> Attribution {
+        let (tau, v) = (self.monitor.external_torque(), self.monitor.window_speed());
+        let mut joints = [JointInteraction {
+            tau_ext: 0.0,
+            speed: 0.0,
+            reference_speed: 0.0,
+            saturated: false,
+            significant: f64::MAX,
+        }; MAX_JOINTS];
+        for (j, p) in self.params.iter().enumerate() {
+            joints[j] = JointInteraction {
+                tau_ext: tau[j],
+                speed: v[j],
+                reference_speed: self.command_qd_ref[j],
+                saturated: self.command_saturated[j],
+                significant: p.collision_soft,
+            };
+        }
+        attribute(
+            &joints[..self.params.len()],
+            self.limits.attribution_still_speed,
+        )
+    }
+
+    /// Begins a category 1 fault stop for `cause`: the controlled stop (continuing one under
+    /// way, so that its supervision keeps its timeline), then the compliant hold. If the relay
+    /// never closed (an enable accepted since the last output) there is nothing to stop: Fault.
+    fn begin_fault_stop(&mut self, cause: Latched, now_ns: u64, cycle: &mut CycleVerdicts) {
+        if !self.relay_closed {
+            self.phase = Phase::Fault(cause);
+            cycle.text = cause.code.description();
+            return;
+        }
+        let stop = match self.phase {
+            Phase::Stopping(stop) => Stop {
+                then: AfterStop::Hold,
+                soft: false,
+                ..stop
+            },
+            _ => self.new_stop(now_ns, AfterStop::Hold, false),
+        };
+        self.phase = Phase::FaultStop(FaultStop {
+            cause,
+            step: FaultStep::Stopping(stop),
+        });
+        cycle.text = fault_stop_text(cause.code);
+        cycle.fault_stop_began = true;
+    }
+
+    /// The steps of a category 1 fault stop: the stop ends in the compliant hold; the hold,
+    /// once it has lasted `fault_hold_min_ms` and with the dead-man held, begins the lowering
+    /// (released, the arm stays held: no motion without the enabling device); the dead-man
+    /// released while lowering stops and holds again; at rest the relay opens and the cause
+    /// stays latched (Fault).
+    fn advance_fault_stop(
+        &mut self,
+        fs: FaultStop,
+        now_ns: u64,
+        deadman: bool,
+        cycle: &mut CycleVerdicts,
+    ) {
+        let step = match fs.step {
+            FaultStep::Stopping(_) => match cycle.stop_complete {
+                Some(_) => {
+                    cycle.text = "category 1 stop: at rest, held compliantly";
+                    FaultStep::Holding(Hold {
+                        start_ns: now_ns,
+                        q: *self.monitor.position(),
+                    })
+                }
+                None => return,
+            },
+            FaultStep::Holding(hold) => {
+                if !(deadman
+                    && now_ns.saturating_sub(hold.start_ns) >= self.limits.fault_hold_min_ns)
+                {
+                    return;
+                }
+                cycle.text = "category 1 stop: dead-man held, lowering to the rest posture";
+                FaultStep::Lowering(Lowering { start_ns: now_ns })
+            }
+            FaultStep::Lowering(_) if cycle.lowered => {
+                self.phase = Phase::Fault(fs.cause);
+                cycle.text = fault_stop_done_text(fs.cause.code);
+                return;
+            }
+            FaultStep::Lowering(_) if !deadman => {
+                cycle.text = "category 1 stop: dead-man released, stop and hold again";
+                FaultStep::Stopping(self.new_stop(now_ns, AfterStop::Hold, false))
+            }
+            FaultStep::Lowering(_) => return,
+        };
+        self.phase = Phase::FaultStop(FaultStop { step, ..fs });
     }
 
     /// Soft overspeed [18] while enabled: a pause (controlled stop, then the posture held with
@@ -1274,6 +1513,7 @@ impl Supervisor {
                 cycle.text =
                     "dead-man released while lowering: controlled stop, then the posture is held";
             }
+            Phase::FaultStop(fs) => self.advance_fault_stop(fs, now_ns, deadman, cycle),
             Phase::Off | Phase::Ready | Phase::Enabled | Phase::Lowering(_) | Phase::Fault(_) => {}
         }
         self.deadman_was_held = deadman;
@@ -1332,6 +1572,9 @@ impl Supervisor {
         if self.soft_active || self.soft_overspeed || soft_stop {
             status.alarms |= alarm_bits::SOFT_LIMIT;
         }
+        if self.phase.fault_stop().is_some() {
+            status.alarms |= alarm_bits::FAULT_STOP;
+        }
         status.fault_value = fault.value;
         status.fault_t_ns = fault.t_ns;
         let mut last_seq = [0u64; SERVICE_COUNT];
@@ -1372,7 +1615,7 @@ impl Supervisor {
         let from = cycle.from;
         // The fault's fields are NO_FAULT's outside Fault.
         let fault = self.phase.latched();
-        (to != from).then_some(Transition {
+        (to != from || cycle.fault_stop_began).then_some(Transition {
             from,
             to,
             fault: fault.code,

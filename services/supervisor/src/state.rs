@@ -63,6 +63,26 @@ pub(crate) struct Lowering {
     pub(crate) start_ns: u64,
 }
 
+/// Where a category 1 fault stop is: the same three steps as a stop, a hold and a lowering,
+/// each with its own data, and on the wire the same states (Stopping, Holding, Lowering).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum FaultStep {
+    /// The controller's stop ramp decelerates the arm (relay closed).
+    Stopping(Stop),
+    /// The compliant hold where the stop brought the arm to rest.
+    Holding(Hold),
+    /// Lowering to the rest posture, only with the dead-man held; the relay opens at rest.
+    Lowering(Lowering),
+}
+
+/// A category 1 fault stop: the cause is latched (the status shows it) while the drives bring
+/// the arm down under control; it ends in Fault with this cause once the arm is at rest.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) struct FaultStop {
+    pub(crate) cause: Latched,
+    pub(crate) step: FaultStep,
+}
+
 /// The supervisor's safety state, each state with its own data; [`Phase::state`] is what the
 /// wire, the log and the state file call it.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -73,6 +93,9 @@ pub(crate) enum Phase {
     Stopping(Stop),
     Holding(Hold),
     Lowering(Lowering),
+    /// A category 1 fault stop (on the wire Stopping, Holding or Lowering, with the cause
+    /// latched and `alarm_bits::FAULT_STOP`).
+    FaultStop(FaultStop),
     Fault(Latched),
 }
 
@@ -86,15 +109,54 @@ impl Phase {
             Self::Stopping(_) => SafetyState::Stopping,
             Self::Holding(_) => SafetyState::Holding,
             Self::Lowering(_) => SafetyState::Lowering,
+            Self::FaultStop(fs) => match fs.step {
+                FaultStep::Stopping(_) => SafetyState::Stopping,
+                FaultStep::Holding(_) => SafetyState::Holding,
+                FaultStep::Lowering(_) => SafetyState::Lowering,
+            },
             Self::Fault(_) => SafetyState::Fault,
         }
     }
 
-    /// The latched fault ([`NO_FAULT`] outside Fault).
+    /// The latched fault: in Fault, or the cause of a category 1 fault stop ([`NO_FAULT`]
+    /// otherwise).
     pub(crate) fn latched(&self) -> Latched {
         match self {
             Self::Fault(latched) => *latched,
+            Self::FaultStop(fs) => fs.cause,
             _ => NO_FAULT,
+        }
+    }
+
+    /// The controlled stop in progress, of a pause, a session's end or a fault stop.
+    pub(crate) fn stop_mut(&mut self) -> Option<&mut Stop> {
+        match self {
+            Self::Stopping(stop)
+            | Self::FaultStop(FaultStop {
+                step: FaultStep::Stopping(stop),
+                ..
+            }) => Some(stop),
+            _ => None,
+        }
+    }
+
+    /// The lowering in progress, of a session's end or a fault stop.
+    pub(crate) fn lowering(&self) -> Option<Lowering> {
+        match self {
+            Self::Lowering(lowering)
+            | Self::FaultStop(FaultStop {
+                step: FaultStep::Lowering(lowering),
+                ..
+            }) => Some(*lowering),
+            _ => None,
+        }
+    }
+
+    /// The category 1 fault stop in progress.
+    pub(crate) fn fault_stop(&self) -> Option<FaultStop> {
+        match self {
+            Self::FaultStop(fs) => Some(*fs),
+            _ => None,
         }
     }
 
@@ -103,7 +165,11 @@ impl Phase {
     pub(crate) fn relay_closed(&self) -> bool {
         matches!(
             self,
-            Self::Enabled | Self::Stopping(_) | Self::Holding(_) | Self::Lowering(_)
+            Self::Enabled
+                | Self::Stopping(_)
+                | Self::Holding(_)
+                | Self::Lowering(_)
+                | Self::FaultStop(_)
         )
     }
 
@@ -185,6 +251,20 @@ mod tests {
                 NO_FAULT
             };
             assert_eq!(phase.latched(), expected, "{state}");
+        }
+        // A category 1 fault stop: the wire's three powered states, the cause latched in each.
+        for (step, state) in [
+            (FaultStep::Stopping(stop), SafetyState::Stopping),
+            (FaultStep::Holding(hold), SafetyState::Holding),
+            (
+                FaultStep::Lowering(Lowering { start_ns: 1 }),
+                SafetyState::Lowering,
+            ),
+        ] {
+            let phase = Phase::FaultStop(FaultStop { cause: fault, step });
+            assert_eq!(phase.state(), state);
+            assert!(phase.relay_closed(), "{state}");
+            assert_eq!(phase.latched(), fault, "{state}");
         }
     }
 

@@ -475,6 +475,126 @@ impl Rig {
         );
     }
 
+    /// Cycles with `tamper` until the supervisor begins a category 1 fault stop; returns the
+    /// cycles it took (1 = the first tampered cycle) and asserts the cause latched in the
+    /// status, the FAULT_STOP alarm, the relay still closed and the transition's words.
+    fn expect_fault_stop(
+        &mut self,
+        code: FaultCode,
+        max_cycles: usize,
+        mut tamper: impl FnMut(&mut Samples),
+    ) -> usize {
+        for k in 1..=max_cycles {
+            let out = self.cycle_with(&mut tamper);
+            assert_ne!(
+                out.status.state,
+                SafetyState::Fault.as_u32(),
+                "category 0 after {k} cycles: {:?}",
+                out.transition
+            );
+            if out.status.alarms & alarm_bits::FAULT_STOP != 0 {
+                assert_eq!(FaultCode::try_from(out.status.fault), Ok(code), "{k}");
+                assert_eq!(out.status.state, SafetyState::Stopping.as_u32());
+                assert_eq!(out.outputs.relay_close, 1);
+                assert_ne!(out.status.failing_checks & code.check_bit(), 0);
+                assert_eq!(out.status.fault_t_ns, self.t);
+                let tr = out.transition.unwrap();
+                assert_eq!((tr.to, tr.fault), (SafetyState::Stopping, code));
+                assert!(
+                    tr.text
+                        .starts_with(&format!("category 1 stop for {}", code.name())),
+                    "{}",
+                    tr.text
+                );
+                return k;
+            }
+        }
+        panic!(
+            "no category 1 stop for {code} within {max_cycles} cycles: {:?}",
+            self.last.map(|o| o.status)
+        );
+    }
+
+    /// Completes a category 1 fault stop for `code` under way with `tamper` going on: the
+    /// arm comes to rest (the rig's arm is still), is held compliantly (the dead-man
+    /// released) for longer than the shortest hold, and, with the dead-man held, lowered to
+    /// the rest posture. The relay stays closed until the arm is at rest there; then Fault
+    /// with `code` latched and the relay open. Enable and reset are refused throughout.
+    fn complete_fault_stop(&mut self, code: FaultCode, mut tamper: impl FnMut(&mut Samples)) {
+        let held = self.buttons & input_bits::DEADMAN_HELD;
+        self.buttons &= !input_bits::DEADMAN_HELD;
+        let min_hold = config().fault_hold_min_ms as usize;
+        for k in 0..min_hold + 2_000 {
+            let out = self.cycle_with(&mut tamper);
+            assert_eq!(
+                out.outputs.relay_close, 1,
+                "cycle {k}: {:?} {:?}",
+                out.transition, out.status
+            );
+            assert_eq!(out.status.fault, code.as_u32());
+            assert_ne!(out.status.alarms & alarm_bits::FAULT_STOP, 0);
+            assert_ne!(
+                out.status.state,
+                SafetyState::Lowering.as_u32(),
+                "no motion without the dead-man"
+            );
+        }
+        assert_eq!(self.state(), SafetyState::Holding);
+        for kind in [operator_kind::ENABLE, operator_kind::RESET] {
+            let r = self.request(kind);
+            assert_eq!(
+                (r.accepted, r.reason, r.fault),
+                (0, RejectReason::FaultLatched.as_u32(), code.as_u32())
+            );
+        }
+        self.buttons |= input_bits::DEADMAN_HELD;
+        let out = self.cycle_with(&mut tamper);
+        assert_eq!(out.status.state, SafetyState::Lowering.as_u32());
+        let tr = out.transition.unwrap();
+        assert_eq!(
+            (tr.from, tr.to, tr.fault),
+            (SafetyState::Holding, SafetyState::Lowering, code)
+        );
+        // The controller's lowering is smooth: accelerate and decelerate in about 0.2 s.
+        let dt = PERIOD as f64 * 1e-9;
+        let mut speed = [0.0f64; MAX_JOINTS];
+        for k in 0..20_000 {
+            for (j, joint) in robot().joints.iter().enumerate() {
+                let v_max = joint.limits.therapy_speed * 0.5;
+                let accel = v_max / 0.2;
+                let d = joint.limits.rest - self.q[j];
+                let v = (speed[j] + accel * dt)
+                    .min(v_max)
+                    .min((2.0 * accel * d.abs()).sqrt());
+                speed[j] = v;
+                self.q[j] += (v * dt).min(d.abs()) * d.signum();
+            }
+            let out = self.cycle_with(&mut tamper);
+            if out.status.state == SafetyState::Fault.as_u32() {
+                assert_eq!(out.status.fault, code.as_u32());
+                assert_eq!(out.outputs.relay_close, 0);
+                assert_eq!(out.status.alarms & alarm_bits::FAULT_STOP, 0);
+                let tr = out.transition.unwrap();
+                assert_eq!(tr.from, SafetyState::Lowering);
+                assert!(tr.text.contains("at rest, relay opened"), "{}", tr.text);
+                assert!(self.sup.at_rest_posture(), "the relay opened before rest");
+                self.buttons = (self.buttons & !input_bits::DEADMAN_HELD) | held;
+                return;
+            }
+            assert_eq!(
+                out.outputs.relay_close, 1,
+                "cycle {k}: {:?} {:?}",
+                out.transition, out.status
+            );
+            assert_eq!(
+                out.status.state,
+                SafetyState::Lowering.as_u32(),
+                "cycle {k}"
+            );
+        }
+        panic!("the fault lowering never ended");
+    }
+
     /// Cycles with `tamper` and asserts that the state does not change.
     fn expect_no_change(&mut self, cycles: usize, mut tamper: impl FnMut(&mut Samples)) {
         let state = self.state();
@@ -491,11 +611,50 @@ impl Rig {
     }
 }
 
+/// The checks that may fail with the relay closed during a category 1 fault stop: those of
+/// category 1 (over-force and collision when attributed to the patient, sensor_stuck of an
+/// F/T sensor); any other latches category 0 and opens the relay in the same output.
+const CATEGORY_1_CHECKS: &[FaultCode] = &[
+    FaultCode::PatientRange,
+    FaultCode::TherapyOverspeed,
+    FaultCode::StandstillLost,
+    FaultCode::DeadlineMisses,
+    FaultCode::SensorStuck,
+    FaultCode::OverForce,
+    FaultCode::Collision,
+];
+
 /// Invariants every single output must satisfy.
 fn check_output_invariants(out: &SupervisorOutputs) {
     assert_eq!(out.outputs.relay_close, out.status.relay_closed);
     assert_eq!(out.outputs.header, out.status.header);
-    if out.outputs.relay_close == 1 {
+    let fault_stop = out.status.alarms & alarm_bits::FAULT_STOP != 0;
+    if fault_stop {
+        // A fault is pending with the relay closed only in the fault stop's states, and never
+        // after a category 0 check.
+        assert_eq!(
+            out.outputs.relay_close, 1,
+            "a fault stop with the relay open"
+        );
+        assert!(
+            matches!(
+                out.status.safety_state(),
+                Some(SafetyState::Stopping | SafetyState::Holding | SafetyState::Lowering)
+            ),
+            "{:?}",
+            out.status
+        );
+        assert_ne!(out.status.fault, 0);
+        let category_1 = CATEGORY_1_CHECKS
+            .iter()
+            .fold(0, |bits, code| bits | code.check_bit());
+        assert_eq!(
+            out.status.failing_checks & !category_1,
+            0,
+            "a category 0 check failing with the relay closed: {:?}",
+            out.status
+        );
+    } else if out.outputs.relay_close == 1 {
         assert_eq!(
             out.status.failing_checks, 0,
             "relay closed with failing checks: {:?}",
@@ -723,7 +882,10 @@ fn lower_to_rest(rig: &mut Rig) -> usize {
         let out = rig.cycle();
         assert_eq!(
             out.outputs.relay_close,
-            u32::from(rig.state() != SafetyState::Ready)
+            u32::from(!matches!(
+                rig.state(),
+                SafetyState::Ready | SafetyState::Fault
+            ))
         );
         if rig.state() != SafetyState::Lowering {
             return k;
@@ -733,7 +895,7 @@ fn lower_to_rest(rig: &mut Rig) -> usize {
 }
 
 #[test]
-fn a_held_posture_that_drifts_or_moves_is_a_category_0_fault() {
+fn a_held_posture_that_drifts_is_a_category_1_stop_and_one_that_falls_ends_in_category_0() {
     let c = config();
     // Drifting slowly (below the standstill speed) beyond the drift limit.
     let mut rig = Rig::new();
@@ -749,9 +911,10 @@ fn a_held_posture_that_drifts_or_moves_is_a_category_0_fault() {
         rig.q[0] -= v * dt;
         let out = rig.cycle();
         k += 1;
-        if out.status.state == SafetyState::Fault.as_u32() {
+        assert_ne!(out.status.state, SafetyState::Fault.as_u32(), "category 0");
+        if out.status.alarms & alarm_bits::FAULT_STOP != 0 {
             assert_eq!(out.status.fault, FaultCode::StandstillLost.as_u32());
-            assert_eq!(out.outputs.relay_close, 0);
+            assert_eq!(out.outputs.relay_close, 1);
             break;
         }
         assert_eq!(out.status.state, SafetyState::Holding.as_u32(), "cycle {k}");
@@ -762,21 +925,35 @@ fn a_held_posture_that_drifts_or_moves_is_a_category_0_fault() {
         drift > c.standstill_max_drift_rad && drift < c.standstill_max_drift_rad + 0.01,
         "tripped at {drift} rad"
     );
-    // Falling (faster than the standstill speed): trips within tens of ms.
+    // The drives still hold it: stopped, held compliantly, lowered, then Fault.
+    rig.complete_fault_stop(FaultCode::StandstillLost, |_| {});
+    // Falling (faster than the standstill speed): the fault stop begins within tens of ms;
+    // the arm does not slow down in it, so the stop's own check opens the relay (category 0).
     let mut rig = Rig::new();
     rig.enable();
     rig.buttons &= !input_bits::DEADMAN_HELD;
     rig.cycles(2);
     let mut k = 0;
+    let mut began = None;
     loop {
         rig.q[0] -= 3.0 * c.standstill_max_speed * dt;
         k += 1;
-        if rig.cycle().status.state == SafetyState::Fault.as_u32() {
+        let out = rig.cycle();
+        if out.status.alarms & alarm_bits::FAULT_STOP != 0 {
+            began.get_or_insert(k);
+        }
+        if out.status.state == SafetyState::Fault.as_u32() {
+            assert_eq!(out.outputs.relay_close, 0);
+            assert_eq!(
+                out.transition.unwrap().text,
+                "category 0 during the category 1 stop for standstill_lost"
+            );
             break;
         }
-        assert!(k < 60, "a falling arm was not caught");
+        assert!(k < 200, "a falling arm was not caught");
     }
-    assert_eq!(rig.sup.fault(), FaultCode::StandstillLost);
+    assert!(began.is_some_and(|b| b < 60), "{began:?}");
+    assert_eq!(rig.sup.fault(), FaultCode::StopTooSlow);
 }
 
 #[test]
@@ -988,9 +1165,11 @@ fn a_slow_stop_is_held_at_the_longest_stop_time_and_judged_for_standstill() {
         );
     }
     assert_eq!(cycles, config().max_stop_ms + 1);
-    // Still moving faster than the standstill speed: the hold is lost, category 0.
-    let k = rig.expect_fault(FaultCode::StandstillLost, 50, |_| {});
+    // Still moving faster than the standstill speed: the hold is lost, a category 1 stop (the
+    // arm stops now), which lowers the arm and ends in Fault.
+    let k = rig.expect_fault_stop(FaultCode::StandstillLost, 50, |_| {});
     assert!(k <= 20, "{k}");
+    rig.complete_fault_stop(FaultCode::StandstillLost, |_| {});
 }
 
 #[test]
@@ -1587,10 +1766,27 @@ fn three_deadline_misses_in_a_row() {
     assert_eq!(rig.state(), SafetyState::Enabled);
     let mut rig = Rig::new();
     rig.enable();
-    let k = rig.expect_fault(FaultCode::DeadlineMisses, 5, |s| {
+    // Commands still arrive, only late: a category 1 stop (if they stop, controller_stale is
+    // category 0).
+    let k = rig.expect_fault_stop(FaultCode::DeadlineMisses, 5, |s| {
         s.raw.io_flags = io_flag_bits::COMMAND_MISSED
     });
     assert_eq!(k, 3);
+    rig.complete_fault_stop(FaultCode::DeadlineMisses, |s| {
+        s.raw.io_flags = io_flag_bits::COMMAND_MISSED
+    });
+    // During the stop the commands stop altogether: category 0 at once.
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.expect_fault_stop(FaultCode::DeadlineMisses, 5, |s| {
+        s.raw.io_flags = io_flag_bits::COMMAND_MISSED
+    });
+    rig.produce_cmd = false;
+    rig.expect_fault(FaultCode::ControllerStale, 50, |_| {});
+    assert_eq!(
+        rig.last.unwrap().transition.unwrap().text,
+        "category 0 during the category 1 stop for deadline_misses"
+    );
 }
 
 #[test]
@@ -1609,7 +1805,7 @@ fn deadline_miss_rate_over_2_percent_in_one_second() {
     let mut rig = Rig::new();
     rig.enable();
     let mut k = 0u64;
-    let cycles = rig.expect_fault(FaultCode::DeadlineMisses, 1000, |s| {
+    let cycles = rig.expect_fault_stop(FaultCode::DeadlineMisses, 1000, |s| {
         k += 1;
         if k.is_multiple_of(10) {
             s.raw.io_flags = io_flag_bits::COMMAND_MISSED;
@@ -2100,4 +2296,102 @@ fn the_stop_service_disables_and_refuses_enable_and_reset_without_effect() {
     assert_eq!(out.status.state, SafetyState::Lowering.as_u32());
     lower_to_rest(&mut rig);
     assert_eq!(rig.state(), SafetyState::Ready);
+}
+
+// ---------------------------------------------------------------------------------------------
+// Category 1 fault stop: its own checks and the dead-man
+
+/// An enabled rig in the compliant hold of a category 1 fault stop for deadline misses (their
+/// cause gone again), with the dead-man released.
+fn in_fault_hold() -> Rig {
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.expect_fault_stop(FaultCode::DeadlineMisses, 5, |s| {
+        s.raw.io_flags = io_flag_bits::COMMAND_MISSED
+    });
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    rig.cycles(10);
+    assert_eq!(rig.state(), SafetyState::Holding);
+    rig
+}
+
+#[test]
+fn a_category_0_check_during_the_fault_stop_opens_the_relay_at_once() {
+    let mut rig = in_fault_hold();
+    rig.buttons |= input_bits::ESTOP_PRESSED;
+    let out = rig.cycle();
+    assert_eq!(out.status.state, SafetyState::Fault.as_u32());
+    assert_eq!(out.status.fault, FaultCode::EstopPressed.as_u32());
+    assert_eq!(out.outputs.relay_close, 0);
+    assert_eq!(
+        out.transition.unwrap().text,
+        "category 0 during the category 1 stop for deadline_misses"
+    );
+}
+
+#[test]
+fn a_compliant_hold_that_drifts_beyond_its_band_is_category_0() {
+    let band = config().fault_hold_max_drift_deg.to_radians();
+    let mut rig = in_fault_hold();
+    let start = rig.q[1];
+    // A spasm moves the compliant hold a few degrees: allowed.
+    let dt = PERIOD as f64 * 1e-9;
+    while rig.q[1] < start + 0.5 * band {
+        rig.q[1] += 0.1 * dt;
+        let out = rig.cycle();
+        assert_eq!(out.status.state, SafetyState::Holding.as_u32());
+    }
+    // Further than the band: the hold is lost.
+    let mut k = 0;
+    loop {
+        rig.q[1] += 0.1 * dt;
+        k += 1;
+        let out = rig.cycle();
+        if out.status.state == SafetyState::Fault.as_u32() {
+            assert_eq!(out.status.fault, FaultCode::FaultHoldLost.as_u32());
+            assert_eq!(out.outputs.relay_close, 0);
+            assert!((rig.q[1] - start - band).abs() < 0.01);
+            break;
+        }
+        assert!(k < 10_000);
+    }
+}
+
+#[test]
+fn the_fault_lowering_needs_the_deadman_and_its_release_stops_and_holds_again() {
+    let mut rig = in_fault_hold();
+    // Held for longer than the shortest hold without the dead-man: no motion.
+    rig.cycles(3 * config().fault_hold_min_ms as usize);
+    assert_eq!(rig.state(), SafetyState::Holding);
+    // Pressed: the lowering begins; let go part of the way down: stop and hold, power on.
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.cycle();
+    assert_eq!(rig.state(), SafetyState::Lowering);
+    rig.cycles(100);
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    let out = rig.cycle();
+    assert_eq!(out.status.state, SafetyState::Stopping.as_u32());
+    assert_ne!(out.status.alarms & alarm_bits::FAULT_STOP, 0);
+    assert_eq!(out.status.fault, FaultCode::DeadlineMisses.as_u32());
+    rig.cycles(10);
+    assert_eq!(rig.state(), SafetyState::Holding);
+    // A disable changes nothing: the fault stop already ends lowered, with the relay open.
+    assert_eq!(rig.request(operator_kind::DISABLE).accepted, 1);
+    rig.complete_fault_stop(FaultCode::DeadlineMisses, |_| {});
+    // After it, as after any fault: reset, then enable.
+    rig.cycles(2);
+    assert_eq!(rig.request(operator_kind::RESET).accepted, 1);
+}
+
+#[test]
+fn every_check_has_a_latch_priority() {
+    // A failing check missing from the list would never latch (the relay would stay closed
+    // with it failing): every code a check sets is in it.
+    for &code in FaultCode::ALL {
+        let not_a_check = matches!(
+            code,
+            FaultCode::None | FaultCode::ForeignPublisher | FaultCode::SupervisorRestarted
+        );
+        assert_eq!(LATCH_PRIORITY.contains(&code), !not_a_check, "{code}");
+    }
 }

@@ -101,10 +101,13 @@ fn an_ft_sensor_repeating_its_reading_exactly_is_stuck_in_every_state() {
     rig.expect_no_change(3000, |_| {});
     rig.ft_frozen = Some(rig.samples.raw.ft);
     // The first frozen sample repeats the last healthy one: the run starts with the second.
-    let k = rig.expect_fault(FaultCode::SensorStuck, 100, |_| {});
+    // With the relay closed: the cuff force is lost, the drives and encoders are not: a
+    // category 1 stop.
+    let k = rig.expect_fault_stop(FaultCode::SensorStuck, 100, |_| {});
     assert_eq!(k, ft_ms + 1);
     let s = rig.last.unwrap().status;
     assert_eq!((s.fault_joint, s.fault_value), (NO_JOINT, 0.0));
+    rig.complete_fault_stop(FaultCode::SensorStuck, |_| {});
     // Broken equipment latches with the relay open as well; the second cuff is told apart.
     let mut rig = Rig::new();
     rig.start();
@@ -433,29 +436,68 @@ fn therapy_motion_with_model_currents_shows_no_external_torque() {
 }
 
 #[test]
-fn external_torque_over_the_hard_limit_is_category_0_within_20_ms() {
+fn a_spasm_against_a_still_arm_over_the_hard_limit_is_a_category_1_stop_within_20_ms() {
     let robot = robot();
     let hard = config().collision_hard_nm(robot);
     for j in 0..robot.dof() {
         let mut rig = physical_enabled();
-        // A spasm of 1.3 x the hard limit, which the motor (holding still) balances.
+        // A spasm of 1.3 x the hard limit, which the motor (holding still) balances: the
+        // robot drives nowhere, the patient pushes.
         let tau = 1.3 * hard[j];
         rig.command_current[j] = resisting_current(j, tau);
         let mut k = 0;
         let out = loop {
             k += 1;
             let out = rig.cycle();
-            if out.status.state == SafetyState::Fault.as_u32() {
+            assert_ne!(out.status.state, SafetyState::Fault.as_u32(), "joint {j}");
+            if out.status.alarms & alarm_bits::FAULT_STOP != 0 {
                 break out;
             }
-            assert!(k < 40, "joint {j}: no fault");
+            assert!(k < 40, "joint {j}: no stop");
         };
         assert_eq!(out.status.fault, FaultCode::Collision.as_u32(), "joint {j}");
         assert_eq!(out.status.fault_joint, j as u32);
         assert!(out.status.fault_value > hard[j]);
-        assert_eq!(out.outputs.relay_close, 0);
+        assert_eq!(out.outputs.relay_close, 1);
         // The measured current shows a cycle after the command: 20 ms from then.
         assert!(k as u64 * MS_PER_CYCLE <= 21, "joint {j}: {k} cycles");
+        // The spasm goes on through the stop and the hold without latching again, then
+        // subsides; the arm is lowered and the relay opens at rest.
+        rig.cycles(500);
+        assert_eq!(rig.state(), SafetyState::Holding, "joint {j}");
+        rig.command_current[j] = 0.0;
+        rig.complete_fault_stop(FaultCode::Collision, |_| {});
+    }
+}
+
+#[test]
+fn a_robot_moving_against_the_external_torque_is_category_0() {
+    let robot = robot();
+    let hard = config().collision_hard_nm(robot);
+    for j in 0..robot.dof() {
+        let mut rig = physical_enabled();
+        let v = 0.4;
+        for k in 0..200 {
+            rig.q[j] += v * (k as f64 / 100.0).min(1.0) * DT;
+            rig.cycle();
+        }
+        // The arm moves on while the motor pushes it harder than the motion needs: to the
+        // observer, an external torque against the motion (a runaway command pushing into the
+        // patient).
+        rig.command_current[j] = resisting_current(j, -1.3 * hard[j]);
+        let mut k = 0;
+        loop {
+            rig.q[j] += v * DT;
+            k += 1;
+            let out = rig.cycle();
+            assert_eq!(out.status.alarms & alarm_bits::FAULT_STOP, 0, "joint {j}");
+            if out.status.state == SafetyState::Fault.as_u32() {
+                assert_eq!(out.status.fault, FaultCode::Collision.as_u32(), "joint {j}");
+                assert_eq!(out.outputs.relay_close, 0);
+                break;
+            }
+            assert!(k < 40, "joint {j}: no fault");
+        }
     }
 }
 
@@ -580,12 +622,13 @@ fn a_collision_that_stops_a_joint_dead_is_a_collision_within_20_ms() {
             rig.q[j] += v * (k as f64 / 100.0).min(1.0) * DT;
             assert_eq!(rig.cycle().status.state, SafetyState::Enabled.as_u32());
         }
-        // An obstacle: the joint stops dead while the controller pushes on into it.
+        // An obstacle: the joint stops dead while the controller's reference moves on and it
+        // pushes on into it (the robot drives into the patient: category 0).
         rig.command_current[j] = resisting_current(j, -1.3 * hard[j]);
         let mut k = 0;
         let out = loop {
             k += 1;
-            let out = rig.cycle();
+            let out = rig.cycle_with(|s| s.cmd.qd_ref[j] = v);
             if out.status.state == SafetyState::Fault.as_u32() {
                 break out;
             }

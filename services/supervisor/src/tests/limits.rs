@@ -57,7 +57,8 @@ fn a_joint_driven_past_the_patients_range_is_stopped_within_5_ms() {
         assert_eq!(rig.state(), SafetyState::Enabled, "at {}", rig.q[ELBOW]);
     }
     rig.expect_no_change(1000, |_| {});
-    // On beyond it: category 0 within the budget from the first cycle the joint is beyond.
+    // On beyond it: a category 1 stop within the budget from the first cycle the joint is
+    // beyond (the drives remain: the relay stays closed, the arm is stopped, held and lowered).
     let mut beyond_since: Option<usize> = None;
     for k in 0..2000 {
         rig.q[ELBOW] += step;
@@ -65,24 +66,33 @@ fn a_joint_driven_past_the_patients_range_is_stopped_within_5_ms() {
             beyond_since.get_or_insert(k);
         }
         let out = rig.cycle();
-        if out.status.state == SafetyState::Fault.as_u32() {
+        assert_ne!(out.status.state, SafetyState::Fault.as_u32(), "category 0");
+        if out.status.alarms & alarm_bits::FAULT_STOP != 0 {
             assert_eq!(out.status.fault, FaultCode::PatientRange.as_u32());
             assert_eq!(out.status.fault_joint, ELBOW as u32);
-            assert_eq!(out.outputs.relay_close, 0);
+            assert_eq!(out.status.state, SafetyState::Stopping.as_u32());
+            assert_eq!(out.outputs.relay_close, 1);
             let since = beyond_since.expect("tripped before the joint left the range");
             let cycles = k - since + 1;
             assert!(
                 cycles <= ROW_19_BUDGET_CYCLES,
-                "{cycles} cycles beyond the patient's range before the relay opened"
+                "{cycles} cycles beyond the patient's range before the stop began"
             );
+            assert_eq!(
+                out.transition.unwrap().text,
+                "category 1 stop for patient_range: stop, hold, then lower"
+            );
+            // The arm stops beyond the range; the stop ends lowered, then Fault.
+            rig.complete_fault_stop(FaultCode::PatientRange, |_| {});
+            assert_eq!(rig.sup.fault(), FaultCode::PatientRange);
             return;
         }
     }
-    panic!("no fault with the elbow at {} deg", rig.q[ELBOW] / DEG);
+    panic!("no stop with the elbow at {} deg", rig.q[ELBOW] / DEG);
 }
 
 #[test]
-fn a_joint_faster_than_its_therapy_speed_times_the_factor_is_category_0() {
+fn a_joint_faster_than_its_therapy_speed_times_the_factor_is_a_category_1_stop() {
     let c = patient_config();
     // The joints whose patient limit lies below the robot's soft speed limit.
     for j in [0, 1] {
@@ -105,12 +115,21 @@ fn a_joint_faster_than_its_therapy_speed_times_the_factor_is_category_0() {
             rig.q[j] += v * DT;
             cycles += 1;
             let out = rig.cycle();
-            if out.status.state == SafetyState::Fault.as_u32() {
+            assert_ne!(out.status.state, SafetyState::Fault.as_u32(), "category 0");
+            if out.status.alarms & alarm_bits::FAULT_STOP != 0 {
                 assert_eq!(out.status.fault, FaultCode::TherapyOverspeed.as_u32());
                 assert_eq!(out.status.fault_joint, j as u32);
-                assert_eq!(out.outputs.relay_close, 0);
+                assert_eq!(out.outputs.relay_close, 1);
                 // Two confirmed samples (the potentiometer moving the same way): row 18's 5 ms.
                 assert!(cycles <= 5, "joint {j}: {cycles} cycles");
+                // The arm decelerates within the stop (a tenth of a second).
+                let mut v = v;
+                while rig.state() == SafetyState::Stopping {
+                    v = (v - 10.0 * therapy_speed(j) * DT).max(0.0);
+                    rig.q[j] += v * DT;
+                    rig.cycle();
+                }
+                rig.complete_fault_stop(FaultCode::TherapyOverspeed, |_| {});
                 break;
             }
             assert!(cycles < 5, "joint {j}: no fault after {cycles} cycles");
@@ -226,7 +245,7 @@ fn a_service_with_another_configuration_refuses_enable_until_it_agrees() {
 }
 
 #[test]
-fn a_foreign_publisher_opens_the_relay_at_once_and_blocks_reset_until_it_is_gone() {
+fn a_foreign_publisher_with_the_relay_closed_is_a_category_1_stop_and_blocks_reset() {
     let mut rig = Rig::new();
     rig.start();
     rig.buttons |= input_bits::DEADMAN_HELD;
@@ -240,13 +259,15 @@ fn a_foreign_publisher_opens_the_relay_at_once_and_blocks_reset_until_it_is_gone
         pid,
     };
     assert!(rig.sup.observe(&foreign(Some(4242))));
+    // Its samples are dropped (the process does that), the stack's own still flow: the arm is
+    // stopped, held and lowered under power, then the relay opens.
     let out = rig.cycle();
-    assert_eq!(
-        out.outputs.relay_close, 0,
-        "relay closed with a foreign publisher"
-    );
+    assert_eq!(out.outputs.relay_close, 1, "the raised arm is not dropped");
+    assert_ne!(out.status.alarms & alarm_bits::FAULT_STOP, 0);
     assert_eq!(out.status.fault, FaultCode::ForeignPublisher.as_u32());
     assert_eq!(out.status.fault_value, 4242.0, "the fault names the pid");
+    rig.complete_fault_stop(FaultCode::ForeignPublisher, |_| {});
+    assert_eq!(rig.cycle().outputs.relay_close, 0);
     let r = rig.request(operator_kind::RESET);
     assert_eq!(
         (r.accepted, r.reason),
@@ -279,4 +300,50 @@ fn a_foreign_publisher_latches_with_the_relay_open_too() {
     let r = rig.request(operator_kind::ENABLE);
     assert_eq!(r.accepted, 0);
     assert_eq!(rig.cycle().outputs.relay_close, 0);
+}
+
+#[test]
+fn the_patients_range_during_a_lowering_holds_and_the_fault_lowering_does_not_latch_it_again() {
+    let c = patient_config();
+    let rom = narrow_elbow();
+    let rest = robot().joints[ELBOW].limits.rest;
+    // The robot's rest posture lies outside this patient's elbow range.
+    assert!(rest < rom.min[ELBOW] - c.patient_rom_margin_deg * DEG);
+    let mut rig = Rig::with_patient_rom(&c, &rom);
+    for q in [
+        &mut rig.q,
+        &mut rig.q_prev,
+        &mut rig.q0,
+        &mut rig.pot_lagged,
+    ] {
+        q[ELBOW] = 60.0 * DEG;
+    }
+    rig.enable();
+    assert_eq!(rig.request(operator_kind::REST).accepted, 1);
+    rig.cycle();
+    assert_eq!(rig.state(), SafetyState::Lowering);
+    // The session's lowering takes the elbow down towards the robot's rest posture, out of
+    // the patient's range: instead of cutting power, a category 1 stop.
+    let step = 0.5 * therapy_speed(ELBOW) * DT;
+    let mut k = 0;
+    loop {
+        rig.q[ELBOW] -= step;
+        let out = rig.cycle();
+        assert_ne!(out.status.state, SafetyState::Fault.as_u32(), "category 0");
+        assert_eq!(out.outputs.relay_close, 1);
+        if out.status.alarms & alarm_bits::FAULT_STOP != 0 {
+            assert_eq!(out.status.fault, FaultCode::PatientRange.as_u32());
+            let tr = out.transition.unwrap();
+            assert_eq!(
+                (tr.from, tr.to),
+                (SafetyState::Lowering, SafetyState::Stopping)
+            );
+            break;
+        }
+        k += 1;
+        assert!(k < 5_000, "never left the patient's range");
+    }
+    // Stopped, held, then lowered (the check fails all the way down and latches nothing
+    // again); the relay opens at rest, Fault patient_range.
+    rig.complete_fault_stop(FaultCode::PatientRange, |_| {});
 }

@@ -5,7 +5,9 @@
 //! - (a) relay closed implies every check passed in that cycle (`failing_checks == 0`, no
 //!   fault) and either the state is Enabled with the dead-man held, or the state is Stopping
 //!   (a category 1 stop: the dead-man may have been released, that is how the stop began) for
-//!   at most `max_stop_ms`;
+//!   at most `max_stop_ms`, Holding or Lowering; or a category 1 fault stop is under way
+//!   (`alarm_bits::FAULT_STOP`): its cause latched in the status, the state Stopping, Holding
+//!   or Lowering, and no check of category 0 failing (one opens the relay in the same output);
 //! - (b) after any fault the relay stays open until an accepted reset and then an accepted
 //!   enable with the dead-man held; more generally the relay never goes from open to closed
 //!   without an accepted enable in between;
@@ -174,7 +176,35 @@ fn check(out: &SupervisorOutputs, h: &mut History, t: u64) -> Result<(), TestCas
     } else {
         h.stopping_since = None;
     }
-    if out.outputs.relay_close == 1 {
+    let fault_stop = s.alarms & alarm_bits::FAULT_STOP != 0;
+    if fault_stop {
+        prop_assert_eq!(
+            out.outputs.relay_close,
+            1,
+            "a fault stop with the relay open"
+        );
+        prop_assert_ne!(s.fault, 0);
+        prop_assert!(
+            matches!(
+                state,
+                Some(SafetyState::Stopping | SafetyState::Holding | SafetyState::Lowering)
+            ),
+            "a fault stop in {:?}",
+            state
+        );
+    }
+    if out.outputs.relay_close == 1 && fault_stop {
+        // (a) Only checks of category 1 fail (the cause, or its consequences).
+        let category_1 = CATEGORY_1_CHECKS
+            .iter()
+            .fold(0, |bits, code| bits | code.check_bit());
+        prop_assert_eq!(
+            s.failing_checks & !category_1,
+            0,
+            "relay closed with a category 0 check failing: {:?}",
+            s
+        );
+    } else if out.outputs.relay_close == 1 {
         // (a) Every check passed in this cycle.
         prop_assert_eq!(
             s.failing_checks,
