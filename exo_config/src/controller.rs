@@ -114,9 +114,9 @@ pub struct ControllerConfig {
     pub max_estimate_gap_cycles: u64,
     /// The compliant hold of a category 1 fault stop (the supervisor's status carries
     /// `alarm_bits::FAULT_STOP` in Holding): the hold's stiffness is this fraction of the
-    /// normal hold's (kp; the static stiffness against slow loads is left out), its damping the
-    /// square root of it times the normal damping (the same damping ratio), with the model's
-    /// gravity compensation in full. 0.3: a spasm is not fought at full stiffness (it meets
+    /// normal hold's (kp and the static stiffness against slow loads), its damping the square
+    /// root of it times the normal damping (the same damping ratio), with the model's gravity
+    /// compensation in full. 0.3: a spasm is not fought at full stiffness (it meets
     /// less than a third of the resistance, so neither the patient nor the hold saturates),
     /// while the arm stays supported: the model's gravity term carries the arm, and 0.3 of
     /// ARMin III's elevation hold still keeps a 5 Nm model error to about a degree.

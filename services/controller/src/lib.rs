@@ -12,7 +12,9 @@
 //!   referenced, invalid or after a gap) the output is zero and the mode drops to passive with
 //!   the reference cleared, so after a fault and a new enable the operator picks a mode again.
 //! - In the supervisor's Stopping state the controller decelerates every joint at its configured
-//!   rate to rest and holds there (mode hold, flag STOPPING).
+//!   rate to rest and holds there (mode hold, flag STOPPING). In the hold of a category 1 fault
+//!   stop (Holding with `alarm_bits::FAULT_STOP`) it holds compliantly (flag COMPLIANT_HOLD):
+//!   the hold's stiffness times `fault_hold_stiffness_fraction`, gravity compensated.
 //! - The reference never leaves the soft range of motion (flag AT_SOFT_LIMIT when clamped); in
 //!   transparent and impedance mode (and while yielding) a virtual spring-damper wall holds the
 //!   patient at the soft limits (flag AT_SOFT_LIMIT while the arm is beyond one) [row 19].
@@ -113,6 +115,9 @@ struct JointParams {
     torque_per_amp: JointArray,
     current_limit: JointArray,
     therapy_speed: JointArray,
+    /// The compliant hold of a category 1 fault stop: its stiffness as a fraction of the
+    /// hold's (`fault_hold_stiffness_fraction`).
+    fault_hold_fraction: f64,
 }
 
 fn to_array(values: &[f64]) -> JointArray {
@@ -246,6 +251,7 @@ impl Controller {
             torque_per_amp,
             current_limit,
             therapy_speed,
+            fault_hold_fraction: config.fault_hold_stiffness_fraction,
         };
         Controller {
             robot: robot.clone(),
@@ -670,6 +676,9 @@ impl Controller {
         let previous_state = self.last_state;
         self.last_state = state;
         let soft_limit = status.is_some_and(|s| s.alarms & alarm_bits::SOFT_LIMIT != 0);
+        // The hold of a category 1 fault stop: compliant (see `compliant_gains`).
+        let fault_hold = state == Some(SafetyState::Holding)
+            && status.is_some_and(|s| s.alarms & alarm_bits::FAULT_STOP != 0);
 
         let mut cmd = self.passive_command(est);
         if !self.motion_allowed {
@@ -757,13 +766,23 @@ impl Controller {
                 } else {
                     (self.p.kp, self.p.kd)
                 };
+                let compliant = fault_hold
+                    && self.cat1_stop
+                    && !self.lowering
+                    && self.mode == ControlMode::Hold;
+                let (kp, kd, static_scale) = if compliant {
+                    cmd.flags |= command_flag_bits::COMPLIANT_HOLD;
+                    self.compliant_gains(&kp, &kd)
+                } else {
+                    (kp, kd, 1.0)
+                };
                 let mut tau = self.tracking_torque(est, &r, &kp, &kd);
                 if self.mode == ControlMode::Impedance {
                     // Impedance is compliant by design: its stiffness is the configured one at
                     // every frequency.
                     self.slow_error = [0.0; MAX_JOINTS];
                 } else {
-                    self.add_static_stiffness(est, &r, dt_s, &mut tau);
+                    self.add_static_stiffness(est, &r, dt_s, static_scale, &mut tau);
                 }
                 if self.mode == ControlMode::Impedance {
                     // The soft impedance spring alone would let a patient push far beyond the
@@ -946,19 +965,37 @@ impl Controller {
     /// patient heavier than modelled, friction), while the loop's crossover, and with it the
     /// velocity gain that turns encoder quantisation into current, stays that of kp. Bounded:
     /// never more than (kp_static - kp) x the largest recent error, no integrator to wind up.
+    /// `scale`: the fraction of the static stiffness applied (1 but in the compliant hold).
     fn add_static_stiffness(
         &mut self,
         est: &Estimate,
         r: &RefState,
         dt_s: f64,
+        scale: f64,
         tau: &mut JointArray,
     ) {
         let alpha = 1.0 - (-self.p.slow_corner_rad_s * dt_s).exp();
         for j in 0..self.dof {
             let error = r.q[j] - est.q[j];
             self.slow_error[j] += alpha * (error - self.slow_error[j]);
-            tau[j] += self.p.kp_slow[j] * self.slow_error[j];
+            tau[j] += scale * self.p.kp_slow[j] * self.slow_error[j];
         }
+    }
+
+    /// The gains of the compliant hold of a category 1 fault stop (the supervisor's status
+    /// carries `alarm_bits::FAULT_STOP` in Holding): stiffness (kp and the static stiffness)
+    /// times `fault_hold_stiffness_fraction`, damping times its square root (the damping ratio
+    /// stays the hold's), the model's gravity compensation in full. A spasm meets a fraction of
+    /// the hold's resistance, and the arm stays supported. Returns kp, kd and the static
+    /// stiffness's factor.
+    fn compliant_gains(&self, kp: &JointArray, kd: &JointArray) -> (JointArray, JointArray, f64) {
+        let f = self.p.fault_hold_fraction;
+        let (mut kp_c, mut kd_c) = (*kp, *kd);
+        for j in 0..self.dof {
+            kp_c[j] *= f;
+            kd_c[j] *= f.sqrt();
+        }
+        (kp_c, kd_c, f)
     }
 
     /// Gravity and friction compensation with a little damping (the yield damping while

@@ -10,7 +10,7 @@ use exo_config::ControllerConfig;
 use ipc_types::requests::{ControllerRequest, ControllerResponse, controller_kind};
 use ipc_types::{
     Command, ControlMode, Estimate, Header, JointArray, MAX_JOINTS, NO_JOINT, RejectReason,
-    SafetyState, SafetyStatus, command_flag_bits,
+    SafetyState, SafetyStatus, alarm_bits, command_flag_bits,
 };
 use robot_model::{Patient, Robot, SplitMix64};
 
@@ -1553,5 +1553,85 @@ mod controller_loop {
         assert_eq!(judged_at, at(0), "judged against the estimate just stepped");
         assert_eq!(operator.modes, [ControlMode::Hold]);
         assert_eq!(sent[1].1.mode, ControlMode::Hold.as_u32());
+    }
+}
+
+/// A hold at `q` after a stop, with status `hold` (Holding, with or without FAULT_STOP), for
+/// 3 s of plant time with `external` torque from 1 s on; returns the largest deflection per
+/// joint from the hold posture before and after the push begins, and the last command.
+fn hold_after_stop(hold: SafetyStatus, external: &JointArray) -> (JointArray, JointArray, Command) {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let q = deg(&[100.0, 30.0, 0.0, 70.0]);
+    let (mut ctl, mut plant, i) = holding_at(&robot, &config, &q);
+    for k in 0..50u64 {
+        let est = plant.estimate(i + k);
+        let cmd = ctl.step(&est, Some(&status(SafetyState::Stopping, at(i + k - 1))));
+        plant.advance(&cmd, &[0.0; MAX_JOINTS]);
+    }
+    let start = i + 50;
+    let q0 = plant.q;
+    let (mut before, mut after) = ([0.0f64; MAX_JOINTS], [0.0f64; MAX_JOINTS]);
+    let mut last = None;
+    for k in 0..3000u64 {
+        let n = start + k;
+        let est = plant.estimate(n);
+        let mut s = hold;
+        s.header.t_ns = at(n - 1);
+        let cmd = ctl.step(&est, Some(&s));
+        let pushing = k >= 1000;
+        plant.advance(
+            &cmd,
+            if pushing {
+                external
+            } else {
+                &[0.0; MAX_JOINTS]
+            },
+        );
+        let worst = if pushing { &mut after } else { &mut before };
+        for j in 0..robot.dof() {
+            worst[j] = worst[j].max((plant.q[j] - q0[j]).abs());
+        }
+        last = Some(cmd);
+    }
+    (before, after, last.unwrap())
+}
+
+#[test]
+fn the_hold_of_a_fault_stop_is_compliant_and_still_supports_the_arm() {
+    let mut fault_hold = status(SafetyState::Holding, 0);
+    fault_hold.alarms |= alarm_bits::FAULT_STOP;
+    let pause = status(SafetyState::Holding, 0);
+    // A spasm: 15 Nm on the elevation, 5 Nm on the elbow.
+    let mut spasm = [0.0; MAX_JOINTS];
+    spasm[0] = 15.0;
+    spasm[3] = 5.0;
+    let (still_c, pushed_c, cmd_c) = hold_after_stop(fault_hold, &spasm);
+    let (_, pushed_p, cmd_p) = hold_after_stop(pause, &spasm);
+    assert_ne!(cmd_c.flags & command_flag_bits::COMPLIANT_HOLD, 0);
+    assert_eq!(cmd_p.flags & command_flag_bits::COMPLIANT_HOLD, 0);
+    assert_eq!(ControlMode::try_from(cmd_c.mode), Ok(ControlMode::Hold));
+    // Without a push the raised arm stays where it came to rest (gravity compensated).
+    for (j, d) in still_c.iter().enumerate().take(4) {
+        assert!(
+            d.to_degrees() < 1.0,
+            "joint {j} sagged {} deg",
+            d.to_degrees()
+        );
+    }
+    // The spasm is not fought at full stiffness: it moves the compliant hold further than the
+    // pause's hold, by a few degrees, within the supervisor's band.
+    for j in [0, 3] {
+        assert!(
+            pushed_c[j] > 2.0 * pushed_p[j],
+            "joint {j}: {} vs {} deg",
+            pushed_c[j].to_degrees(),
+            pushed_p[j].to_degrees()
+        );
+        assert!(
+            pushed_c[j].to_degrees() < 5.0,
+            "joint {j}: {} deg",
+            pushed_c[j].to_degrees()
+        );
     }
 }
