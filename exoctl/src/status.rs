@@ -92,6 +92,13 @@ pub fn status_json(loaded: &LoadedConfig, link: &Observers, latest: &Latest) -> 
             })
         })
     });
+    // A category 1 fault stop under way: its cause in words.
+    let stop = status
+        .filter(|s| s.alarms & ipc_types::alarm_bits::FAULT_STOP != 0)
+        .map(|s| {
+            let cause = FaultCode::try_from(s.fault).map_or("an unknown fault", FaultCode::name);
+            format!("category 1 stop for {cause}")
+        });
     let mut services = serde_json::Map::new();
     for id in [
         ServiceId::Io,
@@ -140,6 +147,7 @@ pub fn status_json(loaded: &LoadedConfig, link: &Observers, latest: &Latest) -> 
         "status_age_ms": status_age_ms,
         "relay_closed": status.is_some_and(|s| s.relay_closed == 1),
         "fault": fault,
+        "stop": stop,
         "services": services,
         "q_deg": q_deg,
         "plant": plant,
@@ -275,6 +283,9 @@ fn print_text(report: &Value) {
         text(&report["state"]),
         text(&report["relay_closed"])
     );
+    if let Some(stop) = report["stop"].as_str() {
+        exoctl::outln!("stop:   {stop} (relay open once the arm is lowered to rest)");
+    }
     match &report["fault"] {
         Value::Null => exoctl::outln!("fault:  none"),
         f => exoctl::outln!(
