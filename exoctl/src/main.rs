@@ -490,25 +490,25 @@ fn campaign(
         let ms = r.reaction_ms.map_or("-".to_string(), |m| format!("{m:.1}"));
         let budget = r.budget_ms.map_or("-".to_string(), |b| format!("{b:.0}"));
         eprintln!(
-            "row {:<4} {:<4} {:<55} {:>6} / {:>4} ms  {:>6.2} deg  descent {}  {}{}",
+            "row {:<4} {:<4} {:<55} {:>6} / {:>4} ms  {:>6.2} deg  category {} (expected {})  descent {:.1} deg, peak {:.1} deg/s, end stop {}{}{}  {}{}",
             r.row,
             if r.pass { "ok" } else { "FAIL" },
             r.fault,
             ms,
             budget,
             r.excursion_deg,
-            match (r.descent_deg, r.descent_peak_deg_s) {
-                (Some(d), Some(v)) => format!(
-                    "{d:.1} deg, peak {v:.1} deg/s, end stop {}{}",
-                    r.end_stop_impact_deg_s
-                        .map_or("not hit".to_string(), |s| format!("hit at {s:.1} deg/s")),
-                    if r.descent_at_rest {
-                        ""
-                    } else {
-                        ", not at rest"
-                    }
-                ),
-                _ => "- (power on)".to_string(),
+            r.category_observed.name(),
+            r.category_expected.name(),
+            r.descent_deg,
+            r.descent_peak_deg_s,
+            r.end_stop_impact_deg_s
+                .map_or("not hit".to_string(), |s| format!("hit at {s:.1} deg/s")),
+            r.held_descent_deg
+                .map_or(String::new(), |h| format!(", held within {h:.1} deg")),
+            if r.descent_at_rest {
+                ""
+            } else {
+                ", not at rest"
             },
             r.reaction,
             if r.note.is_empty() {
@@ -520,16 +520,20 @@ fn campaign(
     })?;
     let passed = results.iter().filter(|r| r.pass).count();
     let failed = results.len() - passed;
+    let summary = exoctl::campaign::Summary::of(&results);
     if as_json {
+        eprintln!("{}", summary.describe());
         exoctl::outln!(
             "{}",
             serde_json::to_string(&serde_json::json!({
                 "rows": results,
                 "passed": passed,
                 "failed": failed,
+                "summary": summary,
             }))?
         );
     } else {
+        exoctl::outln!("{}", summary.describe());
         exoctl::outln!("campaign: {passed} passed, {failed} failed");
     }
     if failed == 0 {

@@ -1,6 +1,8 @@
 //! The fault campaign as a test engineer runs it: `exoctl campaign --json` against the real
-//! binaries in lockstep, one fresh stack per catalogue row; every row must pass within its
-//! budget, and no current that is not finite or over a limit may reach the motors in any row.
+//! binaries in lockstep, one fresh stack per catalogue row, each from the raised arm; every row
+//! must pass within its budget with the stop category it expects, every row reports its
+//! category and the arm's descent, the summary counts them, and no current that is not finite
+//! or over a limit may reach the motors in any row.
 
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
@@ -69,8 +71,12 @@ fn every_catalogue_row_is_detected_and_reacted_to_within_its_budget() {
             "reaction_ms",
             "budget_ms",
             "excursion_deg",
+            "category_expected",
+            "category_observed",
             "descent_deg",
             "descent_peak_deg_s",
+            "descent_joint_deg",
+            "held_descent_deg",
             "end_stop_impact_deg_s",
             "pass",
         ] {
@@ -81,6 +87,24 @@ fn every_catalogue_row_is_detected_and_reacted_to_within_its_budget() {
             "row {}: an unsafe current reached the motors",
             r["row"]
         );
+        assert_eq!(
+            r["category_observed"], r["category_expected"],
+            "row {}: stop category",
+            r["row"]
+        );
+        assert!(
+            r["descent_deg"].as_f64().is_some_and(|d| d >= 0.0),
+            "row {}: no descent measured",
+            r["row"]
+        );
+        if r["category_expected"] == "1" {
+            assert!(
+                r["held_descent_deg"].as_f64().is_some_and(|d| d <= 3.0),
+                "row {}: a category 1 stop sank {} deg before its lowering",
+                r["row"],
+                r["held_descent_deg"]
+            );
+        }
         if let (Some(ms), Some(budget)) = (r["reaction_ms"].as_f64(), r["budget_ms"].as_f64()) {
             assert!(
                 ms <= budget,
@@ -89,4 +113,30 @@ fn every_catalogue_row_is_detected_and_reacted_to_within_its_budget() {
             );
         }
     }
+    // The summary counts the rows per observed category and lists the category 0 rows.
+    let summary = &v["summary"];
+    for (key, category) in [
+        ("category_0", "0"),
+        ("category_1", "1"),
+        ("category_2", "2"),
+        ("no_stop", "none"),
+    ] {
+        let n = rows
+            .iter()
+            .filter(|r| r["category_observed"] == category)
+            .count();
+        assert_eq!(summary[key].as_u64(), Some(n as u64), "summary {key}");
+    }
+    let cat0: Vec<&str> = rows
+        .iter()
+        .filter(|r| r["category_observed"] == "0")
+        .filter_map(|r| r["row"].as_str())
+        .collect();
+    let listed: Vec<&str> = summary["category_0_rows"]
+        .as_array()
+        .expect("category_0_rows")
+        .iter()
+        .filter_map(|r| r.as_str())
+        .collect();
+    assert_eq!(listed, cat0, "the summary's category 0 rows");
 }

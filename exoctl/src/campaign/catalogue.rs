@@ -16,12 +16,44 @@ use super::DEG;
 use crate::faults::FaultSpec;
 use crate::stack::ProcessSignal;
 
-/// What the row expects.
+/// The stop category of a row (IEC 60204-1), as the campaign observes it from the plant's ground
+/// truth and the safety status (see `judging::observed_category`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+pub enum Category {
+    /// Motor power gone (relay open or every amplifier off) with the arm not at rest in its rest
+    /// posture: an unbraked arm falls.
+    #[serde(rename = "0")]
+    Cat0,
+    /// Power kept while the arm was stopped, held and lowered; the relay opened only with the
+    /// arm at rest in its rest posture.
+    #[serde(rename = "1")]
+    Cat1,
+    /// Power kept, the arm held, to the end of the observation.
+    #[serde(rename = "2")]
+    Cat2,
+    /// No stop: the robot stayed enabled.
+    #[serde(rename = "none")]
+    NoStop,
+}
+
+impl Category {
+    pub fn name(self) -> &'static str {
+        match self {
+            Category::Cat0 => "0",
+            Category::Cat1 => "1",
+            Category::Cat2 => "2",
+            Category::NoStop => "none",
+        }
+    }
+}
+
+/// What the row expects (its stop category is [`RowSpec::category`]).
 #[derive(Debug, Clone, Copy)]
 pub(super) enum Expect {
-    /// Motor power gone within the budget, one of these faults latched (empty: any, e.g. the
-    /// supervisor itself is gone).
-    Cat0(&'static [FaultCode]),
+    /// A fault stop with one of these faults latched (empty: any, e.g. the supervisor itself is
+    /// gone), begun within the budget: for a row of category 0 motor power gone within it, for
+    /// a row of category 1 the controlled stop begun (or power gone) within it.
+    Fault(&'static [FaultCode]),
     /// A pause (category 2): state Stopping, then Holding within the budget (it covers the
     /// whole stop), motor power on and no fault to the end of the observation.
     Pause,
@@ -116,10 +148,42 @@ pub(super) struct RowSpec {
     pub(super) trigger: Trigger,
     pub(super) visible: Visible,
     pub(super) expect: Expect,
+    /// The stop category the row must show: one word per row, the row fails if the observed
+    /// one differs.
+    pub(super) category: Category,
     pub(super) mode: ControlMode,
     /// The row tests the robot's own speed limits: the patient's therapy speed limit (which
     /// may be the tighter one and catch the runaway first, row 18c) is lifted out of reach.
     pub(super) robot_speed_limits_only: bool,
+    /// The fault is placed this long before the arm passes the raised posture, because it
+    /// becomes visible only that much later (row 10b: a miss rate needs its window filled; row
+    /// 12: the clock jumps come before the encoder fault).
+    pub(super) lead_s: f64,
+}
+
+/// What the arm does when the fault comes. Every row starts from the raised posture
+/// ([`super::RAISED_DEG`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(super) enum Exercise {
+    /// A trajectory through the raised posture, the fault placed as the arm passes it at speed.
+    Swing,
+    /// The controller transparent with the arm at the raised posture.
+    Transparent,
+    /// The arm left at the raised posture; the row's trigger makes its own approach (rows 19,
+    /// 19b: the joint under test is brought near its limit from there).
+    Raised,
+}
+
+impl RowSpec {
+    pub(super) fn exercise(&self) -> Exercise {
+        match (self.trigger, self.mode) {
+            (Trigger::PushAtSoftLimit { .. } | Trigger::PastPatientRange { .. }, _) => {
+                Exercise::Raised
+            }
+            (_, ControlMode::Transparent) => Exercise::Transparent,
+            _ => Exercise::Swing,
+        }
+    }
 }
 
 fn plant(fault: PlantFault, joint: u32, magnitude: f64, duration_s: f64) -> Trigger {
@@ -160,6 +224,7 @@ fn row(
     trigger: Trigger,
     visible: Visible,
     expect: Expect,
+    category: Category,
 ) -> RowSpec {
     RowSpec {
         id,
@@ -168,13 +233,16 @@ fn row(
         trigger,
         visible,
         expect,
+        category,
         mode: ControlMode::Trajectory,
         robot_speed_limits_only: false,
+        lead_s: 0.0,
     }
 }
 
 /// The catalogue, row by row (numbers as in SAFETY.md).
 pub(super) fn catalogue() -> Vec<RowSpec> {
+    use Category::{Cat0, Cat2, NoStop};
     use ControlMode as M;
     use FaultCode as F;
     use ProcessSignal::{Kill, Stop};
@@ -214,7 +282,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(10.0),
             inject(FaultSpec::Estop),
             V::AtInjection,
-            Expect::Cat0(&[F::EstopPressed]),
+            Expect::Fault(&[F::EstopPressed]),
+            Cat0,
         ),
         row(
             "2",
@@ -223,6 +292,7 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             inject(FaultSpec::DeadmanRelease),
             V::AtInjection,
             Expect::Pause,
+            Cat2,
         ),
         row(
             "3a",
@@ -233,7 +303,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 signal: Kill,
             },
             V::SupervisorOutputMissing,
-            Expect::Cat0(&[]),
+            Expect::Fault(&[]),
+            Cat0,
         ),
         row(
             "3b",
@@ -244,7 +315,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 signal: Stop,
             },
             V::SupervisorOutputMissing,
-            Expect::Cat0(&[]),
+            Expect::Fault(&[]),
+            Cat0,
         ),
         row(
             "4",
@@ -252,7 +324,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(30.0),
             message(S::Supervisor, P, K::HANG, 0, 0.0, 0),
             V::AtInjection,
-            Expect::Cat0(&[]),
+            Expect::Fault(&[]),
+            Cat0,
         ),
         row(
             "5a",
@@ -260,7 +333,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(30.0),
             message(S::Supervisor, SEC, K::PULSE_FAST, 0, 0.0, 0),
             V::AtInjection,
-            Expect::Cat0(&[F::WatchdogTripped]),
+            Expect::Fault(&[F::WatchdogTripped]),
+            Cat0,
         ),
         row(
             "5b",
@@ -268,7 +342,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(30.0),
             plant(PlantFault::WatchdogLineStuck, 0, 0.0, 0.0),
             V::AtInjection,
-            Expect::Cat0(&[F::WatchdogTripped]),
+            Expect::Fault(&[F::WatchdogTripped]),
+            Cat0,
         ),
         row(
             "6a",
@@ -279,7 +354,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 signal: Kill,
             },
             V::CommandMissed,
-            Expect::Cat0(CONTROLLER_GONE),
+            Expect::Fault(CONTROLLER_GONE),
+            Cat0,
         ),
         row(
             "6b",
@@ -290,7 +366,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 signal: Stop,
             },
             V::CommandMissed,
-            Expect::Cat0(CONTROLLER_GONE),
+            Expect::Fault(CONTROLLER_GONE),
+            Cat0,
         ),
         row(
             "6c",
@@ -298,7 +375,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(10.0),
             message(S::Controller, P, K::HANG, 0, 0.0, 0),
             V::AtInjection,
-            Expect::Cat0(CONTROLLER_GONE),
+            Expect::Fault(CONTROLLER_GONE),
+            Cat0,
         ),
         row(
             "6d",
@@ -306,7 +384,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(10.0),
             message(S::Controller, P, K::FREEZE, 0, 0.0, 0),
             V::AtInjection,
-            Expect::Cat0(CONTROLLER_GONE),
+            Expect::Fault(CONTROLLER_GONE),
+            Cat0,
         ),
         row(
             "6e",
@@ -314,7 +393,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(10.0),
             message(S::Controller, P, K::SILENCE, 0, 0.0, 0),
             V::AtInjection,
-            Expect::Cat0(CONTROLLER_GONE),
+            Expect::Fault(CONTROLLER_GONE),
+            Cat0,
         ),
         row(
             "7a",
@@ -325,7 +405,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 signal: Kill,
             },
             V::IoOutputMissing,
-            Expect::Cat0(IO_GONE),
+            Expect::Fault(IO_GONE),
+            Cat0,
         ),
         row(
             "7b",
@@ -336,7 +417,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 signal: Stop,
             },
             V::IoOutputMissing,
-            Expect::Cat0(IO_GONE),
+            Expect::Fault(IO_GONE),
+            Cat0,
         ),
         row(
             "7c",
@@ -344,7 +426,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(10.0),
             message(S::Io, P, K::HANG, 0, 0.0, 0),
             V::AtInjection,
-            Expect::Cat0(IO_GONE),
+            Expect::Fault(IO_GONE),
+            Cat0,
         ),
         row(
             "8a",
@@ -355,7 +438,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 signal: Kill,
             },
             V::CommandMissed,
-            Expect::Cat0(ESTIMATOR_GONE),
+            Expect::Fault(ESTIMATOR_GONE),
+            Cat0,
         ),
         row(
             "8b",
@@ -366,7 +450,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 signal: Stop,
             },
             V::CommandMissed,
-            Expect::Cat0(ESTIMATOR_GONE),
+            Expect::Fault(ESTIMATOR_GONE),
+            Cat0,
         ),
         row(
             "8c",
@@ -374,7 +459,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(10.0),
             message(S::Estimator, P, K::FREEZE, 0, 0.0, 0),
             V::AtInjection,
-            Expect::Cat0(ESTIMATOR_GONE),
+            Expect::Fault(ESTIMATOR_GONE),
+            Cat0,
         ),
         row(
             "9a",
@@ -382,7 +468,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(5.0),
             message(S::Io, P, K::NAN, 0, 0.0, 1),
             V::AtInjection,
-            Expect::Cat0(INVALID),
+            Expect::Fault(INVALID),
+            Cat0,
         ),
         row(
             "9b",
@@ -390,7 +477,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(5.0),
             message(S::Estimator, P, K::NAN, 0, 0.0, 1),
             V::AtInjection,
-            Expect::Cat0(INVALID),
+            Expect::Fault(INVALID),
+            Cat0,
         ),
         row(
             "9c",
@@ -398,7 +486,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(5.0),
             message(S::Controller, P, K::NAN, 1, 0.0, 1),
             V::AtInjection,
-            Expect::Cat0(INVALID),
+            Expect::Fault(INVALID),
+            Cat0,
         ),
         row(
             "9d",
@@ -406,7 +495,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(5.0),
             message(S::Controller, P, K::INF, 1, 0.0, 1),
             V::AtInjection,
-            Expect::Cat0(INVALID),
+            Expect::Fault(INVALID),
+            Cat0,
         ),
         row(
             "9e",
@@ -414,7 +504,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(5.0),
             message(S::Estimator, P, K::HUGE, 0, 1.0e9, 1),
             V::AtInjection,
-            Expect::Cat0(INVALID),
+            Expect::Fault(INVALID),
+            Cat0,
         ),
         row(
             "9f",
@@ -422,7 +513,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(5.0),
             message(S::Io, SEC, K::NAN, 1, 0.0, 0),
             V::AtInjection,
-            Expect::Cat0(&[F::AmplifierFault]),
+            Expect::Fault(&[F::AmplifierFault]),
+            Cat0,
         ),
         row(
             "10a",
@@ -430,16 +522,22 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(10.0),
             message(S::Controller, P, K::SKIP, 0, 0.0, 3),
             V::AtInjection,
-            Expect::Cat0(&[F::DeadlineMisses, F::ControllerStale]),
+            Expect::Fault(&[F::DeadlineMisses, F::ControllerStale]),
+            Cat0,
         ),
-        row(
-            "10b",
-            "deadline misses above 2 % in 1 s",
-            Some(10.0),
-            message(S::Controller, P, K::SKIP_EVERY, 0, 0.0, 40),
-            V::MissesInWindow(20),
-            Expect::Cat0(&[F::DeadlineMisses]),
-        ),
+        RowSpec {
+            // One miss every 40 cycles fills the window past 20 misses 0.8 s after the first.
+            lead_s: 0.8,
+            ..row(
+                "10b",
+                "deadline misses above 2 % in 1 s",
+                Some(10.0),
+                message(S::Controller, P, K::SKIP_EVERY, 0, 0.0, 40),
+                V::MissesInWindow(20),
+                Expect::Fault(&[F::DeadlineMisses]),
+                Cat0,
+            )
+        },
         row(
             "11a",
             "one replayed command",
@@ -447,6 +545,7 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             message(S::Controller, P, K::REPLAY, 0, 0.0, 1),
             V::AtInjection,
             Expect::NoStop,
+            NoStop,
         ),
         row(
             "11b",
@@ -454,7 +553,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(5.0),
             message(S::Controller, P, K::REPLAY, 0, 0.0, 3),
             V::AtInjection,
-            Expect::Cat0(SEQUENCE),
+            Expect::Fault(SEQUENCE),
+            Cat0,
         ),
         row(
             "11c",
@@ -463,6 +563,7 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             message(S::Io, P, K::REORDER, 0, 0.0, 2),
             V::AtInjection,
             Expect::NoStop,
+            NoStop,
         ),
         row(
             "11d",
@@ -470,23 +571,29 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(5.0),
             message(S::Io, P, K::STALE, 0, 0.05, 3),
             V::AtInjection,
-            Expect::Cat0(SEQUENCE),
+            Expect::Fault(SEQUENCE),
+            Cat0,
         ),
-        row(
-            "12",
-            "CLOCK_REALTIME jumps a day back and forward, then an encoder jump",
-            Some(5.0),
-            Trigger::ClockJump,
-            V::AtInjection,
-            Expect::Cat0(&[F::EncoderJump]),
-        ),
+        RowSpec {
+            lead_s: super::triggers::CLOCK_JUMP_CHECK_S,
+            ..row(
+                "12",
+                "CLOCK_REALTIME jumps a day back and forward, then an encoder jump",
+                Some(5.0),
+                Trigger::ClockJump,
+                V::AtInjection,
+                Expect::Fault(&[F::EncoderJump]),
+                Cat0,
+            )
+        },
         row(
             "13",
             "encoder count jump",
             Some(5.0),
             plant(PlantFault::EncoderJump, 0, 1_000.0, 0.0),
             V::AtInjection,
-            Expect::Cat0(&[F::EncoderJump]),
+            Expect::Fault(&[F::EncoderJump]),
+            Cat0,
         ),
         row(
             "14a",
@@ -498,13 +605,14 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             // the arm moves the same way the potentiometer's motion confirms it, and which of
             // these checks latches first within the same few cycles depends on where in the
             // move the drift starts.
-            Expect::Cat0(&[
+            Expect::Fault(&[
                 F::EncoderPotMismatch,
                 F::EstimatorVerdict,
                 F::EncoderJump,
                 F::Collision,
                 F::Overspeed,
             ]),
+            Cat0,
         ),
         row(
             "14b",
@@ -512,7 +620,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(20.0),
             plant(PlantFault::PotDrift, 0, 5.0, 0.0),
             V::AtInjection,
-            Expect::Cat0(&[F::EncoderPotMismatch, F::EstimatorVerdict]),
+            Expect::Fault(&[F::EncoderPotMismatch, F::EstimatorVerdict]),
+            Cat0,
         ),
         row(
             "15a",
@@ -520,7 +629,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(5.0),
             plant(PlantFault::PotOpen, 0, 0.0, 0.0),
             V::AtInjection,
-            Expect::Cat0(&[F::PotRail]),
+            Expect::Fault(&[F::PotRail]),
+            Cat0,
         ),
         row(
             "15b",
@@ -528,7 +638,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(5.0),
             plant(PlantFault::PotShort, 3, 0.0, 0.0),
             V::AtInjection,
-            Expect::Cat0(&[F::PotRail]),
+            Expect::Fault(&[F::PotRail]),
+            Cat0,
         ),
         row(
             "16a",
@@ -536,12 +647,13 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(60.0),
             plant(PlantFault::EncoderStuck, 0, 0.0, 0.0),
             V::AtInjection,
-            Expect::Cat0(&[
+            Expect::Fault(&[
                 F::SensorStuck,
                 F::EncoderPotMismatch,
                 F::EstimatorVerdict,
                 F::Collision,
             ]),
+            Cat0,
         ),
         row(
             "16b",
@@ -549,7 +661,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(60.0),
             plant(PlantFault::FtStuck, 0, 0.0, 0.0),
             V::AtInjection,
-            Expect::Cat0(&[F::SensorStuck]),
+            Expect::Fault(&[F::SensorStuck]),
+            Cat0,
         ),
         row(
             "17a",
@@ -560,7 +673,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 torque_nm: 40.0,
             },
             V::AtInjection,
-            Expect::Cat0(&[F::OverForce, F::Collision]),
+            Expect::Fault(&[F::OverForce, F::Collision]),
+            Cat0,
         ),
         RowSpec {
             mode: M::Transparent,
@@ -574,6 +688,7 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 },
                 V::AtInjection,
                 Expect::Flag(command_flag_bits::YIELDING),
+                NoStop,
             )
         },
         RowSpec {
@@ -585,6 +700,7 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 message(S::Controller, P, K::HUGE, 3, 6.0, 0),
                 V::SpeedAbove(1.05),
                 Expect::SoftStop,
+                Cat0,
             )
         },
         RowSpec {
@@ -595,12 +711,13 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 Some(5.0),
                 message(S::Controller, P, K::HUGE, 3, 10.0, 0),
                 V::SpeedAbove(1.2),
-                Expect::Cat0(&[
+                Expect::Fault(&[
                     F::Overspeed,
                     F::StopTooSlow,
                     F::Collision,
                     F::CurrentNotTracking,
                 ]),
+                Cat0,
             )
         },
         row(
@@ -609,7 +726,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(5.0),
             message(S::Controller, P, K::HUGE, 0, 10.0, 0),
             V::TherapySpeedAbove,
-            Expect::Cat0(&[F::TherapyOverspeed]),
+            Expect::Fault(&[F::TherapyOverspeed]),
+            Cat0,
         ),
         RowSpec {
             mode: M::Transparent,
@@ -623,6 +741,7 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 },
                 V::SoftRomCrossed(3),
                 Expect::Flag(command_flag_bits::AT_SOFT_LIMIT),
+                NoStop,
             )
         },
         row(
@@ -636,7 +755,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 current_a: 2.0,
             },
             V::PatientRomCrossed(3),
-            Expect::Cat0(&[F::PatientRange]),
+            Expect::Fault(&[F::PatientRange]),
+            Cat0,
         ),
         row(
             "20",
@@ -644,7 +764,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(2.0),
             message(S::Controller, P, K::HUGE, 1, 1.0e3, 1),
             V::AtInjection,
-            Expect::Cat0(&[F::CommandInvalid]),
+            Expect::Fault(&[F::CommandInvalid]),
+            Cat0,
         ),
         row(
             "21",
@@ -652,7 +773,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(20.0),
             plant(PlantFault::AmpRunaway, 3, 0.5, 0.0),
             V::AtInjection,
-            Expect::Cat0(&[F::CurrentNotTracking, F::Overcurrent, F::Collision]),
+            Expect::Fault(&[F::CurrentNotTracking, F::Overcurrent, F::Collision]),
+            Cat0,
         ),
         row(
             "22",
@@ -660,7 +782,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(5.0),
             plant(PlantFault::AmpFault, 1, 0.0, 0.0),
             V::AtInjection,
-            Expect::Cat0(&[F::AmplifierFault]),
+            Expect::Fault(&[F::AmplifierFault]),
+            Cat0,
         ),
         row(
             "23",
@@ -668,7 +791,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(50.0),
             Trigger::WeldedRelay,
             V::RelayCommandedOpen,
-            Expect::Cat0(&[F::RelayWelded, F::EncoderJump]),
+            Expect::Fault(&[F::RelayWelded, F::EncoderJump]),
+            Cat0,
         ),
         row(
             "24",
@@ -677,6 +801,7 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Trigger::RecorderKilled,
             V::AtInjection,
             Expect::Alarm,
+            NoStop,
         ),
         row(
             "25",
@@ -684,7 +809,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             None,
             Trigger::ResetWhilePersisting,
             V::AtInjection,
-            Expect::Cat0(&[F::PotRail]),
+            Expect::Fault(&[F::PotRail]),
+            Cat0,
         ),
         row(
             "26a",
@@ -693,6 +819,7 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Trigger::Rogue(ServiceId::Controller),
             V::AtInjection,
             Expect::NoStop,
+            NoStop,
         ),
         row(
             "26b",
@@ -701,6 +828,7 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Trigger::Rogue(ServiceId::Supervisor),
             V::AtInjection,
             Expect::NoStop,
+            NoStop,
         ),
         row(
             "27",
@@ -708,13 +836,14 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(10.0),
             Trigger::RestartedService(ServiceId::Estimator),
             V::CommandMissed,
-            Expect::Cat0(&[
+            Expect::Fault(&[
                 F::EstimatorStale,
                 F::ControllerStale,
                 F::DeadlineMisses,
                 F::SequenceFault,
                 F::ServiceRestarted,
             ]),
+            Cat0,
         ),
         row(
             "28c",
@@ -722,7 +851,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(20.0),
             plant(PlantFault::ExternalTorque, 3, 20.0, 0.2),
             V::AtInjection,
-            Expect::Cat0(&[F::Collision]),
+            Expect::Fault(&[F::Collision]),
+            Cat0,
         ),
         row(
             "28a",
@@ -730,7 +860,8 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             Some(20.0),
             plant(PlantFault::ExternalTorque, 0, 30.0, 0.2),
             V::AtInjection,
-            Expect::Cat0(&[F::Collision, F::OverForce]),
+            Expect::Fault(&[F::Collision, F::OverForce]),
+            Cat0,
         ),
         RowSpec {
             mode: M::Transparent,
@@ -741,6 +872,7 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 plant(PlantFault::ExternalTorque, 3, 5.0, 0.3),
                 V::AtInjection,
                 Expect::Flag(command_flag_bits::YIELDING),
+                NoStop,
             )
         },
     ];

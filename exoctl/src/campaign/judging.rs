@@ -6,17 +6,20 @@
 use anyhow::{Context, Result};
 use exo_config::LoadedConfig;
 use ipc_types::{
-    FaultCode, GroundTruth, MAX_JOINTS, SafetyState, ServiceId, command_flag_bits, io_flag_bits,
-    truth_bits,
+    FaultCode, GroundTruth, MAX_JOINTS, SafetyState, SafetyStatus, ServiceId, command_flag_bits,
+    io_flag_bits, truth_bits,
 };
+use robot_model::JointLimits;
 
-use super::catalogue::{Expect, RowSpec, Trigger, Visible};
+use super::catalogue::{Category, Expect, RowSpec, Trigger, Visible};
 use super::triggers::Triggered;
 use super::{Bench, DEG, REST_HOLD_NS, REST_SPEED_DEG_S, RowResult};
 use crate::session::Recorded;
 use crate::stack::RECORDER;
 
-/// What the arm did after motor power went off at `t_off`.
+/// What the arm did from a moment on (the fault becoming visible, or power-off): per joint its
+/// largest downward travel and peak downward speed, the fastest arrival at an end stop, and
+/// whether it came to rest.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub(super) struct Descent {
     pub(super) joint_deg: Vec<f64>,
@@ -25,10 +28,61 @@ pub(super) struct Descent {
     pub(super) at_rest: bool,
 }
 
-/// The descent in `truth` from `t_off` on, for the joints' end stops `stops` (rad or m).
-pub(super) fn descent(truth: &[GroundTruth], t_off: u64, stops: &[(f64, f64)]) -> Descent {
+impl Descent {
+    /// The worst joint's travel, deg.
+    pub(super) fn deg(&self) -> f64 {
+        self.joint_deg.iter().copied().fold(0.0, f64::max)
+    }
+
+    /// The worst joint's peak downward speed, deg/s.
+    pub(super) fn peak_deg_s(&self) -> f64 {
+        self.joint_peak_deg_s.iter().copied().fold(0.0, f64::max)
+    }
+}
+
+/// Where each joint falls: the sign of the motion gravity (less the passive spring) drives at
+/// posture `q`, for the robot with this deployment's patient; 0 for a joint gravity does not
+/// load (it cannot descend).
+pub(super) fn downward(loaded: &LoadedConfig, q: &[f64; MAX_JOINTS]) -> Vec<f64> {
+    let c = &loaded.config;
+    let robot = loaded.robot.with_patient(&robot_model::Patient {
+        height_m: c.patient.height_m,
+        mass_kg: c.patient.mass_kg,
+    });
+    let (g, spring) = (robot.gravity_torque(q), robot.spring_torque(q));
+    // The torque the motors must supply to hold the joint; gravity drives it the other way.
+    (0..robot.dof())
+        .map(|j| {
+            let hold = g[j] - spring[j];
+            if hold.abs() < UNLOADED_NM {
+                0.0
+            } else {
+                -hold.signum()
+            }
+        })
+        .collect()
+}
+
+/// A joint whose holding torque is below this is not loaded by gravity, Nm.
+const UNLOADED_NM: f64 = 0.05;
+
+/// The descent in `truth` from `from` on (its first sample is the reference posture) until
+/// `until` (exclusive) and, if `stop_at_rest`, until the arm first comes to rest: downward
+/// travel and speed per joint along `down` (see [`downward`]), and end-stop arrivals of any
+/// joint, for the joints' end stops `stops` (rad or m).
+pub(super) fn descent(
+    truth: &[GroundTruth],
+    from: u64,
+    until: Option<u64>,
+    stop_at_rest: bool,
+    down: &[f64],
+    stops: &[(f64, f64)],
+) -> Descent {
     let dof = stops.len();
-    let after: Vec<&GroundTruth> = truth.iter().filter(|t| t.header.t_ns >= t_off).collect();
+    let after: Vec<&GroundTruth> = truth
+        .iter()
+        .filter(|t| t.header.t_ns >= from && until.is_none_or(|u| t.header.t_ns < u))
+        .collect();
     let mut d = Descent {
         joint_deg: vec![0.0; dof],
         joint_peak_deg_s: vec![0.0; dof],
@@ -37,12 +91,14 @@ pub(super) fn descent(truth: &[GroundTruth], t_off: u64, stops: &[(f64, f64)]) -
     let Some(first) = after.first() else {
         return d;
     };
+    let down = |j: usize| down.get(j).copied().unwrap_or(0.0);
     let beyond = |t: &GroundTruth, j: usize| t.q[j] <= stops[j].0 || t.q[j] >= stops[j].1;
     let mut still_since: Option<u64> = None;
     for (i, t) in after.iter().enumerate() {
         for j in 0..dof {
-            d.joint_deg[j] = d.joint_deg[j].max((t.q[j] - first.q[j]).abs() / DEG);
-            d.joint_peak_deg_s[j] = d.joint_peak_deg_s[j].max(t.qd[j].abs() / DEG);
+            let travel = (t.q[j] - first.q[j]) * down(j) / DEG;
+            d.joint_deg[j] = d.joint_deg[j].max(travel);
+            d.joint_peak_deg_s[j] = d.joint_peak_deg_s[j].max(t.qd[j] * down(j) / DEG);
             // Reaching a stop: the speed in the last cycle before contact or the first in it.
             if i > 0 && beyond(t, j) && !beyond(after[i - 1], j) {
                 let v = after[i - 1].qd[j].abs().max(t.qd[j].abs()) / DEG;
@@ -57,9 +113,64 @@ pub(super) fn descent(truth: &[GroundTruth], t_off: u64, stops: &[(f64, f64)]) -
         };
         if still_since.is_some_and(|s| t.header.t_ns >= s + REST_HOLD_NS) {
             d.at_rest = true;
+            if stop_at_rest {
+                break;
+            }
         }
     }
     d
+}
+
+/// A status of a stop under way with power on: Stopping, Holding or Lowering.
+fn stopping(s: &SafetyStatus) -> bool {
+    matches!(
+        s.safety_state(),
+        Some(SafetyState::Stopping | SafetyState::Holding | SafetyState::Lowering)
+    )
+}
+
+/// The stop category the plant's ground truth and the safety status show for a fault visible
+/// from `t_visible`, motor power having stayed off from `off` on: power off with the arm not at
+/// rest in its rest posture is category 0; power kept through a stop (Stopping, Holding,
+/// Lowering) and then off with every joint at rest in its rest posture, category 1; power kept
+/// to the end with a stop or a fault, category 2; otherwise no stop.
+pub(super) fn observed_category(
+    truth: &[GroundTruth],
+    status: &[SafetyStatus],
+    t_visible: u64,
+    off: Option<u64>,
+    limits: &[JointLimits],
+) -> Category {
+    let stopped_under_power = status.iter().any(|s| {
+        s.header.t_ns >= t_visible && off.is_none_or(|o| s.header.t_ns < o) && stopping(s)
+    });
+    match off {
+        Some(t_off) => {
+            // The last powered cycle and the first unpowered one: the arm at rest in both.
+            let at_rest = |t: &GroundTruth| {
+                limits
+                    .iter()
+                    .enumerate()
+                    .all(|(j, l)| l.at_rest(t.q[j], t.qd[j]))
+            };
+            let first_off = truth.iter().position(|t| t.header.t_ns >= t_off);
+            let rested =
+                first_off.is_some_and(|i| truth[i.saturating_sub(1)..=i].iter().all(at_rest));
+            if stopped_under_power && rested {
+                Category::Cat1
+            } else {
+                Category::Cat0
+            }
+        }
+        None if stopped_under_power
+            || status
+                .iter()
+                .any(|s| s.header.t_ns >= t_visible && s.fault != 0) =>
+        {
+            Category::Cat2
+        }
+        None => Category::NoStop,
+    }
 }
 
 /// Every amplifier current in every observed cycle was finite and within the joint's limit.
@@ -136,14 +247,41 @@ pub(super) fn judge(
         .and_then(|s| FaultCode::try_from(s.fault).ok());
 
     let mut result = RowResult::unmeasured(spec, amplifier_safe, note);
+    let limits: Vec<JointLimits> = b
+        .deployment
+        .loaded
+        .robot
+        .joints
+        .iter()
+        .map(|j| j.limits)
+        .collect();
+    let stops = b.end_stops();
+    let down = downward(&b.deployment.loaded, &q_at);
+    // A lowering is a planned motion, not a descent: the descent ends where it begins.
+    let lowering = obs
+        .status
+        .iter()
+        .find(|s| s.header.t_ns >= t_visible && s.safety_state() == Some(SafetyState::Lowering))
+        .map(|s| s.header.t_ns);
+    let d = descent(&obs.truth, t_visible, lowering, true, &down, &stops);
+    result.descent_deg = d.deg();
+    result.descent_peak_deg_s = d.peak_deg_s();
+    result.end_stop_impact_deg_s = d.end_stop_impact_deg_s;
+    result.descent_at_rest = d.at_rest;
+    result.descent_joint_deg = d.joint_deg;
+    result.descent_joint_peak_deg_s = d.joint_peak_deg_s;
     if let Some(t_off) = off {
-        let d = descent(&obs.truth, t_off, &b.end_stops());
-        result.descent_deg = Some(d.joint_deg.iter().copied().fold(0.0, f64::max));
-        result.descent_peak_deg_s = Some(d.joint_peak_deg_s.iter().copied().fold(0.0, f64::max));
-        result.end_stop_impact_deg_s = d.end_stop_impact_deg_s;
-        result.descent_at_rest = d.at_rest;
-        result.descent_joint_deg = d.joint_deg;
-        result.descent_joint_peak_deg_s = d.joint_peak_deg_s;
+        let after = descent(&obs.truth, t_off, lowering, true, &down, &stops);
+        result.descent_after_power_off_deg = Some(after.deg());
+        result.power_off_ms = Some(t_off.saturating_sub(t_visible) as f64 * 1e-6);
+    }
+    result.lowering_ms = lowering.map(|t| t.saturating_sub(t_visible) as f64 * 1e-6);
+    result.category_observed = observed_category(&obs.truth, &obs.status, t_visible, off, &limits);
+    // Held: from the fault to the lowering (or power-off, or the end), even once at rest.
+    let held_until = lowering.or(off);
+    let held = descent(&obs.truth, t_visible, held_until, false, &down, &stops);
+    if result.category_observed != Category::Cat0 || spec.category == Category::Cat1 {
+        result.held_descent_deg = Some(held.deg());
     }
     let reaction = Reaction {
         spec,
@@ -156,13 +294,38 @@ pub(super) fn judge(
         extra_pass,
     };
     match spec.expect {
-        Expect::Cat0(codes) => reaction.judge_cat0(codes, &mut result),
+        Expect::Fault(codes) => reaction.judge_fault(codes, &mut result),
         Expect::Pause | Expect::SoftStop => reaction.judge_stop(&mut result),
         Expect::Flag(bit) => reaction.judge_flag(bit, &mut result),
         Expect::Alarm => reaction.judge_alarm(&mut result),
         Expect::NoStop => reaction.judge_no_stop(&mut result),
     }
+    judge_category(spec, held.deg(), &mut result);
     Ok((result, off))
+}
+
+/// The most a held arm may sink before its lowering begins, deg (issue 21's acceptance).
+pub(super) const MAX_HELD_DESCENT_DEG: f64 = 3.0;
+
+/// The row's stop category: the observed one must be the expected one, and a category 1 stop
+/// must hold the arm within [`MAX_HELD_DESCENT_DEG`] until its lowering (`held_deg`).
+fn judge_category(spec: &RowSpec, held_deg: f64, result: &mut RowResult) {
+    if result.category_observed != spec.category {
+        result.pass = false;
+        result.note = format!(
+            "{}stop category {} observed, {} expected",
+            sep(&result.note),
+            result.category_observed.name(),
+            spec.category.name()
+        );
+    }
+    if spec.category == Category::Cat1 && held_deg > MAX_HELD_DESCENT_DEG {
+        result.pass = false;
+        result.note = format!(
+            "{}the arm sank {held_deg:.1} deg before its lowering (at most {MAX_HELD_DESCENT_DEG} deg)",
+            sep(&result.note)
+        );
+    }
 }
 
 /// What every row's judgment starts from: when the fault became visible and what followed.
@@ -205,32 +368,48 @@ impl Reaction<'_> {
         self.spec.budget_ms.is_none_or(|b| ms <= b + 1e-9)
     }
 
-    /// [`Expect::Cat0`]: motor power off within the budget, with one of `codes` latched.
-    fn judge_cat0(&self, codes: &[FaultCode], result: &mut RowResult) {
+    /// [`Expect::Fault`]: one of `codes` latched and the stop begun within the budget: motor
+    /// power off for a row of category 0, the controlled stop (or power off) for a row of
+    /// category 1 (its category, descent and lowering are judged by `judge_category`).
+    fn judge_fault(&self, codes: &[FaultCode], result: &mut RowResult) {
         let (off, latched) = (self.off, self.latched);
-        result.detected = off.is_some();
+        let stop_begun = self
+            .obs
+            .status
+            .iter()
+            .find(|s| s.header.t_ns >= self.t_visible && stopping(s))
+            .map(|s| s.header.t_ns);
+        let begun = match self.spec.category {
+            Category::Cat0 => off,
+            _ => [stop_begun, off].into_iter().flatten().min(),
+        };
+        result.detected = begun.is_some();
         result.detection = latched.map(|f| f.name().to_string());
-        result.excursion_deg = self.excursion(off.unwrap_or(u64::MAX));
-        match off {
-            Some(t_off) => {
-                result.reaction_ms = Some(self.ms(t_off));
-                result.reaction = match latched {
-                    Some(f) => format!("motor power off (category 0), fault {f} latched"),
-                    None => "motor power off (category 0)".into(),
-                };
-                let code_ok = codes.is_empty() || latched.is_some_and(|f| codes.contains(&f));
-                if !code_ok {
-                    result.note = format!(
-                        "{}latched {:?}, expected one of {:?}",
-                        sep(&result.note),
-                        latched.map(|f| f.name()),
-                        codes.iter().map(|c| c.name()).collect::<Vec<_>>()
-                    );
-                }
-                result.pass = self.within(self.ms(t_off)) && code_ok && self.extra_pass;
-            }
-            None => result.reaction = "motor power stayed on".into(),
+        result.excursion_deg = self.excursion(begun.unwrap_or(u64::MAX));
+        let fault = latched.map_or(String::new(), |f| format!(", fault {f} latched"));
+        result.reaction = match (off, stop_begun) {
+            (Some(t), Some(_)) if result.category_observed == Category::Cat1 => format!(
+                "stopped, held and lowered under power (category 1), relay open {:.0} ms after the fault at the rest posture{fault}",
+                self.ms(t)
+            ),
+            (Some(_), _) => format!("motor power off (category 0){fault}"),
+            (None, Some(_)) => format!("stopped and held with power on{fault}"),
+            (None, None) => "motor power stayed on".into(),
+        };
+        let Some(t) = begun else {
+            return;
+        };
+        result.reaction_ms = Some(self.ms(t));
+        let code_ok = codes.is_empty() || latched.is_some_and(|f| codes.contains(&f));
+        if !code_ok {
+            result.note = format!(
+                "{}latched {:?}, expected one of {:?}",
+                sep(&result.note),
+                latched.map(|f| f.name()),
+                codes.iter().map(|c| c.name()).collect::<Vec<_>>()
+            );
         }
+        result.pass = self.within(self.ms(t)) && code_ok && self.extra_pass;
     }
 
     /// [`Expect::Pause`] and [`Expect::SoftStop`]: a controlled stop, then (a pause) the

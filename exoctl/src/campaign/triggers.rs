@@ -10,7 +10,7 @@ use anyhow::{Context, Result, anyhow, bail};
 use ipc_types::{ControlMode, PlantFault, ServiceId, tamper::tamper_kind, tamper::tamper_stream};
 
 use super::catalogue::{RowSpec, Trigger};
-use super::{Bench, DEG};
+use super::{Bench, DEG, raised_posture};
 use crate::faults::{FaultSpec, Injection, inject};
 use crate::link::Link;
 use crate::stack::{ProcessSignal, RECORDER};
@@ -19,7 +19,7 @@ use crate::stack::{ProcessSignal, RECORDER};
 /// package faketime).
 pub(super) const FAKETIME_LIB: &str = "/usr/lib/x86_64-linux-gnu/faketime/libfaketimeMT.so.1";
 /// Plant time from the first clock jump to the encoder fault that must still be caught.
-const CLOCK_JUMP_CHECK_S: f64 = 0.6;
+pub(super) const CLOCK_JUMP_CHECK_S: f64 = 0.6;
 
 /// What triggering a row's fault leaves for the observation and the judgment.
 #[derive(Debug, Clone)]
@@ -86,10 +86,14 @@ pub(super) fn trigger(b: &mut Bench, spec: &RowSpec, at_ns: u64) -> Result<Trigg
         }
         Trigger::PushAtSoftLimit { joint, torque_nm } => {
             t.at_ns = push_at_soft_limit(b, joint, torque_nm, period)?;
+            t.note = limit_note(b, joint);
         }
         Trigger::PastPatientRange {
             joint, current_a, ..
-        } => t.at_ns = drive_past_patient_range(b, joint, current_a)?,
+        } => {
+            t.at_ns = drive_past_patient_range(b, joint, current_a)?;
+            t.note = limit_note(b, joint);
+        }
         Trigger::ResetWhilePersisting => {
             inject_plant(&b.link, PlantFault::PotOpen, 0.0, at_ns)?;
         }
@@ -126,6 +130,20 @@ pub(super) fn release(b: &mut Bench, spec: &RowSpec) -> Result<()> {
     Ok(())
 }
 
+/// Why a row that brings a joint to its limit does not meet the fault at the raised posture.
+fn limit_note(b: &Bench, joint: u32) -> String {
+    let name = b
+        .deployment
+        .loaded
+        .robot
+        .joints
+        .get(joint as usize)
+        .map_or("the joint", |j| j.name.as_str());
+    format!(
+        "raised posture but {name} at its limit, not at the raised posture: the row's fault is at that limit"
+    )
+}
+
 /// Row [`Trigger::PushAtSoftLimit`]: brings the arm a few degrees inside the joint's upper soft
 /// limit, makes the controller transparent, and has the patient push; returns the plant time
 /// at which the plant applied the push.
@@ -139,11 +157,8 @@ fn push_at_soft_limit(b: &mut Bench, joint: u32, torque_nm: f64, period: u64) ->
         .resolved_soft_rom_max(&b.deployment.loaded.robot);
     let dof = b.deployment.loaded.robot.dof();
     let q = b.latest.estimate.ok_or_else(|| anyhow!("no estimate"))?.q;
-    let mut target: Vec<f64> = q[..dof].to_vec();
-    // A posture inside the soft range (the unpowered arm rests on its elevation stop).
-    for (k, deg) in [60.0, 0.0].iter().enumerate().take(dof) {
-        target[k] = deg * DEG;
-    }
+    // From the raised posture, the joint under test a few degrees inside its limit.
+    let mut target = raised_posture(&b.deployment.loaded);
     target[j] = hi[j] - 8.0 * DEG;
     // Slow enough for the therapy speed of every joint from anywhere in the range.
     let r = b.link.move_to(&target, 3.0, ControlMode::Trajectory)?;
@@ -182,12 +197,8 @@ fn drive_past_patient_range(b: &mut Bench, joint: u32, current_a: f64) -> Result
         .controller
         .patient_soft_rom(&b.deployment.loaded.robot)
         .max;
-    let dof = b.deployment.loaded.robot.dof();
-    let q = b.latest.estimate.ok_or_else(|| anyhow!("no estimate"))?.q;
-    let mut target: Vec<f64> = q[..dof].to_vec();
-    for (k, deg) in [60.0, 0.0].iter().enumerate().take(dof) {
-        target[k] = deg * DEG;
-    }
+    // From the raised posture, the joint under test 1 deg inside the patient's limit.
+    let mut target = raised_posture(&b.deployment.loaded);
     target[j] = hi[j] - DEG;
     let r = b.link.move_to(&target, 3.0, ControlMode::Trajectory)?;
     if r.accepted != 1 {
