@@ -280,7 +280,10 @@ pub(super) fn judge(
     // Held: from the fault to the lowering (or power-off, or the end), even once at rest.
     let held_until = lowering.or(off);
     let held = descent(&obs.truth, t_visible, held_until, false, &down, &stops);
-    if result.category_observed != Category::Cat0 || spec.category == Category::Cat1 {
+    // Only for a stop that kept power: without a stop the arm follows its exercise.
+    if matches!(result.category_observed, Category::Cat1 | Category::Cat2)
+        || spec.category == Category::Cat1
+    {
         result.held_descent_deg = Some(held.deg());
     }
     let reaction = Reaction {
