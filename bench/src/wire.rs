@@ -78,7 +78,7 @@ struct SafetyOutputsDef {
     relay_close: u32,
     watchdog_level: u32,
     watchdog_reset: u32,
-    _reserved: u32,
+    fault_latch: u32,
 }
 
 #[derive(Serialize, Deserialize)]
@@ -242,7 +242,7 @@ mod tests {
             relay_close: 1,
             watchdog_level: 1,
             watchdog_reset: 1,
-            _reserved: 0,
+            fault_latch: 1,
         });
         round_trip(ClockTick {
             header,

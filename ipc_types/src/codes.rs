@@ -179,8 +179,8 @@ wire_enum! {
         /// close when commanded).
         RelayNotClosing = 27 => "relay_not_closing",
         /// Rows 3, 4, 27: the supervisor started and its last persisted state had the relay
-        /// closed (Enabled or Stopping: it was killed or stopped while power was on), or its
-        /// persisted state could not be read.
+        /// closed (Enabled, Stopping, Holding or Lowering: it was killed or stopped while power
+        /// was on). A state file it cannot trust is [`FaultCode::StateFileInvalid`].
         SupervisorRestarted = 28 => "supervisor_restarted",
         /// Row 19 (the patient's limit): a joint beyond the patient's soft range of motion plus
         /// the supervisor's margin.
@@ -195,6 +195,11 @@ wire_enum! {
         /// Row 29: a control topic had a publisher that is not the stack's own process of the
         /// topic's role (its executable, unit or stack marker differ).
         ForeignPublisher = 33 => "foreign_publisher",
+        /// Rows 3, 27: the supervisor's state file is missing although a supervisor already ran
+        /// in this boot, cannot be read (or is a symlink), is malformed or fails its checksum, or
+        /// disagrees with the boot marker (the value says which:
+        /// `supervisor::StateFileProblem`).
+        StateFileInvalid = 34 => "state_file_invalid",
     }
 }
 
@@ -251,8 +256,7 @@ impl FaultCode {
             Self::ClockStale => "the time base stalled, went back, or the supervisor missed cycles",
             Self::RelayNotClosing => "relay feedback open while commanded closed",
             Self::SupervisorRestarted => {
-                "the supervisor restarted after it ended with motor power on, or could not read \
-                 its last state"
+                "the supervisor restarted after it ended with motor power on"
             }
             Self::PatientRange => {
                 "joint beyond the patient's soft range of motion plus the supervisor's margin"
@@ -267,6 +271,10 @@ impl FaultCode {
             Self::LoweringFailed => "the arm was not lowered to its rest posture in time",
             Self::ForeignPublisher => {
                 "a process that is not the stack's own published on a control topic"
+            }
+            Self::StateFileInvalid => {
+                "the supervisor's state file was missing, unreadable or inconsistent with this \
+                 boot at start"
             }
         }
     }

@@ -94,7 +94,10 @@ pub mod input_bits {
     /// Status output of the hardware watchdog's restart latch: it tripped while the relay was
     /// commanded closed, and holds motor power off until the supervisor pulses
     /// [`SafetyOutputs::watchdog_reset`](crate::SafetyOutputs::watchdog_reset) after an
-    /// operator reset. Never set at power-up.
+    /// operator reset. Never set at power-up. The same latch also keeps every fault the
+    /// supervisor latches: it is set while [`SafetyOutputs::fault_latch`](crate::SafetyOutputs::fault_latch)
+    /// is high, so that a restarted supervisor whose state file was rewritten or deleted still
+    /// finds it set.
     pub const WATCHDOG_LATCHED: u32 = 1 << 4;
 }
 
@@ -162,14 +165,18 @@ pub struct SafetyOutputs {
     /// open clears its restart latch ([`input_bits::WATCHDOG_LATCHED`]). The supervisor raises
     /// it only after an accepted operator reset.
     pub watchdog_reset: u32,
-    pub _reserved: u32,
+    /// The fault-latch line (0 or 1): high while the supervisor is in Fault. The safety relay
+    /// latches it like a watchdog trip with the relay closed ([`input_bits::WATCHDOG_LATCHED`]),
+    /// and only a rising edge of [`Self::watchdog_reset`] with this line low and the relay
+    /// commanded open clears it: the latch lives in the hardware, not only in the state file.
+    pub fault_latch: u32,
 }
 crate::wire::wire_type!(SafetyOutputs = "exo::SafetyOutputs" {
     header,
     relay_close,
     watchdog_level,
     watchdog_reset,
-    _reserved
+    fault_latch
 });
 
 /// Bits of [`RawSensors::io_flags`]: what io did in the previous cycle.
@@ -550,7 +557,7 @@ impl_zeroed!(SafetyOutputs {
     relay_close: 0,
     watchdog_level: 0,
     watchdog_reset: 0,
-    _reserved: 0,
+    fault_latch: 0,
 });
 impl_zeroed!(RawSensors {
     header: H0,

@@ -58,6 +58,73 @@ crate::wire::wire_type!(OperatorResponse = "exo::OperatorResponse" {
     fault
 });
 
+/// The supervisor's stop socket (a Unix datagram socket beside its state file): one datagram
+/// per stop request, one per answer. Unlike a request-response service it has no client slots
+/// to exhaust. Fixed little-endian layouts behind a magic, so that a stray datagram is never
+/// read as a request.
+pub mod stop_datagram {
+    use super::{OperatorRequest, OperatorResponse};
+
+    /// The first bytes of every stop datagram (format and version).
+    pub const MAGIC: [u8; 8] = *b"EXOSTOP1";
+    /// Bytes of a request: magic, kind.
+    pub const REQUEST_BYTES: usize = 12;
+    /// Bytes of an answer: magic, accepted, reason, state, fault.
+    pub const RESPONSE_BYTES: usize = 24;
+
+    fn u32_at(bytes: &[u8], at: usize) -> Option<u32> {
+        Some(u32::from_le_bytes(bytes.get(at..at + 4)?.try_into().ok()?))
+    }
+
+    pub fn encode_request(request: &OperatorRequest) -> [u8; REQUEST_BYTES] {
+        let mut out = [0; REQUEST_BYTES];
+        out[..8].copy_from_slice(&MAGIC);
+        out[8..].copy_from_slice(&request.kind.to_le_bytes());
+        out
+    }
+
+    /// None for anything but exactly [`encode_request`]'s bytes.
+    pub fn decode_request(bytes: &[u8]) -> Option<OperatorRequest> {
+        if bytes.len() != REQUEST_BYTES || bytes[..8] != MAGIC {
+            return None;
+        }
+        Some(OperatorRequest {
+            kind: u32_at(bytes, 8)?,
+            _reserved: 0,
+        })
+    }
+
+    pub fn encode_response(response: &OperatorResponse) -> [u8; RESPONSE_BYTES] {
+        let mut out = [0; RESPONSE_BYTES];
+        out[..8].copy_from_slice(&MAGIC);
+        for (i, v) in [
+            response.accepted,
+            response.reason,
+            response.state,
+            response.fault,
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            out[8 + 4 * i..12 + 4 * i].copy_from_slice(&v.to_le_bytes());
+        }
+        out
+    }
+
+    /// None for anything but exactly [`encode_response`]'s bytes.
+    pub fn decode_response(bytes: &[u8]) -> Option<OperatorResponse> {
+        if bytes.len() != RESPONSE_BYTES || bytes[..8] != MAGIC {
+            return None;
+        }
+        Some(OperatorResponse {
+            accepted: u32_at(bytes, 8)?,
+            reason: u32_at(bytes, 12)?,
+            state: u32_at(bytes, 16)?,
+            fault: u32_at(bytes, 20)?,
+        })
+    }
+}
+
 /// Kinds of [`ControllerRequest`].
 pub mod controller_kind {
     /// Switch to `mode` (passive, hold, transparent, impedance).
@@ -222,5 +289,29 @@ mod tests {
         assert!(!sim(sim_kind::INJECT, 0.0).is_stop());
         assert!(!sim(sim_kind::CLEAR_FAULTS, 0.0).is_stop());
         assert!(!sim(sim_kind::PATIENT_TORQUE, 0.0).is_stop());
+    }
+
+    #[test]
+    fn stop_datagrams_survive_their_encoding_and_nothing_else_decodes() {
+        use super::stop_datagram::*;
+        let req = OperatorRequest {
+            kind: operator_kind::REST,
+            _reserved: 0,
+        };
+        assert_eq!(decode_request(&encode_request(&req)), Some(req));
+        let resp = OperatorResponse {
+            accepted: 1,
+            reason: 7,
+            state: 6,
+            fault: 34,
+        };
+        assert_eq!(decode_response(&encode_response(&resp)), Some(resp));
+        let bytes = encode_request(&req);
+        assert_eq!(decode_request(&bytes[..11]), None);
+        assert_eq!(decode_request(&[bytes.as_slice(), &[0]].concat()), None);
+        let mut other = bytes;
+        other[0] = b'X';
+        assert_eq!(decode_request(&other), None);
+        assert_eq!(decode_response(&bytes), None);
     }
 }

@@ -32,7 +32,7 @@ cdr_message!(SafetyOutputs {
     relay_close: u32,
     watchdog_level: u32,
     watchdog_reset: u32,
-    _reserved as "reserved": u32,
+    fault_latch: u32,
 });
 
 cdr_message!(RawSensors {

@@ -44,7 +44,9 @@
 //!   the relay is commanded closed (never the power-up state) and keeps power off until a
 //!   rising edge of `SafetyOutputs::watchdog_reset` with the relay commanded open: the
 //!   supervisor sends it only after an operator reset (`input_bits::WATCHDOG_LATCHED` shows the
-//!   latch). A new plant (a power cycle) starts unlatched. The interlock (as in a safety relay with monitored restart) is set
+//!   latch). The same latch is set while the supervisor's fault-latch line
+//!   (`SafetyOutputs::fault_latch`, high in Fault) is high, and the reset edge clears it only
+//!   with that line low. A new plant (a power cycle) starts unlatched. The interlock (as in a safety relay with monitored restart) is set
 //!   whenever the e-stop or the watchdog holds the relay open and is cleared only once the
 //!   command has been seen open: releasing the e-stop never re-closes the relay by itself.
 //!   A welded relay stays closed once closed, whatever the command, watchdog or e-stop.
@@ -214,6 +216,8 @@ pub struct Plant {
     line_level: bool,
     /// Level of the watchdog's manual reset line (kept while the supervisor is silent).
     reset_level: bool,
+    /// Level of the supervisor's fault-latch line (kept while the supervisor is silent).
+    fault_latch_level: bool,
     relay_closed: bool,
     restart_interlock: bool,
     watchdog: Watchdog,
@@ -334,6 +338,7 @@ impl Plant {
             relay_commanded_closed: false,
             line_level: false,
             reset_level: false,
+            fault_latch_level: false,
             relay_closed: false,
             restart_interlock: true,
             watchdog: Watchdog::new(
@@ -668,12 +673,15 @@ impl Plant {
                     self.line_level = out.watchdog_level != 0;
                 }
                 self.reset_level = out.watchdog_reset == 1;
+                // Anything but an explicit 0 is a latched fault.
+                self.fault_latch_level = out.fault_latch != 0;
             }
             // Digital outputs keep their level while the supervisor is silent.
             None => self.supervisor_missing_cycles += 1,
         }
         self.watchdog
             .observe(self.line_level, t, self.relay_commanded_closed);
+        self.watchdog.observe_fault_latch(self.fault_latch_level);
         self.watchdog
             .observe_reset(self.reset_level, self.relay_commanded_closed);
         let chain_ok = !self.watchdog.holds_relay_open() && !self.estop_pressed;

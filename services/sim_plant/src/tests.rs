@@ -59,6 +59,8 @@ struct Pulser {
     pulsing: bool,
     /// Level of the watchdog's manual reset line.
     reset: u32,
+    /// Level of the fault-latch line (high: the supervisor is in Fault).
+    fault_latch: u32,
 }
 
 impl Pulser {
@@ -70,6 +72,7 @@ impl Pulser {
             half_period_cycles: 5,
             pulsing: true,
             reset: 0,
+            fault_latch: 0,
         }
     }
 
@@ -83,7 +86,7 @@ impl Pulser {
             relay_close: self.relay_close,
             watchdog_level: self.level,
             watchdog_reset: self.reset,
-            _reserved: 0,
+            fault_latch: self.fault_latch,
         }
     }
 }
@@ -703,6 +706,51 @@ fn a_watchdog_trip_with_power_on_holds_power_off_until_the_reset_line() {
     // A fresh edge with the relay open clears the latch; only a new close command powers.
     sup.reset = 0;
     p.step(Some(&no_current()), Some(&sup.next()));
+    sup.reset = 1;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    assert!(!latched(&p) && !powered(&p));
+    sup.reset = 0;
+    sup.relay_close = 1;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    assert!(powered(&p));
+}
+
+#[test]
+fn a_fault_the_supervisor_latched_holds_power_off_until_the_reset_after_it() {
+    let mut p = new_plant(&quiet());
+    let mut sup = Pulser::new();
+    power_on(&mut p, &mut sup, &no_current());
+    // The supervisor latches a fault: relay open, fault line high; the watchdog never trips.
+    sup.relay_close = 0;
+    sup.fault_latch = 1;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    assert!(latched(&p) && !tripped(&p) && !powered(&p));
+    // Killed in Fault: its outputs keep their level; a restarted supervisor whose state file
+    // says Ready (fault line low) pulses in window and commands the relay closed: the latch
+    // holds power off.
+    for _ in 0..20 {
+        p.step(Some(&no_current()), None);
+    }
+    sup.fault_latch = 0;
+    for _ in 0..40 {
+        p.step(Some(&no_current()), Some(&sup.next()));
+    }
+    assert!(latched(&p));
+    sup.relay_close = 1;
+    for _ in 0..20 {
+        p.step(Some(&no_current()), Some(&sup.next()));
+        assert!(!powered(&p), "power returned without a reset");
+    }
+    // A reset edge while the fault line is still high does not clear it either.
+    sup.relay_close = 0;
+    sup.fault_latch = 1;
+    sup.reset = 1;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    assert!(latched(&p));
+    // The operator's reset: fault line low, a fresh reset edge, relay open.
+    sup.reset = 0;
+    p.step(Some(&no_current()), Some(&sup.next()));
+    sup.fault_latch = 0;
     sup.reset = 1;
     p.step(Some(&no_current()), Some(&sup.next()));
     assert!(!latched(&p) && !powered(&p));

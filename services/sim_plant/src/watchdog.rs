@@ -14,6 +14,11 @@
 /// the relay is commanded open. A supervisor that is killed, stopped or stuck while the robot
 /// moves therefore cannot bring power back by restarting and pulsing: only the reset it sends
 /// after an operator's reset can.
+///
+/// The same latch keeps every fault the supervisor latches: it is set while the supervisor's
+/// fault-latch line is high (`SafetyOutputs::fault_latch`, high in Fault), and the reset edge
+/// clears it only with that line low. A supervisor restarted with a rewritten or deleted state
+/// file still finds it set (`input_bits::WATCHDOG_LATCHED`) and starts in Fault.
 #[derive(Debug, Clone)]
 pub(crate) struct Watchdog {
     min_interval_ns: u64,
@@ -24,6 +29,8 @@ pub(crate) struct Watchdog {
     latched: bool,
     /// The reset line level the watchdog last saw (for its rising edge).
     reset_level: bool,
+    /// The fault-latch line level it last saw (high: the supervisor is in Fault).
+    fault_line: bool,
     level: bool,
     last_edge_ns: Option<u64>,
     rearm_count: u32,
@@ -39,6 +46,7 @@ impl Watchdog {
             tripped: true,
             latched: false,
             reset_level: false,
+            fault_line: false,
             level: false,
             last_edge_ns: None,
             rearm_count: 0,
@@ -51,7 +59,7 @@ impl Watchdog {
     }
 
     /// True while the restart latch holds the relay open (a trip with the relay commanded
-    /// closed, not yet reset).
+    /// closed, or a fault the supervisor latched, not yet reset).
     pub(crate) fn latched(&self) -> bool {
         self.latched
     }
@@ -61,13 +69,23 @@ impl Watchdog {
         self.tripped || self.latched
     }
 
-    /// Observes the manual reset line: a rising edge while the relay is commanded open clears
-    /// the restart latch. A line held high does nothing more (only an edge resets), and an edge
-    /// with the relay commanded closed is ignored: a reset never closes the relay by itself.
+    /// Observes the fault-latch line: high sets the restart latch (the supervisor latched a
+    /// fault), in any state of the watchdog.
+    pub(crate) fn observe_fault_latch(&mut self, level: bool) {
+        self.fault_line = level;
+        if level {
+            self.latched = true;
+        }
+    }
+
+    /// Observes the manual reset line: a rising edge while the relay is commanded open and the
+    /// fault-latch line is low clears the restart latch. A line held high does nothing more
+    /// (only an edge resets), and an edge with the relay commanded closed or the fault line
+    /// high is ignored: a reset never closes the relay by itself, nor outlasts a latched fault.
     pub(crate) fn observe_reset(&mut self, level: bool, relay_commanded_closed: bool) {
         let rising = level && !self.reset_level;
         self.reset_level = level;
-        if rising && !relay_commanded_closed {
+        if rising && !relay_commanded_closed && !self.fault_line {
             self.latched = false;
         }
     }
@@ -203,6 +221,30 @@ mod tests {
         // The line already high: no edge, no reset.
         wd.observe_reset(true, false);
         assert!(wd.latched());
+        wd.observe_reset(false, false);
+        wd.observe_reset(true, false);
+        assert!(!wd.latched() && !wd.holds_relay_open());
+    }
+
+    #[test]
+    fn a_latched_fault_holds_until_a_reset_edge_after_the_fault_line_fell() {
+        let mut wd = Watchdog::new(2 * MS, 10 * MS, 3);
+        pulse(&mut wd, 0, 5, 4);
+        assert!(!wd.holds_relay_open());
+        // The supervisor latches a fault with the relay open (no watchdog trip at all).
+        wd.observe_fault_latch(true);
+        assert!(wd.latched() && wd.holds_relay_open() && !wd.tripped());
+        // A reset edge while the fault line is still high does not clear it.
+        wd.observe_reset(true, false);
+        assert!(wd.latched());
+        // The line falling alone (a supervisor restarted without its fault) does not either.
+        wd.observe_fault_latch(false);
+        wd.observe_reset(true, false);
+        assert!(wd.latched(), "no edge: the reset line stayed high");
+        // Pulses in window do not clear it.
+        pulse(&mut wd, 30, 5, 10);
+        assert!(wd.latched());
+        // The reset edge after an operator's reset (fault line low, relay open) does.
         wd.observe_reset(false, false);
         wd.observe_reset(true, false);
         assert!(!wd.latched() && !wd.holds_relay_open());

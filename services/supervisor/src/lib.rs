@@ -50,10 +50,14 @@
 //! The process persists its state and latched fault ([`PersistedState`]) before it publishes
 //! an output with a new state, and hands what it finds at start to [`Supervisor::new`]
 //! ([`RestoredState`]): a persisted Enabled or Stopping (it ended with the relay closed: killed
-//! or stopped while power was on) or an unreadable state starts in Fault with
-//! [`FaultCode::SupervisorRestarted`]; a persisted fault starts in that fault; Off, Ready or no
-//! state at all start Off. The hardware watchdog latches a trip that happened with the relay
-//! commanded closed (`input_bits::WATCHDOG_LATCHED`); that bit, outside Fault and not caused by
+//! or stopped while power was on) starts in Fault with
+//! [`FaultCode::SupervisorRestarted`]; a state file it cannot trust (missing although a
+//! supervisor already ran in this boot, unreadable, a symlink, malformed, inconsistent with the
+//! boot marker: `persist.rs`) in Fault [`FaultCode::StateFileInvalid`]; a
+//! persisted fault starts in that fault (also after a reboot); Off, Ready or no state on the
+//! first start after boot start Off. The hardware watchdog latches a trip that happened with the relay
+//! commanded closed, and every fault this supervisor latches (the fault-latch line
+//! `SafetyOutputs::fault_latch` is high in Fault) (`input_bits::WATCHDOG_LATCHED`); that bit, outside Fault and not caused by
 //! this supervisor's own reset, latches [`FaultCode::WatchdogTripped`], so a lost or stale
 //! state file still cannot skip the operator. An accepted reset raises the watchdog's reset line
 //! (`SafetyOutputs::watchdog_reset`) for [`WATCHDOG_RESET_PULSE_CYCLES`]; the latch must read
@@ -92,7 +96,7 @@ mod state;
 mod stream;
 
 pub use facts::{ConfigHash, ShellFact, WatchedTopic};
-pub use persist::{PersistedState, RestoredState};
+pub use persist::{PersistedState, RestoredState, StateFileContent, StateFileProblem};
 
 use checks::{FailSet, Failure, FtRange, JointParams, RawLimits, RawMonitor};
 use exo_config::SupervisorConfig;
@@ -186,10 +190,6 @@ pub const WATCHDOG_RESET_PULSE_CYCLES: u32 = 3;
 /// Cycles after an accepted reset during which the watchdog's restart latch may still read set
 /// (the reset travels to the plant and back through io); still set after that is a fault.
 pub const WATCHDOG_RESET_GRACE_CYCLES: u32 = 20;
-
-/// Fault value of [`FaultCode::SupervisorRestarted`] for an unreadable persisted state (else
-/// the value is the persisted [`SafetyState`]'s code).
-pub const RESTORED_UNREADABLE: f64 = -1.0;
 
 /// Order in which simultaneously failing checks are latched: the first one is the cause
 /// recorded in the status.
@@ -798,7 +798,8 @@ impl Supervisor {
     /// closing: ms; deadline misses: misses in a row or in the window; stop too slow: rad/s;
     /// service restarted: the [`ServiceId`]; clock: ns back; watchdog tripped: 1 (tripped with the
     /// relay closed) or 2 (its restart latch set, not reset by this supervisor); supervisor
-    /// restarted: the persisted [`SafetyState`]'s code, or [`RESTORED_UNREADABLE`].
+    /// restarted: the persisted [`SafetyState`]'s code; state file invalid:
+    /// [`StateFileProblem::value`].
     pub fn step(&mut self, inputs: &SupervisorInputs, now_ns: u64) -> SupervisorOutputs {
         let mut cycle = CycleVerdicts::new(self.state_after_step, self.relay_closed);
         // The checks: every one is evaluated in every cycle and state.
@@ -1344,8 +1345,10 @@ impl Supervisor {
     }
 
     /// The outputs: relay command, the watchdog pulse (the last thing a complete check cycle
-    /// does, so that a supervisor stuck before it lets the watchdog trip) and the watchdog's
-    /// reset line, high for a few cycles after an accepted reset, whose grace then runs down.
+    /// does, so that a supervisor stuck before it lets the watchdog trip), the watchdog's
+    /// reset line, high for a few cycles after an accepted reset, whose grace then runs down,
+    /// and the fault-latch line, high in Fault, which the safety relay latches until that
+    /// reset (so the hardware keeps every latched fault, whatever happens to the state file).
     fn pulse_outputs(&mut self, header: Header) -> SafetyOutputs {
         self.watchdog_count += 1;
         if self.watchdog_count >= self.limits.watchdog_toggle_cycles {
@@ -1357,7 +1360,7 @@ impl Supervisor {
             relay_close: u32::from(self.relay_closed),
             watchdog_level: self.watchdog_level,
             watchdog_reset: u32::from(self.watchdog_reset_cycles > 0),
-            _reserved: 0,
+            fault_latch: u32::from(matches!(self.phase, Phase::Fault(_))),
         };
         self.watchdog_reset_cycles = self.watchdog_reset_cycles.saturating_sub(1);
         self.watchdog_latch_grace = self.watchdog_latch_grace.saturating_sub(1);

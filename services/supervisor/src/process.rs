@@ -12,7 +12,9 @@ use ipc_types::requests::{OperatorRequest, OperatorResponse};
 use ipc_types::service_info::ServiceInfo;
 use ipc_types::{Header, ServiceId};
 
-use crate::{PersistedState, RestoredState, ShellFact, Supervisor, SupervisorOutputs};
+use crate::{
+    PersistedState, RestoredState, ShellFact, StateFileContent, Supervisor, SupervisorOutputs,
+};
 
 /// The service a request came over.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -167,56 +169,216 @@ impl ConfigReports {
     }
 }
 
-/// The supervisor's state file: in the deployment's runtime directory (iceoryx2's root path,
-/// on tmpfs), one per deployment prefix. Like the robot's watchdog latch after a power cycle,
-/// it is gone after a reboot.
+/// The boot id to use when the kernel's cannot be read: no file written with it is ever of
+/// "this boot", so every later start judges its state file untrusted (Fault).
+const UNKNOWN_BOOT: &str = "00000000-0000-0000-0000-000000000000";
+
+/// The largest state file or boot marker read (both are a few lines).
+const MAX_FILE_BYTES: u64 = 4096;
+
+/// This boot's id (`/proc/sys/kernel/random/boot_id`), None if it cannot be read or is not one.
+pub fn boot_id() -> Option<String> {
+    let text = std::fs::read_to_string("/proc/sys/kernel/random/boot_id").ok()?;
+    let id = text.trim();
+    crate::persist::valid_boot_id(id).then(|| id.to_owned())
+}
+
+/// The process's effective user id (from `/proc/self/status`: std has no call for it, and this
+/// crate uses no `libc`).
+pub fn effective_uid() -> std::io::Result<u32> {
+    let status = std::fs::read_to_string("/proc/self/status")?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("Uid:"))
+        .and_then(|ids| ids.split_whitespace().nth(1))
+        .and_then(|euid| euid.parse().ok())
+        .ok_or_else(|| std::io::Error::other("no effective uid in /proc/self/status"))
+}
+
+/// Checks the folder the supervisor keeps its state file, boot marker and stop socket in:
+/// created (mode 0700) if missing; refused, naming the path and what is wrong, unless it is a
+/// directory itself (not a symlink to one), owned by `uid` and not writable by group or others
+/// (who could otherwise replace the files, or the folder's entries, under the supervisor).
+pub fn check_folder(dir: &Path, uid: u32) -> Result<(), String> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
+    let meta = match std::fs::symlink_metadata(dir) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            std::fs::DirBuilder::new()
+                .recursive(true)
+                .mode(0o700)
+                .create(dir)
+                .map_err(|e| format!("{}: cannot be created: {e}", dir.display()))?;
+            std::fs::symlink_metadata(dir)
+                .map_err(|e| format!("{}: cannot be read: {e}", dir.display()))?
+        }
+        Err(e) => return Err(format!("{}: cannot be read: {e}", dir.display())),
+        Ok(meta) => meta,
+    };
+    if meta.file_type().is_symlink() {
+        return Err(format!(
+            "{}: is a symlink; the supervisor's folder must be a directory itself",
+            dir.display()
+        ));
+    }
+    if !meta.is_dir() {
+        return Err(format!("{}: is not a directory", dir.display()));
+    }
+    if meta.uid() != uid {
+        return Err(format!(
+            "{}: owned by uid {}, not by the supervisor's user (uid {uid})",
+            dir.display(),
+            meta.uid()
+        ));
+    }
+    let mode = meta.permissions().mode() & 0o7777;
+    if mode & 0o022 != 0 {
+        return Err(format!(
+            "{}: mode {mode:04o} lets group or others write in it; allowed: no group or other \
+             write permission (e.g. 0700 or 0750)",
+            dir.display()
+        ));
+    }
+    Ok(())
+}
+
+/// The supervisor's folder of a deployment: iceoryx2's root path (`ipc.root_path`).
+pub fn folder_of_deployment(ipc: &exo_config::IpcConfig) -> PathBuf {
+    // Without a trailing slash: a symlink at its end must be seen, not followed.
+    ipc.root_path.components().collect()
+}
+
+/// What is at `path`, read without following a symlink: a symlink, a device or anything else
+/// that is not a regular file is unreadable; so is a file swapped between look and open.
+fn read_no_follow(path: &Path) -> StateFileContent {
+    use std::io::Read;
+    use std::os::unix::fs::MetadataExt;
+    let link = match std::fs::symlink_metadata(path) {
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => return StateFileContent::Missing,
+        Err(_) => return StateFileContent::Unreadable,
+        Ok(m) => m,
+    };
+    if !link.file_type().is_file() {
+        return StateFileContent::Unreadable;
+    }
+    let Ok(file) = std::fs::File::open(path) else {
+        return StateFileContent::Unreadable;
+    };
+    match file.metadata() {
+        Ok(m) if m.dev() == link.dev() && m.ino() == link.ino() => {}
+        _ => return StateFileContent::Unreadable,
+    }
+    let mut bytes = Vec::new();
+    match file.take(MAX_FILE_BYTES).read_to_end(&mut bytes) {
+        Ok(_) => StateFileContent::Bytes(bytes),
+        Err(_) => StateFileContent::Unreadable,
+    }
+}
+
+/// Replaces `path` by `text` so that a kill at any moment leaves the old or the new text,
+/// never a partial one, and no symlink redirects it: a fresh temporary file in the same folder
+/// (created exclusively: `O_CREAT | O_EXCL` never follows a symlink; a stale one is removed
+/// first), written and fsynced, renamed over `path` (a rename replaces a symlink there, never
+/// its target), and the folder fsynced.
+fn replace_file(path: &Path, text: &str) -> std::io::Result<()> {
+    use std::io::Write;
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".tmp");
+    let tmp = PathBuf::from(tmp);
+    match std::fs::remove_file(&tmp) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => return Err(e),
+        _ => {}
+    }
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(&tmp)?;
+    file.write_all(text.as_bytes())?;
+    file.sync_all()?;
+    drop(file);
+    std::fs::rename(&tmp, path)?;
+    if let Some(dir) = path.parent() {
+        std::fs::File::open(dir)?.sync_all()?;
+    }
+    Ok(())
+}
+
+/// The supervisor's state file and boot marker: in the deployment's runtime directory
+/// (iceoryx2's root path, whose folder [`check_folder`] vouches for), one each per deployment
+/// prefix. The state file records the boot it was written in (see the `persist` module's
+/// documentation for how a start judges them).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct StateFile {
     path: PathBuf,
+    marker: PathBuf,
+    /// This boot's id (None: unknown).
+    boot_id: Option<String>,
 }
 
 impl StateFile {
-    /// The state file of the deployment whose iceoryx2 settings are `ipc`.
-    pub fn of_deployment(ipc: &exo_config::IpcConfig) -> Self {
-        Self::at(
-            ipc.root_path
-                .join(format!("{}supervisor.state", ipc.prefix)),
-        )
+    /// The state file of the deployment whose iceoryx2 settings are `ipc`, in boot `boot_id`.
+    pub fn of_deployment(ipc: &exo_config::IpcConfig, boot_id: Option<String>) -> Self {
+        Self::in_folder(&folder_of_deployment(ipc), &ipc.prefix, boot_id)
     }
 
-    /// A state file at `path`.
-    pub fn at(path: PathBuf) -> Self {
-        Self { path }
+    /// The state file of prefix `prefix` in `dir`, in boot `boot_id`.
+    pub fn in_folder(dir: &Path, prefix: &str, boot_id: Option<String>) -> Self {
+        Self {
+            path: dir.join(format!("{prefix}supervisor.state")),
+            marker: dir.join(format!("{prefix}supervisor.boot")),
+            boot_id,
+        }
     }
 
     pub fn path(&self) -> &Path {
         &self.path
     }
 
-    /// What the previous supervisor left: nothing (first start), its state, or something that
-    /// cannot be read (never taken as "no fault").
-    pub fn read(&self) -> RestoredState {
-        match std::fs::read(&self.path) {
-            Err(e) if e.kind() == std::io::ErrorKind::NotFound => RestoredState::FirstStart,
-            Err(_) => RestoredState::Unreadable,
-            Ok(bytes) => std::str::from_utf8(&bytes)
+    /// The boot marker's path.
+    pub fn marker(&self) -> &Path {
+        &self.marker
+    }
+
+    /// True if a supervisor already ran in this boot (its marker names this boot), or this
+    /// boot is unknown.
+    fn ran_this_boot(&self) -> bool {
+        let Some(boot) = &self.boot_id else {
+            return true;
+        };
+        match read_no_follow(&self.marker) {
+            StateFileContent::Missing => false,
+            StateFileContent::Bytes(bytes) => std::str::from_utf8(&bytes)
                 .ok()
-                .and_then(PersistedState::parse)
-                .map_or(RestoredState::Unreadable, RestoredState::Persisted),
+                .and_then(crate::persist::parse_boot_marker)
+                .is_none_or(|id| id == boot),
+            // Something there that is not a marker of another boot: not a first start.
+            StateFileContent::Unreadable => true,
         }
     }
 
-    /// Writes the state to a temporary file and renames it over the state file, so that a
-    /// kill at any moment leaves either the old or the new state, never a partial one. No
-    /// fsync: the file lives on tmpfs, and a cycle must not wait for a disk.
+    /// What the previous supervisor left: nothing on the first start after boot, its state,
+    /// or a state file that cannot be trusted (never taken as "no fault").
+    pub fn read(&self) -> RestoredState {
+        crate::persist::judge(
+            &read_no_follow(&self.path),
+            self.boot_id.as_deref(),
+            self.ran_this_boot(),
+        )
+    }
+
+    /// Marks this boot as one in which a supervisor ran (after [`Self::read`], before the
+    /// first [`Self::write`]): from now on a missing state file means Fault.
+    pub fn mark_boot(&self) -> std::io::Result<()> {
+        let boot = self.boot_id.as_deref().unwrap_or(UNKNOWN_BOOT);
+        replace_file(&self.marker, &crate::persist::encode_boot_marker(boot))
+    }
+
+    /// Writes the state, bound to this boot ([`replace_file`]: a kill at any moment leaves the
+    /// old or the new state). On tmpfs (the runtime directory) the fsyncs cost no disk wait.
     pub fn write(&self, state: &PersistedState) -> std::io::Result<()> {
-        if let Some(dir) = self.path.parent() {
-            std::fs::create_dir_all(dir)?;
-        }
-        let mut tmp = self.path.as_os_str().to_owned();
-        tmp.push(".tmp");
-        std::fs::write(&tmp, state.encode())?;
-        std::fs::rename(&tmp, &self.path)
+        let boot = self.boot_id.as_deref().unwrap_or(UNKNOWN_BOOT);
+        replace_file(&self.path, &state.encode(boot))
     }
 }
 
@@ -266,8 +428,10 @@ impl StateKeeper {
 /// What the previous supervisor left, for the log.
 pub fn describe(restored: &RestoredState) -> String {
     match restored {
-        RestoredState::FirstStart => "no previous state (first start)".into(),
-        RestoredState::Unreadable => "previous state unreadable: starting in fault".into(),
+        RestoredState::FirstStart => "no previous state (first start after boot)".into(),
+        RestoredState::Invalid(problem) => {
+            format!("state file {}: starting in fault", problem.text())
+        }
         RestoredState::Persisted(p) if p.fault != ipc_types::FaultCode::None => {
             format!("previous state {} (fault {})", p.state, p.fault)
         }

@@ -5,8 +5,8 @@
 
 use ipc_types::{FaultCode, MAX_JOINTS, NO_JOINT, SafetyState};
 
-use crate::persist::RestoredState;
-use crate::{RESTORED_UNREADABLE, finite_value};
+use crate::finite_value;
+use crate::persist::{RestoredState, StateFileProblem};
 
 /// A latched fault: the check, its joint ([`NO_JOINT`] where none), the value that tripped it
 /// and the cycle time it latched at (0: restored from the previous supervisor).
@@ -109,26 +109,32 @@ impl Phase {
 
     /// The state a supervisor starts in, from what its previous instance left: Off, or Fault
     /// with the persisted fault, or [`FaultCode::SupervisorRestarted`] where the previous one
-    /// ended with the relay closed or left nothing readable.
+    /// ended with the relay closed, or [`FaultCode::StateFileInvalid`] where its state file
+    /// cannot be trusted.
     pub(crate) fn restored(restored: &RestoredState) -> Phase {
-        let restarted = |value: f64| {
+        let fault = |code: FaultCode, value: f64| {
             Phase::Fault(Latched {
-                code: FaultCode::SupervisorRestarted,
+                code,
                 joint: NO_JOINT,
                 value,
                 t_ns: 0,
             })
         };
+        let restarted = |value: f64| fault(FaultCode::SupervisorRestarted, value);
+        let invalid =
+            |problem: StateFileProblem| fault(FaultCode::StateFileInvalid, problem.value());
         match restored {
             RestoredState::FirstStart => Phase::Off,
-            RestoredState::Unreadable => restarted(RESTORED_UNREADABLE),
+            RestoredState::Invalid(problem) => invalid(*problem),
             RestoredState::Persisted(p) => match p.state {
                 SafetyState::Off | SafetyState::Ready => Phase::Off,
                 SafetyState::Enabled
                 | SafetyState::Stopping
                 | SafetyState::Holding
                 | SafetyState::Lowering => restarted(f64::from(p.state.as_u32())),
-                SafetyState::Fault if p.fault == FaultCode::None => restarted(RESTORED_UNREADABLE),
+                SafetyState::Fault if p.fault == FaultCode::None => {
+                    invalid(StateFileProblem::Malformed)
+                }
                 SafetyState::Fault => Phase::Fault(Latched {
                     code: p.fault,
                     joint: p.fault_joint,
@@ -189,7 +195,7 @@ mod tests {
     }
 
     #[test]
-    fn a_restart_from_a_powered_state_or_an_unreadable_file_starts_in_fault() {
+    fn a_restart_from_a_powered_state_or_an_untrusted_file_starts_in_fault() {
         assert_eq!(Phase::restored(&RestoredState::FirstStart), Phase::Off);
         assert_eq!(Phase::restored(&persisted(SafetyState::Ready)), Phase::Off);
         for state in [
@@ -202,10 +208,15 @@ mod tests {
             assert_eq!(phase.latched().code, FaultCode::SupervisorRestarted);
             assert_eq!(phase.latched().value, f64::from(state.as_u32()));
         }
-        for restored in [RestoredState::Unreadable, persisted(SafetyState::Fault)] {
+        for (restored, value) in [
+            (RestoredState::Invalid(StateFileProblem::Missing), 1.0),
+            (RestoredState::Invalid(StateFileProblem::Unreadable), 2.0),
+            (persisted(SafetyState::Fault), 3.0),
+            (RestoredState::Invalid(StateFileProblem::Inconsistent), 4.0),
+        ] {
             let phase = Phase::restored(&restored);
-            assert_eq!(phase.latched().code, FaultCode::SupervisorRestarted);
-            assert_eq!(phase.latched().value, RESTORED_UNREADABLE);
+            assert_eq!(phase.latched().code, FaultCode::StateFileInvalid);
+            assert_eq!(phase.latched().value, value);
         }
     }
 }

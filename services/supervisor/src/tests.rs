@@ -1984,14 +1984,22 @@ fn a_supervisor_that_ended_with_the_relay_closed_restarts_in_fault() {
 }
 
 #[test]
-fn an_unreadable_persisted_state_starts_in_fault() {
-    let mut rig = Rig::restored(RestoredState::Unreadable);
-    let first = rig.cycle();
-    assert_eq!(first.status.state, SafetyState::Fault.as_u32());
-    assert_eq!(first.status.fault_value, RESTORED_UNREADABLE);
-    rig.assert_fault_refusing_enable(FaultCode::SupervisorRestarted);
-    rig.reset_and_watch_the_reset_line(1);
-    rig.enable();
+fn an_untrusted_state_file_starts_in_fault_state_file_invalid_until_reset() {
+    for problem in [
+        StateFileProblem::Missing,
+        StateFileProblem::Unreadable,
+        StateFileProblem::Malformed,
+        StateFileProblem::Inconsistent,
+    ] {
+        let mut rig = Rig::restored(RestoredState::Invalid(problem));
+        let first = rig.cycle();
+        assert_eq!(first.status.state, SafetyState::Fault.as_u32());
+        assert_eq!(first.status.fault_value, problem.value());
+        assert_eq!(first.outputs.fault_latch, 1, "the hardware latches it too");
+        rig.assert_fault_refusing_enable(FaultCode::StateFileInvalid);
+        rig.reset_and_watch_the_reset_line(1);
+        rig.enable();
+    }
 }
 
 #[test]
@@ -2100,4 +2108,31 @@ fn the_stop_service_disables_and_refuses_enable_and_reset_without_effect() {
     assert_eq!(out.status.state, SafetyState::Lowering.as_u32());
     lower_to_rest(&mut rig);
     assert_eq!(rig.state(), SafetyState::Ready);
+}
+
+#[test]
+fn the_fault_latch_line_is_high_exactly_in_fault_so_the_hardware_keeps_every_fault() {
+    let mut rig = Rig::new();
+    rig.enable();
+    assert_eq!(rig.cycle().outputs.fault_latch, 0, "enabled: low");
+    rig.expect_fault(FaultCode::PotRail, 1, |s| set_pot_code(&mut s.raw, 1, 0));
+    assert_eq!(rig.last.map(|o| o.outputs.fault_latch), Some(1));
+    for _ in 0..5 {
+        assert_eq!(rig.cycle().outputs.fault_latch, 1, "held while in Fault");
+    }
+    // The reset: the line falls in the output that raises the reset line, so that the
+    // safety relay sees the reset edge with the fault line low.
+    let r = rig.request(operator_kind::RESET);
+    assert_eq!(r.accepted, 1, "{r:?}");
+    let out = rig.cycle().outputs;
+    assert_eq!((out.fault_latch, out.watchdog_reset), (0, 1));
+    // A supervisor restarted in a persisted fault raises it from its first output.
+    let mut rig = Rig::restored(RestoredState::Persisted(PersistedState {
+        state: SafetyState::Fault,
+        fault: FaultCode::PotRail,
+        fault_joint: 2,
+        fault_value: 4095.0,
+        fault_t_ns: 123,
+    }));
+    assert_eq!(rig.cycle().outputs.fault_latch, 1);
 }

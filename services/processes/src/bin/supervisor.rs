@@ -25,9 +25,12 @@ use ipc_types::{RejectReason, SafetyOutputs, SafetyStatus, ServiceId};
 use service_common::identity::ForeignProcess;
 use service_common::shell::ServiceShell;
 use service_common::tamper::Tamper;
-use service_common::{MonotonicClock, Presence, Receiver, Sender, Server, log};
+use service_common::{MonotonicClock, Presence, Receiver, Sender, Server, SetupRefused, log};
 use supervisor::cycle::{SupervisorPorts, SupervisorShell};
-use supervisor::process::{Audit, ConfigReports, RequestPath, StateFile, StateKeeper, describe};
+use supervisor::process::{
+    Audit, ConfigReports, RequestPath, StateFile, StateKeeper, boot_id, check_folder, describe,
+    effective_uid, folder_of_deployment,
+};
 use supervisor::{ShellFact, Supervisor, WatchedTopic};
 
 const NAME: &str = "supervisor";
@@ -71,7 +74,25 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
     // Only now, with every port open (a second supervisor has been refused above), is this the
     // deployment's supervisor: read what the previous one left, and persist at once (a state
     // file that cannot be written is no way to run).
-    let file = StateFile::of_deployment(&cfg.ipc);
+    // Its folder must be the service user's own: anyone else who can write in it could
+    // replace the state file or the stop socket under it.
+    let folder = folder_of_deployment(&cfg.ipc);
+    let uid = effective_uid().context("reading the supervisor's own user id")?;
+    check_folder(&folder, uid).map_err(|why| {
+        SetupRefused(format!(
+            "the supervisor's folder (ipc.root_path in {}): {why}",
+            loaded.path.display()
+        ))
+    })?;
+    let boot = boot_id();
+    if boot.is_none() {
+        log(
+            NAME,
+            "warning: /proc/sys/kernel/random/boot_id unreadable: no start counts as the first \
+             after boot (the state file is judged untrusted)",
+        );
+    }
+    let file = StateFile::of_deployment(&cfg.ipc, boot);
     let restored = file.read();
     log(
         NAME,
@@ -79,6 +100,8 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
     );
     let mut core = Supervisor::for_deployment(cfg, &loaded.robot, instance, &restored);
     let persisted = core.persisted();
+    file.mark_boot()
+        .with_context(|| format!("writing the boot marker {}", file.marker().display()))?;
     file.write(&persisted)
         .with_context(|| format!("writing the supervisor state {}", file.path().display()))?;
     let mut audit = Audit::new(&events_tx, &cycle_tx, instance);
