@@ -9,9 +9,11 @@
 
 use ipc_topics::StackService;
 use std::cell::OnceCell;
+use std::os::unix::net::UnixDatagram;
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use anyhow::{Result, anyhow};
+use anyhow::{Context, Result, anyhow};
 use exo_config::IpcConfig;
 use iceoryx2::node::Node;
 use ipc_topics::requests::{
@@ -36,6 +38,64 @@ use service_common::{Client, Observer, create_node, iceoryx_config, stop_request
 
 /// How long exoctl waits for a service to answer a request.
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(3);
+
+/// Why a stop over the supervisor's stop socket failed.
+#[derive(Debug)]
+enum StopSocketError {
+    /// Nothing was sent (no socket, no permission, no own address).
+    NotSent(std::io::Error),
+    /// Sent, but no answer came in time.
+    NoAnswer(std::io::Error),
+}
+
+/// Sends `request` (a stop) as one datagram to the supervisor's stop socket at `socket` and
+/// waits up to `timeout` for its answer, on a socket of its own bound beside it (the answer's
+/// address; removed afterwards).
+fn stop_over_socket(
+    socket: &Path,
+    request: &OperatorRequest,
+    timeout: Duration,
+) -> std::result::Result<OperatorResponse, StopSocketError> {
+    use ipc_types::requests::stop_datagram;
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let dir = socket.parent().unwrap_or(Path::new("."));
+    let own = dir.join(format!(
+        "exoctl-stop-{}-{}",
+        std::process::id(),
+        NEXT.fetch_add(1, Ordering::Relaxed)
+    ));
+    let _ = std::fs::remove_file(&own);
+    let client = UnixDatagram::bind(&own).map_err(StopSocketError::NotSent)?;
+    struct Remove<'a>(&'a Path);
+    impl Drop for Remove<'_> {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_file(self.0);
+        }
+    }
+    let _remove = Remove(&own);
+    client
+        .send_to(&stop_datagram::encode_request(request), socket)
+        .map_err(StopSocketError::NotSent)?;
+    let started = Instant::now();
+    let mut buf = [0u8; 64];
+    loop {
+        let left = timeout.saturating_sub(started.elapsed());
+        if left.is_zero() {
+            return Err(StopSocketError::NoAnswer(
+                std::io::ErrorKind::TimedOut.into(),
+            ));
+        }
+        client
+            .set_read_timeout(Some(left))
+            .map_err(StopSocketError::NoAnswer)?;
+        let n = client.recv(&mut buf).map_err(StopSocketError::NoAnswer)?;
+        // Anything but an answer is not this one's.
+        if let Some(resp) = buf.get(..n).and_then(stop_datagram::decode_response) {
+            return Ok(resp);
+        }
+    }
+}
 
 /// One received sample of any observed topic.
 #[derive(Debug, Clone, Copy)]
@@ -156,6 +216,8 @@ fn lazy<T>(cell: &OnceCell<T>, open: impl FnOnce() -> Result<T>) -> Result<&T> {
 #[derive(Debug)]
 pub struct Requests {
     iox: iceoryx2::config::Config,
+    /// The supervisor's stop socket (`supervisor::process::stop_socket_of_deployment`).
+    stop_socket: PathBuf,
     node: OnceCell<Node<StackService>>,
     operator: OnceCell<Client<OperatorService>>,
     controller: OnceCell<Client<ControllerService>>,
@@ -170,6 +232,7 @@ impl Requests {
     pub fn open(ipc_settings: &IpcConfig) -> Result<Requests> {
         Ok(Requests {
             iox: iceoryx_config(ipc_settings)?,
+            stop_socket: supervisor::process::stop_socket_of_deployment(ipc_settings),
             node: OnceCell::new(),
             operator: OnceCell::new(),
             controller: OnceCell::new(),
@@ -217,7 +280,28 @@ impl Requests {
     fn operator(&self, kind: u32) -> Result<OperatorResponse> {
         let request = OperatorRequest { kind, _reserved: 0 };
         if request.is_stop() {
-            return stop_request::<SupervisorStopService>(self.node()?, request, REQUEST_TIMEOUT);
+            // The stop socket first: it has no client slots anyone could hold, and needs no
+            // shared memory. Only if the datagram cannot be sent at all (no socket there: an
+            // older supervisor, or one that is not running; not this user's folder) does the
+            // stop go over the stop service. A stop sent but not answered is not sent again:
+            // it may have been applied.
+            return match stop_over_socket(&self.stop_socket, &request, REQUEST_TIMEOUT) {
+                Ok(resp) => Ok(resp),
+                Err(StopSocketError::NotSent(why)) => {
+                    stop_request::<SupervisorStopService>(self.node()?, request, REQUEST_TIMEOUT)
+                        .with_context(|| {
+                            format!(
+                                "(the stop socket {} was not usable either: {why})",
+                                self.stop_socket.display()
+                            )
+                        })
+                }
+                Err(StopSocketError::NoAnswer(e)) => Err(anyhow!(
+                    "stop sent over {} but not answered within {:?}: {e}",
+                    self.stop_socket.display(),
+                    REQUEST_TIMEOUT
+                )),
+            };
         }
         self.client(&self.operator)?.call(request, REQUEST_TIMEOUT)
     }

@@ -139,6 +139,7 @@ pub fn status_json(loaded: &LoadedConfig, link: &Observers, latest: &Latest) -> 
         "state": state.map(SafetyState::name),
         "status_age_ms": status_age_ms,
         "relay_closed": status.is_some_and(|s| s.relay_closed == 1),
+        "alarms": status.map(|s| alarm_names(s.alarms)),
         "fault": fault,
         "services": services,
         "q_deg": q_deg,
@@ -262,6 +263,23 @@ pub fn publishers_json(node: &iceoryx2::node::Node<StackService>) -> Value {
     Value::Array(out)
 }
 
+/// The names of the alarms a status reports (`ipc_types::alarm_bits`).
+fn alarm_names(alarms: u32) -> Vec<&'static str> {
+    use ipc_types::alarm_bits;
+    [
+        (alarm_bits::RECORDER, "recorder"),
+        (alarm_bits::SOFT_LIMIT, "soft_limit"),
+        (
+            alarm_bits::OPERATOR_CLIENTS_EXHAUSTED,
+            "operator_clients_exhausted",
+        ),
+    ]
+    .into_iter()
+    .filter(|(bit, _)| alarms & bit != 0)
+    .map(|(_, name)| name)
+    .collect()
+}
+
 fn print_text(report: &Value) {
     let text = |v: &Value| match v {
         Value::Null => "-".to_string(),
@@ -275,6 +293,12 @@ fn print_text(report: &Value) {
         text(&report["state"]),
         text(&report["relay_closed"])
     );
+    if let Value::Array(alarms) = &report["alarms"]
+        && !alarms.is_empty()
+    {
+        let names: Vec<String> = alarms.iter().map(text).collect();
+        exoctl::outln!("alarms: {}", names.join(", "));
+    }
     match &report["fault"] {
         Value::Null => exoctl::outln!("fault:  none"),
         f => exoctl::outln!(

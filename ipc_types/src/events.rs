@@ -67,6 +67,9 @@ pub mod supervisor_input_kind {
     pub const FOREIGN_PUBLISHER: u32 = 2;
     /// The state file's write: present = it succeeded, else it failed.
     pub const STATE_WRITE: u32 = 3;
+    /// A request service of the supervisor has no free client slot: subject = 0 the operator
+    /// service, 1 the stop service; present = every slot is taken, else one is free.
+    pub const CLIENTS_EXHAUSTED: u32 = 4;
 }
 
 /// Length of [`OperatorEvent::text`].

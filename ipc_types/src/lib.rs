@@ -382,6 +382,9 @@ pub mod alarm_bits {
     pub const RECORDER: u32 = 1 << 0;
     /// A soft limit is active (soft overspeed stop, soft force or collision yield).
     pub const SOFT_LIMIT: u32 = 1 << 1;
+    /// Every client slot of the supervisor's operator or stop service is taken: an operator's
+    /// request over it would find no route (stops still go over the stop socket).
+    pub const OPERATOR_CLIENTS_EXHAUSTED: u32 = 1 << 3;
 }
 
 /// One cycle of the simulated plant's clock. Paces the supervisor in simulation; in production

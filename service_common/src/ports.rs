@@ -477,6 +477,8 @@ impl<T: Topic> Observer<T> {
 #[derive(Debug)]
 pub struct Server<S: RequestService> {
     server: IoxServer<StackService, Wire<S::Request>, (), Wire<S::Response>, ()>,
+    /// The service, for how many clients it has.
+    factory: RequestPortFactory<S>,
 }
 
 impl<S: RequestService> Server<S> {
@@ -496,7 +498,13 @@ impl<S: RequestService> Server<S> {
                 }
             }
         };
-        Ok(Self { server })
+        Ok(Self { server, factory })
+    }
+
+    /// How many clients the service has now (iceoryx2's dynamic configuration): at
+    /// `S::MAX_CLIENTS` no further client can be created.
+    pub fn clients(&self) -> usize {
+        self.factory.dynamic_config().number_of_clients()
     }
 
     /// Answers every pending request with `f`. Returns how many were handled. A request whose

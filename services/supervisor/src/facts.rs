@@ -1,8 +1,8 @@
 //! What the supervisor's process observes outside the samples — the configuration each
 //! service reports, a foreign publisher on a control topic, whether the state file could be
-//! written — as facts for the core, which decides what they mean (refuse enable, latch
+//! written, whether its request services have a free client slot — as facts for the core, which decides what they mean (refuse enable, latch
 //! [`FaultCode::ForeignPublisher`](ipc_types::FaultCode::ForeignPublisher), no enable until a
-//! restart). The process records each fact that changed what the core knows as an event, and
+//! restart, the `OPERATOR_CLIENTS_EXHAUSTED` alarm). The process records each fact that changed what the core knows as an event, and
 //! `exoctl replay` feeds the recorded facts back at the same point, so these decisions replay
 //! like every other.
 
@@ -49,6 +49,28 @@ impl WatchedTopic {
     }
 }
 
+/// A request service of the supervisor whose clients the process counts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RequestRoute {
+    /// The operator service (enable, disable, rest, reset).
+    Operator,
+    /// The stop service (disable, rest).
+    Stop,
+}
+
+impl RequestRoute {
+    /// Every counted route, in order.
+    pub const ALL: [RequestRoute; 2] = [Self::Operator, Self::Stop];
+
+    /// Its index in [`Self::ALL`] (the recorded subject).
+    pub const fn index(self) -> usize {
+        match self {
+            Self::Operator => 0,
+            Self::Stop => 1,
+        }
+    }
+}
+
 /// One observation of the supervisor's process.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum ShellFact {
@@ -67,6 +89,11 @@ pub enum ShellFact {
     },
     /// The state file was written (`ok`) or could not be.
     StateWrite { ok: bool },
+    /// Every client slot of `route`'s service is taken (`exhausted`), or one is free again.
+    ClientsExhausted {
+        route: RequestRoute,
+        exhausted: bool,
+    },
 }
 
 impl ShellFact {
@@ -94,6 +121,13 @@ impl ShellFact {
                 pid: 0,
                 hash: [0; CONFIG_HASH_BYTES],
             },
+            Self::ClientsExhausted { route, exhausted } => SupervisorInput {
+                kind: supervisor_input_kind::CLIENTS_EXHAUSTED,
+                subject: route.index() as u32,
+                present: exhausted,
+                pid: 0,
+                hash: [0; CONFIG_HASH_BYTES],
+            },
         }
     }
 
@@ -109,6 +143,10 @@ impl ShellFact {
                 pid: input.present.then_some(input.pid),
             }),
             supervisor_input_kind::STATE_WRITE => Some(Self::StateWrite { ok: input.present }),
+            supervisor_input_kind::CLIENTS_EXHAUSTED => Some(Self::ClientsExhausted {
+                route: *RequestRoute::ALL.get(input.subject as usize)?,
+                exhausted: input.present,
+            }),
             _ => None,
         }
     }
@@ -123,6 +161,8 @@ pub(crate) struct ShellKnowledge {
     foreign: [Option<u32>; 4],
     /// A state write failed since the process started.
     state_write_failed: bool,
+    /// Per [`RequestRoute`]: every client slot taken.
+    clients_exhausted: [bool; 2],
 }
 
 impl ShellKnowledge {
@@ -152,7 +192,18 @@ impl ShellKnowledge {
                 self.state_write_failed |= !ok;
                 changed
             }
+            ShellFact::ClientsExhausted { route, exhausted } => {
+                let slot = &mut self.clients_exhausted[route.index()];
+                let changed = *slot != exhausted;
+                *slot = exhausted;
+                changed
+            }
         }
+    }
+
+    /// Some request service of the supervisor has no free client slot.
+    pub(crate) fn clients_exhausted(&self) -> bool {
+        self.clients_exhausted.iter().any(|e| *e)
     }
 
     /// The first service (in [`ServiceId`] order) whose reported configuration differs from
@@ -246,6 +297,20 @@ mod tests {
     }
 
     #[test]
+    fn exhausted_clients_count_while_any_route_is_exhausted() {
+        let mut k = ShellKnowledge::default();
+        let fact = |route, exhausted| ShellFact::ClientsExhausted { route, exhausted };
+        assert!(!k.observe(&fact(RequestRoute::Stop, false)), "no change");
+        assert!(k.observe(&fact(RequestRoute::Stop, true)));
+        assert!(k.observe(&fact(RequestRoute::Operator, true)));
+        assert!(k.clients_exhausted());
+        k.observe(&fact(RequestRoute::Stop, false));
+        assert!(k.clients_exhausted());
+        k.observe(&fact(RequestRoute::Operator, false));
+        assert!(!k.clients_exhausted());
+    }
+
+    #[test]
     fn every_fact_survives_its_record() {
         let facts = [
             report(ServiceId::Controller, Some(OTHER)),
@@ -260,6 +325,14 @@ mod tests {
             },
             ShellFact::StateWrite { ok: false },
             ShellFact::StateWrite { ok: true },
+            ShellFact::ClientsExhausted {
+                route: RequestRoute::Stop,
+                exhausted: true,
+            },
+            ShellFact::ClientsExhausted {
+                route: RequestRoute::Operator,
+                exhausted: false,
+            },
         ];
         for fact in facts {
             assert_eq!(ShellFact::from_input(&fact.to_input()), Some(fact));

@@ -95,7 +95,7 @@ pub mod process;
 mod state;
 mod stream;
 
-pub use facts::{ConfigHash, ShellFact, WatchedTopic};
+pub use facts::{ConfigHash, RequestRoute, ShellFact, WatchedTopic};
 pub use persist::{PersistedState, RestoredState, StateFileContent, StateFileProblem};
 
 use checks::{FailSet, Failure, FtRange, JointParams, RawLimits, RawMonitor};
@@ -548,7 +548,10 @@ impl Supervisor {
     ///   not what it was started as; the value is its pid), and refuses reset while it is there;
     /// - a failed write of the state file refuses enable until the process restarts (a restart
     ///   after a kill would not know that the relay was closed), so that the operator has it
-    ///   repaired.
+    ///   repaired;
+    /// - a request service with every client slot taken sets the alarm
+    ///   `OPERATOR_CLIENTS_EXHAUSTED` while it lasts (no stop: stops still reach the supervisor
+    ///   over its stop socket).
     pub fn observe(&mut self, fact: &ShellFact) -> bool {
         self.shell.observe(fact)
     }
@@ -1332,6 +1335,9 @@ impl Supervisor {
         let soft_stop = matches!(self.phase, Phase::Stopping(stop) if stop.soft);
         if self.soft_active || self.soft_overspeed || soft_stop {
             status.alarms |= alarm_bits::SOFT_LIMIT;
+        }
+        if self.shell.clients_exhausted() {
+            status.alarms |= alarm_bits::OPERATOR_CLIENTS_EXHAUSTED;
         }
         status.fault_value = fault.value;
         status.fault_t_ns = fault.t_ns;

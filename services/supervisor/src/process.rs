@@ -21,7 +21,8 @@ use crate::{
 pub enum RequestPath {
     /// The operator service (enable, disable, rest, reset).
     Operator,
-    /// The stop service (disable only).
+    /// The stop service or the stop socket ([`StopSocket`]): disable and rest only, recorded
+    /// alike (replay hands both to [`Supervisor::handle_stop_request`]).
     Stop,
 }
 
@@ -379,6 +380,90 @@ impl StateFile {
     pub fn write(&self, state: &PersistedState) -> std::io::Result<()> {
         let boot = self.boot_id.as_deref().unwrap_or(UNKNOWN_BOOT);
         replace_file(&self.path, &state.encode(boot))
+    }
+}
+
+/// Stop datagrams the supervisor takes from its stop socket per cycle, at most: each is one
+/// non-blocking receive, a core call and one non-blocking send, so the cycle's budget bounds
+/// them; more wait for the next cycle in the socket's queue.
+pub const STOP_DATAGRAMS_PER_CYCLE: usize = 4;
+
+/// The stop socket's path in a deployment: beside the state file in the supervisor's folder.
+pub fn stop_socket_of_deployment(ipc: &exo_config::IpcConfig) -> PathBuf {
+    folder_of_deployment(ipc).join(format!("{}supervisor.stop", ipc.prefix))
+}
+
+/// The supervisor's stop socket: a Unix datagram socket (mode 0600, in the folder
+/// [`check_folder`] vouches for) taking stop requests only
+/// ([`Supervisor::handle_stop_request`]), one datagram each
+/// (`ipc_types::requests::stop_datagram`), answered to the sender's address. It has no client
+/// slots: however many processes hold the iceoryx2 services' clients, a stop still arrives.
+#[derive(Debug)]
+pub struct StopSocket {
+    socket: std::os::unix::net::UnixDatagram,
+    path: PathBuf,
+}
+
+impl StopSocket {
+    /// Binds the socket at `path`: a socket left there by a killed supervisor is replaced
+    /// (only the deployment's one supervisor gets here: its ports are open), anything else
+    /// there is refused.
+    pub fn bind(path: &Path) -> std::io::Result<StopSocket> {
+        use std::os::unix::fs::{FileTypeExt, PermissionsExt};
+        match std::fs::symlink_metadata(path) {
+            Ok(m) if m.file_type().is_socket() => std::fs::remove_file(path)?,
+            Ok(_) => {
+                return Err(std::io::Error::other(format!(
+                    "{}: exists and is not a socket",
+                    path.display()
+                )));
+            }
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(e) => return Err(e),
+        }
+        let socket = std::os::unix::net::UnixDatagram::bind(path)?;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))?;
+        socket.set_nonblocking(true)?;
+        Ok(StopSocket {
+            socket,
+            path: path.to_owned(),
+        })
+    }
+
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    /// Answers up to [`STOP_DATAGRAMS_PER_CYCLE`] pending stop datagrams with `f`; one that is
+    /// not a stop datagram is dropped unanswered (it never reaches `f`). Returns how many
+    /// requests were handled.
+    pub fn serve(
+        &self,
+        mut f: impl FnMut(&OperatorRequest) -> OperatorResponse,
+    ) -> std::io::Result<usize> {
+        use ipc_types::requests::stop_datagram;
+        let mut handled = 0;
+        let mut buf = [0u8; 64];
+        for _ in 0..STOP_DATAGRAMS_PER_CYCLE {
+            let (n, from) = match self.socket.recv_from(&mut buf) {
+                Ok(got) => got,
+                Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break,
+                Err(e) => return Err(e),
+            };
+            let Some(req) = buf.get(..n).and_then(stop_datagram::decode_request) else {
+                continue;
+            };
+            let resp = f(&req);
+            handled += 1;
+            // A sender without an address, or one that is gone or full, gets no answer; its
+            // stop was applied all the same.
+            if let Some(to) = from.as_pathname() {
+                let _ = self
+                    .socket
+                    .send_to(&stop_datagram::encode_response(&resp), to);
+            }
+        }
+        Ok(handled)
     }
 }
 

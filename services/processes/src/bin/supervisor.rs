@@ -11,7 +11,7 @@ use anyhow::{Context, Result};
 use iceoryx2::node::Node;
 use ipc_topics::events::{OperatorEventTopic, SupervisorCycleTopic};
 use ipc_topics::recorder::RecorderStatusTopic;
-use ipc_topics::requests::{OperatorService, SupervisorStopService};
+use ipc_topics::requests::{OperatorService, RequestService, SupervisorStopService};
 use ipc_topics::service_info::ServiceInfoTopic;
 use ipc_topics::tamper::TamperSupervisorService;
 use ipc_topics::topics::Topic;
@@ -28,10 +28,10 @@ use service_common::tamper::Tamper;
 use service_common::{MonotonicClock, Presence, Receiver, Sender, Server, SetupRefused, log};
 use supervisor::cycle::{SupervisorPorts, SupervisorShell};
 use supervisor::process::{
-    Audit, ConfigReports, RequestPath, StateFile, StateKeeper, boot_id, check_folder, describe,
-    effective_uid, folder_of_deployment,
+    Audit, ConfigReports, RequestPath, StateFile, StateKeeper, StopSocket, boot_id, check_folder,
+    describe, effective_uid, folder_of_deployment, stop_socket_of_deployment,
 };
-use supervisor::{ShellFact, Supervisor, WatchedTopic};
+use supervisor::{RequestRoute, ShellFact, Supervisor, WatchedTopic};
 
 const NAME: &str = "supervisor";
 
@@ -104,6 +104,10 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
         .with_context(|| format!("writing the boot marker {}", file.marker().display()))?;
     file.write(&persisted)
         .with_context(|| format!("writing the supervisor state {}", file.path().display()))?;
+    // The stop route no client can exhaust, in the same checked folder.
+    let stop_socket_path = stop_socket_of_deployment(&cfg.ipc);
+    let stop_socket = StopSocket::bind(&stop_socket_path)
+        .with_context(|| format!("binding the stop socket {}", stop_socket_path.display()))?;
     let mut audit = Audit::new(&events_tx, &cycle_tx, instance);
     // The configuration every other service is judged against: the supervisor's own.
     audit.observe(
@@ -118,6 +122,7 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
         tamper: &tamper,
         requests,
         stop_requests,
+        stop_socket,
         configs: Configurations {
             rx: infos_rx,
             reports: ConfigReports::default(),
@@ -181,6 +186,7 @@ struct Shell<'a> {
     tamper: &'a Tampers,
     requests: Server<OperatorService>,
     stop_requests: Server<SupervisorStopService>,
+    stop_socket: StopSocket,
     configs: Configurations,
     audit: Audit<'a>,
     state: StateKeeper,
@@ -244,6 +250,43 @@ impl Configurations {
 }
 
 impl Shell<'_> {
+    /// Hands whether each request service has a free client slot to the core (the alarm
+    /// `OPERATOR_CLIENTS_EXHAUSTED`), and logs when that changes.
+    fn report_clients(&mut self, core: &mut Supervisor) {
+        let counts = [
+            (
+                RequestRoute::Operator,
+                OperatorService::NAME,
+                self.requests.clients(),
+                OperatorService::MAX_CLIENTS,
+            ),
+            (
+                RequestRoute::Stop,
+                SupervisorStopService::NAME,
+                self.stop_requests.clients(),
+                SupervisorStopService::MAX_CLIENTS,
+            ),
+        ];
+        for (route, name, clients, max) in counts {
+            let exhausted = clients >= max;
+            let fact = ShellFact::ClientsExhausted { route, exhausted };
+            if self.audit.observe(core, &fact) {
+                log(
+                    NAME,
+                    if exhausted {
+                        format!(
+                            "alarm: every client slot of {name} is taken ({clients} of {max}); \
+                             stops still arrive over {}",
+                            self.stop_socket.path().display()
+                        )
+                    } else {
+                        format!("{name} has a free client slot again ({clients} of {max})")
+                    },
+                );
+            }
+        }
+    }
+
     /// Hands who publishes on each watched topic to the core, and logs a foreign publisher's
     /// topic, pid and executable when it appears and when it is gone.
     fn report_publishers(&mut self, core: &mut Supervisor) {
@@ -272,6 +315,19 @@ impl Shell<'_> {
 impl SupervisorShell for Shell<'_> {
     fn serve_requests(&mut self, core: &mut Supervisor, t_ns: u64) -> Result<()> {
         let audit = &mut self.audit;
+        // A receive error is logged, never the end of the safety process.
+        if let Err(e) = self
+            .stop_socket
+            .serve(|req| audit.request(core, req, t_ns, RequestPath::Stop))
+        {
+            log(
+                NAME,
+                format!(
+                    "stop socket {}: receive failed: {e}",
+                    self.stop_socket.path().display()
+                ),
+            );
+        }
         self.stop_requests
             .serve(|req| audit.request(core, req, t_ns, RequestPath::Stop))?;
         let configs = &mut self.configs;
@@ -328,6 +384,7 @@ impl SupervisorShell for Shell<'_> {
 
     fn housekeeping(&mut self, core: &mut Supervisor) {
         self.configs.report(core, &mut self.audit, false);
+        self.report_clients(core);
         // A foreign publisher that sends nothing is seen, and one that left forgotten.
         for (_, _, rx) in self.watched {
             rx.recheck();
