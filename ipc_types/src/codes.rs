@@ -179,8 +179,8 @@ wire_enum! {
         /// close when commanded).
         RelayNotClosing = 27 => "relay_not_closing",
         /// Rows 3, 4, 27: the supervisor started and its last persisted state had the relay
-        /// closed (Enabled or Stopping: it was killed or stopped while power was on), or its
-        /// persisted state could not be read.
+        /// closed (Enabled, Stopping, Holding or Lowering: it was killed or stopped while power
+        /// was on). A state file it cannot trust is [`FaultCode::StateFileInvalid`].
         SupervisorRestarted = 28 => "supervisor_restarted",
         /// Row 19 (the patient's limit): a joint beyond the patient's soft range of motion plus
         /// the supervisor's margin.
@@ -199,6 +199,11 @@ wire_enum! {
         /// `supervisor.fault_hold_max_drift_deg` from where the stop brought the arm to rest,
         /// or a joint that was inside the patient's range (plus margin) left it (category 0).
         FaultHoldLost = 36 => "fault_hold_lost",
+        /// Rows 3, 27: the supervisor's state file is missing although a supervisor already ran
+        /// in this boot, cannot be read (or is a symlink), is malformed or fails its checksum, or
+        /// disagrees with the boot marker (the value says which:
+        /// `supervisor::StateFileProblem`).
+        StateFileInvalid = 34 => "state_file_invalid",
     }
 }
 
@@ -255,8 +260,7 @@ impl FaultCode {
             Self::ClockStale => "the time base stalled, went back, or the supervisor missed cycles",
             Self::RelayNotClosing => "relay feedback open while commanded closed",
             Self::SupervisorRestarted => {
-                "the supervisor restarted after it ended with motor power on, or could not read \
-                 its last state"
+                "the supervisor restarted after it ended with motor power on"
             }
             Self::PatientRange => {
                 "joint beyond the patient's soft range of motion plus the supervisor's margin"
@@ -274,6 +278,9 @@ impl FaultCode {
             }
             Self::FaultHoldLost => {
                 "the compliant hold of a category 1 stop drifted or left the patient's range"
+            Self::StateFileInvalid => {
+                "the supervisor's state file was missing, unreadable or inconsistent with this \
+                 boot at start"
             }
         }
     }

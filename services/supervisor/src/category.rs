@@ -81,6 +81,7 @@ pub(crate) fn stop_category(code: FaultCode, joint: u32, attribution: Attributio
         | F::ClockStale
         | F::RelayNotClosing
         | F::SupervisorRestarted
+        | F::StateFileInvalid
         | F::LoweringFailed
         | F::FaultHoldLost => StopCategory::Zero,
     }
@@ -169,6 +170,7 @@ mod tests {
             F::ServiceRestarted,
             F::ClockStale,
             F::SupervisorRestarted,
+            F::StateFileInvalid,
             F::StopTooSlow,
             F::LoweringFailed,
             F::FaultHoldLost,
