@@ -195,15 +195,15 @@ wire_enum! {
         /// Row 29: a control topic had a publisher that is not the stack's own process of the
         /// topic's role (its executable, unit or stack marker differ).
         ForeignPublisher = 33 => "foreign_publisher",
-        /// Row 2: the compliant hold of a category 1 fault stop drifted further than
-        /// `supervisor.fault_hold_max_drift_deg` from where the stop brought the arm to rest,
-        /// or a joint that was inside the patient's range (plus margin) left it (category 0).
-        FaultHoldLost = 36 => "fault_hold_lost",
         /// Rows 3, 27: the supervisor's state file is missing although a supervisor already ran
         /// in this boot, cannot be read (or is a symlink), is malformed or fails its checksum, or
         /// disagrees with the boot marker (the value says which:
         /// `supervisor::StateFileProblem`).
         StateFileInvalid = 34 => "state_file_invalid",
+        /// Row 2: the compliant hold of a category 1 fault stop drifted further than
+        /// `supervisor.fault_hold_max_drift_deg` from where the stop brought the arm to rest,
+        /// or a joint that was inside the patient's range (plus margin) left it (category 0).
+        FaultHoldLost = 36 => "fault_hold_lost",
     }
 }
 
@@ -278,6 +278,7 @@ impl FaultCode {
             }
             Self::FaultHoldLost => {
                 "the compliant hold of a category 1 stop drifted or left the patient's range"
+            }
             Self::StateFileInvalid => {
                 "the supervisor's state file was missing, unreadable or inconsistent with this \
                  boot at start"
