@@ -149,7 +149,7 @@ impl ChanNet {
 impl Net for ChanNet {
     type X = Chan;
 
-    fn rx<T: Payload>(&mut self, topic: TopicId, role: Role) -> Result<ChanRx<T>> {
+    fn open_rx<T: Payload>(&mut self, topic: TopicId, role: Role) -> Result<ChanRx<T>> {
         let queue = self
             .queues::<T>(topic)?
             .iter()
@@ -159,7 +159,7 @@ impl Net for ChanNet {
         Ok(ChanRx { queue })
     }
 
-    fn tx<T: Payload>(&mut self, topic: TopicId) -> Result<ChanTx<T>> {
+    fn open_tx<T: Payload>(&mut self, topic: TopicId) -> Result<ChanTx<T>> {
         let subscribers = self
             .queues::<T>(topic)?
             .iter()
@@ -197,7 +197,7 @@ mod tests {
         let mut net = ChanNet::new(false);
         let io: ChanRx<Command> = net.rx(TopicId::Command, Role::Io).expect("io");
         let sup: ChanRx<Command> = net.rx(TopicId::Command, Role::Supervisor).expect("sup");
-        let tx: ChanTx<Command> = net.tx(TopicId::Command).expect("tx");
+        let tx: ChanTx<Command> = net.tx(TopicId::Command, Role::Controller).expect("tx");
         let capacity = TopicId::Command.buffer(Role::Io) as u64;
         for t in 0..capacity + 2 {
             tx.send(&command(t)).expect("sent");
@@ -219,7 +219,7 @@ mod tests {
     fn a_waiting_receiver_is_woken_by_a_send_from_another_thread() {
         let mut net = ChanNet::new(true);
         let rx: ChanRx<Command> = net.rx(TopicId::Command, Role::Observer).expect("tap");
-        let tx: ChanTx<Command> = net.tx(TopicId::Command).expect("tx");
+        let tx: ChanTx<Command> = net.tx(TopicId::Command, Role::Controller).expect("tx");
         let sender = std::thread::spawn(move || {
             std::thread::sleep(Duration::from_millis(20));
             tx.send(&command(7)).expect("sent");

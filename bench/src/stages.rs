@@ -82,8 +82,8 @@ impl<X: Transport> PlantPorts<X> {
         Ok(PlantPorts {
             amp: net.rx(TopicId::Amp, Role::SimPlant)?,
             safety: net.rx(TopicId::SafetyOut, Role::SimPlant)?,
-            sensors: net.tx(TopicId::Hw)?,
-            clock: net.tx(TopicId::Clock)?,
+            sensors: net.tx(TopicId::Hw, Role::SimPlant)?,
+            clock: net.tx(TopicId::Clock, Role::SimPlant)?,
         })
     }
 }
@@ -94,8 +94,8 @@ impl<X: Transport> IoPorts<X> {
             hw: net.rx(TopicId::Hw, Role::Io)?,
             command: net.rx(TopicId::Command, Role::Io)?,
             status: net.rx(TopicId::Status, Role::Io)?,
-            raw: net.tx(TopicId::Raw)?,
-            amp: net.tx(TopicId::Amp)?,
+            raw: net.tx(TopicId::Raw, Role::Io)?,
+            amp: net.tx(TopicId::Amp, Role::Io)?,
         })
     }
 }
@@ -104,7 +104,7 @@ impl<X: Transport> EstimatorPorts<X> {
     pub fn open<N: Net<X = X>>(net: &mut N) -> Result<Self> {
         Ok(EstimatorPorts {
             raw: net.rx(TopicId::Raw, Role::Estimator)?,
-            estimate: net.tx(TopicId::Estimate)?,
+            estimate: net.tx(TopicId::Estimate, Role::Estimator)?,
         })
     }
 }
@@ -114,7 +114,7 @@ impl<X: Transport> ControllerPorts<X> {
         Ok(ControllerPorts {
             estimate: net.rx(TopicId::Estimate, Role::Controller)?,
             status: net.rx(TopicId::Status, Role::Controller)?,
-            command: net.tx(TopicId::Command)?,
+            command: net.tx(TopicId::Command, Role::Controller)?,
         })
     }
 }
@@ -126,8 +126,8 @@ impl<X: Transport> SupervisorPorts<X> {
             raw: net.rx(TopicId::Raw, Role::Supervisor)?,
             estimate: net.rx(TopicId::Estimate, Role::Supervisor)?,
             command: net.rx(TopicId::Command, Role::Supervisor)?,
-            status: net.tx(TopicId::Status)?,
-            outputs: net.tx(TopicId::SafetyOut)?,
+            status: net.tx(TopicId::Status, Role::Supervisor)?,
+            outputs: net.tx(TopicId::SafetyOut, Role::Supervisor)?,
         })
     }
 }

@@ -177,11 +177,11 @@ impl UdsNet {
 impl Net for UdsNet {
     type X = Uds;
 
-    fn rx<T: Payload>(&mut self, topic: TopicId, role: Role) -> Result<UdsRx<T>> {
+    fn open_rx<T: Payload>(&mut self, topic: TopicId, role: Role) -> Result<UdsRx<T>> {
         UdsRx::bind(&socket_path(&self.dir, topic, role))
     }
 
-    fn tx<T: Payload>(&mut self, topic: TopicId) -> Result<UdsTx<T>> {
+    fn open_tx<T: Payload>(&mut self, topic: TopicId) -> Result<UdsTx<T>> {
         Ok(UdsTx {
             peers: topic
                 .subscribers_with(self.taps)
@@ -218,7 +218,7 @@ mod tests {
         let mut net = UdsNet::new(&dir, false).expect("dir");
         let io: UdsRx<Command> = net.rx(TopicId::Command, Role::Io).expect("io");
         let sup: UdsRx<Command> = net.rx(TopicId::Command, Role::Supervisor).expect("sup");
-        let tx: UdsTx<Command> = net.tx(TopicId::Command).expect("tx");
+        let tx: UdsTx<Command> = net.tx(TopicId::Command, Role::Controller).expect("tx");
         let mut c = Command::zeroed();
         c.header.t_ns = 42;
         tx.send(&c).expect("sent");

@@ -4,13 +4,15 @@
 //! Service names, payload types and QoS are defined once here ([`topics`], [`requests`], and
 //! the topics and services of [`events`], [`recorder`], [`service_info`] and [`tamper`]), each
 //! service's static configuration as one contract ([`contract`]) that builds it and that every
-//! opener checks it against, so that creator and openers can never disagree. Payloads travel
+//! opener checks it against, so that creator and openers can never disagree; which stage
+//! publishes and subscribes to what is written once too ([`topology`]). Payloads travel
 //! as [`Wire`]`<T>`, which gives iceoryx2 the payload's layout and wire name; the typed ports
 //! of `service_common` hide it.
 
 pub mod contract;
 pub mod requests;
 pub mod topics;
+pub mod topology;
 
 pub use ipc_service::Wire;
 

@@ -24,6 +24,7 @@
 //! `/proc/<pid>/environ` and copy it, or ptrace a real service; only separate users per
 //! service would close those.
 
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 
 use crate::procfs::{self, CgroupLine, Task};
@@ -199,21 +200,22 @@ pub fn attest(
     }
 }
 
-/// The binaries whose processes may publish on `topic`: one role for every topic of the
-/// control path, each role that writes the audit trail for `exo/events`, the recorder for its
+/// The binaries whose processes may publish on `topic`, as the stack's topology
+/// (`ipc_topics::topology::STAGES`) declares them: one role for every topic of the control
+/// path, each role that writes the audit trail for `exo/events`, the recorder for its
 /// heartbeat (which gates enable under the recording policy). Empty for topics anyone may
-/// publish on (nothing there moves the robot or is evidence).
+/// publish on (nothing there moves the robot or is evidence: `exo/service_info`).
 pub fn publisher_roles(topic: &str) -> &'static [&'static str] {
-    match topic {
-        "exo/hw/sensors" | "exo/sim/clock" | "exo/sim/truth" => &["sim_plant"],
-        "exo/hw/amp" | "exo/raw" => &["io"],
-        "exo/hw/safety_out" | "exo/safety" | "exo/supervisor/cycle" => &["supervisor"],
-        "exo/estimate" => &["estimator"],
-        "exo/command" => &["controller"],
-        "exo/recorder/status" => &["recorder"],
-        "exo/events" => &["supervisor", "controller", "sim_plant"],
-        _ => &[],
-    }
+    static ROLES: std::sync::OnceLock<BTreeMap<&'static str, Vec<&'static str>>> =
+        std::sync::OnceLock::new();
+    let roles = ROLES.get_or_init(|| {
+        let stages = ipc_topics::topology::STAGES;
+        ipc_topics::topology::TOPICS
+            .iter()
+            .map(|t| (t.name, ipc_topics::topology::publishers(stages, t.name)))
+            .collect()
+    });
+    roles.get(topic).map(Vec::as_slice).unwrap_or(&[])
 }
 
 /// The binary whose process is the one server of the request service `service` (the operator
@@ -460,7 +462,7 @@ mod tests {
         assert_eq!(attest_roles(&t, stack.as_ref(), roles, 12), Ok(()));
         let foreign = attest_roles(&t, stack.as_ref(), roles, 13).expect_err("estimator");
         assert!(
-            foreign.reason.contains("supervisor, controller, sim_plant"),
+            foreign.reason.contains("sim_plant, controller, supervisor"),
             "{foreign}"
         );
         assert!(attest_roles(&t, stack.as_ref(), &[], 11).is_err());

@@ -33,8 +33,8 @@ use iceoryx2_bb_posix::clock::{ClockType, Time};
 /// The port traits the processes implement and hand to the loops (for [`delegate_shell!`]).
 pub use cycle;
 pub use ports::{
-    Client, Observer, ObserverRefused, Receiver, Sender, Server, client_count, publisher_pids,
-    server_pids, stop_request, subscriber_count,
+    Client, Observer, ObserverRefused, Receiver, Sender, Server, StagePorts, client_count,
+    publisher_pids, server_pids, stop_request, subscriber_count, subscriber_pids,
 };
 pub use presence::Presence;
 /// The services log through this (`service_common::tracing::warn!(...)`).

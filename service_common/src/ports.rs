@@ -26,6 +26,7 @@ use ipc_topics::requests::{RequestPortFactory, RequestService, open_request_serv
 use ipc_topics::topics::{
     MAX_OBSERVERS, MAX_SUBSCRIBERS, SERVICE_SUBSCRIBER_RESERVE, Topic, open_topic,
 };
+use ipc_topics::topology::{self, Publishes, StageMarker, Subscribes};
 
 use crate::identity::{self, ForeignProcess, ProcFs, StackIdentity};
 use crate::{cleanup_dead_nodes, termination_requested};
@@ -626,6 +627,58 @@ fn server_pids_of<S: RequestService>(factory: &RequestPortFactory<S>) -> Vec<u32
         CallbackProgression::Continue
     });
     pids
+}
+
+/// The pids of topic `T`'s subscribers, as iceoryx2 recorded them for their nodes.
+pub fn subscriber_pids<T: Topic>(node: &Node<StackService>) -> Result<Vec<u32>> {
+    let mut pids = Vec::new();
+    open_topic::<T>(node)?
+        .data
+        .dynamic_config()
+        .list_subscribers(|details| {
+            pids.extend(node_pid(&details.node_id));
+            CallbackProgression::Continue
+        });
+    Ok(pids)
+}
+
+/// The opener of one stage's topic ports: only what the stack's topology declares for stage
+/// `S` (`ipc_topics::topology`) compiles, and each subscription gets the buffer and wake-up
+/// the topology gives it. The service binaries open their topics through it.
+#[derive(Debug)]
+pub struct StagePorts<'n, S> {
+    node: &'n Node<StackService>,
+    stage: std::marker::PhantomData<S>,
+}
+
+impl<'n, S: StageMarker> StagePorts<'n, S> {
+    pub fn new(node: &'n Node<StackService>) -> Self {
+        StagePorts {
+            node,
+            stage: std::marker::PhantomData,
+        }
+    }
+
+    /// The stage's publisher of topic `T` ([`Sender::open`]).
+    pub fn publisher<T: Topic>(&self) -> Result<Sender<T>>
+    where
+        S: Publishes<T>,
+    {
+        Sender::open(self.node)
+    }
+
+    /// The stage's subscriber of topic `T`, with the topology's buffer, woken by the event it
+    /// names ([`Receiver::open`], [`Receiver::open_follower`]).
+    pub fn subscriber<T: Topic>(&self) -> Result<Receiver<T>>
+    where
+        S: Subscribes<T>,
+    {
+        let buffer = <S as Subscribes<T>>::BUFFER;
+        match <S as Subscribes<T>>::WAKE {
+            topology::Wake::First => Receiver::open(self.node, buffer),
+            topology::Wake::Follower => Receiver::open_follower(self.node, buffer),
+        }
+    }
 }
 
 /// Clients request service `S` has now (of every process).

@@ -3,7 +3,7 @@
 //! publishers, two controller servers) makes every process that opens it refuse to start with
 //! exit code 69 and a line naming the service, the key and both values; a stack on services it
 //! created itself starts, and a restarted service passes the check against the services that
-//! survived it.
+//! survived it. Every service opens exactly the topic ports the stack's topology declares.
 
 use ipc_topics::StackService;
 use std::process::Command;
@@ -13,11 +13,14 @@ use exoctl::stack::{ProcessSignal, default_bin_dir};
 use integration_tests::{Deployment, TestStack, deployment, run_bounded};
 use ipc_topics::contract::{PubSubContract, RequestResponseContract};
 use ipc_topics::requests::{ControllerService, open_or_create_request_service};
+use ipc_topics::service_info::ServiceInfoTopic;
 use ipc_topics::topics::{
     CommandTopic, DataFactory, RawTopic, SafetyOutputsTopic, Topic, open_or_create_data,
 };
+use ipc_topics::topology::{self, STAGES, TOPICS, TopicVisitor};
 use ipc_types::{SafetyState, ServiceId};
-use service_common::{create_node, exit, iceoryx_config};
+use service_common::{create_node, exit, iceoryx_config, publisher_pids, subscriber_pids};
+use std::collections::BTreeMap;
 
 /// Bound for one process that is expected to refuse at once.
 const REFUSAL_BOUND: Duration = Duration::from_secs(30);
@@ -169,4 +172,84 @@ fn a_stack_on_its_own_services_starts_and_a_restarted_service_passes_the_check()
         1,
         "the restarted controller was refused and restarted again"
     );
+}
+
+/// Who publishes and who subscribes on every topic, as iceoryx2 sees the stack's processes
+/// (observers of other processes, this test's own, left out).
+struct Opened<'a> {
+    node: &'a iceoryx2::node::Node<StackService>,
+    services: &'a BTreeMap<u32, &'static str>,
+    /// topic -> (publishing services, subscribing services), each sorted.
+    ports: BTreeMap<&'static str, (Vec<&'static str>, Vec<&'static str>)>,
+}
+
+impl TopicVisitor for Opened<'_> {
+    fn topic<T: Topic>(&mut self) {
+        let named = |pids: Vec<u32>| {
+            let mut names: Vec<_> = pids
+                .iter()
+                .filter_map(|pid| self.services.get(pid).copied())
+                .collect();
+            names.sort_unstable();
+            names
+        };
+        let publishers = named(publisher_pids::<T>(self.node).expect("publishers"));
+        let subscribers = named(subscriber_pids::<T>(self.node).expect("subscribers"));
+        self.ports.insert(T::NAME, (publishers, subscribers));
+    }
+}
+
+/// The topology (`ipc_topics::topology`) is what the binaries open: on every topic the stack's
+/// processes publish and subscribe exactly as its stages declare (and every process reports
+/// itself on `exo/service_info`).
+#[test]
+fn every_service_opens_exactly_the_topic_ports_the_topology_declares() {
+    let mut s = TestStack::start("contract_topology", true, &[]);
+    s.wait_state(SafetyState::Ready);
+    let services: BTreeMap<u32, &'static str> = s
+        .stack
+        .processes()
+        .into_iter()
+        .map(|(service, pid)| (pid, service.name()))
+        .collect();
+    let mut running: Vec<_> = services.values().copied().collect();
+    running.sort_unstable();
+    let mut declared: Vec<_> = STAGES.iter().map(|s| s.name).collect();
+    declared.sort_unstable();
+    assert_eq!(
+        running, declared,
+        "the stack runs every stage of the topology"
+    );
+
+    let mut opened = Opened {
+        node: s.link.node(),
+        services: &services,
+        ports: BTreeMap::new(),
+    };
+    topology::visit_topics(&mut opened);
+    assert_eq!(opened.ports.len(), TOPICS.len());
+    for topic in TOPICS {
+        let (publishers, subscribers) = &opened.ports[topic.name];
+        let mut expected_publishers = if topic.name == ServiceInfoTopic::NAME {
+            declared.clone()
+        } else {
+            topology::publishers(STAGES, topic.name)
+        };
+        expected_publishers.sort_unstable();
+        let mut expected_subscribers: Vec<_> = topology::subscribers(STAGES, topic.name)
+            .iter()
+            .map(|(stage, _)| *stage)
+            .collect();
+        expected_subscribers.sort_unstable();
+        assert_eq!(
+            publishers, &expected_publishers,
+            "publishers of {}",
+            topic.name
+        );
+        assert_eq!(
+            subscribers, &expected_subscribers,
+            "subscribers of {}",
+            topic.name
+        );
+    }
 }

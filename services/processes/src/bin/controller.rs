@@ -9,12 +9,13 @@ use ipc_topics::StackService;
 use ipc_topics::events::OperatorEventTopic;
 use ipc_topics::requests::ControllerService;
 use ipc_topics::tamper::TamperControllerService;
-use ipc_topics::topics::{CONTROL_BUFFER, CommandTopic, EstimateTopic, SafetyStatusTopic};
+use ipc_topics::topics::{CommandTopic, EstimateTopic, SafetyStatusTopic};
+use ipc_topics::topology::Controller as ControllerStage;
 use ipc_types::events::{EventStamp, OperatorEvent};
 use ipc_types::{Command, ControlMode, Estimate, SafetyStatus};
 use service_common::shell::ServiceShell;
 use service_common::tamper::Tamper;
-use service_common::{MonotonicClock, Presence, Receiver, Sender, Server, log};
+use service_common::{MonotonicClock, Presence, Sender, Server, StagePorts, log};
 
 const NAME: &str = "controller";
 
@@ -62,11 +63,12 @@ impl ControllerShell for Shell<'_> {
 
 fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<()> {
     let cfg = &loaded.config;
-    let estimate_rx = Receiver::<EstimateTopic>::open(node, CONTROL_BUFFER)?;
-    let status_rx = Receiver::<SafetyStatusTopic>::open(node, CONTROL_BUFFER)?;
-    let command_tx = Sender::<CommandTopic>::open(node)?;
+    let stage = StagePorts::<ControllerStage>::new(node);
+    let estimate_rx = stage.subscriber::<EstimateTopic>()?;
+    let status_rx = stage.subscriber::<SafetyStatusTopic>()?;
+    let command_tx = stage.publisher::<CommandTopic>()?;
     let requests = Server::<ControllerService>::open(node)?;
-    let events_tx = Sender::<OperatorEventTopic>::open(node)?;
+    let events_tx = stage.publisher::<OperatorEventTopic>()?;
     let tamper = Tampers::open(node, cfg.sim.fault_injection, loaded.robot.dof(), 1)?;
     let instance = service_common::instance_id();
     let mut core = Controller::for_deployment(cfg, &loaded.robot, instance);

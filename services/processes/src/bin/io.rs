@@ -11,12 +11,13 @@ use io::cycle::IoPorts;
 use io::hardware::{HardwareBackend, SimBackend};
 use ipc_topics::tamper::TamperIoService;
 use ipc_topics::topics::{
-    AmpOutputsTopic, CONTROL_BUFFER, CommandTopic, HwSensorsTopic, RawTopic, SafetyStatusTopic,
+    AmpOutputsTopic, CommandTopic, HwSensorsTopic, RawTopic, SafetyStatusTopic,
 };
+use ipc_topics::topology::Io;
 use ipc_types::{AmpOutputs, HwSensors, RawSensors};
 use service_common::shell::ServiceShell;
 use service_common::tamper::Tamper;
-use service_common::{MonotonicClock, Presence, Receiver, Sender, log};
+use service_common::{MonotonicClock, Presence, StagePorts, log};
 
 const NAME: &str = "io";
 
@@ -35,8 +36,9 @@ fn main() {
 fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<()> {
     let cfg = &loaded.config;
     let period_ns = cfg.cycle.period_ns();
-    let sensors = Receiver::<HwSensorsTopic>::open(node, CONTROL_BUFFER)?;
-    let amplifiers = Sender::<AmpOutputsTopic>::open(node)?;
+    let ports = StagePorts::<Io>::new(node);
+    let sensors = ports.subscriber::<HwSensorsTopic>()?;
+    let amplifiers = ports.publisher::<AmpOutputsTopic>()?;
     let mut backend = SimBackend::new(&sensors, &amplifiers, period_ns);
     let result = cycles(loaded, node, &mut backend);
     // On every way out, error or SIGTERM, the amplifiers are left disabled.
@@ -51,9 +53,10 @@ fn cycles(
     backend: &mut dyn HardwareBackend,
 ) -> Result<()> {
     let cfg = &loaded.config;
-    let raw_tx = Sender::<RawTopic>::open(node)?;
-    let command_rx = Receiver::<CommandTopic>::open(node, CONTROL_BUFFER)?;
-    let status_rx = Receiver::<SafetyStatusTopic>::open(node, CONTROL_BUFFER)?;
+    let stage = StagePorts::<Io>::new(node);
+    let raw_tx = stage.publisher::<RawTopic>()?;
+    let command_rx = stage.subscriber::<CommandTopic>()?;
+    let status_rx = stage.subscriber::<SafetyStatusTopic>()?;
     let tamper = Tampers::open(node, cfg.sim.fault_injection, loaded.robot.dof(), 2)?;
     let period_ns = cfg.cycle.period_ns();
     let deadline = service_common::input_deadline(cfg, io::cycle::output_deadline(period_ns));

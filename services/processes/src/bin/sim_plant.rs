@@ -10,12 +10,12 @@ use iceoryx2::node::Node;
 use ipc_topics::events::OperatorEventTopic;
 use ipc_topics::requests::{SimService, SimStopService};
 use ipc_topics::topics::{
-    AmpOutputsTopic, CONTROL_BUFFER, ClockTopic, GroundTruthTopic, HwSensorsTopic,
-    SafetyOutputsTopic,
+    AmpOutputsTopic, ClockTopic, GroundTruthTopic, HwSensorsTopic, SafetyOutputsTopic,
 };
+use ipc_topics::topology::SimPlant;
 use ipc_types::events::{EventStamp, OperatorEvent};
 use service_common::{
-    MonotonicClock, Presence, Receiver, Sender, Server, log, monotonic_ns, termination_requested,
+    MonotonicClock, Presence, Sender, Server, StagePorts, log, monotonic_ns, termination_requested,
 };
 use sim_plant::Plant;
 use sim_plant::cycle::{Pace, PlantPorts, PlantShell};
@@ -44,17 +44,18 @@ fn main() {
 
 fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<()> {
     let cfg = &loaded.config;
-    let sensors_tx = Sender::<HwSensorsTopic>::open(node)?;
-    let clock_tx = Sender::<ClockTopic>::open(node)?;
-    let truth_tx = Sender::<GroundTruthTopic>::open(node)?;
-    let amp_rx = Receiver::<AmpOutputsTopic>::open(node, CONTROL_BUFFER)?;
-    let safety_rx = Receiver::<SafetyOutputsTopic>::open(node, CONTROL_BUFFER)?;
+    let stage = StagePorts::<SimPlant>::new(node);
+    let sensors_tx = stage.publisher::<HwSensorsTopic>()?;
+    let clock_tx = stage.publisher::<ClockTopic>()?;
+    let truth_tx = stage.publisher::<GroundTruthTopic>()?;
+    let amp_rx = stage.subscriber::<AmpOutputsTopic>()?;
+    let safety_rx = stage.subscriber::<SafetyOutputsTopic>()?;
     let requests = Server::<SimService>::open(node)?;
     // Dead-man release and e-stop press only, apart from the ordinary service (as the
     // supervisor's stop service).
     let stop_requests = Server::<SimStopService>::open(node)?;
     // Every handled request, for the recorder (request-response is invisible to it).
-    let events_tx = Sender::<OperatorEventTopic>::open(node)?;
+    let events_tx = stage.publisher::<OperatorEventTopic>()?;
     // Ready before t0 is taken: the first real-time cycle must not start late.
     let presence = Presence::announce(NAME, node)?;
 

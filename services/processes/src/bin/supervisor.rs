@@ -16,16 +16,16 @@ use ipc_topics::service_info::ServiceInfoTopic;
 use ipc_topics::tamper::TamperSupervisorService;
 use ipc_topics::topics::Topic;
 use ipc_topics::topics::{
-    CONTROL_BUFFER, ClockTopic, CommandTopic, EstimateTopic, RECORDER_BUFFER, RawTopic,
-    SafetyOutputsTopic, SafetyStatusTopic,
+    ClockTopic, CommandTopic, EstimateTopic, RawTopic, SafetyOutputsTopic, SafetyStatusTopic,
 };
+use ipc_topics::topology::Supervisor as SupervisorStage;
 use ipc_types::requests::operator_kind;
 use ipc_types::service_info::ServiceInfo;
 use ipc_types::{RejectReason, SafetyOutputs, SafetyStatus, ServiceId};
 use service_common::identity::ForeignProcess;
 use service_common::shell::ServiceShell;
 use service_common::tamper::Tamper;
-use service_common::{MonotonicClock, Presence, Receiver, Sender, Server, log};
+use service_common::{MonotonicClock, Presence, Receiver, Server, StagePorts, log};
 use supervisor::cycle::{SupervisorPorts, SupervisorShell};
 use supervisor::process::{Audit, ConfigReports, RequestPath, StateFile, StateKeeper, describe};
 use supervisor::{ShellFact, Supervisor, WatchedTopic};
@@ -42,26 +42,28 @@ fn run(loaded: &exo_config::LoadedConfig, node: &Node<StackService>) -> Result<(
     let cfg = &loaded.config;
     // In simulation the plant's clock is the time base (plant time in lockstep); a production
     // supervisor runs on its own absolute-deadline timer instead.
-    let clock_rx = Receiver::<ClockTopic>::open(node, CONTROL_BUFFER)?;
-    let raw_rx = Receiver::<RawTopic>::open(node, CONTROL_BUFFER)?;
-    let estimate_rx = Receiver::<EstimateTopic>::open(node, CONTROL_BUFFER)?;
-    // Woken after io: the supervisor's step (priority above the controller's) would otherwise
-    // run between the controller's send and io's output, on the critical path.
-    let command_rx = Receiver::<CommandTopic>::open_follower(node, CONTROL_BUFFER)?;
+    let stage = StagePorts::<SupervisorStage>::new(node);
+    let clock_rx = stage.subscriber::<ClockTopic>()?;
+    let raw_rx = stage.subscriber::<RawTopic>()?;
+    let estimate_rx = stage.subscriber::<EstimateTopic>()?;
+    // Woken after io (the topology's `Follower`): the supervisor's step (priority above the
+    // controller's) would otherwise run between the controller's send and io's output, on the
+    // critical path.
+    let command_rx = stage.subscriber::<CommandTopic>()?;
     // The recorder's heartbeat, for the recording policy (alarm; enable refused with the policy
     // on); never a reason to stop an enabled robot.
-    let recorder_rx = Receiver::<RecorderStatusTopic>::open(node, CONTROL_BUFFER)?;
+    let recorder_rx = stage.subscriber::<RecorderStatusTopic>()?;
     // What every service reports about itself, for the configuration check; never read on the
     // cycle's path.
-    let infos_rx = Receiver::<ServiceInfoTopic>::open(node, RECORDER_BUFFER)?;
-    let status_tx = Sender::<SafetyStatusTopic>::open(node)?;
-    let outputs_tx = Sender::<SafetyOutputsTopic>::open(node)?;
+    let infos_rx = stage.subscriber::<ServiceInfoTopic>()?;
+    let status_tx = stage.publisher::<SafetyStatusTopic>()?;
+    let outputs_tx = stage.publisher::<SafetyOutputsTopic>()?;
     let requests = Server::<OperatorService>::open(node)?;
     // Disable only, apart from the operator service: its clients exist only for one stop, so
     // clients hogging the operator service can never lock a stop out.
     let stop_requests = Server::<SupervisorStopService>::open(node)?;
-    let events_tx = Sender::<OperatorEventTopic>::open(node)?;
-    let cycle_tx = Sender::<SupervisorCycleTopic>::open(node)?;
+    let events_tx = stage.publisher::<OperatorEventTopic>()?;
+    let cycle_tx = stage.publisher::<SupervisorCycleTopic>()?;
     let tamper = Tampers::open(node, cfg.sim.fault_injection, loaded.robot.dof(), 2)?;
 
     let period_ns = cfg.cycle.period_ns();
