@@ -209,3 +209,134 @@ fn standard_and_modified_dh_give_the_same_planar_arm() {
         ));
     }
 }
+
+/// The Jacobian column of joint `j` by central differences: the point's velocity and the
+/// link's angular velocity (from the rotation's skew part) per unit joint speed.
+fn jacobian_by_differences(
+    r: &crate::Robot,
+    q: &crate::JointVector,
+    link: usize,
+    offset: DVec3,
+    j: usize,
+) -> (DVec3, DVec3) {
+    let h = 1e-6;
+    let (mut lo, mut hi) = (*q, *q);
+    lo[j] -= h;
+    hi[j] += h;
+    let (f0, f1) = (r.link_frames(&lo)[link], r.link_frames(&hi)[link]);
+    let v = (f1.transform_point3(offset) - f0.transform_point3(offset)) / (2.0 * h);
+    let turn = f1.matrix3 * f0.matrix3.transpose();
+    let w = DVec3::new(
+        turn.y_axis.z - turn.z_axis.y,
+        turn.z_axis.x - turn.x_axis.z,
+        turn.x_axis.y - turn.y_axis.x,
+    ) * (0.5 / (2.0 * h));
+    (v, w)
+}
+
+fn prismatic_then_revolute(convention: &str) -> crate::Robot {
+    let mut slide = TestJoint::revolute(
+        "slide",
+        [0.1, 90.0, 0.05, 0.0],
+        1.0,
+        [0.0, 0.0, 0.0],
+        [0.01, 0.01, 0.01],
+    );
+    slide.prismatic = true;
+    let arm = TestJoint::revolute(
+        "arm",
+        [0.3, -90.0, 0.02, 10.0],
+        1.0,
+        [0.1, 0.0, 0.0],
+        [0.01, 0.01, 0.01],
+    );
+    build(
+        convention,
+        [0.0, 0.0, -9.81],
+        &[slide, arm],
+        &["slide", "arm"],
+    )
+}
+
+#[test]
+fn point_jacobian_matches_finite_differences() {
+    let robots = [
+        armin3(),
+        armin3_lower_arm(),
+        prismatic_then_revolute("standard"),
+        prismatic_then_revolute("modified"),
+    ];
+    let mut rng = Rng::new(23);
+    for r in &robots {
+        for _ in 0..10 {
+            let q = rng.config(r);
+            for link in 0..r.dof() {
+                let offset = DVec3::new(
+                    rng.range(-0.3, 0.3),
+                    rng.range(-0.3, 0.3),
+                    rng.range(-0.3, 0.3),
+                );
+                let jac = r.point_jacobian(&q, link, offset);
+                for (j, column) in jac.iter().enumerate().take(r.dof()) {
+                    let (v, w) = jacobian_by_differences(r, &q, link, offset, j);
+                    assert!(
+                        close(column.0, v, 1e-7),
+                        "{} link {link} joint {j}: {} vs {v}",
+                        r.name,
+                        column.0
+                    );
+                    assert!(
+                        close(column.1, w, 1e-7),
+                        "{} link {link} joint {j}: {} vs {w}",
+                        r.name,
+                        column.1
+                    );
+                }
+            }
+        }
+    }
+}
+
+#[test]
+fn ft_joint_torque_is_the_virtual_work_of_the_cuff_wrench() {
+    // tau . dq = F . dp + M . dtheta for a small joint motion dq (sensor axes = link axes).
+    let r = armin3();
+    assert_eq!(r.ft_sensors.len(), 2);
+    let mut rng = Rng::new(5);
+    for _ in 0..20 {
+        let q = rng.config(&r);
+        for (s, sensor) in r.ft_sensors.iter().enumerate() {
+            let wrench: [f64; 6] =
+                std::array::from_fn(|k| rng.range(-50.0, 50.0) / if k < 3 { 1.0 } else { 10.0 });
+            let tau = r.ft_joint_torque(&q, s, &wrench);
+            for (j, &t) in tau.iter().enumerate().take(r.dof()) {
+                let (v, w) = jacobian_by_differences(&r, &q, sensor.link, sensor.position_m, j);
+                let rot = r.link_frames(&q)[sensor.link].matrix3;
+                let force = rot * DVec3::new(wrench[0], wrench[1], wrench[2]);
+                let moment = rot * DVec3::new(wrench[3], wrench[4], wrench[5]);
+                let work = v.dot(force) + w.dot(moment);
+                assert!(
+                    (t - work).abs() < 1e-6,
+                    "sensor {s} joint {j}: {t} vs {work}"
+                );
+            }
+        }
+    }
+    // ARMin III's forearm cuff: a force perpendicular to the forearm in the elbow's plane of
+    // motion turns the elbow by force x lever (0.15 m), and nothing after the elbow.
+    let q = deg(&[90.0, 0.0, 0.0, 60.0]);
+    let forearm = r
+        .ft_sensors
+        .iter()
+        .position(|s| s.name == "forearm_cuff")
+        .unwrap();
+    let elbow = r.joint_index("elbow").unwrap();
+    let jac = r.point_jacobian(&q, elbow, r.ft_sensors[forearm].position_m);
+    let rot = r.link_frames(&q)[elbow].matrix3;
+    let dir = (rot.transpose() * jac[elbow].0).normalize();
+    let wrench = [100.0 * dir.x, 100.0 * dir.y, 100.0 * dir.z, 0.0, 0.0, 0.0];
+    let tau = r.ft_joint_torque(&q, forearm, &wrench);
+    assert!((tau[elbow] - 15.0).abs() < 1e-9, "{}", tau[elbow]);
+    // No torque from an unknown sensor.
+    assert!(r.ft_joint_torque(&q, 7, &wrench).iter().all(|&t| t == 0.0));
+}
