@@ -153,9 +153,22 @@ pub struct SupervisorConfig {
     /// the deceleration and sensor noise never trip it, while an arm that starts to fall trips
     /// it within tens of milliseconds.
     pub standstill_max_speed: f64,
-    /// Longest hold, s: after it the arm is lowered to the rest posture and the relay opens,
-    /// as if the operator had asked for it (a therapist who walked away) [2]. Default 120.
+    /// Longest hold, s: after it the status raises `alarm_bits::HOLD_TIMEOUT` and the arm
+    /// stays held under standstill monitoring (a therapist who walked away); nothing moves it
+    /// without the dead-man [2]. Default 120.
     pub max_hold_s: f64,
+    /// Power returns only to an arm at rest: reset and enable are refused (`joint_moving`)
+    /// while any joint's smoothed encoder speed (the supervisor's own, not the estimator's) is
+    /// above this, rad/s (m/s for prismatic joints). Default 0.035 (2 deg/s): five encoder
+    /// counts of ARMin III within the 10 ms speed window (one count, 0.004 deg, is 0.4 deg/s
+    /// there), so quantisation never refuses a still arm, while an arm sinking or falling after a power loss (tens of deg/s)
+    /// or one moved by hand is. At most `standstill_max_speed`.
+    pub rest_speed: f64,
+    /// ... and until every joint has been below `rest_speed` for this long, ms. Default 500:
+    /// an arm that fell onto its end stop rebounds and may pass through zero speed for a
+    /// moment; half a second below the rest speed is an arm that has settled, and no wait an
+    /// operator notices.
+    pub settle_ms: u64,
     /// Longest lowering to the rest posture, s: not there (within the robot file's
     /// rest tolerance, at rest) by then is a fault (`lowering_failed`, category 0) [2]. Default
     /// 30: lowering ARMin III through its whole range at the controller's speeds takes under
@@ -311,6 +324,8 @@ impl Default for SupervisorConfig {
             standstill_max_drift_rad: 0.035,
             standstill_max_speed: 0.2,
             max_hold_s: 120.0,
+            rest_speed: 0.035,
+            settle_ms: 500,
             max_lowering_s: 30.0,
             watchdog_toggle_cycles: None,
             encoder_stuck_ms: 10,
@@ -517,6 +532,13 @@ impl SupervisorConfig {
             1.0,
         )?;
         check_range("supervisor.max_hold_s", self.max_hold_s, 1.0, 3600.0)?;
+        check_range(
+            "supervisor.rest_speed",
+            self.rest_speed,
+            0.001,
+            self.standstill_max_speed,
+        )?;
+        check_range_u64("supervisor.settle_ms", self.settle_ms, 50, 5000)?;
         check_range("supervisor.max_lowering_s", self.max_lowering_s, 1.0, 120.0)?;
         let toggle = self.watchdog_toggle_cycles(period_ns);
         let edge_ns = toggle.saturating_mul(period_ns);

@@ -320,6 +320,14 @@ wire_enum! {
         /// A control topic has a publisher that is not the stack's own process of its role
         /// (fault catalogue row 29).
         ForeignPublisher = 15 => "foreign_publisher",
+        /// Reset or enable with a joint faster than the rest speed, or not yet still for the
+        /// settle time (`supervisor.rest_speed`, `supervisor.settle_ms`): power returns only
+        /// to an arm at rest. The response names the joint and its speed.
+        JointMoving = 16 => "joint_moving",
+        /// Enable with the dead-man held but not pressed anew: since the supervisor started,
+        /// since the last enable and since the last fault, an enable needs a new press (a
+        /// release seen, then held), not a level held throughout.
+        DeadmanNotPressed = 17 => "deadman_not_pressed",
     }
 }
 

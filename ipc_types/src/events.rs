@@ -197,6 +197,8 @@ impl OperatorEvent {
             reason: resp.reason,
             result_code: resp.state,
             fault: resp.fault,
+            joint: resp.joint,
+            result_value: resp.value,
             ..Self::default()
         }
     }
@@ -359,6 +361,9 @@ impl OperatorEvent {
                 reason: self.reason,
                 state: self.result_code,
                 fault: self.fault,
+                joint: self.joint,
+                _reserved: 0,
+                value: self.result_value,
             },
         ))
     }
@@ -541,10 +546,13 @@ mod tests {
             _reserved: 0,
         };
         let op_resp = OperatorResponse {
-            accepted: 1,
-            reason: 0,
-            state: 2,
+            accepted: 0,
+            reason: 16,
+            state: 6,
             fault: 0,
+            joint: 1,
+            _reserved: 0,
+            value: -0.4,
         };
         let e = OperatorEvent::operator_request(&op, &op_resp, 1_000, 7);
         assert_eq!(e.as_operator_request(), Some((op, op_resp)));

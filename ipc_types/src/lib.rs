@@ -342,6 +342,13 @@ pub struct SafetyStatus {
     /// The pid of a process that is not the stack's own and publishes on a control topic, as
     /// the supervisor last found it (0: none). Enable and reset are refused while it is set.
     pub foreign_pid: u32,
+    /// The [`RejectReason`] an enable request would get now, the dead-man's press aside (0:
+    /// none; always 0 in Enabled). Ready is shown only while it is 0; Off, Holding or Fault
+    /// with it set say what blocks the enable.
+    pub enable_blocked: u32,
+    /// The joint `enable_blocked` concerns ([`NO_JOINT`] where none; `joint_moving`: the joint
+    /// that moves).
+    pub enable_blocked_joint: u32,
     /// Checks failing in this cycle (bit = [`FaultCode`] value - 1, every code is at most 64,
     /// checked at compile time).
     pub failing_checks: u64,
@@ -362,6 +369,8 @@ crate::wire::wire_type!(SafetyStatus = "exo::SafetyStatus" {
     services_alive,
     alarms,
     foreign_pid,
+    enable_blocked,
+    enable_blocked_joint,
     failing_checks,
     fault_value,
     fault_t_ns,
@@ -375,6 +384,10 @@ pub mod alarm_bits {
     pub const RECORDER: u32 = 1 << 0;
     /// A soft limit is active (soft overspeed stop, soft force or collision yield).
     pub const SOFT_LIMIT: u32 = 1 << 1;
+    /// The posture has been held (Holding) longer than `supervisor.max_hold_s`: the arm stays
+    /// held under standstill monitoring (nothing moves without the dead-man); the operator
+    /// should press the dead-man and resume or lower it.
+    pub const HOLD_TIMEOUT: u32 = 1 << 2;
 }
 
 /// One cycle of the simulated plant's clock. Paces the supervisor in simulation; in production
@@ -477,7 +490,7 @@ const _: () = assert!(
 const _: () = assert!(core::mem::size_of::<Estimate>() == crate::HEADER_BYTES + 16 + 64 * 3 + 48);
 const _: () = assert!(core::mem::size_of::<Command>() == crate::HEADER_BYTES + 16 + 64 * 4);
 const _: () = assert!(
-    core::mem::size_of::<SafetyStatus>() == crate::HEADER_BYTES + 32 + 24 + 8 * SERVICE_COUNT
+    core::mem::size_of::<SafetyStatus>() == crate::HEADER_BYTES + 40 + 24 + 8 * SERVICE_COUNT
 );
 const _: () = assert!(core::mem::size_of::<ClockTick>() == crate::HEADER_BYTES + 8);
 const _: () =
@@ -603,6 +616,8 @@ impl_zeroed!(SafetyStatus {
     services_alive: 0,
     alarms: 0,
     foreign_pid: 0,
+    enable_blocked: 0,
+    enable_blocked_joint: NO_JOINT,
     failing_checks: 0,
     fault_value: 0.0,
     fault_t_ns: 0,

@@ -50,12 +50,22 @@ pub struct OperatorResponse {
     pub state: u32,
     /// [`crate::FaultCode`] latched after the request.
     pub fault: u32,
+    /// The joint the refusal concerns ([`crate::NO_JOINT`] where none; `joint_moving`: the
+    /// joint that moves).
+    pub joint: u32,
+    pub _reserved: u32,
+    /// The value behind the refusal (`joint_moving`: the joint's speed, rad/s or m/s; 0 where
+    /// none).
+    pub value: f64,
 }
 crate::wire::wire_type!(OperatorResponse = "exo::OperatorResponse" {
     accepted,
     reason,
     state,
-    fault
+    fault,
+    joint,
+    _reserved,
+    value
 });
 
 /// Kinds of [`ControllerRequest`].
@@ -185,7 +195,7 @@ crate::wire::wire_type!(SimResponse = "exo::SimResponse" {
 });
 
 const _: () = assert!(core::mem::size_of::<OperatorRequest>() == 8);
-const _: () = assert!(core::mem::size_of::<OperatorResponse>() == 16);
+const _: () = assert!(core::mem::size_of::<OperatorResponse>() == 32);
 const _: () = assert!(core::mem::size_of::<ControllerRequest>() == 24 + 8 * MAX_JOINTS);
 const _: () = assert!(core::mem::size_of::<ControllerResponse>() == 24);
 const _: () = assert!(core::mem::size_of::<SimRequest>() == 40);

@@ -6,8 +6,11 @@
 //!
 //! - **Off**: relay open, waiting until raw, estimate and command are fresh, the estimator is
 //!   referenced and the supervisor's own coarse encoder reference is done.
-//! - **Ready**: all of that, no fault, relay open. An enable request with the dead-man held and
-//!   no check failing closes the relay.
+//! - **Ready**: all of that, no fault, relay open, and nothing else that would refuse an
+//!   enable (no check failing, the arm still for `settle_ms` below `rest_speed`, ...): only the
+//!   dead-man's press is missing. Otherwise Off, with `SafetyStatus::enable_blocked` saying
+//!   why. An enable request with a fresh press of the dead-man (released, then held, seen since
+//!   the start, the last enable and the last fault) closes the relay.
 //! - **Enabled**: relay closed while the dead-man is held.
 //! - **Stopping**: controlled stop after a dead-man release, a disable or rest request or a
 //!   soft overspeed: the relay stays closed while the controller decelerates; when every joint
@@ -16,16 +19,19 @@
 //!   ([`FaultCode::StopTooSlow`]).
 //! - **Holding**: stop category 2: the posture is held with power on; a joint drifting more than
 //!   `standstill_max_drift_rad` from where it came to rest, or faster than
-//!   `standstill_max_speed`, is [`FaultCode::StandstillLost`]. An enable with the dead-man held
-//!   resumes Enabled (relay closed throughout); disable or rest, or a hold longer than
-//!   `max_hold_s`, lowers the arm.
+//!   `standstill_max_speed`, is [`FaultCode::StandstillLost`]. An enable with a fresh press
+//!   resumes Enabled (relay closed throughout); disable or rest with the dead-man held lowers
+//!   the arm (released: refused, `deadman_not_held`). A hold longer than `max_hold_s` raises
+//!   `alarm_bits::HOLD_TIMEOUT` and goes on holding: nothing moves without the dead-man.
 //! - **Lowering**: the controller moves the arm to the robot file's rest posture; the relay
 //!   opens (Ready) once every joint is within its rest tolerance and at rest; not there within
 //!   `max_lowering_s` is [`FaultCode::LoweringFailed`]. Opening the relay with the arm raised
-//!   would drop it: no pause and no session end does that.
+//!   would drop it: no pause and no session end does that. The dead-man not held (its level)
+//!   stops the lowering under control and holds.
 //! - **Fault**: latched, relay open. Leaving it needs every check passing, an operator reset
-//!   (-> Ready, or Off while a service is not yet alive), and then a new enable request with the
-//!   dead-man held.
+//!   (-> Ready, or Off while an enable would be refused), and then a new enable request with a
+//!   fresh press. Reset and enable are refused (`joint_moving`, naming the joint and its speed)
+//!   while a joint is faster than `rest_speed` or has not been still for `settle_ms`.
 //!
 //! # Which checks latch when
 //!
@@ -86,6 +92,7 @@ mod checks;
 mod collision;
 pub mod cycle;
 mod facts;
+mod motion;
 mod persist;
 pub mod process;
 mod state;
@@ -105,6 +112,7 @@ use ipc_types::{
     RejectReason, SERVICE_COUNT, SafetyOutputs, SafetyState, SafetyStatus, ServiceId, alarm_bits,
     input_bits, recorder_flag_bits,
 };
+use motion::{DeadmanPress, RestWatch};
 use robot_model::{Patient, Robot};
 use state::{AfterStop, Hold, Latched, Lowering, Phase, Stop};
 use stream::{Observation, StreamTracker};
@@ -248,6 +256,40 @@ fn latches_when_relay_open(code: FaultCode) -> bool {
     )
 }
 
+/// Why a request is refused, with the joint and the value it concerns ([`NO_JOINT`] and 0 where
+/// none): what the operator's response carries.
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct Refusal {
+    reason: RejectReason,
+    joint: u32,
+    value: f64,
+}
+
+impl From<RejectReason> for Refusal {
+    fn from(reason: RejectReason) -> Self {
+        Refusal {
+            reason,
+            joint: NO_JOINT,
+            value: 0.0,
+        }
+    }
+}
+
+/// Why the state leaves Ready for Off, for the transition (the status's `enable_blocked`
+/// names the reason exactly).
+fn not_ready_text(reason: RejectReason) -> &'static str {
+    match reason {
+        RejectReason::ServicesNotReady | RejectReason::NotReferenced => {
+            "a service is not alive, fresh or referenced"
+        }
+        RejectReason::JointMoving => "a joint moves: enable waits for the arm at rest",
+        RejectReason::EstopPressed => "the e-stop is pressed",
+        RejectReason::FaultPersists => "a check fails: enable would be refused",
+        RejectReason::RecorderNotReady => "the recorder is not ready (recording policy)",
+        _ => "an enable would be refused (see enable_blocked)",
+    }
+}
+
 /// Limits from the configuration, in the units the step uses.
 #[derive(Debug, Clone)]
 struct Limits {
@@ -262,6 +304,8 @@ struct Limits {
     standstill_max_drift: f64,
     standstill_max_speed: f64,
     max_hold_ns: u64,
+    rest_speed: f64,
+    settle_ns: u64,
     max_lowering_ns: u64,
     watchdog_toggle_cycles: u64,
     /// A gap in the supervisor's own cycles longer than this (one watchdog pulse period) while
@@ -361,8 +405,10 @@ pub struct Supervisor {
     seq: u64,
     /// The safety state with its data (a stop's peaks, the held posture, the fault).
     phase: Phase,
-    /// The dead-man was held in the last step (its release edge pauses a lowering).
-    deadman_was_held: bool,
+    /// A fresh press of the dead-man, which an enable needs.
+    press: DeadmanPress,
+    /// Whether the arm has been still for the settle time, which reset and enable need.
+    rest: RestWatch,
     raw_stream: StreamTracker,
     estimate_stream: StreamTracker,
     command_stream: StreamTracker,
@@ -465,6 +511,8 @@ impl Supervisor {
             standstill_max_drift: config.standstill_max_drift_rad,
             standstill_max_speed: config.standstill_max_speed,
             max_hold_ns: (config.max_hold_s * 1e9) as u64,
+            rest_speed: config.rest_speed,
+            settle_ns: config.settle_ms * ms,
             max_lowering_ns: (config.max_lowering_s * 1e9) as u64,
             watchdog_toggle_cycles: config.watchdog_toggle_cycles(period_ns).max(1),
             max_own_gap_ns: config
@@ -489,7 +537,8 @@ impl Supervisor {
             instance,
             seq: 0,
             phase,
-            deadman_was_held: false,
+            press: DeadmanPress::default(),
+            rest: RestWatch::new(),
             raw_stream: StreamTracker::new(),
             estimate_stream: StreamTracker::new(),
             command_stream: StreamTracker::new(),
@@ -617,20 +666,31 @@ impl Supervisor {
         if req.is_stop() {
             return self.handle(req, now_ns);
         }
+        self.response(Err(RejectReason::InvalidRequest.into()))
+    }
+
+    /// The answer to a request with `result`, in the state after it.
+    fn response(&self, result: Result<(), Refusal>) -> OperatorResponse {
+        let refusal = result.err().unwrap_or(Refusal::from(RejectReason::None));
         OperatorResponse {
-            accepted: 0,
-            reason: RejectReason::InvalidRequest.as_u32(),
+            accepted: u32::from(result.is_ok()),
+            reason: refusal.reason.as_u32(),
             state: self.phase.state().as_u32(),
             fault: self.phase.latched().code.as_u32(),
+            joint: refusal.joint,
+            _reserved: 0,
+            value: finite_value(refusal.value),
         }
     }
 
     fn handle(&mut self, req: &OperatorRequest, now_ns: u64) -> OperatorResponse {
         let result = match req.kind {
             operator_kind::ENABLE => self.request_enable(),
-            operator_kind::DISABLE | operator_kind::REST => self.request_disable(now_ns),
+            operator_kind::DISABLE | operator_kind::REST => {
+                self.request_disable(now_ns).map_err(Refusal::from)
+            }
             operator_kind::RESET => self.request_reset(),
-            _ => Err(RejectReason::InvalidRequest),
+            _ => Err(RejectReason::InvalidRequest.into()),
         };
         if result.is_ok() && self.phase.state() != self.state_after_step {
             self.request_text = match req.kind {
@@ -640,65 +700,95 @@ impl Supervisor {
                 _ => "operator reset request accepted",
             };
         }
-        let reason = result.err().unwrap_or(RejectReason::None);
-        OperatorResponse {
-            accepted: u32::from(result.is_ok()),
-            reason: reason.as_u32(),
-            state: self.phase.state().as_u32(),
-            fault: self.phase.latched().code.as_u32(),
-        }
+        self.response(result)
     }
 
-    fn request_enable(&mut self) -> Result<(), RejectReason> {
-        match self.phase {
-            Phase::Fault(_) => return Err(RejectReason::FaultLatched),
-            Phase::Off if self.streams_fresh => return Err(RejectReason::NotReferenced),
-            Phase::Off => return Err(RejectReason::ServicesNotReady),
-            Phase::Stopping(_) | Phase::Lowering(_) => return Err(RejectReason::Busy),
-            Phase::Enabled => return Err(RejectReason::InvalidRequest),
-            Phase::Ready | Phase::Holding(_) => {}
+    /// Why an enable request would be refused now, the dead-man aside (its level and its
+    /// press are the request's own checks); with the relay open, and in Holding, Ready is only
+    /// shown while this is None. `fails`: the checks failing in the last (or this) step.
+    fn enable_refusal(&self, fails: &FailSet) -> Option<Refusal> {
+        let by_state = match self.phase {
+            Phase::Fault(_) => Some(RejectReason::FaultLatched),
+            Phase::Off if !self.all_alive && self.streams_fresh => {
+                Some(RejectReason::NotReferenced)
+            }
+            Phase::Off if !self.all_alive => Some(RejectReason::ServicesNotReady),
+            Phase::Stopping(_) | Phase::Lowering(_) => Some(RejectReason::Busy),
+            Phase::Enabled => Some(RejectReason::InvalidRequest),
+            Phase::Off | Phase::Ready | Phase::Holding(_) => None,
+        };
+        if let Some(reason) = by_state {
+            return Some(reason.into());
         }
         if self.shell.foreign_publisher().is_some() {
-            return Err(RejectReason::ForeignPublisher);
+            return Some(RejectReason::ForeignPublisher.into());
         }
         if self.shell.configuration_mismatch().is_some() {
-            return Err(RejectReason::ConfigurationMismatch);
+            return Some(RejectReason::ConfigurationMismatch.into());
         }
         let inputs = self.monitor.inputs();
         if inputs & input_bits::ESTOP_PRESSED != 0 {
-            return Err(RejectReason::EstopPressed);
+            return Some(RejectReason::EstopPressed.into());
         }
-        if !self.last_fails.is_empty() {
-            return Err(RejectReason::FaultPersists);
+        if !fails.is_empty() {
+            return Some(RejectReason::FaultPersists.into());
         }
         if !self.all_alive {
-            return Err(RejectReason::ServicesNotReady);
+            return Some(RejectReason::ServicesNotReady.into());
         }
         if inputs & (input_bits::WATCHDOG_TRIPPED | input_bits::WATCHDOG_LATCHED) != 0
             || self.shell.state_write_failed()
         {
-            return Err(RejectReason::ServicesNotReady);
+            return Some(RejectReason::ServicesNotReady.into());
         }
         if self.soft_overspeed {
-            return Err(RejectReason::FaultPersists);
+            return Some(RejectReason::FaultPersists.into());
         }
         if self.limits.require_recorder && !self.recorder_ok {
-            return Err(RejectReason::RecorderNotReady);
+            return Some(RejectReason::RecorderNotReady.into());
         }
-        if inputs & input_bits::DEADMAN_HELD == 0 {
-            return Err(RejectReason::DeadmanNotHeld);
+        self.moving_refusal()
+    }
+
+    /// Power returns only to an arm at rest: the joint still moving (or not still for the
+    /// settle time yet), with its speed.
+    fn moving_refusal(&self) -> Option<Refusal> {
+        self.rest
+            .moving(self.limits.settle_ns)
+            .map(|(joint, value)| Refusal {
+                reason: RejectReason::JointMoving,
+                joint,
+                value,
+            })
+    }
+
+    fn request_enable(&mut self) -> Result<(), Refusal> {
+        if let Some(refusal) = self.enable_refusal(&self.last_fails) {
+            return Err(refusal);
         }
+        if self.monitor.inputs() & input_bits::DEADMAN_HELD == 0 {
+            return Err(RejectReason::DeadmanNotHeld.into());
+        }
+        if !self.press.pressed() {
+            return Err(RejectReason::DeadmanNotPressed.into());
+        }
+        self.press.consume();
         // From Holding the relay stays closed and the controller keeps the held posture.
         self.phase = Phase::Enabled;
         Ok(())
     }
 
+    /// Disable and rest. A stop is accepted without the dead-man (it takes motion away); the
+    /// lowering that follows it is a motion and needs the dead-man held: from a hold, or during
+    /// a stop, with the dead-man released they are refused and the arm stays held.
     fn request_disable(&mut self, now_ns: u64) -> Result<(), RejectReason> {
+        let held = self.monitor.inputs() & input_bits::DEADMAN_HELD != 0;
         match &mut self.phase {
             Phase::Enabled => {
                 self.begin_stop(now_ns, AfterStop::Lower, false);
                 Ok(())
             }
+            Phase::Stopping(_) | Phase::Holding(_) if !held => Err(RejectReason::DeadmanNotHeld),
             Phase::Stopping(stop) => {
                 stop.then = AfterStop::Lower;
                 Ok(())
@@ -712,24 +802,26 @@ impl Supervisor {
         }
     }
 
-    fn request_reset(&mut self) -> Result<(), RejectReason> {
+    fn request_reset(&mut self) -> Result<(), Refusal> {
         if !matches!(self.phase, Phase::Fault(_)) {
-            return Err(RejectReason::NotInFault);
+            return Err(RejectReason::NotInFault.into());
         }
         if self.shell.foreign_publisher().is_some() {
-            return Err(RejectReason::ForeignPublisher);
+            return Err(RejectReason::ForeignPublisher.into());
         }
         if !self.last_fails.is_empty() || self.monitor.relay_welded() {
-            return Err(RejectReason::FaultPersists);
+            return Err(RejectReason::FaultPersists.into());
+        }
+        if let Some(refusal) = self.moving_refusal() {
+            return Err(refusal);
         }
         // The watchdog's restart latch (if set) clears on the reset line.
         self.watchdog_reset_cycles = WATCHDOG_RESET_PULSE_CYCLES;
         self.watchdog_latch_grace = WATCHDOG_RESET_GRACE_CYCLES;
-        self.phase = if self.all_alive {
-            Phase::Ready
-        } else {
-            Phase::Off
-        };
+        self.phase = Phase::Off;
+        if self.enable_refusal(&self.last_fails).is_none() {
+            self.phase = Phase::Ready;
+        }
         Ok(())
     }
 
@@ -813,11 +905,14 @@ impl Supervisor {
         self.supervise_lowering(now_ns, &mut cycle);
         self.update_soft_limits(inputs.recorder, now_ns, &mut cycle);
         self.check_watchdog_latch(&mut cycle);
+        self.watch_rest(now_ns, &cycle);
         // The state machine.
         self.take_request_reason(&mut cycle);
         self.latch_fault(now_ns, &mut cycle);
+        self.track_deadman_press(&cycle);
         self.pause_on_soft_overspeed(now_ns, &mut cycle);
         self.advance_state(now_ns, &mut cycle);
+        self.settle_readiness(&mut cycle);
         // What this cycle publishes.
         let header = self.close_cycle(inputs.raw, now_ns, &cycle);
         let status = self.fill_status(header, &cycle);
@@ -1217,21 +1312,54 @@ impl Supervisor {
         }
     }
 
-    /// The rest of the state machine: readiness (Off <-> Ready), the dead-man (its release
-    /// stops an enabled robot and turns a stop or a lowering into a hold), and the ends of a
-    /// stop, a hold and a lowering.
+    /// Whether the arm is at rest, from the supervisor's own encoder speeds (reset and enable
+    /// need it).
+    fn watch_rest(&mut self, now_ns: u64, cycle: &CycleVerdicts) {
+        self.rest.observe(
+            now_ns,
+            cycle.raw_fresh,
+            self.monitor.window_speed(),
+            self.params.len(),
+            self.limits.rest_speed,
+        );
+    }
+
+    /// A fresh press of the dead-man (release seen, then held): an enable uses it up, and a
+    /// fault entered in this step makes the next enable need another.
+    fn track_deadman_press(&mut self, cycle: &CycleVerdicts) {
+        if matches!(self.phase, Phase::Fault(_)) && cycle.from != SafetyState::Fault {
+            self.press.consume();
+        }
+        let held = self.monitor.inputs() & input_bits::DEADMAN_HELD != 0;
+        self.press.observe(cycle.raw_fresh, held);
+    }
+
+    /// Readiness: Ready only while an enable would be accepted but for the dead-man's press
+    /// (every service alive, fresh and referenced, no check failing, the arm at rest, ...),
+    /// else Off; the status's `enable_blocked` says why.
+    fn settle_readiness(&mut self, cycle: &mut CycleVerdicts) {
+        match self.phase {
+            Phase::Off if self.enable_refusal(&cycle.fails).is_none() => {
+                self.phase = Phase::Ready;
+                cycle.text = "every service alive and fresh, estimator and own reference done, \
+                              no check failing, the arm at rest";
+            }
+            Phase::Ready => {
+                if let Some(refusal) = self.enable_refusal(&cycle.fails) {
+                    self.phase = Phase::Off;
+                    cycle.text = not_ready_text(refusal.reason);
+                }
+            }
+            _ => {}
+        }
+    }
+
+    /// The rest of the state machine: the dead-man (its release stops an enabled robot and
+    /// turns a stop or a lowering into a hold: no motion without it), and the ends of a stop
+    /// and a lowering. A hold never ends by itself (its timeout is an alarm).
     fn advance_state(&mut self, now_ns: u64, cycle: &mut CycleVerdicts) {
         let deadman = self.monitor.inputs() & input_bits::DEADMAN_HELD != 0;
-        let released = self.deadman_was_held && !deadman;
         match self.phase {
-            Phase::Off if self.all_alive => {
-                self.phase = Phase::Ready;
-                cycle.text = "every service alive and fresh, estimator and own reference done";
-            }
-            Phase::Ready if !self.all_alive => {
-                self.phase = Phase::Off;
-                cycle.text = "a service is not alive, fresh or referenced";
-            }
             Phase::Enabled if !deadman => {
                 self.begin_stop(now_ns, AfterStop::Hold, false);
                 cycle.text = if matches!(self.phase, Phase::Stopping(_)) {
@@ -1241,9 +1369,10 @@ impl Supervisor {
                 };
             }
             Phase::Stopping(mut stop) => {
-                // The dead-man let go during a stop that would lower the arm: the therapist
-                // wants no motion, so the stop ends in a hold (rest or disable lowers it then).
-                if released && stop.then == AfterStop::Lower {
+                // The dead-man not held during a stop that would lower the arm: the therapist
+                // wants no motion, so the stop ends in a hold (rest or disable with the
+                // dead-man held lowers it then).
+                if !deadman && stop.then == AfterStop::Lower {
                     stop.then = AfterStop::Hold;
                     self.phase = Phase::Stopping(stop);
                     cycle.text = "dead-man released during the stop: the posture will be held";
@@ -1256,27 +1385,26 @@ impl Supervisor {
                     cycle.text = why;
                 }
             }
-            Phase::Holding(hold) => {
-                if now_ns.saturating_sub(hold.start_ns) >= self.limits.max_hold_ns {
-                    self.begin_lowering(now_ns);
-                    cycle.text = "held longer than the longest hold: lowering to the rest posture";
-                }
-            }
             Phase::Lowering(_) if cycle.lowered => {
+                // Ready, or Off while the arm settles (readiness).
                 self.phase = Phase::Ready;
                 cycle.text = "lowered to the rest posture: relay opened";
             }
-            // The dead-man let go while lowering (its edge, not its level: a lowering asked for
-            // from a hold or by the hold timeout starts with it released): motion stops, the
-            // posture is held (category 2); rest or disable lowers again.
-            Phase::Lowering(_) if released => {
+            // The dead-man not held while lowering (its level: every lowering starts with it
+            // held): motion stops, the posture is held (category 2); rest or disable with the
+            // dead-man held lowers again.
+            Phase::Lowering(_) if !deadman => {
                 self.begin_stop(now_ns, AfterStop::Hold, false);
                 cycle.text =
                     "dead-man released while lowering: controlled stop, then the posture is held";
             }
-            Phase::Off | Phase::Ready | Phase::Enabled | Phase::Lowering(_) | Phase::Fault(_) => {}
+            Phase::Off
+            | Phase::Ready
+            | Phase::Enabled
+            | Phase::Holding(_)
+            | Phase::Lowering(_)
+            | Phase::Fault(_) => {}
         }
-        self.deadman_was_held = deadman;
     }
 
     /// The relay command follows the new state; the cycle's failing checks are kept for
@@ -1331,6 +1459,19 @@ impl Supervisor {
         let soft_stop = matches!(self.phase, Phase::Stopping(stop) if stop.soft);
         if self.soft_active || self.soft_overspeed || soft_stop {
             status.alarms |= alarm_bits::SOFT_LIMIT;
+        }
+        if let Phase::Holding(hold) = self.phase
+            && header.t_ns.saturating_sub(hold.start_ns) >= self.limits.max_hold_ns
+        {
+            status.alarms |= alarm_bits::HOLD_TIMEOUT;
+        }
+        let blocked = match self.phase {
+            Phase::Enabled => None,
+            _ => self.enable_refusal(&cycle.fails),
+        };
+        if let Some(refusal) = blocked {
+            status.enable_blocked = refusal.reason.as_u32();
+            status.enable_blocked_joint = refusal.joint;
         }
         status.fault_value = fault.value;
         status.fault_t_ns = fault.t_ns;

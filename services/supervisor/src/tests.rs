@@ -415,24 +415,24 @@ impl Rig {
             .handle_request(&OperatorRequest { kind, _reserved: 0 }, self.t)
     }
 
-    /// Runs until Ready.
+    /// Runs until Ready (the arm still for the settle time since the raw stream became fresh).
     fn start(&mut self) {
-        for _ in 0..100 {
+        for _ in 0..1000 {
             if self.cycle().status.state == SafetyState::Ready.as_u32() {
                 return;
             }
         }
         panic!(
-            "not Ready after 100 cycles: {:?}",
+            "not Ready after 1000 cycles: {:?}",
             self.last.map(|o| o.status)
         );
     }
 
-    /// Runs until Ready, holds the dead-man and enables; the relay is closed on return.
+    /// Runs until Ready, presses the dead-man (released, then held) and enables; the relay is
+    /// closed on return.
     fn enable(&mut self) {
         self.start();
-        self.buttons |= input_bits::DEADMAN_HELD;
-        self.cycle();
+        self.press();
         let r = self.request(operator_kind::ENABLE);
         assert_eq!(r.accepted, 1, "{r:?}");
         let out = self.cycle();
@@ -473,6 +473,44 @@ impl Rig {
             "no {code} fault within {max_cycles} cycles: {:?}",
             self.last.map(|o| o.status)
         );
+    }
+
+    /// A fresh press of the dead-man: released for a cycle, then held for a cycle.
+    fn press(&mut self) {
+        self.buttons &= !input_bits::DEADMAN_HELD;
+        self.cycle();
+        self.buttons |= input_bits::DEADMAN_HELD;
+        self.cycle();
+    }
+
+    /// Cycles for the settle time and the speed window after it (whose smoothed speed lags the
+    /// encoder): the arm still throughout, reset and enable accept it then.
+    fn settle(&mut self) {
+        self.cycles((config().settle_ms + config().speed_window_ms) as usize + 1);
+    }
+
+    /// Cycles with `tamper` with the relay open: no fault latches, the state is Off (Ready
+    /// only while nothing blocks an enable), and the status names `blocked` as what blocks
+    /// an enable.
+    fn expect_off_blocked(
+        &mut self,
+        cycles: usize,
+        blocked: RejectReason,
+        mut tamper: impl FnMut(&mut Samples),
+    ) {
+        for k in 0..cycles {
+            let out = self.cycle_with(&mut tamper);
+            assert_eq!(out.outputs.relay_close, 0);
+            assert_ne!(
+                self.state(),
+                SafetyState::Fault,
+                "cycle {k}: {:?}",
+                out.transition
+            );
+        }
+        let status = self.last.unwrap().status;
+        assert_eq!(self.state(), SafetyState::Off, "{status:?}");
+        assert_eq!(status.enable_blocked, blocked.as_u32(), "{status:?}");
     }
 
     /// Cycles with `tamper` and asserts that the state does not change.
@@ -536,8 +574,30 @@ fn starts_off_and_becomes_ready_once_every_service_is_alive_and_referenced() {
         assert_eq!(out.status.state, SafetyState::Off.as_u32(), "cycle {k}");
         assert_eq!(out.outputs.relay_close, 0);
     }
+    // Referenced; Ready once the arm has been still for the settle time since the raw stream
+    // became fresh (nothing is known of its motion before), with the joint named meanwhile.
     let out = rig.cycle();
+    assert_eq!(out.status.state, SafetyState::Off.as_u32());
+    assert_eq!(
+        out.status.enable_blocked,
+        RejectReason::JointMoving.as_u32()
+    );
+    assert_eq!(out.status.enable_blocked_joint, 0);
+    let mut k = n_ref;
+    let out = loop {
+        let out = rig.cycle();
+        k += 1;
+        if out.status.state != SafetyState::Off.as_u32() {
+            break out;
+        }
+        assert!(
+            k <= config().settle_ms as usize + 2,
+            "not Ready after {k} cycles"
+        );
+    };
+    assert!(k >= config().settle_ms as usize, "Ready after {k} cycles");
     assert_eq!(out.status.state, SafetyState::Ready.as_u32());
+    assert_eq!(out.status.enable_blocked, 0);
     let tr = out.transition.unwrap();
     assert_eq!(
         (tr.from, tr.to, tr.fault),
@@ -581,9 +641,9 @@ fn a_missing_stream_keeps_the_state_off_without_latching() {
         (r.accepted, r.reason),
         (0, RejectReason::ServicesNotReady.as_u32())
     );
-    // The controller comes up: Ready, without a reset.
+    // The controller comes up: Ready, without a reset (the arm has been still meanwhile).
     rig.absent[2] = false;
-    rig.cycle();
+    rig.cycles(config().settle_ms as usize);
     assert_eq!(rig.state(), SafetyState::Ready);
 }
 
@@ -703,7 +763,14 @@ fn deadman_release_is_a_controlled_stop_then_a_hold_with_power_on_until_enable()
     rig.buttons |= input_bits::DEADMAN_HELD;
     rig.expect_no_change(100, |_| {});
     assert!(rig.relay_closed());
-    // Enable with the dead-man held resumes, the relay never having opened.
+    // Not before the arm has been still for the settle time: the joint is named.
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason, r.joint),
+        (0, RejectReason::JointMoving.as_u32(), 0)
+    );
+    rig.settle();
+    // Enable with the dead-man pressed anew resumes, the relay never having opened.
     assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
     let out = rig.cycle();
     assert_eq!(out.status.state, SafetyState::Enabled.as_u32());
@@ -723,7 +790,7 @@ fn lower_to_rest(rig: &mut Rig) -> usize {
         let out = rig.cycle();
         assert_eq!(
             out.outputs.relay_close,
-            u32::from(rig.state() != SafetyState::Ready)
+            u32::from(rig.state() == SafetyState::Lowering)
         );
         if rig.state() != SafetyState::Lowering {
             return k;
@@ -796,7 +863,7 @@ fn a_resting_held_arm_with_sensor_noise_never_trips_the_standstill_monitor() {
 }
 
 #[test]
-fn a_hold_longer_than_the_longest_hold_lowers_the_arm_then_opens_the_relay() {
+fn a_hold_longer_than_the_longest_hold_alarms_and_keeps_holding_under_standstill_monitoring() {
     let mut c = rig_config();
     c.max_hold_s = 2.0;
     let mut rig = Rig::with_config(&c);
@@ -804,18 +871,30 @@ fn a_hold_longer_than_the_longest_hold_lowers_the_arm_then_opens_the_relay() {
     rig.buttons &= !input_bits::DEADMAN_HELD;
     rig.cycles(2);
     assert_eq!(rig.state(), SafetyState::Holding);
+    let timeout = |rig: &Rig| rig.last.unwrap().status.alarms & alarm_bits::HOLD_TIMEOUT != 0;
     let mut k = 0;
-    while rig.state() == SafetyState::Holding {
+    while !timeout(&rig) {
         rig.cycle();
         k += 1;
+        assert_eq!(rig.state(), SafetyState::Holding);
         assert!(rig.relay_closed());
+        assert!(k <= 2_000);
     }
     assert_eq!(k, 2_000);
-    assert_eq!(rig.state(), SafetyState::Lowering);
-    assert!(rig.relay_closed(), "lowering needs power");
-    lower_to_rest(&mut rig);
-    assert_eq!(rig.state(), SafetyState::Ready);
-    assert!(!rig.relay_closed());
+    // Nothing moves the arm by itself: still held, power on, the alarm shown.
+    rig.expect_no_change(3_000, |_| {});
+    assert!(timeout(&rig));
+    assert!(rig.relay_closed());
+    // Still standstill-monitored: an arm that starts to sink is a fault.
+    let dt = PERIOD as f64 * 1e-9;
+    for k in 0..100 {
+        rig.q[0] -= 3.0 * c.standstill_max_speed * dt;
+        if rig.cycle().status.state == SafetyState::Fault.as_u32() {
+            break;
+        }
+        assert!(k < 99, "a sinking arm was not caught");
+    }
+    assert_eq!(rig.sup.fault(), FaultCode::StandstillLost);
 }
 
 #[test]
@@ -922,13 +1001,30 @@ fn a_deadman_release_while_lowering_stops_and_holds_and_rest_lowers_again() {
     assert_eq!(rig.state(), SafetyState::Holding);
     rig.expect_no_change(1_000, |_| {});
     assert!(rig.relay_closed());
-    // Rest lowers again without the dead-man (the end of the session).
+    // Rest and disable without the dead-man are refused: a lowering is a motion. The arm
+    // stays held.
+    for kind in [operator_kind::REST, operator_kind::DISABLE] {
+        let r = rig.request(kind);
+        assert_eq!(
+            (r.accepted, r.reason, r.state),
+            (
+                0,
+                RejectReason::DeadmanNotHeld.as_u32(),
+                SafetyState::Holding.as_u32()
+            )
+        );
+        rig.expect_no_change(100, |_| {});
+    }
+    // With the dead-man held, rest lowers again (the end of the session).
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.cycle();
     assert_eq!(rig.request(operator_kind::REST).accepted, 1);
     rig.cycle();
     assert_eq!(rig.state(), SafetyState::Lowering);
     lower_to_rest(&mut rig);
-    assert_eq!(rig.state(), SafetyState::Ready);
     assert!(!rig.relay_closed());
+    rig.settle();
+    assert_eq!(rig.state(), SafetyState::Ready);
 }
 
 #[test]
@@ -1014,6 +1110,7 @@ fn disable_request_stops_and_is_refused_when_not_enabled() {
     assert_eq!(out.status.state, SafetyState::Lowering.as_u32());
     assert_eq!(out.outputs.relay_close, 1);
     assert!(lower_to_rest(&mut rig) > 100);
+    rig.settle();
     assert_eq!(rig.state(), SafetyState::Ready);
     // The dead-man is still held, yet nothing re-enables by itself.
     rig.expect_no_change(50, |_| {});
@@ -1055,9 +1152,16 @@ fn reset_refused_while_the_cause_persists_then_reset_and_a_new_enable_are_needed
         (tr.from, tr.to, tr.fault),
         (SafetyState::Fault, SafetyState::Ready, FaultCode::None)
     );
-    // Ready with the dead-man held: the relay stays open until an enable.
+    // Ready with the dead-man held: the relay stays open until an enable, which needs the
+    // dead-man pressed anew (it was held throughout the fault).
     rig.expect_no_change(50, |_| {});
     assert!(!rig.relay_closed());
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::DeadmanNotPressed.as_u32())
+    );
+    rig.press();
     assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
     assert_eq!(rig.cycle().outputs.relay_close, 1);
 }
@@ -1268,7 +1372,7 @@ fn watchdog_tripped_is_a_fault_only_while_the_relay_is_commanded_closed() {
     let mut rig = Rig::new();
     rig.start();
     rig.buttons |= input_bits::WATCHDOG_TRIPPED | input_bits::DEADMAN_HELD;
-    rig.expect_no_change(50, |_| {});
+    rig.expect_off_blocked(50, RejectReason::ServicesNotReady, |_| {});
     let r = rig.request(operator_kind::ENABLE);
     assert_eq!(
         (r.accepted, r.reason),
@@ -1301,6 +1405,7 @@ fn welded_relay_latches_in_ready_and_can_never_be_reset() {
     assert_eq!(rig.request(operator_kind::DISABLE).accepted, 1);
     rig.cycle();
     lower_to_rest(&mut rig);
+    rig.settle();
     assert_eq!(rig.state(), SafetyState::Ready);
     rig.relay_feedback_forced = Some(true);
     rig.cycles(10);
@@ -1620,7 +1725,9 @@ fn deadline_miss_rate_over_2_percent_in_one_second() {
     let mut rig = Rig::new();
     rig.start();
     rig.buttons |= input_bits::DEADMAN_HELD;
-    rig.expect_no_change(10, |s| s.raw.io_flags = io_flag_bits::COMMAND_MISSED);
+    rig.expect_off_blocked(10, RejectReason::FaultPersists, |s| {
+        s.raw.io_flags = io_flag_bits::COMMAND_MISSED
+    });
     let r = rig.request(operator_kind::ENABLE);
     assert_eq!(
         (r.accepted, r.reason),
@@ -1858,6 +1965,10 @@ fn time_base_going_back_latches_then_recovers_after_reset() {
     assert_eq!(out.outputs.relay_close, 0);
     rig.cycles(30);
     assert_eq!(rig.last.unwrap().status.failing_checks, 0);
+    // The raw stream restarted: the arm must be seen still for the settle time first.
+    let r = rig.request(operator_kind::RESET);
+    assert_eq!(r.reason, RejectReason::JointMoving.as_u32(), "{r:?}");
+    rig.settle();
     let r = rig.request(operator_kind::RESET);
     assert_eq!(r.accepted, 1, "{r:?}");
     rig.cycles(30);
@@ -1880,7 +1991,7 @@ fn cycles_the_supervisor_itself_missed_while_enabled_are_a_fault() {
 #[test]
 fn a_gap_in_the_supervisors_own_cycles_while_ready_is_no_fault() {
     let mut rig = Rig::new();
-    rig.cycles(400);
+    rig.start();
     assert_eq!(rig.state(), SafetyState::Ready);
     rig.t += 20 * PERIOD;
     rig.cycles(5);
@@ -1911,10 +2022,10 @@ impl Rig {
     }
 
     /// Asserts that the supervisor is in Fault with `code` and refuses a plain enable with the
-    /// dead-man held; lets every stream become fresh.
+    /// dead-man held; lets every stream become fresh and the arm settle.
     fn assert_fault_refusing_enable(&mut self, code: FaultCode) {
         self.buttons |= input_bits::DEADMAN_HELD;
-        for _ in 0..100 {
+        for _ in 0..config().settle_ms + 100 {
             let out = self.cycle();
             assert_eq!(out.status.state, SafetyState::Fault.as_u32());
             assert_eq!(out.status.fault, code.as_u32());
@@ -2040,7 +2151,12 @@ fn a_watchdog_latch_that_the_reset_did_not_clear_refuses_enable_and_latches_agai
     rig.buttons |= input_bits::WATCHDOG_LATCHED;
     rig.assert_fault_refusing_enable(FaultCode::SupervisorRestarted);
     rig.reset_and_watch_the_reset_line(2);
-    assert_eq!(rig.state(), SafetyState::Ready);
+    // Not Ready: the latch still set would refuse an enable, and the status says so.
+    assert_eq!(rig.state(), SafetyState::Off);
+    assert_eq!(
+        rig.last.unwrap().status.enable_blocked,
+        RejectReason::ServicesNotReady.as_u32()
+    );
     let r = rig.request(operator_kind::ENABLE);
     assert_eq!(
         (r.accepted, r.reason),
@@ -2099,5 +2215,154 @@ fn the_stop_service_disables_and_refuses_enable_and_reset_without_effect() {
     let out = rig.cycle();
     assert_eq!(out.status.state, SafetyState::Lowering.as_u32());
     lower_to_rest(&mut rig);
+    rig.settle();
     assert_eq!(rig.state(), SafetyState::Ready);
+}
+
+#[test]
+fn reset_and_enable_are_refused_naming_the_joint_while_the_arm_falls_after_an_estop() {
+    let mut rig = Rig::new();
+    rig.enable();
+    rig.buttons |= input_bits::ESTOP_PRESSED;
+    rig.expect_fault(FaultCode::EstopPressed, 1, |_| {});
+    rig.buttons &= !input_bits::ESTOP_PRESSED;
+    // The unpowered elevation (joint 1) sinks at 20 deg/s for 300 ms, then lies still.
+    let dt = PERIOD as f64 * 1e-9;
+    let v = -20f64.to_radians();
+    for k in 0..300 {
+        rig.q[1] += v * dt;
+        rig.cycle();
+        if k > 20 {
+            let r = rig.request(operator_kind::RESET);
+            assert_eq!(
+                (r.accepted, r.reason, r.joint, r.state),
+                (
+                    0,
+                    RejectReason::JointMoving.as_u32(),
+                    1,
+                    SafetyState::Fault.as_u32()
+                ),
+                "cycle {k}"
+            );
+            assert!((r.value - v).abs() < 0.1 * v.abs(), "speed {}", r.value);
+        }
+    }
+    // Still, but not yet for the settle time: still refused, the joint named.
+    rig.cycles(config().settle_ms as usize / 2);
+    let r = rig.request(operator_kind::RESET);
+    assert_eq!(
+        (r.accepted, r.reason, r.joint),
+        (0, RejectReason::JointMoving.as_u32(), 1)
+    );
+    // The smoothed speed lags the encoder by its window (10 ms).
+    rig.cycles(config().settle_ms as usize / 2 + 20);
+    let r = rig.request(operator_kind::RESET);
+    assert_eq!(r.accepted, 1, "{r:?}");
+    rig.cycle();
+    assert_eq!(rig.state(), SafetyState::Ready);
+    // Moved again (by hand, relay open): not Ready, and the enable is refused naming it.
+    for _ in 0..50 {
+        rig.q[1] += v * dt;
+        let out = rig.cycle();
+        assert_eq!(out.outputs.relay_close, 0);
+    }
+    let status = rig.last.unwrap().status;
+    assert_eq!(status.state, SafetyState::Off.as_u32());
+    assert_eq!(
+        (status.enable_blocked, status.enable_blocked_joint),
+        (RejectReason::JointMoving.as_u32(), 1)
+    );
+    rig.press();
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason, r.joint),
+        (0, RejectReason::JointMoving.as_u32(), 1)
+    );
+    rig.settle();
+    assert_eq!(rig.state(), SafetyState::Ready);
+    rig.press();
+    assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
+    assert_eq!(rig.cycle().outputs.relay_close, 1);
+}
+
+#[test]
+fn an_enable_needs_a_fresh_press_not_a_level_held_throughout() {
+    // Held from the supervisor's start on: refused until released and held again.
+    let mut rig = Rig::new();
+    rig.buttons |= input_bits::DEADMAN_HELD;
+    rig.start();
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::DeadmanNotPressed.as_u32())
+    );
+    assert_eq!(rig.cycle().outputs.relay_close, 0);
+    assert_eq!(
+        rig.state(),
+        SafetyState::Ready,
+        "the press alone blocks: still Ready"
+    );
+    rig.press();
+    assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
+    rig.cycle();
+    // After a session's end the press held throughout does not enable again.
+    assert_eq!(rig.request(operator_kind::REST).accepted, 1);
+    rig.cycle();
+    lower_to_rest(&mut rig);
+    rig.settle();
+    assert_eq!(rig.state(), SafetyState::Ready);
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(r.reason, RejectReason::DeadmanNotPressed.as_u32());
+    rig.press();
+    assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
+    // A fault with the dead-man held throughout: reset, then the press is needed again.
+    rig.cycle();
+    rig.buttons |= input_bits::ESTOP_PRESSED;
+    rig.expect_fault(FaultCode::EstopPressed, 1, |_| {});
+    rig.buttons &= !input_bits::ESTOP_PRESSED;
+    rig.settle();
+    assert_eq!(rig.request(operator_kind::RESET).accepted, 1);
+    rig.cycle();
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(r.reason, RejectReason::DeadmanNotPressed.as_u32());
+    rig.press();
+    assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
+    assert_eq!(rig.cycle().outputs.relay_close, 1);
+}
+
+#[test]
+fn a_lowering_or_a_lowering_stop_without_the_deadman_holds_and_nothing_moves() {
+    // A rest asked for during a pause's stop, with the dead-man released: refused, the stop
+    // ends in a hold.
+    let mut rig = Rig::new();
+    rig.enable();
+    let dt = PERIOD as f64 * 1e-9;
+    let v0 = 0.5 * robot().joints[0].limits.therapy_speed;
+    for _ in 0..30 {
+        rig.q[0] += v0 * dt;
+        rig.cycle();
+    }
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    rig.cycle();
+    assert_eq!(rig.state(), SafetyState::Stopping);
+    let r = rig.request(operator_kind::REST);
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::DeadmanNotHeld.as_u32())
+    );
+    let mut v = v0;
+    while rig.state() == SafetyState::Stopping {
+        v = (v - v0 / 60.0).max(0.0);
+        rig.q[0] += v * dt;
+        rig.cycle();
+    }
+    assert_eq!(rig.state(), SafetyState::Holding);
+    // A disable from an enabled arm whose dead-man is let go at once: the stop holds.
+    let mut rig = Rig::new();
+    rig.enable();
+    assert_eq!(rig.request(operator_kind::DISABLE).accepted, 1);
+    rig.buttons &= !input_bits::DEADMAN_HELD;
+    rig.cycles(5);
+    assert_eq!(rig.state(), SafetyState::Holding);
+    rig.expect_no_change(200, |_| {});
 }

@@ -188,7 +188,7 @@ fn over_force_with_the_relay_open_does_not_latch_but_refuses_enable() {
     rig.start();
     rig.buttons |= input_bits::DEADMAN_HELD;
     rig.ft[0][2] = 2.0 * config().ft_hard_force_n;
-    rig.expect_no_change(50, |_| {});
+    rig.expect_off_blocked(50, RejectReason::FaultPersists, |_| {});
     assert_ne!(
         rig.last.unwrap().status.failing_checks & bit(FaultCode::OverForce),
         0
@@ -263,8 +263,19 @@ fn soft_overspeed_is_a_controlled_stop_then_a_hold_with_power_on() {
         assert_eq!(out.status.state, SafetyState::Holding.as_u32(), "joint {j}");
         assert_eq!(out.status.fault, 0);
         assert_eq!(out.outputs.relay_close, 1);
-        // Held; only an enable (dead-man held) resumes.
+        // Held; only an enable resumes, once the arm has settled and with the dead-man
+        // pressed anew (it was held throughout).
         rig.expect_no_change(20, |_| {});
+        let r = rig.request(operator_kind::ENABLE);
+        assert_eq!(r.reason, RejectReason::JointMoving.as_u32(), "joint {j}");
+        rig.settle();
+        let r = rig.request(operator_kind::ENABLE);
+        assert_eq!(
+            r.reason,
+            RejectReason::DeadmanNotPressed.as_u32(),
+            "joint {j}"
+        );
+        rig.press();
         assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
         rig.cycle();
         assert_eq!(rig.state(), SafetyState::Enabled);
@@ -340,8 +351,14 @@ fn soft_overspeed_during_a_deadman_pause_ends_in_the_hold_and_refuses_enable_whi
     for _ in 0..60 {
         rig.q[0] += v * DT;
         let out = rig.cycle();
-        assert_eq!(out.status.state, SafetyState::Ready.as_u32());
+        assert_ne!(out.status.state, SafetyState::Fault.as_u32());
+        assert_eq!(out.outputs.relay_close, 0);
     }
+    assert_eq!(
+        rig.state(),
+        SafetyState::Off,
+        "enable would be refused: not Ready"
+    );
     assert!(soft_alarm(&rig.last.unwrap()));
     let r = rig.request(operator_kind::ENABLE);
     assert_eq!(
@@ -642,7 +659,8 @@ fn with_the_recording_policy_enable_needs_a_fresh_recorder() {
         require_recorder: true,
         ..rig_config()
     });
-    rig.start();
+    // Not Ready while the recorder is missing: the status says why.
+    rig.expect_off_blocked(1000, RejectReason::RecorderNotReady, |_| {});
     rig.buttons |= input_bits::DEADMAN_HELD;
     rig.cycle();
     let r = rig.request(operator_kind::ENABLE);
@@ -652,6 +670,7 @@ fn with_the_recording_policy_enable_needs_a_fresh_recorder() {
     );
     rig.recorder = Some(recorder_at(rig.t));
     rig.cycle();
+    assert_eq!(rig.state(), SafetyState::Ready);
     assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
     rig.cycle();
     assert!(rig.relay_closed());

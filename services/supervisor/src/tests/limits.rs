@@ -164,7 +164,11 @@ fn with_the_relay_open_the_patients_limits_only_refuse_enable() {
         assert_ne!(rig.state(), SafetyState::Fault);
     }
     let out = rig.cycles(20);
-    assert_eq!(rig.state(), SafetyState::Ready);
+    assert_eq!(
+        rig.state(),
+        SafetyState::Off,
+        "enable would be refused: not Ready"
+    );
     assert!(failing(&out, FaultCode::PatientRange));
     let r = rig.request(operator_kind::ENABLE);
     assert_eq!(
@@ -176,7 +180,7 @@ fn with_the_relay_open_the_patients_limits_only_refuse_enable() {
     for _ in 0..30 {
         rig.q[ELBOW] -= v * DT;
         rig.cycle();
-        assert_eq!(rig.state(), SafetyState::Ready);
+        assert_eq!(rig.state(), SafetyState::Off);
     }
     assert!(failing(
         rig.last.as_ref().unwrap(),
@@ -187,8 +191,14 @@ fn with_the_relay_open_the_patients_limits_only_refuse_enable() {
         (r.accepted, r.reason),
         (0, RejectReason::FaultPersists.as_u32())
     );
-    // Back at rest inside the range: enable accepted.
+    // Back at rest inside the range, and still for the settle time: enable accepted.
     rig.cycles(50);
+    let r = rig.request(operator_kind::ENABLE);
+    assert_eq!(
+        (r.accepted, r.reason, r.joint),
+        (0, RejectReason::JointMoving.as_u32(), ELBOW as u32)
+    );
+    rig.settle();
     let r = rig.request(operator_kind::ENABLE);
     assert_eq!(r.accepted, 1, "{r:?}");
 }
@@ -216,7 +226,15 @@ fn a_service_with_another_configuration_refuses_enable_until_it_agrees() {
         (0, RejectReason::ConfigurationMismatch.as_u32())
     );
     rig.cycles(3);
-    assert_eq!(rig.state(), SafetyState::Ready);
+    assert_eq!(
+        rig.state(),
+        SafetyState::Off,
+        "enable would be refused: not Ready"
+    );
+    assert_eq!(
+        rig.last.unwrap().status.enable_blocked,
+        RejectReason::ConfigurationMismatch.as_u32()
+    );
     assert_eq!(rig.last.unwrap().outputs.relay_close, 0);
     // The controller restarted with the stack's files.
     assert!(rig.sup.observe(&report(ServiceId::Controller, 1)));

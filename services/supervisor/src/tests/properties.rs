@@ -7,8 +7,10 @@
 //!   (a category 1 stop: the dead-man may have been released, that is how the stop began) for
 //!   at most `max_stop_ms`;
 //! - (b) after any fault the relay stays open until an accepted reset and then an accepted
-//!   enable with the dead-man held; more generally the relay never goes from open to closed
-//!   without an accepted enable in between;
+//!   enable following a fresh press with the dead-man held; more generally the relay never
+//!   goes from open to closed without an accepted enable in between, and no enable is
+//!   accepted without a press of the dead-man (seen released, then held) since the last
+//!   enable, the last fault and the start;
 //! - (c) the outputs never carry NaN, infinity or a value out of its range (relay and
 //!   watchdog lines 0 or 1).
 //!
@@ -149,6 +151,12 @@ struct History {
     enable_since_open: bool,
     /// First cycle of the current Stopping state.
     stopping_since: Option<u64>,
+    /// The dead-man was seen released in a status since it was last held, and a press (held
+    /// after such a release) since the last enable and the last fault.
+    deadman_release_seen: bool,
+    pressed: bool,
+    /// The state of the previous status.
+    last_state: Option<SafetyState>,
 }
 
 fn check(out: &SupervisorOutputs, h: &mut History, t: u64) -> Result<(), TestCaseError> {
@@ -162,6 +170,17 @@ fn check(out: &SupervisorOutputs, h: &mut History, t: u64) -> Result<(), TestCas
     prop_assert_eq!(out.outputs.relay_close, s.relay_closed);
     prop_assert!(s.safety_state().is_some(), "state {}", s.state);
     let state = s.safety_state();
+    if state == Some(SafetyState::Fault) && h.last_state != Some(SafetyState::Fault) {
+        h.pressed = false;
+    }
+    h.last_state = state;
+    if s.inputs & input_bits::DEADMAN_HELD != 0 {
+        h.pressed |= h.deadman_release_seen;
+        h.deadman_release_seen = false;
+    } else {
+        h.deadman_release_seen = true;
+        h.pressed = false;
+    }
     if state == Some(SafetyState::Fault) {
         h.fault_since_reset = true;
         h.reset_since_fault = false;
@@ -214,17 +233,21 @@ fn check(out: &SupervisorOutputs, h: &mut History, t: u64) -> Result<(), TestCas
 /// Runs one random sequence; every cycle's output is checked.
 fn run(events: &[(Event, usize)]) -> Result<(), TestCaseError> {
     let robot = robot();
-    let mut rig = Rig::physical();
-    rig.buttons = input_bits::DEADMAN_HELD;
+    // A short settle time, so that random sequences of a few hundred cycles reach Enabled.
+    let mut rig = Rig::with_config(&SupervisorConfig {
+        settle_ms: 50,
+        ..config()
+    });
+    rig.dynamic_current = true;
     let centre = rig.q;
     let mut h = History::default();
     let mut speed = [0.0f64; MAX_JOINTS];
     let mut target = [0.0f64; MAX_JOINTS];
     let mut external = 0.0;
     let mut old: Option<Samples> = None;
-    // The services come up and reference first (about 20 cycles), so that the sequence
-    // starts where enabling is possible.
-    let warm_up = [(Event::Normal, 25)];
+    // The services come up and reference first (about 20 cycles), the arm settles, and the
+    // dead-man is pressed, so that the sequence starts where enabling is possible.
+    let warm_up = [(Event::DeadmanRelease, 80), (Event::DeadmanPress, 1)];
     for &(ev, repeat) in warm_up.iter().chain(events) {
         for _ in 0..repeat {
             rig.produce_raw = !matches!(ev, Event::Silent(Stream::Raw));
@@ -300,6 +323,8 @@ fn run(events: &[(Event, usize)]) -> Result<(), TestCaseError> {
                 prop_assert!(r.reason == 0 || r.accepted == 0);
                 if r.accepted == 1 && kind == operator_kind::ENABLE {
                     prop_assert!(deadman, "enable accepted without the dead-man");
+                    prop_assert!(h.pressed, "enable accepted without a fresh press");
+                    h.pressed = false;
                     h.enable_since_open = true;
                     h.enable_since_reset = h.reset_since_fault;
                 }
