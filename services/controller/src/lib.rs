@@ -11,6 +11,9 @@
 //!   motion is not allowed (status missing, stale, or not allowing motion; estimate not
 //!   referenced, invalid or after a gap) the output is zero and the mode drops to passive with
 //!   the reference cleared, so after a fault and a new enable the operator picks a mode again.
+//! - Power coming on (Enabled after a state without motion) starts by holding the measured
+//!   posture (mode hold, zero speed reference), never passive: the arm is held while the
+//!   operator chooses what comes next.
 //! - In the supervisor's Stopping state the controller decelerates every joint at its configured
 //!   rate to rest and holds there (mode hold, flag STOPPING).
 //! - The reference never leaves the soft range of motion (flag AT_SOFT_LIMIT when clamped); in
@@ -676,6 +679,9 @@ impl Controller {
             self.go_passive();
             return self.finish(cmd);
         }
+        if previous_state.is_none() && state == Some(SafetyState::Enabled) {
+            self.hold_on_enable(est);
+        }
         if self.status_lowering {
             if !self.lowering {
                 self.begin_lowering(est);
@@ -818,6 +824,32 @@ impl Controller {
         )));
         self.last_ref = None;
         self.mode = new_mode;
+    }
+
+    /// Power has just come on (Enabled from a state without motion: Ready, or a status this
+    /// controller missed): the arm is held where it is measured, with zero speed reference,
+    /// never passive (a raised arm would fall). A mode the operator chose already (a request
+    /// answered between the supervisor's enable and this step) is kept; else the operator
+    /// chooses what comes next while the arm is held.
+    fn hold_on_enable(&mut self, est: &Estimate) {
+        if self.mode != ControlMode::Passive {
+            return;
+        }
+        let (q, _) = self.measured(est);
+        for j in 0..self.dof {
+            self.ref_min[j] = self.p.soft_min[j].min(q[j]);
+            self.ref_max[j] = self.p.soft_max[j].max(q[j]);
+        }
+        self.slow_error = [0.0; MAX_JOINTS];
+        self.reference = Some(Reference::Ramp(StopRamp::new(
+            est.header.t_ns,
+            &q,
+            &[0.0; MAX_JOINTS],
+            &self.p.stop_decel,
+            self.dof,
+        )));
+        self.last_ref = None;
+        self.mode = ControlMode::Hold;
     }
 
     /// Starts the category 1 stop: the present reference (or, in transparent mode or while

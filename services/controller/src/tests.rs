@@ -122,7 +122,10 @@ fn enabled_controller(
     let mut ctl = Controller::new(robot, config, PERIOD_NS, 77);
     let est = estimate(0, q, &[0.0; MAX_JOINTS], robot.dof());
     let cmd = ctl.step(&est, Some(&enabled(0)));
-    assert!(zero_current(&cmd));
+    // Power on: the measured posture held, never passive.
+    assert_eq!(ctl.mode(), ControlMode::Hold);
+    assert_eq!(cmd.mode, ControlMode::Hold.as_u32());
+    assert_eq!(cmd.q_ref[..robot.dof()], q[..robot.dof()]);
     (ctl, est)
 }
 
@@ -136,7 +139,10 @@ fn passive_after_new_with_zero_output() {
     assert_eq!(ctl.mode(), ControlMode::Passive);
     let q = home();
     let qd = deg(&[1.0, -2.0, 3.0, 0.5]);
-    let cmd = ctl.step(&estimate(0, &q, &qd, robot.dof()), Some(&enabled(0)));
+    let cmd = ctl.step(
+        &estimate(0, &q, &qd, robot.dof()),
+        Some(&status(SafetyState::Ready, at(0))),
+    );
     assert!(zero_current(&cmd));
     assert_eq!(cmd.mode, ControlMode::Passive.as_u32());
     assert_eq!(
@@ -260,13 +266,50 @@ fn drops_to_passive_when_motion_stops_being_allowed_and_does_not_resume() {
         Some(&status(SafetyState::Fault, at(99))),
     );
     assert!(zero_current(&cmd));
-    // Enabled again (after reset and enable): still passive, the trajectory is gone.
+    // Enabled again (after reset and enable): the trajectory is gone; the arm is held where it
+    // is measured (never passive with power on) until the operator chooses.
     for i in 101..3000 {
         let cmd = ctl.step(&estimate(i, &q, &[0.0; MAX_JOINTS], dof), Some(&enabled(i)));
-        assert!(zero_current(&cmd), "cycle {i}");
-        assert_eq!(cmd.flags, 0);
-        assert_eq!(ctl.mode(), ControlMode::Passive);
+        assert_eq!(
+            cmd.flags & command_flag_bits::TRAJECTORY_ACTIVE,
+            0,
+            "cycle {i}"
+        );
+        assert_eq!(ctl.mode(), ControlMode::Hold);
+        assert_eq!(cmd.q_ref[..dof], q[..dof], "cycle {i}");
+        assert!(cmd.qd_ref[..dof].iter().all(|v| *v == 0.0));
     }
+}
+
+#[test]
+fn power_coming_on_starts_by_holding_the_measured_posture_never_passive() {
+    let robot = armin_with_patient();
+    let config = ControllerConfig::default();
+    let dof = robot.dof();
+    let mut ctl = Controller::new(&robot, &config, PERIOD_NS, 77);
+    // A raised arm, still sinking a little as the relay closes.
+    let q = deg(&[80.0, 60.0, 0.0, 70.0]);
+    let qd = deg(&[0.0, -3.0, 0.0, -2.0]);
+    let ready = ctl.step(
+        &estimate(0, &q, &qd, dof),
+        Some(&status(SafetyState::Ready, at(0))),
+    );
+    assert!(zero_current(&ready));
+    let cmd = ctl.step(&estimate(1, &q, &qd, dof), Some(&enabled(1)));
+    assert_eq!(ctl.mode(), ControlMode::Hold);
+    assert_eq!(cmd.q_ref[..dof], q[..dof], "held where measured");
+    assert!(
+        cmd.qd_ref[..dof].iter().all(|v| *v == 0.0),
+        "zero speed reference"
+    );
+    assert!(!zero_current(&cmd), "the arm is supported");
+    // Still held a second later, the reference unmoved.
+    let mut last = cmd;
+    for i in 2..1000 {
+        last = ctl.step(&estimate(i, &q, &[0.0; MAX_JOINTS], dof), Some(&enabled(i)));
+    }
+    assert_eq!(last.q_ref[..dof], q[..dof]);
+    assert_eq!(ctl.mode(), ControlMode::Hold);
 }
 
 #[test]
@@ -441,8 +484,8 @@ fn requests_are_checked() {
         &ctl.handle_request(&move_to(&q, 2.0, dof), None),
         RejectReason::NotReferenced,
     );
-    // None of that changed anything.
-    assert_eq!(ctl.mode(), ControlMode::Passive);
+    // None of that changed anything: still holding where power came on.
+    assert_eq!(ctl.mode(), ControlMode::Hold);
     // A valid request is accepted and reports its duration and mode.
     let resp = ctl.handle_request(
         &move_to(&deg(&[70.0, 30.0, 0.0, 45.0]), 2.0, dof),
