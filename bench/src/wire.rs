@@ -147,6 +147,8 @@ struct SafetyStatusDef {
     services_alive: u32,
     alarms: u32,
     foreign_pid: u32,
+    enable_blocked: u32,
+    enable_blocked_joint: u32,
     failing_checks: u64,
     fault_value: f64,
     fault_t_ns: u64,

@@ -561,7 +561,17 @@ impl Demo<'_> {
             // The start-up's deadline misses fail a check for a while (see below): wait for
             // the checks to clear, as before enabling, or the reset is refused.
             self.wait_for_checks_to_clear();
-            let r = self.link.reset()?;
+            // Power returns only to an arm at rest: the supervisor refuses the reset until it
+            // has seen the arm still for its settle time (it has just started watching).
+            let started = std::time::Instant::now();
+            let mut r = self.link.reset()?;
+            while r.reason == ipc_types::RejectReason::JointMoving.as_u32()
+                && started.elapsed() < exoctl::session::CHECKS_CLEAR_LIMIT
+            {
+                std::thread::sleep(Duration::from_millis(20));
+                self.poll()?;
+                r = self.link.reset()?;
+            }
             if r.accepted != 1 {
                 bail!(
                     "reset of the latched fault {} refused: {}",
@@ -579,6 +589,16 @@ impl Demo<'_> {
         self.wait_for_checks_to_clear();
         self.stats.mark_start();
         eprintln!("demo: all services alive; pressing the dead-man and enabling");
+        // A press is a release seen by the supervisor, then the dead-man held: an enable
+        // refuses a level held throughout.
+        let r = self.link.deadman(false)?;
+        if r.accepted != 1 {
+            bail!("the simulated dead-man release was refused");
+        }
+        self.wait_for("the dead-man released", Duration::from_secs(5), |l| {
+            l.status
+                .is_some_and(|s| s.inputs & ipc_types::input_bits::DEADMAN_HELD == 0)
+        })?;
         let r = self.link.deadman(true)?;
         if r.accepted != 1 {
             bail!("the simulated dead-man was refused");

@@ -709,8 +709,31 @@ fn operator(
         exoctl::outln!("{what}: accepted, state {state}");
         Ok(0)
     } else {
-        exoctl::outln!("{what}: refused ({}), state {state}", reason_text(r.reason));
+        let detail = refusal_detail(&loaded.robot, r.joint, r.value, r.reason);
+        exoctl::outln!(
+            "{what}: refused ({}{detail}), state {state}",
+            reason_text(r.reason)
+        );
         Ok(2)
+    }
+}
+
+/// What an operator refusal names beside its reason: for `joint_moving` the joint and its
+/// speed (", elevation at 23.4 deg/s"); nothing for the others.
+fn refusal_detail(robot: &robot_model::Robot, joint: u32, value: f64, reason: u32) -> String {
+    if reason != RejectReason::JointMoving.as_u32() {
+        return String::new();
+    }
+    let Some(j) = robot.joints.get(joint as usize) else {
+        return String::new();
+    };
+    match j.kind {
+        robot_model::JointKind::Revolute => {
+            format!(", {} at {:.1} deg/s", j.name, value.to_degrees().abs())
+        }
+        robot_model::JointKind::Prismatic => {
+            format!(", {} at {:.1} mm/s", j.name, (value * 1e3).abs())
+        }
     }
 }
 

@@ -317,8 +317,9 @@ impl Session {
         })
     }
 
-    /// In Ready or Holding, waits (at most [`CHECKS_CLEAR_LIMIT`]) while [`checks_pending`], as
-    /// an operator would before pressing enable: the supervisor refuses an enable meanwhile.
+    /// In Off, Ready or Holding, waits (at most [`CHECKS_CLEAR_LIMIT`]) while [`checks_pending`]
+    /// or the status says an enable is blocked (`enable_blocked`: a joint still settling, say),
+    /// as an operator would before pressing enable: the supervisor refuses an enable meanwhile.
     /// Any other state, or a check still failing after the limit, leaves the verdict to the
     /// enable request.
     pub fn wait_for_checks_to_clear(&mut self) -> Result<()> {
@@ -327,10 +328,10 @@ impl Session {
         loop {
             self.poll()?;
             let waiting = self.latest.status.is_some_and(|s| {
-                checks_pending(&s, recorder_required)
+                (checks_pending(&s, recorder_required) || s.enable_blocked != 0)
                     && matches!(
                         s.safety_state(),
-                        Some(SafetyState::Ready | SafetyState::Holding)
+                        Some(SafetyState::Off | SafetyState::Ready | SafetyState::Holding)
                     )
             });
             if !waiting || started.elapsed() > CHECKS_CLEAR_LIMIT {

@@ -92,6 +92,19 @@ pub fn status_json(loaded: &LoadedConfig, link: &Observers, latest: &Latest) -> 
             })
         })
     });
+    // What an enable would be refused for now (the dead-man's press aside): Ready means none.
+    let enable_blocked = status.and_then(|s| {
+        let reason = ipc_types::RejectReason::try_from(s.enable_blocked).ok()?;
+        (reason != ipc_types::RejectReason::None).then(|| {
+            let joint = loaded
+                .robot
+                .joints
+                .get(s.enable_blocked_joint as usize)
+                .map(|j| j.name.clone());
+            json!({ "reason": reason.name(), "joint": joint })
+        })
+    });
+    let hold_timeout = status.is_some_and(|s| s.alarms & ipc_types::alarm_bits::HOLD_TIMEOUT != 0);
     let mut services = serde_json::Map::new();
     for id in [
         ServiceId::Io,
@@ -140,6 +153,8 @@ pub fn status_json(loaded: &LoadedConfig, link: &Observers, latest: &Latest) -> 
         "status_age_ms": status_age_ms,
         "relay_closed": status.is_some_and(|s| s.relay_closed == 1),
         "fault": fault,
+        "enable_blocked": enable_blocked,
+        "hold_timeout": hold_timeout,
         "services": services,
         "q_deg": q_deg,
         "plant": plant,
@@ -284,6 +299,22 @@ fn print_text(report: &Value) {
             text(&f["joint"]),
             text(&f["value"])
         ),
+    }
+    if let Value::Object(b) = &report["enable_blocked"] {
+        let joint = b
+            .get("joint")
+            .and_then(Value::as_str)
+            .map_or_else(String::new, |j| format!(" ({j})"));
+        exoctl::outln!(
+            "enable blocked: {}{joint}",
+            b.get("reason").map_or_else(|| "-".to_string(), text)
+        );
+    }
+    if report["hold_timeout"] == Value::Bool(true) {
+        exoctl::outln!(
+            "HOLD TIMEOUT: held longer than supervisor.max_hold_s; the arm stays held (press the \
+             dead-man, then enable to resume or rest to lower it)"
+        );
     }
     if let Value::Object(services) = &report["services"] {
         for (name, s) in services {
