@@ -124,7 +124,21 @@ impl Driver {
             );
         }
         if let Some(request) = self.safety.request(status.safety_state(), t) {
-            let _ = self.operator.call(request, CALL_TIMEOUT);
+            let answer = self.operator.call(request, CALL_TIMEOUT);
+            // The dead-man held since before a fault or the last enable is no press: release
+            // it, and the next step presses it again.
+            if let Ok(r) = answer
+                && r.reason == ipc_types::RejectReason::DeadmanNotPressed.as_u32()
+            {
+                let _ = self.sim.call(
+                    SimRequest {
+                        kind: sim_kind::DEADMAN,
+                        magnitude: 0.0,
+                        ..Default::default()
+                    },
+                    CALL_TIMEOUT,
+                );
+            }
         }
         let enabled = status.safety_state() == Some(SafetyState::Enabled);
         if let Some(request) = self.exercise.request(enabled, t)

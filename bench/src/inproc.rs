@@ -32,12 +32,7 @@ impl Cycle {
     /// The cores of the deployment configuration at `config`, plant time starting at 0.
     pub fn new(config: &Path) -> Result<Cycle> {
         let loaded = StackConfig::load(config)?;
-        let mut cores = Cores::new(&loaded, loaded.config.sim.seed);
-        cores.sim(&SimRequest {
-            kind: sim_kind::DEADMAN,
-            magnitude: 1.0,
-            ..Default::default()
-        });
+        let cores = Cores::new(&loaded, loaded.config.sim.seed);
         Ok(Cycle {
             cores,
             safety: SafetyOperator::default(),
@@ -48,7 +43,15 @@ impl Cycle {
 
     /// Runs cycles until the supervisor is Enabled (the benchmark's operator enables).
     pub fn enable(&mut self) -> Result<()> {
-        for _ in 0..10_000 {
+        for k in 0..10_000 {
+            // A press the supervisor sees: released for the first cycles, then held.
+            if k == 10 {
+                self.cores.sim(&SimRequest {
+                    kind: sim_kind::DEADMAN,
+                    magnitude: 1.0,
+                    ..Default::default()
+                });
+            }
             self.cycle(None);
             if self.state() == Some(SafetyState::Enabled) {
                 return Ok(());

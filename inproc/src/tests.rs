@@ -56,8 +56,10 @@ fn until_first(cores: &mut Cores, state: SafetyState) {
 #[test]
 fn a_move_right_after_the_cycle_that_enabled_is_judged_against_enabled() {
     let mut cores = cores();
-    deadman(&mut cores, true);
     until_first(&mut cores, SafetyState::Ready);
+    // A press the supervisor sees: released until Ready, then held.
+    deadman(&mut cores, true);
+    cores.run(2);
     let r = cores.operator(&OperatorRequest {
         kind: operator_kind::ENABLE,
         _reserved: 0,
@@ -75,8 +77,10 @@ fn a_move_right_after_the_cycle_that_enabled_is_judged_against_enabled() {
 #[test]
 fn a_move_right_after_the_cycle_that_began_a_stop_is_refused() {
     let mut cores = cores();
-    deadman(&mut cores, true);
     until_first(&mut cores, SafetyState::Ready);
+    // A press the supervisor sees: released until Ready, then held.
+    deadman(&mut cores, true);
+    cores.run(2);
     cores.operator(&OperatorRequest {
         kind: operator_kind::ENABLE,
         _reserved: 0,

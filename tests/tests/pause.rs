@@ -1,8 +1,11 @@
 //! Stops that never drop the patient, on the real binaries in lockstep: with the arm raised
 //! (100 deg elevation, 70 deg elbow, internal rotation where gravity loads it most) a dead-man
 //! release and a refused `mode passive` leave every joint within 2 deg for 10 s of plant time
-//! with power on; `disable` and `exoctl rest` lower the arm to the robot file's rest posture,
-//! no joint faster than its therapy speed, and only then does the relay open.
+//! with power on; `disable` and `exoctl rest` (with the dead-man held: released, rest is
+//! refused and the arm stays held) lower the arm to the robot file's rest posture, no joint
+//! faster than its therapy speed, and only then does the relay open. A hold past `max_hold_s`
+//! alarms and keeps holding; after an e-stop, reset and enable wait for the arm to be still;
+//! an enable needs a fresh press of the dead-man.
 
 use std::time::Duration;
 
@@ -147,6 +150,16 @@ fn assert_lowered_then_relay_open(s: &mut TestStack, what: &str, min_descent_deg
     );
 }
 
+/// Runs exoctl on the stack's deployment: exit code and output.
+fn exoctl_code(s: &TestStack, args: &[&str]) -> (Option<i32>, String) {
+    let mut cmd = std::process::Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
+    cmd.arg("--config")
+        .arg(&s.deployment.config_path)
+        .args(args);
+    let (code, stdout, stderr) = run_bounded(cmd, Duration::from_secs(30));
+    (code, format!("{stdout}{stderr}"))
+}
+
 fn exoctl(s: &TestStack, args: &[&str]) -> String {
     let mut cmd = std::process::Command::new(default_bin_dir().expect("bin dir").join("exoctl"));
     cmd.arg("--config")
@@ -166,7 +179,20 @@ fn a_deadman_release_holds_the_raised_arm_and_rest_lowers_it_before_the_relay_op
     assert_held(&mut s, "after the dead-man release");
     assert_eq!(s.state(), Some(SafetyState::Holding));
 
-    // The end of the session, from the hold: lowered under control, then the relay opens.
+    // Rest with the dead-man released is refused: a lowering is a motion. The arm stays held.
+    let (code, text) = exoctl_code(&s, &["rest"]);
+    assert_eq!(code, Some(2), "{text}");
+    assert!(text.contains("rest: refused (deadman not held)"), "{text}");
+    assert_held(&mut s, "after rest with the dead-man released");
+    assert_eq!(s.state(), Some(SafetyState::Holding));
+
+    // The end of the session, from the hold with the dead-man pressed: lowered under control,
+    // then the relay opens.
+    exoctl(&s, &["deadman", "press"]);
+    s.wait_until("the dead-man held", |l| {
+        l.status
+            .is_some_and(|st| st.inputs & ipc_types::input_bits::DEADMAN_HELD != 0)
+    });
     s.start_recording();
     let text = exoctl(&s, &["rest"]);
     assert!(text.contains("rest: accepted"), "{text}");
@@ -255,9 +281,113 @@ fn a_stop_while_the_arm_still_accelerates_early_in_a_move_is_not_a_fault() {
             .and_then(|st| ipc_types::FaultCode::try_from(st.fault).ok())
     );
     assert!(s.recorded.truth.iter().all(GroundTruth::powered));
-    // The session ends from there as from any hold.
+    // The session ends from there as from any hold (a lowering needs the dead-man held).
+    s.link.deadman(true).expect("dead-man press");
+    s.wait_until("the dead-man held", |l| {
+        l.status
+            .is_some_and(|st| st.inputs & ipc_types::input_bits::DEADMAN_HELD != 0)
+    });
     s.start_recording();
     let r = s.link.rest().expect("rest answered");
     assert_eq!(r.accepted, 1);
     assert_lowered_then_relay_open(&mut s, "rest after an early stop", 0.0);
+}
+
+#[test]
+fn a_hold_past_max_hold_s_raises_the_alarm_and_keeps_holding() {
+    let mut s = TestStack::start(
+        "pause_timeout",
+        true,
+        &[("supervisor.max_hold_s", toml::Value::Float(2.0))],
+    );
+    raise(&mut s);
+    s.link.deadman(false).expect("dead-man release");
+    s.wait_state(SafetyState::Holding);
+    // 10 s of plant time, five times the longest hold: nothing moves, power stays on.
+    assert_held(&mut s, "past max_hold_s");
+    let st = s.latest.status.expect("status");
+    assert_eq!(st.safety_state(), Some(SafetyState::Holding));
+    assert_ne!(
+        st.alarms & ipc_types::alarm_bits::HOLD_TIMEOUT,
+        0,
+        "the alarm"
+    );
+    let text = exoctl(&s, &["status"]);
+    assert!(text.contains("HOLD TIMEOUT"), "{text}");
+}
+
+#[test]
+fn reset_and_enable_during_the_fall_after_an_estop_are_refused_until_the_arm_is_still() {
+    let mut s = TestStack::start("pause_estop", true, &[]);
+    raise(&mut s);
+    s.link.estop(true).expect("e-stop press");
+    s.wait_state(SafetyState::Fault);
+    s.link.estop(false).expect("e-stop release");
+    // The unpowered arm sinks: a reset now is refused, naming the moving joint.
+    s.wait_until("the arm falling", |l| {
+        l.truth
+            .is_some_and(|t| t.qd.iter().any(|v| v.abs() > 10.0 * DEG))
+    });
+    let r = s.link.reset().expect("reset answered");
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::JointMoving.as_u32()),
+        "reset during the fall: {r:?}"
+    );
+    assert!(r.value.abs() > 0.035, "the speed named: {r:?}");
+    let (code, text) = exoctl_code(&s, &["reset"]);
+    assert!(
+        code == Some(2) && text.contains("joint moving,") && text.contains("deg/s"),
+        "{text}"
+    );
+    let r = s.link.enable().expect("enable answered");
+    assert_eq!(r.accepted, 0, "enable during the fall");
+    // Accepted once the arm has been still for the settle time.
+    let mut accepted_at = None;
+    for _ in 0..2_000 {
+        s.poll();
+        let r = s.link.reset().expect("reset answered");
+        if r.accepted == 1 {
+            accepted_at = s.latest.truth;
+            break;
+        }
+        assert_eq!(r.reason, RejectReason::JointMoving.as_u32(), "{r:?}");
+        s.wait_plant(0.02);
+    }
+    let truth = accepted_at.expect("reset accepted once the arm was still");
+    assert!(
+        truth.qd.iter().all(|v| v.abs() < 3.0 * DEG),
+        "reset accepted with the arm moving: {:?}",
+        truth.qd
+    );
+    s.enable();
+    let truth = s.latest.truth.expect("truth");
+    assert!(truth.qd.iter().all(|v| v.abs() < 3.0 * DEG));
+}
+
+#[test]
+fn an_enable_without_a_fresh_press_of_the_deadman_is_refused() {
+    let mut s = TestStack::start("pause_press", true, &[]);
+    s.wait_state(SafetyState::Ready);
+    s.enable();
+    let r = s.link.disable().expect("disable answered");
+    assert_eq!(r.accepted, 1);
+    s.wait_state(SafetyState::Ready);
+    // The dead-man held throughout since that enable: no new press.
+    assert_ne!(
+        s.latest.status.expect("status").inputs & ipc_types::input_bits::DEADMAN_HELD,
+        0
+    );
+    let r = s.link.enable().expect("enable answered");
+    assert_eq!(
+        (r.accepted, r.reason),
+        (0, RejectReason::DeadmanNotPressed.as_u32())
+    );
+    s.wait_plant(0.2);
+    assert!(
+        !s.latest.truth.expect("truth").powered(),
+        "the relay stays open"
+    );
+    // Released and pressed again: accepted.
+    s.enable();
 }
