@@ -687,7 +687,18 @@ impl Demo<'_> {
                     })
                 },
             );
-            match (waited, self.latest.status.and_then(|s| s.safety_state())) {
+            // The relay opened at the rest posture; the state reads Off while the arm settles
+            // (Ready means an enable would be accepted, which waits for the arm still).
+            let lowered = waited.and_then(|()| {
+                let settle = Duration::from_millis(sup.settle_ms) + Duration::from_secs(2);
+                self.wait_for("the arm settled at rest", settle, |l| {
+                    l.status.is_some_and(|s| {
+                        s.safety_state() != Some(SafetyState::Off)
+                            || s.enable_blocked != ipc_types::RejectReason::JointMoving.as_u32()
+                    })
+                })
+            });
+            match (lowered, self.latest.status.and_then(|s| s.safety_state())) {
                 (Ok(()), Some(SafetyState::Ready)) => {
                     eprintln!("demo: lowered to the rest posture, relay open");
                 }
