@@ -50,12 +50,22 @@ pub struct OperatorResponse {
     pub state: u32,
     /// [`crate::FaultCode`] latched after the request.
     pub fault: u32,
+    /// The joint the refusal concerns ([`crate::NO_JOINT`] where none; `joint_moving`: the
+    /// joint that moves).
+    pub joint: u32,
+    pub _reserved: u32,
+    /// The value behind the refusal (`joint_moving`: the joint's speed, rad/s or m/s; 0 where
+    /// none).
+    pub value: f64,
 }
 crate::wire::wire_type!(OperatorResponse = "exo::OperatorResponse" {
     accepted,
     reason,
     state,
-    fault
+    fault,
+    joint,
+    _reserved,
+    value
 });
 
 /// The supervisor's stop socket (a Unix datagram socket beside its state file): one datagram
@@ -69,8 +79,8 @@ pub mod stop_datagram {
     pub const MAGIC: [u8; 8] = *b"EXOSTOP1";
     /// Bytes of a request: magic, kind.
     pub const REQUEST_BYTES: usize = 12;
-    /// Bytes of an answer: magic, accepted, reason, state, fault.
-    pub const RESPONSE_BYTES: usize = 24;
+    /// Bytes of an answer: magic, accepted, reason, state, fault, joint, value (f64).
+    pub const RESPONSE_BYTES: usize = 36;
 
     fn u32_at(bytes: &[u8], at: usize) -> Option<u32> {
         Some(u32::from_le_bytes(bytes.get(at..at + 4)?.try_into().ok()?))
@@ -102,12 +112,14 @@ pub mod stop_datagram {
             response.reason,
             response.state,
             response.fault,
+            response.joint,
         ]
         .into_iter()
         .enumerate()
         {
             out[8 + 4 * i..12 + 4 * i].copy_from_slice(&v.to_le_bytes());
         }
+        out[28..].copy_from_slice(&response.value.to_le_bytes());
         out
     }
 
@@ -121,6 +133,9 @@ pub mod stop_datagram {
             reason: u32_at(bytes, 12)?,
             state: u32_at(bytes, 16)?,
             fault: u32_at(bytes, 20)?,
+            joint: u32_at(bytes, 24)?,
+            _reserved: 0,
+            value: f64::from_le_bytes(bytes.get(28..36)?.try_into().ok()?),
         })
     }
 }
@@ -252,7 +267,7 @@ crate::wire::wire_type!(SimResponse = "exo::SimResponse" {
 });
 
 const _: () = assert!(core::mem::size_of::<OperatorRequest>() == 8);
-const _: () = assert!(core::mem::size_of::<OperatorResponse>() == 16);
+const _: () = assert!(core::mem::size_of::<OperatorResponse>() == 32);
 const _: () = assert!(core::mem::size_of::<ControllerRequest>() == 24 + 8 * MAX_JOINTS);
 const _: () = assert!(core::mem::size_of::<ControllerResponse>() == 24);
 const _: () = assert!(core::mem::size_of::<SimRequest>() == 40);
@@ -304,6 +319,9 @@ mod tests {
             reason: 7,
             state: 6,
             fault: 34,
+            joint: 2,
+            _reserved: 0,
+            value: -0.25,
         };
         assert_eq!(decode_response(&encode_response(&resp)), Some(resp));
         let bytes = encode_request(&req);
