@@ -1,16 +1,21 @@
 //! `exoctl model`: what the configuration's robot file says about the robot, read without a
 //! stack. Today: per joint what holds it without power, and what a category 0 stop (motor power
 //! off at once) does to the raised arm (100 deg elevation, 70 deg elbow) with the
-//! configuration's patient, as robot_model's `after_category0` computes it from gravity, the
-//! spring, friction and the declared hold (not simulated: the campaign and the plant measure).
+//! configuration's patient: the simulated plant's own model stepped from that posture with the
+//! relay open (`sim_plant::category0`: coupled dynamics, spring, friction, brakes or dynamic
+//! braking, end stops), so it says what the plant, and the robot as far as the plant models it,
+//! does.
 
 use anyhow::Result;
 use exo_config::LoadedConfig;
 use robot_model::{
-    Category0Outcome, JointAfterCategory0, JointKind, JointVector, MAX_JOINTS, Robot,
-    UnpoweredHold, after_category0,
+    JointKind, JointVector, MAX_JOINTS, Robot, UnpoweredHold, UnpoweredTorques, unpowered_torques,
 };
 use serde_json::{Value, json};
+use sim_plant::category0::{
+    Category0Descent, HELD_TRAVEL_DEG, JointDescent, MAX_WATCH_S, REST_HOLD_S, REST_SPEED_DEG_S,
+    Verdict, after_category0,
+};
 
 /// The raised posture the stops are judged in, degrees, by joint name (joints not named stay
 /// at 0): the posture of the review, of `tests/tests/pause.rs` and of the campaign.
@@ -76,94 +81,80 @@ pub fn hold_text(robot: &Robot, j: usize) -> String {
     }
 }
 
-/// What a category 0 stop does to the joint, in words.
-pub fn outcome_text(robot: &Robot, j: usize, a: &JointAfterCategory0) -> String {
+/// The category 0 stop from the raised arm with the configuration's patient and plant.
+pub fn descent(loaded: &LoadedConfig) -> Category0Descent {
+    let cfg = &loaded.config;
+    after_category0(
+        &loaded.robot,
+        &cfg.patient.model(),
+        &cfg.plant,
+        cfg.cycle.period_ns(),
+        &raised_posture(&loaded.robot),
+    )
+}
+
+/// True if the joint ends within half a degree (half a millimetre) of one of its end stops.
+pub fn rests_on_end_stop(robot: &Robot, j: usize, d: &JointDescent) -> bool {
     let joint = &robot.joints[j];
-    let (pos, _) = units(joint.kind);
+    let near = to_si(joint.kind, 0.5);
+    (d.end - joint.limits.stop_min).abs() <= near || (d.end - joint.limits.stop_max).abs() <= near
+}
+
+/// What a category 0 stop does to the joint, in words. `torques`: the quasi-static check in the
+/// posture, stated only for a held joint (where it explains the outcome; for a joint that moves
+/// the coupled motion does, not the torques in the posture).
+pub fn outcome_text(
+    robot: &Robot,
+    j: usize,
+    d: &JointDescent,
+    torques: &UnpoweredTorques,
+) -> String {
+    let joint = &robot.joints[j];
+    let (pos, torque) = units(joint.kind);
     let h = |v: f64| to_human(joint.kind, v);
-    let after = if a.set_off_by_others {
-        " once the other joints have fallen"
+    let onto = if rests_on_end_stop(robot, j, d) {
+        "onto its end stop at"
     } else {
-        ""
+        "to"
     };
-    match a.outcome {
-        Category0Outcome::Held { sink } if sink > 0.0 => {
-            format!(
-                "held (after sinking {:.2} {pos} while the brake engages)",
-                h(sink)
-            )
+    let moved = format!(
+        "{onto} {:.1} {pos} (largest travel {:.1} {pos}, peak {:.0} {pos}/s{})",
+        h(d.end),
+        h(d.largest_travel),
+        h(d.peak_speed),
+        match d.end_stop_impact_speed {
+            Some(s) => format!(", hits its end stop at {:.0} {pos}/s", h(s)),
+            None => String::new(),
         }
-        Category0Outcome::Held { .. } => "held".to_string(),
-        Category0Outcome::Sinks {
-            terminal_speed,
-            to,
-            onto_end_stop,
-        } => format!(
-            "sinks{after} at most {:.1} {pos}/s (terminal speed) {}",
-            h(terminal_speed),
-            if onto_end_stop {
-                format!("onto its end stop at {:.1} {pos}", h(to))
-            } else {
-                format!("to {:.1} {pos}", h(to))
-            }
+    );
+    match d.verdict {
+        Verdict::Held if torques.holds_alone() => format!(
+            "held (travel {:.2} {pos}; residual {:.1} {torque} < breakaway {:.1} {torque})",
+            h(d.largest_travel),
+            torques.residual_torque.abs(),
+            torques.breakaway_torque
         ),
-        Category0Outcome::Falls {
-            to,
-            onto_end_stop: true,
-            peak_speed,
-        } => format!(
-            "falls{after} onto its end stop at {:.1} {pos} (up to {:.0} {pos}/s)",
-            h(to),
-            h(peak_speed)
-        ),
-        Category0Outcome::Falls { to, peak_speed, .. } => format!(
-            "falls{after} to about {:.1} {pos} (up to {:.0} {pos}/s)",
-            h(to),
-            h(peak_speed)
-        ),
+        Verdict::Held => format!("held (travel {:.2} {pos})", h(d.largest_travel)),
+        Verdict::Sinks => format!("sinks {moved}"),
+        Verdict::Falls => format!("falls {moved}"),
     }
 }
 
-/// The whole judgement as JSON: robot, patient, posture, per joint hold and outcome.
+/// The whole prediction as JSON: robot, patient, posture, per joint hold and outcome (positions
+/// and speeds in the joint's human unit, `unit`).
 pub fn report(loaded: &LoadedConfig) -> Value {
     let robot = &loaded.robot;
     let patient = loaded.config.patient.model();
     let q = raised_posture(robot);
-    let after = after_category0(&robot.with_patient(&patient), &q);
+    let torques = unpowered_torques(&robot.with_patient(&patient), &q);
+    let d = descent(loaded);
     let joints: Vec<Value> = robot
         .joints
         .iter()
-        .zip(&after)
+        .zip(d.joints.iter().zip(&torques))
         .enumerate()
-        .map(|(j, (joint, a))| {
+        .map(|(j, (joint, (a, t)))| {
             let h = |v: f64| to_human(joint.kind, v);
-            let (kind, sink, terminal, to, onto_stop, peak) = match a.outcome {
-                Category0Outcome::Held { sink } => ("held", Some(h(sink)), None, None, None, None),
-                Category0Outcome::Sinks {
-                    terminal_speed,
-                    to,
-                    onto_end_stop,
-                } => (
-                    "sinks",
-                    None,
-                    Some(h(terminal_speed)),
-                    Some(h(to)),
-                    Some(onto_end_stop),
-                    None,
-                ),
-                Category0Outcome::Falls {
-                    to,
-                    onto_end_stop,
-                    peak_speed,
-                } => (
-                    "falls",
-                    None,
-                    None,
-                    Some(h(to)),
-                    Some(onto_end_stop),
-                    Some(h(peak_speed)),
-                ),
-            };
             let hold = match joint.actuator.unpowered_hold {
                 UnpoweredHold::Nothing => json!({"kind": "none"}),
                 UnpoweredHold::Brake {
@@ -179,17 +170,17 @@ pub fn report(loaded: &LoadedConfig) -> Value {
                 "unit": units(joint.kind).0,
                 "hold": hold,
                 "posture": h(q[j]),
-                "residual_torque": a.residual_torque,
-                "breakaway_torque": a.breakaway_torque,
-                "damping": a.damping,
-                "category0": kind,
-                "set_off_by_others": a.set_off_by_others,
-                "sink": sink,
-                "terminal_speed": terminal,
-                "to": to,
-                "onto_end_stop": onto_stop,
-                "peak_speed": peak,
-                "text": outcome_text(robot, j, a),
+                "start": h(a.start),
+                "end": h(a.end),
+                "largest_travel": h(a.largest_travel),
+                "peak_speed": h(a.peak_speed),
+                "end_stop_impact_speed": a.end_stop_impact_speed.map(h),
+                "onto_end_stop": rests_on_end_stop(robot, j, a),
+                "category0": a.verdict.as_str(),
+                "residual_torque": t.residual_torque,
+                "breakaway_torque": t.breakaway_torque,
+                "damping": t.damping,
+                "text": outcome_text(robot, j, a, t),
             })
         })
         .collect();
@@ -197,15 +188,16 @@ pub fn report(loaded: &LoadedConfig) -> Value {
         "robot": robot.name,
         "robot_file": loaded.robot_path.display().to_string(),
         "patient": {"height_m": patient.height_m, "mass_kg": patient.mass_kg},
+        "watched_s": d.watched_s,
+        "at_rest": d.at_rest,
         "joints": joints,
     })
 }
 
 /// `exoctl model [--json]`.
 pub fn run(loaded: &LoadedConfig, json: bool) -> Result<i32> {
-    let report = report(loaded);
     if json {
-        exoctl::outln!("{}", serde_json::to_string(&report)?);
+        exoctl::outln!("{}", serde_json::to_string(&report(loaded))?);
         return Ok(0);
     }
     let robot = &loaded.robot;
@@ -217,21 +209,34 @@ pub fn run(loaded: &LoadedConfig, json: bool) -> Result<i32> {
         patient.mass_kg
     );
     let q = raised_posture(robot);
-    let after = after_category0(&robot.with_patient(&patient), &q);
-    for (j, (joint, a)) in robot.joints.iter().zip(&after).enumerate() {
-        let (pos, torque) = units(joint.kind);
+    let torques = unpowered_torques(&robot.with_patient(&patient), &q);
+    let d = descent(loaded);
+    for (j, (joint, (a, t))) in robot
+        .joints
+        .iter()
+        .zip(d.joints.iter().zip(&torques))
+        .enumerate()
+    {
+        let (pos, _) = units(joint.kind);
         exoctl::outln!(
-            "  {:<20} at {:>6.1} {pos}: without power {}; residual {:.1} {torque} against {:.1}: {}",
+            "  {:<20} at {:>6.1} {pos}: without power {}: {}",
             joint.name,
             to_human(joint.kind, q[j]),
             hold_text(robot, j),
-            a.residual_torque.abs(),
-            a.breakaway_torque,
-            outcome_text(robot, j, a)
+            outcome_text(robot, j, a, t)
         );
     }
     exoctl::outln!(
-        "  (quasi-static, per joint: robot_model::after_category0; the plant and the campaign measure the coupled motion)"
+        "  {} after {:.2} s of the simulated plant's unpowered dynamics (sim_plant::category0: \
+         coupled joints, spring, friction, holds, end stops; at rest = every joint under {} \
+         deg/s for {:.0} ms, watched at most {:.0} s); held = travel within {} deg, sinks = never \
+         faster than the joint's therapy speed, falls = faster",
+        if d.at_rest { "at rest" } else { "STILL MOVING" },
+        d.watched_s,
+        REST_SPEED_DEG_S,
+        REST_HOLD_S * 1e3,
+        MAX_WATCH_S,
+        HELD_TRAVEL_DEG
     );
     Ok(0)
 }

@@ -104,7 +104,7 @@ pub use plausible::{
     DERIVED_RANGES, PLAUSIBLE_RANGES, PlausibleRange, RangeApplies, plausible_range,
 };
 pub use rng::SplitMix64;
-pub use unpowered::{Category0Outcome, JointAfterCategory0, after_category0};
+pub use unpowered::{UnpoweredTorques, unpowered_torques};
 
 /// Joints in the largest robot supported (equals `ipc_types::MAX_JOINTS`).
 pub const MAX_JOINTS: usize = 8;

@@ -1,16 +1,13 @@
-//! What a category 0 stop does to a raised arm: the pure per-joint judgement, and the braked
-//! ARMin III variant.
-
-use std::path::Path;
+//! The unpowered torques of a raised arm (the quasi-static check), and the braked ARMin III
+//! variant.
 
 use super::util::{armin3, armin3_text, deg, robots_dir};
-use crate::{Category0Outcome, Patient, Robot, UnpoweredHold, after_category0};
+use crate::{Patient, Robot, UnpoweredHold, UnpoweredTorques, unpowered_torques};
 
 const PATIENT: Patient = Patient {
     height_m: 1.70,
     mass_kg: 70.0,
 };
-const DEG: f64 = std::f64::consts::PI / 180.0;
 
 fn armin3_brakes() -> Robot {
     Robot::load(&robots_dir().join("armin3_brakes.toml")).unwrap()
@@ -42,56 +39,25 @@ fn worst_residual(r: &Robot) -> [f64; 4] {
 }
 
 #[test]
-fn armin3s_raised_arm_falls_onto_the_elevation_stop_and_takes_the_elbow_with_it() {
-    let r = armin3().with_patient(&PATIENT);
-    let after = after_category0(&r, &raised());
-    let stop = r.joints[0].limits.stop_min;
-    match after[0].outcome {
-        Category0Outcome::Falls {
-            to,
-            onto_end_stop: true,
-            peak_speed,
-        } => {
-            assert_eq!(to, stop);
-            // The plant measures about 139 deg/s at the stop; the bound neglects viscous friction.
-            assert!(
-                (130.0 * DEG..170.0 * DEG).contains(&peak_speed),
-                "{} deg/s",
-                peak_speed / DEG
-            );
-        }
-        other => panic!("elevation: {other:?}"),
-    }
-    assert!(after[0].residual_torque < -after[0].breakaway_torque);
-    // The elbow holds in the posture (1.05 Nm against 1.2 Nm) but not once the elevation drops.
-    assert!(after[3].residual_torque.abs() < after[3].breakaway_torque);
-    assert!(after[3].set_off_by_others, "{:?}", after[3]);
-    assert!(matches!(after[3].outcome, Category0Outcome::Falls { .. }));
-    // Plane of elevation (vertical axis) and internal rotation (1:435 friction) hold.
-    for j in [1, 2] {
-        assert_eq!(
-            after[j].outcome,
-            Category0Outcome::Held { sink: 0.0 },
-            "{j}"
-        );
-    }
-}
-
-#[test]
-fn the_braked_variant_holds_the_raised_arm_after_the_brakes_engagement_sink() {
-    let r = armin3_brakes().with_patient(&PATIENT);
-    let after = after_category0(&r, &raised());
-    for (j, a) in after.iter().enumerate() {
-        let Category0Outcome::Held { sink } = a.outcome else {
-            panic!("joint {j}: {a:?}");
-        };
-        assert!(!a.set_off_by_others);
-        // 20 ms of engagement: a fraction of a degree before the brake catches the arm.
-        assert!(sink < 1.0 * DEG, "joint {j} sinks {} deg", sink / DEG);
-        if j == 0 {
-            assert!(sink > 0.01 * DEG, "the engagement time is accounted for");
-        }
-    }
+fn in_the_raised_posture_the_elevation_breaks_away_and_the_elbow_holds_alone() {
+    // Quasi-static only: the elbow holds while the elevation stands still (1.05 Nm against
+    // 1.2 Nm); the integration (sim_plant::category0) shows it falls with the elevation.
+    let t = unpowered_torques(&armin3().with_patient(&PATIENT), &raised());
+    assert_eq!(t.len(), 4);
+    assert!(t[0].residual_torque < -t[0].breakaway_torque, "{:?}", t[0]);
+    assert!(!t[0].holds_alone());
+    assert!(t[3].holds_alone(), "{:?}", t[3]);
+    assert!(
+        (t[3].residual_torque.abs() - 1.05).abs() < 0.05,
+        "{:?}",
+        t[3]
+    );
+    // The braked variant's brakes add to the breakaway torque.
+    let b = unpowered_torques(&armin3_brakes().with_patient(&PATIENT), &raised());
+    assert!((b[0].breakaway_torque - t[0].breakaway_torque - 36.0).abs() < 1e-9);
+    assert!((b[3].breakaway_torque - t[3].breakaway_torque - 10.0).abs() < 1e-9);
+    assert!(b.iter().all(UnpoweredTorques::holds_alone), "{b:?}");
+    assert_eq!(b[0].residual_torque, t[0].residual_torque);
 }
 
 #[test]
@@ -112,61 +78,6 @@ fn the_variants_brakes_exceed_the_worst_residual_torque_over_the_range_of_motion
         );
         assert_eq!(a.brake_engagement_time_s(), 0.02);
     }
-}
-
-#[test]
-fn dynamic_braking_sinks_at_its_terminal_speed_and_a_weak_brake_falls() {
-    let text = armin3_text().replace(
-        "unpowered_hold = \"none\"",
-        "unpowered_hold = \"dynamic_braking\"",
-    );
-    let r = Robot::from_toml_str(&text, Path::new("robots/edited.toml"))
-        .unwrap()
-        .with_patient(&PATIENT);
-    let after = after_category0(&r, &raised());
-    match after[0].outcome {
-        Category0Outcome::Sinks {
-            terminal_speed, to, ..
-        } => {
-            // Down to (about) the stop: the spring holds it a little above it.
-            assert!(to < 50.0 * DEG, "{} deg", to / DEG);
-            // Residual at most 23.9 Nm minus 0.95 Nm breakaway over 24.8 Nm s/rad.
-            let bound = (23.9 - 0.95) / after[0].damping;
-            assert!((24.7..24.9).contains(&after[0].damping));
-            assert!(
-                terminal_speed > 0.0 && terminal_speed <= bound,
-                "{} deg/s",
-                terminal_speed / DEG
-            );
-            // The plant's own test: under 40 deg/s.
-            assert!(
-                terminal_speed < 40.0 * DEG,
-                "{} deg/s",
-                terminal_speed / DEG
-            );
-        }
-        other => panic!("elevation: {other:?}"),
-    }
-    // A brake below the residual slips: the arm falls, slower than without it.
-    let text = armin3_text().replacen(
-        "unpowered_hold = \"none\"",
-        "unpowered_hold = \"brake\"\nbrake_torque_nm = 5.0",
-        1,
-    );
-    let weak = Robot::from_toml_str(&text, Path::new("robots/edited.toml"))
-        .unwrap()
-        .with_patient(&PATIENT);
-    let (
-        Category0Outcome::Falls { peak_speed: w, .. },
-        Category0Outcome::Falls { peak_speed: n, .. },
-    ) = (
-        after_category0(&weak, &raised())[0].outcome,
-        after_category0(&armin3().with_patient(&PATIENT), &raised())[0].outcome,
-    )
-    else {
-        panic!("both fall");
-    };
-    assert!(w < n, "{w} vs {n}");
 }
 
 #[test]

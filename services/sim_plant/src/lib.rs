@@ -94,6 +94,7 @@
 // Per-joint arrays are indexed in parallel (state, constants, outputs): index loops read best.
 #![allow(clippy::needless_range_loop)]
 
+pub mod category0;
 pub mod cycle;
 mod faults;
 mod ft;
