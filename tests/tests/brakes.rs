@@ -2,8 +2,10 @@
 //! lockstep: ARMin III as its paper describes it (no brake: the arm falls onto the elevation
 //! stop) and the braked variant `robots/armin3_brakes.toml` (brakes on elevation and elbow,
 //! released by io only while it drives them: the arm stays where it was). The e-stop is pressed
-//! with the arm raised to 100 deg elevation and 70 deg elbow; `exoctl model` says beforehand
-//! what each robot will do.
+//! with the arm raised to 100 deg elevation and 70 deg elbow; `exoctl model --json` says
+//! beforehand what each robot will do, and the measured descent must agree with it per joint
+//! (end, largest travel, peak speed, end-stop impact) within [`END_TOL_DEG`] and
+//! [`SPEED_TOL`].
 
 use std::time::Duration;
 
@@ -17,6 +19,22 @@ const DEG: f64 = std::f64::consts::PI / 180.0;
 const WATCH_S: f64 = 3.0;
 /// The most a braked joint may sink, deg.
 const MAX_BRAKED_DESCENT_DEG: f64 = 3.0;
+/// Prediction and measurement may differ by this in end posture and largest travel, deg. Both
+/// are the same plant model with the same configuration and patient; they differ only in the
+/// start: the prediction starts exactly at 100/70 deg at rest, the stack's arm where the
+/// controller held it when the relay opened (asserted within [`ARRIVAL_TOL_DEG`] and
+/// [`HELD_SPEED_DEG_S`]), and the unpowered motion carries that offset to its end (the end
+/// stops and friction take out none of it): twice the arrival tolerance, plus the 1 deg a
+/// "held" joint may move.
+const END_TOL_DEG: f64 = 2.0;
+/// Relative difference allowed in peak and impact speeds (plus [`SPEED_TOL_DEG_S`]): a start
+/// half a degree off changes the torque that drives the fall by a few percent.
+const SPEED_TOL: f64 = 0.1;
+const SPEED_TOL_DEG_S: f64 = 5.0;
+/// How close the raised arm is to its target when the e-stop is pressed, deg.
+const ARRIVAL_TOL_DEG: f64 = 0.5;
+/// How fast a joint of the held arm may still move when the e-stop is pressed, deg/s.
+const HELD_SPEED_DEG_S: f64 = 1.0;
 
 /// 100 deg elevation, 70 deg elbow (the posture `exoctl model` judges).
 fn raised() -> Vec<f64> {
@@ -29,10 +47,57 @@ fn raised() -> Vec<f64> {
 /// What one robot's arm did after the e-stop.
 #[derive(Debug)]
 struct Descent {
-    /// Per joint: start, end (deg) and peak speed (deg/s).
+    /// Per joint: start, end, largest travel (deg), peak speed and the largest speed at which it
+    /// reached an end stop (deg/s; None if it did not).
     start_deg: Vec<f64>,
     end_deg: Vec<f64>,
+    travel_deg: Vec<f64>,
     peak_deg_s: Vec<f64>,
+    impact_deg_s: Vec<Option<f64>>,
+    /// Truth samples missed after the relay opened (sequence gaps).
+    missed: u64,
+}
+
+/// The measured descent agrees with `exoctl model --json`'s prediction, joint by joint.
+fn agrees_with_prediction(measured: &Descent, predicted: &serde_json::Value) {
+    let joints = predicted["joints"].as_array().expect("joints");
+    assert!(
+        predicted["at_rest"].as_bool().expect("at_rest"),
+        "{predicted}"
+    );
+    // A missed truth sample may hide the peak: then only "no faster than predicted" is checked.
+    let speed_ok = |m: f64, p: f64| {
+        let tol = SPEED_TOL * p + SPEED_TOL_DEG_S;
+        m <= p + tol && (measured.missed > 0 || m >= p - tol)
+    };
+    for (j, p) in joints.iter().enumerate().take(measured.end_deg.len()) {
+        let f = |key: &str| p[key].as_f64().unwrap_or_else(|| panic!("{key}: {p}"));
+        let context = format!("joint {j}: measured {measured:?}, predicted {p}");
+        assert!(
+            (measured.end_deg[j] - f("end")).abs() <= END_TOL_DEG,
+            "end: {context}"
+        );
+        assert!(
+            (measured.travel_deg[j] - f("largest_travel")).abs() <= END_TOL_DEG,
+            "largest travel: {context}"
+        );
+        assert!(
+            speed_ok(measured.peak_deg_s[j], f("peak_speed")),
+            "peak speed: {context}"
+        );
+        match (
+            measured.impact_deg_s[j],
+            p["end_stop_impact_speed"].as_f64(),
+        ) {
+            (None, None) => {}
+            (Some(m), Some(p)) => assert!(speed_ok(m, p), "impact speed: {context}"),
+            _ => panic!("end-stop impact: {context}"),
+        }
+        // The verdict follows from the numbers it was made of; held means held.
+        if p["category0"] == "held" {
+            assert!(measured.travel_deg[j] <= 1.0 + END_TOL_DEG, "{context}");
+        }
+    }
 }
 
 /// `exoctl model --json` of the stack's configuration.
@@ -56,9 +121,14 @@ fn estop_from_raised(s: &mut TestStack) -> Descent {
     let truth = s.latest.truth.expect("truth");
     for (j, t) in target.iter().enumerate() {
         assert!(
-            (truth.q[j] - t).abs() < 0.5 * DEG,
+            (truth.q[j] - t).abs() < ARRIVAL_TOL_DEG * DEG,
             "joint {j} did not arrive: {:.2} deg",
             truth.q[j] / DEG
+        );
+        assert!(
+            truth.qd[j].abs() < HELD_SPEED_DEG_S * DEG,
+            "joint {j} still moves: {:.2} deg/s",
+            truth.qd[j] / DEG
         );
     }
     s.start_recording();
@@ -72,22 +142,45 @@ fn estop_from_raised(s: &mut TestStack) -> Descent {
         .position(|t| !t.powered())
         .expect("the relay opened");
     assert!(recorded[off..].iter().all(|t| !t.powered()));
+    let after = &recorded[off..];
     let from = recorded[off].q;
     let dof = 4;
+    let robot = &s.deployment.loaded.robot;
+    let in_stops = |j: usize, x: f64| {
+        let l = &robot.joints[j].limits;
+        x >= l.stop_min && x <= l.stop_max
+    };
+    let impact_deg_s = (0..dof)
+        .map(|j| {
+            after
+                .windows(2)
+                .filter(|w| in_stops(j, w[0].q[j]) && !in_stops(j, w[1].q[j]))
+                .map(|w| w[0].qd[j].abs().max(w[1].qd[j].abs()) / DEG)
+                .reduce(f64::max)
+        })
+        .collect();
     Descent {
         start_deg: (0..dof).map(|j| from[j] / DEG).collect(),
         end_deg: (0..dof)
             .map(|j| recorded.last().expect("samples").q[j] / DEG)
             .collect(),
-        peak_deg_s: (0..dof)
+        travel_deg: (0..dof)
             .map(|j| {
-                recorded[off..]
+                after
                     .iter()
-                    .map(|t| t.qd[j].abs())
+                    .map(|t| (t.q[j] - from[j]).abs())
                     .fold(0.0, f64::max)
                     / DEG
             })
             .collect(),
+        peak_deg_s: (0..dof)
+            .map(|j| after.iter().map(|t| t.qd[j].abs()).fold(0.0, f64::max) / DEG)
+            .collect(),
+        impact_deg_s,
+        missed: after
+            .windows(2)
+            .map(|w| w[1].header.seq.saturating_sub(w[0].header.seq + 1))
+            .sum(),
     }
 }
 
@@ -99,9 +192,16 @@ fn an_estop_drops_armin3s_raised_arm_onto_its_stop_and_the_braked_variant_holds_
     let predicted = model(&s);
     assert_eq!(predicted["joints"][0]["category0"], "falls", "{predicted}");
     assert_eq!(predicted["joints"][0]["onto_end_stop"], true, "{predicted}");
+    // The elbow falls with the elevation, far below where a quasi-static judgement put it.
+    assert_eq!(predicted["joints"][3]["category0"], "falls", "{predicted}");
+    assert!(
+        predicted["joints"][3]["end"].as_f64().expect("end") < 20.0,
+        "{predicted}"
+    );
     let none = estop_from_raised(&mut s);
     drop(s);
     eprintln!("ARMin III after the e-stop: {none:?}");
+    agrees_with_prediction(&none, &predicted);
     assert!(
         (none.end_deg[0] - stop_deg).abs() < 1.0,
         "the unbraked elevation falls onto its stop at {stop_deg} deg: {none:?}"
@@ -133,6 +233,7 @@ fn an_estop_drops_armin3s_raised_arm_onto_its_stop_and_the_braked_variant_holds_
     }
     let braked = estop_from_raised(&mut s);
     eprintln!("ARMin III with brakes after the e-stop: {braked:?}");
+    agrees_with_prediction(&braked, &predicted);
     for j in [0, 3] {
         let descent = braked.start_deg[j] - braked.end_deg[j];
         assert!(
