@@ -112,7 +112,9 @@ pub fn outcome_text(
     let joint = &robot.joints[j];
     let (pos, torque) = units(joint.kind);
     let h = |v: f64| to_human(joint.kind, v);
-    let onto = if rests_on_end_stop(robot, j, d) {
+    let onto = if d.still_moving {
+        "still moving after the watch, at"
+    } else if rests_on_end_stop(robot, j, d) {
         "onto its end stop at"
     } else {
         "to"
@@ -176,6 +178,7 @@ pub fn report(loaded: &LoadedConfig) -> Value {
                 "peak_speed": h(a.peak_speed),
                 "end_stop_impact_speed": a.end_stop_impact_speed.map(h),
                 "onto_end_stop": rests_on_end_stop(robot, j, a),
+                "still_moving": a.still_moving,
                 "category0": a.verdict.as_str(),
                 "residual_torque": t.residual_torque,
                 "breakaway_torque": t.breakaway_torque,

@@ -60,6 +60,9 @@ pub struct JointDescent {
     /// Largest speed at which it reached one of its end stops (the speed in the last sample
     /// before contact or the first in contact, whichever is larger); None if it never did.
     pub end_stop_impact_speed: Option<f64>,
+    /// True if it was not still at the end of the watch (moving at [`REST_SPEED_DEG_S`] or
+    /// faster): `end` is then where it was after [`MAX_WATCH_S`], not where it comes to rest.
+    pub still_moving: bool,
     /// The verdict.
     pub verdict: Verdict,
 }
@@ -113,6 +116,7 @@ pub fn after_category0(
             largest_travel: 0.0,
             peak_speed: 0.0,
             end_stop_impact_speed: None,
+            still_moving: false,
             verdict: Verdict::Held,
         })
         .collect();
@@ -138,7 +142,8 @@ pub fn after_category0(
                 d.end_stop_impact_speed =
                     Some(d.end_stop_impact_speed.map_or(impact, |s| s.max(impact)));
             }
-            all_still &= w.abs() < REST_SPEED_DEG_S * unit(robot.joints[j].kind);
+            d.still_moving = w.abs() >= REST_SPEED_DEG_S * unit(robot.joints[j].kind);
+            all_still &= !d.still_moving;
         }
         still_for = if all_still { still_for + 1 } else { 0 };
         if still_for >= rest_cycles {

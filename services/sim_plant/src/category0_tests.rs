@@ -43,6 +43,7 @@ fn armin3s_raised_arm_falls_onto_the_elevation_stop_and_the_elbow_falls_with_it(
     let d = stop(&r);
     assert!(d.at_rest, "{d:?}");
     assert!(d.watched_s < MAX_WATCH_S, "{d:?}");
+    assert!(d.joints.iter().all(|a| !a.still_moving), "{d:?}");
     let (e, el) = (&d.joints[0], &d.joints[3]);
     assert_eq!(e.verdict, Verdict::Falls, "{d:?}");
     let stop_min = r.joints[0].limits.stop_min;
@@ -113,6 +114,8 @@ fn with_dynamic_braking_the_arm_sinks_no_faster_than_its_terminal_speed() {
     }
     let e = &d.joints[0];
     assert_eq!(e.verdict, Verdict::Sinks, "{d:?}");
+    // Slowly enough that it still sinks after the watch, and says so.
+    assert!(!d.at_rest && e.still_moving, "{d:?}");
     assert!(
         e.largest_travel > 10.0 * DEG,
         "it sinks, it is not held: {d:?}"
