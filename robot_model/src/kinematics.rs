@@ -62,31 +62,3 @@ pub(crate) fn chain_frames(robot: &Robot, q: &JointVector) -> ChainFrames {
     }
     out
 }
-
-/// Geometric Jacobian of a point fixed on `link` (at `offset` in its link frame): per joint
-/// index, the point's linear velocity and the link's angular velocity (base frame) per unit
-/// joint speed. Joints that do not carry `link` (after it in chain order) have zero columns.
-pub(crate) fn point_jacobian(
-    robot: &Robot,
-    q: &JointVector,
-    link: usize,
-    offset: DVec3,
-) -> [(DVec3, DVec3); MAX_JOINTS] {
-    let mut columns = [(DVec3::ZERO, DVec3::ZERO); MAX_JOINTS];
-    if link >= robot.dof().min(MAX_JOINTS) {
-        return columns;
-    }
-    let cf = chain_frames(robot, q);
-    let point = cf.frames[link].transform_point3(offset);
-    for &j in &robot.chain_order {
-        let z = cf.axis_dir[j];
-        columns[j] = match robot.joints[j].kind {
-            JointKind::Revolute => (z.cross(point - cf.axis_point[j]), z),
-            JointKind::Prismatic => (z, DVec3::ZERO),
-        };
-        if j == link {
-            break;
-        }
-    }
-    columns
-}

@@ -647,46 +647,6 @@ impl Robot {
         frames[point.link].transform_point3(point.offset_m)
     }
 
-    /// Geometric Jacobian of a point fixed on link `link` at `offset_m` (link frame): per joint
-    /// index, (linear velocity of the point, angular velocity of the link) in the base frame per
-    /// unit joint speed (rad/s, m/s). Zero for joints after `link` in chain order and for a
-    /// `link` that is not a joint index.
-    pub fn point_jacobian(
-        &self,
-        q: &JointVector,
-        link: usize,
-        offset_m: DVec3,
-    ) -> [(DVec3, DVec3); MAX_JOINTS] {
-        kinematics::point_jacobian(self, q, link, offset_m)
-    }
-
-    /// Joint torques (forces for prismatic joints), Nm (N), that a wrench applied to the robot
-    /// at F/T sensor `sensor` produces: `tau = J^T [f; m]` with the sensor origin's Jacobian.
-    /// `wrench` is the sensor's reading [fx, fy, fz, tx, ty, tz] (N, Nm) in its own axes (those
-    /// of the carrying link's frame), the force and torque applied to the robot at its origin.
-    /// Zero for an unknown sensor.
-    pub fn ft_joint_torque(
-        &self,
-        q: &JointVector,
-        sensor: usize,
-        wrench: &[f64; 6],
-    ) -> JointVector {
-        let mut tau = [0.0; MAX_JOINTS];
-        let Some(s) = self.ft_sensors.get(sensor) else {
-            return tau;
-        };
-        let Some(frame) = self.link_frames(q).get(s.link).copied() else {
-            return tau;
-        };
-        let force = frame.matrix3 * DVec3::new(wrench[0], wrench[1], wrench[2]);
-        let moment = frame.matrix3 * DVec3::new(wrench[3], wrench[4], wrench[5]);
-        let jacobian = self.point_jacobian(q, s.link, s.position_m);
-        for (t, (v, w)) in tau.iter_mut().zip(jacobian.iter()).take(self.dof()) {
-            *t = v.dot(force) + w.dot(moment);
-        }
-        tau
-    }
-
     /// End point (hand grip) in the base frame, m.
     pub fn end_point(&self, q: &JointVector) -> DVec3 {
         self.point_position(q, &self.end_point)

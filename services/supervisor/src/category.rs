@@ -3,29 +3,6 @@
 //! the relay only at rest. ARMin III has no brake: a category 0 stop with the arm raised lets
 //! it fall, so category 1 is chosen wherever the drives and a trustworthy position channel
 //! remain, and category 0 wherever they may not (SAFETY.md, stop categories).
-//!
-//! # Over-force and collision: who pushed
-//!
-//! Both are category 1 only when attributed to the patient. One rule ([`judge`]) decides on a
-//! set of external joint torques: the robot is not pushing into the patient when, on every
-//! joint where the torque is significant (above the joint's soft collision limit), it does not
-//! oppose the joint's motion or its reference speed (or the joint is still) and the command is
-//! not saturated. A collision is judged on the observer's estimate ([`attribute_collision`]).
-//! An over-force trips before the observer (its lag, about 5 ms) shows anything, so it is
-//! judged on the cuff wrenches themselves, mapped to joint torques `tau = J^T w` at each
-//! sensor's origin with the robot file's kinematics, and the observer must not object where it
-//! is already significant ([`attribute_over_force`]).
-//!
-//! What the rule cannot tell apart (both attributed to the patient, category 1): a spasm
-//! against a held arm and a command that presses a still arm into the patient with a still
-//! reference below saturation (a hold point offset into the patient, or the first cycles of a
-//! position error pushed into the patient before the command saturates); a patient pushing
-//! the arm the way a runaway command drives it (left to the overspeed, range and tracking
-//! checks). What it blames on the robot although the patient may have caused it (category 0):
-//! a push met by a saturated command, a force through the joint axes (no significant joint
-//! torque), a spasm against an arm the reference moves against it. The cuff torques are only
-//! as good as the sensors' declared frames and tare (the passive arm's weight is tared for
-//! one posture).
 
 use ipc_types::{FaultCode, MAX_JOINTS, NO_JOINT};
 
@@ -125,29 +102,20 @@ pub(crate) struct JointInteraction {
     pub(crate) significant: f64,
 }
 
-/// What one source of joint torques (the observer's estimate, or the cuff wrench mapped to the
-/// joints) says about who pushes.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub(crate) enum Judgement {
-    /// No joint's torque is significant: this source confirms nothing.
-    Unconfirmed,
-    /// Every significant joint passes the rule ([`judge`]): not the robot pushing.
-    Patient,
-    /// Some significant joint fails it: the robot may be pushing.
-    Robot,
-}
-
-/// The attribution rule on one source of external joint torques (`tau_ext` of each joint).
-/// The robot is not driving into the patient when, for every joint whose external torque is
-/// significant, the external torque does not oppose the joint's motion (`tau_ext * qd >= 0`:
-/// the patient pushes the arm the way it moves, or the arm yields to the push) or the joint is
-/// nearly still (|qd| below `still_speed`), the controller's reference does not move the joint
-/// against it either (`tau_ext * qd_ref >= 0` or |qd_ref| below `still_speed`: a trajectory
-/// pushing a blocked arm on into the patient), and the command is not saturated there.
-/// Otherwise (the arm moves against the external torque, as a runaway command pushing into
-/// the patient does; a saturated command; a non-finite value) the robot is blamed; with no
-/// significant joint the source confirms nothing.
-pub(crate) fn judge(joints: &[JointInteraction], still_speed: f64) -> Judgement {
+/// Attribution of an over-force or a collision. The robot is not driving into the patient
+/// when, for every joint whose external torque estimate is significant, the external torque
+/// does not oppose the joint's motion (`tau_ext * qd >= 0`: the patient pushes the arm the way
+/// it moves, or the arm yields to the push) or the joint is nearly still (|qd| below
+/// `still_speed`), the controller's reference does not move the joint against it either
+/// (`tau_ext * qd_ref >= 0` or |qd_ref| below `still_speed`: a trajectory pushing a blocked arm
+/// on into the patient), and the command is not saturated there. Otherwise (the arm moves against
+/// the external torque, as a runaway command pushing into the patient does; a saturated
+/// command; or no joint with a significant estimate, so the observer cannot confirm
+/// anything) the robot is blamed. What it cannot tell apart: a spasm against a held arm and a
+/// faulty command that pushes a still arm into the patient with a still reference (a hold
+/// point offset into the patient) below saturation look the same; both are attributed to the
+/// patient.
+pub(crate) fn attribute(joints: &[JointInteraction], still_speed: f64) -> Attribution {
     let mut significant = false;
     for j in joints.iter().take(MAX_JOINTS) {
         // A non-finite estimate is significant (and blamed on the robot below).
@@ -160,62 +128,13 @@ pub(crate) fn judge(joints: &[JointInteraction], still_speed: f64) -> Judgement 
             j.tau_ext * j.reference_speed >= 0.0 || j.reference_speed.abs() < still_speed;
         let finite = j.tau_ext.is_finite() && j.speed.is_finite() && j.reference_speed.is_finite();
         if !along || !reference_along || j.saturated || !finite {
-            return Judgement::Robot;
+            return Attribution::Robot;
         }
     }
     if significant {
-        Judgement::Patient
+        Attribution::Patient
     } else {
-        Judgement::Unconfirmed
-    }
-}
-
-/// Attribution of a collision (the observer's estimate over its hard limit): the patient's
-/// only when the observer's estimate, by [`judge`], says so. What it cannot tell apart: a
-/// spasm against a held arm and a faulty command that pushes a still arm into the patient
-/// with a still reference (a hold point offset into the patient) below saturation look the
-/// same; both are attributed to the patient.
-pub(crate) fn attribute_collision(observer: &[JointInteraction], still_speed: f64) -> Attribution {
-    match judge(observer, still_speed) {
-        Judgement::Patient => Attribution::Patient,
-        Judgement::Unconfirmed | Judgement::Robot => Attribution::Robot,
-    }
-}
-
-/// Attribution of an over-force (a cuff F/T sensor over its hard limit). The cuff sensors
-/// measure the wrench the patient applies to the robot directly, without the observer's lag
-/// (over_force trips about 5 ms before the observer shows a push), so the rule of [`judge`]
-/// is applied to the joint torques of the cuff wrenches, `tau = J^T w` at each sensor's
-/// origin (`cuff`); the observer's estimate must not object (where it is significant it must
-/// agree that it is not the robot pushing; where it is not yet significant it is silent).
-/// Both must hold: the patient's only when the cuff torques say Patient and the observer does
-/// not say Robot.
-///
-/// What it still cannot tell apart:
-/// - A spasm against a held arm and a faulty command that presses a still arm into the
-///   patient with a still reference (a hold point offset into the patient), below saturation:
-///   the cuff sees the patient resist in both; both are attributed to the patient.
-/// - A patient who pushes the arm the way a runaway command also drives it: the cuff torque
-///   is along the motion (the arm yields) in both, so it is attributed to the patient; the
-///   runaway itself is left to the overspeed, range and tracking checks. (A runaway dragging
-///   the patient's arm shows at the cuff as a torque against the motion: the robot's.)
-/// - Within the first cycles of a push the arm has not yet moved: a reference that stands
-///   still while the command's torque rises against the cuff (a position error pushed into
-///   the patient) looks like a spasm against the hold until the command saturates.
-/// - The cuff wrench maps to joint torques through the model's kinematics at the
-///   supervisor's own position: a sensor mounted or calibrated off its declared frame, or a
-///   tare that holds for another posture (the passive arm's weight), shifts the joint torques
-///   (the significance threshold, the joint's soft collision limit, absorbs small errors).
-/// - A force through the joint axes (no significant joint torque, e.g. a radial squeeze of
-///   the cuff) confirms nothing: it is the robot's (category 0).
-pub(crate) fn attribute_over_force(
-    cuff: &[JointInteraction],
-    observer: &[JointInteraction],
-    still_speed: f64,
-) -> Attribution {
-    match (judge(cuff, still_speed), judge(observer, still_speed)) {
-        (Judgement::Patient, Judgement::Patient | Judgement::Unconfirmed) => Attribution::Patient,
-        _ => Attribution::Robot,
+        Attribution::Robot
     }
 }
 
@@ -301,16 +220,16 @@ mod tests {
         let still = 0.05;
         // The patient pushes the arm the way it moves (it yields to a spasm).
         assert_eq!(
-            attribute_collision(&[joint(20.0, 0.3, false), joint(1.0, -0.5, false)], still),
+            attribute(&[joint(20.0, 0.3, false), joint(1.0, -0.5, false)], still),
             Attribution::Patient
         );
         assert_eq!(
-            attribute_collision(&[joint(-20.0, -0.3, false)], still),
+            attribute(&[joint(-20.0, -0.3, false)], still),
             Attribution::Patient
         );
         // A push against a nearly still arm (a spasm against the hold).
         assert_eq!(
-            attribute_collision(&[joint(-20.0, 0.01, false)], still),
+            attribute(&[joint(-20.0, 0.01, false)], still),
             Attribution::Patient
         );
     }
@@ -320,12 +239,12 @@ mod tests {
         let still = 0.05;
         // The arm moves against the external torque: a command driving into the patient.
         assert_eq!(
-            attribute_collision(&[joint(-20.0, 0.3, false)], still),
+            attribute(&[joint(-20.0, 0.3, false)], still),
             Attribution::Robot
         );
         // One significant joint against the motion is enough.
         assert_eq!(
-            attribute_collision(&[joint(20.0, 0.3, false), joint(20.0, -0.3, false)], still),
+            attribute(&[joint(20.0, 0.3, false), joint(20.0, -0.3, false)], still),
             Attribution::Robot
         );
         // A blocked arm the reference drives on into the external torque.
@@ -333,79 +252,21 @@ mod tests {
             reference_speed: 0.4,
             ..joint(-20.0, 0.0, false)
         };
-        assert_eq!(attribute_collision(&[blocked], still), Attribution::Robot);
+        assert_eq!(attribute(&[blocked], still), Attribution::Robot);
         // A saturated command where the external torque is significant.
         assert_eq!(
-            attribute_collision(&[joint(20.0, 0.0, true)], still),
+            attribute(&[joint(20.0, 0.0, true)], still),
             Attribution::Robot
         );
         // Nothing significant: the observer confirms nothing.
         assert_eq!(
-            attribute_collision(&[joint(1.0, 0.0, false)], still),
+            attribute(&[joint(1.0, 0.0, false)], still),
             Attribution::Robot
         );
         // A saturated joint with an insignificant estimate does not count.
         assert_eq!(
-            attribute_collision(&[joint(20.0, 0.0, false), joint(0.5, 0.3, true)], still),
+            attribute(&[joint(20.0, 0.0, false), joint(0.5, 0.3, true)], still),
             Attribution::Patient
         );
-    }
-
-    #[test]
-    fn an_over_force_is_the_patients_only_when_the_cuff_torques_say_so_and_the_observer_does_not_object()
-     {
-        let still = 0.05;
-        let quiet = [joint(0.5, 0.0, false), joint(-0.3, 0.0, false)];
-        // A push on a still arm the observer does not see yet (its lag): the patient's.
-        let cuff = [joint(25.0, 0.0, false), joint(8.0, 0.0, false)];
-        assert_eq!(
-            attribute_over_force(&cuff, &quiet, still),
-            Attribution::Patient
-        );
-        // A yielding arm (it moves along the push), the observer agreeing.
-        let cuff = [joint(-25.0, -0.2, false), joint(1.0, 0.0, false)];
-        let observer = [joint(-18.0, -0.2, false), joint(0.5, 0.0, false)];
-        assert_eq!(
-            attribute_over_force(&cuff, &observer, still),
-            Attribution::Patient
-        );
-        // The arm driven by its reference into the cuff force: the robot's.
-        let driven = JointInteraction {
-            reference_speed: 0.4,
-            ..joint(-25.0, 0.4, false)
-        };
-        assert_eq!(
-            attribute_over_force(&[driven], &[joint(0.0, 0.4, false)], still),
-            Attribution::Robot
-        );
-        // Blocked by the patient while the reference moves on into the force.
-        let blocked = JointInteraction {
-            reference_speed: 0.4,
-            ..joint(-25.0, 0.0, false)
-        };
-        assert_eq!(
-            attribute_over_force(&[blocked], &quiet[..1], still),
-            Attribution::Robot
-        );
-        // A saturated command where the cuff torque is significant.
-        assert_eq!(
-            attribute_over_force(&[joint(25.0, 0.0, true)], &quiet[..1], still),
-            Attribution::Robot
-        );
-        // The cuff says patient but the observer, significant, objects on another joint.
-        let cuff = [joint(25.0, 0.0, false), joint(1.0, 0.3, false)];
-        let observer = [joint(0.5, 0.0, false), joint(-12.0, 0.3, false)];
-        assert_eq!(
-            attribute_over_force(&cuff, &observer, still),
-            Attribution::Robot
-        );
-        // A force through the joint axes (no significant joint torque) confirms nothing,
-        // even when the observer sees the patient.
-        let observer = [joint(20.0, 0.0, false), joint(0.0, 0.0, false)];
-        assert_eq!(
-            attribute_over_force(&quiet, &observer, still),
-            Attribution::Robot
-        );
-        assert_eq!(attribute_collision(&observer, still), Attribution::Patient);
     }
 }

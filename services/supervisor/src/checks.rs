@@ -1400,15 +1400,6 @@ impl RawMonitor {
     pub(crate) fn external_torque(&self) -> &[f64; MAX_JOINTS] {
         self.stream.collision.run.residual()
     }
-
-    /// The cuff F/T readings of the last valid raw sample of this stream (N, Nm, each sensor's
-    /// axes); zero before the stream's first valid sample.
-    pub(crate) fn cuff_wrenches(&self) -> [[f64; 6]; MAX_FT_SENSORS] {
-        self.stream
-            .force
-            .previous
-            .unwrap_or([[0.0; 6]; MAX_FT_SENSORS])
-    }
 }
 
 #[cfg(test)]

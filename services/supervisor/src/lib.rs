@@ -106,10 +106,7 @@ mod stream;
 pub use facts::{ConfigHash, RequestRoute, ShellFact, WatchedTopic};
 pub use persist::{PersistedState, RestoredState, StateFileContent, StateFileProblem};
 
-use category::{
-    Attribution, JointInteraction, StopCategory, attribute_collision, attribute_over_force,
-    stop_category,
-};
+use category::{Attribution, JointInteraction, StopCategory, attribute, stop_category};
 use checks::{FailSet, Failure, FtRange, JointParams, RawLimits, RawMonitor};
 use exo_config::SupervisorConfig;
 use exo_config::controller::SoftRom;
@@ -445,13 +442,6 @@ fn recorder_fresh(recorder: Option<&RecorderStatus>, now_ns: u64, max_lag_ns: u6
             && r.header.t_ns != 0
             && now_ns.abs_diff(r.header.t_ns) <= max_lag_ns
     })
-}
-
-/// Who an over-force and a collision are attributed to (each its own rule).
-#[derive(Debug, Clone, Copy)]
-struct Attributions {
-    over_force: Attribution,
-    collision: Attribution,
 }
 
 /// The supervisor: one per supervisor process instance.
@@ -1433,18 +1423,10 @@ impl Supervisor {
         let attribution = if fails.has(FaultCode::OverForce) || fails.has(FaultCode::Collision) {
             self.attribution()
         } else {
-            Attributions {
-                over_force: Attribution::Robot,
-                collision: Attribution::Robot,
-            }
+            Attribution::Robot
         };
-        let category = |&(code, f): &(FaultCode, Failure)| {
-            let by_cause = match code {
-                FaultCode::OverForce => attribution.over_force,
-                _ => attribution.collision,
-            };
-            stop_category(code, f.joint, by_cause)
-        };
+        let category =
+            |&(code, f): &(FaultCode, Failure)| stop_category(code, f.joint, attribution);
         if let Some(first) = candidates().find(|c| category(c) == StopCategory::Zero) {
             let cause = latched(first);
             cycle.text = match self.phase.fault_stop() {
@@ -1462,54 +1444,30 @@ impl Supervisor {
         }
     }
 
-    /// Who an over-force and a collision failing now are attributed to: the collision from
-    /// the external torque estimate, the over-force from the cuff wrenches mapped to the
-    /// joints (`tau = J^T w` at the supervisor's own position) with the estimate not
-    /// objecting; both with the joints' speeds and the last command
-    /// ([`attribute_collision`], [`attribute_over_force`]).
-    fn attribution(&self) -> Attributions {
+    /// Who an over-force or a collision failing now is attributed to, from the external
+    /// torque estimate, the joints' speeds and the last command ([`attribute`]).
+    fn attribution(&self) -> Attribution {
         let (tau, v) = (self.monitor.external_torque(), self.monitor.window_speed());
-        let q = self.monitor.position();
-        let wrenches = self.monitor.cuff_wrenches();
-        let mut cuff_tau = [0.0; MAX_JOINTS];
-        for (s, w) in wrenches
-            .iter()
-            .enumerate()
-            .take(self.robot.ft_sensors.len().min(ipc_types::MAX_FT_SENSORS))
-        {
-            let t = self.robot.ft_joint_torque(q, s, w);
-            for (sum, x) in cuff_tau.iter_mut().zip(t.iter()) {
-                *sum += x;
-            }
-        }
-        let none = JointInteraction {
+        let mut joints = [JointInteraction {
             tau_ext: 0.0,
             speed: 0.0,
             reference_speed: 0.0,
             saturated: false,
             significant: f64::MAX,
-        };
-        let mut observer = [none; MAX_JOINTS];
-        let mut cuff = [none; MAX_JOINTS];
+        }; MAX_JOINTS];
         for (j, p) in self.params.iter().enumerate() {
-            observer[j] = JointInteraction {
+            joints[j] = JointInteraction {
                 tau_ext: tau[j],
                 speed: v[j],
                 reference_speed: self.command_qd_ref[j],
                 saturated: self.command_saturated[j],
                 significant: p.collision_soft,
             };
-            cuff[j] = JointInteraction {
-                tau_ext: cuff_tau[j],
-                ..observer[j]
-            };
         }
-        let n = self.params.len();
-        let still = self.limits.attribution_still_speed;
-        Attributions {
-            over_force: attribute_over_force(&cuff[..n], &observer[..n], still),
-            collision: attribute_collision(&observer[..n], still),
-        }
+        attribute(
+            &joints[..self.params.len()],
+            self.limits.attribution_still_speed,
+        )
     }
 
     /// Begins a category 1 fault stop for `cause`: the controlled stop (continuing one under

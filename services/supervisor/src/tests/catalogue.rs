@@ -131,8 +131,6 @@ fn an_ft_sensor_repeating_its_reading_exactly_is_stuck_in_every_state() {
 
 #[test]
 fn cuff_force_over_the_hard_limit_is_category_0_within_10_ms() {
-    // The rig's collision limits are out of reach: no cuff torque is significant, so nothing
-    // attributes the force to the patient (category 0; the attribution has its own tests).
     let c = config();
     for (sensor, axis, value) in [
         (0, 0, 1.05 * c.ft_hard_force_n),
@@ -206,101 +204,6 @@ fn over_force_with_the_relay_open_does_not_latch_but_refuses_enable() {
     rig.ft[0][2] = 0.0;
     rig.cycles(2);
     assert_eq!(rig.request(operator_kind::ENABLE).accepted, 1);
-}
-
-/// The forearm cuff's sensor index, the elbow's joint index, and the wrench (sensor axes) of
-/// `force` N at the forearm cuff pushing the elbow in its positive direction at the rig's
-/// posture `q`: a force along the cuff's motion when the elbow turns.
-fn elbow_push(q: &[f64; MAX_JOINTS], force: f64) -> (usize, usize, [f64; 6]) {
-    let robot = robot();
-    let s = robot
-        .ft_sensors
-        .iter()
-        .position(|s| s.name == "forearm_cuff")
-        .unwrap();
-    let elbow = robot.joint_index("elbow").unwrap();
-    let jac = robot.point_jacobian(q, elbow, robot.ft_sensors[s].position_m);
-    let dir = robot.link_frames(q)[elbow].matrix3.transpose() * jac[elbow].0.normalize();
-    let f = dir * force;
-    (s, elbow, [f.x, f.y, f.z, 0.0, 0.0, 0.0])
-}
-
-#[test]
-fn a_cuff_over_force_pushing_a_still_or_yielding_arm_is_a_category_1_stop() {
-    // A spasm at the forearm cuff over the hard force limit, before the observer can see it
-    // (the rig's currents follow the motion: the observer stays quiet): the cuff torques show
-    // the arm still or yielding to the push, the reference still: the patient's.
-    let c = config();
-    for yielding in [false, true] {
-        let mut rig = physical_enabled();
-        let (s, elbow, wrench) = elbow_push(&rig.q, 1.1 * c.ft_hard_force_n);
-        let v = if yielding { 0.1 } else { 0.0 };
-        for _ in 0..50 {
-            rig.q[elbow] += v * DT;
-            rig.cycle();
-        }
-        rig.ft[s] = wrench;
-        let mut k = 0;
-        loop {
-            rig.q[elbow] += v * DT;
-            k += 1;
-            let out = rig.cycle();
-            assert_ne!(
-                out.status.state,
-                SafetyState::Fault.as_u32(),
-                "yielding {yielding}: category 0 {:?}",
-                out.transition
-            );
-            if out.status.alarms & alarm_bits::FAULT_STOP != 0 {
-                assert_eq!(out.status.fault, FaultCode::OverForce.as_u32());
-                assert_eq!(out.status.state, SafetyState::Stopping.as_u32());
-                assert_eq!(out.outputs.relay_close, 1);
-                break;
-            }
-            assert!(k < 10, "yielding {yielding}: no stop within 10 ms");
-        }
-        assert_eq!(k as u64, c.over_force_cycles, "yielding {yielding}");
-        // The spasm subsides; the arm is held, lowered, and the relay opens at rest.
-        rig.ft[s] = [0.0; 6];
-        rig.complete_fault_stop(FaultCode::OverForce, |_| {});
-    }
-}
-
-#[test]
-fn a_cuff_over_force_against_the_arm_its_reference_drives_is_category_0() {
-    // The patient resists (the cuff force opposes the elbow's motion) while the controller's
-    // reference drives the arm on into the force: moving, or blocked by the patient.
-    let c = config();
-    for moving in [true, false] {
-        let mut rig = physical_enabled();
-        let (s, elbow, push) = elbow_push(&rig.q, 1.1 * c.ft_hard_force_n);
-        let v_ref = 0.4;
-        let v = if moving { v_ref } else { 0.0 };
-        let drive = |smp: &mut Samples| smp.cmd.qd_ref[elbow] = v_ref;
-        for k in 0..200 {
-            rig.q[elbow] += v * (k as f64 / 100.0).min(1.0) * DT;
-            rig.cycle_with(drive);
-        }
-        rig.ft[s] = push.map(|x| -x);
-        let mut k = 0;
-        loop {
-            rig.q[elbow] += v * DT;
-            k += 1;
-            let out = rig.cycle_with(drive);
-            assert_eq!(
-                out.status.alarms & alarm_bits::FAULT_STOP,
-                0,
-                "moving {moving}"
-            );
-            if out.status.state == SafetyState::Fault.as_u32() {
-                assert_eq!(out.status.fault, FaultCode::OverForce.as_u32());
-                assert_eq!(out.outputs.relay_close, 0);
-                break;
-            }
-            assert!(k < 10, "moving {moving}: no fault within 10 ms");
-        }
-        assert_eq!(k as u64, c.over_force_cycles, "moving {moving}");
-    }
 }
 
 // ---------------------------------------------------------------------------------------------
