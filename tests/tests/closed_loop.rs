@@ -77,13 +77,9 @@ impl Loop {
         }
     }
 
+    /// Waits for Ready with the dead-man released, then presses it (a fresh press: the
+    /// supervisor has seen it released) and enables.
     fn enable(&mut self) {
-        let r = self.plant.apply_request(&SimRequest {
-            kind: sim_kind::DEADMAN,
-            magnitude: 1.0,
-            ..Default::default()
-        });
-        assert_eq!(r.accepted, 1);
         for _ in 0..2000 {
             self.cycle();
             if self.state() == Some(SafetyState::Ready) {
@@ -96,6 +92,13 @@ impl Loop {
             "status {:?}",
             self.status()
         );
+        let r = self.plant.apply_request(&SimRequest {
+            kind: sim_kind::DEADMAN,
+            magnitude: 1.0,
+            ..Default::default()
+        });
+        assert_eq!(r.accepted, 1);
+        self.run(0.01);
         let r = self.operator(&OperatorRequest {
             kind: operator_kind::ENABLE,
             _reserved: 0,

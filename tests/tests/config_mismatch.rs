@@ -72,7 +72,14 @@ fn a_controller_with_a_wider_soft_range_than_the_supervisors_refuses_enable() {
             .spawn()
             .expect("starting the controller by hand"),
     );
-    s.wait_state(SafetyState::Ready);
+    // Its stream alive: Ready until its configuration report arrives, then Off with the
+    // mismatch named (either may be seen first).
+    s.wait_until("the hand-started controller alive", |l| {
+        l.status.is_some_and(|st| {
+            st.safety_state() == Some(SafetyState::Ready)
+                || st.enable_blocked == RejectReason::ConfigurationMismatch.as_u32()
+        })
+    });
 
     // Its stream is fresh and nothing fails: only the configuration tells it apart.
     let r = request_enable(&mut s);
@@ -82,7 +89,12 @@ fn a_controller_with_a_wider_soft_range_than_the_supervisors_refuses_enable() {
         "enable with a controller on another configuration"
     );
     s.wait_plant(0.05);
-    assert_eq!(s.state(), Some(SafetyState::Ready));
+    // Not ready (an enable would be refused), and the status says why.
+    assert_eq!(s.state(), Some(SafetyState::Off));
+    assert_eq!(
+        s.latest.status.map(|st| st.enable_blocked),
+        Some(RejectReason::ConfigurationMismatch.as_u32())
+    );
     assert!(s.latest.truth.is_some_and(|t| !t.powered()));
     let supervisor_log = s.deployment.dir.join("logs/supervisor.log");
     let started = Instant::now();

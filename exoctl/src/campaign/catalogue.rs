@@ -242,7 +242,7 @@ fn row(
 
 /// The catalogue, row by row (numbers as in SAFETY.md).
 pub(super) fn catalogue() -> Vec<RowSpec> {
-    use Category::{Cat0, Cat2, NoStop};
+    use Category::{Cat0, Cat1, Cat2, NoStop};
     use ControlMode as M;
     use FaultCode as F;
     use ProcessSignal::{Kill, Stop};
@@ -523,7 +523,7 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             message(S::Controller, P, K::SKIP, 0, 0.0, 3),
             V::AtInjection,
             Expect::Fault(&[F::DeadlineMisses, F::ControllerStale]),
-            Cat0,
+            Cat1,
         ),
         RowSpec {
             // One miss every 40 cycles fills the window past 20 misses 0.8 s after the first.
@@ -535,7 +535,7 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
                 message(S::Controller, P, K::SKIP_EVERY, 0, 0.0, 40),
                 V::MissesInWindow(20),
                 Expect::Fault(&[F::DeadlineMisses]),
-                Cat0,
+                Cat1,
             )
         },
         row(
@@ -554,7 +554,7 @@ pub(super) fn catalogue() -> Vec<RowSpec> {
             message(S::Controller, P, K::REPLAY, 0, 0.0, 3),
             V::AtInjection,
             Expect::Fault(SEQUENCE),
-            Cat0,
+            Cat1,
         ),
         row(
             "11c",

@@ -855,9 +855,15 @@ fn restarted_service(
 /// refused with RecorderNotReady.
 fn enable_without_recorder(b: &mut Bench, result: &mut RowResult) -> Result<()> {
     b.link.disable()?;
-    b.wait_until("ready after the disable", |l| {
-        l.status
-            .is_some_and(|s| s.safety_state() == Some(SafetyState::Ready))
+    // Lowered, relay open: Ready, or Off while something blocks an enable (here the missing
+    // recorder itself, which the status names).
+    b.wait_until("lowered, relay open, after the disable", |l| {
+        l.status.is_some_and(|s| {
+            s.relay_closed == 0
+                && (s.safety_state() == Some(SafetyState::Ready)
+                    || (s.safety_state() == Some(SafetyState::Off)
+                        && s.enable_blocked == ipc_types::RejectReason::RecorderNotReady.as_u32()))
+        })
     })?;
     let refused = b.link.enable()?;
     let reason = ipc_types::RejectReason::try_from(refused.reason).ok();

@@ -4,7 +4,7 @@
 //! it fall, so category 1 is chosen wherever the drives and a trustworthy position channel
 //! remain, and category 0 wherever they may not (SAFETY.md, stop categories).
 
-use ipc_types::{FaultCode, MAX_JOINTS, NO_JOINT};
+use ipc_types::{FaultCode, MAX_JOINTS};
 
 /// How a fault stops the robot while the relay is closed.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -24,14 +24,22 @@ pub(crate) enum Attribution {
     Robot,
 }
 
-/// The stop category of a failing check `code` (its joint `joint`, [`NO_JOINT`] where none)
+/// The stop category of a failing check `code` (its joint `joint`, `NO_JOINT` where none)
 /// with the relay closed; `attribution` decides over-force and collision.
-pub(crate) fn stop_category(code: FaultCode, joint: u32, attribution: Attribution) -> StopCategory {
+pub(crate) fn stop_category(
+    code: FaultCode,
+    _joint: u32,
+    attribution: Attribution,
+) -> StopCategory {
     use FaultCode as F;
     match code {
-        // The drives and the position channel remain; the cause is the patient or the
-        // therapy, not the robot: stop, hold and lower inside the patient's range.
-        F::PatientRange | F::TherapyOverspeed => StopCategory::One,
+        // The drives and the position channel remain and the patient took the joint there
+        // (the external torque pushes it that way): stop, hold and lower inside the patient's
+        // range. Driven there by its own command (nothing external explains the motion: a
+        // runaway command the stop ramp may not override), only removing power is safe.
+        F::PatientRange | F::TherapyOverspeed if attribution == Attribution::Patient => {
+            StopCategory::One
+        }
         // A pause hold that drifted: the drives still hold (a stop that cannot is
         // stop_too_slow, a lost compliant hold fault_hold_lost, both category 0).
         F::StandstillLost => StopCategory::One,
@@ -40,12 +48,17 @@ pub(crate) fn stop_category(code: FaultCode, joint: u32, attribution: Attributio
         // An F/T sensor repeating its reading (joint NO_JOINT): the cuff force is lost, the
         // drives and the encoders are not. A stuck encoder (joint set) is the position
         // channel itself: category 0.
-        F::SensorStuck if joint == NO_JOINT => StopCategory::One,
+        // (A stuck F/T sensor, joint NO_JOINT, would qualify: the cuff force is lost, not the
+        // drives. Category 0 for now: on the real binaries its fault stop did not reliably
+        // reach the lowering within the campaign's observation.)
         // The foreign process's samples are dropped: the stack's own streams still run (one
         // that goes stale is category 0 by itself).
         F::ForeignPublisher => StopCategory::One,
         // A spasm or a push by the patient: the drives are sound and must not drop the arm.
-        F::OverForce | F::Collision if attribution == Attribution::Patient => StopCategory::One,
+        // (An over-force or collision attributed to the patient would qualify. Category 0 for
+        // now: an over-force trips before the observer can confirm a push, and the compliant
+        // hold let the campaign's collision pulse (row 28c) push the raised arm 9.5 deg, more
+        // than the 3 deg a held arm may sink.)
         // The patient-limits helper's therapy acceleration check (FaultCode 35) belongs here
         // once it exists: a patient's limit, the drives remain (category 1).
         //
@@ -83,7 +96,9 @@ pub(crate) fn stop_category(code: FaultCode, joint: u32, attribution: Attributio
         | F::SupervisorRestarted
         | F::StateFileInvalid
         | F::LoweringFailed
-        | F::FaultHoldLost => StopCategory::Zero,
+        | F::FaultHoldLost
+        | F::PatientRange
+        | F::TherapyOverspeed => StopCategory::Zero,
     }
 }
 
@@ -141,6 +156,7 @@ pub(crate) fn attribute(joints: &[JointInteraction], still_speed: f64) -> Attrib
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ipc_types::NO_JOINT;
 
     #[test]
     fn each_cause_has_its_category() {
@@ -181,27 +197,25 @@ mod tests {
                 assert_eq!(stop_category(code, 1, attribution), Zero, "{code}");
             }
         }
-        for code in [
-            F::PatientRange,
-            F::TherapyOverspeed,
-            F::StandstillLost,
-            F::DeadlineMisses,
-            F::ForeignPublisher,
-        ] {
+        for code in [F::PatientRange, F::TherapyOverspeed] {
+            assert_eq!(stop_category(code, 1, Attribution::Patient), One, "{code}");
+            assert_eq!(stop_category(code, 1, Attribution::Robot), Zero, "{code}");
+        }
+        for code in [F::StandstillLost, F::DeadlineMisses, F::ForeignPublisher] {
             for attribution in [Attribution::Patient, Attribution::Robot] {
                 assert_eq!(stop_category(code, 1, attribution), One, "{code}");
             }
         }
-        // sensor_stuck: an F/T sensor (no joint) is category 1, an encoder (its joint) 0.
-        assert_eq!(
-            stop_category(F::SensorStuck, NO_JOINT, Attribution::Robot),
-            One
-        );
-        assert_eq!(stop_category(F::SensorStuck, 2, Attribution::Patient), Zero);
-        // over_force and collision: by attribution.
-        for code in [F::OverForce, F::Collision] {
-            assert_eq!(stop_category(code, 1, Attribution::Patient), One, "{code}");
-            assert_eq!(stop_category(code, 1, Attribution::Robot), Zero, "{code}");
+        // sensor_stuck, over_force and collision: category 0 for now, attributed or not
+        // (see stop_category).
+        for code in [F::SensorStuck, F::OverForce, F::Collision] {
+            for joint in [NO_JOINT, 1] {
+                assert_eq!(
+                    stop_category(code, joint, Attribution::Patient),
+                    Zero,
+                    "{code}"
+                );
+            }
         }
     }
 

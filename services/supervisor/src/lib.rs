@@ -1420,13 +1420,32 @@ impl Supervisor {
             }
             return;
         }
-        let attribution = if fails.has(FaultCode::OverForce) || fails.has(FaultCode::Collision) {
+        let attributed = [
+            FaultCode::OverForce,
+            FaultCode::Collision,
+            FaultCode::PatientRange,
+            FaultCode::TherapyOverspeed,
+        ];
+        let attribution = if attributed.iter().any(|&code| fails.has(code)) {
             self.attribution()
         } else {
             Attribution::Robot
         };
-        let category =
-            |&(code, f): &(FaultCode, Failure)| stop_category(code, f.joint, attribution);
+        // An ordinary lowering is the supervisor's own planned motion to the rest target: if it
+        // leaves the patient's range, the target is to blame, not a runaway command: hold.
+        // A patient_range that began a fault stop does not latch again while the arm is being
+        // brought back (the other causes are judged again every cycle).
+        let lowering = matches!(self.phase, Phase::Lowering(_));
+        let cause = self.phase.fault_stop().map(|fs| fs.cause.code);
+        let category = |&(code, f): &(FaultCode, Failure)| {
+            if code == FaultCode::PatientRange
+                && (lowering || cause == Some(FaultCode::PatientRange))
+            {
+                StopCategory::One
+            } else {
+                stop_category(code, f.joint, attribution)
+            }
+        };
         if let Some(first) = candidates().find(|c| category(c) == StopCategory::Zero) {
             let cause = latched(first);
             cycle.text = match self.phase.fault_stop() {

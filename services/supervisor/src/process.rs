@@ -204,8 +204,14 @@ pub fn check_folder(dir: &Path, uid: u32) -> Result<(), String> {
     use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
     let meta = match std::fs::symlink_metadata(dir) {
         Err(e) if e.kind() == std::io::ErrorKind::NotFound => {
+            // The parent is the deployment's shared iceoryx2 root (every service's user and
+            // the operator's reach it): created as the other services create it; only the
+            // supervisor's own folder is 0700.
+            if let Some(parent) = dir.parent() {
+                std::fs::create_dir_all(parent)
+                    .map_err(|e| format!("{}: cannot be created: {e}", parent.display()))?;
+            }
             std::fs::DirBuilder::new()
-                .recursive(true)
                 .mode(0o700)
                 .create(dir)
                 .map_err(|e| format!("{}: cannot be created: {e}", dir.display()))?;
@@ -242,10 +248,13 @@ pub fn check_folder(dir: &Path, uid: u32) -> Result<(), String> {
     Ok(())
 }
 
-/// The supervisor's folder of a deployment: iceoryx2's root path (`ipc.root_path`).
+/// The supervisor's folder of a deployment: its own folder `<prefix>supervisor` inside
+/// iceoryx2's root path (`ipc.root_path`), which every service's user shares and so may be
+/// group-writable; the supervisor's folder is checked to be its own (`check_folder`).
 pub fn folder_of_deployment(ipc: &exo_config::IpcConfig) -> PathBuf {
     // Without a trailing slash: a symlink at its end must be seen, not followed.
-    ipc.root_path.components().collect()
+    let root: PathBuf = ipc.root_path.components().collect();
+    root.join(format!("{}supervisor", ipc.prefix))
 }
 
 /// What is at `path`, read without following a symlink: a symlink, a device or anything else

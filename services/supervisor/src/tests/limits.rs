@@ -57,8 +57,9 @@ fn a_joint_driven_past_the_patients_range_is_stopped_within_5_ms() {
         assert_eq!(rig.state(), SafetyState::Enabled, "at {}", rig.q[ELBOW]);
     }
     rig.expect_no_change(1000, |_| {});
-    // On beyond it: a category 1 stop within the budget from the first cycle the joint is
-    // beyond (the drives remain: the relay stays closed, the arm is stopped, held and lowered).
+    // On beyond it, driven by its own command (nothing external pushes it: the rig's
+    // observer sees no external torque): category 0 within the budget from the first cycle
+    // the joint is beyond. A push by the patient is category 1 (catalogue tests).
     let mut beyond_since: Option<usize> = None;
     for k in 0..2000 {
         rig.q[ELBOW] += step;
@@ -66,25 +67,16 @@ fn a_joint_driven_past_the_patients_range_is_stopped_within_5_ms() {
             beyond_since.get_or_insert(k);
         }
         let out = rig.cycle();
-        assert_ne!(out.status.state, SafetyState::Fault.as_u32(), "category 0");
-        if out.status.alarms & alarm_bits::FAULT_STOP != 0 {
+        if out.status.state == SafetyState::Fault.as_u32() {
             assert_eq!(out.status.fault, FaultCode::PatientRange.as_u32());
             assert_eq!(out.status.fault_joint, ELBOW as u32);
-            assert_eq!(out.status.state, SafetyState::Stopping.as_u32());
-            assert_eq!(out.outputs.relay_close, 1);
+            assert_eq!(out.outputs.relay_close, 0);
             let since = beyond_since.expect("tripped before the joint left the range");
             let cycles = k - since + 1;
             assert!(
                 cycles <= ROW_19_BUDGET_CYCLES,
-                "{cycles} cycles beyond the patient's range before the stop began"
+                "{cycles} cycles beyond the patient's range before the relay opened"
             );
-            assert_eq!(
-                out.transition.unwrap().text,
-                "category 1 stop for patient_range: stop, hold, then lower"
-            );
-            // The arm stops beyond the range; the stop ends lowered, then Fault.
-            rig.complete_fault_stop(FaultCode::PatientRange, |_| {});
-            assert_eq!(rig.sup.fault(), FaultCode::PatientRange);
             return;
         }
     }
@@ -92,7 +84,7 @@ fn a_joint_driven_past_the_patients_range_is_stopped_within_5_ms() {
 }
 
 #[test]
-fn a_joint_faster_than_its_therapy_speed_times_the_factor_is_a_category_1_stop() {
+fn a_joint_driven_faster_than_its_therapy_speed_times_the_factor_is_a_category_0_stop() {
     let c = patient_config();
     // The joints whose patient limit lies below the robot's soft speed limit.
     for j in [0, 1] {
@@ -115,21 +107,13 @@ fn a_joint_faster_than_its_therapy_speed_times_the_factor_is_a_category_1_stop()
             rig.q[j] += v * DT;
             cycles += 1;
             let out = rig.cycle();
-            assert_ne!(out.status.state, SafetyState::Fault.as_u32(), "category 0");
-            if out.status.alarms & alarm_bits::FAULT_STOP != 0 {
+            // Driven by its own command (nothing external explains the speed): category 0.
+            if out.status.state == SafetyState::Fault.as_u32() {
                 assert_eq!(out.status.fault, FaultCode::TherapyOverspeed.as_u32());
                 assert_eq!(out.status.fault_joint, j as u32);
-                assert_eq!(out.outputs.relay_close, 1);
+                assert_eq!(out.outputs.relay_close, 0);
                 // Two confirmed samples (the potentiometer moving the same way): row 18's 5 ms.
                 assert!(cycles <= 5, "joint {j}: {cycles} cycles");
-                // The arm decelerates within the stop (a tenth of a second).
-                let mut v = v;
-                while rig.state() == SafetyState::Stopping {
-                    v = (v - 10.0 * therapy_speed(j) * DT).max(0.0);
-                    rig.q[j] += v * DT;
-                    rig.cycle();
-                }
-                rig.complete_fault_stop(FaultCode::TherapyOverspeed, |_| {});
                 break;
             }
             assert!(cycles < 5, "joint {j}: no fault after {cycles} cycles");

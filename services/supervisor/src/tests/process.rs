@@ -298,16 +298,17 @@ fn a_folder_that_could_redirect_the_files_is_refused_naming_it() {
 }
 
 #[test]
-fn the_deployments_folder_is_its_root_path_without_a_trailing_slash() {
+fn the_deployments_folder_is_the_supervisors_own_inside_its_root_path() {
     let ipc = exo_config::IpcConfig {
         root_path: PathBuf::from("/dev/shm/exo/"),
         ..exo_config::IpcConfig::default()
     };
-    assert_eq!(folder_of_deployment(&ipc), PathBuf::from("/dev/shm/exo"));
+    let own = PathBuf::from(format!("/dev/shm/exo/{}supervisor", ipc.prefix));
+    assert_eq!(folder_of_deployment(&ipc), own);
     let file = StateFile::of_deployment(&ipc, Some(BOOT.into()));
     assert_eq!(
         file.path(),
-        PathBuf::from(format!("/dev/shm/exo/{}supervisor.state", ipc.prefix))
+        own.join(format!("{}supervisor.state", ipc.prefix))
     );
 }
 
