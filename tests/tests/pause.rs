@@ -11,8 +11,7 @@ use std::time::Duration;
 
 use exoctl::stack::default_bin_dir;
 use integration_tests::{TestStack, run_bounded};
-use ipc_types::{ControlMode, GroundTruth, MAX_JOINTS, RejectReason, SafetyState};
-use robot_model::Patient;
+use ipc_types::{ControlMode, GroundTruth, RejectReason, SafetyState};
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
 
@@ -23,31 +22,9 @@ const MAX_PAUSE_DEVIATION_DEG: f64 = 2.0;
 
 /// 100 deg elevation, 30 deg plane of elevation, 70 deg elbow, and the internal rotation inside
 /// the controller's soft range where gravity (robot plus this deployment's patient) loads that
-/// joint most.
+/// joint most: the campaign's raised posture, one definition for both.
 fn raised_posture(s: &TestStack) -> Vec<f64> {
-    let loaded = &s.deployment.loaded;
-    let c = &loaded.config;
-    let robot = loaded.robot.with_patient(&Patient {
-        height_m: c.patient.height_m,
-        mass_kg: c.patient.mass_kg,
-    });
-    let margin = c.controller.soft_rom_margin_rad;
-    let limits = &robot.joints[2].limits;
-    let (lo, hi) = (limits.rom_min + margin, limits.rom_max - margin);
-    let mut q = [0.0; MAX_JOINTS];
-    q[0] = 100.0 * DEG;
-    q[1] = 30.0 * DEG;
-    q[3] = 70.0 * DEG;
-    let mut worst = (0.0, 0.0);
-    for k in 0..=200 {
-        q[2] = lo + (hi - lo) * f64::from(k) / 200.0;
-        let g = robot.gravity_torque(&q)[2].abs();
-        if g > worst.1 {
-            worst = (q[2], g);
-        }
-    }
-    q[2] = worst.0;
-    q[..robot.dof()].to_vec()
+    exoctl::campaign::raised_posture(&s.deployment.loaded)
 }
 
 /// Enables, moves to the raised posture and lets the arm settle there.
